@@ -1,0 +1,33 @@
+//! hmsynth's command line (the cargo-xtask pattern): `cargo xtask <command>`.
+//!
+//! The maths lives in the library crates under `crates/`; this binary parses flags, finds
+//! files, prints, and writes results. It is the only place that uses `anyhow` and prints.
+
+#![allow(clippy::print_stdout, clippy::print_stderr)]
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+
+mod validate;
+
+use hms_blas as _;
+
+#[derive(Parser)]
+#[command(name = "xtask", about = "hmsynth tasks", version)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run what CI runs: rustfmt check, clippy with -D warnings, the test suite, rustdoc.
+    Validate(validate::Args),
+}
+
+fn main() -> Result<()> {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Validate(args) => validate::run(&args),
+    }
+}
