@@ -8,6 +8,7 @@
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 
+mod cca;
 mod validate;
 
 use hms_blas as _;
@@ -23,11 +24,14 @@ struct Cli {
 enum Command {
     /// Run what CI runs: rustfmt check, clippy with -D warnings, the test suite, rustdoc.
     Validate(validate::Args),
+    /// Global and local CCA and motion metrics of original vs synthesised motion (.npy).
+    Cca(cca::Args),
 }
 
 fn main() -> Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Command::Validate(args) => validate::run(&args),
+        Command::Cca(args) => cca::run(&args),
     }
 }

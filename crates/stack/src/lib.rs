@@ -1,0 +1,154 @@
+//! Context stacking and windowing: the glue between feature tracks and the networks.
+//!
+//! - [`stack_context`]: frame `t` of the output holds frames `t-before ..= t+after` of the
+//!   input side by side, offset-major (all columns at offset `-before`, then the next offset),
+//!   with edge replication. Columns are named `{name}@{offset}` (`mcep3@-2`, `mcep3@0`,
+//!   `mcep3@+2`). The paper's `dnn` input is 11 x 52 = 572 columns (`before = after = 5`), the
+//!   bottleneck stream 41 x 16 = 656 (`before = after = 20`).
+//! - Streams on one grid are joined with [`hms_track::Track::concat`] (52 + 656 = 708 for the
+//!   `*-bn` systems).
+//! - [`windows`]: cuts a sequence of `T` frames into windows of `w` frames for BLSTM training,
+//!   with an explicit rule for the remainder ([`Remainder`]).
+//!
+//! # References
+//! - Haag & Shimodaira (2016), section 3.3: 11-frame input context, bottleneck features stacked
+//!   over 41 frames, BLSTM trained on windows of 300 frames.
+//!
+//! # Example
+//! ```
+//! use hms_stack::{stack_context, windows, Remainder};
+//! use hms_track::Track;
+//! use ndarray::array;
+//!
+//! let x = Track::new(array![[1.0], [2.0], [3.0]], 100.0, vec!["e"])?;
+//! let s = stack_context(&x, 1, 1)?;
+//! assert_eq!(s.names(), ["e@-1", "e@0", "e@+1"]);
+//! assert_eq!(s.data().row(0).to_vec(), vec![1.0, 1.0, 2.0]); // edge replicated
+//!
+//! let w = windows(700, 300, Remainder::ShiftBack)?;
+//! assert_eq!(w, vec![0..300, 300..600, 400..700]);
+//! # Ok::<(), hms_stack::StackError>(())
+//! ```
+
+use hms_track::{Track, TrackError};
+use ndarray::{s, Array2, ArrayView2};
+use serde::{Deserialize, Serialize};
+use std::ops::Range;
+
+/// Result alias for this crate.
+pub type Result<T> = std::result::Result<T, StackError>;
+
+/// What can go wrong in stacking and windowing.
+#[derive(Debug, thiserror::Error)]
+pub enum StackError {
+    /// The input has no frames or no columns.
+    #[error("cannot stack an empty input ({frames} frames x {columns} columns)")]
+    Empty {
+        /// Frames.
+        frames: usize,
+        /// Columns.
+        columns: usize,
+    },
+    /// A window length of zero, or a sequence of zero frames.
+    #[error("invalid windowing: {detail}")]
+    Window {
+        /// What is wrong.
+        detail: String,
+    },
+    /// Building the output track failed.
+    #[error(transparent)]
+    Track(#[from] TrackError),
+}
+
+/// Stacks `x` (frames x dims) over `t-before ..= t+after` with edge replication; the output is
+/// frames x `dims * (before + after + 1)`, offset-major.
+///
+/// # Errors
+/// An input with no frames or columns.
+pub fn stack_matrix(x: ArrayView2<'_, f64>, before: usize, after: usize) -> Result<Array2<f64>> {
+    let (t_len, dims) = x.dim();
+    if t_len == 0 || dims == 0 {
+        return Err(StackError::Empty {
+            frames: t_len,
+            columns: dims,
+        });
+    }
+    let n_off = before + after + 1;
+    let last = t_len as i64 - 1;
+    let mut out = Array2::<f64>::zeros((t_len, dims * n_off));
+    for t in 0..t_len {
+        let mut row = out.row_mut(t);
+        for k in 0..n_off {
+            let src = (t as i64 + k as i64 - before as i64).clamp(0, last) as usize;
+            row.slice_mut(s![k * dims..(k + 1) * dims])
+                .assign(&x.row(src));
+        }
+    }
+    Ok(out)
+}
+
+/// The name of column `name` at context `offset`: `name@-2`, `name@0`, `name@+2`.
+pub fn context_name(name: &str, offset: i64) -> String {
+    if offset > 0 {
+        format!("{name}@+{offset}")
+    } else {
+        format!("{name}@{offset}")
+    }
+}
+
+/// [`stack_matrix`] on a track, with the columns named by [`context_name`].
+///
+/// # Errors
+/// An empty track.
+pub fn stack_context(track: &Track, before: usize, after: usize) -> Result<Track> {
+    let data = stack_matrix(track.view(), before, after)?;
+    let mut names = Vec::with_capacity(data.ncols());
+    for off in -(before as i64)..=(after as i64) {
+        names.extend(track.names().iter().map(|n| context_name(n, off)));
+    }
+    Ok(Track::with_start(data, track.rate(), track.start(), names)?)
+}
+
+/// What [`windows`] does with the frames left over after the last full window.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Remainder {
+    /// Leave them out (every window is full; up to `w - 1` frames are unused).
+    Drop,
+    /// Add one more full window ending at the last frame, overlapping the one before it, so
+    /// every frame is used and every window is full. A sequence shorter than `w` gives one
+    /// window of the whole sequence. The default for training.
+    ShiftBack,
+    /// Add a shorter final window with the leftover frames.
+    Short,
+}
+
+/// Cuts `n_frames` into consecutive windows of `w` frames, with the remainder treated as
+/// `rule` says.
+///
+/// # Errors
+/// `w == 0` or `n_frames == 0`.
+pub fn windows(n_frames: usize, w: usize, rule: Remainder) -> Result<Vec<Range<usize>>> {
+    if w == 0 || n_frames == 0 {
+        return Err(StackError::Window {
+            detail: format!("window length {w} over {n_frames} frames; both must be >= 1"),
+        });
+    }
+    let full = n_frames / w;
+    let mut out: Vec<Range<usize>> = (0..full).map(|k| k * w..(k + 1) * w).collect();
+    let rest = n_frames % w;
+    if rest > 0 {
+        match rule {
+            Remainder::Drop => {}
+            Remainder::ShiftBack => out.push(n_frames.saturating_sub(w)..n_frames),
+            Remainder::Short => out.push(full * w..n_frames),
+        }
+    }
+    if out.is_empty() {
+        return Err(StackError::Window {
+            detail: format!(
+                "{n_frames} frames hold no complete window of {w} and the rule is Drop"
+            ),
+        });
+    }
+    Ok(out)
+}

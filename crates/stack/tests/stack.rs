@@ -1,0 +1,97 @@
+//! Tests of context stacking and windowing.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use hms_stack::{stack_context, stack_matrix, windows, Remainder, StackError};
+use hms_track::Track;
+use ndarray::Array2;
+use proptest::prelude::*;
+
+fn track(t: usize, d: usize) -> Track {
+    let data = Array2::from_shape_fn((t, d), |(i, j)| (i * 100 + j) as f64);
+    let names = (0..d).map(|j| format!("f{j}")).collect();
+    Track::new(data, 100.0, names).unwrap()
+}
+
+proptest! {
+    #[test]
+    fn centre_block_gives_the_input_back(t in 1usize..40, d in 1usize..6, before in 0usize..6, after in 0usize..6) {
+        let x = track(t, d);
+        let s = stack_context(&x, before, after).unwrap();
+        prop_assert_eq!(s.n_dims(), d * (before + after + 1));
+        let centre: Vec<usize> = (before * d..(before + 1) * d).collect();
+        let back = s.select_indices(&centre).unwrap();
+        prop_assert_eq!(back.data(), x.data());
+        // Offset blocks hold shifted, edge-clamped copies.
+        for k in 0..before + after + 1 {
+            for i in 0..t {
+                let src = (i as i64 + k as i64 - before as i64).clamp(0, t as i64 - 1) as usize;
+                for j in 0..d {
+                    prop_assert_eq!(s.data()[[i, k * d + j]], x.data()[[src, j]]);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn windows_cover_every_frame_once_or_overlap(n in 1usize..2000, w in 1usize..400) {
+        let ws = windows(n, w, Remainder::ShiftBack).unwrap();
+        let mut covered = vec![false; n];
+        for r in &ws {
+            prop_assert!(r.end <= n);
+            prop_assert!(r.len() == w.min(n));
+            for t in r.clone() { covered[t] = true; }
+        }
+        prop_assert!(covered.iter().all(|&c| c));
+        let short = windows(n, w, Remainder::Short).unwrap();
+        prop_assert_eq!(short.iter().map(|r| r.len()).sum::<usize>(), n);
+        match windows(n, w, Remainder::Drop) {
+            Ok(d) => prop_assert!(d.iter().all(|r| r.len() == w)),
+            Err(_) => prop_assert!(n < w),
+        }
+    }
+}
+
+#[test]
+fn paper_dimensions() {
+    // dnn: 52 speech columns over 11 frames = 572; bottleneck: 16 over 41 = 656; 52 + 656 = 708.
+    let speech = track(50, 52);
+    assert_eq!(stack_context(&speech, 5, 5).unwrap().n_dims(), 572);
+    let bn = Track::new(
+        Array2::zeros((50, 16)),
+        100.0,
+        (0..16).map(|j| format!("bn{j}")).collect::<Vec<_>>(),
+    )
+    .unwrap();
+    let bn_stacked = stack_context(&bn, 20, 20).unwrap();
+    assert_eq!(bn_stacked.n_dims(), 656);
+    let joined = Track::concat(&[&speech, &bn_stacked]).unwrap();
+    assert_eq!(joined.n_dims(), 708);
+    assert_eq!(joined.names()[52], "bn0@-20");
+    assert_eq!(joined.names()[52 + 20 * 16 + 3], "bn3@0");
+    assert_eq!(joined.names()[707], "bn15@+20");
+}
+
+#[test]
+fn names_and_errors() {
+    let x = Track::new(Array2::zeros((4, 1)), 100.0, vec!["mcep3"]).unwrap();
+    let s = stack_context(&x, 2, 2).unwrap();
+    assert_eq!(
+        s.names(),
+        ["mcep3@-2", "mcep3@-1", "mcep3@0", "mcep3@+1", "mcep3@+2"]
+    );
+    assert!(matches!(
+        stack_matrix(Array2::<f64>::zeros((0, 3)).view(), 1, 1),
+        Err(StackError::Empty { .. })
+    ));
+    assert!(windows(10, 0, Remainder::Drop).is_err());
+    assert!(windows(0, 10, Remainder::Drop).is_err());
+    assert_eq!(windows(10, 300, Remainder::ShiftBack).unwrap(), vec![0..10]);
+    assert_eq!(
+        windows(700, 300, Remainder::Short).unwrap(),
+        vec![0..300, 300..600, 600..700]
+    );
+    assert_eq!(
+        windows(700, 300, Remainder::Drop).unwrap(),
+        vec![0..300, 300..600]
+    );
+}
