@@ -9,6 +9,7 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 
 mod cca;
+mod features;
 mod validate;
 
 use hms_blas as _;
@@ -26,6 +27,8 @@ enum Command {
     Validate(validate::Args),
     /// Global and local CCA and motion metrics of original vs synthesised motion (.npy).
     Cca(cca::Args),
+    /// Speech features (28 columns at 100 Hz) of one WAV channel, to .npy + sidecar .json.
+    Features(features::Args),
 }
 
 fn main() -> Result<()> {
@@ -33,5 +36,6 @@ fn main() -> Result<()> {
     match cli.command {
         Command::Validate(args) => validate::run(&args),
         Command::Cca(args) => cca::run(&args),
+        Command::Features(args) => features::run(&args),
     }
 }

@@ -1,0 +1,305 @@
+//! The speech front-end of hmsynth: a recording in, the paper's per-frame acoustic features
+//! out, on the 100 Hz grid, matching the tools the paper used.
+//!
+//! Columns (PIPELINE.md): `mcep1`..`mcep12` (SPTK mel-cepstrum c1..c12, order 12, alpha
+//! 0.42, power-normalised Blackman 400, FFT 512), `voicing` (openSMILE `voiceProb`),
+//! `energy` (openSMILE `cEnergy` LOG on the unwindowed frame), optionally 12 `ema_*`
+//! columns, then the first deltas `d_*` of every static column (SPTK `delta -d -0.5 0 0.5`).
+//! Voicing and energy are smoothed with openSMILE's contour smoother (`smaWin = 10`, an
+//! 11-frame mean) before their deltas are taken.
+//!
+//! Frame `t` covers samples `[160 t - 200, 160 t + 200)` at 16 kHz (zeros outside), so there
+//! are `ceil(N / 160)` frames and frame `t` is centred at `t * 10 ms`. Per-frame analysers
+//! ([`Mcep`], [`Voicing`], [`log_energy`]) take one frame, so they can be run on any framing.
+//!
+//! # References
+//! - SPTK 3.9-3.11 `mcep` (`bin/mcep/_mcep.c`, `freqt`, `frqtr`, `theq`): T. Fukada,
+//!   K. Tokuda, T. Kobayashi, S. Imai, *An adaptive algorithm for mel-cepstral analysis of
+//!   speech*, ICASSP 1992.
+//! - openSMILE 3.0.1: `cEnergy` (`src/lldcore/energy.cpp`), `cPitchACF`
+//!   (`src/lldcore/pitchACF.cpp`), `cAcf` (`src/dspcore/acf.cpp`), `cContourSmoother`.
+//! - Haag & Shimodaira (2016), section 3.1.
+//!
+//! # Example
+//! ```
+//! use hms_speech::{Frontend, FrontendConfig};
+//!
+//! // 0.5 s of a 150 Hz buzz with a little noise-like modulation, at 16 kHz.
+//! let x: Vec<f64> = (0..8000)
+//!     .map(|i| {
+//!         let t = i as f64 / 16000.0;
+//!         0.3 * (2.0 * std::f64::consts::PI * 150.0 * t).sin()
+//!             + 0.05 * (2.0 * std::f64::consts::PI * 2300.0 * t).sin()
+//!     })
+//!     .collect();
+//! let fe = Frontend::new(FrontendConfig::default())?;
+//! let track = fe.extract(&x, 16_000)?;
+//! assert_eq!(track.n_frames(), 50);
+//! assert_eq!(track.n_dims(), 28);
+//! assert_eq!(track.names()[12], "voicing");
+//! # Ok::<(), hms_speech::SpeechError>(())
+//! ```
+
+mod audio;
+mod error;
+mod frame;
+mod mcep;
+mod opensmile;
+
+pub use audio::{read_wav, resample, Audio};
+pub use error::{Result, SpeechError};
+pub use frame::{
+    blackman_sptk, centred_count, centred_frame, hamming, left_count, FRAME_LEN, HOP, RATE,
+};
+pub use mcep::{freqt, frqtr, Mcep, McepConfig, McepStatus};
+pub use opensmile::{acf_preskip, log_energy, rms_energy, Voicing, ENERGY_FLOOR};
+
+use hms_track::{DeltaWindow, Track};
+use ndarray::Array2;
+use rayon::prelude::*;
+
+/// Default periodogram floor of the front-end (SPTK `-e`): keeps digital silence finite and
+/// changes c1..c12 of speech frames by far less than the SPTK/pysptk agreement (see the
+/// crate's tests). Set 0 for exact SPTK behaviour.
+pub const DEFAULT_MCEP_FLOOR: f64 = 1e-12;
+
+/// Names of the 12 EMA columns (x, y of upper lip, lower lip, jaw, tongue tip, body, dorsum).
+pub const EMA_COLUMNS: [&str; 12] = [
+    "ema_ul_x",
+    "ema_ul_y",
+    "ema_ll_x",
+    "ema_ll_y",
+    "ema_jaw_x",
+    "ema_jaw_y",
+    "ema_tt_x",
+    "ema_tt_y",
+    "ema_tb_x",
+    "ema_tb_y",
+    "ema_td_x",
+    "ema_td_y",
+];
+
+/// Configuration of the front-end.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrontendConfig {
+    /// Mel-cepstral analysis; `mcep.floor` is the periodogram floor.
+    pub mcep: McepConfig,
+    /// openSMILE contour smoother window for voicing and energy (10 = 11-frame mean).
+    pub smooth_window: usize,
+}
+
+impl Default for FrontendConfig {
+    fn default() -> Self {
+        Self {
+            mcep: McepConfig {
+                floor: DEFAULT_MCEP_FLOOR,
+                ..McepConfig::default()
+            },
+            smooth_window: 10,
+        }
+    }
+}
+
+/// Per-frame raw analysis results, before smoothing and deltas.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameFeatures {
+    /// frames x (order + 1): c0..cm.
+    pub mcep: Array2<f64>,
+    /// Unsmoothed voiceProb per frame.
+    pub voicing: Vec<f64>,
+    /// Unsmoothed log energy per frame.
+    pub energy: Vec<f64>,
+    /// Frames whose Newton iteration stopped at `max_iter` without meeting the rule.
+    pub unconverged: usize,
+}
+
+/// One parallel chunk's results: mcep rows (flat), voicing, energy, unconverged count.
+type ChunkOut = (Vec<f64>, Vec<f64>, Vec<f64>, usize);
+
+/// The speech front-end.
+#[derive(Debug, Clone)]
+pub struct Frontend {
+    cfg: FrontendConfig,
+    blackman: Vec<f64>,
+    mcep: Mcep,
+}
+
+impl Frontend {
+    /// Checks the configuration once.
+    ///
+    /// # Errors
+    /// Any invalid mcep parameter or a zero smoothing window.
+    pub fn new(cfg: FrontendConfig) -> Result<Self> {
+        let mcep = Mcep::new(cfg.mcep)?;
+        if cfg.smooth_window == 0 {
+            return Err(SpeechError::Parameter {
+                name: "smooth_window",
+                value: "0".into(),
+                why: "must be >= 1",
+            });
+        }
+        Ok(Self {
+            cfg,
+            blackman: blackman_sptk(FRAME_LEN),
+            mcep,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &FrontendConfig {
+        &self.cfg
+    }
+
+    /// Runs the per-frame analysers on the centred frames of 16 kHz samples, in parallel.
+    ///
+    /// # Errors
+    /// Non-finite samples, fewer than 400 samples, or an mcep failure (named with its frame).
+    pub fn analyse_frames(&self, x: &[f64]) -> Result<FrameFeatures> {
+        if let Some((index, &value)) = x.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+            return Err(SpeechError::NonFinite { index, value });
+        }
+        if x.len() < FRAME_LEN {
+            return Err(SpeechError::TooShort {
+                samples: x.len(),
+                rate: RATE,
+                needed: FRAME_LEN,
+            });
+        }
+        let t_len = centred_count(x.len(), HOP);
+        let m1 = self.cfg.mcep.order + 1;
+        let chunk = 64;
+        let results: Vec<Result<ChunkOut>> = (0..t_len.div_ceil(chunk))
+            .into_par_iter()
+            .map(|c| {
+                let mut mcep = self.mcep.clone();
+                let mut voicing = Voicing::new(FRAME_LEN, 512, 0.025)?;
+                let lo = c * chunk;
+                let hi = (lo + chunk).min(t_len);
+                let mut frame = vec![0.0; FRAME_LEN];
+                let mut windowed = vec![0.0; FRAME_LEN];
+                let mut mc = vec![0.0; hi.saturating_sub(lo) * m1];
+                let mut vo = Vec::with_capacity(hi - lo);
+                let mut en = Vec::with_capacity(hi - lo);
+                let mut unconverged = 0;
+                for t in lo..hi {
+                    centred_frame(x, t, FRAME_LEN, HOP, &mut frame);
+                    for ((w, &s), &b) in windowed.iter_mut().zip(&frame).zip(&self.blackman) {
+                        *w = s * b;
+                    }
+                    let out = &mut mc[(t - lo) * m1..(t - lo + 1) * m1];
+                    let status =
+                        mcep.analyse(&windowed, out)
+                            .map_err(|e| SpeechError::AtFrame {
+                                frame: t,
+                                time: t as f64 * 0.01,
+                                source: Box::new(e),
+                            })?;
+                    if !status.converged {
+                        unconverged += 1;
+                    }
+                    vo.push(voicing.voice_prob(&frame)?);
+                    en.push(log_energy(&frame));
+                }
+                Ok((mc, vo, en, unconverged))
+            })
+            .collect();
+        let mut mc_all = Vec::with_capacity(t_len * m1);
+        let mut voicing = Vec::with_capacity(t_len);
+        let mut energy = Vec::with_capacity(t_len);
+        let mut unconverged = 0;
+        for r in results {
+            let (mc, vo, en, u) = r?;
+            mc_all.extend(mc);
+            voicing.extend(vo);
+            energy.extend(en);
+            unconverged += u;
+        }
+        let mcep =
+            Array2::from_shape_vec((t_len, m1), mc_all).map_err(|e| SpeechError::Parameter {
+                name: "frames",
+                value: e.to_string(),
+                why: "internal shape",
+            })?;
+        Ok(FrameFeatures {
+            mcep,
+            voicing,
+            energy,
+            unconverged,
+        })
+    }
+
+    /// The 28 acoustic columns (statics then deltas) of audio at any rate (resampled to
+    /// 16 kHz first).
+    ///
+    /// # Errors
+    /// As [`Frontend::analyse_frames`], and resampling errors.
+    pub fn extract(&self, samples: &[f64], rate: u32) -> Result<Track> {
+        self.extract_with_ema(samples, rate, None)
+    }
+
+    /// As [`Frontend::extract`], with an optional EMA track (frames x 12, on the same 100 Hz
+    /// grid; trimmed to the common length) giving the paper's 52 columns.
+    ///
+    /// # Errors
+    /// As [`Frontend::extract`], and an EMA track that is not 12 columns at 100 Hz.
+    pub fn extract_with_ema(
+        &self,
+        samples: &[f64],
+        rate: u32,
+        ema: Option<&Track>,
+    ) -> Result<Track> {
+        let x16 = if rate == RATE {
+            std::borrow::Cow::Borrowed(samples)
+        } else {
+            if let Some((index, &value)) = samples.iter().enumerate().find(|(_, v)| !v.is_finite())
+            {
+                return Err(SpeechError::NonFinite { index, value });
+            }
+            std::borrow::Cow::Owned(resample(samples, rate, RATE)?)
+        };
+        let f = self.analyse_frames(&x16)?;
+        self.assemble(&f, ema)
+    }
+
+    /// Smoothing, column naming and deltas on analysed frames.
+    ///
+    /// # Errors
+    /// An EMA track of the wrong shape or rate.
+    pub fn assemble(&self, f: &FrameFeatures, ema: Option<&Track>) -> Result<Track> {
+        let t_len = f.mcep.nrows();
+        let m = self.cfg.mcep.order;
+        let mut names: Vec<String> = (1..=m).map(|i| format!("mcep{i}")).collect();
+        names.push("voicing".into());
+        names.push("energy".into());
+        let mut statics = Array2::<f64>::zeros((t_len, m + 2));
+        statics
+            .slice_mut(ndarray::s![.., ..m])
+            .assign(&f.mcep.slice(ndarray::s![.., 1..]));
+        let ve = Array2::from_shape_fn(
+            (t_len, 2),
+            |(t, j)| if j == 0 { f.voicing[t] } else { f.energy[t] },
+        );
+        let ve = hms_track::contour_smoother(ve.view(), self.cfg.smooth_window)?;
+        statics.slice_mut(ndarray::s![.., m..]).assign(&ve);
+        let mut stat = Track::new(statics, 100.0, names)?;
+        if let Some(ema) = ema {
+            if ema.n_dims() != 12 || (ema.rate() - 100.0).abs() > 1e-9 {
+                return Err(SpeechError::Parameter {
+                    name: "ema",
+                    value: format!("{} columns at {} Hz", ema.n_dims(), ema.rate()),
+                    why: "the EMA stream must have 12 columns at 100 Hz",
+                });
+            }
+            let n = t_len.min(ema.n_frames());
+            let a = stat.slice_frames(0..n)?;
+            let e = Track::new(
+                ema.data().slice(ndarray::s![..n, ..]).to_owned(),
+                100.0,
+                EMA_COLUMNS.to_vec(),
+            )?;
+            stat = Track::concat(&[&a, &e])?;
+        }
+        let d = stat.delta(&DeltaWindow::sptk_d(), "d_")?;
+        Ok(Track::concat(&[&stat, &d])?)
+    }
+}
