@@ -52,76 +52,185 @@ pub struct McepStatus {
     pub converged: bool,
 }
 
-/// The frequency warpings of one configuration as matrices. `freqt` and `frqtr` are linear,
-/// so each is tabulated once (by running SPTK's recursion on unit vectors) and applied as a
-/// matrix-vector product: the same map, without the recursions' long dependency chains.
+/// The linear maps of one configuration, tabulated once (by running SPTK's own recursions
+/// and the FFTs on unit vectors) and applied as matrix-vector products.
+///
+/// Every step of SPTK's Newton iteration between the two nonlinear ones (`exp` of the model
+/// spectrum, the solve) is linear, so each chain collapses into one matrix:
+/// - `spec`: mel-cepstrum -> `freqt(-alpha)` -> `Re FFT` = the log-magnitude model spectrum
+///   on bins `0..=N/2` ((N/2 + 1) x (m + 1), stored column by column);
+/// - `corr`: spectrum ratio on bins `0..=N/2` -> inverse FFT -> `frqtr(alpha)` = the warped
+///   autocorrelation r(0..2m) ((2m + 1) x (N/2 + 1), row by row);
+/// - `to_mel`: the initial `freqt(alpha)` of the linear cepstrum ((m + 1) x (N/2 + 1)).
+///
+/// The maps are the same as SPTK's; only the order of the floating-point sums changes (the
+/// reference tests agree with pysptk to about 1e-13).
 #[derive(Debug)]
 struct WarpTables {
-    /// (order + 1) x (N/2 + 1): linear cepstrum -> mel-cepstrum (`freqt`, alpha).
     to_mel: Vec<f64>,
-    /// (N/2 + 1) x (order + 1): mel-cepstrum -> linear cepstrum (`freqt`, -alpha).
-    to_lin: Vec<f64>,
-    /// (2 order + 1) x (N/2 + 1): `frqtr` with alpha.
-    rtr: Vec<f64>,
+    spec: Vec<f64>,
+    corr: Vec<f64>,
 }
 
-impl WarpTables {
-    fn new(order: usize, half: usize, a: f64) -> Self {
-        let (m1, h1, r1) = (order + 1, half + 1, 2 * order + 1);
-        let mut to_mel = vec![0.0; m1 * h1];
-        let mut rtr = vec![0.0; r1 * h1];
-        let mut unit = vec![0.0; h1];
-        let mut col_m = vec![0.0; m1];
-        let mut col_r = vec![0.0; r1];
-        for k in 0..h1 {
-            unit.iter_mut().for_each(|v| *v = 0.0);
-            unit[k] = 1.0;
-            freqt(&unit, &mut col_m, a);
-            frqtr(&unit, &mut col_r, a);
-            for i in 0..m1 {
-                to_mel[i * h1 + k] = col_m[i];
-            }
-            for i in 0..r1 {
-                rtr[i * h1 + k] = col_r[i];
-            }
+/// `out = M x` for a row-major `M` of `out.len()` x `x.len()` (long rows).
+fn matvec_rows(m: &[f64], x: &[f64], out: &mut [f64]) {
+    let n = x.len();
+    for (o, row) in out.iter_mut().zip(m.chunks_exact(n)) {
+        *o = dot8(row, x);
+    }
+}
+
+/// Dot product with eight independent lanes, written so that the compiler vectorises it;
+/// compiled for AVX2+FMA CPUs too and chosen at run time (multiversion).
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+fn dot8(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0_f64; 8];
+    let ca = a.chunks_exact(8);
+    let cb = b.chunks_exact(8);
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (p, q) in ca.zip(cb) {
+        for l in 0..8 {
+            acc[l] += p[l] * q[l];
         }
-        let mut to_lin = vec![0.0; h1 * m1];
-        let mut unit = vec![0.0; m1];
-        let mut col = vec![0.0; h1];
-        for k in 0..m1 {
-            unit.iter_mut().for_each(|v| *v = 0.0);
-            unit[k] = 1.0;
-            freqt(&unit, &mut col, -a);
-            for i in 0..h1 {
-                to_lin[i * m1 + k] = col[i];
-            }
-        }
-        Self {
-            to_mel,
-            to_lin,
-            rtr,
+    }
+    let mut s = ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]));
+    for (p, q) in ra.iter().zip(rb) {
+        s += p * q;
+    }
+    s
+}
+
+/// `out = M x` for a column-major `M` of `out.len()` x `x.len()` (short rows, long columns).
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+fn matvec_cols(m: &[f64], x: &[f64], out: &mut [f64]) {
+    let n = out.len();
+    out.iter_mut().for_each(|v| *v = 0.0);
+    for (col, &xk) in m.chunks_exact(n).zip(x) {
+        for (o, &c) in out.iter_mut().zip(col) {
+            *o += c * xk;
         }
     }
 }
 
-/// `out = M x` for a row-major `M` of `out.len()` x `x.len()`.
-fn matvec(m: &[f64], x: &[f64], out: &mut [f64]) {
-    let n = x.len();
-    for (o, row) in out.iter_mut().zip(m.chunks_exact(n)) {
-        let mut acc = [0.0_f64; 4];
-        let rc = row.chunks_exact(4);
-        let xc = x.chunks_exact(4);
-        let (rr, xr) = (rc.remainder(), xc.remainder());
-        for (r4, x4) in rc.zip(xc) {
-            for l in 0..4 {
-                acc[l] += r4[l] * x4[l];
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+/// `ratio_i = P_i / exp(2 e_i)`, four bins at a time (`wide`'s exp: range reduction plus a
+/// degree-13 polynomial, within 2 ulp of libm's).
+fn spectrum_ratio(period: &[f64], e: &[f64], ratio: &mut [f64]) {
+    use wide::f64x4;
+    let mut rc = ratio.chunks_exact_mut(4);
+    let mut pc = period.chunks_exact(4);
+    let mut ec = e.chunks_exact(4);
+    for ((r, p), x) in (&mut rc).zip(&mut pc).zip(&mut ec) {
+        let xv = f64x4::new([x[0], x[1], x[2], x[3]]);
+        let pv = f64x4::new([p[0], p[1], p[2], p[3]]);
+        r.copy_from_slice(&(pv / (xv + xv).exp()).to_array());
+    }
+    for ((r, &p), &x) in rc
+        .into_remainder()
+        .iter_mut()
+        .zip(pc.remainder())
+        .zip(ec.remainder())
+    {
+        *r = p / (x + x).exp();
+    }
+}
+
+/// `Re FFT` (bins `0..=N/2`) of a real sequence given by its first values, zeros after.
+fn fft_re(
+    plan: &Arc<dyn RealToComplex<f64>>,
+    x: &[f64],
+    buf: &mut [f64],
+    spec: &mut [Complex<f64>],
+    scratch: &mut [Complex<f64>],
+    out: &mut [f64],
+) -> Result<()> {
+    buf.iter_mut().for_each(|v| *v = 0.0);
+    buf[..x.len()].copy_from_slice(x);
+    plan.process_with_scratch(buf, spec, scratch)
+        .map_err(|e| SpeechError::Fft(e.to_string()))?;
+    for (o, s) in out.iter_mut().zip(spec.iter()) {
+        *o = s.re;
+    }
+    Ok(())
+}
+
+/// `(1/N) sum_i x_i cos(2 pi i k / N)` for a real even sequence given by bins `0..=N/2`.
+fn inverse_even(
+    plan: &Arc<dyn ComplexToReal<f64>>,
+    half: &[f64],
+    spec: &mut [Complex<f64>],
+    buf: &mut [f64],
+    scratch: &mut [Complex<f64>],
+    out: &mut [f64],
+) -> Result<()> {
+    let n = buf.len() as f64;
+    for (s, &v) in spec.iter_mut().zip(half) {
+        *s = Complex::new(v, 0.0);
+    }
+    plan.process_with_scratch(spec, buf, scratch)
+        .map_err(|e| SpeechError::Fft(e.to_string()))?;
+    for (o, &v) in out.iter_mut().zip(buf.iter()) {
+        *o = v / n;
+    }
+    Ok(())
+}
+
+impl WarpTables {
+    fn new(
+        cfg: &McepConfig,
+        fwd: &Arc<dyn RealToComplex<f64>>,
+        inv: &Arc<dyn ComplexToReal<f64>>,
+    ) -> Result<Self> {
+        let m1 = cfg.order + 1;
+        let h1 = cfg.fft_len / 2 + 1;
+        let r1 = 2 * cfg.order + 1;
+        let a = cfg.alpha;
+        let mut buf = fwd.make_input_vec();
+        let mut spec = fwd.make_output_vec();
+        let mut sf = fwd.make_scratch_vec();
+        let mut si = inv.make_scratch_vec();
+        // to_mel: freqt(alpha) of unit linear cepstra.
+        let mut to_mel = vec![0.0; m1 * h1];
+        let mut unit = vec![0.0; h1];
+        let mut col_m = vec![0.0; m1];
+        for k in 0..h1 {
+            unit.iter_mut().for_each(|v| *v = 0.0);
+            unit[k] = 1.0;
+            freqt(&unit, &mut col_m, a);
+            for i in 0..m1 {
+                to_mel[i * h1 + k] = col_m[i];
             }
         }
-        let mut s = (acc[0] + acc[1]) + (acc[2] + acc[3]);
-        for (a, b) in rr.iter().zip(xr) {
-            s += a * b;
+        // spec: Re FFT(freqt(-alpha) e_k), column k contiguous.
+        let mut spec_t = vec![0.0; h1 * m1];
+        let mut unit_m = vec![0.0; m1];
+        let mut lin = vec![0.0; h1];
+        for k in 0..m1 {
+            unit_m.iter_mut().for_each(|v| *v = 0.0);
+            unit_m[k] = 1.0;
+            freqt(&unit_m, &mut lin, -a);
+            let col = &mut spec_t[k * h1..(k + 1) * h1];
+            fft_re(fwd, &lin, &mut buf, &mut spec, &mut sf, col)?;
         }
-        *o = s;
+        // corr: frqtr(alpha)(inverse_even(e_i)), stored row by row.
+        let mut corr = vec![0.0; r1 * h1];
+        let mut r = vec![0.0; h1];
+        let mut col_r = vec![0.0; r1];
+        let mut full = vec![0.0; cfg.fft_len];
+        for i in 0..h1 {
+            unit.iter_mut().for_each(|v| *v = 0.0);
+            unit[i] = 1.0;
+            inverse_even(inv, &unit, &mut spec, &mut full, &mut si, &mut r)?;
+            frqtr(&r, &mut col_r, a);
+            for k in 0..r1 {
+                corr[k * h1 + i] = col_r[k];
+            }
+        }
+        Ok(Self {
+            to_mel,
+            spec: spec_t,
+            corr,
+        })
     }
 }
 
@@ -138,6 +247,46 @@ pub struct Mcep {
     scratch_f: Vec<Complex<f64>>,
     scratch_i: Vec<Complex<f64>>,
     period: Vec<f64>,
+    work: Work,
+}
+
+/// Per-analysis buffers, allocated once per analyser.
+#[derive(Clone)]
+struct Work {
+    logp: Vec<f64>,
+    c: Vec<f64>,
+    al: Vec<f64>,
+    re: Vec<f64>,
+    ratio: Vec<f64>,
+    rk: Vec<f64>,
+    tt: Vec<f64>,
+    hh: Vec<f64>,
+    b: Vec<f64>,
+    d: Vec<f64>,
+    theq: Theq,
+}
+
+impl Work {
+    fn new(m: usize, half: usize, a: f64) -> Self {
+        // 1, (-a), (-a)^2, ..., (-a)^m
+        let mut al = vec![1.0; m + 1];
+        for i in 1..=m {
+            al[i] = -a * al[i - 1];
+        }
+        Self {
+            logp: vec![0.0; half + 1],
+            c: vec![0.0; half + 1],
+            al,
+            re: vec![0.0; half + 1],
+            ratio: vec![0.0; half + 1],
+            rk: vec![0.0; 2 * m + 1],
+            tt: vec![0.0; m + 1],
+            hh: vec![0.0; 2 * m + 1],
+            b: vec![0.0; m + 1],
+            d: vec![0.0; m + 1],
+            theq: Theq::new(m + 1),
+        }
+    }
 }
 
 impl std::fmt::Debug for Mcep {
@@ -189,6 +338,7 @@ impl Mcep {
         let inv = planner.plan_fft_inverse(cfg.fft_len);
         let scratch_f = fwd.make_scratch_vec();
         let scratch_i = inv.make_scratch_vec();
+        let (fwd_c, inv_c) = (Arc::clone(&fwd), Arc::clone(&inv));
         Ok(Self {
             cfg,
             buf: fwd.make_input_vec(),
@@ -198,27 +348,14 @@ impl Mcep {
             scratch_f,
             scratch_i,
             period: vec![0.0; cfg.fft_len / 2 + 1],
-            tables: Arc::new(WarpTables::new(cfg.order, cfg.fft_len / 2, cfg.alpha)),
+            work: Work::new(cfg.order, cfg.fft_len / 2, cfg.alpha),
+            tables: Arc::new(WarpTables::new(&cfg, &fwd_c, &inv_c)?),
         })
     }
 
     /// The configuration.
     pub fn config(&self) -> &McepConfig {
         &self.cfg
-    }
-
-    /// `Re FFT(x)` of a real sequence given by its first `len` values (zeros after), for bins
-    /// `0..=N/2`, into `out`.
-    fn fft_real_part(&mut self, x: &[f64], out: &mut [f64]) -> Result<()> {
-        self.buf.iter_mut().for_each(|v| *v = 0.0);
-        self.buf[..x.len()].copy_from_slice(x);
-        self.fwd
-            .process_with_scratch(&mut self.buf, &mut self.spec, &mut self.scratch_f)
-            .map_err(|e| SpeechError::Fft(e.to_string()))?;
-        for (o, s) in out.iter_mut().zip(&self.spec) {
-            *o = s.re;
-        }
-        Ok(())
     }
 
     /// Mel-cepstrum c0..cm of one windowed frame (`frame.len() <= fft_len`, zero-padded),
@@ -230,7 +367,6 @@ impl Mcep {
     pub fn analyse(&mut self, frame: &[f64], mc: &mut [f64]) -> Result<McepStatus> {
         let n = self.cfg.fft_len;
         let m = self.cfg.order;
-        let a = self.cfg.alpha;
         let f2 = n / 2;
         if frame.len() > n {
             return Err(SpeechError::Parameter {
@@ -259,47 +395,34 @@ impl Mcep {
             return Err(SpeechError::ZeroPeriodogram { bin });
         }
         // Initial cepstrum: IFFT of the log periodogram, c[0] and c[N/2] halved, warped.
-        let logp: Vec<f64> = self.period.iter().map(|p| p.ln()).collect();
-        let mut c = vec![0.0; f2 + 1];
-        self.inverse_symmetric(&logp, &mut c)?;
-        c[0] /= 2.0;
-        c[f2] /= 2.0;
-        let tables = Arc::clone(&self.tables);
-        matvec(&tables.to_mel, &c, mc);
-        let mut s = c[0];
-
-        let al: Vec<f64> = (0..=m)
-            .scan(1.0, |acc, i| {
-                let v = *acc;
-                *acc *= -a;
-                let _ = i;
-                Some(v)
-            })
-            .collect();
+        let w = &mut self.work;
+        for (l, p) in w.logp.iter_mut().zip(&self.period) {
+            *l = p.ln();
+        }
+        inverse_even(
+            &self.inv,
+            &w.logp,
+            &mut self.spec,
+            &mut self.buf,
+            &mut self.scratch_i,
+            &mut w.c,
+        )?;
+        w.c[0] /= 2.0;
+        w.c[f2] /= 2.0;
+        let tables = &*self.tables;
+        matvec_rows(&tables.to_mel, &w.c, mc);
+        let mut s = w.c[0];
         let m2 = 2 * m;
-        let mut lin = vec![0.0; f2 + 1];
-        let mut re = vec![0.0; f2 + 1];
-        let mut ratio = vec![0.0; f2 + 1];
-        let mut r = vec![0.0; f2 + 1];
-        let mut rk = vec![0.0; m2 + 1];
-        let mut tt = vec![0.0; m + 1];
-        let mut hh = vec![0.0; m2 + 1];
-        let mut b = vec![0.0; m + 1];
-        let mut d = vec![0.0; m + 1];
-        let mut solver = Theq::new(m + 1);
         let mut converged = false;
         let mut iterations = 0;
         for j in 1..=self.cfg.max_iter {
             iterations = j;
-            // Linear cepstrum of the current estimate, then the spectrum ratio P / |H|^2.
-            matvec(&tables.to_lin, mc, &mut lin);
-            self.fft_real_part(&lin, &mut re)?;
-            for i in 0..=f2 {
-                ratio[i] = self.period[i] / (re[i] + re[i]).exp();
-            }
-            self.inverse_symmetric(&ratio, &mut r)?;
-            matvec(&tables.rtr, &r, &mut rk);
-            let t = rk[0];
+            // Log-magnitude model spectrum of the current estimate, the ratio P / |H|^2, and
+            // its warped autocorrelation r(0..2m) (freqt, FFT, IFFT and frqtr as two matrices).
+            matvec_cols(&tables.spec, mc, &mut w.re);
+            spectrum_ratio(&self.period, &w.re, &mut w.ratio);
+            matvec_rows(&tables.corr, &w.ratio, &mut w.rk);
+            let t = w.rk[0];
             if j >= self.cfg.min_iter {
                 if ((t - s) / t).abs() < self.cfg.threshold {
                     converged = true;
@@ -307,42 +430,29 @@ impl Mcep {
                 }
                 s = t;
             }
+            let rk = &w.rk;
             for i in 0..=m {
-                b[i] = rk[i] - al[i];
+                w.b[i] = rk[i] - w.al[i];
             }
-            hh.copy_from_slice(&rk);
+            w.hh.copy_from_slice(rk);
             for i in (0..=m2).step_by(2) {
-                hh[i] -= rk[0];
+                w.hh[i] -= rk[0];
             }
-            tt.copy_from_slice(&rk[..=m]);
+            w.tt.copy_from_slice(&rk[..=m]);
             for i in (2..=m).step_by(2) {
-                tt[i] += rk[0];
+                w.tt[i] += rk[0];
             }
-            tt[0] += rk[0];
-            solver.solve(&tt, &hh, &b, &mut d, self.cfg.min_det, j)?;
+            w.tt[0] += rk[0];
+            w.theq
+                .solve(&w.tt, &w.hh, &w.b, &mut w.d, self.cfg.min_det, j)?;
             for i in 0..=m {
-                mc[i] += d[i];
+                mc[i] += w.d[i];
             }
         }
         Ok(McepStatus {
             iterations,
             converged,
         })
-    }
-
-    /// `(1/N) sum_i x_i cos(2 pi i k / N)` for a real even sequence given by bins `0..=N/2`.
-    fn inverse_symmetric(&mut self, half: &[f64], out: &mut [f64]) -> Result<()> {
-        let n = self.cfg.fft_len as f64;
-        for (s, &v) in self.spec.iter_mut().zip(half) {
-            *s = Complex::new(v, 0.0);
-        }
-        self.inv
-            .process_with_scratch(&mut self.spec, &mut self.buf, &mut self.scratch_i)
-            .map_err(|e| SpeechError::Fft(e.to_string()))?;
-        for (o, &v) in out.iter_mut().zip(&self.buf) {
-            *o = v / n;
-        }
-        Ok(())
     }
 }
 
@@ -388,6 +498,7 @@ pub fn frqtr(c1: &[f64], c2: &mut [f64], a: f64) {
 /// SPTK `theq`: solves `(T + H) a = b` for a symmetric Toeplitz `T` (first row `t`) plus a
 /// Hankel `H` (`h[i + j]`), by the 2x2-block Levinson recursion of Merchant & Parks (1982),
 /// failing where a 2x2 block is (nearly) singular, as SPTK does.
+#[derive(Clone)]
 struct Theq {
     n: usize,
     r: Vec<[f64; 4]>,
@@ -503,6 +614,37 @@ impl Theq {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn fast_kernels_match_slow_references() {
+        // spectrum_ratio (wide's vector exp) against libm, over the range the iteration sees.
+        let n = 257;
+        let e: Vec<f64> = (0..n).map(|i| -30.0 + 60.0 * i as f64 / (n - 1) as f64).collect();
+        let p: Vec<f64> = (0..n).map(|i| 1e-6 + i as f64).collect();
+        let mut fast = vec![0.0; n];
+        spectrum_ratio(&p, &e, &mut fast);
+        for i in 0..n {
+            let slow = p[i] / (e[i] + e[i]).exp();
+            assert!((fast[i] - slow).abs() <= 4.0 * f64::EPSILON * slow.abs(), "bin {i}");
+        }
+        // matvec_rows / matvec_cols against a plain triple loop.
+        let (r, c) = (25, 257);
+        let m: Vec<f64> = (0..r * c).map(|k| ((k * 7919) % 1000) as f64 / 1000.0 - 0.5).collect();
+        let x: Vec<f64> = (0..c).map(|k| (k as f64 * 0.1).sin()).collect();
+        let mut y = vec![0.0; r];
+        matvec_rows(&m, &x, &mut y);
+        let mut yc = vec![0.0; c];
+        let xr: Vec<f64> = (0..r).map(|k| (k as f64 * 0.3).cos()).collect();
+        matvec_cols(&m, &xr, &mut yc);
+        for i in 0..r {
+            let slow: f64 = (0..c).map(|k| m[i * c + k] * x[k]).sum();
+            assert!((y[i] - slow).abs() < 1e-12);
+        }
+        for i in 0..c {
+            let slow: f64 = (0..r).map(|k| m[k * c + i] * xr[k]).sum();
+            assert!((yc[i] - slow).abs() < 1e-12);
+        }
+    }
 
     #[test]
     fn theq_solves_toeplitz_plus_hankel() {
