@@ -10,6 +10,7 @@ use clap::{Parser, Subcommand};
 
 mod cca;
 mod features;
+mod head_motion;
 mod validate;
 
 use hms_blas as _;
@@ -29,6 +30,8 @@ enum Command {
     Cca(cca::Args),
     /// Speech features (28 columns at 100 Hz) of one WAV channel, to .npy + sidecar .json.
     Features(features::Args),
+    /// Head motion (9 columns at 100 Hz) from head markers in a C3D, Motive CSV or TRC file.
+    HeadMotion(head_motion::Args),
 }
 
 fn main() -> Result<()> {
@@ -37,5 +40,6 @@ fn main() -> Result<()> {
         Command::Validate(args) => validate::run(&args),
         Command::Cca(args) => cca::run(&args),
         Command::Features(args) => features::run(&args),
+        Command::HeadMotion(args) => head_motion::run(&args),
     }
 }

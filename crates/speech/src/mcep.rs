@@ -619,17 +619,24 @@ mod tests {
     fn fast_kernels_match_slow_references() {
         // spectrum_ratio (wide's vector exp) against libm, over the range the iteration sees.
         let n = 257;
-        let e: Vec<f64> = (0..n).map(|i| -30.0 + 60.0 * i as f64 / (n - 1) as f64).collect();
+        let e: Vec<f64> = (0..n)
+            .map(|i| -30.0 + 60.0 * i as f64 / (n - 1) as f64)
+            .collect();
         let p: Vec<f64> = (0..n).map(|i| 1e-6 + i as f64).collect();
         let mut fast = vec![0.0; n];
         spectrum_ratio(&p, &e, &mut fast);
         for i in 0..n {
             let slow = p[i] / (e[i] + e[i]).exp();
-            assert!((fast[i] - slow).abs() <= 4.0 * f64::EPSILON * slow.abs(), "bin {i}");
+            assert!(
+                (fast[i] - slow).abs() <= 4.0 * f64::EPSILON * slow.abs(),
+                "bin {i}"
+            );
         }
         // matvec_rows / matvec_cols against a plain triple loop.
         let (r, c) = (25, 257);
-        let m: Vec<f64> = (0..r * c).map(|k| ((k * 7919) % 1000) as f64 / 1000.0 - 0.5).collect();
+        let m: Vec<f64> = (0..r * c)
+            .map(|k| ((k * 7919) % 1000) as f64 / 1000.0 - 0.5)
+            .collect();
         let x: Vec<f64> = (0..c).map(|k| (k as f64 * 0.1).sin()).collect();
         let mut y = vec![0.0; r];
         matvec_rows(&m, &x, &mut y);

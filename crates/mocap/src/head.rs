@@ -1,0 +1,539 @@
+//! Head rotation from rigid head markers (PIPELINE.md, `make_refs.py` docstring): reference
+//! pose, per-frame Kabsch fits on the visible markers, SLERP gap filling, the heading frame,
+//! Euler angles, resampling to the 100 Hz grid and the 9 head-motion columns.
+
+use crate::error::{MocapError, Result};
+use crate::markers::MarkerSet;
+use crate::rotation::{
+    angle_between, kabsch, matrix_from_quat, mul, pitch_yaw_roll, quat_from_matrix, slerp,
+    sym_eigen3, transpose, unwrap, Mat3,
+};
+use hms_track::{DeltaWindow, Track};
+use ndarray::Array2;
+use serde::{Deserialize, Serialize};
+
+/// The lab axis that points up.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum UpAxis {
+    /// +X up.
+    X,
+    /// +Y up (Motive's default, OpenSim).
+    Y,
+    /// +Z up (most C3D files, including the fixtures).
+    Z,
+}
+
+impl UpAxis {
+    fn index(self) -> usize {
+        match self {
+            Self::X => 0,
+            Self::Y => 1,
+            Self::Z => 2,
+        }
+    }
+}
+
+/// Which markers are on the head and how they orient it; validated by [`HeadConfig::new`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HeadConfig {
+    markers: Vec<String>,
+    front: Vec<String>,
+    back: Vec<String>,
+    up: UpAxis,
+    /// Reference-pose rigidity tolerance in mm (3 mm).
+    pub rigidity_tol_mm: f64,
+    /// Smallest `s2 / s1` of the centred reference subset (0.05); below it markers count as
+    /// collinear.
+    pub collinear_tol: f64,
+}
+
+impl HeadConfig {
+    /// Head markers (at least 3), the front and back markers among them that define forward,
+    /// and the lab up axis.
+    ///
+    /// # Errors
+    /// Fewer than 3 markers, a repeated marker, an empty front or back list, or a front/back
+    /// marker that is not a head marker.
+    pub fn new(markers: &[&str], front: &[&str], back: &[&str], up: UpAxis) -> Result<Self> {
+        if markers.len() < 3 {
+            return Err(MocapError::TooFewMarkers { got: markers.len() });
+        }
+        for (i, m) in markers.iter().enumerate() {
+            if markers[..i].contains(m) {
+                return Err(MocapError::Parameter {
+                    name: "markers",
+                    value: (*m).to_string(),
+                    why: "a head marker is listed twice",
+                });
+            }
+        }
+        for (list, name) in [(front, "front"), (back, "back")] {
+            if list.is_empty() {
+                return Err(MocapError::Parameter {
+                    name,
+                    value: "[]".into(),
+                    why: "needs at least one marker",
+                });
+            }
+            if let Some(m) = list.iter().find(|m| !markers.contains(m)) {
+                return Err(MocapError::Parameter {
+                    name,
+                    value: (*m).to_string(),
+                    why: "front and back markers must be among the head markers",
+                });
+            }
+        }
+        Ok(Self {
+            markers: markers.iter().map(|s| s.to_string()).collect(),
+            front: front.iter().map(|s| s.to_string()).collect(),
+            back: back.iter().map(|s| s.to_string()).collect(),
+            up,
+            rigidity_tol_mm: 3.0,
+            collinear_tol: 0.05,
+        })
+    }
+
+    /// The head markers.
+    pub fn markers(&self) -> &[String] {
+        &self.markers
+    }
+}
+
+/// How a frame's rotation was obtained.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[repr(i8)]
+pub enum FrameStatus {
+    /// Fitted with every head marker.
+    Fitted = 0,
+    /// Fitted with a subset of at least 3 markers.
+    Subset = 1,
+    /// Interior gap filled by SLERP.
+    Filled = 2,
+    /// No rotation (before the first or after the last fitted frame).
+    Missing = 3,
+}
+
+/// Frame counts by status.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct StatusCounts {
+    /// Fitted with every marker.
+    pub fitted_all: usize,
+    /// Fitted with a subset.
+    pub fitted_subset: usize,
+    /// SLERP-filled.
+    pub slerp_filled: usize,
+    /// Missing at the ends.
+    pub missing: usize,
+}
+
+/// Head rotation per capture frame.
+#[derive(Debug, Clone)]
+pub struct HeadRotation {
+    /// Capture rate.
+    pub rate: f64,
+    /// The reference pose frame.
+    pub reference_frame: usize,
+    /// The first frame in which every head marker is visible (it may fail the rigidity test).
+    pub first_fully_visible: usize,
+    /// Heading axes at the reference pose, as the columns (forward, left, up) in lab
+    /// coordinates.
+    pub heading_axes: Mat3,
+    /// Lab-frame rotation from the reference pose, fitted frames only.
+    pub rot_lab_raw: Vec<Option<Mat3>>,
+    /// As `rot_lab_raw`, with interior gaps SLERP-filled.
+    pub rot_lab: Vec<Option<Mat3>>,
+    /// Per-frame status.
+    pub status: Vec<FrameStatus>,
+    /// RMS residual of each fit in mm (NaN where not fitted).
+    pub fit_rms_mm: Vec<f64>,
+    /// Max over visible marker pairs of |distance - median distance| in mm (NaN if no pair).
+    pub rigidity_dev_mm: Vec<f64>,
+    /// Frames where the unconstrained optimum was a reflection (fixed).
+    pub reflections: usize,
+}
+
+impl HeadRotation {
+    /// The rotation in the heading frame, `A^T R_lab A` (X forward, Y left, Z up).
+    pub fn rot_head(&self, t: usize) -> Option<Mat3> {
+        let a = &self.heading_axes;
+        self.rot_lab[t].map(|r| mul(&mul(&transpose(a), &r), a))
+    }
+
+    /// Frame counts by status.
+    pub fn counts(&self) -> StatusCounts {
+        let mut c = StatusCounts::default();
+        for s in &self.status {
+            match s {
+                FrameStatus::Fitted => c.fitted_all += 1,
+                FrameStatus::Subset => c.fitted_subset += 1,
+                FrameStatus::Filled => c.slerp_filled += 1,
+                FrameStatus::Missing => c.missing += 1,
+            }
+        }
+        c
+    }
+
+    /// First and one-past-last frame with a rotation.
+    pub fn span(&self) -> Option<(usize, usize)> {
+        let a = self
+            .status
+            .iter()
+            .position(|&s| s != FrameStatus::Missing)?;
+        let b = self
+            .status
+            .iter()
+            .rposition(|&s| s != FrameStatus::Missing)?
+            + 1;
+        Some((a, b))
+    }
+
+    /// `[pitch, yaw, roll]` in degrees per capture frame over [`HeadRotation::span`],
+    /// unwrapped in time.
+    pub fn euler_deg(&self) -> Vec<[f64; 3]> {
+        let Some((a, b)) = self.span() else {
+            return Vec::new();
+        };
+        let mut e: Vec<[f64; 3]> = (a..b)
+            .map(|t| {
+                self.rot_head(t)
+                    .map(|r| pitch_yaw_roll(&r))
+                    .unwrap_or([f64::NAN; 3])
+            })
+            .collect();
+        unwrap(&mut e);
+        e.iter()
+            .map(|r| [r[0].to_degrees(), r[1].to_degrees(), r[2].to_degrees()])
+            .collect()
+    }
+
+    /// Heading-frame rotations resampled by SLERP onto a grid of `rate` frames per second
+    /// (frame `k` at `k / rate` s from the start of the capture), over the frames whose time
+    /// lies inside the span; returns the first grid frame and the rotations.
+    ///
+    /// # Errors
+    /// A bad rate or a span of fewer than 2 frames.
+    pub fn resample(&self, rate: f64) -> Result<(usize, Vec<Mat3>)> {
+        if !(rate.is_finite() && rate > 0.0) {
+            return Err(MocapError::Parameter {
+                name: "rate",
+                value: rate.to_string(),
+                why: "must be finite and > 0",
+            });
+        }
+        let (a, b) = self.span().ok_or(MocapError::TooFewFrames {
+            fitted: 0,
+            needed: 2,
+        })?;
+        if b - a < 2 {
+            return Err(MocapError::TooFewFrames {
+                fitted: b - a,
+                needed: 2,
+            });
+        }
+        let heads: Vec<Mat3> = (a..b)
+            .map(|t| self.rot_head(t).unwrap_or(crate::rotation::IDENTITY))
+            .collect();
+        let t0 = a as f64 / self.rate;
+        let t1 = (b - 1) as f64 / self.rate;
+        let eps = 1e-9;
+        let k0 = (t0 * rate - eps).ceil().max(0.0) as usize;
+        let k1 = (t1 * rate + eps).floor() as usize;
+        if k1 < k0 {
+            return Err(MocapError::TooFewFrames {
+                fitted: 0,
+                needed: 1,
+            });
+        }
+        let same = (rate - self.rate).abs() < 1e-12 * rate;
+        let mut out = Vec::with_capacity(k1 - k0 + 1);
+        for k in k0..=k1 {
+            let s = k as f64 / rate * self.rate - a as f64;
+            let i = (s + eps).floor().max(0.0) as usize;
+            let f = s - i as f64;
+            if same || f.abs() < eps || i + 1 >= heads.len() {
+                out.push(heads[i.min(heads.len() - 1)]);
+            } else {
+                let q = slerp(
+                    &quat_from_matrix(&heads[i]),
+                    &quat_from_matrix(&heads[i + 1]),
+                    f,
+                );
+                out.push(matrix_from_quat(&q));
+            }
+        }
+        Ok((k0, out))
+    }
+
+    /// The paper's 9 head-motion columns on a grid of `rate` frames per second:
+    /// `pitch, yaw, roll` (degrees, unwrapped), their first deltas `d_*` (SPTK `-d -0.5 0 0.5`)
+    /// and second deltas `dd_*` (`[1, -2, 1]`), edges clamped. The track starts at the first
+    /// grid frame inside the fitted span (ends are trimmed, never extrapolated).
+    ///
+    /// # Errors
+    /// As [`HeadRotation::resample`].
+    pub fn head_track(&self, rate: f64) -> Result<Track> {
+        let (k0, rots) = self.resample(rate)?;
+        let mut e: Vec<[f64; 3]> = rots.iter().map(pitch_yaw_roll).collect();
+        unwrap(&mut e);
+        let stat = Array2::from_shape_fn((e.len(), 3), |(t, j)| e[t][j].to_degrees());
+        let names = ["pitch", "yaw", "roll"];
+        let stat = Track::with_start(stat, rate, k0 as f64 / rate, names.to_vec())?;
+        let d = stat.delta(&DeltaWindow::sptk_d(), "d_")?;
+        let dd = stat.delta(&DeltaWindow::acceleration(), "dd_")?;
+        Ok(Track::concat(&[&stat, &d, &dd])?)
+    }
+}
+
+/// numpy's median (mean of the two middle values for an even count), in O(n).
+fn median(v: &mut [f64]) -> f64 {
+    let n = v.len();
+    let (_, &mut hi, _) = v.select_nth_unstable_by(n / 2, f64::total_cmp);
+    if n % 2 == 1 {
+        hi
+    } else {
+        let lo = v[..n / 2].iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        0.5 * (lo + hi)
+    }
+}
+
+/// Fits the head rotation of every frame.
+///
+/// # Errors
+/// Unknown markers (listing the labels), fewer than 3 head markers, no frame with every
+/// marker visible (every frame occluded), no rigid-consistent reference, collinear markers
+/// in the reference pose, fewer than 2 fitted frames.
+pub fn head_rotation(set: &MarkerSet, cfg: &HeadConfig) -> Result<HeadRotation> {
+    let names: Vec<&str> = cfg.markers.iter().map(String::as_str).collect();
+    let sel = set.select(&names)?;
+    let (t_len, m) = (sel.n_frames(), sel.n_markers());
+    let x = &sel.positions;
+    if m > 64 {
+        return Err(MocapError::Parameter {
+            name: "markers",
+            value: m.to_string(),
+            why: "at most 64 head markers",
+        });
+    }
+    // Visible-marker bit mask per frame.
+    let valid: Vec<u64> = (0..t_len)
+        .map(|t| {
+            (0..m)
+                .filter(|&j| sel.is_valid(t, j))
+                .fold(0u64, |acc, j| acc | (1 << j))
+        })
+        .collect();
+    let all_mask: u64 = if m == 64 { u64::MAX } else { (1u64 << m) - 1 };
+    let vis = |t: usize, j: usize| valid[t] >> j & 1 == 1;
+    let full: Vec<usize> = (0..t_len).filter(|&t| valid[t] == all_mask).collect();
+    let first_full = *full.first().ok_or_else(|| MocapError::NoReference {
+        detail: format!(
+            "no frame of {t_len} has all {m} head markers ({}) visible",
+            names.join(", ")
+        ),
+    })?;
+    let pairs: Vec<(usize, usize)> = (0..m)
+        .flat_map(|i| (i + 1..m).map(move |j| (i, j)))
+        .collect();
+    // Pair distances per frame (NaN where a marker of the pair is missing), computed once.
+    let np = pairs.len();
+    let mut dists = vec![f64::NAN; t_len * np];
+    for t in 0..t_len {
+        for (pi, &(i, j)) in pairs.iter().enumerate() {
+            if vis(t, i) && vis(t, j) {
+                let d: f64 = (0..3).map(|k| (x[[t, i, k]] - x[[t, j, k]]).powi(2)).sum();
+                dists[t * np + pi] = d.sqrt();
+            }
+        }
+    }
+    let mut buf = Vec::with_capacity(full.len());
+    let med: Vec<f64> = (0..np)
+        .map(|pi| {
+            buf.clear();
+            buf.extend(full.iter().map(|&t| dists[t * np + pi]));
+            median(&mut buf)
+        })
+        .collect();
+    let rigidity: Vec<f64> = (0..t_len)
+        .map(|t| {
+            let mut worst = f64::NAN;
+            for pi in 0..np {
+                let d = dists[t * np + pi];
+                if !d.is_nan() {
+                    let dev = (d - med[pi]).abs();
+                    worst = if worst.is_nan() { dev } else { worst.max(dev) };
+                }
+            }
+            worst
+        })
+        .collect();
+    let reference = full
+        .iter()
+        .copied()
+        .find(|&t| rigidity[t] <= cfg.rigidity_tol_mm)
+        .ok_or_else(|| MocapError::NoReference {
+            detail: format!(
+                "none of the {} fully visible frames keeps every marker distance within {} mm of its median",
+                full.len(),
+                cfg.rigidity_tol_mm
+            ),
+        })?;
+    let refp: Vec<[f64; 3]> = (0..m)
+        .map(|j| {
+            [
+                x[[reference, j, 0]],
+                x[[reference, j, 1]],
+                x[[reference, j, 2]],
+            ]
+        })
+        .collect();
+    // Collinearity of the full reference set is a configuration error.
+    let ratio_of = |pts: &[[f64; 3]]| {
+        let n = pts.len() as f64;
+        let c = [0, 1, 2].map(|k| pts.iter().map(|p| p[k]).sum::<f64>() / n);
+        let mut s = [[0.0; 3]; 3];
+        for p in pts {
+            for a in 0..3 {
+                for b in 0..3 {
+                    s[a][b] += (p[a] - c[a]) * (p[b] - c[b]);
+                }
+            }
+        }
+        let (l, _) = sym_eigen3(&s);
+        (l[1].max(0.0) / l[0].max(f64::MIN_POSITIVE)).sqrt()
+    };
+    let full_ratio = ratio_of(&refp);
+    if full_ratio < cfg.collinear_tol {
+        return Err(MocapError::Collinear {
+            frame: reference,
+            ratio: full_ratio,
+            tol: cfg.collinear_tol,
+        });
+    }
+    let mut rot_raw: Vec<Option<Mat3>> = vec![None; t_len];
+    let mut status = vec![FrameStatus::Missing; t_len];
+    let mut rms = vec![f64::NAN; t_len];
+    let mut reflections = 0;
+    let mut p = Vec::with_capacity(m);
+    let mut q = Vec::with_capacity(m);
+    let mut subset_ok: std::collections::HashMap<u64, bool> = std::collections::HashMap::new();
+    for t in 0..t_len {
+        let k = valid[t].count_ones() as usize;
+        if k < 3 {
+            continue;
+        }
+        p.clear();
+        q.clear();
+        for j in 0..m {
+            if vis(t, j) {
+                p.push(refp[j]);
+                q.push([x[[t, j, 0]], x[[t, j, 1]], x[[t, j, 2]]]);
+            }
+        }
+        let ok = *subset_ok
+            .entry(valid[t])
+            .or_insert_with(|| ratio_of(&p) >= cfg.collinear_tol);
+        if !ok {
+            continue;
+        }
+        let cp = [0, 1, 2].map(|a| p.iter().map(|v| v[a]).sum::<f64>() / k as f64);
+        let cq = [0, 1, 2].map(|a| q.iter().map(|v| v[a]).sum::<f64>() / k as f64);
+        for v in p.iter_mut() {
+            for a in 0..3 {
+                v[a] -= cp[a];
+            }
+        }
+        for v in q.iter_mut() {
+            for a in 0..3 {
+                v[a] -= cq[a];
+            }
+        }
+        let (r, refl) = kabsch(&p, &q)?;
+        let mut sq = 0.0;
+        for (pi, qi) in p.iter().zip(&q) {
+            let rp = crate::rotation::apply(&r, pi);
+            sq += (0..3).map(|a| (qi[a] - rp[a]).powi(2)).sum::<f64>();
+        }
+        rms[t] = (sq / k as f64).sqrt();
+        reflections += usize::from(refl);
+        rot_raw[t] = Some(r);
+        status[t] = if k == m {
+            FrameStatus::Fitted
+        } else {
+            FrameStatus::Subset
+        };
+    }
+    let fitted: Vec<usize> = (0..t_len).filter(|&t| rot_raw[t].is_some()).collect();
+    if fitted.len() < 2 {
+        return Err(MocapError::TooFewFrames {
+            fitted: fitted.len(),
+            needed: 2,
+        });
+    }
+    // SLERP over interior gaps, between the nearest fitted frames.
+    let mut rot = rot_raw.clone();
+    for w in fitted.windows(2) {
+        let (a, b) = (w[0], w[1]);
+        if b - a < 2 {
+            continue;
+        }
+        let (qa, qb) = match (rot_raw[a], rot_raw[b]) {
+            (Some(ra), Some(rb)) => (quat_from_matrix(&ra), quat_from_matrix(&rb)),
+            _ => continue,
+        };
+        for t in a + 1..b {
+            let f = (t - a) as f64 / (b - a) as f64;
+            rot[t] = Some(matrix_from_quat(&slerp(&qa, &qb, f)));
+            status[t] = FrameStatus::Filled;
+        }
+    }
+    // Heading frame at the reference pose.
+    let up = cfg.up.index();
+    let mean_of = |list: &[String]| -> Result<[f64; 3]> {
+        let idx =
+            list.iter()
+                .map(|n| {
+                    cfg.markers.iter().position(|mm| mm == n).ok_or_else(|| {
+                        MocapError::UnknownMarker {
+                            name: n.clone(),
+                            available: cfg.markers.join(", "),
+                        }
+                    })
+                })
+                .collect::<Result<Vec<_>>>()?;
+        Ok([0, 1, 2].map(|a| idx.iter().map(|&j| refp[j][a]).sum::<f64>() / idx.len() as f64))
+    };
+    let fm = mean_of(&cfg.front)?;
+    let bm = mean_of(&cfg.back)?;
+    let mut f = [fm[0] - bm[0], fm[1] - bm[1], fm[2] - bm[2]];
+    f[up] = 0.0;
+    let nf = (f[0] * f[0] + f[1] * f[1] + f[2] * f[2]).sqrt();
+    if nf.is_nan() || nf <= 1e-9 {
+        return Err(MocapError::Parameter {
+            name: "front/back",
+            value: format!("{:?} -> {:?}", cfg.back, cfg.front),
+            why: "the front-back direction is vertical in the reference pose; no forward direction",
+        });
+    }
+    let f = [f[0] / nf, f[1] / nf, f[2] / nf];
+    let mut u = [0.0; 3];
+    u[up] = 1.0;
+    let l = [
+        u[1] * f[2] - u[2] * f[1],
+        u[2] * f[0] - u[0] * f[2],
+        u[0] * f[1] - u[1] * f[0],
+    ];
+    let heading_axes = [[f[0], l[0], u[0]], [f[1], l[1], u[1]], [f[2], l[2], u[2]]];
+    let _ = angle_between;
+    Ok(HeadRotation {
+        rate: sel.rate,
+        reference_frame: reference,
+        first_fully_visible: first_full,
+        heading_axes,
+        rot_lab_raw: rot_raw,
+        rot_lab: rot,
+        status,
+        fit_rms_mm: rms,
+        rigidity_dev_mm: rigidity,
+        reflections,
+    })
+}

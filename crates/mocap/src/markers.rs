@@ -1,0 +1,148 @@
+//! The marker-set type every reader returns: frames x markers x 3 positions in millimetres,
+//! NaN where a marker is missing.
+
+use crate::error::{MocapError, Result};
+use ndarray::{Array3, Axis};
+
+/// Marker trajectories in lab coordinates.
+///
+/// `positions[[t, m, k]]` is coordinate `k` (x, y, z) of marker `m` in frame `t`, in
+/// millimetres (readers convert from the file's units). A missing (occluded, invalid) marker
+/// has NaN in all three coordinates.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MarkerSet {
+    /// frames x markers x 3, millimetres, NaN = missing.
+    pub positions: Array3<f64>,
+    /// Frames per second.
+    pub rate: f64,
+    /// One label per marker, trimmed (e.g. `Derrick:LFHD`).
+    pub labels: Vec<String>,
+    /// The units the file stated (`mm`, `m`, ...), for information; positions are in mm.
+    pub source_units: String,
+}
+
+impl MarkerSet {
+    /// Builds a marker set, checking shape, rate and labels; non-finite coordinates make the
+    /// whole marker missing in that frame.
+    ///
+    /// # Errors
+    /// A bad rate, a label count that differs from the marker count, or a shape that is not
+    /// frames x markers x 3.
+    pub fn new(
+        mut positions: Array3<f64>,
+        rate: f64,
+        labels: Vec<String>,
+        source_units: &str,
+    ) -> Result<Self> {
+        if !(rate.is_finite() && rate > 0.0) {
+            return Err(MocapError::Parameter {
+                name: "rate",
+                value: rate.to_string(),
+                why: "the capture rate must be finite and > 0",
+            });
+        }
+        let (_, m, k) = positions.dim();
+        if k != 3 || labels.len() != m {
+            return Err(MocapError::Parameter {
+                name: "positions",
+                value: format!("{:?} with {} labels", positions.dim(), labels.len()),
+                why: "must be frames x markers x 3 with one label per marker",
+            });
+        }
+        for mut frame in positions.axis_iter_mut(Axis(0)) {
+            for mut p in frame.axis_iter_mut(Axis(0)) {
+                if p.iter().any(|v| !v.is_finite()) {
+                    p.fill(f64::NAN);
+                }
+            }
+        }
+        Ok(Self {
+            positions,
+            rate,
+            labels,
+            source_units: source_units.to_string(),
+        })
+    }
+
+    /// Number of frames.
+    pub fn n_frames(&self) -> usize {
+        self.positions.dim().0
+    }
+
+    /// Number of markers.
+    pub fn n_markers(&self) -> usize {
+        self.positions.dim().1
+    }
+
+    /// Whether marker `m` is present in frame `t`.
+    pub fn is_valid(&self, t: usize, m: usize) -> bool {
+        !self.positions[[t, m, 0]].is_nan()
+    }
+
+    /// Index of the marker `name`: an exact label match, else a match of the part after the
+    /// last `:` (Motive prefixes labels with the subject), else a case-insensitive match.
+    ///
+    /// # Errors
+    /// No match (the error lists every label) or several matches.
+    pub fn index_of(&self, name: &str) -> Result<usize> {
+        if let Some(i) = self.labels.iter().position(|l| l == name) {
+            return Ok(i);
+        }
+        let short = |l: &String| l.rsplit(':').next().unwrap_or(l).to_string();
+        for eq in [
+            &(|a: &str, b: &str| a == b) as &dyn Fn(&str, &str) -> bool,
+            &|a: &str, b: &str| a.eq_ignore_ascii_case(b),
+        ] {
+            let hits: Vec<usize> = (0..self.labels.len())
+                .filter(|&i| eq(&short(&self.labels[i]), name))
+                .collect();
+            match hits.len() {
+                0 => continue,
+                1 => return Ok(hits[0]),
+                _ => {
+                    return Err(MocapError::AmbiguousMarker {
+                        name: name.to_string(),
+                        matches: hits
+                            .iter()
+                            .map(|&i| self.labels[i].clone())
+                            .collect::<Vec<_>>()
+                            .join(", "),
+                    })
+                }
+            }
+        }
+        Err(MocapError::UnknownMarker {
+            name: name.to_string(),
+            available: self.labels.join(", "),
+        })
+    }
+
+    /// A marker set with only the named markers, in that order.
+    ///
+    /// # Errors
+    /// An unknown or ambiguous name.
+    pub fn select(&self, names: &[&str]) -> Result<MarkerSet> {
+        let idx = names
+            .iter()
+            .map(|n| self.index_of(n))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(MarkerSet {
+            positions: self.positions.select(Axis(1), &idx),
+            rate: self.rate,
+            labels: idx.iter().map(|&i| self.labels[i].clone()).collect(),
+            source_units: self.source_units.clone(),
+        })
+    }
+}
+
+/// Millimetres per unit for the unit names the formats use (`mm`, `cm`, `dm`, `m`, and the
+/// spelled-out forms of Motive), case-insensitive.
+pub fn mm_per_unit(units: &str) -> Option<f64> {
+    match units.trim().to_ascii_lowercase().as_str() {
+        "mm" | "millimeters" | "millimetres" | "" => Some(1.0),
+        "cm" | "centimeters" | "centimetres" => Some(10.0),
+        "dm" => Some(100.0),
+        "m" | "meters" | "metres" => Some(1000.0),
+        _ => None,
+    }
+}

@@ -1,0 +1,247 @@
+//! Text marker formats: OptiTrack Motive CSV export (format 1.23) and TRC (OpenSim / Motion
+//! Analysis). Both mark a missing marker with an empty field (TRC writers also use NaN).
+
+use crate::error::{MocapError, Result};
+use crate::markers::{mm_per_unit, MarkerSet};
+use ndarray::Array3;
+use std::path::Path;
+
+fn read_text(path: &Path) -> Result<String> {
+    let bytes = std::fs::read(path).map_err(|source| MocapError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    String::from_utf8(bytes).map_err(|e| MocapError::Format {
+        path: path.to_path_buf(),
+        detail: format!("not UTF-8 text (byte {})", e.utf8_error().valid_up_to()),
+    })
+}
+
+fn err(path: &Path, detail: String) -> MocapError {
+    MocapError::Format {
+        path: path.to_path_buf(),
+        detail,
+    }
+}
+
+/// Splits one CSV line, honouring double quotes.
+fn split_csv(line: &str) -> Vec<String> {
+    let mut out = Vec::new();
+    let mut cur = String::new();
+    let mut quoted = false;
+    let mut chars = line.chars().peekable();
+    while let Some(c) = chars.next() {
+        match c {
+            '"' if quoted && chars.peek() == Some(&'"') => {
+                cur.push('"');
+                chars.next();
+            }
+            '"' => quoted = !quoted,
+            ',' if !quoted => out.push(std::mem::take(&mut cur)),
+            _ => cur.push(c),
+        }
+    }
+    out.push(cur);
+    out.into_iter().map(|f| f.trim().to_string()).collect()
+}
+
+fn parse_cell(s: &str) -> std::result::Result<f64, ()> {
+    let s = s.trim();
+    if s.is_empty() || s.eq_ignore_ascii_case("nan") {
+        return Ok(f64::NAN);
+    }
+    s.parse::<f64>().map_err(|_| ())
+}
+
+/// Reads the marker positions of an OptiTrack Motive CSV export (format version 1.23).
+///
+/// Marker columns are those whose type is `Marker`, `Rigid Body Marker` or `Bone Marker` with
+/// `Position` X, Y, Z; rigid-body rotations and quality columns are skipped. The rate is the
+/// `Export Frame Rate` and the units the `Length Units` of the first line.
+///
+/// # Errors
+/// A missing file, a first line without the format version, rate or units, a header block
+/// that is too short, a non-numeric cell (named by line and column).
+pub fn read_motive_csv(path: &Path) -> Result<MarkerSet> {
+    let text = read_text(path)?;
+    let lines: Vec<&str> = text.lines().collect();
+    let first = lines
+        .first()
+        .ok_or_else(|| err(path, "empty file".into()))?;
+    let kv = split_csv(first);
+    let get = |key: &str| -> Option<String> {
+        kv.iter()
+            .position(|k| k.eq_ignore_ascii_case(key))
+            .and_then(|i| kv.get(i + 1).cloned())
+    };
+    if get("Format Version").is_none() {
+        return Err(err(
+            path,
+            "line 1: no 'Format Version' (not a Motive CSV export)".into(),
+        ));
+    }
+    let rate: f64 = get("Export Frame Rate")
+        .or_else(|| get("Capture Frame Rate"))
+        .and_then(|r| r.parse().ok())
+        .ok_or_else(|| err(path, "line 1: no numeric 'Export Frame Rate'".into()))?;
+    let units = get("Length Units").unwrap_or_else(|| "Millimeters".into());
+    let to_mm = mm_per_unit(&units).ok_or_else(|| {
+        err(
+            path,
+            format!("line 1: Length Units {units:?} not understood"),
+        )
+    })?;
+    // Find the header rows by their labels in column 1 / column 0.
+    let find = |pred: &dyn Fn(&[String]) -> bool| -> Option<usize> {
+        lines.iter().position(|l| pred(&split_csv(l)))
+    };
+    let type_row = find(&|f| f.get(1).map(|s| s == "Type").unwrap_or(false))
+        .ok_or_else(|| err(path, "no ',Type,' header row".into()))?;
+    let name_row = find(&|f| f.get(1).map(|s| s == "Name").unwrap_or(false))
+        .ok_or_else(|| err(path, "no ',Name,' header row".into()))?;
+    let axis_row = find(&|f| f.first().map(|s| s == "Frame").unwrap_or(false))
+        .ok_or_else(|| err(path, "no 'Frame,Time' header row".into()))?;
+    if axis_row == 0 || axis_row < name_row {
+        return Err(err(path, "header rows are out of order".into()));
+    }
+    let types = split_csv(lines[type_row]);
+    let names = split_csv(lines[name_row]);
+    let kinds = split_csv(lines[axis_row - 1]);
+    let axes = split_csv(lines[axis_row]);
+    let mut labels: Vec<String> = Vec::new();
+    let mut cols: Vec<[usize; 3]> = Vec::new();
+    let mut c = 2;
+    while c + 2 < axes.len() {
+        let ty = types.get(c).map(String::as_str).unwrap_or("");
+        let is_marker = matches!(ty, "Marker" | "Rigid Body Marker" | "Bone Marker");
+        let is_pos = kinds.get(c).map(|k| k == "Position").unwrap_or(false);
+        if is_marker && is_pos && axes[c] == "X" && axes[c + 1] == "Y" && axes[c + 2] == "Z" {
+            labels.push(
+                names
+                    .get(c)
+                    .cloned()
+                    .unwrap_or_else(|| format!("Marker{}", labels.len() + 1)),
+            );
+            cols.push([c, c + 1, c + 2]);
+            c += 3;
+        } else {
+            c += 1;
+        }
+    }
+    if labels.is_empty() {
+        return Err(err(
+            path,
+            "no marker position columns (Type 'Marker', 'Position' X/Y/Z)".into(),
+        ));
+    }
+    let data: Vec<(usize, Vec<String>)> = lines
+        .iter()
+        .enumerate()
+        .skip(axis_row + 1)
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, l)| (i, split_csv(l)))
+        .collect();
+    let mut pos = Array3::<f64>::from_elem((data.len(), labels.len(), 3), f64::NAN);
+    for (t, (line_no, fields)) in data.iter().enumerate() {
+        for (m, cc) in cols.iter().enumerate() {
+            for k in 0..3 {
+                let cell = fields.get(cc[k]).map(String::as_str).unwrap_or("");
+                let v = parse_cell(cell).map_err(|_| {
+                    err(
+                        path,
+                        format!(
+                            "line {}, column {}: {cell:?} is not a number",
+                            line_no + 1,
+                            cc[k] + 1
+                        ),
+                    )
+                })?;
+                pos[[t, m, k]] = v * to_mm;
+            }
+        }
+    }
+    MarkerSet::new(pos, rate, labels, &units)
+}
+
+/// Reads a TRC file (tab-separated; `PathFileType 4`).
+///
+/// # Errors
+/// A missing file, a header that does not follow the TRC layout (line 3 must hold 8 values),
+/// unknown units, a non-numeric cell (named by line and column).
+pub fn read_trc(path: &Path) -> Result<MarkerSet> {
+    let text = read_text(path)?;
+    let lines: Vec<&str> = text.lines().collect();
+    if lines.len() < 5 || !lines[0].starts_with("PathFileType") {
+        return Err(err(
+            path,
+            "not a TRC file: line 1 must start with 'PathFileType'".into(),
+        ));
+    }
+    let keys: Vec<&str> = lines[1].split('\t').map(str::trim).collect();
+    let vals: Vec<&str> = lines[2].split('\t').map(str::trim).collect();
+    if vals.len() < 8 || keys.len() < 8 {
+        return Err(err(
+            path,
+            format!("line 3: expected 8 header values, found {}", vals.len()),
+        ));
+    }
+    let val = |key: &str| {
+        keys.iter()
+            .position(|k| k.eq_ignore_ascii_case(key))
+            .and_then(|i| vals.get(i).copied())
+    };
+    let rate: f64 = val("DataRate")
+        .and_then(|v| v.parse().ok())
+        .ok_or_else(|| err(path, "line 3: DataRate is not a number".into()))?;
+    let units = val("Units").unwrap_or("mm").to_string();
+    let to_mm = mm_per_unit(&units)
+        .ok_or_else(|| err(path, format!("line 3: Units {units:?} not understood")))?;
+    let n_markers: usize = val("NumMarkers")
+        .and_then(|v| v.parse().ok())
+        .ok_or_else(|| err(path, "line 3: NumMarkers is not a number".into()))?;
+    let head: Vec<&str> = lines[3].split('\t').collect();
+    let labels: Vec<String> = head
+        .iter()
+        .skip(2)
+        .map(|s| s.trim())
+        .filter(|s| !s.is_empty())
+        .map(String::from)
+        .collect();
+    if labels.len() != n_markers {
+        return Err(err(
+            path,
+            format!(
+                "line 4 names {} markers, NumMarkers says {n_markers}",
+                labels.len()
+            ),
+        ));
+    }
+    let data: Vec<(usize, Vec<&str>)> = lines
+        .iter()
+        .enumerate()
+        .skip(5)
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, l)| (i, l.split('\t').collect()))
+        .collect();
+    let mut pos = Array3::<f64>::from_elem((data.len(), n_markers, 3), f64::NAN);
+    for (t, (line_no, fields)) in data.iter().enumerate() {
+        for m in 0..n_markers {
+            for k in 0..3 {
+                let col = 2 + 3 * m + k;
+                let cell = fields.get(col).copied().unwrap_or("");
+                let v = parse_cell(cell).map_err(|_| {
+                    err(
+                        path,
+                        format!(
+                            "line {}, column {}: {cell:?} is not a number",
+                            line_no + 1,
+                            col + 1
+                        ),
+                    )
+                })?;
+                pos[[t, m, k]] = v * to_mm;
+            }
+        }
+    }
+    MarkerSet::new(pos, rate, labels, &units)
+}
