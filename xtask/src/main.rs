@@ -8,6 +8,7 @@
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 
+mod bench;
 mod cca;
 mod features;
 mod head_motion;
@@ -32,6 +33,8 @@ enum Command {
     Features(features::Args),
     /// Head motion (9 columns at 100 Hz) from head markers in a C3D, Motive CSV or TRC file.
     HeadMotion(head_motion::Args),
+    /// Benchmarks with a summary against the PyTorch anchors (`nets`).
+    Bench(bench::Args),
 }
 
 fn main() -> Result<()> {
@@ -41,5 +44,6 @@ fn main() -> Result<()> {
         Command::Cca(args) => cca::run(&args),
         Command::Features(args) => features::run(&args),
         Command::HeadMotion(args) => head_motion::run(&args),
+        Command::Bench(args) => bench::run(&args),
     }
 }

@@ -1,0 +1,67 @@
+//! Criterion benchmarks: one training epoch of 48,000 frames (2 recordings x 24,000) for each
+//! network of PIPELINE.md in float32, and inference over 24,000 frames. PyTorch 2.15 anchors
+//! (results.md): DNN 15,800 frames/s, bottleneck DNN 18,200, DNN-BN second net 12,700,
+//! DNN-BLSTM 8,800. `cargo xtask bench nets` prints the same as a table with GFLOP/s.
+#![allow(clippy::unwrap_used, missing_docs)]
+
+use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use hms_blas as _;
+use hms_nets::{predict, train, NetConfig, Network, Schedule, Sequence, TrainConfig};
+use ndarray::Array2;
+
+fn data(n: usize, cols: usize, seed: usize) -> Array2<f32> {
+    Array2::from_shape_fn((n, cols), |(t, j)| {
+        (((t * 7 + j * 13 + seed * 31) % 97) as f32 / 97.0 - 0.5) * 2.0
+    })
+}
+
+fn bench(c: &mut Criterion) {
+    let nets = [
+        ("dnn", NetConfig::dnn(572, 9)),
+        ("bndnn", NetConfig::bottleneck(572, 9, 16)),
+        ("dnnbn2", NetConfig::dnn(708, 9)),
+        ("dnn_blstm", NetConfig::dnn_blstm(52, 9, 256)),
+    ];
+    let mut g = c.benchmark_group("nets");
+    g.sample_size(10);
+    for (name, cfg) in nets {
+        let n = 24_000;
+        let (x1, x2, y1, y2) = (
+            data(n, cfg.input, 1),
+            data(n, cfg.input, 2),
+            data(n, 9, 3),
+            data(n, 9, 4),
+        );
+        let seqs = [
+            Sequence {
+                x: x1.view(),
+                y: y1.view(),
+            },
+            Sequence {
+                x: x2.view(),
+                y: y2.view(),
+            },
+        ];
+        let tc = TrainConfig {
+            schedule: Schedule {
+                max_epochs: 1,
+                ..Schedule::default()
+            },
+            patience: None,
+            ..TrainConfig::default()
+        };
+        let mut net = Network::<f32>::new(&cfg, 1).unwrap();
+        g.throughput(Throughput::Elements(48_000));
+        g.bench_function(format!("train_epoch_{name}"), |b| {
+            b.iter(|| train(&mut net, &seqs, &[], &tc, |_| {}).unwrap().best_epoch)
+        });
+        g.throughput(Throughput::Elements(n as u64));
+        g.bench_function(format!("inference_{name}"), |b| {
+            b.iter(|| predict(&net, x1.view()).unwrap().nrows())
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

@@ -1,0 +1,66 @@
+//! The networks of the four systems of Haag & Shimodaira (2016) on ndarray: dense layers
+//! (tanh or linear), bidirectional LSTM layers, configurable stacks (DNN, bottleneck DNN,
+//! DNN+BLSTM), hand-written backward passes, and training with the paper's recipe.
+//!
+//! - [`Dense`]: `y = act(x W^T + b)`, PyTorch's layout (`W` is out x in).
+//! - [`Lstm`] / [`Blstm`]: PyTorch's gate equations and order (i, f, g, o), zero initial
+//!   state, outputs `[forward, backward]` per frame. Batches of sequences are time-major rows.
+//! - [`Network`]: a validated [`NetConfig`]; forward, backward, the activations of any layer
+//!   (bottleneck features: [`Network::forward_to`]).
+//! - [`train()`]: frame-wise MSE, SGD with momentum, lr 0.002 halved after epoch 10, momentum
+//!   0.3 then 0.9, at most 25 epochs, early stopping on validation loss keeping the best epoch,
+//!   seeded initialisation and shuffling.
+//! - [`ModelFile`]: configuration + weights + normalisation, with a magic tag and version.
+//!
+//! Layers are generic over [`Float`]: f32 for speed, f64 for exact checks against PyTorch.
+//! GEMMs go through BLAS (ndarray's `blas` feature); the binary chooses the backend.
+//!
+//! # References
+//! - K. Haag, H. Shimodaira, IVA 2016, section 3.3 (architectures and training recipe).
+//! - S. Hochreiter, J. Schmidhuber (1997), *Long short-term memory*; the PyTorch `nn.LSTM`
+//!   documentation for the gate convention.
+//! - Checked against PyTorch 2.15 float64 golden values (`fixtures/nets/`).
+//!
+//! # Example
+//! ```
+//! # use hms_blas as _;
+//! use hms_nets::{predict, train, Activation, LayerSpec, NetConfig, Network, Sequence, TrainConfig};
+//! use ndarray::Array2;
+//!
+//! // Learn y = 0.5 x0 - x1 with a tiny net.
+//! let x = Array2::<f32>::from_shape_fn((512, 2), |(t, j)| ((t * (j + 3)) as f32 * 0.37).sin());
+//! let y = Array2::from_shape_fn((512, 1), |(t, _)| 0.5 * x[[t, 0]] - x[[t, 1]]);
+//! let cfg = NetConfig { input: 2, layers: vec![
+//!     LayerSpec::Dense { units: 8, act: Activation::Tanh },
+//!     LayerSpec::Dense { units: 1, act: Activation::Linear }] };
+//! let mut net = Network::<f32>::new(&cfg, 7)?;
+//! let data = [Sequence { x: x.view(), y: y.view() }];
+//! let mut tc = TrainConfig::default();
+//! tc.schedule.lr = 0.05;
+//! tc.batch_frames = 32;
+//! let report = train(&mut net, &data, &data, &tc, |_| {})?;
+//! assert!(report.best_valid_loss < 0.01);
+//! assert_eq!(predict(&net, x.view())?.dim(), (512, 1));
+//! # Ok::<(), hms_nets::NetError>(())
+//! ```
+
+mod dense;
+mod error;
+mod float;
+mod lstm;
+mod model;
+mod net;
+mod train;
+
+pub use dense::{Activation, Dense};
+pub use error::{NetError, Result};
+pub use float::{sigmoid, Float};
+pub use lstm::{Blstm, BlstmCache, Lstm, LstmCache, SeqShape};
+pub use model::{ModelFile, FORMAT_VERSION, MAGIC};
+pub use net::{mse, Layer, LayerSpec, NetConfig, Network, Trace};
+pub use train::{
+    evaluate, predict, train, EpochReport, Schedule, Sequence, TrainConfig, TrainReport,
+};
+
+#[cfg(test)]
+use hms_blas as _;

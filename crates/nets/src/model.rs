@@ -1,0 +1,149 @@
+//! Model files: configuration, weights and normalisation statistics in one file.
+//!
+//! Layout: 8 bytes of magic `HMSNET\x00\x01`, a little-endian `u32` format version, then the
+//! bincode (1.x) encoding of [`ModelFile`]. The magic and version are read before anything
+//! is decoded, so a foreign file or one from a newer hmsynth gets a clear message, and every
+//! tensor is checked against the configuration after decoding. Files are written atomically.
+
+use crate::error::{NetError, Result};
+use crate::net::{NetConfig, Network};
+use hms_track::Normaliser;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// The first 8 bytes of every model file.
+pub const MAGIC: [u8; 8] = *b"HMSNET\x00\x01";
+/// The format version this build writes and the newest it reads.
+pub const FORMAT_VERSION: u32 = 1;
+
+/// Everything a trained model needs at synthesis time.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelFile {
+    /// The network layout.
+    pub config: NetConfig,
+    /// Parameter tensors in the order of [`Network::tensors`], as f32.
+    pub tensors: Vec<Vec<f32>>,
+    /// Input normalisation (z-scores of the training inputs).
+    pub input_norm: Option<Normaliser>,
+    /// Output normalisation (predictions are de-normalised with it).
+    pub output_norm: Option<Normaliser>,
+    /// Free-form provenance (system name, seed, epochs, ...).
+    pub meta: BTreeMap<String, String>,
+}
+
+impl ModelFile {
+    /// Packs a network and its normalisers.
+    pub fn new(
+        net: &Network<f32>,
+        input_norm: Option<Normaliser>,
+        output_norm: Option<Normaliser>,
+    ) -> Self {
+        Self {
+            config: net.config().clone(),
+            tensors: net.tensors().iter().map(|t| t.to_vec()).collect(),
+            input_norm,
+            output_norm,
+            meta: BTreeMap::new(),
+        }
+    }
+
+    /// Rebuilds the network, checking every tensor's size against the configuration.
+    ///
+    /// # Errors
+    /// An invalid configuration or a tensor of the wrong size.
+    pub fn network(&self) -> Result<Network<f32>> {
+        let mut net = Network::<f32>::zeros(&self.config)?;
+        let mut slots = net.tensors_mut();
+        if slots.len() != self.tensors.len() {
+            return Err(NetError::Shape(format!(
+                "{} tensors stored, the configuration needs {}",
+                self.tensors.len(),
+                slots.len()
+            )));
+        }
+        for (i, (dst, src)) in slots.iter_mut().zip(&self.tensors).enumerate() {
+            if dst.len() != src.len() {
+                return Err(NetError::Shape(format!(
+                    "tensor {i} holds {} values, the configuration needs {}",
+                    src.len(),
+                    dst.len()
+                )));
+            }
+            dst.copy_from_slice(src);
+        }
+        Ok(net)
+    }
+
+    /// Encodes to bytes (magic, version, payload).
+    ///
+    /// # Errors
+    /// A serialisation failure.
+    pub fn to_bytes(&self) -> Result<Vec<u8>> {
+        let mut out = MAGIC.to_vec();
+        out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+        let body = bincode::serialize(self)
+            .map_err(|e| NetError::Shape(format!("encoding the model: {e}")))?;
+        out.extend_from_slice(&body);
+        Ok(out)
+    }
+
+    /// Decodes bytes written by [`ModelFile::to_bytes`]; `path` names the file in errors.
+    ///
+    /// # Errors
+    /// A short, foreign, newer-version, truncated or inconsistent file.
+    pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Self> {
+        let err = |detail: String| NetError::Model {
+            path: path.to_path_buf(),
+            detail,
+        };
+        if bytes.len() < 12 {
+            return Err(err(format!(
+                "truncated: {} bytes, a model file has at least 12",
+                bytes.len()
+            )));
+        }
+        if bytes[..8] != MAGIC {
+            return Err(err(format!(
+                "not an hmsynth model file (first bytes {:02X?}, expected {:02X?})",
+                &bytes[..8],
+                MAGIC
+            )));
+        }
+        let version = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]);
+        if version > FORMAT_VERSION {
+            return Err(err(format!(
+                "model format version {version} was written by a newer hmsynth; this build reads versions up to {FORMAT_VERSION}"
+            )));
+        }
+        if version == 0 {
+            return Err(err("model format version 0 is invalid".into()));
+        }
+        let m: ModelFile = bincode::deserialize(&bytes[12..])
+            .map_err(|e| err(format!("truncated or corrupt model payload: {e}")))?;
+        m.network().map_err(|e| err(e.to_string()))?;
+        Ok(m)
+    }
+
+    /// Writes the model atomically.
+    ///
+    /// # Errors
+    /// Encoding or I/O errors.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let bytes = self.to_bytes()?;
+        hms_track::write_atomic(path, |w| std::io::Write::write_all(w, &bytes))?;
+        Ok(())
+    }
+
+    /// Reads a model file.
+    ///
+    /// # Errors
+    /// As [`ModelFile::from_bytes`], and I/O errors.
+    pub fn load(path: &Path) -> Result<Self> {
+        let bytes = std::fs::read(path).map_err(|e| NetError::Model {
+            path: path.to_path_buf(),
+            detail: e.to_string(),
+        })?;
+        Self::from_bytes(&bytes, path)
+    }
+}

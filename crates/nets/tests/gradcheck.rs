@@ -1,0 +1,221 @@
+//! Central finite-difference checks of every hand-written backward pass (f64, tiny layers):
+//! dense tanh and linear, each LSTM direction on its own, the BLSTM layer, and whole nets.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use hms_blas as _;
+use hms_nets::{Activation, LayerSpec, Lstm, NetConfig, Network, SeqShape};
+use ndarray::Array2;
+use rand::{rngs::StdRng, Rng, SeedableRng};
+
+const EPS: f64 = 1e-6;
+
+fn rand_mat(rng: &mut StdRng, r: usize, c: usize) -> Array2<f64> {
+    Array2::from_shape_fn((r, c), |_| rng.gen_range(-1.0..1.0))
+}
+
+fn rel_err(a: f64, b: f64) -> f64 {
+    (a - b).abs() / (a.abs().max(b.abs()).max(1e-4))
+}
+
+/// Checks every parameter and input gradient of `net` on a random batch.
+fn check_net(cfg: NetConfig, seq: SeqShape, seed: u64) {
+    let mut rng = StdRng::seed_from_u64(seed);
+    let mut net = Network::<f64>::new(&cfg, seed).unwrap();
+    // Larger weights than the default init exercise the nonlinearities.
+    for t in net.tensors_mut() {
+        for v in t.iter_mut() {
+            *v *= 2.0;
+        }
+    }
+    let x = rand_mat(&mut rng, seq.rows(), cfg.input);
+    let y = rand_mat(&mut rng, seq.rows(), cfg.output());
+    let (_, grads, dx) = net.loss_and_grads(x.view(), y.view(), seq, true).unwrap();
+    let loss = |n: &Network<f64>, x: &Array2<f64>| {
+        n.loss_and_grads(x.view(), y.view(), seq, false).unwrap().0
+    };
+    let analytic: Vec<Vec<f64>> = grads.tensors().iter().map(|t| t.to_vec()).collect();
+    let mut worst = 0.0_f64;
+    for (ti, g) in analytic.iter().enumerate() {
+        for k in 0..g.len() {
+            let mut plus = net.clone();
+            plus.tensors_mut()[ti][k] += EPS;
+            let mut minus = net.clone();
+            minus.tensors_mut()[ti][k] -= EPS;
+            let fd = (loss(&plus, &x) - loss(&minus, &x)) / (2.0 * EPS);
+            let e = rel_err(fd, g[k]);
+            worst = worst.max(e);
+            assert!(
+                e < 1e-5,
+                "tensor {ti}[{k}]: finite difference {fd}, backward {}",
+                g[k]
+            );
+        }
+    }
+    let dx = dx.unwrap();
+    for r in 0..x.nrows() {
+        for c in 0..x.ncols() {
+            let mut xp = x.clone();
+            xp[[r, c]] += EPS;
+            let mut xm = x.clone();
+            xm[[r, c]] -= EPS;
+            let fd = (loss(&net, &xp) - loss(&net, &xm)) / (2.0 * EPS);
+            assert!(
+                rel_err(fd, dx[[r, c]]) < 1e-5,
+                "dx[{r},{c}]: {fd} vs {}",
+                dx[[r, c]]
+            );
+        }
+    }
+    assert!(worst < 1e-5);
+}
+
+#[test]
+fn dense_tanh_and_linear_layers() {
+    let cfg = NetConfig {
+        input: 4,
+        layers: vec![LayerSpec::Dense {
+            units: 3,
+            act: Activation::Tanh,
+        }],
+    };
+    check_net(cfg, SeqShape::frames(5), 1);
+    let cfg = NetConfig {
+        input: 4,
+        layers: vec![LayerSpec::Dense {
+            units: 3,
+            act: Activation::Linear,
+        }],
+    };
+    check_net(cfg, SeqShape::frames(5), 2);
+}
+
+#[test]
+fn bottleneck_dnn_whole_net() {
+    let t = |units| LayerSpec::Dense {
+        units,
+        act: Activation::Tanh,
+    };
+    let cfg = NetConfig {
+        input: 6,
+        layers: vec![
+            t(5),
+            t(5),
+            t(2),
+            t(5),
+            LayerSpec::Dense {
+                units: 3,
+                act: Activation::Linear,
+            },
+        ],
+    };
+    check_net(cfg, SeqShape::frames(7), 3);
+}
+
+#[test]
+fn blstm_layer_and_dnn_blstm_whole_net() {
+    let cfg = NetConfig {
+        input: 3,
+        layers: vec![
+            LayerSpec::Blstm { cells: 3 },
+            LayerSpec::Dense {
+                units: 2,
+                act: Activation::Linear,
+            },
+        ],
+    };
+    check_net(cfg, SeqShape { t: 5, b: 2 }, 4);
+    let t = |units| LayerSpec::Dense {
+        units,
+        act: Activation::Tanh,
+    };
+    let cfg = NetConfig {
+        input: 4,
+        layers: vec![
+            t(4),
+            t(4),
+            LayerSpec::Blstm { cells: 3 },
+            LayerSpec::Dense {
+                units: 2,
+                act: Activation::Linear,
+            },
+        ],
+    };
+    check_net(cfg, SeqShape { t: 6, b: 3 }, 5);
+}
+
+#[test]
+fn each_lstm_direction_alone() {
+    // L = sum(w .* h) for fixed random w, through one direction, forwards and backwards in time.
+    for reverse in [false, true] {
+        let mut rng = StdRng::seed_from_u64(9 + reverse as u64);
+        let (i, h) = (3, 4);
+        let seq = SeqShape { t: 6, b: 2 };
+        let mut l = Lstm::<f64>::zeros(i, h);
+        for m in [&mut l.w_ih, &mut l.w_hh] {
+            m.mapv_inplace(|_| rng.gen_range(-1.0..1.0));
+        }
+        l.b_ih.mapv_inplace(|_| rng.gen_range(-1.0..1.0));
+        l.b_hh.mapv_inplace(|_| rng.gen_range(-1.0..1.0));
+        let x = rand_mat(&mut rng, seq.rows(), i);
+        let w = rand_mat(&mut rng, seq.rows(), h);
+        let loss = |l: &Lstm<f64>, x: &Array2<f64>| {
+            (&l.forward(x.view(), seq, reverse, false).0 * &w).sum()
+        };
+        let (hs, cache) = l.forward(x.view(), seq, reverse, true);
+        let mut g = Lstm::<f64>::zeros(i, h);
+        let dx = l
+            .backward(
+                x.view(),
+                seq,
+                reverse,
+                hs.view(),
+                cache.as_ref().unwrap(),
+                w.view(),
+                &mut g,
+                true,
+            )
+            .unwrap();
+        for (name, ga, rows, cols) in [("w_ih", &g.w_ih, 4 * h, i), ("w_hh", &g.w_hh, 4 * h, h)] {
+            for r in 0..rows {
+                for c in 0..cols {
+                    let mut lp = l.clone();
+                    let mut lm = l.clone();
+                    if name == "w_ih" {
+                        lp.w_ih[[r, c]] += EPS;
+                        lm.w_ih[[r, c]] -= EPS;
+                    } else {
+                        lp.w_hh[[r, c]] += EPS;
+                        lm.w_hh[[r, c]] -= EPS;
+                    }
+                    let fd = (loss(&lp, &x) - loss(&lm, &x)) / (2.0 * EPS);
+                    assert!(
+                        rel_err(fd, ga[[r, c]]) < 1e-5,
+                        "reverse={reverse} {name}[{r},{c}]: {fd} vs {}",
+                        ga[[r, c]]
+                    );
+                }
+            }
+        }
+        for k in 0..4 * h {
+            let mut lp = l.clone();
+            lp.b_ih[k] += EPS;
+            let mut lm = l.clone();
+            lm.b_ih[k] -= EPS;
+            let fd = (loss(&lp, &x) - loss(&lm, &x)) / (2.0 * EPS);
+            assert!(rel_err(fd, g.b_ih[k]) < 1e-5 && rel_err(fd, g.b_hh[k]) < 1e-5);
+        }
+        for r in 0..x.nrows() {
+            for c in 0..i {
+                let mut xp = x.clone();
+                xp[[r, c]] += EPS;
+                let mut xm = x.clone();
+                xm[[r, c]] -= EPS;
+                let fd = (loss(&l, &xp) - loss(&l, &xm)) / (2.0 * EPS);
+                assert!(
+                    rel_err(fd, dx[[r, c]]) < 1e-5,
+                    "reverse={reverse} dx[{r},{c}]"
+                );
+            }
+        }
+    }
+}
