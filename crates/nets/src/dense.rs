@@ -43,7 +43,9 @@ impl<F: Float> Dense<F> {
         }
         general_mat_mul(F::one(), &x, &self.w.t(), F::one(), &mut y);
         if self.act == Activation::Tanh {
-            y.mapv_inplace(|v| v.tanh());
+            if let Some(v) = y.as_slice_mut() {
+                crate::float::par_apply(v, F::tanh_slice);
+            }
         }
         y
     }

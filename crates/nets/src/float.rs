@@ -24,6 +24,49 @@ pub trait Float:
     fn of(v: f64) -> Self;
     /// Converts to f64.
     fn f64(self) -> f64;
+    /// `tanh` of every element, in place (f32: 8 lanes at a time).
+    fn tanh_slice(xs: &mut [Self]);
+    /// The logistic sigmoid of every element, in place (f32: 8 lanes at a time).
+    fn sigmoid_slice(xs: &mut [Self]);
+}
+
+/// Elements per parallel task of the element-wise kernels.
+pub(crate) const PAR_CHUNK: usize = 1 << 14;
+
+/// Applies `f` to `xs` in parallel chunks when it is long.
+pub(crate) fn par_apply<F: Float>(xs: &mut [F], f: fn(&mut [F])) {
+    use rayon::prelude::*;
+    if xs.len() <= PAR_CHUNK {
+        f(xs);
+    } else {
+        xs.par_chunks_mut(PAR_CHUNK).for_each(f);
+    }
+}
+
+fn tanh_f32(xs: &mut [f32]) {
+    use wide::f32x8;
+    let mut it = xs.chunks_exact_mut(8);
+    for c in &mut it {
+        let v = f32x8::new([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]);
+        c.copy_from_slice(&v.tanh().to_array());
+    }
+    for v in it.into_remainder() {
+        *v = v.tanh();
+    }
+}
+
+fn sigmoid_f32(xs: &mut [f32]) {
+    use wide::f32x8;
+    let one = f32x8::splat(1.0);
+    let mut it = xs.chunks_exact_mut(8);
+    for c in &mut it {
+        let v = f32x8::new([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]);
+        // 1 / (1 + e^-x); e^-x overflows to inf for x < -88, giving exactly 0.
+        c.copy_from_slice(&(one / (one + (-v).exp())).to_array());
+    }
+    for v in it.into_remainder() {
+        *v = sigmoid(*v);
+    }
 }
 
 impl Float for f32 {
@@ -33,6 +76,12 @@ impl Float for f32 {
     fn f64(self) -> f64 {
         self as f64
     }
+    fn tanh_slice(xs: &mut [Self]) {
+        tanh_f32(xs);
+    }
+    fn sigmoid_slice(xs: &mut [Self]) {
+        sigmoid_f32(xs);
+    }
 }
 
 impl Float for f64 {
@@ -41,6 +90,12 @@ impl Float for f64 {
     }
     fn f64(self) -> f64 {
         self
+    }
+    fn tanh_slice(xs: &mut [Self]) {
+        xs.iter_mut().for_each(|v| *v = v.tanh());
+    }
+    fn sigmoid_slice(xs: &mut [Self]) {
+        xs.iter_mut().for_each(|v| *v = sigmoid(*v));
     }
 }
 
@@ -52,5 +107,26 @@ pub fn sigmoid<F: Float>(x: F) -> F {
     } else {
         let e = x.exp();
         e / (F::one() + e)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn vector_tanh_and_sigmoid_match_libm() {
+        let xs: Vec<f32> = (0..2001).map(|i| -100.0 + 0.1 * i as f32).collect();
+        let mut t = xs.clone();
+        f32::tanh_slice(&mut t);
+        let mut s = xs.clone();
+        f32::sigmoid_slice(&mut s);
+        for (k, &x) in xs.iter().enumerate() {
+            assert!((t[k] - x.tanh()).abs() <= 4.0 * f32::EPSILON, "tanh({x})");
+            assert!(
+                (s[k] - sigmoid(x)).abs() <= 4.0 * f32::EPSILON,
+                "sigmoid({x})"
+            );
+        }
     }
 }

@@ -59,7 +59,7 @@ pub use lstm::{Blstm, BlstmCache, Lstm, LstmCache, SeqShape};
 pub use model::{ModelFile, FORMAT_VERSION, MAGIC};
 pub use net::{mse, Layer, LayerSpec, NetConfig, Network, Trace};
 pub use train::{
-    evaluate, predict, train, EpochReport, Schedule, Sequence, TrainConfig, TrainReport,
+    evaluate, predict, sgd_step, train, EpochReport, Schedule, Sequence, TrainConfig, TrainReport,
 };
 
 #[cfg(test)]

@@ -7,7 +7,7 @@
 //! rows. The input half of the gates is one GEMM over all steps; only the recurrent
 //! `B x H @ H x 4H` product runs per step, into a buffer allocated before the loop.
 
-use crate::float::{sigmoid, Float};
+use crate::float::Float;
 use ndarray::linalg::general_mat_mul;
 use ndarray::{s, Array1, Array2, ArrayView2, Axis, Zip};
 
@@ -52,6 +52,8 @@ pub struct LstmCache<F: Float> {
     pub gates: Array2<F>,
     /// Cell states per row, rows x H.
     pub c: Array2<F>,
+    /// `tanh` of the cell states, rows x H.
+    pub tc: Array2<F>,
 }
 
 impl<F: Float> Lstm<F> {
@@ -91,38 +93,54 @@ impl<F: Float> Lstm<F> {
         general_mat_mul(F::one(), &x, &self.w_ih.t(), F::one(), &mut gates);
         let mut hs = Array2::<F>::zeros((rows, h));
         let mut cs = Array2::<F>::zeros((rows, h));
+        let mut tcs = Array2::<F>::zeros((rows, h));
         let mut h_prev = Array2::<F>::zeros((b, h));
         let mut c_prev = Array2::<F>::zeros((b, h));
+        // W_hh^T laid out contiguously once, so the per-step product needs no transpose.
+        let w_hh_t = self.w_hh.t().as_standard_layout().into_owned();
         for step in 0..t_len {
             let t = if reverse { t_len - 1 - step } else { step };
             let r0 = t * b;
-            let mut g = gates.slice_mut(s![r0..r0 + b, ..]);
             if step > 0 {
-                general_mat_mul(F::one(), &h_prev, &self.w_hh.t(), F::one(), &mut g);
+                let mut g = gates.slice_mut(s![r0..r0 + b, ..]);
+                general_mat_mul(F::one(), &h_prev, &w_hh_t, F::one(), &mut g);
             }
-            let mut hrow = hs.slice_mut(s![r0..r0 + b, ..]);
-            let mut crow = cs.slice_mut(s![r0..r0 + b, ..]);
             for bi in 0..b {
+                let r = r0 + bi;
+                let (Some(g), Some(c), Some(tc), Some(hv), Some(cp)) = (
+                    gates.row_mut(r).into_slice(),
+                    cs.row_mut(r).into_slice(),
+                    tcs.row_mut(r).into_slice(),
+                    hs.row_mut(r).into_slice(),
+                    c_prev.row(bi).to_slice(),
+                ) else {
+                    continue;
+                };
+                let (gi, rest) = g.split_at_mut(h);
+                let (gf, rest) = rest.split_at_mut(h);
+                let (gg, go) = rest.split_at_mut(h);
+                F::sigmoid_slice(gi);
+                F::sigmoid_slice(gf);
+                F::tanh_slice(gg);
+                F::sigmoid_slice(go);
                 for j in 0..h {
-                    let i = sigmoid(g[[bi, j]]);
-                    let f = sigmoid(g[[bi, h + j]]);
-                    let gg = g[[bi, 2 * h + j]].tanh();
-                    let o = sigmoid(g[[bi, 3 * h + j]]);
-                    let c = f * c_prev[[bi, j]] + i * gg;
-                    let hv = o * c.tanh();
-                    g[[bi, j]] = i;
-                    g[[bi, h + j]] = f;
-                    g[[bi, 2 * h + j]] = gg;
-                    g[[bi, 3 * h + j]] = o;
-                    crow[[bi, j]] = c;
-                    hrow[[bi, j]] = hv;
-                    c_prev[[bi, j]] = c;
-                    h_prev[[bi, j]] = hv;
+                    c[j] = gf[j] * cp[j] + gi[j] * gg[j];
+                }
+                tc.copy_from_slice(c);
+                F::tanh_slice(tc);
+                for j in 0..h {
+                    hv[j] = go[j] * tc[j];
                 }
             }
+            h_prev.assign(&hs.slice(s![r0..r0 + b, ..]));
+            c_prev.assign(&cs.slice(s![r0..r0 + b, ..]));
         }
         let cache = if keep {
-            Some(LstmCache { gates, c: cs })
+            Some(LstmCache {
+                gates,
+                c: cs,
+                tc: tcs,
+            })
         } else {
             None
         };
@@ -164,27 +182,42 @@ impl<F: Float> Lstm<F> {
             let r0 = t * b;
             for bi in 0..b {
                 let r = r0 + bi;
+                let zeros;
+                let cp: &[F] = match prev {
+                    Some(p) => match cache.c.row(p * b + bi).to_slice() {
+                        Some(v) => v,
+                        None => continue,
+                    },
+                    None => {
+                        zeros = vec![F::zero(); h];
+                        &zeros
+                    }
+                };
+                let (Some(g), Some(tc), Some(dhr), Some(dgr), Some(dhn), Some(dcn)) = (
+                    cache.gates.row(r).to_slice(),
+                    cache.tc.row(r).to_slice(),
+                    dh.row(r).to_slice(),
+                    dg.row_mut(r).into_slice(),
+                    dh_next.row(bi).to_slice(),
+                    dc_next.row_mut(bi).into_slice(),
+                ) else {
+                    continue;
+                };
+                let (gi, rest) = g.split_at(h);
+                let (gf, rest) = rest.split_at(h);
+                let (gg, go) = rest.split_at(h);
+                let (di_, rest) = dgr.split_at_mut(h);
+                let (df_, rest) = rest.split_at_mut(h);
+                let (dg_, do_) = rest.split_at_mut(h);
                 for j in 0..h {
-                    let i = cache.gates[[r, j]];
-                    let f = cache.gates[[r, h + j]];
-                    let g = cache.gates[[r, 2 * h + j]];
-                    let o = cache.gates[[r, 3 * h + j]];
-                    let c = cache.c[[r, j]];
-                    let c_prev = prev
-                        .map(|p| cache.c[[p * b + bi, j]])
-                        .unwrap_or_else(F::zero);
-                    let tc = c.tanh();
-                    let dhv = dh[[r, j]] + dh_next[[bi, j]];
-                    let d_o = dhv * tc;
-                    let dc = dc_next[[bi, j]] + dhv * o * (one - tc * tc);
-                    let di = dc * g;
-                    let dgg = dc * i;
-                    let df = dc * c_prev;
-                    dc_next[[bi, j]] = dc * f;
-                    dg[[r, j]] = di * i * (one - i);
-                    dg[[r, h + j]] = df * f * (one - f);
-                    dg[[r, 2 * h + j]] = dgg * (one - g * g);
-                    dg[[r, 3 * h + j]] = d_o * o * (one - o);
+                    let (i, f, g, o, tcj) = (gi[j], gf[j], gg[j], go[j], tc[j]);
+                    let dhv = dhr[j] + dhn[j];
+                    let dc = dcn[j] + dhv * o * (one - tcj * tcj);
+                    dcn[j] = dc * f;
+                    di_[j] = dc * g * i * (one - i);
+                    df_[j] = dc * cp[j] * f * (one - f);
+                    dg_[j] = dc * i * (one - g * g);
+                    do_[j] = dhv * tcj * o * (one - o);
                 }
                 if let Some(p) = prev {
                     h_prev_all.row_mut(r).assign(&hs.row(p * b + bi));
@@ -241,10 +274,20 @@ impl<F: Float> Blstm<F> {
         keep: bool,
     ) -> (Array2<F>, Option<BlstmCache<F>>) {
         let h = self.fwd.hidden();
-        let ((hf, cf), (hb, cb)) = rayon::join(
-            || self.fwd.forward(x, seq, false, keep),
-            || self.bwd.forward(x, seq, true, keep),
-        );
+        // Training (keep): the directions run one after the other so that BLAS can use every
+        // thread for each GEMM; inference: in parallel, since its per-step products are
+        // matrix-vector products that BLAS runs on one thread.
+        let ((hf, cf), (hb, cb)) = if keep {
+            (
+                self.fwd.forward(x, seq, false, keep),
+                self.bwd.forward(x, seq, true, keep),
+            )
+        } else {
+            rayon::join(
+                || self.fwd.forward(x, seq, false, keep),
+                || self.bwd.forward(x, seq, true, keep),
+            )
+        };
         let mut out = Array2::<F>::zeros((seq.rows(), 2 * h));
         out.slice_mut(s![.., ..h]).assign(&hf);
         out.slice_mut(s![.., h..]).assign(&hb);
@@ -269,31 +312,25 @@ impl<F: Float> Blstm<F> {
     ) -> Option<Array2<F>> {
         let h = self.fwd.hidden();
         let (gf, gb) = (&mut grad.fwd, &mut grad.bwd);
-        let (dxf, dxb) = rayon::join(
-            || {
-                self.fwd.backward(
-                    x,
-                    seq,
-                    false,
-                    y.slice(s![.., ..h]),
-                    &cache.fwd,
-                    dy.slice(s![.., ..h]),
-                    gf,
-                    need_dx,
-                )
-            },
-            || {
-                self.bwd.backward(
-                    x,
-                    seq,
-                    true,
-                    y.slice(s![.., h..]),
-                    &cache.bwd,
-                    dy.slice(s![.., h..]),
-                    gb,
-                    need_dx,
-                )
-            },
+        let dxf = self.fwd.backward(
+            x,
+            seq,
+            false,
+            y.slice(s![.., ..h]),
+            &cache.fwd,
+            dy.slice(s![.., ..h]),
+            gf,
+            need_dx,
+        );
+        let dxb = self.bwd.backward(
+            x,
+            seq,
+            true,
+            y.slice(s![.., h..]),
+            &cache.bwd,
+            dy.slice(s![.., h..]),
+            gb,
+            need_dx,
         );
         match (dxf, dxb) {
             (Some(a), Some(b)) => {

@@ -151,6 +151,34 @@ pub struct TrainReport {
     pub best_valid_loss: f64,
 }
 
+/// One SGD-with-momentum step (PyTorch's form), in parallel over parameter chunks:
+/// `v <- mu v + g; p <- p - lr v`.
+pub fn sgd_step<F: Float>(
+    net: &mut Network<F>,
+    grads: &Network<F>,
+    velocity: &mut Network<F>,
+    lr: F,
+    mu: F,
+) {
+    use rayon::prelude::*;
+    for ((p, g), v) in net
+        .tensors_mut()
+        .into_iter()
+        .zip(grads.tensors())
+        .zip(velocity.tensors_mut())
+    {
+        p.par_chunks_mut(crate::float::PAR_CHUNK)
+            .zip(g.par_chunks(crate::float::PAR_CHUNK))
+            .zip(v.par_chunks_mut(crate::float::PAR_CHUNK))
+            .for_each(|((p, g), v)| {
+                for ((pi, &gi), vi) in p.iter_mut().zip(g).zip(v.iter_mut()) {
+                    *vi = mu * *vi + gi;
+                    *pi -= lr * *vi;
+                }
+            });
+    }
+}
+
 fn check_seqs<F: Float>(
     seqs: &[Sequence<'_, F>],
     net: &Network<F>,
@@ -328,18 +356,7 @@ pub fn train<F: Float>(
             }
             loss_sum += loss * (t * b) as f64;
             frames += t * b;
-            let (lr_f, mu_f) = (F::of(lr), F::of(mu));
-            for ((p, g), v) in net
-                .tensors_mut()
-                .into_iter()
-                .zip(grads.tensors())
-                .zip(velocity.tensors_mut())
-            {
-                for ((pi, &gi), vi) in p.iter_mut().zip(g).zip(v.iter_mut()) {
-                    *vi = mu_f * *vi + gi;
-                    *pi -= lr_f * *vi;
-                }
-            }
+            sgd_step(net, &grads, &mut velocity, F::of(lr), F::of(mu));
         }
         let train_loss = loss_sum / frames.max(1) as f64;
         let valid_loss = if valid.is_empty() {
