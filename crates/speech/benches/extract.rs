@@ -4,6 +4,7 @@
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use criterion::{criterion_group, criterion_main, Criterion};
+use hms_blas as _;
 use hms_speech::{read_wav, Frontend, FrontendConfig};
 use std::path::PathBuf;
 

@@ -20,8 +20,12 @@
 //!   (`src/lldcore/pitchACF.cpp`), `cAcf` (`src/dspcore/acf.cpp`), `cContourSmoother`.
 //! - Haag & Shimodaira (2016), section 3.1.
 //!
+//! The per-frame warped-autocorrelation product runs through BLAS (`dgemv`, ndarray's `blas`
+//! feature): a binary using this crate links a BLAS, e.g. by naming `hms_blas`.
+//!
 //! # Example
 //! ```
+//! # use hms_blas as _;
 //! use hms_speech::{Frontend, FrontendConfig};
 //!
 //! // 0.5 s of a 150 Hz buzz with a little noise-like modulation, at 16 kHz.
@@ -55,6 +59,9 @@ pub use mcep::{freqt, frqtr, Mcep, McepConfig, McepStatus};
 pub use opensmile::{acf_preskip, log_energy, rms_energy, Voicing, ENERGY_FLOOR};
 
 use hms_track::{DeltaWindow, Track};
+
+#[cfg(test)]
+use hms_blas as _;
 use ndarray::Array2;
 use rayon::prelude::*;
 
@@ -122,6 +129,7 @@ pub struct Frontend {
     cfg: FrontendConfig,
     blackman: Vec<f64>,
     mcep: Mcep,
+    voicing: Voicing,
 }
 
 impl Frontend {
@@ -142,6 +150,7 @@ impl Frontend {
             cfg,
             blackman: blackman_sptk(FRAME_LEN),
             mcep,
+            voicing: Voicing::new(FRAME_LEN, 512, 0.025)?,
         })
     }
 
@@ -167,12 +176,12 @@ impl Frontend {
         }
         let t_len = centred_count(x.len(), HOP);
         let m1 = self.cfg.mcep.order + 1;
-        let chunk = 64;
+        let chunk = 200;
         let results: Vec<Result<ChunkOut>> = (0..t_len.div_ceil(chunk))
             .into_par_iter()
             .map(|c| {
                 let mut mcep = self.mcep.clone();
-                let mut voicing = Voicing::new(FRAME_LEN, 512, 0.025)?;
+                let mut voicing = self.voicing.clone();
                 let lo = c * chunk;
                 let hi = (lo + chunk).min(t_len);
                 let mut frame = vec![0.0; FRAME_LEN];

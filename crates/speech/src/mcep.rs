@@ -80,22 +80,28 @@ fn matvec_rows(m: &[f64], x: &[f64], out: &mut [f64]) {
     }
 }
 
-/// Dot product with eight independent lanes, written so that the compiler vectorises it;
-/// compiled for AVX2+FMA CPUs too and chosen at run time (multiversion).
+/// Dot product in SIMD lanes (`wide::f64x4`, two accumulators), compiled for AVX2+FMA CPUs
+/// too and chosen at run time (multiversion).
 #[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 fn dot8(a: &[f64], b: &[f64]) -> f64 {
-    let mut acc = [0.0_f64; 8];
-    let ca = a.chunks_exact(8);
-    let cb = b.chunks_exact(8);
-    let (ra, rb) = (ca.remainder(), cb.remainder());
-    for (p, q) in ca.zip(cb) {
-        for l in 0..8 {
-            acc[l] += p[l] * q[l];
-        }
+    use wide::f64x4;
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc0 = f64x4::ZERO;
+    let mut acc1 = f64x4::ZERO;
+    let main = n / 8 * 8;
+    let mut k = 0;
+    while k < main {
+        let (p, q) = (&a[k..k + 8], &b[k..k + 8]);
+        acc0 += f64x4::new([p[0], p[1], p[2], p[3]]) * f64x4::new([q[0], q[1], q[2], q[3]]);
+        acc1 += f64x4::new([p[4], p[5], p[6], p[7]]) * f64x4::new([q[4], q[5], q[6], q[7]]);
+        k += 8;
     }
-    let mut s = ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]));
-    for (p, q) in ra.iter().zip(rb) {
-        s += p * q;
+    let l = (acc0 + acc1).to_array();
+    let mut s = (l[0] + l[1]) + (l[2] + l[3]);
+    while k < n {
+        s += a[k] * b[k];
+        k += 1;
     }
     s
 }
@@ -112,26 +118,94 @@ fn matvec_cols(m: &[f64], x: &[f64], out: &mut [f64]) {
     }
 }
 
-#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
-/// `ratio_i = P_i / exp(2 e_i)`, four bins at a time (`wide`'s exp: range reduction plus a
-/// degree-13 polynomial, within 2 ulp of libm's).
-fn spectrum_ratio(period: &[f64], e: &[f64], ratio: &mut [f64]) {
-    use wide::f64x4;
-    let mut rc = ratio.chunks_exact_mut(4);
-    let mut pc = period.chunks_exact(4);
-    let mut ec = e.chunks_exact(4);
-    for ((r, p), x) in (&mut rc).zip(&mut pc).zip(&mut ec) {
-        let xv = f64x4::new([x[0], x[1], x[2], x[3]]);
-        let pv = f64x4::new([p[0], p[1], p[2], p[3]]);
-        r.copy_from_slice(&(pv / (xv + xv).exp()).to_array());
+/// `exp(x)` for `|x| <= 700` in a branch-free form the compiler vectorises: `x = k ln 2 + r`
+/// (Cody-Waite, two-part ln 2), `exp(r)` by its Taylor series to degree 13 (truncation error
+/// below 1e-17 for `|r| <= ln 2 / 2`), `2^k` by building the exponent bits.
+#[inline(always)]
+fn exp_lane(x: f64) -> f64 {
+    const LOG2E: f64 = std::f64::consts::LOG2_E;
+    const LN2_HI: f64 = 0.693_145_751_953_125;
+    const LN2_LO: f64 = 1.428_606_820_309_417_2e-6;
+    const SHIFTER: f64 = 6_755_399_441_055_744.0; // 1.5 * 2^52: rounds to an integer
+    let x = x.clamp(-700.0, 700.0);
+    let t = x * LOG2E + SHIFTER;
+    let kf = t - SHIFTER;
+    let r = (x - kf * LN2_HI) - kf * LN2_LO;
+    let mut p = 1.0 / 6_227_020_800.0;
+    for c in [
+        1.0 / 479_001_600.0,
+        1.0 / 39_916_800.0,
+        1.0 / 3_628_800.0,
+        1.0 / 362_880.0,
+        1.0 / 40_320.0,
+        1.0 / 5_040.0,
+        1.0 / 720.0,
+        1.0 / 120.0,
+        1.0 / 24.0,
+        1.0 / 6.0,
+        0.5,
+        1.0,
+        1.0,
+    ] {
+        p = p * r + c;
     }
-    for ((r, &p), &x) in rc
-        .into_remainder()
-        .iter_mut()
-        .zip(pc.remainder())
-        .zip(ec.remainder())
-    {
-        *r = p / (x + x).exp();
+    // The low bits of t hold k (two's complement); add the bias and move it to the exponent.
+    let k = t.to_bits().wrapping_sub(SHIFTER.to_bits()) as i64;
+    let scale = f64::from_bits(((k + 1023) as u64) << 52);
+    p * scale
+}
+
+/// `ln(x)` for positive normal `x` in a branch-free, vectorisable form: `x = m 2^e` with
+/// `m` in `[sqrt(1/2), sqrt(2))`, `ln m = 2 atanh(s)`, `s = (m - 1) / (m + 1)`, the odd series
+/// to `s^23` (truncation error below 1e-19 for `|s| <= 0.172`).
+#[inline(always)]
+fn ln_lane(x: f64) -> f64 {
+    const MANT: u64 = (1u64 << 52) - 1;
+    let bits = x.to_bits();
+    let e = ((bits >> 52) & 0x7ff) as i64 - 1023;
+    let m = f64::from_bits((bits & MANT) | (1023u64 << 52));
+    let big = m > std::f64::consts::SQRT_2;
+    let m = if big { m * 0.5 } else { m };
+    let e = (e + i64::from(big)) as f64;
+    let s = (m - 1.0) / (m + 1.0);
+    let s2 = s * s;
+    let mut p = 1.0 / 23.0;
+    for c in [
+        1.0 / 21.0,
+        1.0 / 19.0,
+        1.0 / 17.0,
+        1.0 / 15.0,
+        1.0 / 13.0,
+        1.0 / 11.0,
+        1.0 / 9.0,
+        1.0 / 7.0,
+        1.0 / 5.0,
+        1.0 / 3.0,
+        1.0,
+    ] {
+        p = p * s2 + c;
+    }
+    e * std::f64::consts::LN_2 + 2.0 * s * p
+}
+
+/// `out_i = ln(x_i)`: the vector form for positive normal values, libm otherwise.
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+fn ln_slice(x: &[f64], out: &mut [f64]) {
+    for (o, &v) in out.iter_mut().zip(x) {
+        *o = ln_lane(v);
+    }
+    for (o, &v) in out.iter_mut().zip(x) {
+        if !(f64::MIN_POSITIVE..f64::INFINITY).contains(&v) {
+            *o = v.ln();
+        }
+    }
+}
+
+/// `ratio_i = P_i / exp(2 e_i)`, vectorised by the compiler (AVX2+FMA where available).
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+fn spectrum_ratio(period: &[f64], e: &[f64], ratio: &mut [f64]) {
+    for ((r, &p), &x) in ratio.iter_mut().zip(period).zip(e) {
+        *r = p / exp_lane(x + x);
     }
 }
 
@@ -383,8 +457,8 @@ impl Mcep {
             });
         }
         // Periodogram |X|^2 + eps on bins 0..=N/2 (the rest mirrors them).
-        self.buf.iter_mut().for_each(|v| *v = 0.0);
         self.buf[..frame.len()].copy_from_slice(frame);
+        self.buf[frame.len()..].iter_mut().for_each(|v| *v = 0.0);
         self.fwd
             .process_with_scratch(&mut self.buf, &mut self.spec, &mut self.scratch_f)
             .map_err(|e| SpeechError::Fft(e.to_string()))?;
@@ -396,9 +470,7 @@ impl Mcep {
         }
         // Initial cepstrum: IFFT of the log periodogram, c[0] and c[N/2] halved, warped.
         let w = &mut self.work;
-        for (l, p) in w.logp.iter_mut().zip(&self.period) {
-            *l = p.ln();
-        }
+        ln_slice(&self.period, &mut w.logp);
         inverse_even(
             &self.inv,
             &w.logp,
@@ -421,14 +493,26 @@ impl Mcep {
             // its warped autocorrelation r(0..2m) (freqt, FFT, IFFT and frqtr as two matrices).
             matvec_cols(&tables.spec, mc, &mut w.re);
             spectrum_ratio(&self.period, &w.re, &mut w.ratio);
-            matvec_rows(&tables.corr, &w.ratio, &mut w.rk);
-            let t = w.rk[0];
+            // r(0) decides convergence; the other 2m orders are needed only if we go on.
+            let h1 = w.ratio.len();
+            let t = dot8(&tables.corr[..h1], &w.ratio);
             if j >= self.cfg.min_iter {
                 if ((t - s) / t).abs() < self.cfg.threshold {
                     converged = true;
                     break;
                 }
                 s = t;
+            }
+            w.rk[0] = t;
+            {
+                let a = ndarray::ArrayView2::from_shape(
+                    (tables.corr.len() / h1 - 1, h1),
+                    &tables.corr[h1..],
+                )
+                .map_err(|e| SpeechError::Fft(e.to_string()))?;
+                let xv = ndarray::ArrayView1::from(&w.ratio[..]);
+                let mut yv = ndarray::ArrayViewMut1::from(&mut w.rk[1..]);
+                ndarray::linalg::general_mat_vec_mul(1.0, &a, &xv, 0.0, &mut yv);
             }
             let rk = &w.rk;
             for i in 0..=m {
@@ -614,6 +698,27 @@ impl Theq {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn vector_log_matches_libm() {
+        let xs: Vec<f64> = (0..4000)
+            .map(|i| 10f64.powf(-300.0 + 0.15 * i as f64) * (1.0 + 0.37 * (i % 7) as f64))
+            .collect();
+        let mut out = vec![0.0; xs.len()];
+        ln_slice(&xs, &mut out);
+        for (x, l) in xs.iter().zip(&out) {
+            let want = x.ln();
+            assert!(
+                (l - want).abs() <= 4.0 * f64::EPSILON * want.abs().max(1.0),
+                "ln({x}) = {l}, libm {want}"
+            );
+        }
+        let mut o = [0.0; 3];
+        ln_slice(&[0.0, 1e-320, 1.0], &mut o);
+        assert_eq!(o[0], f64::NEG_INFINITY);
+        assert!((o[1] - 1e-320f64.ln()).abs() < 1e-12);
+        assert_eq!(o[2], 0.0);
+    }
 
     #[test]
     fn fast_kernels_match_slow_references() {

@@ -31,7 +31,8 @@ pub fn acf_preskip(frame_len: usize, fft_len: usize, frame_seconds: f64, max_pit
     (1.0 / (max_pitch * tsamp)) as usize
 }
 
-/// A reusable voicing analyser (`cPitchACF` voiceProb).
+/// A reusable voicing analyser (`cPitchACF` voiceProb). Cloning shares the FFT plans.
+#[derive(Clone)]
 pub struct Voicing {
     fft_len: usize,
     window: Vec<f64>,
@@ -102,10 +103,11 @@ impl Voicing {
             });
         }
         let n = self.fft_len;
-        self.buf.iter_mut().for_each(|v| *v = 0.0);
+        let len = frame.len();
         for (b, (&x, &w)) in self.buf.iter_mut().zip(frame.iter().zip(&self.window)) {
             *b = x * w;
         }
+        self.buf[len..].iter_mut().for_each(|v| *v = 0.0);
         self.fwd
             .process_with_scratch(&mut self.buf, &mut self.spec, &mut self.scratch_f)
             .map_err(|e| SpeechError::Fft(e.to_string()))?;

@@ -2,6 +2,8 @@
 //! resampler's pass-band and stop-band on synthetic tones.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+use hms_blas as _;
+
 use hms_speech::{read_wav, resample, Frontend, FrontendConfig, SpeechError, ENERGY_FLOOR};
 use std::path::PathBuf;
 

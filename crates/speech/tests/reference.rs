@@ -2,6 +2,8 @@
 //! CMU ARCTIC `arctic_a0007.wav` (`fixtures/speech`, made by `fixtures/speech/make_refs.py`).
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+use hms_blas as _;
+
 use hms_speech::{
     blackman_sptk, centred_count, centred_frame, log_energy, read_wav, resample, Frontend,
     FrontendConfig, Mcep, McepConfig, Voicing, FRAME_LEN, HOP,
