@@ -9,6 +9,7 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 
 mod bench;
+mod blender;
 mod cca;
 mod features;
 mod head_motion;
@@ -35,6 +36,8 @@ enum Command {
     HeadMotion(head_motion::Args),
     /// Benchmarks with a summary against the PyTorch anchors (`nets`).
     Bench(bench::Args),
+    /// Import a BVH into a real Blender (if installed) and check the bone's rotations.
+    BlenderCheck(blender::Args),
 }
 
 fn main() -> Result<()> {
@@ -45,5 +48,6 @@ fn main() -> Result<()> {
         Command::Features(args) => features::run(&args),
         Command::HeadMotion(args) => head_motion::run(&args),
         Command::Bench(args) => bench::run(&args),
+        Command::BlenderCheck(args) => blender::run(&args),
     }
 }
