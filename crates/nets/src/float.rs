@@ -30,13 +30,17 @@ pub trait Float:
     fn sigmoid_slice(xs: &mut [Self]);
 }
 
+/// Whether long element-wise kernels are split over rayon's threads (measured: on, slightly
+/// faster than off on 2 cores).
+pub(crate) const PARALLEL_ELEMENTWISE: bool = true;
+
 /// Elements per parallel task of the element-wise kernels.
 pub(crate) const PAR_CHUNK: usize = 1 << 14;
 
 /// Applies `f` to `xs` in parallel chunks when it is long.
 pub(crate) fn par_apply<F: Float>(xs: &mut [F], f: fn(&mut [F])) {
     use rayon::prelude::*;
-    if xs.len() <= PAR_CHUNK {
+    if xs.len() <= PAR_CHUNK || !PARALLEL_ELEMENTWISE {
         f(xs);
     } else {
         xs.par_chunks_mut(PAR_CHUNK).for_each(f);

@@ -354,6 +354,30 @@ impl<F: Float> Network<F> {
         dy: Array2<F>,
         need_dx: bool,
     ) -> Result<(Network<F>, Option<Array2<F>>)> {
+        let mut grads = Network::zeros(&self.config)?;
+        let dx = self.backward_into(x, seq, trace, dy, &mut grads, need_dx)?;
+        Ok((grads, dx))
+    }
+
+    /// As [`Network::backward`], writing the gradients into `grads` (a network of the same
+    /// configuration, e.g. reused across minibatches; every value is overwritten).
+    ///
+    /// # Errors
+    /// A `dy` or `grads` whose shape differs from the network's.
+    pub fn backward_into(
+        &self,
+        x: ArrayView2<'_, F>,
+        seq: SeqShape,
+        trace: &Trace<F>,
+        dy: Array2<F>,
+        grads: &mut Network<F>,
+        need_dx: bool,
+    ) -> Result<Option<Array2<F>>> {
+        if grads.config != self.config {
+            return Err(NetError::Shape(
+                "gradient buffer has another configuration".into(),
+            ));
+        }
         let n = self.layers.len();
         if trace.outputs.len() != n || dy.dim() != trace.outputs[n - 1].dim() {
             return Err(NetError::Shape(format!(
@@ -362,7 +386,6 @@ impl<F: Float> Network<F> {
                 trace.outputs.last().map(|o| o.dim())
             )));
         }
-        let mut grads = Network::zeros(&self.config)?;
         let mut d = dy;
         for i in (0..n).rev() {
             let inp = if i == 0 {
@@ -388,10 +411,10 @@ impl<F: Float> Network<F> {
             };
             match dx {
                 Some(dx) => d = dx,
-                None => return Ok((grads, None)),
+                None => return Ok(None),
             }
         }
-        Ok((grads, Some(d)))
+        Ok(Some(d))
     }
 
     /// Frame-wise MSE (mean over every element) of the output for `x` against `target`, its
@@ -418,6 +441,31 @@ impl<F: Float> Network<F> {
         let (loss, dy) = mse(y.view(), target);
         let (g, dx) = self.backward(x, seq, &trace, dy, need_dx)?;
         Ok((loss, g, dx))
+    }
+
+    /// As [`Network::loss_and_grads`], writing the parameter gradients into `grads`.
+    ///
+    /// # Errors
+    /// Shapes that do not fit.
+    pub fn loss_and_grads_into(
+        &self,
+        x: ArrayView2<'_, F>,
+        target: ArrayView2<'_, F>,
+        seq: SeqShape,
+        grads: &mut Network<F>,
+    ) -> Result<f64> {
+        let trace = self.forward_trace(x, seq)?;
+        let y = &trace.outputs[self.layers.len() - 1];
+        if y.dim() != target.dim() {
+            return Err(NetError::Shape(format!(
+                "target is {:?}, the output is {:?}",
+                target.dim(),
+                y.dim()
+            )));
+        }
+        let (loss, dy) = mse(y.view(), target);
+        self.backward_into(x, seq, &trace, dy, grads, false)?;
+        Ok(loss)
     }
 }
 

@@ -308,6 +308,7 @@ pub fn train<F: Float>(
         }
     }
     let mut velocity = Network::<F>::zeros(net.config())?;
+    let mut grads = Network::<F>::zeros(net.config())?;
     let mut best = net.clone();
     let mut best_loss = f64::INFINITY;
     let mut best_epoch = 0;
@@ -350,7 +351,7 @@ pub fn train<F: Float>(
                     y.row_mut(r).assign(&train[si].y.row(st + k));
                 }
             }
-            let (loss, grads, _) = net.loss_and_grads(x.view(), y.view(), seq, false)?;
+            let loss = net.loss_and_grads_into(x.view(), y.view(), seq, &mut grads)?;
             if !loss.is_finite() {
                 return Err(NetError::Diverged { epoch, loss });
             }
