@@ -13,6 +13,7 @@ mod blender;
 mod cca;
 mod features;
 mod head_motion;
+mod simulate;
 mod validate;
 
 use hms_blas as _;
@@ -38,6 +39,10 @@ enum Command {
     Bench(bench::Args),
     /// Import a BVH into a real Blender (if installed) and check the bone's rotations.
     BlenderCheck(blender::Args),
+    /// Write the simulated talker corpus (WAV, C3D, EMA, manifest).
+    Simulate(simulate::SimArgs),
+    /// Load a corpus (timing first and cached loads) and measure linear predictability.
+    CorpusStats(simulate::StatsArgs),
 }
 
 fn main() -> Result<()> {
@@ -49,5 +54,7 @@ fn main() -> Result<()> {
         Command::HeadMotion(args) => head_motion::run(&args),
         Command::Bench(args) => bench::run(&args),
         Command::BlenderCheck(args) => blender::run(&args),
+        Command::Simulate(args) => simulate::run_simulate(&args),
+        Command::CorpusStats(args) => simulate::run_stats(&args),
     }
 }

@@ -1,0 +1,240 @@
+//! Loading a corpus: per recording, the speech track (hms-speech) and the head track
+//! (hms-mocap) on the common 100 Hz grid, aligned by time and trimmed, in parallel, with an
+//! on-disk cache of the extracted features.
+
+use crate::error::{CorpusError, Result};
+use crate::manifest::{Manifest, Recording, Split};
+use hms_speech::{read_wav, Frontend, FrontendConfig};
+use hms_track::Track;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+use std::path::{Path, PathBuf};
+
+/// Bumped whenever the cached representation or the extraction changes meaning.
+const CACHE_VERSION: &str = "hmsynth-corpus-cache-1";
+
+/// How to load a corpus.
+#[derive(Debug, Clone)]
+pub struct LoadConfig {
+    /// The speech front-end.
+    pub frontend: FrontendConfig,
+    /// Head-motion frame rate (100).
+    pub rate: f64,
+    /// Where extracted tracks are cached (`None`: no cache).
+    pub cache_dir: Option<PathBuf>,
+}
+
+impl Default for LoadConfig {
+    fn default() -> Self {
+        Self {
+            frontend: FrontendConfig::default(),
+            rate: 100.0,
+            cache_dir: None,
+        }
+    }
+}
+
+/// Where a track came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Source {
+    /// Computed now (and stored, if there is a cache).
+    Computed,
+    /// Read from the cache.
+    Cached,
+    /// The cache entry was unreadable or stale and was rebuilt.
+    Rebuilt,
+}
+
+/// One loaded recording: both tracks on one grid.
+#[derive(Debug, Clone)]
+pub struct LoadedRecording {
+    /// Recording id.
+    pub id: String,
+    /// Speaker.
+    pub speaker: String,
+    /// Split.
+    pub split: Split,
+    /// Speech features (28 columns, or 52 with EMA), aligned.
+    pub speech: Track,
+    /// Head motion (9 columns), aligned.
+    pub head: Track,
+    /// Frames cut from the (start, end) of the speech track by the alignment.
+    pub trimmed_speech: (usize, usize),
+    /// Frames cut from the (start, end) of the head track by the alignment.
+    pub trimmed_head: (usize, usize),
+    /// Where the speech track came from.
+    pub speech_source: Source,
+    /// Where the head track came from.
+    pub head_source: Source,
+}
+
+fn hash_file(h: &mut Sha256, path: &Path) -> Result<()> {
+    let bytes = std::fs::read(path).map_err(|e| CorpusError::Io {
+        path: path.to_path_buf(),
+        detail: e.to_string(),
+    })?;
+    h.update((bytes.len() as u64).to_le_bytes());
+    h.update(&bytes);
+    Ok(())
+}
+
+fn hex(d: &[u8]) -> String {
+    d.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// Reads a cached track if its sidecar carries `key`; any problem means "not cached".
+fn read_cache(path: &Path, key: &str) -> Option<Track> {
+    let (t, meta) = Track::read_npy(path).ok()?;
+    (meta.extra.get("cache_key").and_then(|v| v.as_str()) == Some(key)).then_some(t)
+}
+
+fn cached(
+    dir: Option<&Path>,
+    kind: &str,
+    key: &str,
+    compute: impl FnOnce() -> Result<Track>,
+) -> Result<(Track, Source)> {
+    let Some(dir) = dir else {
+        return Ok((compute()?, Source::Computed));
+    };
+    let path = dir.join(format!("{kind}-{key}.npy"));
+    let existed = path.exists();
+    if let Some(t) = read_cache(&path, key) {
+        return Ok((t, Source::Cached));
+    }
+    let t = compute()?;
+    std::fs::create_dir_all(dir).map_err(|e| CorpusError::Io {
+        path: dir.to_path_buf(),
+        detail: e.to_string(),
+    })?;
+    let mut extra = serde_json::Map::new();
+    extra.insert(
+        "cache_key".into(),
+        serde_json::Value::String(key.to_string()),
+    );
+    t.write_npy(&path, extra).map_err(|e| CorpusError::Io {
+        path: path.clone(),
+        detail: e.to_string(),
+    })?;
+    Ok((
+        t,
+        if existed {
+            Source::Rebuilt
+        } else {
+            Source::Computed
+        },
+    ))
+}
+
+fn speech_track(r: &Recording, fe: &Frontend) -> Result<Track> {
+    let err = |d: String| CorpusError::Recording {
+        id: r.id.clone(),
+        detail: d,
+    };
+    let audio = read_wav(&r.audio, r.channel).map_err(|e| err(e.to_string()))?;
+    let ema = match &r.ema {
+        Some(p) => Some(Track::read_npy(p).map_err(|e| err(e.to_string()))?.0),
+        None => None,
+    };
+    fe.extract_with_ema(&audio.samples, audio.rate, ema.as_ref())
+        .map_err(|e| err(e.to_string()))
+}
+
+fn head_track(r: &Recording, rate: f64) -> Result<Track> {
+    let err = |d: String| CorpusError::Recording {
+        id: r.id.clone(),
+        detail: d,
+    };
+    let set = hms_mocap::read_markers(&r.mocap).map_err(|e| err(e.to_string()))?;
+    fn refs(v: &[String]) -> Vec<&str> {
+        v.iter().map(String::as_str).collect()
+    }
+    let cfg = hms_mocap::HeadConfig::new(&refs(&r.markers), &refs(&r.front), &refs(&r.back), r.up)
+        .map_err(|e| err(e.to_string()))?;
+    let head = hms_mocap::head_rotation(&set, &cfg).map_err(|e| err(e.to_string()))?;
+    head.head_track(rate).map_err(|e| err(e.to_string()))
+}
+
+/// Loads one recording (see [`load_corpus`]).
+///
+/// # Errors
+/// Unreadable files, extraction failures, or tracks that do not overlap in time.
+pub fn load_recording(r: &Recording, cfg: &LoadConfig) -> Result<LoadedRecording> {
+    let fe = Frontend::new(cfg.frontend).map_err(|e| CorpusError::Recording {
+        id: r.id.clone(),
+        detail: e.to_string(),
+    })?;
+    let dir = cfg.cache_dir.as_deref();
+    let mut hs = Sha256::new();
+    hs.update(CACHE_VERSION);
+    hs.update(format!("speech {:?} channel {}", cfg.frontend, r.channel));
+    hash_file(&mut hs, &r.audio)?;
+    if let Some(e) = &r.ema {
+        hash_file(&mut hs, e)?;
+        hash_file(&mut hs, &hms_track::sidecar_path(e))?;
+    }
+    let skey = hex(&hs.finalize());
+    let mut hh = Sha256::new();
+    hh.update(CACHE_VERSION);
+    hh.update(format!(
+        "head {:?} {:?} {:?} {:?} {}",
+        r.markers, r.front, r.back, r.up, cfg.rate
+    ));
+    hash_file(&mut hh, &r.mocap)?;
+    let hkey = hex(&hh.finalize());
+    let (s_res, h_res) = rayon::join(
+        || cached(dir, "speech", &skey, || speech_track(r, &fe)),
+        || cached(dir, "head", &hkey, || head_track(r, cfg.rate)),
+    );
+    let (speech, ss) = s_res?;
+    let (head, hsrc) = h_res?;
+    // The mocap clock starts `offset` seconds into the audio.
+    let head = Track::with_start(
+        head.data().clone(),
+        head.rate(),
+        head.start() + r.offset,
+        head.names().to_vec(),
+    )
+    .map_err(|e| CorpusError::Recording {
+        id: r.id.clone(),
+        detail: e.to_string(),
+    })?;
+    let al = hms_track::align(&[&speech, &head]).map_err(|e| CorpusError::Recording {
+        id: r.id.clone(),
+        detail: e.to_string(),
+    })?;
+    let mut tracks = al.tracks.into_iter();
+    let (speech_a, head_a) = match (tracks.next(), tracks.next()) {
+        (Some(a), Some(b)) => (a, b),
+        _ => {
+            return Err(CorpusError::Recording {
+                id: r.id.clone(),
+                detail: "alignment lost a track".into(),
+            })
+        }
+    };
+    Ok(LoadedRecording {
+        id: r.id.clone(),
+        speaker: r.speaker.clone(),
+        split: r.split,
+        speech: speech_a,
+        head: head_a,
+        trimmed_speech: al.trimmed[0],
+        trimmed_head: al.trimmed[1],
+        speech_source: ss,
+        head_source: hsrc,
+    })
+}
+
+/// Loads every recording of `manifest` in parallel.
+///
+/// # Errors
+/// The first recording that fails, named by id.
+pub fn load_corpus(manifest: &Manifest, cfg: &LoadConfig) -> Result<Vec<LoadedRecording>> {
+    manifest
+        .recordings
+        .par_iter()
+        .map(|r| load_recording(r, cfg))
+        .collect()
+}

@@ -1,0 +1,575 @@
+//! The simulated talker corpus: speech from a source-filter talker whose articulators are the
+//! EMA ground truth, head motion driven by its prosody, written in the real formats
+//! (multichannel 44.1 kHz WAV, C3D at 100 Hz with 4 head markers, EMA `.npy`) with a
+//! manifest, so it reads back through the same path as real data. Deterministic for a seed.
+//! `docs/CORPUS.md` describes the model.
+
+use crate::error::{CorpusError, Result};
+use hms_mocap::rotation::{apply, from_pitch_yaw_roll};
+use hms_mocap::{write_c3d, MarkerSet, Processor, Storage};
+use hms_track::Track;
+use ndarray::{Array2, Array3};
+use rand::{rngs::StdRng, Rng, SeedableRng};
+use rand_distr::{Distribution, Normal};
+use rayon::prelude::*;
+use std::f64::consts::PI;
+use std::path::{Path, PathBuf};
+
+/// Audio rate of the simulated recordings (the paper's recordings were 44.1 kHz).
+pub const SIM_AUDIO_RATE: u32 = 44_100;
+/// Control and mocap rate.
+const RATE: f64 = 100.0;
+/// Head markers in the head frame (mm; X forward, Y left, Z up, origin at the rotation centre).
+const HEAD_MARKERS: [(&str, [f64; 3]); 4] = [
+    ("LFHD", [80.0, 55.0, 60.0]),
+    ("RFHD", [80.0, -55.0, 60.0]),
+    ("LBHD", [-90.0, 60.0, 50.0]),
+    ("RBHD", [-90.0, -60.0, 50.0]),
+];
+/// Standard deviation of the optical marker noise in mm.
+pub const MARKER_NOISE_MM: f64 = 0.3;
+
+/// Size of the simulated corpus.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SimConfig {
+    /// Seed of every random choice.
+    pub seed: u64,
+    /// Speakers (3).
+    pub speakers: usize,
+    /// Recordings per speaker (4: 2 train, 1 valid, 1 test).
+    pub recordings: usize,
+    /// Minutes per recording (4).
+    pub minutes: f64,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        Self {
+            seed: 2016,
+            speakers: 3,
+            recordings: 4,
+            minutes: 4.0,
+        }
+    }
+}
+
+/// Per-speaker voice and motion style.
+#[derive(Debug, Clone, Copy)]
+struct Speaker {
+    f0: f64,
+    f0_range: f64,
+    syl_rate: f64,
+    formant_scale: f64,
+    nod_gain: f64,
+    turn_gain: f64,
+    tilt_gain: f64,
+    accent_prob: f64,
+}
+
+impl Speaker {
+    fn draw(rng: &mut StdRng) -> Self {
+        Self {
+            f0: rng.gen_range(95.0..210.0),
+            f0_range: rng.gen_range(2.0..5.0),
+            syl_rate: rng.gen_range(3.5..5.5),
+            formant_scale: rng.gen_range(0.88..1.12),
+            nod_gain: rng.gen_range(3.0..8.0),
+            turn_gain: rng.gen_range(4.0..12.0),
+            tilt_gain: rng.gen_range(2.0..6.0),
+            accent_prob: rng.gen_range(0.15..0.3),
+        }
+    }
+}
+
+/// The 100 Hz control signals of one talker.
+struct Control {
+    energy: Vec<f64>,
+    voiced: Vec<f64>,
+    f0: Vec<f64>,
+    speaking: Vec<bool>,
+    /// (frame, strength) of pitch accents.
+    accents: Vec<(f64, f64)>,
+    /// Frames at which phrases start.
+    phrases: Vec<usize>,
+    /// 12 articulator coordinates (mm), frames x 12.
+    ema: Array2<f64>,
+}
+
+/// An Ornstein-Uhlenbeck process sampled at 100 Hz: `sd` stationary deviation, `tau` seconds.
+fn ou(rng: &mut StdRng, n: usize, sd: f64, tau: f64) -> Vec<f64> {
+    let a = (-1.0 / (tau * RATE)).exp();
+    let e = Normal::new(0.0, sd * (1.0 - a * a).sqrt())
+        .unwrap_or_else(|_| Normal::new(0.0, 1.0).expect("unit normal"));
+    let mut x = vec![0.0; n];
+    for t in 1..n {
+        x[t] = a * x[t - 1] + e.sample(rng);
+    }
+    x
+}
+
+fn control(rng: &mut StdRng, spk: &Speaker, n: usize, listening_first: bool) -> Control {
+    let mut energy = vec![0.0; n];
+    let mut voiced = vec![0.0; n];
+    let mut f0 = vec![spk.f0; n];
+    let mut speaking = vec![false; n];
+    let mut accents = Vec::new();
+    let mut phrases = Vec::new();
+    let mut open = vec![0.0; n];
+    let mut t = (RATE * 1.0) as usize; // one quiet second for the mocap reference pose
+    let mut talk = !listening_first;
+    while t < n {
+        let turn = if talk {
+            rng.gen_range(4.0..10.0)
+        } else {
+            rng.gen_range(1.5..5.0)
+        };
+        let end = (t + (turn * RATE) as usize).min(n);
+        if talk {
+            let mut p = t;
+            while p < end {
+                let plen = ((rng.gen_range(1.2..3.0) * RATE) as usize).min(end - p);
+                phrases.push(p);
+                let mut s = p;
+                let mut first = true;
+                while s + 5 < p + plen {
+                    let slen = ((RATE / spk.syl_rate) * rng.gen_range(0.7..1.3)) as usize;
+                    let slen = slen.max(8).min(p + plen - s);
+                    let accent = rng.gen_bool(if first { 0.6 } else { spk.accent_prob });
+                    let strength = if accent { rng.gen_range(0.5..1.0) } else { 0.0 };
+                    if accent {
+                        accents.push(((s + slen / 2) as f64, strength));
+                    }
+                    let unvoiced_onset = rng.gen_bool(0.4);
+                    for k in 0..slen {
+                        let tt = s + k;
+                        let ph = k as f64 / slen as f64;
+                        let env = (PI * ph).sin().powf(0.7);
+                        energy[tt] = env * (1.0 + 0.8 * strength);
+                        open[tt] = env;
+                        voiced[tt] = if unvoiced_onset && ph < 0.25 {
+                            0.0
+                        } else {
+                            1.0
+                        };
+                        // Declination over the phrase plus the accent bump, in semitones.
+                        let decl = spk.f0_range * (0.5 - (tt - p) as f64 / plen as f64);
+                        let bump = 3.0 * strength * (PI * ph).sin();
+                        f0[tt] = spk.f0 * 2f64.powf((decl + bump) / 12.0);
+                        speaking[tt] = true;
+                    }
+                    first = false;
+                    s += slen;
+                }
+                p += plen + (rng.gen_range(0.15..0.4) * RATE) as usize;
+            }
+        }
+        t = end;
+        talk = !talk;
+    }
+    // Articulators (mm): jaw and lips follow the syllable opening; tongue moves smoothly.
+    let mut ema = Array2::<f64>::zeros((n, 12));
+    let noise: Vec<Vec<f64>> = (0..12).map(|_| ou(rng, n, 1.5, 0.15)).collect();
+    let neutral = [
+        5.0, 12.0, 5.0, -12.0, 0.0, -20.0, -10.0, 5.0, -30.0, 8.0, -45.0, 6.0,
+    ];
+    for tt in 0..n {
+        let o = open[tt];
+        let row = [
+            noise[0][tt],
+            2.0 * o,
+            noise[2][tt],
+            -8.0 * o,
+            0.5 * noise[4][tt],
+            -10.0 * o,
+            2.0 * noise[6][tt],
+            -4.0 * o + noise[7][tt],
+            3.0 * noise[8][tt],
+            -3.0 * o + noise[9][tt],
+            3.0 * noise[10][tt],
+            -2.0 * o + noise[11][tt],
+        ];
+        for k in 0..12 {
+            ema[[tt, k]] = neutral[k] + row[k];
+        }
+    }
+    Control {
+        energy,
+        voiced,
+        f0,
+        speaking,
+        accents,
+        phrases,
+        ema,
+    }
+}
+
+/// Source-filter synthesis at 44.1 kHz from 100 Hz control signals: a glottal pulse train
+/// (f0, with spectral tilt) or noise, through three time-varying formant resonators whose
+/// frequencies follow the articulators.
+fn synthesise(rng: &mut StdRng, c: &Control, spk: &Speaker, n_samples: usize) -> Vec<f64> {
+    let fs = SIM_AUDIO_RATE as f64;
+    let n = c.energy.len();
+    // Per-frame resonator coefficients.
+    let coeffs: Vec<[(f64, f64, f64); 3]> = (0..n)
+        .map(|t| {
+            let e = c.ema.row(t);
+            let open = ((e[5] + 20.0) / -10.0).clamp(0.0, 1.5);
+            let front = ((e[8] + 30.0) / 6.0).clamp(-1.5, 1.5);
+            let tip = (e[7] - 5.0) / 4.0;
+            let f = [
+                (300.0 + 450.0 * open) * spk.formant_scale,
+                (1300.0 + 350.0 * front - 150.0 * open) * spk.formant_scale,
+                (2500.0 + 200.0 * tip) * spk.formant_scale,
+            ];
+            let bw = [90.0, 130.0, 200.0];
+            let mut out = [(0.0, 0.0, 0.0); 3];
+            for k in 0..3 {
+                let r = (-PI * bw[k] / fs).exp();
+                let th = 2.0 * PI * f[k] / fs;
+                out[k] = (2.0 * r * th.cos(), -r * r, 1.0 - r);
+            }
+            out
+        })
+        .collect();
+    let noise =
+        Normal::new(0.0, 1.0).unwrap_or_else(|_| Normal::new(0.0, 1.0).expect("unit normal"));
+    let mut y = vec![0.0; n_samples];
+    let mut phase = 0.0;
+    let mut tilt = 0.0;
+    let mut st = [[0.0f64; 2]; 3];
+    for (i, out) in y.iter_mut().enumerate() {
+        let pos = i as f64 / fs * RATE;
+        let t0 = (pos.floor() as usize).min(n - 1);
+        let t1 = (t0 + 1).min(n - 1);
+        let w = pos - t0 as f64;
+        let lerp = |v: &[f64]| v[t0] * (1.0 - w) + v[t1] * w;
+        let amp = lerp(&c.energy).max(0.0).sqrt();
+        let v = lerp(&c.voiced);
+        let f0 = lerp(&c.f0);
+        phase += f0 / fs;
+        let pulse = if phase >= 1.0 {
+            phase -= 1.0;
+            1.0
+        } else {
+            0.0
+        };
+        tilt = 0.9 * tilt + 0.1 * pulse * 40.0;
+        let src = v * tilt + (1.0 - v) * 0.6 * noise.sample(rng) + 0.02 * noise.sample(rng);
+        let mut x = src * amp;
+        for k in 0..3 {
+            let (a1, a2, g) = {
+                let (p, q) = (coeffs[t0][k], coeffs[t1][k]);
+                (
+                    p.0 * (1.0 - w) + q.0 * w,
+                    p.1 * (1.0 - w) + q.1 * w,
+                    p.2 * (1.0 - w) + q.2 * w,
+                )
+            };
+            let yk = g * x + a1 * st[k][0] + a2 * st[k][1];
+            st[k][1] = st[k][0];
+            st[k][0] = yk;
+            x = yk;
+        }
+        *out = x;
+    }
+    y
+}
+
+/// Head angles (degrees, frames x 3: pitch, yaw, roll) driven by the prosody.
+fn head_motion(rng: &mut StdRng, c: &Control, spk: &Speaker) -> Array2<f64> {
+    let n = c.energy.len();
+    let mut pitch = ou(rng, n, 2.0, 3.0);
+    let yaw_noise = ou(rng, n, 1.0, 1.0);
+    let roll_noise = ou(rng, n, 0.8, 1.0);
+    let idle = ou(rng, n, 0.5, 0.5);
+    // Nods: start 0.25 s before the accent, peak 0.1 s after it, end 0.6 s after.
+    for &(ta, s) in &c.accents {
+        let lo = (ta - 25.0).max(0.0) as usize;
+        let hi = ((ta + 60.0) as usize).min(n);
+        for t in lo..hi {
+            let tau = (t as f64 - ta) / RATE;
+            let k = if tau < 0.1 {
+                0.5 * (1.0 - (PI * (tau + 0.25) / 0.35).cos())
+            } else {
+                0.5 * (1.0 + (PI * (tau - 0.1) / 0.5).cos())
+            };
+            pitch[t] += spk.nod_gain * s * k;
+        }
+    }
+    // Phrase-level turns (critically damped approach to a new target) and occasional shakes.
+    let mut yaw = vec![0.0; n];
+    let mut target = 0.0;
+    let (mut y, mut dy) = (0.0, 0.0);
+    let omega = 1.0 / 0.4;
+    let mut next = c.phrases.iter().peekable();
+    let mut shakes: Vec<usize> = Vec::new();
+    for t in 0..n {
+        if next.peek().map(|&&p| p == t).unwrap_or(false) {
+            next.next();
+            target = Normal::new(0.0, spk.turn_gain)
+                .map(|d| d.sample(rng))
+                .unwrap_or(0.0);
+            if rng.gen_bool(0.1) {
+                shakes.push(t);
+            }
+        }
+        let acc = omega * omega * (target - y) - 2.0 * omega * dy;
+        dy += acc / RATE;
+        y += dy / RATE;
+        yaw[t] = y;
+    }
+    for &s in &shakes {
+        for k in 0..80usize.min(n - s) {
+            let hann = 0.5 * (1.0 - (2.0 * PI * k as f64 / 80.0).cos());
+            yaw[s + k] += 4.0 * hann * (2.0 * PI * 2.5 * k as f64 / RATE).sin();
+        }
+    }
+    // Tilt with pitch level (smoothed log f0 while voiced).
+    let mut roll = vec![0.0; n];
+    let mut level = 0.0;
+    for t in 0..n {
+        if c.voiced[t] > 0.5 && c.energy[t] > 0.05 {
+            let l = (c.f0[t] / spk.f0).log2();
+            level += (l - level) * (1.0 / (0.5 * RATE));
+        }
+        roll[t] = spk.tilt_gain * 6.0 * level;
+    }
+    let mut out = Array2::<f64>::zeros((n, 3));
+    let calm = RATE as usize; // the first second is the neutral reference pose
+    for t in 0..n {
+        let listen = if c.speaking[t] { 0.0 } else { 1.0 };
+        let ramp = if t < calm / 2 {
+            0.0
+        } else {
+            ((t - calm / 2) as f64 / (calm / 2) as f64).min(1.0)
+        };
+        out[[t, 0]] = ramp * (pitch[t] + listen * idle[t]);
+        out[[t, 1]] = ramp * (yaw[t] + yaw_noise[t]);
+        out[[t, 2]] = ramp * (roll[t] + roll_noise[t]);
+    }
+    out
+}
+
+/// Marker trajectories (mm) from head angles, with body sway, marker noise and occlusions.
+fn markers(rng: &mut StdRng, angles: &Array2<f64>, prefix: &str) -> Result<MarkerSet> {
+    let n = angles.nrows();
+    let sway = [
+        ou(rng, n, 15.0, 2.0),
+        ou(rng, n, 15.0, 2.0),
+        ou(rng, n, 5.0, 2.0),
+    ];
+    let noise = Normal::new(0.0, MARKER_NOISE_MM).map_err(|e| CorpusError::Parameter {
+        name: "noise",
+        value: e.to_string(),
+        why: "normal",
+    })?;
+    let mut pos = Array3::<f64>::zeros((n, 4, 3));
+    for t in 0..n {
+        let r = from_pitch_yaw_roll(
+            angles[[t, 0]].to_radians(),
+            angles[[t, 1]].to_radians(),
+            angles[[t, 2]].to_radians(),
+        );
+        let ramp = if t < RATE as usize { 0.0 } else { 1.0 };
+        let centre = [
+            ramp * sway[0][t],
+            ramp * sway[1][t],
+            1550.0 + ramp * sway[2][t],
+        ];
+        for (m, (_, p)) in HEAD_MARKERS.iter().enumerate() {
+            let q = apply(&r, p);
+            for k in 0..3 {
+                pos[[t, m, k]] = centre[k] + q[k] + noise.sample(rng);
+            }
+        }
+    }
+    // Occlusions, away from the first and last second: single markers (fitted from 3),
+    // and pairs (SLERP-filled).
+    let (lo, hi) = (RATE as usize * 2, n.saturating_sub(RATE as usize * 2));
+    if hi > lo + 100 {
+        let singles = (n as f64 / (20.0 * RATE)).ceil() as usize * 4;
+        let pairs = (n as f64 / (60.0 * RATE)).ceil() as usize;
+        for g in 0..singles + pairs {
+            let len = if g < singles {
+                rng.gen_range(5..60)
+            } else {
+                rng.gen_range(5..20)
+            };
+            let start = rng.gen_range(lo..hi - len);
+            let first = rng.gen_range(0..4);
+            let which: Vec<usize> = if g < singles {
+                vec![first]
+            } else {
+                vec![first, (first + 1) % 4]
+            };
+            for t in start..start + len {
+                for &m in &which {
+                    for k in 0..3 {
+                        pos[[t, m, k]] = f64::NAN;
+                    }
+                }
+            }
+        }
+    }
+    let labels = HEAD_MARKERS
+        .iter()
+        .map(|(l, _)| format!("{prefix}:{l}"))
+        .collect();
+    MarkerSet::new(pos, RATE, labels, "mm").map_err(|e| CorpusError::Parameter {
+        name: "markers",
+        value: e.to_string(),
+        why: "internal",
+    })
+}
+
+fn io_err(path: &Path, e: impl std::fmt::Display) -> CorpusError {
+    CorpusError::Io {
+        path: path.to_path_buf(),
+        detail: e.to_string(),
+    }
+}
+
+fn write_wav(path: &Path, channels: &[Vec<f64>]) -> Result<()> {
+    let spec = hound::WavSpec {
+        channels: channels.len() as u16,
+        sample_rate: SIM_AUDIO_RATE,
+        bits_per_sample: 16,
+        sample_format: hound::SampleFormat::Int,
+    };
+    let tmp = path.with_extension("wav.tmp");
+    let mut w = hound::WavWriter::create(&tmp, spec).map_err(|e| io_err(path, e))?;
+    let n = channels.iter().map(Vec::len).min().unwrap_or(0);
+    for i in 0..n {
+        for ch in channels {
+            let s = (ch[i] * 32767.0).round().clamp(-32768.0, 32767.0) as i16;
+            w.write_sample(s).map_err(|e| io_err(path, e))?;
+        }
+    }
+    w.finalize().map_err(|e| io_err(path, e))?;
+    std::fs::rename(&tmp, path).map_err(|e| io_err(path, e))
+}
+
+fn normalise(x: &mut [f64], peak: f64) {
+    let m = x.iter().fold(0.0_f64, |a, &v| a.max(v.abs()));
+    if m > 0.0 {
+        x.iter_mut().for_each(|v| *v *= peak / m);
+    }
+}
+
+/// What [`simulate`] wrote.
+#[derive(Debug, Clone)]
+pub struct SimReport {
+    /// The manifest.
+    pub manifest: PathBuf,
+    /// Recording ids.
+    pub recordings: Vec<String>,
+}
+
+/// Writes a complete simulated corpus into `out`: `manifest.toml`, `audio/<id>.wav` (3
+/// channels at 44.1 kHz: the speaker, a dialogue partner, a sync pulse), `mocap/<id>.c3d`
+/// (4 head markers at 100 Hz, mm), `ema/<id>.npy` (12 articulator columns at 100 Hz) and
+/// `truth/<id>_head.npy` (the generator's pitch, yaw, roll). Per speaker the last recording
+/// is the test one, the one before it validation, the rest training.
+///
+/// # Errors
+/// Fewer than 3 recordings per speaker, no speakers, a non-positive length, or I/O errors.
+pub fn simulate(out: &Path, cfg: &SimConfig) -> Result<SimReport> {
+    if cfg.speakers == 0 || cfg.recordings < 3 {
+        return Err(CorpusError::Parameter {
+            name: "speakers/recordings",
+            value: format!("{} x {}", cfg.speakers, cfg.recordings),
+            why: "need at least 1 speaker with 3 recordings (train, valid, test)",
+        });
+    }
+    if !(cfg.minutes.is_finite() && cfg.minutes >= 0.1) {
+        return Err(CorpusError::Parameter {
+            name: "minutes",
+            value: cfg.minutes.to_string(),
+            why: "must be >= 0.1",
+        });
+    }
+    for d in ["audio", "mocap", "ema", "truth"] {
+        std::fs::create_dir_all(out.join(d)).map_err(|e| io_err(&out.join(d), e))?;
+    }
+    let jobs: Vec<(usize, usize)> = (0..cfg.speakers)
+        .flat_map(|s| (0..cfg.recordings).map(move |r| (s, r)))
+        .collect();
+    let ids: Vec<String> = jobs
+        .iter()
+        .map(|&(s, r)| format!("spk{}_rec{}", s + 1, r + 1))
+        .collect();
+    jobs.par_iter()
+        .zip(&ids)
+        .try_for_each(|(&(s, r), id)| -> Result<()> {
+            let mut srng =
+                StdRng::seed_from_u64(cfg.seed.wrapping_mul(1_000_003).wrapping_add(s as u64));
+            let spk = Speaker::draw(&mut srng);
+            let partner = Speaker::draw(&mut srng);
+            let mut rng = StdRng::seed_from_u64(
+                cfg.seed ^ ((s as u64) << 32 | r as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+            );
+            let n = (cfg.minutes * 60.0 * RATE) as usize;
+            let n_samples = (cfg.minutes * 60.0 * SIM_AUDIO_RATE as f64) as usize;
+            let c = control(&mut rng, &spk, n, false);
+            let cp = control(&mut rng, &partner, n, true);
+            let mut voice = synthesise(&mut rng, &c, &spk, n_samples);
+            let mut other = synthesise(&mut rng, &cp, &partner, n_samples);
+            normalise(&mut voice, 0.5);
+            normalise(&mut other, 0.3);
+            let sync: Vec<f64> = (0..n_samples)
+                .map(|i| {
+                    let t = i as f64 / SIM_AUDIO_RATE as f64;
+                    if t.fract() < 0.01 {
+                        0.5 * (2.0 * PI * 1000.0 * t).sin()
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            write_wav(&out.join(format!("audio/{id}.wav")), &[voice, other, sync])?;
+            let angles = head_motion(&mut rng, &c, &spk);
+            let set = markers(&mut rng, &angles, &format!("Spk{}", s + 1))?;
+            write_c3d(
+                &out.join(format!("mocap/{id}.c3d")),
+                &set,
+                Storage::Float,
+                Processor::Intel,
+            )
+            .map_err(|e| io_err(&out.join(format!("mocap/{id}.c3d")), e))?;
+            let ema = Track::new(c.ema.clone(), RATE, hms_speech::EMA_COLUMNS.to_vec())
+                .map_err(|e| io_err(out, e))?;
+            let p = out.join(format!("ema/{id}.npy"));
+            ema.write_npy(&p, serde_json::Map::new())
+                .map_err(|e| io_err(&p, e))?;
+            let truth = Track::new(angles, RATE, vec!["pitch", "yaw", "roll"])
+                .map_err(|e| io_err(out, e))?;
+            let p = out.join(format!("truth/{id}_head.npy"));
+            truth
+                .write_npy(&p, serde_json::Map::new())
+                .map_err(|e| io_err(&p, e))
+        })?;
+    let mut toml = format!(
+        "# Simulated talker corpus (hmsynth), seed {}\nname = \"simulated-{}\"\n",
+        cfg.seed, cfg.seed
+    );
+    for (&(s, r), id) in jobs.iter().zip(&ids) {
+        let split = if r + 1 == cfg.recordings {
+            "test"
+        } else if r + 2 == cfg.recordings {
+            "valid"
+        } else {
+            "train"
+        };
+        toml.push_str(&format!(
+            "\n[[recording]]\nid = \"{id}\"\nspeaker = \"spk{}\"\nsplit = \"{split}\"\naudio = \"audio/{id}.wav\"\nchannel = 0\nmocap = \"mocap/{id}.c3d\"\nmarkers = [\"LFHD\", \"RFHD\", \"LBHD\", \"RBHD\"]\nfront = [\"LFHD\", \"RFHD\"]\nback = [\"LBHD\", \"RBHD\"]\nup = \"z\"\nema = \"ema/{id}.npy\"\noffset = 0.0\n",
+            s + 1
+        ));
+    }
+    let manifest = out.join("manifest.toml");
+    hms_track::write_atomic(&manifest, |w| std::io::Write::write_all(w, toml.as_bytes()))
+        .map_err(|e| io_err(&manifest, e))?;
+    Ok(SimReport {
+        manifest,
+        recordings: ids,
+    })
+}

@@ -1,0 +1,165 @@
+//! `cargo xtask simulate`: write the simulated talker corpus; `cargo xtask corpus-stats`:
+//! load a corpus (timing the first and the cached load) and measure how much of the head
+//! motion a linear map from the speech features explains, frame-wise and with +-1 s context.
+
+use anyhow::{Context, Result};
+use hms_cca::{global_cca, local_cca, LocalCcaConfig};
+use hms_corpus::{load_corpus, simulate, LoadConfig, Manifest, SimConfig, Split};
+use ndarray::{concatenate, s, Array2, Axis};
+use ndarray_linalg::LeastSquaresSvd;
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// Flags of `simulate`.
+#[derive(clap::Args)]
+pub(crate) struct SimArgs {
+    /// Output folder (created).
+    #[arg(long)]
+    out: PathBuf,
+    /// Seed.
+    #[arg(long, default_value_t = 2016)]
+    seed: u64,
+    /// Speakers.
+    #[arg(long, default_value_t = 3)]
+    speakers: usize,
+    /// Recordings per speaker (the last is test, the one before validation).
+    #[arg(long, default_value_t = 4)]
+    recordings: usize,
+    /// Minutes per recording.
+    #[arg(long, default_value_t = 4.0)]
+    minutes: f64,
+}
+
+pub(crate) fn run_simulate(a: &SimArgs) -> Result<()> {
+    let t0 = Instant::now();
+    let cfg = SimConfig {
+        seed: a.seed,
+        speakers: a.speakers,
+        recordings: a.recordings,
+        minutes: a.minutes,
+    };
+    let rep = simulate(&a.out, &cfg)?;
+    println!(
+        "wrote {} recordings ({} speakers x {} x {} min) in {:.1} s; manifest {}",
+        rep.recordings.len(),
+        a.speakers,
+        a.recordings,
+        a.minutes,
+        t0.elapsed().as_secs_f64(),
+        rep.manifest.display()
+    );
+    Ok(())
+}
+
+/// Flags of `corpus-stats`.
+#[derive(clap::Args)]
+pub(crate) struct StatsArgs {
+    /// The corpus manifest.
+    #[arg(long)]
+    manifest: PathBuf,
+    /// Feature cache folder (default: `<manifest folder>/.cache`).
+    #[arg(long)]
+    cache: Option<PathBuf>,
+}
+
+/// Columns 0..28 (acoustic) at offsets -100..=100 step 10 (+-1 s), plus a bias column.
+fn design(x: &Array2<f64>, context: bool) -> Array2<f64> {
+    let n = x.nrows();
+    let offsets: Vec<i64> = if context {
+        (-10..=10).map(|k| k * 10).collect()
+    } else {
+        vec![0]
+    };
+    let mut cols = Vec::new();
+    for &o in &offsets {
+        let idx: Vec<usize> = (0..n)
+            .map(|t| (t as i64 + o).clamp(0, n as i64 - 1) as usize)
+            .collect();
+        cols.push(x.select(Axis(0), &idx));
+    }
+    cols.push(Array2::ones((n, 1)));
+    let views: Vec<_> = cols.iter().map(|c| c.view()).collect();
+    concatenate(Axis(1), &views).unwrap_or_else(|_| Array2::zeros((n, 1)))
+}
+
+pub(crate) fn run_stats(a: &StatsArgs) -> Result<()> {
+    let m = Manifest::load(&a.manifest)?;
+    let cache = a.cache.clone().unwrap_or_else(|| {
+        a.manifest
+            .parent()
+            .map(|p| p.join(".cache"))
+            .unwrap_or_default()
+    });
+    let cfg = LoadConfig {
+        cache_dir: Some(cache.clone()),
+        ..LoadConfig::default()
+    };
+    let t0 = Instant::now();
+    let corpus = load_corpus(&m, &cfg)?;
+    let first = t0.elapsed().as_secs_f64();
+    let t1 = Instant::now();
+    let _ = load_corpus(&m, &cfg)?;
+    let second = t1.elapsed().as_secs_f64();
+    let frames: usize = corpus.iter().map(|r| r.head.n_frames()).sum();
+    println!(
+        "{}: {} recordings, {} frames; load {:.2} s ({}), again {:.2} s (cache {})",
+        m.name,
+        corpus.len(),
+        frames,
+        first,
+        if corpus
+            .iter()
+            .all(|r| r.speech_source == hms_corpus::Source::Cached)
+        {
+            "from cache"
+        } else {
+            "computed"
+        },
+        second,
+        cache.display()
+    );
+    println!("| speaker | frame-wise linear: local CCA (global) | +-1 s context linear: local CCA (global) |");
+    println!("|---|---|---|");
+    for spk in m.speakers() {
+        let pick = |split: Split| {
+            corpus
+                .iter()
+                .filter(|r| r.speaker == spk && r.split == split)
+                .collect::<Vec<_>>()
+        };
+        let (train, test) = (pick(Split::Train), pick(Split::Test));
+        let mut cells = Vec::new();
+        for context in [false, true] {
+            let xs: Vec<Array2<f64>> = train
+                .iter()
+                .map(|r| design(&r.speech.data().slice(s![.., ..28]).to_owned(), context))
+                .collect();
+            let ys: Vec<Array2<f64>> = train
+                .iter()
+                .map(|r| r.head.data().slice(s![.., ..3]).to_owned())
+                .collect();
+            let xv: Vec<_> = xs.iter().map(|x| x.view()).collect();
+            let yv: Vec<_> = ys.iter().map(|y| y.view()).collect();
+            let x = concatenate(Axis(0), &xv)?;
+            let y = concatenate(Axis(0), &yv)?;
+            let w = x.least_squares(&y).context("least squares")?.solution;
+            let mut scores = Vec::new();
+            for r in &test {
+                let xt = design(&r.speech.data().slice(s![.., ..28]).to_owned(), context);
+                let pred = xt.dot(&w);
+                let orig = r.head.data().slice(s![.., ..3]).to_owned();
+                let g = global_cca(&orig, &pred)?;
+                let l = local_cca(&orig, &pred, &g, &LocalCcaConfig::default())?;
+                scores.push((l.score, g.mean()));
+            }
+            let n = scores.len().max(1) as f64;
+            cells.push(format!(
+                "{:.3} ({:.3})",
+                scores.iter().map(|s| s.0).sum::<f64>() / n,
+                scores.iter().map(|s| s.1).sum::<f64>() / n
+            ));
+        }
+        println!("| {spk} | {} | {} |", cells[0], cells[1]);
+    }
+    Ok(())
+}
