@@ -49,10 +49,7 @@ pub(crate) fn run(args: &Args) -> Result<()> {
         "deltas": "SPTK delta -d -0.5 0 0.5, edges clamped",
         "tool": format!("hmsynth {}", env!("CARGO_PKG_VERSION")),
     });
-    let extra = match extra {
-        serde_json::Value::Object(m) => m,
-        _ => serde_json::Map::new(),
-    };
+    let extra = crate::json_object(extra);
     track.write_npy(&args.out, extra)?;
     println!(
         "{}: {} frames x {} columns ({:.2} s of audio at {} Hz, channel {}) in {:.3} s -> {}",

@@ -77,10 +77,7 @@ pub(crate) fn run(args: &Args) -> Result<()> {
         "conventions": "R_head = Rz(yaw) Ry(pitch) Rx(roll); pitch>0 nods down, yaw>0 turns left, roll>0 tilts right; degrees, unwrapped; d_ = SPTK delta -d -0.5 0 0.5, dd_ = [1,-2,1]",
         "tool": format!("hmsynth {}", env!("CARGO_PKG_VERSION")),
     });
-    let extra = match extra {
-        serde_json::Value::Object(m) => m,
-        _ => serde_json::Map::new(),
-    };
+    let extra = crate::json_object(extra);
     track.write_npy(&args.out, extra)?;
     println!(
         "{}: {} frames at {} Hz, reference frame {}; fitted {} + {} subset, {} SLERP-filled, {} missing -> {} frames x 9 at {} Hz from {:.3} s -> {}",

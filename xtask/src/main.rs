@@ -45,6 +45,14 @@ enum Command {
     CorpusStats(simulate::StatsArgs),
 }
 
+/// The fields of a JSON object (an empty map for anything else), for track sidecars.
+pub(crate) fn json_object(v: serde_json::Value) -> serde_json::Map<String, serde_json::Value> {
+    match v {
+        serde_json::Value::Object(m) => m,
+        _ => serde_json::Map::new(),
+    }
+}
+
 fn main() -> Result<()> {
     let cli = Cli::parse();
     match cli.command {

@@ -429,6 +429,18 @@ impl<F: Float> Network<F> {
         seq: SeqShape,
         need_dx: bool,
     ) -> Result<(f64, Network<F>, Option<Array2<F>>)> {
+        let (loss, trace, dy) = self.loss_trace(x, target, seq)?;
+        let (g, dx) = self.backward(x, seq, &trace, dy, need_dx)?;
+        Ok((loss, g, dx))
+    }
+
+    /// Forward pass, MSE and its output gradient.
+    fn loss_trace(
+        &self,
+        x: ArrayView2<'_, F>,
+        target: ArrayView2<'_, F>,
+        seq: SeqShape,
+    ) -> Result<(f64, Trace<F>, Array2<F>)> {
         let trace = self.forward_trace(x, seq)?;
         let y = &trace.outputs[self.layers.len() - 1];
         if y.dim() != target.dim() {
@@ -439,8 +451,7 @@ impl<F: Float> Network<F> {
             )));
         }
         let (loss, dy) = mse(y.view(), target);
-        let (g, dx) = self.backward(x, seq, &trace, dy, need_dx)?;
-        Ok((loss, g, dx))
+        Ok((loss, trace, dy))
     }
 
     /// As [`Network::loss_and_grads`], writing the parameter gradients into `grads`.
@@ -454,16 +465,7 @@ impl<F: Float> Network<F> {
         seq: SeqShape,
         grads: &mut Network<F>,
     ) -> Result<f64> {
-        let trace = self.forward_trace(x, seq)?;
-        let y = &trace.outputs[self.layers.len() - 1];
-        if y.dim() != target.dim() {
-            return Err(NetError::Shape(format!(
-                "target is {:?}, the output is {:?}",
-                target.dim(),
-                y.dim()
-            )));
-        }
-        let (loss, dy) = mse(y.view(), target);
+        let (loss, trace, dy) = self.loss_trace(x, target, seq)?;
         self.backward_into(x, seq, &trace, dy, grads, false)?;
         Ok(loss)
     }
