@@ -11,6 +11,7 @@ use clap::{Parser, Subcommand};
 mod bench;
 mod blender;
 mod cca;
+mod experiment;
 mod features;
 mod head_motion;
 mod simulate;
@@ -43,6 +44,8 @@ enum Command {
     Simulate(simulate::SimArgs),
     /// Load a corpus (timing first and cached loads) and measure linear predictability.
     CorpusStats(simulate::StatsArgs),
+    /// Run one of the paper's four systems end to end and score it with CCA.
+    Experiment(experiment::Args),
 }
 
 /// The fields of a JSON object (an empty map for anything else), for track sidecars.
@@ -64,5 +67,6 @@ fn main() -> Result<()> {
         Command::BlenderCheck(args) => blender::run(&args),
         Command::Simulate(args) => simulate::run_simulate(&args),
         Command::CorpusStats(args) => simulate::run_stats(&args),
+        Command::Experiment(args) => experiment::run(&args),
     }
 }

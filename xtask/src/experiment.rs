@@ -1,0 +1,425 @@
+//! `cargo xtask experiment <system>`: the four systems of Haag & Shimodaira (2016), end to
+//! end: corpus -> features -> (bottleneck net) -> stacking -> speaker-dependent networks ->
+//! synthesis of the test recordings -> post-processing -> global and local CCA.
+//!
+//! Without `--corpus` the built-in simulated corpus is used (generated once under
+//! `target/hmsynth-corpus/`). `--quick` shrinks corpus, layers and epochs for a smoke run.
+
+use anyhow::{bail, Context, Result};
+use hms_cca::{global_cca, local_cca, LocalCcaConfig};
+use hms_corpus::{load_corpus, simulate, LoadConfig, LoadedRecording, Manifest, SimConfig, Split};
+use hms_nets::{
+    predict, train, Activation, LayerSpec, ModelFile, NetConfig, Network, Schedule, Sequence,
+    TrainConfig,
+};
+use hms_post::{Edge, SavitzkyGolay, VarianceRescaler};
+use hms_stack::stack_context;
+use hms_track::{Normaliser, Track};
+use ndarray::{s, Array2};
+use serde_json::json;
+use std::path::{Path, PathBuf};
+
+/// The systems of the paper (section 3.3).
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum, Debug)]
+pub(crate) enum System {
+    /// Speech features stacked over 11 frames, 3 tanh layers of 768.
+    Dnn,
+    /// Speech features + stacked bottleneck features, 3 tanh layers of 768.
+    DnnBn,
+    /// Speech features, 2 tanh layers of 768, one BLSTM layer.
+    DnnBlstm,
+    /// Speech features + stacked bottleneck features, 2 tanh layers, one BLSTM layer.
+    DnnBlstmBn,
+}
+
+/// Flags of `experiment`.
+#[derive(clap::Args)]
+pub(crate) struct Args {
+    /// The system to run.
+    #[arg(value_enum)]
+    system: System,
+    /// A corpus manifest (default: the simulated corpus).
+    #[arg(long)]
+    corpus: Option<PathBuf>,
+    /// Results folder (default: target/hmsynth-results/<system>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Seed of initialisation and shuffling (and of the simulated corpus).
+    #[arg(long, default_value_t = 2016)]
+    seed: u64,
+    /// Maximum epochs (default: the paper's 25; 3 with --quick).
+    #[arg(long)]
+    epochs: Option<usize>,
+    /// BLSTM cells per direction (the paper does not say; 256).
+    #[arg(long, default_value_t = 256)]
+    cells: usize,
+    /// Smoke run: a 1-minute, 3-recordings-per-speaker corpus, layers of 128, 3 epochs.
+    #[arg(long)]
+    quick: bool,
+}
+
+struct Sizes {
+    hidden: usize,
+    cells: usize,
+    bottleneck: usize,
+    epochs: usize,
+}
+
+fn dense_stack(input: usize, hidden: &[usize], out: usize) -> NetConfig {
+    let mut layers: Vec<LayerSpec> = hidden
+        .iter()
+        .map(|&u| LayerSpec::Dense {
+            units: u,
+            act: Activation::Tanh,
+        })
+        .collect();
+    layers.push(LayerSpec::Dense {
+        units: out,
+        act: Activation::Linear,
+    });
+    NetConfig { input, layers }
+}
+
+fn blstm_stack(input: usize, hidden: usize, cells: usize, out: usize) -> NetConfig {
+    let t = LayerSpec::Dense {
+        units: hidden,
+        act: Activation::Tanh,
+    };
+    NetConfig {
+        input,
+        layers: vec![
+            t.clone(),
+            t,
+            LayerSpec::Blstm { cells },
+            LayerSpec::Dense {
+                units: out,
+                act: Activation::Linear,
+            },
+        ],
+    }
+}
+
+fn to_f32(x: &Array2<f64>) -> Array2<f32> {
+    x.mapv(|v| v as f32)
+}
+
+fn default_corpus(root: &Path, seed: u64, quick: bool) -> Result<PathBuf> {
+    let cfg = if quick {
+        SimConfig {
+            seed,
+            speakers: 3,
+            recordings: 3,
+            minutes: 1.0,
+        }
+    } else {
+        SimConfig {
+            seed,
+            ..SimConfig::default()
+        }
+    };
+    let dir = root.join("target/hmsynth-corpus").join(format!(
+        "seed{}-{}x{}x{}min",
+        seed, cfg.speakers, cfg.recordings, cfg.minutes
+    ));
+    let manifest = dir.join("manifest.toml");
+    if !manifest.exists() {
+        println!("generating the simulated corpus into {} ...", dir.display());
+        simulate(&dir, &cfg)?;
+    }
+    Ok(manifest)
+}
+
+/// Trains one network with progress lines; returns it with its report.
+fn fit(
+    name: &str,
+    cfg: &NetConfig,
+    train_set: &[(Array2<f32>, Array2<f32>)],
+    valid: &[(Array2<f32>, Array2<f32>)],
+    sizes: &Sizes,
+    seed: u64,
+) -> Result<(Network<f32>, hms_nets::TrainReport)> {
+    let mut net = Network::<f32>::new(cfg, seed)?;
+    let tr: Vec<Sequence<'_, f32>> = train_set
+        .iter()
+        .map(|(x, y)| Sequence {
+            x: x.view(),
+            y: y.view(),
+        })
+        .collect();
+    let va: Vec<Sequence<'_, f32>> = valid
+        .iter()
+        .map(|(x, y)| Sequence {
+            x: x.view(),
+            y: y.view(),
+        })
+        .collect();
+    let tc = TrainConfig {
+        schedule: Schedule {
+            max_epochs: sizes.epochs,
+            ..Schedule::default()
+        },
+        seed,
+        ..TrainConfig::default()
+    };
+    let report = train(&mut net, &tr, &va, &tc, |r| {
+        println!(
+            "  [{name}] epoch {:>2}: train {:.4}, valid {:.4} (lr {}, momentum {}, {:.1} s, {:.0} frames/s)",
+            r.epoch, r.train_loss, r.valid_loss, r.lr, r.momentum, r.seconds, r.frames as f64 / r.seconds
+        );
+    })?;
+    println!(
+        "  [{name}] best epoch {} (valid {:.4})",
+        report.best_epoch, report.best_valid_loss
+    );
+    Ok((net, report))
+}
+
+fn scores(orig: &Array2<f64>, synth: &Array2<f64>) -> Result<serde_json::Value> {
+    let g = global_cca(orig, synth)?;
+    let l = local_cca(orig, synth, &g, &LocalCcaConfig::default())?;
+    Ok(
+        json!({"global_cca_mean": g.mean(), "global_cca_first": g.first(), "correlations": g.correlations.to_vec(), "local_cca": l.score}),
+    )
+}
+
+pub(crate) fn run(args: &Args) -> Result<()> {
+    let root = crate::validate::project_root();
+    let sizes = if args.quick {
+        Sizes {
+            hidden: 128,
+            cells: 32,
+            bottleneck: 16,
+            epochs: args.epochs.unwrap_or(3),
+        }
+    } else {
+        Sizes {
+            hidden: 768,
+            cells: args.cells,
+            bottleneck: 16,
+            epochs: args.epochs.unwrap_or(25),
+        }
+    };
+    let manifest_path = match &args.corpus {
+        Some(p) => p.clone(),
+        None => default_corpus(&root, args.seed, args.quick)?,
+    };
+    let manifest = Manifest::load(&manifest_path)?;
+    let cache = manifest_path
+        .parent()
+        .map(|p| p.join(".cache"))
+        .unwrap_or_else(|| root.join("target/hmsynth-cache"));
+    let corpus = load_corpus(
+        &manifest,
+        &LoadConfig {
+            cache_dir: Some(cache),
+            ..LoadConfig::default()
+        },
+    )?;
+    let name = format!("{:?}", args.system)
+        .to_lowercase()
+        .replace("dnnblstmbn", "dnn-blstm-bn")
+        .replace("dnnblstm", "dnn-blstm")
+        .replace("dnnbn", "dnn-bn");
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| root.join("target/hmsynth-results").join(&name));
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    println!(
+        "system {name}: corpus {} ({} recordings), results in {}",
+        manifest.name,
+        corpus.len(),
+        out.display()
+    );
+    let by = |spk: Option<&str>, split: Split| -> Vec<&LoadedRecording> {
+        corpus
+            .iter()
+            .filter(|r| r.split == split && spk.map(|s| r.speaker == s).unwrap_or(true))
+            .collect()
+    };
+    let speech_dim = corpus
+        .first()
+        .map(|r| r.speech.n_dims())
+        .context("empty corpus")?;
+    let uses_bn = matches!(args.system, System::DnnBn | System::DnnBlstmBn);
+    // Bottleneck features (trained on the training data of all speakers).
+    let mut bn_feats: Vec<Option<Track>> = vec![None; corpus.len()];
+    if uses_bn {
+        let train_all = by(None, Split::Train);
+        let norm = Normaliser::fit(&train_all.iter().map(|r| &r.speech).collect::<Vec<_>>())?;
+        let hnorm = Normaliser::fit(&train_all.iter().map(|r| &r.head).collect::<Vec<_>>())?;
+        let prep = |r: &LoadedRecording| -> Result<(Array2<f32>, Array2<f32>)> {
+            let x = stack_context(&norm.apply(&r.speech)?, 5, 5)?;
+            Ok((to_f32(x.data()), to_f32(hnorm.apply(&r.head)?.data())))
+        };
+        let tr = train_all
+            .iter()
+            .map(|r| prep(r))
+            .collect::<Result<Vec<_>>>()?;
+        let va = by(None, Split::Valid)
+            .iter()
+            .map(|r| prep(r))
+            .collect::<Result<Vec<_>>>()?;
+        let h = sizes.hidden;
+        let cfg = dense_stack(11 * speech_dim, &[h, h, sizes.bottleneck, h], 9);
+        let (bn_net, _) = fit("bottleneck", &cfg, &tr, &va, &sizes, args.seed)?;
+        ModelFile::new(&bn_net, Some(norm.clone()), Some(hnorm.clone()))
+            .save(&out.join("bottleneck.hmsnet"))?;
+        for (i, r) in corpus.iter().enumerate() {
+            let x = stack_context(&norm.apply(&r.speech)?, 5, 5)?;
+            let mut z = Array2::<f32>::zeros((x.n_frames(), sizes.bottleneck));
+            for start in (0..x.n_frames()).step_by(4096) {
+                let end = (start + 4096).min(x.n_frames());
+                let xs = to_f32(&x.data().slice(s![start..end, ..]).to_owned());
+                let b = bn_net.forward_to(
+                    xs.view(),
+                    hms_nets::SeqShape::frames(end - start),
+                    Some(2),
+                )?;
+                z.slice_mut(s![start..end, ..]).assign(&b);
+            }
+            let names: Vec<String> = (0..sizes.bottleneck).map(|k| format!("bn{k}")).collect();
+            let t = Track::with_start(z.mapv(f64::from), 100.0, r.speech.start(), names)?;
+            bn_feats[i] = Some(stack_context(&t, 20, 20)?);
+        }
+    }
+    let input_of = |i: usize| -> Result<Track> {
+        let r = &corpus[i];
+        let base = if matches!(args.system, System::Dnn) {
+            stack_context(&r.speech, 5, 5)?
+        } else {
+            r.speech.clone()
+        };
+        match &bn_feats[i] {
+            Some(b) => Ok(Track::concat(&[&base, b])?),
+            None => Ok(base),
+        }
+    };
+    let mut per_speaker = serde_json::Map::new();
+    let mut means = [0.0f64; 4];
+    let speakers = manifest.speakers();
+    let sg = SavitzkyGolay::paper_default()?;
+    for spk in &speakers {
+        let idx = |split: Split| -> Vec<usize> {
+            (0..corpus.len())
+                .filter(|&i| corpus[i].speaker == *spk && corpus[i].split == split)
+                .collect()
+        };
+        let (tri, vai, tei) = (idx(Split::Train), idx(Split::Valid), idx(Split::Test));
+        let inputs: Vec<Track> = (0..corpus.len())
+            .map(|i| {
+                if corpus[i].speaker == *spk {
+                    input_of(i)
+                } else {
+                    Ok(corpus[i].speech.clone())
+                }
+            })
+            .collect::<Result<_>>()?;
+        let xnorm = Normaliser::fit(&tri.iter().map(|&i| &inputs[i]).collect::<Vec<_>>())?;
+        let ynorm = Normaliser::fit(&tri.iter().map(|&i| &corpus[i].head).collect::<Vec<_>>())?;
+        let prep = |i: usize| -> Result<(Array2<f32>, Array2<f32>)> {
+            Ok((
+                to_f32(xnorm.apply(&inputs[i])?.data()),
+                to_f32(ynorm.apply(&corpus[i].head)?.data()),
+            ))
+        };
+        let tr = tri.iter().map(|&i| prep(i)).collect::<Result<Vec<_>>>()?;
+        let va = vai.iter().map(|&i| prep(i)).collect::<Result<Vec<_>>>()?;
+        let din = inputs[tri[0]].n_dims();
+        let h = sizes.hidden;
+        let cfg = match args.system {
+            System::Dnn | System::DnnBn => dense_stack(din, &[h, h, h], 9),
+            System::DnnBlstm | System::DnnBlstmBn => blstm_stack(din, h, sizes.cells, 9),
+        };
+        println!("speaker {spk}: {} train / {} valid / {} test recordings, input {din} columns, {} parameters", tri.len(), vai.len(), tei.len(), Network::<f32>::new(&cfg, 0)?.n_params());
+        let (net, report) = fit(spk, &cfg, &tr, &va, &sizes, args.seed)?;
+        let mut model = ModelFile::new(&net, Some(xnorm.clone()), Some(ynorm.clone()));
+        model.meta.insert("system".into(), name.clone());
+        model.meta.insert("speaker".into(), spk.clone());
+        model.save(&out.join(format!("{spk}.hmsnet")))?;
+        // Training statistics of the angles for variance rescaling.
+        let train_angles: Vec<Array2<f64>> = tri
+            .iter()
+            .map(|&i| corpus[i].head.data().slice(s![.., ..3]).to_owned())
+            .collect();
+        let views: Vec<_> = train_angles.iter().map(|a| a.view()).collect();
+        let rescaler =
+            VarianceRescaler::fit(ndarray::concatenate(ndarray::Axis(0), &views)?.view())?;
+        let mut recs = Vec::new();
+        for &i in &tei {
+            let (x, _) = prep(i)?;
+            let y = predict(&net, x.view())?;
+            let pred = ynorm.invert_matrix(y.mapv(f64::from).view())?;
+            let synth = pred.slice(s![.., ..3]).to_owned();
+            let orig = corpus[i].head.data().slice(s![.., ..3]).to_owned();
+            let post = sg.apply(rescaler.apply(synth.view())?.view(), Edge::Interp)?;
+            let raw_s = scores(&orig, &synth)?;
+            let post_s = scores(&orig, &post)?;
+            let track = Track::with_start(
+                post.clone(),
+                100.0,
+                corpus[i].head.start(),
+                vec!["pitch", "yaw", "roll"],
+            )?;
+            track.write_npy(
+                &out.join(format!("{}_synth.npy", corpus[i].id)),
+                serde_json::Map::new(),
+            )?;
+            let rots: Vec<_> = (0..post.nrows())
+                .map(|t| {
+                    hms_mocap::rotation::from_pitch_yaw_roll(
+                        post[[t, 0]].to_radians(),
+                        post[[t, 1]].to_radians(),
+                        post[[t, 2]].to_radians(),
+                    )
+                })
+                .collect();
+            hms_mocap::write_bvh(
+                &out.join(format!("{}_synth.bvh", corpus[i].id)),
+                "Head",
+                &rots,
+                100.0,
+            )?;
+            recs.push(json!({"recording": corpus[i].id, "frames": post.nrows(), "raw": raw_s, "post": post_s}));
+        }
+        let avg = |k: &str, which: &str| {
+            recs.iter()
+                .map(|r| r[which][k].as_f64().unwrap_or(f64::NAN))
+                .sum::<f64>()
+                / recs.len().max(1) as f64
+        };
+        let s4 = [
+            avg("global_cca_mean", "raw"),
+            avg("local_cca", "raw"),
+            avg("global_cca_mean", "post"),
+            avg("local_cca", "post"),
+        ];
+        for k in 0..4 {
+            means[k] += s4[k] / speakers.len() as f64;
+        }
+        println!("  [{spk}] global CCA {:.3} -> {:.3}, local CCA {:.3} -> {:.3} (before -> after post-processing)", s4[0], s4[2], s4[1], s4[3]);
+        per_speaker.insert(spk.clone(), json!({"best_epoch": report.best_epoch, "best_valid_loss": report.best_valid_loss, "test": recs,
+            "global_cca": s4[0], "local_cca": s4[1], "global_cca_post": s4[2], "local_cca_post": s4[3]}));
+    }
+    if speakers.is_empty() {
+        bail!("the corpus has no speakers");
+    }
+    let result = json!({
+        "system": name, "corpus": manifest.name, "manifest": manifest_path, "seed": args.seed, "quick": args.quick,
+        "sizes": {"hidden": sizes.hidden, "cells": sizes.cells, "bottleneck": sizes.bottleneck, "max_epochs": sizes.epochs},
+        "speakers": per_speaker,
+        "mean": {"global_cca": means[0], "local_cca": means[1], "global_cca_post": means[2], "local_cca_post": means[3]},
+    });
+    let path = out.join("results.json");
+    let text = serde_json::to_vec_pretty(&result)?;
+    hms_track::write_atomic(&path, |w| std::io::Write::write_all(w, &text))?;
+    println!(
+        "{name}: mean global CCA {:.3} (post {:.3}), local CCA {:.3} (post {:.3}) -> {}",
+        means[0],
+        means[2],
+        means[1],
+        means[3],
+        path.display()
+    );
+    Ok(())
+}
