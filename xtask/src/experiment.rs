@@ -41,7 +41,7 @@ pub(crate) struct Args {
     /// A corpus manifest (default: the simulated corpus).
     #[arg(long)]
     corpus: Option<PathBuf>,
-    /// Results folder (default: target/hmsynth-results/<system>).
+    /// Results folder (default: `target/hmsynth-results/SYSTEM`).
     #[arg(long)]
     out: Option<PathBuf>,
     /// Seed of initialisation and shuffling (and of the simulated corpus).

@@ -57,7 +57,7 @@ pub(crate) struct StatsArgs {
     /// The corpus manifest.
     #[arg(long)]
     manifest: PathBuf,
-    /// Feature cache folder (default: `<manifest folder>/.cache`).
+    /// Feature cache folder (default: `.cache` beside the manifest).
     #[arg(long)]
     cache: Option<PathBuf>,
 }
