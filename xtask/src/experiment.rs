@@ -56,6 +56,79 @@ pub(crate) struct Args {
     /// Smoke run: a 1-minute, 3-recordings-per-speaker corpus, layers of 128, 3 epochs.
     #[arg(long)]
     quick: bool,
+    /// Regression guard: a baseline JSON file (e.g. `fixtures/experiment/cca_baseline.json`);
+    /// fail if a mean CCA score falls more than its tolerance below the baseline's.
+    #[arg(long)]
+    baseline: Option<PathBuf>,
+}
+
+/// The mean scores that `results.json` reports and a baseline guards.
+const SCORE_KEYS: [&str; 4] = [
+    "global_cca",
+    "local_cca",
+    "global_cca_post",
+    "local_cca_post",
+];
+
+/// Compares the mean scores of `result` (a `results.json` value) with the entry for its system
+/// in `baseline` (the JSON of `fixtures/experiment/cca_baseline.json`); returns one line per
+/// score, or an error naming every score that fell more than the tolerance below its baseline,
+/// or a baseline made under other settings (system, quick mode, seed, epochs).
+fn check_baseline(
+    result: &serde_json::Value,
+    baseline: &serde_json::Value,
+    file: &Path,
+) -> Result<Vec<String>> {
+    let f = file.display();
+    let system = result["system"].as_str().unwrap_or("?");
+    let tol = baseline["tolerance"]
+        .as_f64()
+        .filter(|t| t.is_finite() && *t >= 0.0)
+        .with_context(|| format!("{f}: field `tolerance` is missing or not a number >= 0"))?;
+    let entry = &baseline["systems"][system];
+    if !entry.is_object() {
+        bail!("{f}: no entry `systems.{system}`");
+    }
+    for key in ["quick", "seed", "max_epochs"] {
+        let want = &baseline["settings"][key];
+        let got = if key == "max_epochs" {
+            &result["sizes"][key]
+        } else {
+            &result[key]
+        };
+        if want != got {
+            bail!("{f}: the baseline was measured with {key} = {want}, this run has {key} = {got}");
+        }
+    }
+    let mut lines = Vec::new();
+    let mut failed = Vec::new();
+    for key in SCORE_KEYS {
+        let base = entry[key]
+            .as_f64()
+            .with_context(|| format!("{f}: field `systems.{system}.{key}` is missing"))?;
+        let got = result["mean"][key]
+            .as_f64()
+            .with_context(|| format!("results: field `mean.{key}` is missing"))?;
+        let ok = got.is_finite() && got >= base - tol;
+        lines.push(format!(
+            "  {key:<16} {got:.4} vs baseline {base:.4} ({:+.4}) {}",
+            got - base,
+            if ok { "ok" } else { "REGRESSION" }
+        ));
+        if !ok {
+            failed.push(format!(
+                "{key} = {got:.4} is below the baseline {base:.4} - tolerance {tol}"
+            ));
+        }
+    }
+    if !failed.is_empty() {
+        bail!(
+            "{system}: CCA regression against {f}:\n{}\n{}",
+            lines.join("\n"),
+            failed.join("\n")
+        );
+    }
+    Ok(lines)
 }
 
 struct Sizes {
@@ -421,5 +494,64 @@ pub(crate) fn run(args: &Args) -> Result<()> {
         means[3],
         path.display()
     );
+    if let Some(file) = &args.baseline {
+        let text = std::fs::read(file).with_context(|| format!("reading {}", file.display()))?;
+        let baseline: serde_json::Value = serde_json::from_slice(&text)
+            .with_context(|| format!("{}: not valid JSON", file.display()))?;
+        let lines = check_baseline(&result, &baseline, file)?;
+        println!("{name}: CCA scores within the baseline {}:", file.display());
+        for l in lines {
+            println!("{l}");
+        }
+    }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    fn result(local_post: f64) -> serde_json::Value {
+        json!({"system": "dnn", "quick": true, "seed": 2016, "sizes": {"max_epochs": 3},
+            "mean": {"global_cca": 0.15, "local_cca": 0.10, "global_cca_post": 0.18, "local_cca_post": local_post}})
+    }
+
+    fn baseline() -> serde_json::Value {
+        json!({"tolerance": 0.02, "settings": {"quick": true, "seed": 2016, "max_epochs": 3},
+            "systems": {"dnn": {"global_cca": 0.15, "local_cca": 0.10, "global_cca_post": 0.18, "local_cca_post": 0.13}}})
+    }
+
+    #[test]
+    fn baseline_passes_within_tolerance_and_fails_below_it() {
+        let f = Path::new("b.json");
+        assert_eq!(
+            check_baseline(&result(0.115), &baseline(), f)
+                .unwrap()
+                .len(),
+            4
+        );
+        let e = check_baseline(&result(0.105), &baseline(), f)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("local_cca_post = 0.1050"), "{e}");
+        assert!(e.contains("b.json"), "{e}");
+        assert!(check_baseline(&result(f64::NAN), &baseline(), f).is_err());
+    }
+
+    #[test]
+    fn baseline_of_other_settings_or_system_is_refused() {
+        let f = Path::new("b.json");
+        let mut r = result(0.13);
+        r["seed"] = json!(7);
+        let e = check_baseline(&r, &baseline(), f).unwrap_err().to_string();
+        assert!(e.contains("seed = 2016") && e.contains("seed = 7"), "{e}");
+        let mut r = result(0.13);
+        r["system"] = json!("dnn-bn");
+        let e = check_baseline(&r, &baseline(), f).unwrap_err().to_string();
+        assert!(e.contains("systems.dnn-bn"), "{e}");
+        let mut b = baseline();
+        b["tolerance"] = json!("big");
+        assert!(check_baseline(&result(0.13), &b, f).is_err());
+    }
 }

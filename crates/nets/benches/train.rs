@@ -63,5 +63,48 @@ fn bench(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench);
+/// The LSTM's per-step recurrent products (16 sequences, 256 cells) through the
+/// single-threaded step kernel, against BLAS (ndarray `dot`, every BLAS thread).
+fn step_kernel(c: &mut Criterion) {
+    use hms_nets::Float;
+    let (m, k, n) = (16, 256, 1024);
+    let a = data(m, k, 5);
+    let b = data(k, n, 6);
+    let mut out = Array2::<f32>::zeros((m, n));
+    let mut g = c.benchmark_group("lstm_step");
+    g.throughput(Throughput::Elements((2 * m * k * n) as u64));
+    g.bench_function("kernel_16x256_256x1024", |bch| {
+        bch.iter(|| {
+            f32::small_gemm(
+                m,
+                k,
+                n,
+                a.as_slice().unwrap(),
+                b.as_slice().unwrap(),
+                false,
+                out.as_slice_mut().unwrap(),
+            )
+        })
+    });
+    g.bench_function("blas_16x256_256x1024", |bch| bch.iter(|| a.dot(&b)));
+    let bt = data(n, k, 7);
+    g.bench_function("kernel_16x1024_1024x256", |bch| {
+        let a2 = data(m, n, 8);
+        let mut o2 = Array2::<f32>::zeros((m, k));
+        bch.iter(|| {
+            f32::small_gemm(
+                m,
+                n,
+                k,
+                a2.as_slice().unwrap(),
+                bt.as_slice().unwrap(),
+                false,
+                o2.as_slice_mut().unwrap(),
+            )
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, bench, step_kernel);
 criterion_main!(benches);

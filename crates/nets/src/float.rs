@@ -28,6 +28,17 @@ pub trait Float:
     fn tanh_slice(xs: &mut [Self]);
     /// The logistic sigmoid of every element, in place (f32: 8 lanes at a time).
     fn sigmoid_slice(xs: &mut [Self]);
+    /// `C = A B` (or `C += A B` if `accumulate`) for row-major contiguous `A` (m x k), `B`
+    /// (k x n) and `C` (m x n), on the calling thread (the LSTM's step kernel).
+    fn small_gemm(
+        m: usize,
+        k: usize,
+        n: usize,
+        a: &[Self],
+        b: &[Self],
+        accumulate: bool,
+        c: &mut [Self],
+    );
 }
 
 /// Whether long element-wise kernels are split over rayon's threads (measured: on, slightly
@@ -86,6 +97,17 @@ impl Float for f32 {
     fn sigmoid_slice(xs: &mut [Self]) {
         sigmoid_f32(xs);
     }
+    fn small_gemm(
+        m: usize,
+        k: usize,
+        n: usize,
+        a: &[Self],
+        b: &[Self],
+        accumulate: bool,
+        c: &mut [Self],
+    ) {
+        crate::kernel::gemm_f32(m, k, n, a, b, accumulate, c);
+    }
 }
 
 impl Float for f64 {
@@ -100,6 +122,17 @@ impl Float for f64 {
     }
     fn sigmoid_slice(xs: &mut [Self]) {
         xs.iter_mut().for_each(|v| *v = sigmoid(*v));
+    }
+    fn small_gemm(
+        m: usize,
+        k: usize,
+        n: usize,
+        a: &[Self],
+        b: &[Self],
+        accumulate: bool,
+        c: &mut [Self],
+    ) {
+        crate::kernel::gemm_f64(m, k, n, a, b, accumulate, c);
     }
 }
 

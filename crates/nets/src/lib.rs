@@ -47,6 +47,7 @@
 mod dense;
 mod error;
 mod float;
+mod kernel;
 mod lstm;
 mod model;
 mod net;
@@ -55,7 +56,7 @@ mod train;
 pub use dense::{Activation, Dense};
 pub use error::{NetError, Result};
 pub use float::{sigmoid, Float};
-pub use lstm::{Blstm, BlstmCache, Lstm, LstmCache, SeqShape};
+pub use lstm::{Blstm, BlstmCache, Lstm, LstmCache, SeqShape, BLAS_STEP_MIN_BATCH};
 pub use model::{ModelFile, FORMAT_VERSION, MAGIC};
 pub use net::{mse, Layer, LayerSpec, NetConfig, Network, Trace};
 pub use train::{

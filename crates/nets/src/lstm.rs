@@ -9,7 +9,55 @@
 
 use crate::float::Float;
 use ndarray::linalg::general_mat_mul;
-use ndarray::{s, Array1, Array2, ArrayView2, Axis, Zip};
+use ndarray::{s, Array1, Array2, ArrayView2, Axis};
+
+/// Sequences per batch from which the per-step recurrent products go through BLAS (every
+/// BLAS thread on each product, the two directions one after the other) rather than the
+/// single-threaded step kernel (the two directions at once, one per thread). Measured on a
+/// 2-core AMD EPYC (Zen 1) with the Debian OpenBLAS 0.3.21, 256 cells: with 16 sequences
+/// (training) BLAS is ~5% faster; with 1 sequence (inference over a whole recording) the
+/// kernel is 2.7x faster.
+pub const BLAS_STEP_MIN_BATCH: usize = 8;
+
+/// The per-step product `C (+)= A B` (row-major contiguous): through BLAS for batches of
+/// [`BLAS_STEP_MIN_BATCH`] or more rows, else the single-threaded kernel.
+fn step_gemm<F: Float>(
+    m: usize,
+    k: usize,
+    n: usize,
+    a: &[F],
+    b: &[F],
+    accumulate: bool,
+    c: &mut [F],
+) {
+    if m >= BLAS_STEP_MIN_BATCH {
+        let views = (
+            ArrayView2::from_shape((m, k), a),
+            ArrayView2::from_shape((k, n), b),
+            ndarray::ArrayViewMut2::from_shape((m, n), c),
+        );
+        if let (Ok(a), Ok(b), Ok(mut c)) = views {
+            let beta = if accumulate { F::one() } else { F::zero() };
+            general_mat_mul(F::one(), &a, &b, beta, &mut c);
+            return;
+        }
+    }
+    F::small_gemm(m, k, n, a, b, accumulate, c);
+}
+
+/// Runs `fa` and `fb` in parallel (rayon) when the batch is small enough for the step kernel,
+/// else one after the other so that BLAS has every thread.
+fn both<A: Send, B: Send>(
+    batch: usize,
+    fa: impl FnOnce() -> A + Send,
+    fb: impl FnOnce() -> B + Send,
+) -> (A, B) {
+    if batch >= BLAS_STEP_MIN_BATCH {
+        (fa(), fb())
+    } else {
+        rayon::join(fa, fb)
+    }
+}
 
 /// Shape of a batch of sequences in time-major rows.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -72,11 +120,23 @@ impl<F: Float> Lstm<F> {
         self.w_hh.ncols()
     }
 
-    /// Runs the direction over `x` (rows x I, time-major) forwards in time, or backwards if
-    /// `reverse`; returns the hidden states (rows x H) and, if `keep`, the cache.
-    pub fn forward(
+    /// The input half of the gates for every row at once (one BLAS GEMM), both biases
+    /// folded in: rows x 4H.
+    fn project(&self, x: ArrayView2<'_, F>) -> Array2<F> {
+        let bias = &self.b_ih + &self.b_hh;
+        let mut gates = Array2::<F>::zeros((x.nrows(), 4 * self.hidden()));
+        for mut r in gates.rows_mut() {
+            r.assign(&bias);
+        }
+        general_mat_mul(F::one(), &x, &self.w_ih.t(), F::one(), &mut gates);
+        gates
+    }
+
+    /// The time loop of the forward pass over projected `gates` (rows x 4H, overwritten by
+    /// the gate activations); the recurrent product of each step goes through [`step_gemm`].
+    fn recur(
         &self,
-        x: ArrayView2<'_, F>,
+        mut gates: Array2<F>,
         seq: SeqShape,
         reverse: bool,
         keep: bool,
@@ -84,38 +144,39 @@ impl<F: Float> Lstm<F> {
         let h = self.hidden();
         let (t_len, b) = (seq.t, seq.b);
         let rows = seq.rows();
-        // Input projection for every step at once, biases folded in.
-        let bias = &self.b_ih + &self.b_hh;
-        let mut gates = Array2::<F>::zeros((rows, 4 * h));
-        for mut r in gates.rows_mut() {
-            r.assign(&bias);
-        }
-        general_mat_mul(F::one(), &x, &self.w_ih.t(), F::one(), &mut gates);
         let mut hs = Array2::<F>::zeros((rows, h));
         let mut cs = Array2::<F>::zeros((rows, h));
         let mut tcs = Array2::<F>::zeros((rows, h));
-        let mut h_prev = Array2::<F>::zeros((b, h));
-        let mut c_prev = Array2::<F>::zeros((b, h));
+        let mut h_prev = vec![F::zero(); b * h];
+        let mut c_prev = vec![F::zero(); b * h];
         // W_hh^T laid out contiguously once, so the per-step product needs no transpose.
         let w_hh_t = self.w_hh.t().as_standard_layout().into_owned();
+        let (Some(w_t), Some(g_all), Some(h_all), Some(c_all), Some(tc_all)) = (
+            w_hh_t.as_slice(),
+            gates.as_slice_mut(),
+            hs.as_slice_mut(),
+            cs.as_slice_mut(),
+            tcs.as_slice_mut(),
+        ) else {
+            // Owned arrays built above are always contiguous.
+            return (Array2::zeros((rows, h)), None);
+        };
         for step in 0..t_len {
             let t = if reverse { t_len - 1 - step } else { step };
             let r0 = t * b;
+            let g_step = &mut g_all[r0 * 4 * h..(r0 + b) * 4 * h];
             if step > 0 {
-                let mut g = gates.slice_mut(s![r0..r0 + b, ..]);
-                general_mat_mul(F::one(), &h_prev, &w_hh_t, F::one(), &mut g);
+                step_gemm(b, h, 4 * h, &h_prev, w_t, true, g_step);
             }
             for bi in 0..b {
-                let r = r0 + bi;
-                let (Some(g), Some(c), Some(tc), Some(hv), Some(cp)) = (
-                    gates.row_mut(r).into_slice(),
-                    cs.row_mut(r).into_slice(),
-                    tcs.row_mut(r).into_slice(),
-                    hs.row_mut(r).into_slice(),
-                    c_prev.row(bi).to_slice(),
-                ) else {
-                    continue;
-                };
+                let g = &mut g_step[bi * 4 * h..(bi + 1) * 4 * h];
+                let r = (r0 + bi) * h;
+                let (c, tc, hv) = (
+                    &mut c_all[r..r + h],
+                    &mut tc_all[r..r + h],
+                    &mut h_all[r..r + h],
+                );
+                let cp = &c_prev[bi * h..(bi + 1) * h];
                 let (gi, rest) = g.split_at_mut(h);
                 let (gf, rest) = rest.split_at_mut(h);
                 let (gg, go) = rest.split_at_mut(h);
@@ -132,8 +193,8 @@ impl<F: Float> Lstm<F> {
                     hv[j] = go[j] * tc[j];
                 }
             }
-            h_prev.assign(&hs.slice(s![r0..r0 + b, ..]));
-            c_prev.assign(&cs.slice(s![r0..r0 + b, ..]));
+            h_prev.copy_from_slice(&h_all[r0 * h..(r0 + b) * h]);
+            c_prev.copy_from_slice(&c_all[r0 * h..(r0 + b) * h]);
         }
         let cache = if keep {
             Some(LstmCache {
@@ -147,29 +208,43 @@ impl<F: Float> Lstm<F> {
         (hs, cache)
     }
 
-    /// Backpropagation through time. `dh` is the loss gradient with respect to the hidden
-    /// states (rows x H); `hs` the hidden states of the forward pass. Writes the parameter
-    /// gradients into `grad` and returns the input gradient (rows x I) if `need_dx`.
-    #[allow(clippy::too_many_arguments)]
-    pub fn backward(
+    /// Runs the direction over `x` (rows x I, time-major) forwards in time, or backwards if
+    /// `reverse`; returns the hidden states (rows x H) and, if `keep`, the cache.
+    pub fn forward(
         &self,
         x: ArrayView2<'_, F>,
+        seq: SeqShape,
+        reverse: bool,
+        keep: bool,
+    ) -> (Array2<F>, Option<LstmCache<F>>) {
+        self.recur(self.project(x), seq, reverse, keep)
+    }
+
+    /// The time loop of backpropagation through time, on the calling thread: returns the
+    /// gate pre-activation gradients (rows x 4H) and the previous hidden state of every row
+    /// (rows x H, zero at the first step), from which [`Lstm::param_grads`] forms the
+    /// parameter and input gradients with BLAS.
+    fn backprop_time(
+        &self,
         seq: SeqShape,
         reverse: bool,
         hs: ArrayView2<'_, F>,
         cache: &LstmCache<F>,
         dh: ArrayView2<'_, F>,
-        grad: &mut Lstm<F>,
-        need_dx: bool,
-    ) -> Option<Array2<F>> {
+    ) -> (Array2<F>, Array2<F>) {
         let h = self.hidden();
         let (t_len, b) = (seq.t, seq.b);
         let rows = seq.rows();
         let mut dg = Array2::<F>::zeros((rows, 4 * h));
-        let mut dh_next = Array2::<F>::zeros((b, h));
-        let mut dc_next = Array2::<F>::zeros((b, h));
+        let mut dh_next = vec![F::zero(); b * h];
+        let mut dc_next = vec![F::zero(); b * h];
         let mut h_prev_all = Array2::<F>::zeros((rows, h));
+        let w_hh = self.w_hh.as_standard_layout();
+        let zeros = vec![F::zero(); h];
         let one = F::one();
+        let (Some(w), Some(dg_all)) = (w_hh.as_slice(), dg.as_slice_mut()) else {
+            return (Array2::zeros((rows, 4 * h)), h_prev_all);
+        };
         for step in (0..t_len).rev() {
             let t = if reverse { t_len - 1 - step } else { step };
             let prev = if step == 0 {
@@ -182,27 +257,24 @@ impl<F: Float> Lstm<F> {
             let r0 = t * b;
             for bi in 0..b {
                 let r = r0 + bi;
-                let zeros;
-                let cp: &[F] = match prev {
-                    Some(p) => match cache.c.row(p * b + bi).to_slice() {
+                let cp_row = prev.map(|p| cache.c.row(p * b + bi));
+                let cp: &[F] = match &cp_row {
+                    Some(v) => match v.to_slice() {
                         Some(v) => v,
                         None => continue,
                     },
-                    None => {
-                        zeros = vec![F::zero(); h];
-                        &zeros
-                    }
+                    None => &zeros,
                 };
-                let (Some(g), Some(tc), Some(dhr), Some(dgr), Some(dhn), Some(dcn)) = (
+                let (Some(g), Some(tc), Some(dhr)) = (
                     cache.gates.row(r).to_slice(),
                     cache.tc.row(r).to_slice(),
                     dh.row(r).to_slice(),
-                    dg.row_mut(r).into_slice(),
-                    dh_next.row(bi).to_slice(),
-                    dc_next.row_mut(bi).into_slice(),
                 ) else {
                     continue;
                 };
+                let dgr = &mut dg_all[r * 4 * h..(r + 1) * 4 * h];
+                let dhn = &dh_next[bi * h..(bi + 1) * h];
+                let dcn = &mut dc_next[bi * h..(bi + 1) * h];
                 let (gi, rest) = g.split_at(h);
                 let (gf, rest) = rest.split_at(h);
                 let (gg, go) = rest.split_at(h);
@@ -223,19 +295,52 @@ impl<F: Float> Lstm<F> {
                     h_prev_all.row_mut(r).assign(&hs.row(p * b + bi));
                 }
             }
-            let dgs = dg.slice(s![r0..r0 + b, ..]);
-            general_mat_mul(one, &dgs, &self.w_hh, F::zero(), &mut dh_next);
+            let dgs = &dg_all[r0 * 4 * h..(r0 + b) * 4 * h];
+            step_gemm(b, 4 * h, h, dgs, w, false, &mut dh_next);
         }
+        (dg, h_prev_all)
+    }
+
+    /// Parameter gradients from the gate gradients `dg` (BLAS GEMMs over all rows) into
+    /// `grad`; the input gradient `dg W_ih` is added to `dx` if given.
+    fn param_grads(
+        &self,
+        x: ArrayView2<'_, F>,
+        dg: &Array2<F>,
+        h_prev_all: &Array2<F>,
+        grad: &mut Lstm<F>,
+        dx: Option<&mut Array2<F>>,
+    ) {
+        let one = F::one();
         general_mat_mul(one, &dg.t(), &x, F::zero(), &mut grad.w_ih);
-        general_mat_mul(one, &dg.t(), &h_prev_all, F::zero(), &mut grad.w_hh);
+        general_mat_mul(one, &dg.t(), h_prev_all, F::zero(), &mut grad.w_hh);
         let db = dg.sum_axis(Axis(0));
         grad.b_ih.assign(&db);
         grad.b_hh.assign(&db);
-        if need_dx {
-            Some(dg.dot(&self.w_ih))
-        } else {
-            None
+        if let Some(dx) = dx {
+            general_mat_mul(one, dg, &self.w_ih, one, dx);
         }
+    }
+
+    /// Backpropagation through time. `dh` is the loss gradient with respect to the hidden
+    /// states (rows x H); `hs` the hidden states of the forward pass. Writes the parameter
+    /// gradients into `grad` and returns the input gradient (rows x I) if `need_dx`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn backward(
+        &self,
+        x: ArrayView2<'_, F>,
+        seq: SeqShape,
+        reverse: bool,
+        hs: ArrayView2<'_, F>,
+        cache: &LstmCache<F>,
+        dh: ArrayView2<'_, F>,
+        grad: &mut Lstm<F>,
+        need_dx: bool,
+    ) -> Option<Array2<F>> {
+        let (dg, h_prev_all) = self.backprop_time(seq, reverse, hs, cache, dh);
+        let mut dx = need_dx.then(|| Array2::<F>::zeros((x.nrows(), x.ncols())));
+        self.param_grads(x, &dg, &h_prev_all, grad, dx.as_mut());
+        dx
     }
 }
 
@@ -266,7 +371,9 @@ impl<F: Float> Blstm<F> {
         }
     }
 
-    /// Forward pass: rows x I to rows x 2H.
+    /// Forward pass: rows x I to rows x 2H. The input projections of both directions are
+    /// BLAS GEMMs over all rows (every thread); then the two time loops run, at once on the
+    /// single-threaded step kernel for small batches (see [`BLAS_STEP_MIN_BATCH`]).
     pub fn forward(
         &self,
         x: ArrayView2<'_, F>,
@@ -274,20 +381,12 @@ impl<F: Float> Blstm<F> {
         keep: bool,
     ) -> (Array2<F>, Option<BlstmCache<F>>) {
         let h = self.fwd.hidden();
-        // Training (keep): the directions run one after the other so that BLAS can use every
-        // thread for each GEMM; inference: in parallel, since its per-step products are
-        // matrix-vector products that BLAS runs on one thread.
-        let ((hf, cf), (hb, cb)) = if keep {
-            (
-                self.fwd.forward(x, seq, false, keep),
-                self.bwd.forward(x, seq, true, keep),
-            )
-        } else {
-            rayon::join(
-                || self.fwd.forward(x, seq, false, keep),
-                || self.bwd.forward(x, seq, true, keep),
-            )
-        };
+        let (pf, pb) = (self.fwd.project(x), self.bwd.project(x));
+        let ((hf, cf), (hb, cb)) = both(
+            seq.b,
+            || self.fwd.recur(pf, seq, false, keep),
+            || self.bwd.recur(pb, seq, true, keep),
+        );
         let mut out = Array2::<F>::zeros((seq.rows(), 2 * h));
         out.slice_mut(s![.., ..h]).assign(&hf);
         out.slice_mut(s![.., h..]).assign(&hb);
@@ -298,7 +397,8 @@ impl<F: Float> Blstm<F> {
         (out, cache)
     }
 
-    /// Backward pass; `y` is the layer output, `dy` its gradient (rows x 2H).
+    /// Backward pass; `y` is the layer output, `dy` its gradient (rows x 2H). The two
+    /// directions' time loops run as in the forward pass; the gradient GEMMs then use BLAS.
     #[allow(clippy::too_many_arguments)]
     pub fn backward(
         &self,
@@ -311,34 +411,32 @@ impl<F: Float> Blstm<F> {
         need_dx: bool,
     ) -> Option<Array2<F>> {
         let h = self.fwd.hidden();
-        let (gf, gb) = (&mut grad.fwd, &mut grad.bwd);
-        let dxf = self.fwd.backward(
-            x,
-            seq,
-            false,
-            y.slice(s![.., ..h]),
-            &cache.fwd,
-            dy.slice(s![.., ..h]),
-            gf,
-            need_dx,
+        let ((dgf, hpf), (dgb, hpb)) = both(
+            seq.b,
+            || {
+                self.fwd.backprop_time(
+                    seq,
+                    false,
+                    y.slice(s![.., ..h]),
+                    &cache.fwd,
+                    dy.slice(s![.., ..h]),
+                )
+            },
+            || {
+                self.bwd.backprop_time(
+                    seq,
+                    true,
+                    y.slice(s![.., h..]),
+                    &cache.bwd,
+                    dy.slice(s![.., h..]),
+                )
+            },
         );
-        let dxb = self.bwd.backward(
-            x,
-            seq,
-            true,
-            y.slice(s![.., h..]),
-            &cache.bwd,
-            dy.slice(s![.., h..]),
-            gb,
-            need_dx,
-        );
-        match (dxf, dxb) {
-            (Some(a), Some(b)) => {
-                let mut d = a;
-                Zip::from(&mut d).and(&b).for_each(|p, &q| *p += q);
-                Some(d)
-            }
-            _ => None,
-        }
+        let mut dx = need_dx.then(|| Array2::<F>::zeros((x.nrows(), x.ncols())));
+        self.fwd
+            .param_grads(x, &dgf, &hpf, &mut grad.fwd, dx.as_mut());
+        self.bwd
+            .param_grads(x, &dgb, &hpb, &mut grad.bwd, dx.as_mut());
+        dx
     }
 }

@@ -140,7 +140,64 @@ fn blstm_layer_and_dnn_blstm_whole_net() {
             },
         ],
     };
-    check_net(cfg, SeqShape { t: 6, b: 3 }, 5);
+    check_net(cfg.clone(), SeqShape { t: 6, b: 3 }, 5);
+    // Batches this large run the per-step products through BLAS instead of the step kernel.
+    check_net(
+        cfg,
+        SeqShape {
+            t: 3,
+            b: hms_nets::BLAS_STEP_MIN_BATCH,
+        },
+        6,
+    );
+}
+
+#[test]
+fn blstm_batched_through_blas_equals_each_sequence_through_the_step_kernel() {
+    let cfg = NetConfig {
+        input: 3,
+        layers: vec![
+            LayerSpec::Blstm { cells: 5 },
+            LayerSpec::Dense {
+                units: 2,
+                act: Activation::Linear,
+            },
+        ],
+    };
+    let net = Network::<f64>::new(&cfg, 8).unwrap();
+    let (t, b) = (7, hms_nets::BLAS_STEP_MIN_BATCH + 1);
+    let mut rng = StdRng::seed_from_u64(8);
+    let x = rand_mat(&mut rng, t * b, 3);
+    let y = rand_mat(&mut rng, t * b, 2);
+    let seq = SeqShape { t, b };
+    let out = net.forward(x.view(), seq).unwrap();
+    let (_, grads, _) = net.loss_and_grads(x.view(), y.view(), seq, false).unwrap();
+    let mut sum: Vec<Vec<f64>> = grads.tensors().iter().map(|g| vec![0.0; g.len()]).collect();
+    for bi in 0..b {
+        // Sequence bi alone: rows bi, bi + b, ... of the time-major batch.
+        let rows: Vec<usize> = (0..t).map(|k| k * b + bi).collect();
+        let xs = x.select(ndarray::Axis(0), &rows);
+        let ys = y.select(ndarray::Axis(0), &rows);
+        let one = SeqShape { t, b: 1 };
+        let o = net.forward(xs.view(), one).unwrap();
+        for (k, &r) in rows.iter().enumerate() {
+            for c in 0..2 {
+                assert!((o[[k, c]] - out[[r, c]]).abs() < 1e-12);
+            }
+        }
+        // The batch loss is a mean over b times as many elements.
+        let (_, g, _) = net.loss_and_grads(xs.view(), ys.view(), one, false).unwrap();
+        for (s, g) in sum.iter_mut().zip(g.tensors()) {
+            for (a, v) in s.iter_mut().zip(g) {
+                *a += v / b as f64;
+            }
+        }
+    }
+    for (s, g) in sum.iter().zip(grads.tensors()) {
+        for (a, v) in s.iter().zip(g) {
+            assert!((a - v).abs() < 1e-12, "{a} vs {v}");
+        }
+    }
 }
 
 #[test]
