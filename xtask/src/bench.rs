@@ -17,6 +17,54 @@ pub(crate) struct Args {
     /// Only these networks (dnn, bndnn, dnnbn2, blstm); all by default.
     #[arg(long, value_delimiter = ',')]
     only: Vec<String>,
+    /// PyTorch figures measured side by side on this machine: the JSON lines that
+    /// `shared/refs/perf/bench_torch.py --out FILE` writes (2-thread records are used);
+    /// without it the ratios are against the anchors of results.md (another machine).
+    #[arg(long)]
+    torch: Option<std::path::PathBuf>,
+    /// The machine's 2-thread sgemm ceiling in GFLOP/s (default: results.md's, ~205 on a
+    /// Zen 4 machine; measure yours with `bench_gemm.py --lib sysopenblas`).
+    #[arg(long, default_value_t = SGEMM_CEILING)]
+    ceiling: f64,
+}
+
+/// 2-thread PyTorch training and inference frames/s per network from `bench_torch.py`'s JSON
+/// lines (the last record of each network wins).
+fn read_torch(path: &std::path::Path) -> Result<Vec<(String, f64, Option<f64>)>> {
+    use anyhow::Context;
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut out: Vec<(String, f64, Option<f64>)> = Vec::new();
+    for (i, line) in text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+    {
+        let v: serde_json::Value = serde_json::from_str(line)
+            .with_context(|| format!("{}: line {}: not JSON", path.display(), i + 1))?;
+        if v["bench"] != "torch_net" || v["threads"] != 2 {
+            continue;
+        }
+        let (Some(net), Some(fps)) = (v["net"].as_str(), v["train"]["frames_per_s"].as_f64())
+        else {
+            bail!(
+                "{}: line {}: a torch_net record without `net` or `train.frames_per_s`",
+                path.display(),
+                i + 1
+            );
+        };
+        let infer = if net == "blstm" {
+            v["infer"]["sequence_1x24000"]["frames_per_s"].as_f64()
+        } else {
+            v["infer"]["batch_4096"]["frames_per_s"].as_f64()
+        };
+        out.retain(|(n, _, _)| n != net);
+        out.push((net.to_string(), fps, infer));
+    }
+    if out.is_empty() {
+        bail!("{}: no 2-thread torch_net records", path.display());
+    }
+    Ok(out)
 }
 
 /// PyTorch 2.15 (MKL/oneDNN), 2 threads, training frames/s: best medians quoted in the issue
@@ -27,7 +75,7 @@ const TORCH_TRAIN: [(&str, f64); 4] = [
     ("dnnbn2", 12_700.0),
     ("blstm", 8_800.0),
 ];
-/// The machine's 2-thread sgemm ceiling (results.md).
+/// The 2-thread sgemm ceiling of the anchors' machine (results.md).
 const SGEMM_CEILING: f64 = 205.0;
 
 /// GEMM FLOPs per training frame: forward, weight gradients, input gradients (not for the
@@ -91,8 +139,19 @@ pub(crate) fn run(args: &Args) -> Result<()> {
         std::env::var("OPENBLAS_NUM_THREADS").unwrap_or_else(|_| "unset".into()),
         rayon::current_num_threads()
     );
-    println!("| network | params | train frames/s | vs PyTorch | train GFLOP/s | % of {SGEMM_CEILING} | inference frames/s |");
-    println!("|---|---|---|---|---|---|---|");
+    let side_by_side = match &args.torch {
+        Some(p) => Some(read_torch(p)?),
+        None => None,
+    };
+    println!(
+        "PyTorch figures: {}",
+        match &args.torch {
+            Some(p) => format!("measured on this machine ({})", p.display()),
+            None => "the anchors of shared/refs/perf/results.md (another machine: compare side by side with --torch)".into(),
+        }
+    );
+    println!("| network | params | train frames/s | PyTorch | vs PyTorch | train GFLOP/s | % of {} | inference frames/s | PyTorch inference |", args.ceiling);
+    println!("|---|---|---|---|---|---|---|---|---|");
     for (name, cfg) in nets {
         if !args.only.is_empty() && !args.only.iter().any(|o| o == name) {
             continue;
@@ -132,20 +191,31 @@ pub(crate) fn run(args: &Args) -> Result<()> {
         }
         let fps = 48_000.0 / best;
         let gflops = train_flops(&cfg) * fps / 1e9;
-        let torch = TORCH_TRAIN
-            .iter()
-            .find(|(k, _)| *k == name)
-            .map(|(_, v)| *v)
-            .unwrap_or(f64::NAN);
+        let (torch, torch_infer) = match &side_by_side {
+            Some(list) => list
+                .iter()
+                .find(|(k, _, _)| k == name)
+                .map(|(_, v, i)| (*v, *i))
+                .unwrap_or((f64::NAN, None)),
+            None => (
+                TORCH_TRAIN
+                    .iter()
+                    .find(|(k, _)| *k == name)
+                    .map(|(_, v)| *v)
+                    .unwrap_or(f64::NAN),
+                None,
+            ),
+        };
         let t0 = Instant::now();
         let _ = predict(&net, x1.view())?;
         let ifps = n as f64 / t0.elapsed().as_secs_f64();
         let _ = infer_flops(&cfg);
         println!(
-            "| {name} | {} | {fps:.0} | {:.2}x | {gflops:.1} | {:.0}% | {ifps:.0} |",
+            "| {name} | {} | {fps:.0} | {torch:.0} | {:.2}x | {gflops:.1} | {:.0}% | {ifps:.0} | {} |",
             net.n_params(),
             fps / torch,
-            100.0 * gflops / SGEMM_CEILING
+            100.0 * gflops / args.ceiling,
+            torch_infer.map_or("-".into(), |v| format!("{v:.0} ({:.2}x)", ifps / v))
         );
     }
     Ok(())

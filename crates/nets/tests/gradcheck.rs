@@ -186,7 +186,9 @@ fn blstm_batched_through_blas_equals_each_sequence_through_the_step_kernel() {
             }
         }
         // The batch loss is a mean over b times as many elements.
-        let (_, g, _) = net.loss_and_grads(xs.view(), ys.view(), one, false).unwrap();
+        let (_, g, _) = net
+            .loss_and_grads(xs.view(), ys.view(), one, false)
+            .unwrap();
         for (s, g) in sum.iter_mut().zip(g.tensors()) {
             for (a, v) in s.iter_mut().zip(g) {
                 *a += v / b as f64;
