@@ -209,9 +209,9 @@ pub(crate) fn run(args: &Args) -> Result<()> {
         let t0 = Instant::now();
         let _ = predict(&net, x1.view())?;
         let ifps = n as f64 / t0.elapsed().as_secs_f64();
-        let _ = infer_flops(&cfg);
+        let igflops = infer_flops(&cfg) * ifps / 1e9;
         println!(
-            "| {name} | {} | {fps:.0} | {torch:.0} | {:.2}x | {gflops:.1} | {:.0}% | {ifps:.0} | {} |",
+            "| {name} | {} | {fps:.0} | {torch:.0} | {:.2}x | {gflops:.1} | {:.0}% | {ifps:.0} ({igflops:.1} GFLOP/s) | {} |",
             net.n_params(),
             fps / torch,
             100.0 * gflops / args.ceiling,
