@@ -72,49 +72,83 @@ struct WarpTables {
     corr: Vec<f64>,
 }
 
-/// `out = M x` for a row-major `M` of `out.len()` x `x.len()` (long rows).
-fn matvec_rows(m: &[f64], x: &[f64], out: &mut [f64]) {
-    let n = x.len();
-    for (o, row) in out.iter_mut().zip(m.chunks_exact(n)) {
-        *o = dot8(row, x);
-    }
-}
-
-/// Dot product in SIMD lanes (`wide::f64x4`, two accumulators), compiled for AVX2+FMA CPUs
-/// too and chosen at run time (multiversion).
+/// `out = M x` for a row-major `M` of `out.len()` x `x.len()` (long rows): four rows at a
+/// time share each load of `x`, two `wide::f64x4` accumulators per row. Multiplies and adds
+/// separately (AMD Zen cores have separate multiply and add pipes). The AVX2 build is chosen
+/// at run time (multiversion).
 #[multiversion::multiversion(targets("x86_64+avx2+fma"))]
-fn dot8(a: &[f64], b: &[f64]) -> f64 {
+fn matvec_rows(m: &[f64], x: &[f64], out: &mut [f64]) {
     use wide::f64x4;
-    let n = a.len().min(b.len());
-    let (a, b) = (&a[..n], &b[..n]);
-    let mut acc0 = f64x4::ZERO;
-    let mut acc1 = f64x4::ZERO;
-    let main = n / 8 * 8;
-    let mut k = 0;
-    while k < main {
-        let (p, q) = (&a[k..k + 8], &b[k..k + 8]);
-        acc0 += f64x4::new([p[0], p[1], p[2], p[3]]) * f64x4::new([q[0], q[1], q[2], q[3]]);
-        acc1 += f64x4::new([p[4], p[5], p[6], p[7]]) * f64x4::new([q[4], q[5], q[6], q[7]]);
-        k += 8;
+    const R: usize = 4;
+    const L: usize = 8;
+    let load = |v: &[f64], k: usize| f64x4::new([v[k], v[k + 1], v[k + 2], v[k + 3]]);
+    let n = x.len();
+    let main = n / L * L;
+    let full = out.len() / R * R;
+    let (out_main, out_rest) = out.split_at_mut(full);
+    for (ob, mb) in out_main.chunks_exact_mut(R).zip(m.chunks_exact(R * n)) {
+        let rows: [&[f64]; R] = [
+            &mb[..n],
+            &mb[n..2 * n],
+            &mb[2 * n..3 * n],
+            &mb[3 * n..4 * n],
+        ];
+        let mut acc = [[f64x4::ZERO; 2]; R];
+        for k in (0..main).step_by(L) {
+            let (x0, x1) = (load(x, k), load(x, k + 4));
+            for (accr, row) in acc.iter_mut().zip(rows) {
+                accr[0] += load(row, k) * x0;
+                accr[1] += load(row, k + 4) * x1;
+            }
+        }
+        for ((o, accr), row) in ob.iter_mut().zip(&acc).zip(rows) {
+            *o = lanes_sum(accr) + tail_dot(&row[main..], &x[main..]);
+        }
     }
-    let l = (acc0 + acc1).to_array();
-    let mut s = (l[0] + l[1]) + (l[2] + l[3]);
-    while k < n {
-        s += a[k] * b[k];
-        k += 1;
+    for (o, row) in out_rest.iter_mut().zip(m[full * n..].chunks_exact(n)) {
+        let mut acc = [f64x4::ZERO; 2];
+        for k in (0..main).step_by(L) {
+            acc[0] += load(row, k) * load(x, k);
+            acc[1] += load(row, k + 4) * load(x, k + 4);
+        }
+        *o = lanes_sum(&acc) + tail_dot(&row[main..], &x[main..]);
     }
-    s
 }
 
-/// `out = M x` for a column-major `M` of `out.len()` x `x.len()` (short rows, long columns).
+/// The sum of two four-lane accumulators, pairwise.
+#[inline(always)]
+fn lanes_sum(a: &[wide::f64x4; 2]) -> f64 {
+    let l = (a[0] + a[1]).to_array();
+    (l[0] + l[1]) + (l[2] + l[3])
+}
+
+/// A plain dot product of the few values left after the lane blocks.
+#[inline(always)]
+fn tail_dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(p, q)| p * q).sum()
+}
+
+/// `out = M x` for a column-major `M` of `out.len()` x `x.len()` (short rows, long columns):
+/// eight outputs at a time stay in two `wide::f64x4` accumulators while the columns stream
+/// past, so each table entry is loaded once and `out` written once.
 #[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 fn matvec_cols(m: &[f64], x: &[f64], out: &mut [f64]) {
+    use wide::f64x4;
+    let load = |v: &[f64], k: usize| f64x4::new([v[k], v[k + 1], v[k + 2], v[k + 3]]);
     let n = out.len();
-    out.iter_mut().for_each(|v| *v = 0.0);
-    for (col, &xk) in m.chunks_exact(n).zip(x) {
-        for (o, &c) in out.iter_mut().zip(col) {
-            *o += c * xk;
+    let main = n / 8 * 8;
+    for i in (0..main).step_by(8) {
+        let mut acc = [f64x4::ZERO; 2];
+        for (col, &xk) in m.chunks_exact(n).zip(x) {
+            let s = f64x4::splat(xk);
+            acc[0] += load(col, i) * s;
+            acc[1] += load(col, i + 4) * s;
         }
+        out[i..i + 4].copy_from_slice(&acc[0].to_array());
+        out[i + 4..i + 8].copy_from_slice(&acc[1].to_array());
+    }
+    for (i, o) in out.iter_mut().enumerate().skip(main) {
+        *o = m.chunks_exact(n).zip(x).map(|(col, &xk)| col[i] * xk).sum();
     }
 }
 
@@ -122,7 +156,7 @@ fn matvec_cols(m: &[f64], x: &[f64], out: &mut [f64]) {
 /// (Cody-Waite, two-part ln 2), `exp(r)` by its Taylor series to degree 13 (truncation error
 /// below 1e-17 for `|r| <= ln 2 / 2`), `2^k` by building the exponent bits.
 #[inline(always)]
-fn exp_lane(x: f64) -> f64 {
+fn exp_lane<const FMA: bool>(x: f64) -> f64 {
     const LOG2E: f64 = std::f64::consts::LOG2_E;
     const LN2_HI: f64 = 0.693_145_751_953_125;
     const LN2_LO: f64 = 1.428_606_820_309_417_2e-6;
@@ -131,7 +165,7 @@ fn exp_lane(x: f64) -> f64 {
     let t = x * LOG2E + SHIFTER;
     let kf = t - SHIFTER;
     let r = (x - kf * LN2_HI) - kf * LN2_LO;
-    let mut p = 1.0 / 6_227_020_800.0;
+    let mut p: f64 = 1.0 / 6_227_020_800.0;
     for c in [
         1.0 / 479_001_600.0,
         1.0 / 39_916_800.0,
@@ -147,7 +181,7 @@ fn exp_lane(x: f64) -> f64 {
         1.0,
         1.0,
     ] {
-        p = p * r + c;
+        p = madd::<FMA>(p, r, c);
     }
     // The low bits of t hold k (two's complement); add the bias and move it to the exponent.
     let k = t.to_bits().wrapping_sub(SHIFTER.to_bits()) as i64;
@@ -159,7 +193,7 @@ fn exp_lane(x: f64) -> f64 {
 /// `m` in `[sqrt(1/2), sqrt(2))`, `ln m = 2 atanh(s)`, `s = (m - 1) / (m + 1)`, the odd series
 /// to `s^23` (truncation error below 1e-19 for `|s| <= 0.172`).
 #[inline(always)]
-fn ln_lane(x: f64) -> f64 {
+fn ln_lane<const FMA: bool>(x: f64) -> f64 {
     const MANT: u64 = (1u64 << 52) - 1;
     let bits = x.to_bits();
     let e = ((bits >> 52) & 0x7ff) as i64 - 1023;
@@ -169,7 +203,7 @@ fn ln_lane(x: f64) -> f64 {
     let e = (e + i64::from(big)) as f64;
     let s = (m - 1.0) / (m + 1.0);
     let s2 = s * s;
-    let mut p = 1.0 / 23.0;
+    let mut p: f64 = 1.0 / 23.0;
     for c in [
         1.0 / 21.0,
         1.0 / 19.0,
@@ -183,7 +217,7 @@ fn ln_lane(x: f64) -> f64 {
         1.0 / 3.0,
         1.0,
     ] {
-        p = p * s2 + c;
+        p = madd::<FMA>(p, s2, c);
     }
     e * std::f64::consts::LN_2 + 2.0 * s * p
 }
@@ -191,8 +225,14 @@ fn ln_lane(x: f64) -> f64 {
 /// `out_i = ln(x_i)`: the vector form for positive normal values, libm otherwise.
 #[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 fn ln_slice(x: &[f64], out: &mut [f64]) {
-    for (o, &v) in out.iter_mut().zip(x) {
-        *o = ln_lane(v);
+    if multiversion::target::target_cfg_f!(target_feature = "fma") {
+        for (o, &v) in out.iter_mut().zip(x) {
+            *o = ln_lane::<true>(v);
+        }
+    } else {
+        for (o, &v) in out.iter_mut().zip(x) {
+            *o = ln_lane::<false>(v);
+        }
     }
     for (o, &v) in out.iter_mut().zip(x) {
         if !(f64::MIN_POSITIVE..f64::INFINITY).contains(&v) {
@@ -201,11 +241,29 @@ fn ln_slice(x: &[f64], out: &mut [f64]) {
     }
 }
 
-/// `ratio_i = P_i / exp(2 e_i)`, vectorised by the compiler (AVX2+FMA where available).
+/// `ratio_i = P_i / exp(2 e_i)`, computed as `P_i exp(-2 e_i)` (a multiply, not a divide),
+/// vectorised by the compiler (AVX2+FMA where available).
 #[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 fn spectrum_ratio(period: &[f64], e: &[f64], ratio: &mut [f64]) {
-    for ((r, &p), &x) in ratio.iter_mut().zip(period).zip(e) {
-        *r = p / exp_lane(x + x);
+    if multiversion::target::target_cfg_f!(target_feature = "fma") {
+        for ((r, &p), &x) in ratio.iter_mut().zip(period).zip(e) {
+            *r = p * exp_lane::<true>(-(x + x));
+        }
+    } else {
+        for ((r, &p), &x) in ratio.iter_mut().zip(period).zip(e) {
+            *r = p * exp_lane::<false>(-(x + x));
+        }
+    }
+}
+
+/// `a b + c`, fused where the caller was compiled with FMA (one rounding), else a multiply
+/// and an add (`mul_add` without hardware FMA would call libm's slow software fma).
+#[inline(always)]
+fn madd<const FMA: bool>(a: f64, b: f64, c: f64) -> f64 {
+    if FMA {
+        a.mul_add(b, c)
+    } else {
+        a * b + c
     }
 }
 
@@ -495,7 +553,9 @@ impl Mcep {
             spectrum_ratio(&self.period, &w.re, &mut w.ratio);
             // r(0) decides convergence; the other 2m orders are needed only if we go on.
             let h1 = w.ratio.len();
-            let t = dot8(&tables.corr[..h1], &w.ratio);
+            let mut t = [0.0];
+            matvec_rows(&tables.corr[..h1], &w.ratio, &mut t);
+            let t = t[0];
             if j >= self.cfg.min_iter {
                 if ((t - s) / t).abs() < self.cfg.threshold {
                     converged = true;
@@ -504,16 +564,7 @@ impl Mcep {
                 s = t;
             }
             w.rk[0] = t;
-            {
-                let a = ndarray::ArrayView2::from_shape(
-                    (tables.corr.len() / h1 - 1, h1),
-                    &tables.corr[h1..],
-                )
-                .map_err(|e| SpeechError::Fft(e.to_string()))?;
-                let xv = ndarray::ArrayView1::from(&w.ratio[..]);
-                let mut yv = ndarray::ArrayViewMut1::from(&mut w.rk[1..]);
-                ndarray::linalg::general_mat_vec_mul(1.0, &a, &xv, 0.0, &mut yv);
-            }
+            matvec_rows(&tables.corr[h1..], &w.ratio, &mut w.rk[1..]);
             let rk = &w.rk;
             for i in 0..=m {
                 w.b[i] = rk[i] - w.al[i];
@@ -619,7 +670,7 @@ impl Theq {
         }
     }
 
-    fn inverse(y: &[f64; 4], eps: f64, iteration: usize) -> Result<[f64; 4]> {
+        fn inverse(y: &[f64; 4], eps: f64, iteration: usize) -> Result<[f64; 4]> {
         let det = y[0] * y[3] - y[1] * y[2];
         if det.abs() <= eps {
             return Err(SpeechError::SingularTheq { det, iteration });
