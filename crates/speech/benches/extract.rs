@@ -1,6 +1,7 @@
 //! Criterion benchmark `extract_4min`: 4 minutes of 16 kHz speech (the CMU ARCTIC fixture
 //! tiled) through the whole front-end. Anchors: pysptk 7.2 s for mcep alone, openSMILE 0.53 s
-//! for energy + voicing on this kind of machine; target <= 0.25 s.
+//! for energy + voicing on the Zen 4 machine of `refs/perf` (target <= 0.25 s, >= 30x pysptk);
+//! rerun `refs/speech/bench_speed.py` on your machine for the side-by-side ratio.
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use criterion::{criterion_group, criterion_main, Criterion};

@@ -49,6 +49,8 @@ mod error;
 mod frame;
 mod mcep;
 mod opensmile;
+#[cfg(target_arch = "x86_64")]
+mod simd;
 
 pub use audio::{read_wav, resample, Audio};
 pub use error::{Result, SpeechError};
@@ -176,7 +178,7 @@ impl Frontend {
         }
         let t_len = centred_count(x.len(), HOP);
         let m1 = self.cfg.mcep.order + 1;
-        let chunk = 200;
+        let chunk = 100;
         let results: Vec<Result<ChunkOut>> = (0..t_len.div_ceil(chunk))
             .into_par_iter()
             .map(|c| {
@@ -184,31 +186,28 @@ impl Frontend {
                 let mut voicing = self.voicing.clone();
                 let lo = c * chunk;
                 let hi = (lo + chunk).min(t_len);
+                let n = hi.saturating_sub(lo);
                 let mut frame = vec![0.0; FRAME_LEN];
-                let mut windowed = vec![0.0; FRAME_LEN];
-                let mut mc = vec![0.0; hi.saturating_sub(lo) * m1];
-                let mut vo = Vec::with_capacity(hi - lo);
-                let mut en = Vec::with_capacity(hi - lo);
-                let mut unconverged = 0;
-                for t in lo..hi {
+                let mut windowed = vec![0.0; n * FRAME_LEN];
+                let mut vo = Vec::with_capacity(n);
+                let mut en = Vec::with_capacity(n);
+                for (t, wf) in (lo..hi).zip(windowed.chunks_exact_mut(FRAME_LEN)) {
                     centred_frame(x, t, FRAME_LEN, HOP, &mut frame);
-                    for ((w, &s), &b) in windowed.iter_mut().zip(&frame).zip(&self.blackman) {
+                    for ((w, &s), &b) in wf.iter_mut().zip(&frame).zip(&self.blackman) {
                         *w = s * b;
-                    }
-                    let out = &mut mc[(t - lo) * m1..(t - lo + 1) * m1];
-                    let status =
-                        mcep.analyse(&windowed, out)
-                            .map_err(|e| SpeechError::AtFrame {
-                                frame: t,
-                                time: t as f64 * 0.01,
-                                source: Box::new(e),
-                            })?;
-                    if !status.converged {
-                        unconverged += 1;
                     }
                     vo.push(voicing.voice_prob(&frame)?);
                     en.push(log_energy(&frame));
                 }
+                let mut mc = vec![0.0; n * m1];
+                let mut status = vec![McepStatus::default(); n];
+                mcep.analyse_many(&windowed, FRAME_LEN, &mut mc, &mut status)
+                    .map_err(|(i, e)| SpeechError::AtFrame {
+                        frame: lo + i,
+                        time: (lo + i) as f64 * 0.01,
+                        source: Box::new(e),
+                    })?;
+                let unconverged = status.iter().filter(|s| !s.converged).count();
                 Ok((mc, vo, en, unconverged))
             })
             .collect();

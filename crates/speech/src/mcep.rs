@@ -44,7 +44,7 @@ impl Default for McepConfig {
 }
 
 /// How an analysis ended (SPTK reports non-convergence only as a return code).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct McepStatus {
     /// Iterations run.
     pub iterations: usize,
@@ -72,54 +72,108 @@ struct WarpTables {
     corr: Vec<f64>,
 }
 
-/// `out = M x` for a row-major `M` of `out.len()` x `x.len()` (long rows): four rows at a
-/// time share each load of `x`, two `wide::f64x4` accumulators per row. Multiplies and adds
-/// separately (AMD Zen cores have separate multiply and add pipes). The AVX2 build is chosen
-/// at run time (multiversion).
-#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
-fn matvec_rows(m: &[f64], x: &[f64], out: &mut [f64]) {
-    use wide::f64x4;
-    const R: usize = 4;
-    const L: usize = 8;
-    let load = |v: &[f64], k: usize| f64x4::new([v[k], v[k + 1], v[k + 2], v[k + 3]]);
-    let n = x.len();
-    let main = n / L * L;
-    let full = out.len() / R * R;
-    let (out_main, out_rest) = out.split_at_mut(full);
-    for (ob, mb) in out_main.chunks_exact_mut(R).zip(m.chunks_exact(R * n)) {
-        let rows: [&[f64]; R] = [
-            &mb[..n],
-            &mb[n..2 * n],
-            &mb[2 * n..3 * n],
-            &mb[3 * n..4 * n],
-        ];
-        let mut acc = [[f64x4::ZERO; 2]; R];
-        for k in (0..main).step_by(L) {
-            let (x0, x1) = (load(x, k), load(x, k + 4));
-            for (accr, row) in acc.iter_mut().zip(rows) {
-                accr[0] += load(row, k) * x0;
-                accr[1] += load(row, k + 4) * x1;
-            }
-        }
-        for ((o, accr), row) in ob.iter_mut().zip(&acc).zip(rows) {
-            *o = lanes_sum(accr) + tail_dot(&row[main..], &x[main..]);
-        }
-    }
-    for (o, row) in out_rest.iter_mut().zip(m[full * n..].chunks_exact(n)) {
-        let mut acc = [f64x4::ZERO; 2];
-        for k in (0..main).step_by(L) {
-            acc[0] += load(row, k) * load(x, k);
-            acc[1] += load(row, k + 4) * load(x, k + 4);
-        }
-        *o = lanes_sum(&acc) + tail_dot(&row[main..], &x[main..]);
-    }
+/// Frames that [`Mcep::analyse_many`] iterates side by side: each load of a warping table
+/// serves all of them (the tables, 78 KiB together, do not fit a 32 KiB L1 cache, so one frame
+/// at a time is bound by cache bandwidth, not arithmetic).
+const SLOTS: usize = 4;
+
+/// Four values of `v` from `k` as a `wide::f64x4`.
+#[inline(always)]
+fn load4(v: &[f64], k: usize) -> wide::f64x4 {
+    wide::f64x4::new([v[k], v[k + 1], v[k + 2], v[k + 3]])
 }
 
-/// The sum of two four-lane accumulators, pairwise.
+/// Splits `idx` into groups of at most [`SLOTS`] and calls `$kernel::<N>` with an `[usize; N]`.
+macro_rules! by_count {
+    ($idx:expr, |$g:ident| $call:expr) => {
+        for chunk in $idx.chunks(SLOTS) {
+            match *chunk {
+                [a] => {
+                    let $g = [a];
+                    $call
+                }
+                [a, b] => {
+                    let $g = [a, b];
+                    $call
+                }
+                [a, b, c] => {
+                    let $g = [a, b, c];
+                    $call
+                }
+                [a, b, c, d] => {
+                    let $g = [a, b, c, d];
+                    $call
+                }
+                _ => {}
+            }
+        }
+    };
+}
+
+/// `out[i * ostride + ooff + r] = (M x_i)[r]` for each `i` in `idx`, where `M` is row-major
+/// with rows of `n` and `x_i = xs[i * n..][..n]`: each row of `M` is loaded once for all the
+/// vectors. AVX2+FMA intrinsics where the CPU has them (`simd.rs`), else `wide`.
+fn rows_many(
+    m: &[f64],
+    n: usize,
+    xs: &[f64],
+    idx: &[usize],
+    out: &mut [f64],
+    ostride: usize,
+    ooff: usize,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if crate::simd::rows_many(m, n, xs, idx, out, ostride, ooff) {
+        return;
+    }
+    rows_many_portable(m, n, xs, idx, out, ostride, ooff);
+}
+
+/// [`rows_many`] on `wide` vectors, for CPUs without AVX2+FMA (and the tests).
+fn rows_many_portable(
+    m: &[f64],
+    n: usize,
+    xs: &[f64],
+    idx: &[usize],
+    out: &mut [f64],
+    ostride: usize,
+    ooff: usize,
+) {
+    by_count!(idx, |g| rows_kernel(m, n, xs, g, out, ostride, ooff));
+}
+
+/// The body of [`rows_many`] for `N` vectors. Per vector the sums run in the same order
+/// whatever `N` is (four lanes, the lanes pairwise, then the tail), so a frame's result does
+/// not depend on which frames share its pass.
 #[inline(always)]
-fn lanes_sum(a: &[wide::f64x4; 2]) -> f64 {
-    let l = (a[0] + a[1]).to_array();
-    (l[0] + l[1]) + (l[2] + l[3])
+fn rows_kernel<const N: usize>(
+    m: &[f64],
+    n: usize,
+    xs: &[f64],
+    idx: [usize; N],
+    out: &mut [f64],
+    ostride: usize,
+    ooff: usize,
+) {
+    if n == 0 {
+        return;
+    }
+    let x: [&[f64]; N] = std::array::from_fn(|s| &xs[idx[s] * n..idx[s] * n + n]);
+    let main = n / 4 * 4;
+    for (r, row) in m.chunks_exact(n).enumerate() {
+        let mut acc = [wide::f64x4::ZERO; N];
+        for k in (0..main).step_by(4) {
+            let t = load4(row, k);
+            for (a, xv) in acc.iter_mut().zip(x) {
+                *a += t * load4(xv, k);
+            }
+        }
+        for ((a, xv), &i) in acc.iter().zip(x).zip(&idx) {
+            let l = a.to_array();
+            out[i * ostride + ooff + r] =
+                ((l[0] + l[1]) + (l[2] + l[3])) + tail_dot(&row[main..], &xv[main..]);
+        }
+    }
 }
 
 /// A plain dot product of the few values left after the lane blocks.
@@ -128,27 +182,66 @@ fn tail_dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(p, q)| p * q).sum()
 }
 
-/// `out = M x` for a column-major `M` of `out.len()` x `x.len()` (short rows, long columns):
-/// eight outputs at a time stay in two `wide::f64x4` accumulators while the columns stream
-/// past, so each table entry is loaded once and `out` written once.
-#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
-fn matvec_cols(m: &[f64], x: &[f64], out: &mut [f64]) {
-    use wide::f64x4;
-    let load = |v: &[f64], k: usize| f64x4::new([v[k], v[k + 1], v[k + 2], v[k + 3]]);
-    let n = out.len();
-    let main = n / 8 * 8;
-    for i in (0..main).step_by(8) {
-        let mut acc = [f64x4::ZERO; 2];
-        for (col, &xk) in m.chunks_exact(n).zip(x) {
-            let s = f64x4::splat(xk);
-            acc[0] += load(col, i) * s;
-            acc[1] += load(col, i + 4) * s;
-        }
-        out[i..i + 4].copy_from_slice(&acc[0].to_array());
-        out[i + 4..i + 8].copy_from_slice(&acc[1].to_array());
+/// `out[i * h..][..h] = M x_i` for each `i` in `idx`, where `M` is `h` x `xs_len` stored
+/// column by column (short rows, long columns) and `x_i = xs[i * xs_len..][..xs_len]`: four
+/// outputs of every vector stay in registers while the columns stream past, so each table
+/// entry is loaded once per pass and each output written once. AVX2+FMA intrinsics where the
+/// CPU has them (`simd.rs`), else `wide`.
+fn cols_many(m: &[f64], h: usize, xs: &[f64], xs_len: usize, idx: &[usize], out: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    if crate::simd::cols_many(m, h, xs, xs_len, idx, out) {
+        return;
     }
-    for (i, o) in out.iter_mut().enumerate().skip(main) {
-        *o = m.chunks_exact(n).zip(x).map(|(col, &xk)| col[i] * xk).sum();
+    cols_many_portable(m, h, xs, xs_len, idx, out);
+}
+
+/// [`cols_many`] on `wide` vectors, for CPUs without AVX2+FMA (and the tests).
+fn cols_many_portable(
+    m: &[f64],
+    h: usize,
+    xs: &[f64],
+    xs_len: usize,
+    idx: &[usize],
+    out: &mut [f64],
+) {
+    by_count!(idx, |g| cols_kernel(m, h, xs, xs_len, g, out));
+}
+
+/// The body of [`cols_many`] for `N` vectors (per vector, the same sums in the same order).
+#[inline(always)]
+fn cols_kernel<const N: usize>(
+    m: &[f64],
+    h: usize,
+    xs: &[f64],
+    xs_len: usize,
+    idx: [usize; N],
+    out: &mut [f64],
+) {
+    if h == 0 {
+        return;
+    }
+    let x: [&[f64]; N] = std::array::from_fn(|s| &xs[idx[s] * xs_len..idx[s] * xs_len + xs_len]);
+    let main = h / 4 * 4;
+    for i in (0..main).step_by(4) {
+        let mut acc = [wide::f64x4::ZERO; N];
+        for (kk, col) in m.chunks_exact(h).enumerate() {
+            let t = load4(col, i);
+            for (a, xv) in acc.iter_mut().zip(x) {
+                *a += t * wide::f64x4::splat(xv[kk]);
+            }
+        }
+        for (a, &v) in acc.iter().zip(&idx) {
+            out[v * h + i..v * h + i + 4].copy_from_slice(&a.to_array());
+        }
+    }
+    for i in main..h {
+        for (xv, &v) in x.iter().zip(&idx) {
+            out[v * h + i] = m
+                .chunks_exact(h)
+                .zip(*xv)
+                .map(|(col, &xk)| col[i] * xk)
+                .sum();
+        }
     }
 }
 
@@ -165,24 +258,26 @@ fn exp_lane<const FMA: bool>(x: f64) -> f64 {
     let t = x * LOG2E + SHIFTER;
     let kf = t - SHIFTER;
     let r = (x - kf * LN2_HI) - kf * LN2_LO;
-    let mut p: f64 = 1.0 / 6_227_020_800.0;
-    for c in [
-        1.0 / 479_001_600.0,
-        1.0 / 39_916_800.0,
-        1.0 / 3_628_800.0,
-        1.0 / 362_880.0,
-        1.0 / 40_320.0,
-        1.0 / 5_040.0,
-        1.0 / 720.0,
-        1.0 / 120.0,
-        1.0 / 24.0,
-        1.0 / 6.0,
-        0.5,
-        1.0,
-        1.0,
-    ] {
-        p = madd::<FMA>(p, r, c);
-    }
+    // The Taylor polynomial of degree 13 by Estrin's scheme (pairs, then powers r^2, r^4,
+    // r^8): the loop over bins is bound by this chain's latency, which Horner's rule makes 13
+    // multiply-adds deep and this makes 6.
+    let f = madd::<FMA>;
+    let r2 = r * r;
+    let r4 = r2 * r2;
+    let r8 = r4 * r4;
+    let q0 = r + 1.0;
+    let q1 = f(r, 1.0 / 6.0, 0.5);
+    let q2 = f(r, 1.0 / 120.0, 1.0 / 24.0);
+    let q3 = f(r, 1.0 / 5_040.0, 1.0 / 720.0);
+    let q4 = f(r, 1.0 / 362_880.0, 1.0 / 40_320.0);
+    let q5 = f(r, 1.0 / 39_916_800.0, 1.0 / 3_628_800.0);
+    let q6 = f(r, 1.0 / 6_227_020_800.0, 1.0 / 479_001_600.0);
+    let s0 = f(q1, r2, q0);
+    let s1 = f(q3, r2, q2);
+    let s2 = f(q5, r2, q4);
+    let u0 = f(s1, r4, s0);
+    let u1 = f(q6, r4, s2);
+    let p = f(u1, r8, u0);
     // The low bits of t hold k (two's complement); add the bias and move it to the exponent.
     let k = t.to_bits().wrapping_sub(SHIFTER.to_bits()) as i64;
     let scale = f64::from_bits(((k + 1023) as u64) << 52);
@@ -378,24 +473,31 @@ pub struct Mcep {
     spec: Vec<Complex<f64>>,
     scratch_f: Vec<Complex<f64>>,
     scratch_i: Vec<Complex<f64>>,
-    period: Vec<f64>,
     work: Work,
 }
 
-/// Per-analysis buffers, allocated once per analyser.
+/// Per-analysis buffers, allocated once per analyser; the per-frame ones hold [`SLOTS`]
+/// frames side by side.
 #[derive(Clone)]
 struct Work {
     logp: Vec<f64>,
     c: Vec<f64>,
     al: Vec<f64>,
-    re: Vec<f64>,
-    ratio: Vec<f64>,
-    rk: Vec<f64>,
     tt: Vec<f64>,
     hh: Vec<f64>,
     b: Vec<f64>,
     d: Vec<f64>,
     theq: Theq,
+    /// Periodogram of each slot's frame (bins 0..=N/2).
+    period: Vec<f64>,
+    /// Current mel-cepstrum estimate of each slot.
+    mc: Vec<f64>,
+    /// Log-magnitude model spectrum of each slot.
+    re: Vec<f64>,
+    /// Periodogram over model power spectrum of each slot.
+    ratio: Vec<f64>,
+    /// Warped autocorrelation r(0..2m) of each slot.
+    rk: Vec<f64>,
 }
 
 impl Work {
@@ -409,15 +511,45 @@ impl Work {
             logp: vec![0.0; half + 1],
             c: vec![0.0; half + 1],
             al,
-            re: vec![0.0; half + 1],
-            ratio: vec![0.0; half + 1],
-            rk: vec![0.0; 2 * m + 1],
             tt: vec![0.0; m + 1],
             hh: vec![0.0; 2 * m + 1],
             b: vec![0.0; m + 1],
             d: vec![0.0; m + 1],
             theq: Theq::new(m + 1),
+            period: vec![0.0; SLOTS * (half + 1)],
+            mc: vec![0.0; SLOTS * (m + 1)],
+            re: vec![0.0; SLOTS * (half + 1)],
+            ratio: vec![0.0; SLOTS * (half + 1)],
+            rk: vec![0.0; SLOTS * (2 * m + 1)],
         }
+    }
+
+    /// The Newton update of slot `k` from its r(0..2m): solve `(T + H) d = r - (-a)^i` by
+    /// `theq`, then `mc += d`.
+    fn newton_step(&mut self, k: usize, m: usize, min_det: f64, iteration: usize) -> Result<()> {
+        let r1 = 2 * m + 1;
+        let rk = &self.rk[k * r1..(k + 1) * r1];
+        for i in 0..=m {
+            self.b[i] = rk[i] - self.al[i];
+        }
+        self.hh.copy_from_slice(rk);
+        for i in (0..r1).step_by(2) {
+            self.hh[i] -= rk[0];
+        }
+        self.tt.copy_from_slice(&rk[..=m]);
+        for i in (2..=m).step_by(2) {
+            self.tt[i] += rk[0];
+        }
+        self.tt[0] += rk[0];
+        self.theq
+            .solve(&self.tt, &self.hh, &self.b, &mut self.d, min_det, iteration)?;
+        for (c, d) in self.mc[k * (m + 1)..(k + 1) * (m + 1)]
+            .iter_mut()
+            .zip(&self.d)
+        {
+            *c += d;
+        }
+        Ok(())
     }
 }
 
@@ -438,7 +570,7 @@ impl Mcep {
         let bad = |name: &'static str, value: String, why: &'static str| {
             Err(SpeechError::Parameter { name, value, why })
         };
-        if cfg.fft_len < 2 * (cfg.order + 1) || cfg.fft_len % 2 != 0 {
+        if cfg.fft_len < 2 * (cfg.order + 1) || !cfg.fft_len.is_multiple_of(2) {
             return bad(
                 "fft_len",
                 cfg.fft_len.to_string(),
@@ -479,7 +611,6 @@ impl Mcep {
             inv,
             scratch_f,
             scratch_i,
-            period: vec![0.0; cfg.fft_len / 2 + 1],
             work: Work::new(cfg.order, cfg.fft_len / 2, cfg.alpha),
             tables: Arc::new(WarpTables::new(&cfg, &fwd_c, &inv_c)?),
         })
@@ -497,38 +628,175 @@ impl Mcep {
     /// A frame longer than the FFT, a wrong `mc` length, a periodogram bin that is exactly 0
     /// (SPTK: "periodogram has '0'"; set a floor), or a singular 2x2 block in `theq`.
     pub fn analyse(&mut self, frame: &[f64], mc: &mut [f64]) -> Result<McepStatus> {
-        let n = self.cfg.fft_len;
+        let mut status = [McepStatus::default()];
+        self.analyse_many(frame, frame.len(), mc, &mut status)
+            .map_err(|(_, e)| e)?;
+        Ok(status[0])
+    }
+
+    /// Mel-cepstra of many windowed frames at once: `frames` holds `status.len()` frames of
+    /// `frame_len` samples each, one after the other; frame `t`'s c0..cm go to
+    /// `mc[t * (order + 1)..][..order + 1]` and its status to `status[t]`.
+    ///
+    /// The result of every frame is exactly what [`Mcep::analyse`] gives it: frames are
+    /// iterated side by side ([`SLOTS`] at a time, a finished frame's place taken by the next)
+    /// only to share the loads of the warping tables, and each frame's sums run in the same
+    /// order either way.
+    ///
+    /// # Errors
+    /// The index of the first failing frame with its error (as for [`Mcep::analyse`]), or
+    /// index 0 with a parameter error for mismatched lengths. On error the contents of `mc`
+    /// and `status` are unspecified.
+    pub fn analyse_many(
+        &mut self,
+        frames: &[f64],
+        frame_len: usize,
+        mc: &mut [f64],
+        status: &mut [McepStatus],
+    ) -> std::result::Result<(), (usize, SpeechError)> {
+        let count = status.len();
         let m = self.cfg.order;
-        let f2 = n / 2;
-        if frame.len() > n {
-            return Err(SpeechError::Parameter {
-                name: "frame length",
-                value: frame.len().to_string(),
-                why: "must not exceed the FFT length",
-            });
+        let (m1, h1, r1) = (m + 1, self.cfg.fft_len / 2 + 1, 2 * m + 1);
+        let param = |name: &'static str, value: usize, why: &'static str| {
+            Err((
+                0,
+                SpeechError::Parameter {
+                    name,
+                    value: value.to_string(),
+                    why,
+                },
+            ))
+        };
+        if frame_len > self.cfg.fft_len {
+            return param("frame length", frame_len, "must not exceed the FFT length");
         }
-        if mc.len() != m + 1 {
-            return Err(SpeechError::Parameter {
-                name: "mc length",
-                value: mc.len().to_string(),
-                why: "must be order + 1",
-            });
+        if frames.len() != count * frame_len {
+            return param(
+                "frames length",
+                frames.len(),
+                "must be the number of frames times the frame length",
+            );
         }
+        if mc.len() != count * m1 {
+            return param("mc length", mc.len(), "must be (order + 1) per frame");
+        }
+        const FREE: usize = usize::MAX;
+        let mut frame_of = [FREE; SLOTS];
+        let mut iter = [0usize; SLOTS];
+        let mut s = [0.0f64; SLOTS];
+        let mut next = 0;
+        let mut failed: Option<(usize, SpeechError)> = None;
+        let fail = |failed: &mut Option<(usize, SpeechError)>, t: usize, e: SpeechError| {
+            if failed.as_ref().is_none_or(|(f, _)| t < *f) {
+                *failed = Some((t, e));
+            }
+        };
+        loop {
+            // Give every free slot the next frame (none after a failure: later frames cannot
+            // be the first to fail, but the frames in flight still can).
+            for k in 0..SLOTS {
+                while frame_of[k] == FREE && failed.is_none() && next < count {
+                    let t = next;
+                    next += 1;
+                    match self.start(k, &frames[t * frame_len..(t + 1) * frame_len]) {
+                        Ok(s0) => {
+                            frame_of[k] = t;
+                            iter[k] = 0;
+                            s[k] = s0;
+                        }
+                        Err(e) => fail(&mut failed, t, e),
+                    }
+                }
+            }
+            let mut active = [0usize; SLOTS];
+            let mut n_active = 0;
+            for (k, &t) in frame_of.iter().enumerate() {
+                if t != FREE {
+                    active[n_active] = k;
+                    n_active += 1;
+                }
+            }
+            if n_active == 0 {
+                break;
+            }
+            let active = &active[..n_active];
+            let tables = &*self.tables;
+            let w = &mut self.work;
+            // Log-magnitude model spectrum of the current estimates, the ratios P / |H|^2, and
+            // their warped autocorrelation r(0) (freqt, FFT, IFFT and frqtr as two matrices).
+            cols_many(&tables.spec, h1, &w.mc, m1, active, &mut w.re);
+            for &k in active {
+                let b = k * h1..(k + 1) * h1;
+                spectrum_ratio(&w.period[b.clone()], &w.re[b.clone()], &mut w.ratio[b]);
+            }
+            rows_many(&tables.corr[..h1], h1, &w.ratio, active, &mut w.rk, r1, 0);
+            // r(0) decides convergence (SPTK's rule); the other 2m orders only if we go on.
+            let mut go = [0usize; SLOTS];
+            let mut n_go = 0;
+            for &k in active {
+                iter[k] += 1;
+                let (j, t) = (iter[k], w.rk[k * r1]);
+                if j >= self.cfg.min_iter {
+                    if ((t - s[k]) / t).abs() < self.cfg.threshold {
+                        let f = frame_of[k];
+                        mc[f * m1..(f + 1) * m1].copy_from_slice(&w.mc[k * m1..(k + 1) * m1]);
+                        status[f] = McepStatus {
+                            iterations: j,
+                            converged: true,
+                        };
+                        frame_of[k] = FREE;
+                        continue;
+                    }
+                    s[k] = t;
+                }
+                go[n_go] = k;
+                n_go += 1;
+            }
+            let go = &go[..n_go];
+            rows_many(&tables.corr[h1..], h1, &w.ratio, go, &mut w.rk, r1, 1);
+            for &k in go {
+                let (f, j) = (frame_of[k], iter[k]);
+                if let Err(e) = w.newton_step(k, m, self.cfg.min_det, j) {
+                    fail(&mut failed, f, e);
+                    frame_of[k] = FREE;
+                } else if j == self.cfg.max_iter {
+                    mc[f * m1..(f + 1) * m1].copy_from_slice(&w.mc[k * m1..(k + 1) * m1]);
+                    status[f] = McepStatus {
+                        iterations: j,
+                        converged: false,
+                    };
+                    frame_of[k] = FREE;
+                }
+            }
+        }
+        match failed {
+            Some(f) => Err(f),
+            None => Ok(()),
+        }
+    }
+
+    /// Puts a frame into slot `k`: its periodogram and the initial estimate (the IFFT of the
+    /// log periodogram with c[0] and c[N/2] halved, warped by `freqt(alpha)`). Returns c[0]
+    /// of the linear cepstrum, SPTK's first value of the convergence measure.
+    fn start(&mut self, k: usize, frame: &[f64]) -> Result<f64> {
+        let m1 = self.cfg.order + 1;
+        let f2 = self.cfg.fft_len / 2;
+        let h1 = f2 + 1;
         // Periodogram |X|^2 + eps on bins 0..=N/2 (the rest mirrors them).
         self.buf[..frame.len()].copy_from_slice(frame);
         self.buf[frame.len()..].iter_mut().for_each(|v| *v = 0.0);
         self.fwd
             .process_with_scratch(&mut self.buf, &mut self.spec, &mut self.scratch_f)
             .map_err(|e| SpeechError::Fft(e.to_string()))?;
-        for (p, s) in self.period.iter_mut().zip(&self.spec) {
+        let w = &mut self.work;
+        let period = &mut w.period[k * h1..(k + 1) * h1];
+        for (p, s) in period.iter_mut().zip(&self.spec) {
             *p = s.re * s.re + s.im * s.im + self.cfg.floor;
         }
-        if let Some(bin) = self.period.iter().position(|&p| p == 0.0) {
+        if let Some(bin) = period.iter().position(|&p| p == 0.0) {
             return Err(SpeechError::ZeroPeriodogram { bin });
         }
-        // Initial cepstrum: IFFT of the log periodogram, c[0] and c[N/2] halved, warped.
-        let w = &mut self.work;
-        ln_slice(&self.period, &mut w.logp);
+        ln_slice(period, &mut w.logp);
         inverse_even(
             &self.inv,
             &w.logp,
@@ -539,55 +807,9 @@ impl Mcep {
         )?;
         w.c[0] /= 2.0;
         w.c[f2] /= 2.0;
-        let tables = &*self.tables;
-        matvec_rows(&tables.to_mel, &w.c, mc);
-        let mut s = w.c[0];
-        let m2 = 2 * m;
-        let mut converged = false;
-        let mut iterations = 0;
-        for j in 1..=self.cfg.max_iter {
-            iterations = j;
-            // Log-magnitude model spectrum of the current estimate, the ratio P / |H|^2, and
-            // its warped autocorrelation r(0..2m) (freqt, FFT, IFFT and frqtr as two matrices).
-            matvec_cols(&tables.spec, mc, &mut w.re);
-            spectrum_ratio(&self.period, &w.re, &mut w.ratio);
-            // r(0) decides convergence; the other 2m orders are needed only if we go on.
-            let h1 = w.ratio.len();
-            let mut t = [0.0];
-            matvec_rows(&tables.corr[..h1], &w.ratio, &mut t);
-            let t = t[0];
-            if j >= self.cfg.min_iter {
-                if ((t - s) / t).abs() < self.cfg.threshold {
-                    converged = true;
-                    break;
-                }
-                s = t;
-            }
-            w.rk[0] = t;
-            matvec_rows(&tables.corr[h1..], &w.ratio, &mut w.rk[1..]);
-            let rk = &w.rk;
-            for i in 0..=m {
-                w.b[i] = rk[i] - w.al[i];
-            }
-            w.hh.copy_from_slice(rk);
-            for i in (0..=m2).step_by(2) {
-                w.hh[i] -= rk[0];
-            }
-            w.tt.copy_from_slice(&rk[..=m]);
-            for i in (2..=m).step_by(2) {
-                w.tt[i] += rk[0];
-            }
-            w.tt[0] += rk[0];
-            w.theq
-                .solve(&w.tt, &w.hh, &w.b, &mut w.d, self.cfg.min_det, j)?;
-            for i in 0..=m {
-                mc[i] += w.d[i];
-            }
-        }
-        Ok(McepStatus {
-            iterations,
-            converged,
-        })
+        rows_many(&self.tables.to_mel, h1, &w.c, &[0], &mut w.d, m1, 0);
+        w.mc[k * m1..(k + 1) * m1].copy_from_slice(&w.d);
+        Ok(w.c[0])
     }
 }
 
@@ -670,7 +892,7 @@ impl Theq {
         }
     }
 
-        fn inverse(y: &[f64; 4], eps: f64, iteration: usize) -> Result<[f64; 4]> {
+    fn inverse(y: &[f64; 4], eps: f64, iteration: usize) -> Result<[f64; 4]> {
         let det = y[0] * y[3] - y[1] * y[2];
         if det.abs() <= eps {
             return Err(SpeechError::SingularTheq { det, iteration });
@@ -788,24 +1010,51 @@ mod tests {
                 "bin {i}"
             );
         }
-        // matvec_rows / matvec_cols against a plain triple loop.
-        let (r, c) = (25, 257);
-        let m: Vec<f64> = (0..r * c)
-            .map(|k| ((k * 7919) % 1000) as f64 / 1000.0 - 0.5)
-            .collect();
-        let x: Vec<f64> = (0..c).map(|k| (k as f64 * 0.1).sin()).collect();
-        let mut y = vec![0.0; r];
-        matvec_rows(&m, &x, &mut y);
-        let mut yc = vec![0.0; c];
-        let xr: Vec<f64> = (0..r).map(|k| (k as f64 * 0.3).cos()).collect();
-        matvec_cols(&m, &xr, &mut yc);
-        for i in 0..r {
-            let slow: f64 = (0..c).map(|k| m[i * c + k] * x[k]).sum();
-            assert!((y[i] - slow).abs() < 1e-12);
-        }
-        for i in 0..c {
-            let slow: f64 = (0..r).map(|k| m[k * c + i] * xr[k]).sum();
-            assert!((yc[i] - slow).abs() < 1e-12);
+        // rows_many / cols_many (AVX2+FMA where this CPU has it) and their portable forms
+        // against a plain triple loop, for 1 to 6 vectors (groups of up to SLOTS), in any
+        // slot order; a vector's result must not depend on its company.
+        type Rows = fn(&[f64], usize, &[f64], &[usize], &mut [f64], usize, usize);
+        type Cols = fn(&[f64], usize, &[f64], usize, &[usize], &mut [f64]);
+        let impls: [(Rows, Cols); 2] = [
+            (rows_many, cols_many),
+            (rows_many_portable, cols_many_portable),
+        ];
+        // Table sizes that exercise the 3-row / 12-output blocks and every tail.
+        for (r, c) in [(25, 257), (13, 257), (1, 257), (7, 10), (2, 3)] {
+            let m: Vec<f64> = (0..r * c)
+                .map(|k| ((k * 7919) % 1000) as f64 / 1000.0 - 0.5)
+                .collect();
+            let nv = 6;
+            let xs: Vec<f64> = (0..nv * c).map(|k| (k as f64 * 0.1).sin()).collect();
+            let xr: Vec<f64> = (0..nv * r).map(|k| (k as f64 * 0.3).cos()).collect();
+            for (rows_f, cols_f) in impls {
+                let mut alone_rows = vec![0.0; nv * r];
+                let mut alone_cols = vec![0.0; nv * c];
+                for v in 0..nv {
+                    rows_f(&m, c, &xs, &[v], &mut alone_rows, r, 0);
+                    cols_f(&m, c, &xr, r, &[v], &mut alone_cols);
+                }
+                for v in 0..nv {
+                    for i in 0..r {
+                        let slow: f64 = (0..c).map(|k| m[i * c + k] * xs[v * c + k]).sum();
+                        assert!((alone_rows[v * r + i] - slow).abs() < 1e-12, "{r}x{c}");
+                    }
+                    for i in 0..c {
+                        let slow: f64 = (0..r).map(|k| m[k * c + i] * xr[v * r + k]).sum();
+                        assert!((alone_cols[v * c + i] - slow).abs() < 1e-12, "{r}x{c}");
+                    }
+                }
+                for idx in [vec![5, 0, 3], vec![1, 2, 3, 4, 5, 0], vec![4, 1]] {
+                    let mut rows = vec![f64::NAN; nv * r];
+                    let mut cols = vec![f64::NAN; nv * c];
+                    rows_f(&m, c, &xs, &idx, &mut rows, r, 0);
+                    cols_f(&m, c, &xr, r, &idx, &mut cols);
+                    for &v in &idx {
+                        assert_eq!(rows[v * r..(v + 1) * r], alone_rows[v * r..(v + 1) * r]);
+                        assert_eq!(cols[v * c..(v + 1) * c], alone_cols[v * c..(v + 1) * c]);
+                    }
+                }
+            }
         }
     }
 

@@ -61,7 +61,7 @@ impl Voicing {
     /// # Errors
     /// `fft_len` smaller than `frame_len` or odd.
     pub fn new(frame_len: usize, fft_len: usize, frame_seconds: f64) -> Result<Self> {
-        if fft_len < frame_len || fft_len % 2 != 0 || frame_len < 2 {
+        if fft_len < frame_len || !fft_len.is_multiple_of(2) || frame_len < 2 {
             return Err(SpeechError::Parameter {
                 name: "fft_len",
                 value: fft_len.to_string(),

@@ -6,7 +6,7 @@ use hms_blas as _;
 
 use hms_speech::{
     blackman_sptk, centred_count, centred_frame, log_energy, read_wav, resample, Frontend,
-    FrontendConfig, Mcep, McepConfig, Voicing, FRAME_LEN, HOP,
+    FrontendConfig, Mcep, McepConfig, McepStatus, SpeechError, Voicing, FRAME_LEN, HOP,
 };
 use hms_track::{contour_smoother, delta, read_matrix_npy, DeltaWindow};
 use ndarray::{s, Array2};
@@ -190,4 +190,75 @@ fn resampled_from_44k1_matches_16k() {
         mean < 0.5 && worst < 2.0,
         "MCD mean {mean} dB, worst {worst} dB"
     );
+}
+
+#[test]
+fn many_frames_at_once_equal_one_at_a_time() {
+    // analyse_many iterates frames side by side; every frame must get exactly (bit for bit)
+    // what analyse gives it alone, with the same iteration count, converged or not.
+    let x = wav();
+    let w = blackman_sptk(FRAME_LEN);
+    let t_len = centred_count(x.len(), HOP);
+    let mut frames = vec![0.0; t_len * FRAME_LEN];
+    let mut f = vec![0.0; FRAME_LEN];
+    for t in 0..t_len {
+        centred_frame(&x, t, FRAME_LEN, HOP, &mut f);
+        for (k, (a, b)) in f.iter().zip(&w).enumerate() {
+            frames[t * FRAME_LEN + k] = a * b;
+        }
+    }
+    for max_iter in [30, 4] {
+        let cfg = McepConfig {
+            max_iter,
+            ..McepConfig::default()
+        };
+        let mut m = Mcep::new(cfg).unwrap();
+        let mut many = vec![0.0; t_len * 13];
+        let mut st = vec![McepStatus::default(); t_len];
+        m.analyse_many(&frames, FRAME_LEN, &mut many, &mut st)
+            .unwrap();
+        let mut unconverged = 0;
+        for t in 0..t_len {
+            let mut one = vec![0.0; 13];
+            let s1 = m
+                .analyse(&frames[t * FRAME_LEN..(t + 1) * FRAME_LEN], &mut one)
+                .unwrap();
+            assert_eq!(s1, st[t], "frame {t}");
+            assert_eq!(one, many[t * 13..(t + 1) * 13], "frame {t}");
+            unconverged += usize::from(!s1.converged);
+        }
+        // SPTK needs 4 to 7 iterations on this file: the cap of 4 leaves some unconverged.
+        assert_eq!(unconverged > 0, max_iter == 4, "max_iter {max_iter}");
+    }
+    // Digital silence in frames 57 and 200 (exact SPTK, no floor): the first is reported.
+    for z in [57, 200] {
+        frames[z * FRAME_LEN..(z + 1) * FRAME_LEN].fill(0.0);
+    }
+    let mut m = Mcep::new(McepConfig::default()).unwrap();
+    let mut many = vec![0.0; t_len * 13];
+    let mut st = vec![McepStatus::default(); t_len];
+    let (at, err) = m
+        .analyse_many(&frames, FRAME_LEN, &mut many, &mut st)
+        .unwrap_err();
+    assert_eq!(at, 57);
+    assert!(matches!(err, SpeechError::ZeroPeriodogram { .. }), "{err}");
+    // Mismatched lengths are parameter errors, not panics.
+    let e = m
+        .analyse_many(
+            &frames[..FRAME_LEN * 3 - 1],
+            FRAME_LEN,
+            &mut many[..39],
+            &mut st[..3],
+        )
+        .unwrap_err();
+    assert!(e.1.to_string().contains("frames length"), "{}", e.1);
+    let e = m
+        .analyse_many(
+            &frames[..FRAME_LEN * 3],
+            FRAME_LEN,
+            &mut many[..38],
+            &mut st[..3],
+        )
+        .unwrap_err();
+    assert!(e.1.to_string().contains("mc length"), "{}", e.1);
 }
