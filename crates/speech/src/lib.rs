@@ -44,6 +44,35 @@
 //! # Ok::<(), hms_speech::SpeechError>(())
 //! ```
 
+/// Splits the slice of vector indices `$idx` into groups of up to four and evaluates `$call`
+/// with `$g` bound to each group as an `[usize; N]`, so that kernels generic over `N` keep
+/// their per-vector accumulators in registers.
+macro_rules! by_count {
+    ($idx:expr, |$g:ident| $call:expr) => {
+        for chunk in $idx.chunks(4) {
+            match *chunk {
+                [a] => {
+                    let $g = [a];
+                    $call
+                }
+                [a, b] => {
+                    let $g = [a, b];
+                    $call
+                }
+                [a, b, c] => {
+                    let $g = [a, b, c];
+                    $call
+                }
+                [a, b, c, d] => {
+                    let $g = [a, b, c, d];
+                    $call
+                }
+                _ => {}
+            }
+        }
+    };
+}
+
 mod audio;
 mod error;
 mod frame;

@@ -76,38 +76,13 @@ struct WarpTables {
 /// serves all of them (the tables, 78 KiB together, do not fit a 32 KiB L1 cache, so one frame
 /// at a time is bound by cache bandwidth, not arithmetic).
 const SLOTS: usize = 4;
+// `by_count!` (lib.rs) hands the kernels groups of up to four vectors.
+const _: () = assert!(SLOTS <= 4);
 
 /// Four values of `v` from `k` as a `wide::f64x4`.
 #[inline(always)]
 fn load4(v: &[f64], k: usize) -> wide::f64x4 {
     wide::f64x4::new([v[k], v[k + 1], v[k + 2], v[k + 3]])
-}
-
-/// Splits `idx` into groups of at most [`SLOTS`] and calls `$kernel::<N>` with an `[usize; N]`.
-macro_rules! by_count {
-    ($idx:expr, |$g:ident| $call:expr) => {
-        for chunk in $idx.chunks(SLOTS) {
-            match *chunk {
-                [a] => {
-                    let $g = [a];
-                    $call
-                }
-                [a, b] => {
-                    let $g = [a, b];
-                    $call
-                }
-                [a, b, c] => {
-                    let $g = [a, b, c];
-                    $call
-                }
-                [a, b, c, d] => {
-                    let $g = [a, b, c, d];
-                    $call
-                }
-                _ => {}
-            }
-        }
-    };
 }
 
 /// `out[i * ostride + ooff + r] = (M x_i)[r]` for each `i` in `idx`, where `M` is row-major
@@ -639,7 +614,7 @@ impl Mcep {
     /// `mc[t * (order + 1)..][..order + 1]` and its status to `status[t]`.
     ///
     /// The result of every frame is exactly what [`Mcep::analyse`] gives it: frames are
-    /// iterated side by side ([`SLOTS`] at a time, a finished frame's place taken by the next)
+    /// iterated side by side (four at a time, a finished frame's place taken by the next)
     /// only to share the loads of the warping tables, and each frame's sums run in the same
     /// order either way.
     ///

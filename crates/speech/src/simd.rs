@@ -23,7 +23,7 @@ pub(crate) fn have_avx2_fma() -> bool {
     std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
 }
 
-/// Runs [`rows`] on `idx` in groups of up to four vectors and returns true, or returns false
+/// Runs [`rows`] on `idx` in groups of up to four vectors (`by_count!`) and returns true, or returns false
 /// (doing nothing) if the CPU lacks AVX2 or FMA.
 pub(crate) fn rows_many(
     m: &[f64],
@@ -37,22 +37,12 @@ pub(crate) fn rows_many(
     if !have_avx2_fma() {
         return false;
     }
-    for g in idx.chunks(4) {
-        // SAFETY: the CPU supports AVX2 and FMA (checked above).
-        unsafe {
-            match *g {
-                [a] => rows(m, n, xs, [a], out, ostride, ooff),
-                [a, b] => rows(m, n, xs, [a, b], out, ostride, ooff),
-                [a, b, c] => rows(m, n, xs, [a, b, c], out, ostride, ooff),
-                [a, b, c, d] => rows(m, n, xs, [a, b, c, d], out, ostride, ooff),
-                _ => {}
-            }
-        }
-    }
+    // SAFETY: the CPU supports AVX2 and FMA (checked above).
+    by_count!(idx, |g| unsafe { rows(m, n, xs, g, out, ostride, ooff) });
     true
 }
 
-/// Runs [`cols`] on `idx` in groups of up to four vectors and returns true, or returns false
+/// Runs [`cols`] on `idx` in groups of up to four vectors (`by_count!`) and returns true, or returns false
 /// (doing nothing) if the CPU lacks AVX2 or FMA.
 pub(crate) fn cols_many(
     m: &[f64],
@@ -65,18 +55,8 @@ pub(crate) fn cols_many(
     if !have_avx2_fma() {
         return false;
     }
-    for g in idx.chunks(4) {
-        // SAFETY: the CPU supports AVX2 and FMA (checked above).
-        unsafe {
-            match *g {
-                [a] => cols(m, h, xs, xs_len, [a], out),
-                [a, b] => cols(m, h, xs, xs_len, [a, b], out),
-                [a, b, c] => cols(m, h, xs, xs_len, [a, b, c], out),
-                [a, b, c, d] => cols(m, h, xs, xs_len, [a, b, c, d], out),
-                _ => {}
-            }
-        }
-    }
+    // SAFETY: the CPU supports AVX2 and FMA (checked above).
+    by_count!(idx, |g| unsafe { cols(m, h, xs, xs_len, g, out) });
     true
 }
 
