@@ -1,5 +1,7 @@
 //! `cargo xtask bench nets`: one training epoch of 48,000 frames and inference for each
 //! network of PIPELINE.md (float32), with frames/s, achieved GFLOP/s and the PyTorch anchors.
+//! `cargo xtask bench speech`: the whole speech front-end on 4 minutes of 16 kHz speech, with
+//! the ratio to pysptk's mcep (and openSMILE) on the anchors or side by side.
 
 use anyhow::{bail, Result};
 use hms_nets::{predict, train, LayerSpec, NetConfig, Network, Schedule, Sequence, TrainConfig};
@@ -9,7 +11,7 @@ use std::time::Instant;
 /// Flags of `bench`.
 #[derive(clap::Args)]
 pub(crate) struct Args {
-    /// What to benchmark (`nets`).
+    /// What to benchmark (`nets` or `speech`).
     what: String,
     /// Epochs to time per network (the best is reported).
     #[arg(long, default_value_t = 2)]
@@ -26,6 +28,90 @@ pub(crate) struct Args {
     /// Zen 4 machine; measure yours with `bench_gemm.py --lib sysopenblas`).
     #[arg(long, default_value_t = SGEMM_CEILING)]
     ceiling: f64,
+    /// pysptk and openSMILE timings measured side by side on this machine: the JSON that
+    /// `shared/refs/speech/bench_speed.py` prints (saved to a file); without it the ratios
+    /// are against the anchors of the Zen 4 machine (pysptk 7.2 s, openSMILE 0.53 s).
+    #[arg(long)]
+    pysptk: Option<std::path::PathBuf>,
+}
+
+/// pysptk 1.0.1 `mcep` on the 4-minute tiled fixture and openSMILE 3.0.1 energy + voicing on
+/// it, in seconds, on the Zen 4 machine of `shared/refs/perf` (`refs/speech/README.md`).
+const PYSPTK_MCEP_S: f64 = 7.2;
+const OPENSMILE_S: f64 = 0.53;
+
+/// `(pysptk mcep seconds, openSMILE in-process seconds)` from `bench_speed.py`'s JSON (each a
+/// `[median, [runs]]` pair).
+fn read_pysptk(path: &std::path::Path) -> Result<(f64, f64)> {
+    use anyhow::Context;
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let v: serde_json::Value = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not the JSON of bench_speed.py", path.display()))?;
+    let get = |key: &str| {
+        v[key][0].as_f64().filter(|s| *s > 0.0).with_context(|| {
+            format!(
+                "{}: field `{key}` missing or not a positive [median, runs] pair",
+                path.display()
+            )
+        })
+    };
+    Ok((get("pysptk_mcep_total_s")?, get("opensmile_inprocess_s")?))
+}
+
+/// `bench speech`: `Frontend::extract` on the CMU ARCTIC fixture tiled to 4 minutes (as the
+/// criterion benchmark `extract_4min` and `bench_speed.py` do), one warm-up run, then the
+/// median and best of at least 5 runs.
+fn run_speech(args: &Args) -> Result<()> {
+    use hms_speech::{read_wav, Frontend, FrontendConfig};
+    let wav = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../fixtures/speech/arctic_a0007.wav");
+    let a = read_wav(&wav, 0)?;
+    let n = 4 * 60 * 16_000;
+    let x: Vec<f64> = a.samples.iter().copied().cycle().take(n).collect();
+    let fe = Frontend::new(FrontendConfig::default())?;
+    let frames = fe.extract(&x, 16_000)?.n_frames();
+    let mut runs = Vec::new();
+    for _ in 0..args.repeats.max(5) {
+        let t0 = Instant::now();
+        let t = fe.extract(&x, 16_000)?;
+        runs.push(t0.elapsed().as_secs_f64());
+        if t.n_frames() != frames {
+            bail!("extract gave {} frames, then {frames}", t.n_frames());
+        }
+    }
+    runs.sort_by(f64::total_cmp);
+    let median = runs[runs.len() / 2];
+    let (pysptk, smile, source) = match &args.pysptk {
+        Some(p) => {
+            let (a, b) = read_pysptk(p)?;
+            (a, b, format!("measured on this machine ({})", p.display()))
+        }
+        None => (
+            PYSPTK_MCEP_S,
+            OPENSMILE_S,
+            "the anchors of the Zen 4 machine (compare side by side with --pysptk)".into(),
+        ),
+    };
+    println!(
+        "hmsynth speech benchmark: 240 s of 16 kHz speech ({frames} frames, 28 columns), rayon threads {}",
+        rayon::current_num_threads()
+    );
+    println!("reference timings: {source}");
+    println!(
+        "extract_4min: median {:.1} ms, best {:.1} ms over {} runs ({:.0}x real time)",
+        1e3 * median,
+        1e3 * runs[0],
+        runs.len(),
+        240.0 / median
+    );
+    println!(
+        "vs pysptk mcep ({pysptk:.2} s): {:.1}x; vs pysptk + openSMILE ({:.2} s): {:.1}x",
+        pysptk / median,
+        pysptk + smile,
+        (pysptk + smile) / median
+    );
+    Ok(())
 }
 
 /// 2-thread PyTorch training and inference frames/s per network from `bench_torch.py`'s JSON
@@ -123,9 +209,15 @@ fn infer_flops(cfg: &NetConfig) -> f64 {
 }
 
 pub(crate) fn run(args: &Args) -> Result<()> {
-    if args.what != "nets" {
-        bail!("unknown benchmark {:?}; available: nets", args.what);
+    match args.what.as_str() {
+        "nets" => run_nets(args),
+        "speech" => run_speech(args),
+        other => bail!("unknown benchmark {other:?}; available: nets, speech"),
     }
+}
+
+/// `bench nets`.
+fn run_nets(args: &Args) -> Result<()> {
     let nets = [
         ("dnn", NetConfig::dnn(572, 9)),
         ("bndnn", NetConfig::bottleneck(572, 9, 16)),

@@ -36,7 +36,8 @@ enum Command {
     Features(features::Args),
     /// Head motion (9 columns at 100 Hz) from head markers in a C3D, Motive CSV or TRC file.
     HeadMotion(head_motion::Args),
-    /// Benchmarks with a summary against the PyTorch anchors (`nets`).
+    /// Benchmarks with a summary against the reference tools (`nets`: PyTorch; `speech`:
+    /// pysptk and openSMILE).
     Bench(bench::Args),
     /// Import a BVH into a real Blender (if installed) and check the bone's rotations.
     BlenderCheck(blender::Args),
