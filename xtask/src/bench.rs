@@ -33,6 +33,21 @@ pub(crate) struct Args {
     /// are against the anchors of the Zen 4 machine (pysptk 7.2 s, openSMILE 0.53 s).
     #[arg(long)]
     pysptk: Option<std::path::PathBuf>,
+    /// `nets`: OpenBLAS threads per call, as `experiment` takes it: 1 (default) makes BLAS
+    /// single-threaded and lets hms-nets split the large GEMMs over rayon's threads itself;
+    /// 0 keeps OpenBLAS's own threading.
+    #[arg(long, default_value_t = 1)]
+    blas_threads: usize,
+}
+
+/// Applies a `--blas-threads` choice: `n >= 1` sets OpenBLAS to `n` threads per call and, for
+/// `n == 1`, tells hms-nets to split large GEMMs over rayon's threads itself; 0 restores
+/// OpenBLAS's own thread count (as it was at the first call) and hms-nets' default.
+pub(crate) fn configure_blas(n: usize) {
+    static OWN: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    let own = *OWN.get_or_init(hms_blas::num_threads);
+    hms_blas::set_num_threads(if n == 0 { own } else { n });
+    hms_nets::set_single_threaded_blas(n == 1);
 }
 
 /// pysptk 1.0.1 `mcep` on the 4-minute tiled fixture and openSMILE 3.0.1 energy + voicing on
@@ -218,6 +233,7 @@ pub(crate) fn run(args: &Args) -> Result<()> {
 
 /// `bench nets`.
 fn run_nets(args: &Args) -> Result<()> {
+    configure_blas(args.blas_threads);
     let nets = [
         ("dnn", NetConfig::dnn(572, 9)),
         ("bndnn", NetConfig::bottleneck(572, 9, 16)),
@@ -226,10 +242,12 @@ fn run_nets(args: &Args) -> Result<()> {
     ];
     println!(
         "hmsynth nets benchmark: float32, 48,000 training frames per epoch (2 x 24,000), backend {}, \
-         OPENBLAS_NUM_THREADS={}, rayon threads {}",
+         OpenBLAS threads {} (OPENBLAS_NUM_THREADS={}), rayon threads {}, GEMMs split by hms-nets: {}",
         hms_blas::backend_name(),
+        hms_blas::num_threads(),
         std::env::var("OPENBLAS_NUM_THREADS").unwrap_or_else(|_| "unset".into()),
-        rayon::current_num_threads()
+        rayon::current_num_threads(),
+        hms_nets::single_threaded_blas()
     );
     let side_by_side = match &args.torch {
         Some(p) => Some(read_torch(p)?),

@@ -60,6 +60,11 @@ pub(crate) struct Args {
     /// fail if a mean CCA score falls more than its tolerance below the baseline's.
     #[arg(long)]
     baseline: Option<PathBuf>,
+    /// OpenBLAS threads per call: 1 (default) makes BLAS single-threaded and lets hms-nets
+    /// split the large GEMMs over rayon's threads itself (1-8% faster training on a 2-core
+    /// AMD Zen 1, `cargo xtask bench nets`); 0 keeps OpenBLAS's own threading.
+    #[arg(long, default_value_t = 1)]
+    blas_threads: usize,
 }
 
 /// The mean scores that `results.json` reports and a baseline guards.
@@ -256,6 +261,7 @@ fn scores(orig: &Array2<f64>, synth: &Array2<f64>) -> Result<serde_json::Value> 
 }
 
 pub(crate) fn run(args: &Args) -> Result<()> {
+    crate::bench::configure_blas(args.blas_threads);
     let root = crate::validate::project_root();
     let sizes = if args.quick {
         Sizes {
@@ -480,6 +486,7 @@ pub(crate) fn run(args: &Args) -> Result<()> {
     let result = json!({
         "system": name, "corpus": manifest.name, "manifest": manifest_path, "seed": args.seed, "quick": args.quick,
         "sizes": {"hidden": sizes.hidden, "cells": sizes.cells, "bottleneck": sizes.bottleneck, "max_epochs": sizes.epochs},
+        "threads": {"blas": hms_blas::num_threads(), "rayon": rayon::current_num_threads(), "gemm_split_by_hms_nets": hms_nets::single_threaded_blas()},
         "speakers": per_speaker,
         "mean": {"global_cca": means[0], "local_cca": means[1], "global_cca_post": means[2], "local_cca_post": means[3]},
     });

@@ -26,6 +26,34 @@
 extern crate openblas_src as _;
 pub use ndarray_linalg;
 
+/// OpenBLAS's thread count, as a program (never a library) may set it.
+#[allow(unsafe_code)]
+mod threads {
+    use std::os::raw::c_int;
+
+    extern "C" {
+        fn openblas_set_num_threads(n: c_int);
+        fn openblas_get_num_threads() -> c_int;
+    }
+
+    /// Sets the number of threads OpenBLAS uses for each call (at least 1). Call it before
+    /// any BLAS work starts, and never while another thread is inside a BLAS call.
+    pub fn set_num_threads(n: usize) {
+        let n = c_int::try_from(n.max(1)).unwrap_or(c_int::MAX);
+        // SAFETY: a documented OpenBLAS entry point (openblas_config.h) taking a plain int,
+        // present in every OpenBLAS build this crate links (system or static).
+        unsafe { openblas_set_num_threads(n) }
+    }
+
+    /// The number of threads OpenBLAS uses for each call.
+    pub fn num_threads() -> usize {
+        // SAFETY: as above; it only reads OpenBLAS's thread count.
+        let n = unsafe { openblas_get_num_threads() };
+        usize::try_from(n).unwrap_or(1).max(1)
+    }
+}
+pub use threads::{num_threads, set_num_threads};
+
 /// Does nothing; calling it makes the dependency on the linked backend explicit.
 #[inline]
 pub fn ensure_linked() {}
@@ -50,6 +78,16 @@ mod tests {
         let b = array![9.0_f64, 8.0];
         let x = a.solve_into(b).expect("LAPACK solve");
         assert!((x[0] - 2.0).abs() < 1e-12 && (x[1] - 3.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn thread_count_round_trips() {
+        let before = super::num_threads();
+        assert!(before >= 1);
+        super::set_num_threads(1);
+        assert_eq!(super::num_threads(), 1);
+        super::set_num_threads(before);
+        assert_eq!(super::num_threads(), before);
     }
 
     #[test]

@@ -1,7 +1,7 @@
 //! The affine (dense) layer `y = act(x W^T + b)` with tanh or linear activation.
 
 use crate::float::Float;
-use ndarray::linalg::general_mat_mul;
+use crate::par::mat_mul;
 use ndarray::{Array1, Array2, ArrayView2, Axis};
 use serde::{Deserialize, Serialize};
 
@@ -41,7 +41,7 @@ impl<F: Float> Dense<F> {
         for mut row in y.rows_mut() {
             row.assign(&self.b);
         }
-        general_mat_mul(F::one(), &x, &self.w.t(), F::one(), &mut y);
+        mat_mul(F::one(), &x, &self.w.t(), F::one(), &mut y.view_mut());
         if self.act == Activation::Tanh {
             if let Some(v) = y.as_slice_mut() {
                 crate::float::par_apply(v, F::tanh_slice);
@@ -67,10 +67,18 @@ impl<F: Float> Dense<F> {
                 .and(&y)
                 .for_each(|d, &a| *d *= F::one() - a * a);
         }
-        general_mat_mul(F::one(), &dy.t(), &x, F::zero(), &mut grad.w);
+        mat_mul(F::one(), &dy.t(), &x, F::zero(), &mut grad.w.view_mut());
         grad.b.assign(&dy.sum_axis(Axis(0)));
         if need_dx {
-            Some(dy.dot(&self.w))
+            let mut dx = Array2::<F>::zeros((dy.nrows(), self.w.ncols()));
+            mat_mul(
+                F::one(),
+                &dy.view(),
+                &self.w.view(),
+                F::zero(),
+                &mut dx.view_mut(),
+            );
+            Some(dx)
         } else {
             None
         }

@@ -51,6 +51,7 @@ mod kernel;
 mod lstm;
 mod model;
 mod net;
+mod par;
 mod train;
 
 pub use dense::{Activation, Dense};
@@ -59,6 +60,7 @@ pub use float::{sigmoid, Float};
 pub use lstm::{Blstm, BlstmCache, Lstm, LstmCache, SeqShape, BLAS_STEP_MIN_BATCH};
 pub use model::{ModelFile, FORMAT_VERSION, MAGIC};
 pub use net::{mse, Layer, LayerSpec, NetConfig, Network, Trace};
+pub use par::{set_single_threaded_blas, single_threaded_blas};
 pub use train::{
     evaluate, predict, sgd_step, train, EpochReport, Schedule, Sequence, TrainConfig, TrainReport,
 };

@@ -8,6 +8,7 @@
 //! `B x H @ H x 4H` product runs per step, into a buffer allocated before the loop.
 
 use crate::float::Float;
+use crate::par::mat_mul;
 use ndarray::linalg::general_mat_mul;
 use ndarray::{s, Array1, Array2, ArrayView2, Axis};
 
@@ -45,14 +46,15 @@ fn step_gemm<F: Float>(
     F::small_gemm(m, k, n, a, b, accumulate, c);
 }
 
-/// Runs `fa` and `fb` in parallel (rayon) when the batch is small enough for the step kernel,
-/// else one after the other so that BLAS has every thread.
+/// Runs `fa` and `fb` in parallel (rayon) when the batch is small enough for the step kernel
+/// or BLAS is single-threaded ([`crate::set_single_threaded_blas`]), else one after the other
+/// so that BLAS has every thread.
 fn both<A: Send, B: Send>(
     batch: usize,
     fa: impl FnOnce() -> A + Send,
     fb: impl FnOnce() -> B + Send,
 ) -> (A, B) {
-    if batch >= BLAS_STEP_MIN_BATCH {
+    if batch >= BLAS_STEP_MIN_BATCH && !crate::par::single_threaded_blas() {
         (fa(), fb())
     } else {
         rayon::join(fa, fb)
@@ -128,7 +130,13 @@ impl<F: Float> Lstm<F> {
         for mut r in gates.rows_mut() {
             r.assign(&bias);
         }
-        general_mat_mul(F::one(), &x, &self.w_ih.t(), F::one(), &mut gates);
+        mat_mul(
+            F::one(),
+            &x,
+            &self.w_ih.t(),
+            F::one(),
+            &mut gates.view_mut(),
+        );
         gates
     }
 
@@ -312,13 +320,19 @@ impl<F: Float> Lstm<F> {
         dx: Option<&mut Array2<F>>,
     ) {
         let one = F::one();
-        general_mat_mul(one, &dg.t(), &x, F::zero(), &mut grad.w_ih);
-        general_mat_mul(one, &dg.t(), h_prev_all, F::zero(), &mut grad.w_hh);
+        mat_mul(one, &dg.t(), &x, F::zero(), &mut grad.w_ih.view_mut());
+        mat_mul(
+            one,
+            &dg.t(),
+            &h_prev_all.view(),
+            F::zero(),
+            &mut grad.w_hh.view_mut(),
+        );
         let db = dg.sum_axis(Axis(0));
         grad.b_ih.assign(&db);
         grad.b_hh.assign(&db);
         if let Some(dx) = dx {
-            general_mat_mul(one, dg, &self.w_ih, one, dx);
+            mat_mul(one, &dg.view(), &self.w_ih.view(), one, &mut dx.view_mut());
         }
     }
 
