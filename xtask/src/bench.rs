@@ -330,3 +330,35 @@ fn run_nets(args: &Args) -> Result<()> {
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::read_pysptk;
+
+    #[test]
+    fn reads_bench_speed_json_and_names_bad_fields() {
+        let dir = std::env::temp_dir().join(format!("hms-bench-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let good = dir.join("good.json");
+        std::fs::write(
+            &good,
+            r#"{"pysptk_mcep_total_s": [12.05, [12.1, 12.0, 12.05]],
+                "opensmile_inprocess_s": [0.98, [0.98, 0.97, 0.99]]}"#,
+        )
+        .unwrap();
+        assert_eq!(read_pysptk(&good).unwrap(), (12.05, 0.98));
+        let bad = dir.join("bad.json");
+        std::fs::write(&bad, r#"{"pysptk_mcep_total_s": [0, []]}"#).unwrap();
+        let e = read_pysptk(&bad).unwrap_err().to_string();
+        assert!(
+            e.contains("pysptk_mcep_total_s") && e.contains("bad.json"),
+            "{e}"
+        );
+        std::fs::write(&bad, "not json").unwrap();
+        assert!(read_pysptk(&bad)
+            .unwrap_err()
+            .to_string()
+            .contains("bench_speed.py"));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
