@@ -40,16 +40,6 @@ pub(crate) struct Args {
     blas_threads: usize,
 }
 
-/// Applies a `--blas-threads` choice: `n >= 1` sets OpenBLAS to `n` threads per call and, for
-/// `n == 1`, tells hms-nets to split large GEMMs over rayon's threads itself; 0 restores
-/// OpenBLAS's own thread count (as it was at the first call) and hms-nets' default.
-pub(crate) fn configure_blas(n: usize) {
-    static OWN: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
-    let own = *OWN.get_or_init(hms_blas::num_threads);
-    hms_blas::set_num_threads(if n == 0 { own } else { n });
-    hms_nets::set_single_threaded_blas(n == 1);
-}
-
 /// pysptk 1.0.1 `mcep` on the 4-minute tiled fixture and openSMILE 3.0.1 energy + voicing on
 /// it, in seconds, on the Zen 4 machine of `shared/refs/perf` (`refs/speech/README.md`).
 const PYSPTK_MCEP_S: f64 = 7.2;
@@ -233,7 +223,7 @@ pub(crate) fn run(args: &Args) -> Result<()> {
 
 /// `bench nets`.
 fn run_nets(args: &Args) -> Result<()> {
-    configure_blas(args.blas_threads);
+    crate::configure_blas(args.blas_threads);
     let nets = [
         ("dnn", NetConfig::dnn(572, 9)),
         ("bndnn", NetConfig::bottleneck(572, 9, 16)),

@@ -261,7 +261,7 @@ fn scores(orig: &Array2<f64>, synth: &Array2<f64>) -> Result<serde_json::Value> 
 }
 
 pub(crate) fn run(args: &Args) -> Result<()> {
-    crate::bench::configure_blas(args.blas_threads);
+    crate::configure_blas(args.blas_threads);
     let root = crate::validate::project_root();
     let sizes = if args.quick {
         Sizes {

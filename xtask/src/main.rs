@@ -57,6 +57,16 @@ pub(crate) fn json_object(v: serde_json::Value) -> serde_json::Map<String, serde
     }
 }
 
+/// Applies a `--blas-threads` choice: `n >= 1` sets OpenBLAS to `n` threads per call and, for
+/// `n == 1`, tells hms-nets to split large GEMMs over rayon's threads itself; 0 restores
+/// OpenBLAS's own thread count (as it was at the first call) and hms-nets' default.
+pub(crate) fn configure_blas(n: usize) {
+    static OWN: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    let own = *OWN.get_or_init(hms_blas::num_threads);
+    hms_blas::set_num_threads(if n == 0 { own } else { n });
+    hms_nets::set_single_threaded_blas(n == 1);
+}
+
 fn main() -> Result<()> {
     let cli = Cli::parse();
     match cli.command {
