@@ -4,7 +4,7 @@
 //! the ratio to pysptk's mcep (and openSMILE) on the anchors or side by side.
 
 use anyhow::{bail, Result};
-use hms_nets::{predict, train, LayerSpec, NetConfig, Network, Schedule, Sequence, TrainConfig};
+use hms_nets::{predict, train, NetConfig, Network, Schedule, Sequence, TrainConfig};
 use ndarray::Array2;
 use std::time::Instant;
 
@@ -169,50 +169,6 @@ const TORCH_TRAIN: [(&str, f64); 4] = [
 /// The 2-thread sgemm ceiling of the anchors' machine (results.md).
 const SGEMM_CEILING: f64 = 205.0;
 
-/// GEMM FLOPs per training frame: forward, weight gradients, input gradients (not for the
-/// first layer), as results.md counts them.
-fn train_flops(cfg: &NetConfig) -> f64 {
-    let mut f = 0.0;
-    let mut inp = cfg.input as f64;
-    for (i, l) in cfg.layers.iter().enumerate() {
-        let first = i == 0;
-        match l {
-            LayerSpec::Dense { units, .. } => {
-                let o = *units as f64;
-                f += 2.0 * inp * o * if first { 2.0 } else { 3.0 };
-                inp = o;
-            }
-            LayerSpec::Blstm { cells } => {
-                let h = *cells as f64;
-                let per_dir =
-                    2.0 * inp * 4.0 * h * if first { 2.0 } else { 3.0 } + 2.0 * h * 4.0 * h * 3.0;
-                f += 2.0 * per_dir;
-                inp = 2.0 * h;
-            }
-        }
-    }
-    f
-}
-
-fn infer_flops(cfg: &NetConfig) -> f64 {
-    let mut f = 0.0;
-    let mut inp = cfg.input as f64;
-    for l in &cfg.layers {
-        match l {
-            LayerSpec::Dense { units, .. } => {
-                f += 2.0 * inp * *units as f64;
-                inp = *units as f64;
-            }
-            LayerSpec::Blstm { cells } => {
-                let h = *cells as f64;
-                f += 2.0 * (2.0 * inp * 4.0 * h + 2.0 * h * 4.0 * h);
-                inp = 2.0 * h;
-            }
-        }
-    }
-    f
-}
-
 pub(crate) fn run(args: &Args) -> Result<()> {
     match args.what.as_str() {
         "nets" => run_nets(args),
@@ -225,10 +181,10 @@ pub(crate) fn run(args: &Args) -> Result<()> {
 fn run_nets(args: &Args) -> Result<()> {
     crate::configure_blas(args.blas_threads);
     let nets = [
-        ("dnn", NetConfig::dnn(572, 9)),
-        ("bndnn", NetConfig::bottleneck(572, 9, 16)),
-        ("dnnbn2", NetConfig::dnn(708, 9)),
-        ("blstm", NetConfig::dnn_blstm(52, 9, 256)),
+        ("dnn", NetConfig::dnn(572, &[768; 3], 9)?),
+        ("bndnn", NetConfig::bottleneck(572, 768, 4, 16, 2, 9)?),
+        ("dnnbn2", NetConfig::dnn(708, &[768; 3], 9)?),
+        ("blstm", NetConfig::dnn_blstm(52, &[768; 2], 256, 9)?),
     ];
     println!(
         "hmsynth nets benchmark: float32, 48,000 training frames per epoch (2 x 24,000), backend {}, \
@@ -262,7 +218,7 @@ fn run_nets(args: &Args) -> Result<()> {
                 (((t * 7 + j * 13 + seed * 31) % 97) as f32 / 97.0 - 0.5) * 2.0
             })
         };
-        let (x1, x2) = (make(1, cfg.input), make(2, cfg.input));
+        let (x1, x2) = (make(1, cfg.input()), make(2, cfg.input()));
         let (y1, y2) = (make(3, 9), make(4, 9));
         let data = [
             Sequence {
@@ -290,7 +246,7 @@ fn run_nets(args: &Args) -> Result<()> {
             best = best.min(secs);
         }
         let fps = 48_000.0 / best;
-        let gflops = train_flops(&cfg) * fps / 1e9;
+        let gflops = cfg.train_flops_per_frame() * fps / 1e9;
         let (torch, torch_infer) = match &side_by_side {
             Some(list) => list
                 .iter()
@@ -309,7 +265,7 @@ fn run_nets(args: &Args) -> Result<()> {
         let t0 = Instant::now();
         let _ = predict(&net, x1.view())?;
         let ifps = n as f64 / t0.elapsed().as_secs_f64();
-        let igflops = infer_flops(&cfg) * ifps / 1e9;
+        let igflops = cfg.infer_flops_per_frame() * ifps / 1e9;
         println!(
             "| {name} | {} | {fps:.0} | {torch:.0} | {:.2}x | {gflops:.1} | {:.0}% | {ifps:.0} ({igflops:.1} GFLOP/s) | {} |",
             net.n_params(),

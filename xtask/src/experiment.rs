@@ -8,10 +8,7 @@
 use anyhow::{bail, Context, Result};
 use hms_cca::{global_cca, local_cca, LocalCcaConfig};
 use hms_corpus::{load_corpus, simulate, LoadConfig, LoadedRecording, Manifest, SimConfig, Split};
-use hms_nets::{
-    predict, train, Activation, LayerSpec, ModelFile, NetConfig, Network, Schedule, Sequence,
-    TrainConfig,
-};
+use hms_nets::{predict, train, ModelFile, NetConfig, Network, Schedule, Sequence, TrainConfig};
 use hms_post::{Edge, SavitzkyGolay, VarianceRescaler};
 use hms_stack::stack_context;
 use hms_track::{Normaliser, Track};
@@ -143,40 +140,6 @@ struct Sizes {
     epochs: usize,
 }
 
-fn dense_stack(input: usize, hidden: &[usize], out: usize) -> NetConfig {
-    let mut layers: Vec<LayerSpec> = hidden
-        .iter()
-        .map(|&u| LayerSpec::Dense {
-            units: u,
-            act: Activation::Tanh,
-        })
-        .collect();
-    layers.push(LayerSpec::Dense {
-        units: out,
-        act: Activation::Linear,
-    });
-    NetConfig { input, layers }
-}
-
-fn blstm_stack(input: usize, hidden: usize, cells: usize, out: usize) -> NetConfig {
-    let t = LayerSpec::Dense {
-        units: hidden,
-        act: Activation::Tanh,
-    };
-    NetConfig {
-        input,
-        layers: vec![
-            t.clone(),
-            t,
-            LayerSpec::Blstm { cells },
-            LayerSpec::Dense {
-                units: out,
-                act: Activation::Linear,
-            },
-        ],
-    }
-}
-
 fn to_f32(x: &Array2<f64>) -> Array2<f32> {
     x.mapv(|v| v as f32)
 }
@@ -237,6 +200,10 @@ fn fit(
             ..Schedule::default()
         },
         seed,
+        // The recipe as it was before the paper's was read right (16 windows per update,
+        // the element-mean loss); the CI baseline was measured with it.
+        batch_windows: 16,
+        loss: hms_nets::Loss::ElementMean,
         ..TrainConfig::default()
     };
     let report = train(&mut net, &tr, &va, &tc, |r| {
@@ -340,7 +307,7 @@ pub(crate) fn run(args: &Args) -> Result<()> {
             .map(|r| prep(r))
             .collect::<Result<Vec<_>>>()?;
         let h = sizes.hidden;
-        let cfg = dense_stack(11 * speech_dim, &[h, h, sizes.bottleneck, h], 9);
+        let cfg = NetConfig::bottleneck(11 * speech_dim, h, 4, sizes.bottleneck, 2, 9)?;
         let (bn_net, _) = fit("bottleneck", &cfg, &tr, &va, &sizes, args.seed)?;
         ModelFile::new(&bn_net, Some(norm.clone()), Some(hnorm.clone()))
             .save(&out.join("bottleneck.hmsnet"))?;
@@ -407,8 +374,10 @@ pub(crate) fn run(args: &Args) -> Result<()> {
         let din = inputs[tri[0]].n_dims();
         let h = sizes.hidden;
         let cfg = match args.system {
-            System::Dnn | System::DnnBn => dense_stack(din, &[h, h, h], 9),
-            System::DnnBlstm | System::DnnBlstmBn => blstm_stack(din, h, sizes.cells, 9),
+            System::Dnn | System::DnnBn => NetConfig::dnn(din, &[h, h, h], 9)?,
+            System::DnnBlstm | System::DnnBlstmBn => {
+                NetConfig::dnn_blstm(din, &[h, h], sizes.cells, 9)?
+            }
         };
         println!("speaker {spk}: {} train / {} valid / {} test recordings, input {din} columns, {} parameters", tri.len(), vai.len(), tei.len(), Network::<f32>::new(&cfg, 0)?.n_params());
         let (net, report) = fit(spk, &cfg, &tr, &va, &sizes, args.seed)?;

@@ -17,18 +17,25 @@ fn data(n: usize, cols: usize, seed: usize) -> Array2<f32> {
 
 fn bench(c: &mut Criterion) {
     let nets = [
-        ("dnn", NetConfig::dnn(572, 9)),
-        ("bndnn", NetConfig::bottleneck(572, 9, 16)),
-        ("dnnbn2", NetConfig::dnn(708, 9)),
-        ("dnn_blstm", NetConfig::dnn_blstm(52, 9, 256)),
+        ("dnn", NetConfig::dnn(572, &[768; 3], 9).unwrap()),
+        (
+            "bndnn",
+            NetConfig::bottleneck(572, 768, 4, 16, 2, 9).unwrap(),
+        ),
+        ("dnnbn2", NetConfig::dnn(708, &[768; 3], 9).unwrap()),
+        (
+            "dnn_blstm",
+            NetConfig::dnn_blstm(52, &[768; 2], 256, 9).unwrap(),
+        ),
     ];
     let mut g = c.benchmark_group("nets");
     g.sample_size(10);
     for (name, cfg) in nets {
+        let input = cfg.input();
         let n = 24_000;
         let (x1, x2, y1, y2) = (
-            data(n, cfg.input, 1),
-            data(n, cfg.input, 2),
+            data(n, input, 1),
+            data(n, input, 2),
             data(n, 9, 3),
             data(n, 9, 4),
         );

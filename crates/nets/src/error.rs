@@ -35,14 +35,23 @@ pub enum NetError {
     /// Non-finite values in data.
     #[error("{what}: non-finite value {value} at row {row}, column {col}")]
     NonFinite {
-        /// Which data.
-        what: &'static str,
+        /// Which data (e.g. "training sequence 2, targets").
+        what: String,
         /// Row.
         row: usize,
         /// Column.
         col: usize,
         /// Value.
         value: f64,
+    },
+    /// Training was stopped by its monitor (e.g. on Ctrl-C) before this update; the network
+    /// is left as it was after the previous update.
+    #[error("training cancelled at epoch {epoch} before update {update}")]
+    Cancelled {
+        /// The epoch.
+        epoch: usize,
+        /// Updates done in it.
+        update: usize,
     },
     /// A model file could not be read or written.
     #[error("{path}: {detail}")]

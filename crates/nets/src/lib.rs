@@ -7,9 +7,14 @@
 //!   state, outputs `[forward, backward]` per frame. Batches of sequences are time-major rows.
 //! - [`Network`]: a validated [`NetConfig`]; forward, backward, the activations of any layer
 //!   (bottleneck features: [`Network::forward_to`]).
-//! - [`train()`]: frame-wise MSE, SGD with momentum, lr 0.002 halved after epoch 10, momentum
-//!   0.3 then 0.9, at most 25 epochs, early stopping on validation loss keeping the best epoch,
-//!   seeded initialisation and shuffling.
+//! - [`train()`] / [`train_monitored`]: frame-wise squared error summed over the output
+//!   columns ([`Loss::FrameSum`]), SGD with momentum, lr 0.002 halved after epoch 10 (once or
+//!   every epoch: [`LrHalving`]), momentum 0.3 then 0.9, at most 25 epochs, one update per
+//!   300-frame window for BLSTM nets, early stopping on validation loss keeping the best
+//!   epoch, seeded initialisation and shuffling; Adam and gradient clipping for other
+//!   recipes; a [`Monitor`] hears every update and can stop the run between updates.
+//! - [`predict_with`]: a whole recording through a net; BLSTM nets as one sequence or as
+//!   overlapping batched windows ([`Inference`]).
 //! - [`ModelFile`]: configuration + weights + normalisation, with a magic tag and version.
 //!
 //! Layers are generic over [`Float`]: f32 for speed, f64 for exact checks against PyTorch.
@@ -30,9 +35,9 @@
 //! // Learn y = 0.5 x0 - x1 with a tiny net.
 //! let x = Array2::<f32>::from_shape_fn((512, 2), |(t, j)| ((t * (j + 3)) as f32 * 0.37).sin());
 //! let y = Array2::from_shape_fn((512, 1), |(t, _)| 0.5 * x[[t, 0]] - x[[t, 1]]);
-//! let cfg = NetConfig { input: 2, layers: vec![
+//! let cfg = NetConfig::new(2, vec![
 //!     LayerSpec::Dense { units: 8, act: Activation::Tanh },
-//!     LayerSpec::Dense { units: 1, act: Activation::Linear }] };
+//!     LayerSpec::Dense { units: 1, act: Activation::Linear }])?;
 //! let mut net = Network::<f32>::new(&cfg, 7)?;
 //! let data = [Sequence { x: x.view(), y: y.view() }];
 //! let mut tc = TrainConfig::default();
@@ -59,10 +64,12 @@ pub use error::{NetError, Result};
 pub use float::{sigmoid, Float};
 pub use lstm::{Blstm, BlstmCache, Lstm, LstmCache, SeqShape, BLAS_STEP_MIN_BATCH};
 pub use model::{ModelFile, FORMAT_VERSION, MAGIC};
-pub use net::{mse, Layer, LayerSpec, NetConfig, Network, Trace};
+pub use net::{mse, Layer, LayerSpec, Loss, NetConfig, Network, Trace};
 pub use par::{set_single_threaded_blas, single_threaded_blas};
 pub use train::{
-    evaluate, predict, sgd_step, train, EpochReport, Schedule, Sequence, TrainConfig, TrainReport,
+    adam_step, evaluate, predict, predict_with, sgd_step, train, train_monitored, window_starts,
+    BatchProgress, EpochReport, Inference, LrHalving, Monitor, Optimizer, Schedule, Sequence,
+    TrainConfig, TrainReport,
 };
 
 #[cfg(test)]

@@ -53,26 +53,8 @@ impl ModelFile {
     /// # Errors
     /// An invalid configuration or a tensor of the wrong size.
     pub fn network(&self) -> Result<Network<f32>> {
-        let mut net = Network::<f32>::zeros(&self.config)?;
-        let mut slots = net.tensors_mut();
-        if slots.len() != self.tensors.len() {
-            return Err(NetError::Shape(format!(
-                "{} tensors stored, the configuration needs {}",
-                self.tensors.len(),
-                slots.len()
-            )));
-        }
-        for (i, (dst, src)) in slots.iter_mut().zip(&self.tensors).enumerate() {
-            if dst.len() != src.len() {
-                return Err(NetError::Shape(format!(
-                    "tensor {i} holds {} values, the configuration needs {}",
-                    src.len(),
-                    dst.len()
-                )));
-            }
-            dst.copy_from_slice(src);
-        }
-        Ok(net)
+        let views: Vec<&[f32]> = self.tensors.iter().map(Vec::as_slice).collect();
+        Network::from_tensors(&self.config, &views)
     }
 
     /// Encodes to bytes (magic, version, payload).

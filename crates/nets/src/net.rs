@@ -26,91 +26,69 @@ pub enum LayerSpec {
     },
 }
 
-/// A network: input width and a stack of layers. Validate with [`NetConfig::check`].
+/// The serialised form of a [`NetConfig`], validated into one on deserialisation.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawNetConfig {
+    input: usize,
+    layers: Vec<LayerSpec>,
+}
+
+/// A network layout: input width and a stack of layers, validated once at construction
+/// ([`NetConfig::new`] and the presets) and again whenever it is deserialised, so a
+/// `NetConfig` always describes a buildable network: a positive input width, at least one
+/// layer, positive sizes, and a dense (output) layer last.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(try_from = "RawNetConfig", into = "RawNetConfig")]
 pub struct NetConfig {
-    /// Input columns.
-    pub input: usize,
-    /// Layers, first to last; the last is the (linear) output layer.
-    pub layers: Vec<LayerSpec>,
+    input: usize,
+    layers: Vec<LayerSpec>,
+}
+
+impl TryFrom<RawNetConfig> for NetConfig {
+    type Error = NetError;
+    fn try_from(r: RawNetConfig) -> Result<Self> {
+        NetConfig::new(r.input, r.layers)
+    }
+}
+
+impl From<NetConfig> for RawNetConfig {
+    fn from(c: NetConfig) -> Self {
+        Self {
+            input: c.input,
+            layers: c.layers,
+        }
+    }
+}
+
+fn tanh_layer(units: usize) -> LayerSpec {
+    LayerSpec::Dense {
+        units,
+        act: Activation::Tanh,
+    }
+}
+
+fn linear_layer(units: usize) -> LayerSpec {
+    LayerSpec::Dense {
+        units,
+        act: Activation::Linear,
+    }
 }
 
 impl NetConfig {
-    /// The paper's `dnn`: 3 tanh layers of 768, linear output (PIPELINE.md).
-    pub fn dnn(input: usize, output: usize) -> Self {
-        let t = |units| LayerSpec::Dense {
-            units,
-            act: Activation::Tanh,
-        };
-        Self {
-            input,
-            layers: vec![
-                t(768),
-                t(768),
-                t(768),
-                LayerSpec::Dense {
-                    units: output,
-                    act: Activation::Linear,
-                },
-            ],
-        }
-    }
-
-    /// The bottleneck DNN: hidden 768, 768, `bottleneck` (16), 768, linear output; the
-    /// bottleneck is layer index 2.
-    pub fn bottleneck(input: usize, output: usize, bottleneck: usize) -> Self {
-        let t = |units| LayerSpec::Dense {
-            units,
-            act: Activation::Tanh,
-        };
-        Self {
-            input,
-            layers: vec![
-                t(768),
-                t(768),
-                t(bottleneck),
-                t(768),
-                LayerSpec::Dense {
-                    units: output,
-                    act: Activation::Linear,
-                },
-            ],
-        }
-    }
-
-    /// `dnn-blstm`: 2 tanh layers of 768, one BLSTM with `cells` per direction, linear output.
-    pub fn dnn_blstm(input: usize, output: usize, cells: usize) -> Self {
-        let t = |units| LayerSpec::Dense {
-            units,
-            act: Activation::Tanh,
-        };
-        Self {
-            input,
-            layers: vec![
-                t(768),
-                t(768),
-                LayerSpec::Blstm { cells },
-                LayerSpec::Dense {
-                    units: output,
-                    act: Activation::Linear,
-                },
-            ],
-        }
-    }
-
-    /// Checks the configuration: a positive input width, at least one layer, positive sizes,
-    /// and a dense last layer.
+    /// A network of `input` columns and `layers`, first to last.
     ///
     /// # Errors
-    /// [`NetError::Config`] naming the problem.
-    pub fn check(&self) -> Result<()> {
-        if self.input == 0 {
+    /// [`NetError::Config`] for an input width of 0, no layers, a layer of size 0, or a last
+    /// layer that is not dense.
+    pub fn new(input: usize, layers: Vec<LayerSpec>) -> Result<Self> {
+        if input == 0 {
             return Err(NetError::Config("input width is 0".into()));
         }
-        if self.layers.is_empty() {
+        if layers.is_empty() {
             return Err(NetError::Config("no layers".into()));
         }
-        for (i, l) in self.layers.iter().enumerate() {
+        for (i, l) in layers.iter().enumerate() {
             let n = match l {
                 LayerSpec::Dense { units, .. } => *units,
                 LayerSpec::Blstm { cells } => *cells,
@@ -119,10 +97,70 @@ impl NetConfig {
                 return Err(NetError::Config(format!("layer {i} has size 0")));
             }
         }
-        if !matches!(self.layers.last(), Some(LayerSpec::Dense { .. })) {
+        if !matches!(layers.last(), Some(LayerSpec::Dense { .. })) {
             return Err(NetError::Config("the last layer must be dense".into()));
         }
-        Ok(())
+        Ok(Self { input, layers })
+    }
+
+    /// A feed-forward net: tanh layers of the given `hidden` sizes, then a linear output layer
+    /// of `output` units. The paper's `dnn` is `dnn(572, &[768, 768, 768], 9)`.
+    ///
+    /// # Errors
+    /// As [`NetConfig::new`].
+    pub fn dnn(input: usize, hidden: &[usize], output: usize) -> Result<Self> {
+        let mut layers: Vec<LayerSpec> = hidden.iter().map(|&u| tanh_layer(u)).collect();
+        layers.push(linear_layer(output));
+        Self::new(input, layers)
+    }
+
+    /// A bottleneck DNN: `n_hidden` tanh layers of `hidden` units, except hidden layer
+    /// `position` (0-based), which has `bottleneck` units; then a linear output. The paper's
+    /// bottleneck net is `bottleneck(572, 768, 4, 16, 2, 9)` (768, 768, **16**, 768); its
+    /// bottleneck features are the output of layer `position`.
+    ///
+    /// # Errors
+    /// A `position` outside the hidden layers, and as [`NetConfig::new`].
+    pub fn bottleneck(
+        input: usize,
+        hidden: usize,
+        n_hidden: usize,
+        bottleneck: usize,
+        position: usize,
+        output: usize,
+    ) -> Result<Self> {
+        if position >= n_hidden {
+            return Err(NetError::Config(format!(
+                "bottleneck position {position} is outside the {n_hidden} hidden layers"
+            )));
+        }
+        let sizes: Vec<usize> = (0..n_hidden)
+            .map(|i| if i == position { bottleneck } else { hidden })
+            .collect();
+        Self::dnn(input, &sizes, output)
+    }
+
+    /// A DNN-BLSTM: tanh layers of the given `hidden` sizes, one BLSTM layer with `cells` per
+    /// direction, a linear output. The paper's `dnn-blstm` is `dnn_blstm(52, &[768, 768], 256,
+    /// 9)` (its cell count is not given in the paper; 256 is the project's default).
+    ///
+    /// # Errors
+    /// As [`NetConfig::new`].
+    pub fn dnn_blstm(input: usize, hidden: &[usize], cells: usize, output: usize) -> Result<Self> {
+        let mut layers: Vec<LayerSpec> = hidden.iter().map(|&u| tanh_layer(u)).collect();
+        layers.push(LayerSpec::Blstm { cells });
+        layers.push(linear_layer(output));
+        Self::new(input, layers)
+    }
+
+    /// Input columns.
+    pub fn input(&self) -> usize {
+        self.input
+    }
+
+    /// Layers, first to last; the last is the (linear) output layer.
+    pub fn layers(&self) -> &[LayerSpec] {
+        &self.layers
     }
 
     /// Output width.
@@ -130,7 +168,7 @@ impl NetConfig {
         self.width_after(self.layers.len() - 1)
     }
 
-    /// Width of layer `i`'s output.
+    /// Width of layer `i`'s output (the input width for an index past the last layer).
     pub fn width_after(&self, i: usize) -> usize {
         match self.layers.get(i) {
             Some(LayerSpec::Dense { units, .. }) => *units,
@@ -144,6 +182,69 @@ impl NetConfig {
         self.layers
             .iter()
             .any(|l| matches!(l, LayerSpec::Blstm { .. }))
+    }
+
+    /// Number of parameters (weights and biases; a BLSTM direction has PyTorch's two bias
+    /// vectors).
+    pub fn n_params(&self) -> usize {
+        let mut n = 0;
+        let mut inp = self.input;
+        for l in &self.layers {
+            match l {
+                LayerSpec::Dense { units, .. } => {
+                    n += units * inp + units;
+                    inp = *units;
+                }
+                LayerSpec::Blstm { cells } => {
+                    let h = *cells;
+                    n += 2 * (4 * h * inp + 4 * h * h + 8 * h);
+                    inp = 2 * h;
+                }
+            }
+        }
+        n
+    }
+
+    /// Multiply-add FLOPs (2 per multiply-add) of the matrix products of one forward pass per
+    /// frame: dense `2 in out`; a BLSTM direction `2 in 4H` (input projection) plus `2 H 4H`
+    /// (recurrent product). Element-wise work is not counted.
+    pub fn infer_flops_per_frame(&self) -> f64 {
+        self.flops(false)
+    }
+
+    /// FLOPs of the matrix products of one training step per frame: the forward pass, the
+    /// weight gradients and the input gradients (none for the first layer), counted as
+    /// [`NetConfig::infer_flops_per_frame`] counts them. This is how the performance anchors
+    /// of the project count training FLOPs.
+    pub fn train_flops_per_frame(&self) -> f64 {
+        self.flops(true)
+    }
+
+    fn flops(&self, training: bool) -> f64 {
+        let mut f = 0.0;
+        let mut inp = self.input as f64;
+        for (i, l) in self.layers.iter().enumerate() {
+            // Forward only; or forward + weight gradient (+ input gradient after the first).
+            let passes = match (training, i == 0) {
+                (false, _) => 1.0,
+                (true, true) => 2.0,
+                (true, false) => 3.0,
+            };
+            match l {
+                LayerSpec::Dense { units, .. } => {
+                    let o = *units as f64;
+                    f += 2.0 * inp * o * passes;
+                    inp = o;
+                }
+                LayerSpec::Blstm { cells } => {
+                    let h = *cells as f64;
+                    let recurrent = if training { 3.0 } else { 1.0 };
+                    f += 2.0 * (2.0 * inp * 4.0 * h * passes + 2.0 * h * 4.0 * h * recurrent);
+                    inp = 2.0 * h;
+                }
+            }
+        }
+        f
     }
 }
 
@@ -161,8 +262,7 @@ pub enum Layer<F: Float> {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Network<F: Float> {
     config: NetConfig,
-    /// The layers, first to last.
-    pub layers: Vec<Layer<F>>,
+    layers: Vec<Layer<F>>,
 }
 
 /// Per-layer outputs (and BLSTM caches) of a training forward pass.
@@ -179,7 +279,6 @@ impl<F: Float> Network<F> {
     /// # Errors
     /// An invalid configuration.
     pub fn zeros(config: &NetConfig) -> Result<Self> {
-        config.check()?;
         let mut layers = Vec::with_capacity(config.layers.len());
         let mut inp = config.input;
         for l in &config.layers {
@@ -222,32 +321,65 @@ impl<F: Float> Network<F> {
         Ok(net)
     }
 
+    /// A network of `config` with the given parameter tensors, in the order of
+    /// [`Network::tensors`] (each flat, row-major).
+    ///
+    /// # Errors
+    /// A wrong number of tensors or a tensor of the wrong size (naming it).
+    pub fn from_tensors(config: &NetConfig, tensors: &[&[F]]) -> Result<Self> {
+        let mut net = Self::zeros(config)?;
+        let mut slots = net.tensors_mut();
+        if slots.len() != tensors.len() {
+            return Err(NetError::Shape(format!(
+                "{} tensors given, the configuration needs {}",
+                tensors.len(),
+                slots.len()
+            )));
+        }
+        for (i, (dst, src)) in slots.iter_mut().zip(tensors).enumerate() {
+            if dst.len() != src.len() {
+                return Err(NetError::Shape(format!(
+                    "tensor {i} holds {} values, the configuration needs {}",
+                    src.len(),
+                    dst.len()
+                )));
+            }
+            dst.copy_from_slice(src);
+        }
+        Ok(net)
+    }
+
     /// The configuration.
     pub fn config(&self) -> &NetConfig {
         &self.config
     }
 
-    /// Every parameter tensor as a flat slice, in a fixed order (layer by layer: dense `w, b`;
-    /// BLSTM forward `w_ih, w_hh, b_ih, b_hh`, then backward).
-    pub fn tensors(&self) -> Vec<&[F]> {
-        let mut out = Vec::new();
-        for l in &self.layers {
-            match l {
-                Layer::Dense(d) => {
-                    out.push(d.w.as_slice().unwrap_or(&[]));
-                    out.push(d.b.as_slice().unwrap_or(&[]));
-                }
-                Layer::Blstm(b) => {
-                    for dir in [&b.fwd, &b.bwd] {
-                        out.push(dir.w_ih.as_slice().unwrap_or(&[]));
-                        out.push(dir.w_hh.as_slice().unwrap_or(&[]));
-                        out.push(dir.b_ih.as_slice().unwrap_or(&[]));
-                        out.push(dir.b_hh.as_slice().unwrap_or(&[]));
-                    }
+    /// The layers, first to last (read-only: shapes always match the configuration; set
+    /// parameters through [`Network::tensors_mut`] or [`Network::from_tensors`]).
+    pub fn layers(&self) -> &[Layer<F>] {
+        &self.layers
+    }
+
+    /// Sets the forget-gate bias of every LSTM direction to `value` (`b_ih` of the forget
+    /// gate to `value`, `b_hh` of the forget gate to 0), a common initialisation that keeps
+    /// the cell state from being forgotten early in training (Gers, Schmidhuber & Cummins,
+    /// 2000; Jozefowicz, Zaremba & Sutskever, 2015). Dense layers are left alone.
+    pub fn set_forget_bias(&mut self, value: F) {
+        for l in &mut self.layers {
+            if let Layer::Blstm(b) = l {
+                for dir in [&mut b.fwd, &mut b.bwd] {
+                    let h = dir.hidden();
+                    dir.b_ih.slice_mut(ndarray::s![h..2 * h]).fill(value);
+                    dir.b_hh.slice_mut(ndarray::s![h..2 * h]).fill(F::zero());
                 }
             }
         }
-        out
+    }
+
+    /// Every parameter tensor as a flat slice, in a fixed order (layer by layer: dense `w, b`;
+    /// BLSTM forward `w_ih, w_hh, b_ih, b_hh`, then backward).
+    pub fn tensors(&self) -> Vec<&[F]> {
+        self.layers.iter().flat_map(layer_tensors).collect()
     }
 
     /// Mutable flat slices of every parameter tensor, in the order of [`Network::tensors`].
@@ -257,7 +389,7 @@ impl<F: Float> Network<F> {
 
     /// Number of parameters.
     pub fn n_params(&self) -> usize {
-        self.tensors().iter().map(|t| t.len()).sum()
+        self.config.n_params()
     }
 
     fn check_input(&self, x: ArrayView2<'_, F>, seq: SeqShape) -> Result<()> {
@@ -417,8 +549,8 @@ impl<F: Float> Network<F> {
         Ok(Some(d))
     }
 
-    /// Frame-wise MSE (mean over every element) of the output for `x` against `target`, its
-    /// parameter gradients, and the input gradient if `need_dx`.
+    /// The `loss` of the output for `x` against `target`, its parameter gradients, and the
+    /// input gradient if `need_dx`.
     ///
     /// # Errors
     /// Shapes that do not fit.
@@ -427,19 +559,21 @@ impl<F: Float> Network<F> {
         x: ArrayView2<'_, F>,
         target: ArrayView2<'_, F>,
         seq: SeqShape,
+        loss: Loss,
         need_dx: bool,
     ) -> Result<(f64, Network<F>, Option<Array2<F>>)> {
-        let (loss, trace, dy) = self.loss_trace(x, target, seq)?;
+        let (loss, trace, dy) = self.loss_trace(x, target, seq, loss)?;
         let (g, dx) = self.backward(x, seq, &trace, dy, need_dx)?;
         Ok((loss, g, dx))
     }
 
-    /// Forward pass, MSE and its output gradient.
+    /// Forward pass, loss and its output gradient.
     fn loss_trace(
         &self,
         x: ArrayView2<'_, F>,
         target: ArrayView2<'_, F>,
         seq: SeqShape,
+        loss: Loss,
     ) -> Result<(f64, Trace<F>, Array2<F>)> {
         let trace = self.forward_trace(x, seq)?;
         let y = &trace.outputs[self.layers.len() - 1];
@@ -450,8 +584,8 @@ impl<F: Float> Network<F> {
                 y.dim()
             )));
         }
-        let (loss, dy) = mse(y.view(), target);
-        Ok((loss, trace, dy))
+        let (value, dy) = loss.value_and_grad(y.view(), target);
+        Ok((value, trace, dy))
     }
 
     /// As [`Network::loss_and_grads`], writing the parameter gradients into `grads`.
@@ -463,26 +597,94 @@ impl<F: Float> Network<F> {
         x: ArrayView2<'_, F>,
         target: ArrayView2<'_, F>,
         seq: SeqShape,
+        loss: Loss,
         grads: &mut Network<F>,
     ) -> Result<f64> {
-        let (loss, trace, dy) = self.loss_trace(x, target, seq)?;
+        let (loss, trace, dy) = self.loss_trace(x, target, seq, loss)?;
         self.backward_into(x, seq, &trace, dy, grads, false)?;
         Ok(loss)
     }
 }
 
-/// Mean squared error over every element and its gradient `2 (y - t) / N`.
+/// The training criterion: which "frame-wise mean squared error".
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Loss {
+    /// Per frame, the squared error summed over the output columns, then averaged over the
+    /// frames: `L = (1/T) sum_t sum_j (y_tj - t_tj)^2`, gradient `2 (y - t) / T`. The
+    /// convention of the CSTR Theano recipes of the paper's time (Merlin:
+    /// `T.mean(T.sum((y_hat - y) ** 2, axis=1))`) and the project's default.
+    #[default]
+    FrameSum,
+    /// The mean over every element, PyTorch's `MSELoss(reduction='mean')`: `FrameSum / d` for
+    /// `d` output columns (its gradient is `d` times smaller).
+    ElementMean,
+}
+
+impl Loss {
+    /// The loss of outputs `y` against targets `t` (frames x columns, equal shapes) and its
+    /// gradient with respect to `y`.
+    pub fn value_and_grad<F: Float>(
+        self,
+        y: ArrayView2<'_, F>,
+        t: ArrayView2<'_, F>,
+    ) -> (f64, Array2<F>) {
+        let n = match self {
+            Loss::FrameSum => y.nrows(),
+            Loss::ElementMean => y.len(),
+        }
+        .max(1) as f64;
+        let mut d = Array2::<F>::zeros(y.dim());
+        let mut sum = 0.0;
+        let scale = F::of(2.0 / n);
+        Zip::from(&mut d).and(&y).and(&t).for_each(|d, &a, &b| {
+            let e = a - b;
+            sum += (e * e).f64();
+            *d = e * scale;
+        });
+        (sum / n, d)
+    }
+
+    /// The loss alone.
+    pub fn value<F: Float>(self, y: ArrayView2<'_, F>, t: ArrayView2<'_, F>) -> f64 {
+        let n = match self {
+            Loss::FrameSum => y.nrows(),
+            Loss::ElementMean => y.len(),
+        }
+        .max(1) as f64;
+        let mut sum = 0.0;
+        Zip::from(&y).and(&t).for_each(|&a, &b| {
+            let e = (a - b).f64();
+            sum += e * e;
+        });
+        sum / n
+    }
+}
+
+/// Mean squared error over every element and its gradient `2 (y - t) / N`
+/// ([`Loss::ElementMean`]).
 pub fn mse<F: Float>(y: ArrayView2<'_, F>, t: ArrayView2<'_, F>) -> (f64, Array2<F>) {
-    let n = (y.len().max(1)) as f64;
-    let mut d = Array2::<F>::zeros(y.dim());
-    let mut sum = 0.0;
-    let scale = F::of(2.0 / n);
-    Zip::from(&mut d).and(&y).and(&t).for_each(|d, &a, &b| {
-        let e = a - b;
-        sum += (e * e).f64();
-        *d = e * scale;
-    });
-    (sum / n, d)
+    Loss::ElementMean.value_and_grad(y, t)
+}
+
+/// The flat parameter tensors of one layer, in the order of [`Network::tensors`].
+pub(crate) fn layer_tensors<F: Float>(l: &Layer<F>) -> Vec<&[F]> {
+    let mut out: Vec<&[F]> = Vec::new();
+    match l {
+        Layer::Dense(d) => {
+            out.push(d.w.as_slice().unwrap_or(&[]));
+            out.push(d.b.as_slice().unwrap_or(&[]));
+        }
+        Layer::Blstm(b) => {
+            for dir in [&b.fwd, &b.bwd] {
+                out.push(dir.w_ih.as_slice().unwrap_or(&[]));
+                out.push(dir.w_hh.as_slice().unwrap_or(&[]));
+                out.push(dir.b_ih.as_slice().unwrap_or(&[]));
+                out.push(dir.b_hh.as_slice().unwrap_or(&[]));
+            }
+        }
+    }
+    out
 }
 
 fn layer_tensors_mut<F: Float>(l: &mut Layer<F>) -> Vec<&mut [F]> {

@@ -1,15 +1,51 @@
-//! Training with the paper's recipe: frame-wise MSE, SGD with momentum, the learning-rate and
-//! momentum schedule, shuffled minibatches (frames for feed-forward nets, windows of frames for
-//! BLSTM nets), validation every epoch, early stopping keeping the best epoch.
+//! Training with the paper's recipe: frame-wise squared error, SGD with momentum, the
+//! learning-rate and momentum schedule, shuffled minibatches (frames for feed-forward nets,
+//! windows of frames for BLSTM nets, one window per update by default), validation every
+//! epoch, early stopping keeping the best epoch. Adam and gradient-norm clipping are there for
+//! recipes beyond the paper's.
 
 use crate::error::{NetError, Result};
 use crate::float::Float;
 use crate::lstm::SeqShape;
-use crate::net::{mse, Network};
+use crate::net::{Loss, Network};
 use ndarray::{s, Array2, ArrayView2};
 use rand::{rngs::StdRng, seq::SliceRandom, SeedableRng};
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
+
+/// The two readings of the paper's "learning rate 0.002 halved after 10 epochs".
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LrHalving {
+    /// Halved once, for every epoch after `halve_after` (the text, literally).
+    #[default]
+    Once,
+    /// Halved again after every epoch past `halve_after` (what the Theano recipes of the
+    /// paper's time do in code).
+    EveryEpoch,
+}
+
+impl std::str::FromStr for LrHalving {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "once" => Ok(Self::Once),
+            "every-epoch" => Ok(Self::EveryEpoch),
+            other => Err(format!(
+                "learning-rate halving {other:?} is not one of once, every-epoch"
+            )),
+        }
+    }
+}
+
+impl std::fmt::Display for LrHalving {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::Once => "once",
+            Self::EveryEpoch => "every-epoch",
+        })
+    }
+}
 
 /// The optimiser schedule.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -18,6 +54,9 @@ pub struct Schedule {
     pub lr: f64,
     /// The learning rate is halved after this many epochs (10).
     pub halve_after: usize,
+    /// Halved once or after every later epoch.
+    #[serde(default)]
+    pub halving: LrHalving,
     /// Momentum for the first epochs (0.3).
     pub momentum_early: f64,
     /// Momentum afterwards (0.9).
@@ -34,6 +73,7 @@ impl Default for Schedule {
         Self {
             lr: 0.002,
             halve_after: 10,
+            halving: LrHalving::Once,
             momentum_early: 0.3,
             momentum_late: 0.9,
             momentum_switch: 10,
@@ -45,10 +85,16 @@ impl Default for Schedule {
 impl Schedule {
     /// Learning rate and momentum of epoch `e` (1-based).
     pub fn at(&self, e: usize) -> (f64, f64) {
-        let lr = if e > self.halve_after {
-            self.lr * 0.5
-        } else {
+        let lr = if e <= self.halve_after {
             self.lr
+        } else {
+            match self.halving {
+                LrHalving::Once => self.lr * 0.5,
+                LrHalving::EveryEpoch => {
+                    let k = (e - self.halve_after).min(1000) as i32;
+                    self.lr * 0.5f64.powi(k)
+                }
+            }
         };
         let mu = if e > self.momentum_switch {
             self.momentum_late
@@ -59,19 +105,104 @@ impl Schedule {
     }
 }
 
+/// How parameters are updated from their gradients.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Optimizer {
+    /// SGD with momentum in PyTorch's form, `v <- mu v + g; p <- p - lr v`, with the
+    /// schedule's learning rate and momentum (the paper's).
+    #[default]
+    SgdMomentum,
+    /// Adam (Kingma & Ba, 2015) with bias correction and the schedule's learning rate; the
+    /// schedule's momentum is not used.
+    Adam {
+        /// Decay of the first moment (0.9).
+        beta1: f64,
+        /// Decay of the second moment (0.999).
+        beta2: f64,
+        /// Added to the root of the second moment (1e-8).
+        eps: f64,
+    },
+}
+
+impl Optimizer {
+    /// Adam with its usual constants (0.9, 0.999, 1e-8).
+    pub fn adam() -> Self {
+        Self::Adam {
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+        }
+    }
+}
+
+/// How a recurrent network is run over a whole recording (feed-forward nets run frame by
+/// frame either way).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Inference {
+    /// The recording as one sequence (memory grows with its length).
+    #[default]
+    Whole,
+    /// Overlapping windows of `window` frames (as in training: zero initial state), batched;
+    /// each frame's output comes from the window in which it lies furthest from a cut edge
+    /// (the recording's own ends are not cut edges), so with `overlap >= 2 m` every frame
+    /// sees at least `m` frames of context on each side that the recording has.
+    Windows {
+        /// Frames per window (the training window, 300).
+        window: usize,
+        /// Frames shared by consecutive windows (`< window`).
+        overlap: usize,
+    },
+}
+
+impl Inference {
+    /// Checks the window and overlap.
+    ///
+    /// # Errors
+    /// A zero window or an overlap not below it.
+    pub fn check(&self) -> Result<()> {
+        if let Inference::Windows { window, overlap } = *self {
+            if window == 0 || overlap >= window {
+                return Err(NetError::Training {
+                    name: "inference window",
+                    value: format!("{window} frames, overlap {overlap}"),
+                    why: "needs window >= 1 and overlap < window",
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Training settings.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct TrainConfig {
     /// Learning-rate and momentum schedule.
     pub schedule: Schedule,
+    /// The parameter update.
+    #[serde(default)]
+    pub optimizer: Optimizer,
+    /// The criterion (per-frame squared error summed over the output columns).
+    #[serde(default)]
+    pub loss: Loss,
     /// Frames per minibatch for feed-forward nets (256).
     pub batch_frames: usize,
     /// Window length in frames for recurrent nets (300).
     pub window: usize,
-    /// Windows per minibatch for recurrent nets (16).
+    /// Windows per minibatch for recurrent nets (1: one update per window, paper 2.3).
     pub batch_windows: usize,
+    /// Rescale each update's gradient to at most this global L2 norm (`None`: never).
+    #[serde(default)]
+    pub clip_norm: Option<f64>,
     /// Stop after this many epochs without a better validation loss (`None`: run all epochs).
     pub patience: Option<usize>,
+    /// How recurrent nets run over the validation recordings.
+    #[serde(default)]
+    pub inference: Inference,
+    /// Record each layer's mean gradient norm per epoch in [`EpochReport::grad_norms`].
+    #[serde(default)]
+    pub grad_norms: bool,
     /// Seed of the shuffling.
     pub seed: u64,
 }
@@ -80,17 +211,26 @@ impl Default for TrainConfig {
     fn default() -> Self {
         Self {
             schedule: Schedule::default(),
+            optimizer: Optimizer::SgdMomentum,
+            loss: Loss::FrameSum,
             batch_frames: 256,
             window: 300,
-            batch_windows: 16,
+            batch_windows: 1,
+            clip_norm: None,
             patience: Some(5),
+            inference: Inference::Whole,
+            grad_norms: false,
             seed: 1,
         }
     }
 }
 
 impl TrainConfig {
-    fn check(&self) -> Result<()> {
+    /// Checks every setting.
+    ///
+    /// # Errors
+    /// [`NetError::Training`] naming the setting, its value and the allowed range.
+    pub fn check(&self) -> Result<()> {
         let bad = |name, value: String, why| Err(NetError::Training { name, value, why });
         if self.batch_frames == 0 {
             return bad("batch_frames", "0".into(), "must be >= 1");
@@ -102,13 +242,42 @@ impl TrainConfig {
                 "must be >= 1",
             );
         }
-        if !(self.schedule.lr.is_finite() && self.schedule.lr > 0.0) {
-            return bad("lr", self.schedule.lr.to_string(), "must be finite and > 0");
+        let s = &self.schedule;
+        if !(s.lr.is_finite() && s.lr > 0.0) {
+            return bad("lr", s.lr.to_string(), "must be finite and > 0");
         }
-        if self.schedule.max_epochs == 0 {
+        if s.max_epochs == 0 {
             return bad("max_epochs", "0".into(), "must be >= 1");
         }
-        Ok(())
+        for (name, m) in [
+            ("momentum_early", s.momentum_early),
+            ("momentum_late", s.momentum_late),
+        ] {
+            if !(0.0..1.0).contains(&m) {
+                return bad(name, m.to_string(), "must be in [0, 1)");
+            }
+        }
+        if let Optimizer::Adam { beta1, beta2, eps } = self.optimizer {
+            if !(0.0..1.0).contains(&beta1) || !(0.0..1.0).contains(&beta2) {
+                return bad(
+                    "adam betas",
+                    format!("{beta1}, {beta2}"),
+                    "must be in [0, 1)",
+                );
+            }
+            if !(eps.is_finite() && eps > 0.0) {
+                return bad("adam eps", eps.to_string(), "must be finite and > 0");
+            }
+        }
+        if let Some(c) = self.clip_norm {
+            if !(c.is_finite() && c > 0.0) {
+                return bad("clip_norm", c.to_string(), "must be finite and > 0");
+            }
+        }
+        if self.patience == Some(0) {
+            return bad("patience", "0".into(), "must be >= 1 (or none)");
+        }
+        self.inference.check()
     }
 }
 
@@ -121,23 +290,67 @@ pub struct Sequence<'a, F: Float> {
     pub y: ArrayView2<'a, F>,
 }
 
-/// What the callback hears after each epoch.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+/// What the monitor hears after each epoch.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EpochReport {
     /// 1-based epoch.
     pub epoch: usize,
-    /// Mean training loss over the epoch's minibatches.
+    /// Mean training loss over the epoch's minibatches (weighted by frames).
     pub train_loss: f64,
-    /// Validation loss (whole sequences).
+    /// Validation loss (whole recordings, run as [`TrainConfig::inference`] says).
     pub valid_loss: f64,
     /// Learning rate used.
     pub lr: f64,
     /// Momentum used.
     pub momentum: f64,
-    /// Wall time of the epoch in seconds.
+    /// Wall time of the epoch in seconds (training and validation).
     pub seconds: f64,
     /// Frames trained on.
     pub frames: usize,
+    /// Parameter updates made.
+    pub updates: usize,
+    /// Updates whose gradient was clipped.
+    #[serde(default)]
+    pub clipped: usize,
+    /// Per layer, the mean over the epoch's updates of the L2 norm of its parameter gradient
+    /// (empty unless [`TrainConfig::grad_norms`]).
+    #[serde(default)]
+    pub grad_norms: Vec<f64>,
+}
+
+/// What the monitor hears after each update.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BatchProgress {
+    /// 1-based epoch.
+    pub epoch: usize,
+    /// Updates done in this epoch.
+    pub done: usize,
+    /// Updates in this epoch.
+    pub of: usize,
+    /// This minibatch's loss.
+    pub loss: f64,
+}
+
+/// Watches a training run: progress after every update and epoch, and a way to stop it
+/// between updates (e.g. on Ctrl-C). Every method has a default that does nothing.
+pub trait Monitor {
+    /// After each epoch.
+    fn on_epoch(&mut self, _report: &EpochReport) {}
+    /// After each update.
+    fn on_batch(&mut self, _progress: &BatchProgress) {}
+    /// Asked before each update; `true` ends training with [`NetError::Cancelled`].
+    fn cancelled(&self) -> bool {
+        false
+    }
+}
+
+/// A [`Monitor`] that hears only the epoch reports.
+struct OnEpoch<G: FnMut(&EpochReport)>(G);
+
+impl<G: FnMut(&EpochReport)> Monitor for OnEpoch<G> {
+    fn on_epoch(&mut self, report: &EpochReport) {
+        (self.0)(report)
+    }
 }
 
 /// The outcome of [`train`].
@@ -145,10 +358,14 @@ pub struct EpochReport {
 pub struct TrainReport {
     /// Every epoch run.
     pub epochs: Vec<EpochReport>,
+    /// Validation loss of the initial parameters (before any update).
+    pub initial_valid_loss: f64,
     /// The epoch whose parameters were kept (lowest validation loss).
     pub best_epoch: usize,
     /// Its validation loss.
     pub best_valid_loss: f64,
+    /// Parameter updates per epoch.
+    pub updates_per_epoch: usize,
 }
 
 /// One SGD-with-momentum step (PyTorch's form), in parallel over parameter chunks:
@@ -179,6 +396,87 @@ pub fn sgd_step<F: Float>(
     }
 }
 
+/// One Adam step (bias corrected; `step` is 1-based), in parallel over parameter chunks:
+/// `m <- b1 m + (1 - b1) g; v <- b2 v + (1 - b2) g^2; p <- p - lr m^ / (sqrt(v^) + eps)`.
+#[allow(clippy::too_many_arguments)]
+pub fn adam_step<F: Float>(
+    net: &mut Network<F>,
+    grads: &Network<F>,
+    m1: &mut Network<F>,
+    m2: &mut Network<F>,
+    lr: f64,
+    (beta1, beta2, eps): (f64, f64, f64),
+    step: u64,
+) {
+    use rayon::prelude::*;
+    let t = step.min(1 << 30) as i32;
+    let c1 = 1.0 - beta1.powi(t);
+    let c2 = 1.0 - beta2.powi(t);
+    let (b1, b2) = (F::of(beta1), F::of(beta2));
+    let (one_b1, one_b2) = (F::of(1.0 - beta1), F::of(1.0 - beta2));
+    let step_size = F::of(lr / c1);
+    let inv_c2 = F::of(1.0 / c2);
+    let eps = F::of(eps);
+    const C: usize = crate::float::PAR_CHUNK;
+    for (((p, g), a), b) in net
+        .tensors_mut()
+        .into_iter()
+        .zip(grads.tensors())
+        .zip(m1.tensors_mut())
+        .zip(m2.tensors_mut())
+    {
+        p.par_chunks_mut(C)
+            .zip(g.par_chunks(C))
+            .zip(a.par_chunks_mut(C))
+            .zip(b.par_chunks_mut(C))
+            .for_each(|(((p, g), a), b)| {
+                for (((pi, &gi), ai), bi) in p.iter_mut().zip(g).zip(a.iter_mut()).zip(b) {
+                    *ai = b1 * *ai + one_b1 * gi;
+                    *bi = b2 * *bi + one_b2 * gi * gi;
+                    *pi -= step_size * *ai / ((*bi * inv_c2).sqrt() + eps);
+                }
+            });
+    }
+}
+
+/// The L2 norm of every gradient tensor together.
+fn global_norm<F: Float>(grads: &Network<F>) -> f64 {
+    use rayon::prelude::*;
+    grads
+        .tensors()
+        .iter()
+        .map(|t| {
+            t.par_chunks(crate::float::PAR_CHUNK)
+                .map(|c| c.iter().map(|v| v.f64() * v.f64()).sum::<f64>())
+                .sum::<f64>()
+        })
+        .sum::<f64>()
+        .sqrt()
+}
+
+/// Per layer, the L2 norm of its parameter gradients.
+fn layer_norms<F: Float>(grads: &Network<F>) -> Vec<f64> {
+    grads
+        .layers()
+        .iter()
+        .map(|l| {
+            crate::net::layer_tensors(l)
+                .iter()
+                .map(|t| t.iter().map(|v| v.f64() * v.f64()).sum::<f64>())
+                .sum::<f64>()
+                .sqrt()
+        })
+        .collect()
+}
+
+/// Multiplies every gradient by `k`.
+fn scale_grads<F: Float>(grads: &mut Network<F>, k: f64) {
+    let k = F::of(k);
+    for t in grads.tensors_mut() {
+        t.iter_mut().for_each(|v| *v *= k);
+    }
+}
+
 fn check_seqs<F: Float>(
     seqs: &[Sequence<'_, F>],
     net: &Network<F>,
@@ -192,20 +490,19 @@ fn check_seqs<F: Float>(
                 s.y.nrows()
             )));
         }
-        if s.x.ncols() != net.config().input || s.y.ncols() != net.config().output() {
+        if s.x.ncols() != net.config().input() || s.y.ncols() != net.config().output() {
             return Err(NetError::Shape(format!(
                 "{what} sequence {i}: {} inputs / {} outputs, the network has {} / {}",
                 s.x.ncols(),
                 s.y.ncols(),
-                net.config().input,
+                net.config().input(),
                 net.config().output()
             )));
         }
-        for (name, m) in [("inputs", &s.x), ("targets", &s.y)] {
+        for (part, m) in [("inputs", &s.x), ("targets", &s.y)] {
             if let Some(((row, col), v)) = m.indexed_iter().find(|(_, v)| !v.is_finite()) {
-                let _ = name;
                 return Err(NetError::NonFinite {
-                    what,
+                    what: format!("{what} sequence {i}, {part}"),
                     row,
                     col,
                     value: v.f64(),
@@ -216,37 +513,132 @@ fn check_seqs<F: Float>(
     Ok(())
 }
 
-/// Mean squared error of `net` on whole sequences (a BLSTM sees each sequence entire).
+/// The loss of `net` on whole recordings (pooled over frames: the frame-weighted mean of the
+/// per-recording losses), recurrent nets run as `inference` says.
 ///
 /// # Errors
 /// Shapes that do not fit.
-pub fn evaluate<F: Float>(net: &Network<F>, seqs: &[Sequence<'_, F>]) -> Result<f64> {
+pub fn evaluate<F: Float>(
+    net: &Network<F>,
+    seqs: &[Sequence<'_, F>],
+    loss: Loss,
+    inference: Inference,
+) -> Result<f64> {
     let mut sum = 0.0;
     let mut n = 0usize;
     for s in seqs {
-        let y = predict(net, s.x)?;
-        let (l, _) = mse(y.view(), s.y);
-        sum += l * y.len() as f64;
-        n += y.len();
+        let y = predict_with(net, s.x, inference)?;
+        sum += loss.value(y.view(), s.y) * y.nrows() as f64;
+        n += y.nrows();
     }
     Ok(if n == 0 { f64::NAN } else { sum / n as f64 })
 }
 
 /// Rows per chunk when a feed-forward net runs over a long recording (bounds memory).
 const INFER_CHUNK: usize = 4096;
+/// Windows per batch in windowed recurrent inference (bounds memory).
+const INFER_WINDOWS: usize = 32;
 
-/// Runs `net` over one whole recording (frames x inputs). Feed-forward nets run in chunks of
-/// 4,096 frames (bounded memory); a recurrent net sees the full recording as one sequence, so
-/// its memory grows linearly with the recording (about 8 x cells bytes per frame in f32).
+/// Runs `net` over one whole recording (frames x inputs), recurrent nets as one sequence
+/// ([`Inference::Whole`]). See [`predict_with`].
 ///
 /// # Errors
 /// Inputs of the wrong width.
 pub fn predict<F: Float>(net: &Network<F>, x: ArrayView2<'_, F>) -> Result<Array2<F>> {
-    let n = x.nrows();
-    if net.config().is_recurrent() {
-        return net.forward(x, SeqShape { t: n, b: 1 });
+    predict_with(net, x, Inference::Whole)
+}
+
+/// Window starts for [`Inference::Windows`] over `n` frames: every `window - overlap` frames,
+/// plus one last window ending at the last frame; one window (the whole recording) if it is
+/// no longer than a window.
+pub fn window_starts(n: usize, window: usize, overlap: usize) -> Vec<usize> {
+    if n <= window {
+        return vec![0];
     }
-    let mut out = Array2::<F>::zeros((n, net.config().output()));
+    let hop = (window - overlap.min(window - 1)).max(1);
+    let mut starts: Vec<usize> = (0..)
+        .map(|k| k * hop)
+        .take_while(|&s| s + window < n)
+        .collect();
+    starts.push(n - window);
+    starts.dedup();
+    starts
+}
+
+/// For each frame, the window (index into `starts`) whose output it takes: the one in which
+/// it lies furthest from a cut edge (a window edge that is not an end of the recording);
+/// ties go to the earlier window.
+fn window_owner(n: usize, window: usize, starts: &[usize]) -> Vec<usize> {
+    let mut owner = vec![0usize; n];
+    let mut best = vec![i64::MIN; n];
+    for (k, &st) in starts.iter().enumerate() {
+        let end = (st + window).min(n);
+        for t in st..end {
+            let left = if st == 0 { i64::MAX } else { (t - st) as i64 };
+            let right = if end == n {
+                i64::MAX
+            } else {
+                (end - 1 - t) as i64
+            };
+            let score = left.min(right);
+            if score > best[t] {
+                best[t] = score;
+                owner[t] = k;
+            }
+        }
+    }
+    owner
+}
+
+/// Runs `net` over one whole recording (frames x inputs). Feed-forward nets run in chunks of
+/// 4,096 frames (bounded memory). A recurrent net sees the recording as one sequence
+/// ([`Inference::Whole`], memory growing with its length, about 8 x cells bytes per frame in
+/// f32 per direction) or as overlapping windows run in batches ([`Inference::Windows`],
+/// bounded memory, the windows' zero initial state as in training).
+///
+/// # Errors
+/// Inputs of the wrong width, or an invalid window.
+pub fn predict_with<F: Float>(
+    net: &Network<F>,
+    x: ArrayView2<'_, F>,
+    inference: Inference,
+) -> Result<Array2<F>> {
+    inference.check()?;
+    let n = x.nrows();
+    let dout = net.config().output();
+    if net.config().is_recurrent() {
+        let Inference::Windows { window, overlap } = inference else {
+            return net.forward(x, SeqShape { t: n, b: 1 });
+        };
+        if n <= window {
+            return net.forward(x, SeqShape { t: n, b: 1 });
+        }
+        let starts = window_starts(n, window, overlap);
+        let owner = window_owner(n, window, &starts);
+        let mut out = Array2::<F>::zeros((n, dout));
+        let din = x.ncols();
+        for (c, group) in starts.chunks(INFER_WINDOWS).enumerate() {
+            let b = group.len();
+            let mut xb = Array2::<F>::zeros((window * b, din));
+            for (bi, &st) in group.iter().enumerate() {
+                for k in 0..window {
+                    xb.row_mut(k * b + bi).assign(&x.row(st + k));
+                }
+            }
+            let yb = net.forward(xb.view(), SeqShape { t: window, b })?;
+            for (bi, &st) in group.iter().enumerate() {
+                let k_global = c * INFER_WINDOWS + bi;
+                for k in 0..window {
+                    let t = st + k;
+                    if owner[t] == k_global {
+                        out.row_mut(t).assign(&yb.row(k * b + bi));
+                    }
+                }
+            }
+        }
+        return Ok(out);
+    }
+    let mut out = Array2::<F>::zeros((n, dout));
     let mut r = 0;
     while r < n {
         let e = (r + INFER_CHUNK).min(n);
@@ -257,44 +649,34 @@ pub fn predict<F: Float>(net: &Network<F>, x: ArrayView2<'_, F>) -> Result<Array
     Ok(out)
 }
 
-/// Trains `net` in place on `train`, validating on `valid` after every epoch; keeps the
-/// parameters of the epoch with the lowest validation loss. `on_epoch` is called after each
-/// epoch (for progress display; nothing is printed here).
-///
-/// Feed-forward nets: the frames of all training sequences are shuffled every epoch and cut
-/// into minibatches of `batch_frames`. Recurrent nets: each sequence is cut into windows of
-/// `window` frames (the remainder becomes one more full window ending at the last frame; a
-/// sequence shorter than a window is one window), windows are shuffled and grouped
-/// `batch_windows` at a time (windows of equal length only). One SGD-momentum step per
-/// minibatch: `v <- mu v + g; p <- p - lr v` (PyTorch's form).
+/// Trains `net` as [`train_monitored`] does, calling `on_epoch` after each epoch.
 ///
 /// # Errors
-/// Invalid settings, shapes that do not fit the network, non-finite data, or divergence.
-pub fn train<F: Float>(
+/// As [`train_monitored`].
+pub fn train<'a, F: Float>(
     net: &mut Network<F>,
-    train: &[Sequence<'_, F>],
-    valid: &[Sequence<'_, F>],
+    train: &[Sequence<'a, F>],
+    valid: &[Sequence<'a, F>],
     cfg: &TrainConfig,
-    mut on_epoch: impl FnMut(&EpochReport),
+    on_epoch: impl FnMut(&EpochReport),
 ) -> Result<TrainReport> {
-    cfg.check()?;
-    if train.is_empty() {
-        return Err(NetError::Training {
-            name: "train",
-            value: "[]".into(),
-            why: "no training sequences",
-        });
-    }
-    check_seqs(train, net, "training")?;
-    check_seqs(valid, net, "validation")?;
-    let mut rng = StdRng::seed_from_u64(cfg.seed);
-    let recurrent = net.config().is_recurrent();
-    // Units of shuffling: (sequence, start) frames or windows.
-    let mut units: Vec<(usize, usize, usize)> = Vec::new(); // (seq, start, len)
+    train_monitored(net, train, valid, cfg, &mut OnEpoch(on_epoch))
+}
+
+/// The training units of `train`: `(sequence, start, length)` frames for feed-forward nets,
+/// windows for recurrent ones (each sequence cut into windows of `window` frames; the
+/// remainder becomes one more full window ending at the last frame; a sequence shorter than a
+/// window is one window).
+fn units<F: Float>(
+    train: &[Sequence<'_, F>],
+    recurrent: bool,
+    window: usize,
+) -> Vec<(usize, usize, usize)> {
+    let mut units = Vec::new();
     for (i, s) in train.iter().enumerate() {
         let n = s.x.nrows();
         if recurrent {
-            let w = cfg.window.min(n);
+            let w = window.min(n);
             let mut st = 0;
             while st + w <= n {
                 units.push((i, st, w));
@@ -307,13 +689,59 @@ pub fn train<F: Float>(
             units.extend((0..n).map(|t| (i, t, 1)));
         }
     }
-    let mut velocity = Network::<F>::zeros(net.config())?;
-    let mut grads = Network::<F>::zeros(net.config())?;
+    units
+}
+
+/// Trains `net` in place on `train`, validating on `valid` after every epoch (on `train` if
+/// `valid` is empty); keeps the parameters of the epoch with the lowest validation loss.
+/// `monitor` hears every update and epoch and may stop the run between updates.
+///
+/// Feed-forward nets: the frames of all training sequences are shuffled every epoch and cut
+/// into minibatches of `batch_frames`. Recurrent nets: each sequence is cut into windows of
+/// `window` frames (see `units`), the window order is shuffled every epoch and windows are
+/// grouped `batch_windows` at a time (1 by default: one update per window, the paper's
+/// recipe; larger groups hold windows of equal length only). One update per minibatch with
+/// [`TrainConfig::optimizer`], after optional gradient-norm clipping.
+///
+/// # Errors
+/// Invalid settings, shapes that do not fit the network, non-finite data (naming the
+/// sequence, inputs or targets, row and column), divergence, or [`NetError::Cancelled`].
+pub fn train_monitored<'a, F: Float>(
+    net: &mut Network<F>,
+    train: &[Sequence<'a, F>],
+    valid: &[Sequence<'a, F>],
+    cfg: &TrainConfig,
+    monitor: &mut dyn Monitor,
+) -> Result<TrainReport> {
+    cfg.check()?;
+    if train.is_empty() {
+        return Err(NetError::Training {
+            name: "train",
+            value: "[]".into(),
+            why: "no training sequences",
+        });
+    }
+    check_seqs(train, net, "training")?;
+    check_seqs(valid, net, "validation")?;
+    let validation = if valid.is_empty() { train } else { valid };
+    let mut rng = StdRng::seed_from_u64(cfg.seed);
+    let recurrent = net.config().is_recurrent();
+    let mut units = units(train, recurrent, cfg.window);
+    let zeros = || Network::<F>::zeros(net.config());
+    let mut velocity = zeros()?;
+    let mut second = match cfg.optimizer {
+        Optimizer::Adam { .. } => Some(zeros()?),
+        Optimizer::SgdMomentum => None,
+    };
+    let mut grads = zeros()?;
     let mut best = net.clone();
-    let mut best_loss = f64::INFINITY;
+    let initial_valid_loss = evaluate(net, validation, cfg.loss, cfg.inference)?;
+    let mut best_loss = initial_valid_loss;
     let mut best_epoch = 0;
     let mut reports = Vec::new();
-    let (din, dout) = (net.config().input, net.config().output());
+    let mut step: u64 = 0;
+    let mut updates_per_epoch = 0;
+    let (din, dout) = (net.config().input(), net.config().output());
     for epoch in 1..=cfg.schedule.max_epochs {
         let start = Instant::now();
         let (lr, mu) = cfg.schedule.at(epoch);
@@ -337,9 +765,25 @@ pub fn train<F: Float>(
                 batches.push(c.to_vec());
             }
         }
+        updates_per_epoch = batches.len();
         let mut loss_sum = 0.0;
         let mut frames = 0;
-        for batch in &batches {
+        let mut clipped = 0;
+        let mut norm_sums = vec![
+            0.0;
+            if cfg.grad_norms {
+                net.layers().len()
+            } else {
+                0
+            }
+        ];
+        for (bi_batch, batch) in batches.iter().enumerate() {
+            if monitor.cancelled() {
+                return Err(NetError::Cancelled {
+                    epoch,
+                    update: bi_batch,
+                });
+            }
             let (t, b) = (batch[0].2, batch.len());
             let seq = SeqShape { t, b };
             let mut x = Array2::<F>::zeros((t * b, din));
@@ -351,26 +795,53 @@ pub fn train<F: Float>(
                     y.row_mut(r).assign(&train[si].y.row(st + k));
                 }
             }
-            let loss = net.loss_and_grads_into(x.view(), y.view(), seq, &mut grads)?;
+            let loss = net.loss_and_grads_into(x.view(), y.view(), seq, cfg.loss, &mut grads)?;
             if !loss.is_finite() {
                 return Err(NetError::Diverged { epoch, loss });
             }
+            if cfg.grad_norms {
+                for (s, v) in norm_sums.iter_mut().zip(layer_norms(&grads)) {
+                    *s += v;
+                }
+            }
+            if let Some(c) = cfg.clip_norm {
+                let g = global_norm(&grads);
+                if g > c {
+                    scale_grads(&mut grads, c / g);
+                    clipped += 1;
+                }
+            }
             loss_sum += loss * (t * b) as f64;
             frames += t * b;
-            sgd_step(net, &grads, &mut velocity, F::of(lr), F::of(mu));
+            step += 1;
+            match (cfg.optimizer, second.as_mut()) {
+                (Optimizer::Adam { beta1, beta2, eps }, Some(m2)) => adam_step(
+                    net,
+                    &grads,
+                    &mut velocity,
+                    m2,
+                    lr,
+                    (beta1, beta2, eps),
+                    step,
+                ),
+                _ => sgd_step(net, &grads, &mut velocity, F::of(lr), F::of(mu)),
+            }
+            monitor.on_batch(&BatchProgress {
+                epoch,
+                done: bi_batch + 1,
+                of: batches.len(),
+                loss,
+            });
         }
         let train_loss = loss_sum / frames.max(1) as f64;
-        let valid_loss = if valid.is_empty() {
-            train_loss
-        } else {
-            evaluate(net, valid)?
-        };
+        let valid_loss = evaluate(net, validation, cfg.loss, cfg.inference)?;
         if !valid_loss.is_finite() {
             return Err(NetError::Diverged {
                 epoch,
                 loss: valid_loss,
             });
         }
+        let n_upd = batches.len().max(1) as f64;
         let rep = EpochReport {
             epoch,
             train_loss,
@@ -379,8 +850,11 @@ pub fn train<F: Float>(
             momentum: mu,
             seconds: start.elapsed().as_secs_f64(),
             frames,
+            updates: batches.len(),
+            clipped,
+            grad_norms: norm_sums.iter().map(|s| s / n_upd).collect(),
         };
-        on_epoch(&rep);
+        monitor.on_epoch(&rep);
         reports.push(rep);
         if valid_loss < best_loss {
             best_loss = valid_loss;
@@ -395,7 +869,9 @@ pub fn train<F: Float>(
     *net = best;
     Ok(TrainReport {
         epochs: reports,
+        initial_valid_loss,
         best_epoch,
         best_valid_loss: best_loss,
+        updates_per_epoch,
     })
 }

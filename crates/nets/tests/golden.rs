@@ -4,7 +4,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use hms_blas as _;
-use hms_nets::{Activation, Layer, LayerSpec, NetConfig, Network, SeqShape};
+use hms_nets::{Activation, Layer, LayerSpec, Loss, NetConfig, Network, SeqShape};
 use ndarray::{Array1, Array2};
 use serde_json::Value;
 use std::path::PathBuf;
@@ -64,9 +64,9 @@ fn close(a: &[f64], b: &[f64], what: &str) {
 }
 
 fn dense_net(g: &Value) -> Network<f64> {
-    let cfg = NetConfig {
-        input: 5,
-        layers: vec![
+    let cfg = NetConfig::new(
+        5,
+        vec![
             LayerSpec::Dense {
                 units: 4,
                 act: Activation::Tanh,
@@ -80,15 +80,20 @@ fn dense_net(g: &Value) -> Network<f64> {
                 act: Activation::Linear,
             },
         ],
-    };
-    let mut net = Network::<f64>::zeros(&cfg).unwrap();
-    for (i, l) in net.layers.iter_mut().enumerate() {
-        if let Layer::Dense(d) = l {
-            d.w = m2(&g["params"][format!("l{i}.weight")]);
-            d.b = v1(&g["params"][format!("l{i}.bias")]);
-        }
-    }
-    net
+    )
+    .unwrap();
+    let tensors: Vec<Vec<f64>> = (0..3)
+        .flat_map(|i| {
+            [
+                m2(&g["params"][format!("l{i}.weight")])
+                    .into_raw_vec_and_offset()
+                    .0,
+                v1(&g["params"][format!("l{i}.bias")]).to_vec(),
+            ]
+        })
+        .collect();
+    let views: Vec<&[f64]> = tensors.iter().map(Vec::as_slice).collect();
+    Network::<f64>::from_tensors(&cfg, &views).unwrap()
 }
 
 #[test]
@@ -121,9 +126,11 @@ fn dense_bottleneck_forward_loss_and_gradients() {
         &flat(&g["outputs"]["bottleneck"]["data"]),
         "bottleneck via forward_to",
     );
-    let (loss, grads, dx) = net.loss_and_grads(x.view(), t.view(), seq, true).unwrap();
+    let (loss, grads, dx) = net
+        .loss_and_grads(x.view(), t.view(), seq, Loss::ElementMean, true)
+        .unwrap();
     assert!((loss - g["loss"].as_f64().unwrap()).abs() <= TOL);
-    for (i, l) in grads.layers.iter().enumerate() {
+    for (i, l) in grads.layers().iter().enumerate() {
         if let Layer::Dense(d) = l {
             close(
                 d.w.as_slice().unwrap(),
@@ -160,7 +167,13 @@ fn two_sgd_momentum_steps_match_torch_optim_sgd() {
     let mut vel = Network::<f64>::zeros(net.config()).unwrap();
     for step in 0..2 {
         let (loss, grads, _) = net
-            .loss_and_grads(x.view(), t.view(), SeqShape::frames(6), false)
+            .loss_and_grads(
+                x.view(),
+                t.view(),
+                SeqShape::frames(6),
+                Loss::ElementMean,
+                false,
+            )
             .unwrap();
         assert!((loss - losses[step]).abs() <= TOL);
         for ((p, gr), v) in net
@@ -175,7 +188,7 @@ fn two_sgd_momentum_steps_match_torch_optim_sgd() {
             }
         }
     }
-    for (i, l) in net.layers.iter().enumerate() {
+    for (i, l) in net.layers().iter().enumerate() {
         if let Layer::Dense(d) = l {
             close(
                 d.w.as_slice().unwrap(),
@@ -195,9 +208,9 @@ fn two_sgd_momentum_steps_match_torch_optim_sgd() {
 fn dense_blstm_forward_loss_and_gradients() {
     let all = golden();
     let g = &all["blstm"];
-    let cfg = NetConfig {
-        input: 3,
-        layers: vec![
+    let cfg = NetConfig::new(
+        3,
+        vec![
             LayerSpec::Dense {
                 units: 5,
                 act: Activation::Tanh,
@@ -212,29 +225,27 @@ fn dense_blstm_forward_loss_and_gradients() {
                 act: Activation::Linear,
             },
         ],
-    };
-    let mut net = Network::<f64>::zeros(&cfg).unwrap();
+    )
+    .unwrap();
     let p = &g["params"];
-    if let Layer::Dense(d) = &mut net.layers[0] {
-        d.w = m2(&p["pre1.weight"]);
-        d.b = v1(&p["pre1.bias"]);
-    }
-    if let Layer::Dense(d) = &mut net.layers[1] {
-        d.w = m2(&p["pre2.weight"]);
-        d.b = v1(&p["pre2.bias"]);
-    }
-    if let Layer::Blstm(b) = &mut net.layers[2] {
-        for (dir, suf) in [(&mut b.fwd, ""), (&mut b.bwd, "_reverse")] {
-            dir.w_ih = m2(&p[format!("lstm.weight_ih_l0{suf}")]);
-            dir.w_hh = m2(&p[format!("lstm.weight_hh_l0{suf}")]);
-            dir.b_ih = v1(&p[format!("lstm.bias_ih_l0{suf}")]);
-            dir.b_hh = v1(&p[format!("lstm.bias_hh_l0{suf}")]);
+    // Tensors in the order of `Network::tensors`: dense (w, b); BLSTM forward (w_ih, w_hh,
+    // b_ih, b_hh), then backward.
+    let mut names: Vec<String> = vec![
+        "pre1.weight".into(),
+        "pre1.bias".into(),
+        "pre2.weight".into(),
+        "pre2.bias".into(),
+    ];
+    for suf in ["", "_reverse"] {
+        for n in ["weight_ih", "weight_hh", "bias_ih", "bias_hh"] {
+            names.push(format!("lstm.{n}_l0{suf}"));
         }
     }
-    if let Layer::Dense(d) = &mut net.layers[3] {
-        d.w = m2(&p["post.weight"]);
-        d.b = v1(&p["post.bias"]);
-    }
+    names.push("post.weight".into());
+    names.push("post.bias".into());
+    let tensors: Vec<Vec<f64>> = names.iter().map(|n| flat(&p[n.as_str()]["data"])).collect();
+    let views: Vec<&[f64]> = tensors.iter().map(Vec::as_slice).collect();
+    let net = Network::<f64>::from_tensors(&cfg, &views).unwrap();
     let x = time_major(&g["inputs"]["x"]);
     let t = time_major(&g["inputs"]["target"]);
     let seq = SeqShape { t: 7, b: 2 };
@@ -254,11 +265,13 @@ fn dense_blstm_forward_loss_and_gradients() {
         time_major(&g["outputs"]["y"]).as_slice().unwrap(),
         "y",
     );
-    let (loss, grads, dx) = net.loss_and_grads(x.view(), t.view(), seq, true).unwrap();
+    let (loss, grads, dx) = net
+        .loss_and_grads(x.view(), t.view(), seq, Loss::ElementMean, true)
+        .unwrap();
     assert!((loss - g["loss"].as_f64().unwrap()).abs() <= TOL);
     let gg = &g["grads"];
     if let (Layer::Dense(a), Layer::Dense(b), Layer::Dense(c)) =
-        (&grads.layers[0], &grads.layers[1], &grads.layers[3])
+        (&grads.layers()[0], &grads.layers()[1], &grads.layers()[3])
     {
         close(
             a.w.as_slice().unwrap(),
@@ -293,7 +306,7 @@ fn dense_blstm_forward_loss_and_gradients() {
     } else {
         panic!("layer kinds");
     }
-    if let Layer::Blstm(b) = &grads.layers[2] {
+    if let Layer::Blstm(b) = &grads.layers()[2] {
         for (dir, suf) in [(&b.fwd, ""), (&b.bwd, "_reverse")] {
             close(
                 dir.w_ih.as_slice().unwrap(),

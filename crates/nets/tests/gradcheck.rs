@@ -3,7 +3,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use hms_blas as _;
-use hms_nets::{Activation, LayerSpec, Lstm, NetConfig, Network, SeqShape};
+use hms_nets::{Activation, LayerSpec, Loss, Lstm, NetConfig, Network, SeqShape};
 use ndarray::Array2;
 use rand::{rngs::StdRng, Rng, SeedableRng};
 
@@ -27,11 +27,15 @@ fn check_net(cfg: NetConfig, seq: SeqShape, seed: u64) {
             *v *= 2.0;
         }
     }
-    let x = rand_mat(&mut rng, seq.rows(), cfg.input);
+    let x = rand_mat(&mut rng, seq.rows(), cfg.input());
     let y = rand_mat(&mut rng, seq.rows(), cfg.output());
-    let (_, grads, dx) = net.loss_and_grads(x.view(), y.view(), seq, true).unwrap();
+    let (_, grads, dx) = net
+        .loss_and_grads(x.view(), y.view(), seq, Loss::FrameSum, true)
+        .unwrap();
     let loss = |n: &Network<f64>, x: &Array2<f64>| {
-        n.loss_and_grads(x.view(), y.view(), seq, false).unwrap().0
+        n.loss_and_grads(x.view(), y.view(), seq, Loss::FrameSum, false)
+            .unwrap()
+            .0
     };
     let analytic: Vec<Vec<f64>> = grads.tensors().iter().map(|t| t.to_vec()).collect();
     let mut worst = 0.0_f64;
@@ -71,21 +75,23 @@ fn check_net(cfg: NetConfig, seq: SeqShape, seed: u64) {
 
 #[test]
 fn dense_tanh_and_linear_layers() {
-    let cfg = NetConfig {
-        input: 4,
-        layers: vec![LayerSpec::Dense {
+    let cfg = NetConfig::new(
+        4,
+        vec![LayerSpec::Dense {
             units: 3,
             act: Activation::Tanh,
         }],
-    };
+    )
+    .unwrap();
     check_net(cfg, SeqShape::frames(5), 1);
-    let cfg = NetConfig {
-        input: 4,
-        layers: vec![LayerSpec::Dense {
+    let cfg = NetConfig::new(
+        4,
+        vec![LayerSpec::Dense {
             units: 3,
             act: Activation::Linear,
         }],
-    };
+    )
+    .unwrap();
     check_net(cfg, SeqShape::frames(5), 2);
 }
 
@@ -95,9 +101,9 @@ fn bottleneck_dnn_whole_net() {
         units,
         act: Activation::Tanh,
     };
-    let cfg = NetConfig {
-        input: 6,
-        layers: vec![
+    let cfg = NetConfig::new(
+        6,
+        vec![
             t(5),
             t(5),
             t(2),
@@ -107,30 +113,32 @@ fn bottleneck_dnn_whole_net() {
                 act: Activation::Linear,
             },
         ],
-    };
+    )
+    .unwrap();
     check_net(cfg, SeqShape::frames(7), 3);
 }
 
 #[test]
 fn blstm_layer_and_dnn_blstm_whole_net() {
-    let cfg = NetConfig {
-        input: 3,
-        layers: vec![
+    let cfg = NetConfig::new(
+        3,
+        vec![
             LayerSpec::Blstm { cells: 3 },
             LayerSpec::Dense {
                 units: 2,
                 act: Activation::Linear,
             },
         ],
-    };
+    )
+    .unwrap();
     check_net(cfg, SeqShape { t: 5, b: 2 }, 4);
     let t = |units| LayerSpec::Dense {
         units,
         act: Activation::Tanh,
     };
-    let cfg = NetConfig {
-        input: 4,
-        layers: vec![
+    let cfg = NetConfig::new(
+        4,
+        vec![
             t(4),
             t(4),
             LayerSpec::Blstm { cells: 3 },
@@ -139,7 +147,8 @@ fn blstm_layer_and_dnn_blstm_whole_net() {
                 act: Activation::Linear,
             },
         ],
-    };
+    )
+    .unwrap();
     check_net(cfg.clone(), SeqShape { t: 6, b: 3 }, 5);
     // Batches this large run the per-step products through BLAS instead of the step kernel.
     check_net(
@@ -154,16 +163,17 @@ fn blstm_layer_and_dnn_blstm_whole_net() {
 
 #[test]
 fn blstm_batched_through_blas_equals_each_sequence_through_the_step_kernel() {
-    let cfg = NetConfig {
-        input: 3,
-        layers: vec![
+    let cfg = NetConfig::new(
+        3,
+        vec![
             LayerSpec::Blstm { cells: 5 },
             LayerSpec::Dense {
                 units: 2,
                 act: Activation::Linear,
             },
         ],
-    };
+    )
+    .unwrap();
     let net = Network::<f64>::new(&cfg, 8).unwrap();
     let (t, b) = (7, hms_nets::BLAS_STEP_MIN_BATCH + 1);
     let mut rng = StdRng::seed_from_u64(8);
@@ -171,7 +181,9 @@ fn blstm_batched_through_blas_equals_each_sequence_through_the_step_kernel() {
     let y = rand_mat(&mut rng, t * b, 2);
     let seq = SeqShape { t, b };
     let out = net.forward(x.view(), seq).unwrap();
-    let (_, grads, _) = net.loss_and_grads(x.view(), y.view(), seq, false).unwrap();
+    let (_, grads, _) = net
+        .loss_and_grads(x.view(), y.view(), seq, Loss::FrameSum, false)
+        .unwrap();
     let mut sum: Vec<Vec<f64>> = grads.tensors().iter().map(|g| vec![0.0; g.len()]).collect();
     for bi in 0..b {
         // Sequence bi alone: rows bi, bi + b, ... of the time-major batch.
@@ -187,7 +199,7 @@ fn blstm_batched_through_blas_equals_each_sequence_through_the_step_kernel() {
         }
         // The batch loss is a mean over b times as many elements.
         let (_, g, _) = net
-            .loss_and_grads(xs.view(), ys.view(), one, false)
+            .loss_and_grads(xs.view(), ys.view(), one, Loss::FrameSum, false)
             .unwrap();
         for (s, g) in sum.iter_mut().zip(g.tensors()) {
             for (a, v) in s.iter_mut().zip(g) {

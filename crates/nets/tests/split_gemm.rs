@@ -5,7 +5,7 @@
 //! process-wide.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use hms_nets::{Activation, LayerSpec, NetConfig, Network, SeqShape};
+use hms_nets::{Activation, LayerSpec, Loss, NetConfig, Network, SeqShape};
 use ndarray::Array2;
 use rand::{rngs::StdRng, Rng, SeedableRng};
 
@@ -13,9 +13,9 @@ use rand::{rngs::StdRng, Rng, SeedableRng};
 fn split_gemms_and_parallel_directions_give_the_same_gradients() {
     // Big enough that every dense and LSTM GEMM is split (>= 2^20 multiply-adds) and the
     // batch takes the BLAS step path (b >= BLAS_STEP_MIN_BATCH).
-    let cfg = NetConfig {
-        input: 300,
-        layers: vec![
+    let cfg = NetConfig::new(
+        300,
+        vec![
             LayerSpec::Dense {
                 units: 256,
                 act: Activation::Tanh,
@@ -26,14 +26,15 @@ fn split_gemms_and_parallel_directions_give_the_same_gradients() {
                 act: Activation::Linear,
             },
         ],
-    };
+    )
+    .unwrap();
     let seq = SeqShape {
         t: 40,
         b: hms_nets::BLAS_STEP_MIN_BATCH * 2,
     };
     let net = Network::<f64>::new(&cfg, 3).unwrap();
     let mut rng = StdRng::seed_from_u64(3);
-    let x = Array2::from_shape_fn((seq.rows(), cfg.input), |_| rng.gen_range(-1.0..1.0));
+    let x = Array2::from_shape_fn((seq.rows(), cfg.input()), |_| rng.gen_range(-1.0..1.0));
     let y = Array2::from_shape_fn((seq.rows(), 9), |_| rng.gen_range(-1.0..1.0));
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(2)
@@ -41,7 +42,9 @@ fn split_gemms_and_parallel_directions_give_the_same_gradients() {
         .unwrap();
     let run = || {
         pool.install(|| {
-            let (loss, grads, dx) = net.loss_and_grads(x.view(), y.view(), seq, true).unwrap();
+            let (loss, grads, dx) = net
+                .loss_and_grads(x.view(), y.view(), seq, Loss::FrameSum, true)
+                .unwrap();
             let out = net.forward(x.view(), seq).unwrap();
             (loss, grads, dx.unwrap(), out)
         })

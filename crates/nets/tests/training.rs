@@ -4,8 +4,8 @@
 
 use hms_blas as _;
 use hms_nets::{
-    evaluate, predict, train, Activation, LayerSpec, ModelFile, NetConfig, NetError, Network,
-    Schedule, Sequence, TrainConfig,
+    evaluate, predict, train, Activation, Inference, LayerSpec, ModelFile, NetConfig, NetError,
+    Network, Schedule, Sequence, TrainConfig,
 };
 use ndarray::Array2;
 use rand::{rngs::StdRng, Rng, SeedableRng};
@@ -16,6 +16,10 @@ fn future_copy(seed: u64, n: usize) -> (Array2<f32>, Array2<f32>) {
     let x = Array2::from_shape_fn((n, 1), |_| rng.gen_range(-1.0f32..1.0));
     let y = Array2::from_shape_fn((n, 1), |(t, _)| x[[(t + 3).min(n - 1), 0]]);
     (x, y)
+}
+
+fn tc_loss() -> hms_nets::Loss {
+    TrainConfig::default().loss
 }
 
 fn cfg(lr: f64, epochs: usize) -> TrainConfig {
@@ -30,6 +34,7 @@ fn cfg(lr: f64, epochs: usize) -> TrainConfig {
         batch_windows: 4,
         patience: None,
         seed: 3,
+        ..TrainConfig::default()
     }
 }
 
@@ -48,9 +53,9 @@ fn only_the_blstm_solves_the_future_copy_task() {
         x: vx.view(),
         y: vy.view(),
     }];
-    let dnn_cfg = NetConfig {
-        input: 1,
-        layers: vec![
+    let dnn_cfg = NetConfig::new(
+        1,
+        vec![
             LayerSpec::Dense {
                 units: 16,
                 act: Activation::Tanh,
@@ -60,17 +65,19 @@ fn only_the_blstm_solves_the_future_copy_task() {
                 act: Activation::Linear,
             },
         ],
-    };
-    let blstm_cfg = NetConfig {
-        input: 1,
-        layers: vec![
+    )
+    .unwrap();
+    let blstm_cfg = NetConfig::new(
+        1,
+        vec![
             LayerSpec::Blstm { cells: 12 },
             LayerSpec::Dense {
                 units: 1,
                 act: Activation::Linear,
             },
         ],
-    };
+    )
+    .unwrap();
     let mut dnn = Network::<f32>::new(&dnn_cfg, 1).unwrap();
     let mut blstm = Network::<f32>::new(&blstm_cfg, 1).unwrap();
     let rd = train(&mut dnn, &tr, &va, &cfg(0.05, 25), |_| {}).unwrap();
@@ -84,7 +91,10 @@ fn only_the_blstm_solves_the_future_copy_task() {
         rd.best_valid_loss
     );
     // The kept parameters are those of the best epoch.
-    assert!((evaluate(&blstm, &va).unwrap() - rb.best_valid_loss).abs() < 1e-6);
+    assert!(
+        (evaluate(&blstm, &va, tc_loss(), Inference::Whole).unwrap() - rb.best_valid_loss).abs()
+            < 1e-6
+    );
     let y = predict(&blstm, vx.view()).unwrap();
     assert_eq!(y.dim(), (400, 1));
 }
@@ -96,16 +106,17 @@ fn same_seed_same_weights_and_callback_reports() {
         x: x.view(),
         y: y.view(),
     }];
-    let c = NetConfig {
-        input: 1,
-        layers: vec![
+    let c = NetConfig::new(
+        1,
+        vec![
             LayerSpec::Blstm { cells: 4 },
             LayerSpec::Dense {
                 units: 1,
                 act: Activation::Linear,
             },
         ],
-    };
+    )
+    .unwrap();
     let run = || {
         let mut n = Network::<f32>::new(&c, 42).unwrap();
         let mut seen = Vec::new();
@@ -136,13 +147,14 @@ fn paper_schedule_and_early_stopping() {
     let (x, y) = future_copy(1, 200);
     let (vx, _) = future_copy(2, 200);
     let vy = Array2::<f32>::from_elem((200, 1), 5.0);
-    let c = NetConfig {
-        input: 1,
-        layers: vec![LayerSpec::Dense {
+    let c = NetConfig::new(
+        1,
+        vec![LayerSpec::Dense {
             units: 1,
             act: Activation::Linear,
         }],
-    };
+    )
+    .unwrap();
     let mut n = Network::<f32>::new(&c, 1).unwrap();
     let mut tc = cfg(0.01, 25);
     tc.patience = Some(2);
@@ -166,13 +178,14 @@ fn paper_schedule_and_early_stopping() {
 
 #[test]
 fn bad_training_input() {
-    let c = NetConfig {
-        input: 2,
-        layers: vec![LayerSpec::Dense {
+    let c = NetConfig::new(
+        2,
+        vec![LayerSpec::Dense {
             units: 1,
             act: Activation::Linear,
         }],
-    };
+    )
+    .unwrap();
     let mut n = Network::<f32>::new(&c, 1).unwrap();
     let x = Array2::<f32>::zeros((10, 3));
     let y = Array2::<f32>::zeros((10, 1));
@@ -203,18 +216,8 @@ fn bad_training_input() {
     )
     .unwrap_err();
     assert!(e.to_string().contains("row 4"), "{e}");
-    assert!(NetConfig {
-        input: 0,
-        layers: vec![]
-    }
-    .check()
-    .is_err());
-    assert!(NetConfig {
-        input: 2,
-        layers: vec![LayerSpec::Blstm { cells: 2 }]
-    }
-    .check()
-    .is_err());
+    assert!(NetConfig::new(0, vec![]).is_err());
+    assert!(NetConfig::new(2, vec![LayerSpec::Blstm { cells: 2 }]).is_err());
     let mut tc = cfg(0.01, 1);
     tc.batch_frames = 0;
     assert!(train(&mut n, &[], &[], &tc, |_| {}).is_err());
@@ -222,7 +225,7 @@ fn bad_training_input() {
 
 #[test]
 fn model_files_round_trip_and_reject_bad_files() {
-    let c = NetConfig::dnn_blstm(5, 3, 4);
+    let c = NetConfig::dnn_blstm(5, &[6], 4, 3).unwrap();
     let net = Network::<f32>::new(&c, 8).unwrap();
     let dir = std::env::temp_dir().join(format!("hms-nets-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
@@ -260,4 +263,257 @@ fn model_files_round_trip_and_reject_bad_files() {
     wrong.tensors[0].pop();
     assert!(wrong.network().is_err());
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+fn small_blstm() -> NetConfig {
+    NetConfig::dnn_blstm(3, &[5], 4, 2).unwrap()
+}
+
+#[test]
+fn frame_sum_loss_is_the_element_mean_times_the_output_width() {
+    use hms_nets::{Loss, SeqShape};
+    let mut rng = StdRng::seed_from_u64(4);
+    let net = Network::<f64>::new(&small_blstm(), 9).unwrap();
+    let x = Array2::from_shape_fn((12, 3), |_| rng.gen_range(-1.0..1.0));
+    let y = Array2::from_shape_fn((12, 2), |_| rng.gen_range(-1.0..1.0));
+    let seq = SeqShape { t: 6, b: 2 };
+    let (ls, gs, dxs) = net
+        .loss_and_grads(x.view(), y.view(), seq, Loss::FrameSum, true)
+        .unwrap();
+    let (lm, gm, dxm) = net
+        .loss_and_grads(x.view(), y.view(), seq, Loss::ElementMean, true)
+        .unwrap();
+    assert!((ls - 2.0 * lm).abs() <= 1e-12 * ls.abs(), "{ls} vs {lm}");
+    for (a, b) in gs.tensors().iter().zip(gm.tensors()) {
+        for (u, v) in a.iter().zip(b) {
+            assert!((u - 2.0 * v).abs() <= 1e-12 * (1.0 + u.abs()));
+        }
+    }
+    for (u, v) in dxs.unwrap().iter().zip(dxm.unwrap().iter()) {
+        assert!((u - 2.0 * v).abs() <= 1e-12 * (1.0 + u.abs()));
+    }
+}
+
+#[test]
+fn both_readings_of_the_halving() {
+    use hms_nets::LrHalving;
+    let once = Schedule::default();
+    let every = Schedule {
+        halving: LrHalving::EveryEpoch,
+        ..Schedule::default()
+    };
+    assert_eq!(once.at(10).0, 0.002);
+    assert_eq!(every.at(10).0, 0.002);
+    assert_eq!(once.at(13).0, 0.001);
+    assert_eq!(every.at(11).0, 0.001);
+    assert_eq!(every.at(13).0, 0.002 / 8.0);
+    assert_eq!(every.at(25).0, 0.002 / 32768.0);
+    assert_eq!("every-epoch".parse::<LrHalving>().unwrap(), every.halving);
+    assert!("twice".parse::<LrHalving>().is_err());
+}
+
+/// One Adam step from zero moments moves every parameter by `lr * g / (|g| + eps)` (the
+/// bias corrections cancel at step 1): about `lr * sign(g)`.
+#[test]
+fn adam_first_step_is_lr_times_the_sign_of_the_gradient() {
+    use hms_nets::{adam_step, Loss, SeqShape};
+    let mut rng = StdRng::seed_from_u64(5);
+    let mut net = Network::<f64>::new(&small_blstm(), 3).unwrap();
+    let before = net.clone();
+    let x = Array2::from_shape_fn((8, 3), |_| rng.gen_range(-1.0..1.0));
+    let y = Array2::from_shape_fn((8, 2), |_| rng.gen_range(-1.0..1.0));
+    let (_, g, _) = net
+        .loss_and_grads(
+            x.view(),
+            y.view(),
+            SeqShape { t: 8, b: 1 },
+            Loss::FrameSum,
+            false,
+        )
+        .unwrap();
+    let mut m1 = Network::<f64>::zeros(net.config()).unwrap();
+    let mut m2 = m1.clone();
+    adam_step(&mut net, &g, &mut m1, &mut m2, 0.01, (0.9, 0.999, 1e-8), 1);
+    for ((p, q), gr) in net.tensors().iter().zip(before.tensors()).zip(g.tensors()) {
+        for ((a, b), gi) in p.iter().zip(q).zip(gr) {
+            let want = b - 0.01 * gi / (gi.abs() + 1e-8);
+            assert!((a - want).abs() <= 1e-12, "{a} vs {want}");
+        }
+    }
+}
+
+#[test]
+fn clipping_bounds_the_first_update() {
+    let (x, y) = future_copy(7, 120);
+    let d = [Sequence {
+        x: x.view(),
+        y: y.view(),
+    }];
+    let c = NetConfig::dnn(1, &[6], 1).unwrap();
+    let start = Network::<f32>::new(&c, 2).unwrap();
+    let mut n = start.clone();
+    let mut tc = cfg(0.5, 1);
+    tc.batch_frames = 120;
+    tc.clip_norm = Some(1e-3);
+    let r = train(&mut n, &d, &d, &tc, |_| {}).unwrap();
+    assert_eq!(r.epochs[0].clipped, 1);
+    assert_eq!(r.updates_per_epoch, 1);
+    // One SGD step from zero velocity: |delta p| = lr * |clipped g| = 0.5 * 1e-3, unless the
+    // step made things worse and the initial parameters were kept.
+    let step: f64 = n
+        .tensors()
+        .iter()
+        .zip(start.tensors())
+        .flat_map(|(a, b)| a.iter().zip(b).map(|(u, v)| ((u - v) as f64).powi(2)))
+        .sum::<f64>()
+        .sqrt();
+    if r.best_epoch == 1 {
+        assert!((step - 0.5e-3).abs() < 1e-6, "{step}");
+    } else {
+        assert_eq!(step, 0.0);
+    }
+}
+
+#[test]
+fn windowed_inference_takes_each_frame_from_its_most_central_window() {
+    use hms_nets::{predict_with, window_starts, SeqShape};
+    assert_eq!(window_starts(10, 20, 5), vec![0]);
+    assert_eq!(window_starts(100, 40, 20), vec![0, 20, 40, 60]);
+    assert_eq!(window_starts(101, 40, 20), vec![0, 20, 40, 60, 61]);
+    let net = Network::<f64>::new(&small_blstm(), 11).unwrap();
+    let mut rng = StdRng::seed_from_u64(6);
+    let x = Array2::from_shape_fn((101, 3), |_| rng.gen_range(-1.0..1.0));
+    let inf = Inference::Windows {
+        window: 40,
+        overlap: 20,
+    };
+    let y = predict_with(&net, x.view(), inf).unwrap();
+    // Frame 30 lies in windows 0 ([0, 40): 9 frames from its cut edge at 40) and 1 ([20, 60):
+    // 10 from its left edge, 29 from its right one), so it comes from window 1.
+    let w1 = net
+        .forward(x.slice(ndarray::s![20..60, ..]), SeqShape { t: 40, b: 1 })
+        .unwrap();
+    for j in 0..2 {
+        assert!((y[[30, j]] - w1[[10, j]]).abs() < 1e-12);
+    }
+    // Frame 5 comes from window 0, which starts at the recording's start.
+    let w0 = net
+        .forward(x.slice(ndarray::s![0..40, ..]), SeqShape { t: 40, b: 1 })
+        .unwrap();
+    assert!((y[[5, 0]] - w0[[5, 0]]).abs() < 1e-12);
+    // A recording no longer than a window is one sequence.
+    let short = x.slice(ndarray::s![..30, ..]);
+    let a = predict_with(&net, short, inf).unwrap();
+    let b = predict(&net, short).unwrap();
+    assert_eq!(a, b);
+    assert!(predict_with(
+        &net,
+        short,
+        Inference::Windows {
+            window: 10,
+            overlap: 10
+        }
+    )
+    .is_err());
+}
+
+#[test]
+fn a_monitor_sees_every_update_and_can_cancel() {
+    use hms_nets::{train_monitored, BatchProgress, EpochReport, Monitor};
+    struct Stop {
+        seen: Vec<(usize, usize, usize)>,
+        after: usize,
+    }
+    impl Monitor for Stop {
+        fn on_batch(&mut self, p: &BatchProgress) {
+            self.seen.push((p.epoch, p.done, p.of));
+        }
+        fn on_epoch(&mut self, _r: &EpochReport) {}
+        fn cancelled(&self) -> bool {
+            self.seen.len() >= self.after
+        }
+    }
+    let (x, y) = future_copy(8, 200);
+    let d = [Sequence {
+        x: x.view(),
+        y: y.view(),
+    }];
+    let c = NetConfig::dnn(1, &[4], 1).unwrap();
+    let mut n = Network::<f32>::new(&c, 2).unwrap();
+    let mut m = Stop {
+        seen: vec![],
+        after: 9,
+    };
+    // 200 frames in minibatches of 32: 7 updates an epoch.
+    let e = train_monitored(&mut n, &d, &d, &cfg(0.01, 5), &mut m).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            NetError::Cancelled {
+                epoch: 2,
+                update: 2
+            }
+        ),
+        "{e}"
+    );
+    assert_eq!(m.seen[..2], [(1, 1, 7), (1, 2, 7)]);
+    assert_eq!(m.seen.len(), 9);
+}
+
+#[test]
+fn non_finite_targets_are_named_as_targets() {
+    let c = NetConfig::dnn(2, &[3], 1).unwrap();
+    let mut n = Network::<f32>::new(&c, 1).unwrap();
+    let x = Array2::<f32>::zeros((10, 2));
+    let mut y = Array2::<f32>::zeros((10, 1));
+    y[[7, 0]] = f32::INFINITY;
+    let e = train(
+        &mut n,
+        &[Sequence {
+            x: x.view(),
+            y: y.view(),
+        }],
+        &[],
+        &cfg(0.01, 1),
+        |_| {},
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("targets") && e.contains("row 7"), "{e}");
+}
+
+#[test]
+fn configs_are_validated_when_deserialised_and_count_their_work() {
+    let c = NetConfig::bottleneck(572, 768, 4, 16, 2, 9).unwrap();
+    assert_eq!(c.width_after(2), 16);
+    assert_eq!(c.n_params(), 1_062_937);
+    assert_eq!(
+        Network::<f32>::new(&c, 0)
+            .unwrap()
+            .tensors()
+            .iter()
+            .map(|t| t.len())
+            .sum::<usize>(),
+        1_062_937
+    );
+    let b = NetConfig::dnn_blstm(52, &[768, 768], 256, 9).unwrap();
+    assert_eq!(b.n_params(), 2_737_161);
+    // The anchors of the performance notes: 16.31 MFLOP per training frame, 5.46 forward.
+    assert!((b.train_flops_per_frame() / 1e6 - 16.31).abs() < 0.01);
+    assert!((b.infer_flops_per_frame() / 1e6 - 5.46).abs() < 0.01);
+    assert!(
+        (NetConfig::dnn(572, &[768; 3], 9)
+            .unwrap()
+            .train_flops_per_frame()
+            / 1e6
+            - 8.88)
+            .abs()
+            < 0.01
+    );
+    assert!(NetConfig::bottleneck(572, 768, 4, 16, 4, 9).is_err());
+    let json = serde_json::to_string(&c).unwrap();
+    let back: NetConfig = serde_json::from_str(&json).unwrap();
+    assert_eq!(back, c);
+    let bad = json.replace("\"input\":572", "\"input\":0");
+    assert!(serde_json::from_str::<NetConfig>(&bad).is_err());
 }
