@@ -254,13 +254,19 @@ pub(crate) fn run(args: &Args) -> Result<()> {
         .parent()
         .map(|p| p.join(".cache"))
         .unwrap_or_else(|| root.join("target/hmsynth-cache"));
-    let corpus = load_corpus(
+    let mut corpus = load_corpus(
         &manifest,
         &LoadConfig {
             cache_dir: Some(cache),
             ..LoadConfig::default()
         },
     )?;
+    // The measured EMA joins the acoustic columns (52 inputs, as in the paper).
+    for r in &mut corpus {
+        if let Some(e) = &r.ema {
+            r.speech = hms_speech::join_ema(&r.speech, e)?;
+        }
+    }
     let name = format!("{:?}", args.system)
         .to_lowercase()
         .replace("dnnblstmbn", "dnn-blstm-bn")

@@ -3,8 +3,9 @@
 //! and a built-in simulated talker corpus in the real file formats.
 //!
 //! - [`Manifest::load`] validates a manifest and reports every problem at once, with lines.
-//! - [`load_corpus`] loads every recording in parallel: speech features (hms-speech, 28
-//!   columns, 52 with EMA), head motion (hms-mocap, 9 columns), aligned by time (offset
+//! - [`load_corpus`] loads every recording in parallel: acoustic speech features (hms-speech,
+//!   28 columns), the measured EMA track if the manifest gives one (12 columns; joined into
+//!   the paper's 52 with `hms_speech::join_ema`), head motion (hms-mocap, 9 columns), aligned by time (offset
 //!   applied) and trimmed, with the trimmed amounts reported. Extracted tracks are cached,
 //!   keyed by the SHA-256 of the input files and the configuration; a changed file or setting
 //!   misses, a corrupt entry is rebuilt.

@@ -12,7 +12,7 @@ use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
 
 /// Bumped whenever the cached representation or the extraction changes meaning.
-const CACHE_VERSION: &str = "hmsynth-corpus-cache-1";
+const CACHE_VERSION: &str = "hmsynth-corpus-cache-2";
 
 /// How to load a corpus.
 #[derive(Debug, Clone)]
@@ -55,8 +55,11 @@ pub struct LoadedRecording {
     pub speaker: String,
     /// Split.
     pub split: Split,
-    /// Speech features (28 columns, or 52 with EMA), aligned.
+    /// Acoustic speech features (the 28 columns of hms-speech), aligned.
     pub speech: Track,
+    /// The measured articulator track (the 12 EMA coordinates, mm, 100 Hz) if the manifest
+    /// gives one, aligned; join it with `hms_speech::join_ema` for the paper's 52 columns.
+    pub ema: Option<Track>,
     /// Head motion (9 columns), aligned.
     pub head: Track,
     /// Frames cut from the (start, end) of the speech track by the alignment.
@@ -128,17 +131,35 @@ fn cached(
 }
 
 fn speech_track(r: &Recording, fe: &Frontend) -> Result<Track> {
+    let audio = read_wav(&r.audio, r.channel).map_err(|e| CorpusError::Recording {
+        id: r.id.clone(),
+        detail: e.to_string(),
+    })?;
+    fe.extract(&audio.samples, audio.rate)
+        .map_err(|e| CorpusError::Recording {
+            id: r.id.clone(),
+            detail: e.to_string(),
+        })
+}
+
+/// The recording's EMA track (12 columns at 100 Hz on the audio's clock), if it has one.
+fn ema_track(r: &Recording) -> Result<Option<Track>> {
+    let Some(p) = &r.ema else {
+        return Ok(None);
+    };
     let err = |d: String| CorpusError::Recording {
         id: r.id.clone(),
-        detail: d,
+        detail: format!("EMA {}: {d}", p.display()),
     };
-    let audio = read_wav(&r.audio, r.channel).map_err(|e| err(e.to_string()))?;
-    let ema = match &r.ema {
-        Some(p) => Some(Track::read_npy(p).map_err(|e| err(e.to_string()))?.0),
-        None => None,
-    };
-    fe.extract_with_ema(&audio.samples, audio.rate, ema.as_ref())
-        .map_err(|e| err(e.to_string()))
+    let (t, _) = Track::read_npy(p).map_err(|e| err(e.to_string()))?;
+    if t.n_dims() != hms_speech::EMA_COLUMNS.len() || (t.rate() - 100.0).abs() > 1e-9 {
+        return Err(err(format!(
+            "{} columns at {} Hz; an EMA track has the 12 coordinates at 100 Hz",
+            t.n_dims(),
+            t.rate()
+        )));
+    }
+    Ok(Some(t))
 }
 
 fn head_track(r: &Recording, rate: f64) -> Result<Track> {
@@ -156,7 +177,8 @@ fn head_track(r: &Recording, rate: f64) -> Result<Track> {
     head.head_track(rate).map_err(|e| err(e.to_string()))
 }
 
-/// Loads one recording (see [`load_corpus`]).
+/// Loads one recording (see [`load_corpus`]): the acoustic and head tracks (cached) and the
+/// EMA track if any, aligned to their common span.
 ///
 /// # Errors
 /// Unreadable files, extraction failures, or tracks that do not overlap in time.
@@ -170,10 +192,6 @@ pub fn load_recording(r: &Recording, cfg: &LoadConfig) -> Result<LoadedRecording
     hs.update(CACHE_VERSION);
     hs.update(format!("speech {:?} channel {}", cfg.frontend, r.channel));
     hash_file(&mut hs, &r.audio)?;
-    if let Some(e) = &r.ema {
-        hash_file(&mut hs, e)?;
-        hash_file(&mut hs, &hms_track::sidecar_path(e))?;
-    }
     let skey = hex(&hs.finalize());
     let mut hh = Sha256::new();
     hh.update(CACHE_VERSION);
@@ -189,6 +207,7 @@ pub fn load_recording(r: &Recording, cfg: &LoadConfig) -> Result<LoadedRecording
     );
     let (speech, ss) = s_res?;
     let (head, hsrc) = h_res?;
+    let ema = ema_track(r)?;
     // The mocap clock starts `offset` seconds into the audio.
     let head = Track::with_start(
         head.data().clone(),
@@ -200,25 +219,26 @@ pub fn load_recording(r: &Recording, cfg: &LoadConfig) -> Result<LoadedRecording
         id: r.id.clone(),
         detail: e.to_string(),
     })?;
-    let al = hms_track::align(&[&speech, &head]).map_err(|e| CorpusError::Recording {
+    let mut streams = vec![&speech, &head];
+    streams.extend(ema.as_ref());
+    let al = hms_track::align(&streams).map_err(|e| CorpusError::Recording {
         id: r.id.clone(),
         detail: e.to_string(),
     })?;
     let mut tracks = al.tracks.into_iter();
-    let (speech_a, head_a) = match (tracks.next(), tracks.next()) {
-        (Some(a), Some(b)) => (a, b),
-        _ => {
-            return Err(CorpusError::Recording {
-                id: r.id.clone(),
-                detail: "alignment lost a track".into(),
-            })
-        }
+    let (Some(speech_a), Some(head_a)) = (tracks.next(), tracks.next()) else {
+        return Err(CorpusError::Recording {
+            id: r.id.clone(),
+            detail: "alignment lost a track".into(),
+        });
     };
+    let ema_a = tracks.next();
     Ok(LoadedRecording {
         id: r.id.clone(),
         speaker: r.speaker.clone(),
         split: r.split,
         speech: speech_a,
+        ema: ema_a,
         head: head_a,
         trimmed_speech: al.trimmed[0],
         trimmed_head: al.trimmed[1],

@@ -109,7 +109,9 @@ fn head_track_from_markers_matches_ground_truth() {
             "{}: rms {rms}, max {worst}",
             rec.id
         );
-        assert_eq!(rec.speech.n_dims(), 52, "EMA included");
+        assert_eq!(rec.speech.n_dims(), 28, "acoustic columns");
+        let ema = rec.ema.as_ref().expect("EMA loaded");
+        assert_eq!((ema.n_dims(), ema.n_frames()), (12, rec.head.n_frames()));
         assert_eq!(rec.speech.n_frames(), rec.head.n_frames());
     }
 }

@@ -117,6 +117,61 @@ pub const EMA_COLUMNS: [&str; 12] = [
     "ema_td_y",
 ];
 
+/// The number of acoustic columns: 14 statics (`mcep1`..`mcep12`, `voicing`, `energy`) and
+/// their 14 deltas.
+pub const ACOUSTIC_COLUMNS: usize = 28;
+
+/// The paper's 52 columns from the 28 acoustic columns of [`Frontend::extract`] and a 12-column
+/// EMA track on the same 100 Hz grid (measured, or estimated by inversion): the 14 acoustic
+/// statics, the 12 EMA coordinates, the 14 acoustic deltas, then the 12 EMA deltas (SPTK
+/// `delta -d -0.5 0 0.5`), the order [`Frontend::extract_with_ema`] gives; the EMA columns
+/// are named [`EMA_COLUMNS`] whatever the track called them.
+///
+/// # Errors
+/// An acoustic track that is not the 28 columns of the front-end, an EMA track that is not 12
+/// columns, or tracks on different grids (rate, start, frame count).
+pub fn join_ema(acoustic: &Track, ema: &Track) -> Result<Track> {
+    if acoustic.n_dims() != ACOUSTIC_COLUMNS
+        || acoustic.names()[12] != "voicing"
+        || acoustic.names()[13] != "energy"
+    {
+        return Err(SpeechError::Parameter {
+            name: "acoustic",
+            value: format!("{} columns", acoustic.n_dims()),
+            why: "must be the 28 acoustic columns of the front-end (mcep1..12, voicing, energy, deltas)",
+        });
+    }
+    if ema.n_dims() != EMA_COLUMNS.len() {
+        return Err(SpeechError::Parameter {
+            name: "ema",
+            value: format!("{} columns", ema.n_dims()),
+            why: "the EMA stream must have 12 columns",
+        });
+    }
+    if !acoustic.same_grid(ema) || acoustic.n_frames() != ema.n_frames() {
+        return Err(SpeechError::Parameter {
+            name: "ema",
+            value: format!(
+                "{} frames at {} Hz from {} s",
+                ema.n_frames(),
+                ema.rate(),
+                ema.start()
+            ),
+            why: "must be on the acoustic track's grid with as many frames (align them first)",
+        });
+    }
+    let e = Track::with_start(
+        ema.data().clone(),
+        ema.rate(),
+        ema.start(),
+        EMA_COLUMNS.to_vec(),
+    )?;
+    let statics = acoustic.select_indices(&(0..14).collect::<Vec<_>>())?;
+    let deltas = acoustic.select_indices(&(14..28).collect::<Vec<_>>())?;
+    let d_ema = e.delta(&DeltaWindow::sptk_d(), "d_")?;
+    Ok(Track::concat(&[&statics, &e, &deltas, &d_ema])?)
+}
+
 /// Configuration of the front-end.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FrontendConfig {

@@ -55,10 +55,14 @@ where
     let file_name = path
         .file_name()
         .ok_or_else(|| io_err(std::io::Error::other("path has no file name")))?;
+    // Unique per process and call, so that two writers of the same path (threads of one
+    // process, e.g. two recordings sharing a cache entry) never share a temporary file.
+    static COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
     let tmp = dir.join(format!(
-        ".{}.tmp-{}",
+        ".{}.tmp-{}-{}",
         file_name.to_string_lossy(),
-        std::process::id()
+        std::process::id(),
+        COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
     ));
     let result = (|| {
         let file = File::create(&tmp)?;
