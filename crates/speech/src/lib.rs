@@ -172,8 +172,9 @@ pub fn join_ema(acoustic: &Track, ema: &Track) -> Result<Track> {
     Ok(Track::concat(&[&statics, &e, &deltas, &d_ema])?)
 }
 
-/// Configuration of the front-end.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// Configuration of the front-end (checked by [`Frontend::new`]).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct FrontendConfig {
     /// Mel-cepstral analysis; `mcep.floor` is the periodogram floor.
     pub mcep: McepConfig,

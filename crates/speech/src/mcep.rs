@@ -6,7 +6,8 @@ use realfft::{num_complex::Complex, ComplexToReal, RealFftPlanner, RealToComplex
 use std::sync::Arc;
 
 /// Parameters of `mcep`, with SPTK's defaults except the order and alpha of the paper.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct McepConfig {
     /// Order `m`: `m + 1` coefficients c0..cm are computed.
     pub order: usize,
