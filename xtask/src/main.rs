@@ -14,7 +14,11 @@ mod cca;
 mod experiment;
 mod features;
 mod head_motion;
+mod plots;
+mod progress;
+mod report;
 mod simulate;
+mod synth;
 mod validate;
 
 use hms_blas as _;
@@ -45,8 +49,14 @@ enum Command {
     Simulate(simulate::SimArgs),
     /// Load a corpus (timing first and cached loads) and measure linear predictability.
     CorpusStats(simulate::StatsArgs),
-    /// Run one of the paper's four systems end to end and score it with CCA.
+    /// Run the paper's systems (one, or `all`) end to end and score them with CCA, beside
+    /// untrained controls and linear baselines.
     Experiment(experiment::Args),
+    /// Head motion for new speech from a trained system (`experiment` writes them under
+    /// OUT/models/<system>/): CSV, NPY or BVH.
+    Synth(synth::Args),
+    /// Regenerate OUT/results.md and OUT/plots/ from OUT/results.json.
+    Report(report::Args),
 }
 
 /// The fields of a JSON object (an empty map for anything else), for track sidecars.
@@ -79,5 +89,7 @@ fn main() -> Result<()> {
         Command::Simulate(args) => simulate::run_simulate(&args),
         Command::CorpusStats(args) => simulate::run_stats(&args),
         Command::Experiment(args) => experiment::run(&args),
+        Command::Synth(args) => synth::run(&args),
+        Command::Report(args) => report::run(&args),
     }
 }

@@ -1,103 +1,347 @@
-//! The main job under CI: `xtask experiment SYSTEM --quick --baseline
-//! fixtures/experiment/cca_baseline.json` for each of the four systems runs end to end on the
-//! simulated corpus, writes results, models, synthesised motion and BVH files, and its mean
-//! CCA scores stay within the baseline's tolerance (the CCA regression guard).
+//! The main job under CI: `xtask experiment all --quick` runs the four systems end to end on
+//! the simulated corpus, writes results, bundles and motion, learns (every system clearly
+//! beats its untrained control), and stays within the committed CCA baseline, checked by
+//! calling `hms_system::check_baseline` on its `results.json`. Then `xtask synth` turns speech
+//! into head motion with the bundles it wrote, an interrupted run resumes to the same result,
+//! and bad input fails clearly without touching earlier outputs.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::path::Path;
-use std::process::Command;
-use std::sync::Mutex;
+use hms_system::{check_baseline, Baseline, Results, System};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::{Mutex, OnceLock};
 
 /// The tests here run one at a time: two experiments at once would oversubscribe a 2-core
 /// machine and race to generate the shared simulated corpus.
 static SERIAL: Mutex<()> = Mutex::new(());
 
-fn run_system(system: &str, out: &Path, baseline: &Path) -> serde_json::Value {
-    let output = Command::new(env!("CARGO_BIN_EXE_xtask"))
-        .args(["experiment", system, "--quick", "--baseline"])
-        .arg(baseline)
-        .arg("--out")
-        .arg(out)
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn xtask(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_xtask"))
+        .args(args)
+        .env("RUST_BACKTRACE", "0")
         .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&output.stdout);
-    let stderr = String::from_utf8_lossy(&output.stderr);
+        .unwrap()
+}
+
+fn ok(o: &Output, what: &str) -> String {
+    let stdout = String::from_utf8_lossy(&o.stdout).into_owned();
     assert!(
-        output.status.success(),
-        "experiment {system} failed:\n{stdout}\n{stderr}"
+        o.status.success(),
+        "{what} failed:\n{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
     );
-    assert!(
-        stdout.contains("CCA scores within the baseline"),
-        "{stdout}"
-    );
-    serde_json::from_slice(&std::fs::read(out.join("results.json")).unwrap()).unwrap()
+    stdout
+}
+
+fn base() -> &'static Path {
+    static B: OnceLock<PathBuf> = OnceLock::new();
+    B.get_or_init(|| {
+        let b = std::env::temp_dir().join(format!("hms-experiment-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&b);
+        std::fs::create_dir_all(&b).unwrap();
+        b
+    })
+}
+
+fn read_results(dir: &Path) -> Results {
+    Results::from_json(&std::fs::read(dir.join("results.json")).unwrap()).unwrap()
+}
+
+/// The quick run of the four systems, made once.
+fn quick_all() -> &'static Results {
+    static R: OnceLock<Results> = OnceLock::new();
+    R.get_or_init(|| {
+        let out = base().join("all");
+        let baseline = root().join("fixtures/experiment/cca_baseline.json");
+        let o = xtask(&[
+            "experiment",
+            "all",
+            "--quick",
+            "--ema",
+            "none",
+            "--baseline",
+            baseline.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        ok(&o, "experiment all --quick");
+        read_results(&out)
+    })
 }
 
 #[test]
-fn four_systems_run_end_to_end_within_the_cca_baseline() {
+fn quick_run_learns_and_stays_within_the_cca_baseline() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let baseline = root.join("fixtures/experiment/cca_baseline.json");
-    let base = std::env::temp_dir().join(format!("hms-experiment-{}", std::process::id()));
-    for system in ["dnn", "dnn-bn", "dnn-blstm", "dnn-blstm-bn"] {
-        let out = base.join(system);
-        let r = run_system(system, &out, &baseline);
-        assert_eq!(r["system"], system);
-        for key in [
-            "global_cca",
-            "local_cca",
-            "global_cca_post",
-            "local_cca_post",
-        ] {
-            let v = r["mean"][key].as_f64().unwrap();
-            assert!(v.is_finite() && (-1.0..=1.0).contains(&v), "{key} = {v}");
-        }
-        assert_eq!(r["speakers"].as_object().unwrap().len(), 3);
-        let mut files = vec!["spk1.hmsnet", "spk1_rec3_synth.npy", "spk1_rec3_synth.bvh"];
-        if system.ends_with("-bn") {
-            files.push("bottleneck.hmsnet");
-        }
-        for f in files {
-            assert!(out.join(f).exists(), "{system}: {f}");
-        }
-        let m = hms_nets::ModelFile::load(&out.join("spk2.hmsnet")).unwrap();
-        assert_eq!(m.meta["system"], system);
-    }
-    std::fs::remove_dir_all(&base).unwrap();
-}
-
-#[test]
-fn a_baseline_above_the_scores_fails_the_run_and_keeps_the_results() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let base = std::env::temp_dir().join(format!("hms-experiment-fail-{}", std::process::id()));
-    std::fs::create_dir_all(&base).unwrap();
-    let baseline = base.join("impossible.json");
-    std::fs::write(
-        &baseline,
-        r#"{"tolerance": 0.0, "settings": {"quick": true, "seed": 2016, "max_epochs": 1},
-            "systems": {"dnn": {"global_cca": 0.99, "local_cca": 0.99, "global_cca_post": 0.99, "local_cca_post": 0.99}}}"#,
+    let r = quick_all();
+    let baseline: Baseline = serde_json::from_slice(
+        &std::fs::read(root().join("fixtures/experiment/cca_baseline.json")).unwrap(),
     )
     .unwrap();
-    let out = base.join("dnn");
-    let output = Command::new(env!("CARGO_BIN_EXE_xtask"))
+    let checks = check_baseline(r, &baseline).unwrap();
+    assert_eq!(checks.len(), 16);
+    assert_eq!(r.corpus.speakers.len(), 3);
+    for s in System::ALL {
+        let e = r.system(s).unwrap();
+        let control = r
+            .controls
+            .iter()
+            .find(|c| c.kind == hms_system::EntryKind::Untrained(s))
+            .unwrap();
+        // The quick mode learns: every net's best validation loss is clearly below its
+        // starting loss, and every system clearly beats its untrained control.
+        for sp in &e.speakers {
+            let rep = &sp.net.as_ref().unwrap().report;
+            assert!(
+                rep.best_valid_loss < 0.97 * rep.initial_valid_loss,
+                "{s} {}: {} vs {}",
+                sp.speaker,
+                rep.best_valid_loss,
+                rep.initial_valid_loss
+            );
+        }
+        assert!(
+            e.mean.local_cca_post > control.mean.local_cca_post + 0.04,
+            "{s}: {} vs control {}",
+            e.mean.local_cca_post,
+            control.mean.local_cca_post
+        );
+    }
+    let out = base().join("all");
+    for s in System::ALL {
+        assert!(out
+            .join("models")
+            .join(s.name())
+            .join("manifest.json")
+            .exists());
+        assert!(out
+            .join("motion")
+            .join(s.name())
+            .join("spk1_rec4.npy")
+            .exists());
+        assert!(out
+            .join("motion")
+            .join(s.name())
+            .join("spk1_rec4.bvh")
+            .exists());
+    }
+}
+
+#[test]
+fn synth_turns_speech_into_head_motion_with_the_bundles() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    quick_all();
+    let model = base().join("all/models/dnn-blstm-bn");
+    let wav = root().join("fixtures/speech/arctic_a0007.wav");
+    let dir = base().join("synth");
+    std::fs::create_dir_all(&dir).unwrap();
+    let synth = |out: &Path, extra: &[&str]| {
+        let mut a = vec![
+            "synth",
+            "--model",
+            model.to_str().unwrap(),
+            "--wav",
+            wav.to_str().unwrap(),
+            "--speaker",
+            "spk2",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        a.extend_from_slice(extra);
+        xtask(&a)
+    };
+    // 4.0 s of 16 kHz speech: 400 frames of 10 ms.
+    let csv = dir.join("m.csv");
+    ok(&synth(&csv, &[]), "synth csv");
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines[0], "time_s,pitch_deg,yaw_deg,roll_deg");
+    assert_eq!(lines.len(), 401);
+    assert!(lines[2].starts_with("0.010000,"));
+    let npy = dir.join("m.npy");
+    ok(
+        &synth(&npy, &["--scale", "2", "--smooth", "0"]),
+        "synth npy",
+    );
+    let (t, meta) = hms_track::Track::read_npy(&npy).unwrap();
+    assert_eq!((t.n_frames(), t.n_dims(), t.rate()), (400, 3, 100.0));
+    assert_eq!(meta.extra["system"], "dnn-blstm-bn");
+    let bvh = dir.join("m.bvh");
+    ok(&synth(&bvh, &["--rate", "25"]), "synth bvh");
+    let b = hms_mocap::read_bvh(&bvh).unwrap();
+    assert_eq!(b.frames.len(), 100);
+    assert!((b.frame_time - 0.04).abs() < 1e-12);
+    // Bad input: a clear error, non-zero exit, and the earlier output left intact.
+    let before = std::fs::read(&csv).unwrap();
+    let fail = |o: Output, needle: &str| {
+        let e = String::from_utf8_lossy(&o.stderr).into_owned();
+        assert!(!o.status.success() && e.contains(needle), "{needle}: {e}");
+    };
+    fail(
+        xtask(&[
+            "synth",
+            "--model",
+            model.to_str().unwrap(),
+            "--wav",
+            wav.to_str().unwrap(),
+            "--speaker",
+            "nobody",
+            "--out",
+            csv.to_str().unwrap(),
+        ]),
+        "spk1, spk2, spk3",
+    );
+    fail(synth(&dir.join("m.mp4"), &[]), "use .csv, .npy or .bvh");
+    fail(
+        synth(&dir.join("no/such/folder/m.csv"), &[]),
+        "does not exist",
+    );
+    assert_eq!(std::fs::read(&csv).unwrap(), before);
+    let other = base().join("other-version");
+    let _ = std::fs::remove_dir_all(&other);
+    std::fs::create_dir_all(&other).unwrap();
+    for e in std::fs::read_dir(&model).unwrap() {
+        let p = e.unwrap().path();
+        std::fs::copy(&p, other.join(p.file_name().unwrap())).unwrap();
+    }
+    let m = other.join("manifest.json");
+    let text = std::fs::read_to_string(&m)
+        .unwrap()
+        .replacen("\"version\": 1", "\"version\": 9", 1);
+    std::fs::write(&m, text).unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_xtask"))
         .args([
-            "experiment",
-            "dnn",
-            "--quick",
-            "--epochs",
-            "1",
-            "--baseline",
+            "synth",
+            "--model",
+            other.to_str().unwrap(),
+            "--wav",
+            wav.to_str().unwrap(),
         ])
-        .arg(&baseline)
-        .arg("--out")
-        .arg(&out)
+        .args(["--speaker", "spk1", "--out", csv.to_str().unwrap()])
         .output()
         .unwrap();
-    let stderr = String::from_utf8_lossy(&output.stderr);
-    assert!(!output.status.success());
-    assert!(stderr.contains("CCA regression"), "{stderr}");
-    assert!(stderr.contains("impossible.json"), "{stderr}");
-    // The results were written before the check.
-    assert!(out.join("results.json").exists());
-    std::fs::remove_dir_all(&base).unwrap();
+    fail(o, "version 9");
+    assert_eq!(std::fs::read(&csv).unwrap(), before);
+}
+
+#[test]
+fn an_interrupted_run_resumes_to_the_same_result() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let all = quick_all();
+    let out = base().join("resume");
+    let args = [
+        "experiment",
+        "dnn-bn",
+        "--quick",
+        "--ema",
+        "none",
+        "--no-comparisons",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    // Kill the run as soon as its first step (the bottleneck net) is stored.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_xtask"))
+        .args(args)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let steps = out.join("steps");
+    let t0 = std::time::Instant::now();
+    loop {
+        let stored = std::fs::read_dir(&steps)
+            .map(|d| {
+                d.filter_map(|e| e.ok())
+                    .any(|e| e.file_name().to_string_lossy().ends_with(".step"))
+            })
+            .unwrap_or(false);
+        if stored || child.try_wait().unwrap().is_some() {
+            break;
+        }
+        assert!(t0.elapsed().as_secs() < 300, "no step stored");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+    // Rerun: the bottleneck step is reused, the result equals the uninterrupted run's.
+    let o = xtask(&args);
+    let stdout = ok(&o, "resumed experiment");
+    let r = read_results(&out);
+    assert!(
+        r.environment
+            .get("reused_steps")
+            .is_some_and(|s| s.contains("bottleneck")),
+        "{:?}\n{stdout}",
+        r.environment
+    );
+    let a = all.system(System::DnnBn).unwrap();
+    let b = r.system(System::DnnBn).unwrap();
+    assert_eq!(a.mean, b.mean);
+    // A third run reuses every step.
+    let o = xtask(&args);
+    ok(&o, "third run");
+    let r3 = read_results(&out);
+    assert!(r3.environment["reused_steps"].contains("dnn-bn/spk3"));
+    assert_eq!(r3.system(System::DnnBn).unwrap().mean, a.mean);
+}
+
+#[test]
+fn a_baseline_of_other_settings_fails_before_training_and_a_high_one_after() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let r = quick_all();
+    let dir = base().join("guard");
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut b: Baseline = serde_json::from_slice(
+        &std::fs::read(root().join("fixtures/experiment/cca_baseline.json")).unwrap(),
+    )
+    .unwrap();
+    b.config.train.seed = 7;
+    let p = dir.join("seed7.json");
+    std::fs::write(&p, serde_json::to_vec(&b).unwrap()).unwrap();
+    let t0 = std::time::Instant::now();
+    let o = xtask(&[
+        "experiment",
+        "dnn",
+        "--quick",
+        "--ema",
+        "none",
+        "--baseline",
+        p.to_str().unwrap(),
+        "--out",
+        dir.join("x").to_str().unwrap(),
+    ]);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && e.contains("train.seed: baseline 7, this run 2016"),
+        "{e}"
+    );
+    assert!(t0.elapsed().as_secs() < 30, "checked before training");
+    assert!(!dir.join("x/results.json").exists());
+    // Scores above this run's: the guard fails after writing the results.
+    b.config = r.config.clone();
+    for v in b.systems.values_mut() {
+        v.local_cca_post = 0.99;
+    }
+    let p = dir.join("high.json");
+    std::fs::write(&p, serde_json::to_vec(&b).unwrap()).unwrap();
+    let o = xtask(&[
+        "experiment",
+        "dnn",
+        "--quick",
+        "--ema",
+        "none",
+        "--baseline",
+        p.to_str().unwrap(),
+        "--out",
+        dir.join("y").to_str().unwrap(),
+    ]);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && e.contains("CCA regression") && e.contains("high.json"),
+        "{e}"
+    );
+    assert!(dir.join("y/results.json").exists());
 }

@@ -9,6 +9,9 @@
 //!   default there) evaluates the polynomial fitted to the first / last `w` frames at the edge
 //!   positions; [`Edge::Nearest`] convolves the edge-replicated signal.
 //!
+//! - [`resample_motion`]: band-limited (Lanczos-3) resampling to video frame rates, with a
+//!   low-pass when the rate goes down.
+//!
 //! Rows are frames, columns are angles.
 //!
 //! # References
@@ -34,6 +37,9 @@
 
 use ndarray::{Array1, Array2, ArrayView2, Axis};
 use ndarray_linalg::QR;
+
+mod resample;
+pub use resample::{resample_motion, resampled_len, RATE_RANGE};
 use serde::{Deserialize, Serialize};
 
 #[cfg(test)]
@@ -52,6 +58,16 @@ pub enum PostError {
         name: &'static str,
         /// Its value.
         value: usize,
+        /// The allowed range.
+        why: &'static str,
+    },
+    /// A real-valued parameter is out of range.
+    #[error("invalid {name} = {value}: {why}")]
+    Value {
+        /// Parameter name.
+        name: &'static str,
+        /// Its value.
+        value: f64,
         /// The allowed range.
         why: &'static str,
     },
@@ -102,7 +118,7 @@ pub enum PostError {
     Linalg(#[from] ndarray_linalg::error::LinalgError),
 }
 
-fn check_finite(x: ArrayView2<'_, f64>, what: &'static str) -> Result<()> {
+pub(crate) fn check_finite(x: ArrayView2<'_, f64>, what: &'static str) -> Result<()> {
     for ((frame, column), &value) in x.indexed_iter() {
         if !value.is_finite() {
             return Err(PostError::NonFinite {

@@ -80,6 +80,8 @@ mod mcep;
 mod opensmile;
 #[cfg(target_arch = "x86_64")]
 mod simd;
+mod stream;
+mod wav_stream;
 
 pub use audio::{read_wav, resample, Audio};
 pub use error::{Result, SpeechError};
@@ -88,6 +90,8 @@ pub use frame::{
 };
 pub use mcep::{freqt, frqtr, Mcep, McepConfig, McepStatus};
 pub use opensmile::{acf_preskip, log_energy, rms_energy, Voicing, ENERGY_FLOOR};
+pub use stream::StreamResampler;
+pub use wav_stream::WavStream;
 
 use hms_track::{DeltaWindow, Track};
 

@@ -1,0 +1,556 @@
+//! Trained systems as files: a [`SystemBundle`] directory holds a human-readable
+//! `manifest.json` (format and version, system, configuration, speech columns, speakers,
+//! post-processing, provenance, and the size and SHA-256 of every model file) beside the
+//! model files (`bottleneck.hmsnet`, `speaker-<id>.hmsnet`). It is written atomically (into
+//! a temporary sibling folder that replaces the old one only when complete) and validated
+//! field by field when loaded.
+
+use crate::config::{EmaInput, PostConfig, SystemConfig};
+use crate::error::{Result, SystemError};
+use crate::pipeline::{Bottleneck, InputPipeline, SpeakerModel};
+use crate::system::System;
+use hms_nets::{Inference, ModelFile};
+use hms_post::VarianceRescaler;
+use hms_track::Track;
+use ndarray::Array2;
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// The `format` field of every bundle manifest.
+pub const BUNDLE_FORMAT: &str = "hmsynth-system-bundle";
+/// The bundle format version this build writes and reads.
+pub const BUNDLE_VERSION: u32 = 1;
+/// The manifest's file name inside a bundle folder.
+pub const MANIFEST: &str = "manifest.json";
+
+/// Where a trained system came from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Provenance {
+    /// The hmsynth version that trained it.
+    pub hmsynth: String,
+    /// The corpus name.
+    pub corpus: String,
+    /// SHA-256 of the corpus manifest file, if known.
+    pub corpus_manifest_sha256: Option<String>,
+    /// Speakers, and per speaker the epoch whose parameters were kept.
+    pub best_epochs: BTreeMap<String, usize>,
+    /// Free-form notes (command line, machine).
+    pub notes: BTreeMap<String, String>,
+}
+
+/// A model file recorded in the manifest.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FileEntry {
+    file: String,
+    bytes: u64,
+    sha256: String,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct BottleneckEntry {
+    model: FileEntry,
+    context: usize,
+    tap: usize,
+    stack: usize,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SpeakerEntry {
+    model: FileEntry,
+    inference: Inference,
+    /// Training standard deviations of pitch, yaw, roll in degrees.
+    rescaler_std: Vec<f64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct BundleManifest {
+    format: String,
+    version: u32,
+    system: System,
+    config: SystemConfig,
+    speech_columns: Vec<String>,
+    bottleneck: Option<BottleneckEntry>,
+    speakers: BTreeMap<String, SpeakerEntry>,
+    provenance: Provenance,
+}
+
+/// Everything needed to synthesise head motion from speech with one trained system.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SystemBundle {
+    config: SystemConfig,
+    speech_columns: Vec<String>,
+    pipeline: InputPipeline,
+    speakers: BTreeMap<String, SpeakerModel>,
+    provenance: Provenance,
+}
+
+fn hex(d: &[u8]) -> String {
+    d.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+fn bundle_err(path: &Path, detail: impl Into<String>) -> SystemError {
+    SystemError::Bundle {
+        path: path.to_path_buf(),
+        detail: detail.into(),
+    }
+}
+
+/// A speaker id as a file-name part: ASCII letters, digits, `-` and `_` kept, others `_`.
+fn file_stem(id: &str) -> String {
+    id.chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect()
+}
+
+impl SystemBundle {
+    /// Assembles a bundle and checks that its parts fit: every speaker network takes the
+    /// pipeline's inputs for `speech_columns`, with normalisers fitted on exactly those
+    /// columns (checked by running the pipeline on one frame).
+    ///
+    /// # Errors
+    /// No speakers, or parts that do not fit (named).
+    pub fn new(
+        config: SystemConfig,
+        speech_columns: Vec<String>,
+        pipeline: InputPipeline,
+        speakers: BTreeMap<String, SpeakerModel>,
+        provenance: Provenance,
+    ) -> Result<Self> {
+        config.check()?;
+        if speakers.is_empty() {
+            return Err(SystemError::Input(
+                "a system needs at least one speaker".into(),
+            ));
+        }
+        let probe = Track::new(
+            Array2::zeros((1, speech_columns.len())),
+            100.0,
+            speech_columns.clone(),
+        )?;
+        if let Some(b) = pipeline.bottleneck() {
+            if b.input_norm.names() != speech_columns.as_slice() {
+                return Err(SystemError::Input(format!(
+                    "the bottleneck net was trained on {} speech columns, the system declares {}",
+                    b.input_norm.names().len(),
+                    speech_columns.len()
+                )));
+            }
+        }
+        let inputs = pipeline.inputs(&probe)?;
+        for (id, s) in &speakers {
+            s.check()
+                .map_err(|e| SystemError::Input(format!("speaker {id}: {e}")))?;
+            if s.input_norm.names() != inputs.names() {
+                return Err(SystemError::Input(format!(
+                    "speaker {id}: the network was trained on {} input columns, the {} pipeline gives {}",
+                    s.input_norm.names().len(),
+                    pipeline.system(),
+                    inputs.n_dims()
+                )));
+            }
+        }
+        Ok(Self {
+            config,
+            speech_columns,
+            pipeline,
+            speakers,
+            provenance,
+        })
+    }
+
+    /// The system.
+    pub fn system(&self) -> System {
+        self.pipeline.system()
+    }
+
+    /// The configuration it was trained with.
+    pub fn config(&self) -> &SystemConfig {
+        &self.config
+    }
+
+    /// The speech feature columns it takes (28, or 52 with EMA).
+    pub fn speech_columns(&self) -> &[String] {
+        &self.speech_columns
+    }
+
+    /// The input pipeline.
+    pub fn pipeline(&self) -> &InputPipeline {
+        &self.pipeline
+    }
+
+    /// Speaker ids, sorted.
+    pub fn speakers(&self) -> Vec<&str> {
+        self.speakers.keys().map(String::as_str).collect()
+    }
+
+    /// One speaker's model.
+    ///
+    /// # Errors
+    /// [`SystemError::UnknownSpeaker`] listing the speakers it has.
+    pub fn speaker(&self, id: &str) -> Result<&SpeakerModel> {
+        self.speakers
+            .get(id)
+            .ok_or_else(|| SystemError::UnknownSpeaker {
+                speaker: id.to_string(),
+                available: self.speakers().join(", "),
+            })
+    }
+
+    /// The post-processing it was trained with.
+    pub fn post(&self) -> &PostConfig {
+        &self.config.post
+    }
+
+    /// Where it came from.
+    pub fn provenance(&self) -> &Provenance {
+        &self.provenance
+    }
+
+    /// Writes the bundle into the folder `dir`, atomically: everything goes into a temporary
+    /// sibling folder first, which then replaces `dir` (an earlier bundle there is replaced
+    /// only once the new one is complete; a folder that is not a bundle is refused).
+    ///
+    /// # Errors
+    /// I/O errors, or a non-bundle folder at `dir`.
+    pub fn save(&self, dir: &Path) -> Result<()> {
+        write_dir_atomic(dir, |tmp| {
+            let save_model = |name: &str, m: &ModelFile| -> Result<FileEntry> {
+                let bytes = m.to_bytes()?;
+                let path = tmp.join(name);
+                hms_track::write_atomic(&path, |w| std::io::Write::write_all(w, &bytes))?;
+                Ok(FileEntry {
+                    file: name.to_string(),
+                    bytes: bytes.len() as u64,
+                    sha256: hex(&Sha256::digest(&bytes)),
+                })
+            };
+            let bottleneck = match self.pipeline.bottleneck() {
+                Some(b) => {
+                    let mut m = ModelFile::new(
+                        &b.net,
+                        Some(b.input_norm.clone()),
+                        Some(b.output_norm.clone()),
+                    );
+                    m.meta.insert("role".into(), "bottleneck".into());
+                    Some(BottleneckEntry {
+                        model: save_model("bottleneck.hmsnet", &m)?,
+                        context: b.context,
+                        tap: b.tap,
+                        stack: b.stack,
+                    })
+                }
+                None => None,
+            };
+            let mut speakers = BTreeMap::new();
+            let mut used = std::collections::HashSet::new();
+            for (id, s) in &self.speakers {
+                let mut stem = file_stem(id);
+                while !used.insert(stem.clone()) {
+                    stem.push('_');
+                }
+                let mut m = ModelFile::new(
+                    &s.net,
+                    Some(s.input_norm.clone()),
+                    Some(s.output_norm.clone()),
+                );
+                m.meta.insert("role".into(), "speaker".into());
+                m.meta.insert("speaker".into(), id.clone());
+                m.meta.insert("system".into(), self.system().to_string());
+                speakers.insert(
+                    id.clone(),
+                    SpeakerEntry {
+                        model: save_model(&format!("speaker-{stem}.hmsnet"), &m)?,
+                        inference: s.inference,
+                        rescaler_std: s.rescaler.train_std().to_vec(),
+                    },
+                );
+            }
+            let manifest = BundleManifest {
+                format: BUNDLE_FORMAT.into(),
+                version: BUNDLE_VERSION,
+                system: self.system(),
+                config: self.config.clone(),
+                speech_columns: self.speech_columns.clone(),
+                bottleneck,
+                speakers,
+                provenance: self.provenance.clone(),
+            };
+            let text = serde_json::to_vec_pretty(&manifest)
+                .map_err(|e| bundle_err(tmp, format!("encoding the manifest: {e}")))?;
+            hms_track::write_atomic(&tmp.join(MANIFEST), |w| std::io::Write::write_all(w, &text))?;
+            Ok(())
+        })
+    }
+
+    /// Reads and validates a bundle folder: the manifest's format and version, every model
+    /// file's presence, size and SHA-256, every model's shape against the configuration, and
+    /// that the parts fit one another.
+    ///
+    /// # Errors
+    /// [`SystemError::Bundle`] naming the file and what is wrong.
+    pub fn load(dir: &Path) -> Result<Self> {
+        let mpath = dir.join(MANIFEST);
+        if !dir.is_dir() {
+            return Err(bundle_err(
+                dir,
+                "not a folder (a system bundle is a folder holding manifest.json and model files)",
+            ));
+        }
+        let text = std::fs::read(&mpath).map_err(|e| {
+            bundle_err(
+                &mpath,
+                format!("cannot read the bundle manifest ({e}); is this a system bundle folder?"),
+            )
+        })?;
+        let value: serde_json::Value = serde_json::from_slice(&text)
+            .map_err(|e| bundle_err(&mpath, format!("not valid JSON: {e}")))?;
+        if value["format"] != BUNDLE_FORMAT {
+            return Err(bundle_err(
+                &mpath,
+                format!(
+                    "field `format` is {}, not {BUNDLE_FORMAT:?}: not a system bundle manifest",
+                    value["format"]
+                ),
+            ));
+        }
+        match value["version"].as_u64() {
+            Some(v) if v == u64::from(BUNDLE_VERSION) => {}
+            Some(v) => {
+                return Err(bundle_err(
+                    &mpath,
+                    format!(
+                        "bundle format version {v}; this build reads version {BUNDLE_VERSION} only (retrain, or use the hmsynth that wrote it)"
+                    ),
+                ))
+            }
+            None => {
+                return Err(bundle_err(
+                    &mpath,
+                    format!("field `version` is {}, not a whole number", value["version"]),
+                ))
+            }
+        }
+        let m: BundleManifest = serde_json::from_value(value)
+            .map_err(|e| bundle_err(&mpath, format!("invalid manifest: {e}")))?;
+        let read_model = |e: &FileEntry| -> Result<ModelFile> {
+            if e.file.contains(['/', '\\']) || e.file.starts_with('.') {
+                return Err(bundle_err(
+                    &mpath,
+                    format!("model file name {:?} must be a plain file name", e.file),
+                ));
+            }
+            let p = dir.join(&e.file);
+            let bytes = std::fs::read(&p).map_err(|err| {
+                bundle_err(&p, format!("missing or unreadable model file ({err})"))
+            })?;
+            if bytes.len() as u64 != e.bytes {
+                return Err(bundle_err(
+                    &p,
+                    format!(
+                        "{} bytes, the manifest says {} (truncated or replaced)",
+                        bytes.len(),
+                        e.bytes
+                    ),
+                ));
+            }
+            let digest = hex(&Sha256::digest(&bytes));
+            if digest != e.sha256 {
+                return Err(bundle_err(
+                    &p,
+                    format!(
+                        "SHA-256 {digest} differs from the manifest's {} (corrupt or replaced)",
+                        e.sha256
+                    ),
+                ));
+            }
+            Ok(ModelFile::from_bytes(&bytes, &p)?)
+        };
+        let system = m.system;
+        let speech = m.speech_columns.len();
+        let bottleneck = match (&m.bottleneck, system.uses_bottleneck()) {
+            (Some(b), true) => {
+                let p = dir.join(&b.model.file);
+                let mf = read_model(&b.model)?;
+                let want = m.config.bottleneck_net(speech)?;
+                if mf.config != want {
+                    return Err(bundle_err(
+                        &p,
+                        format!(
+                            "the bottleneck net's layout {:?} is not the configuration's {:?}",
+                            mf.config, want
+                        ),
+                    ));
+                }
+                let (Some(input_norm), Some(output_norm)) =
+                    (mf.input_norm.clone(), mf.output_norm.clone())
+                else {
+                    return Err(bundle_err(&p, "the bottleneck net lacks its normalisers"));
+                };
+                if b.context != m.config.context
+                    || b.tap != m.config.bottleneck.position
+                    || b.stack != m.config.bottleneck.stack
+                {
+                    return Err(bundle_err(
+                        &mpath,
+                        format!(
+                            "bottleneck context {} / tap {} / stack {} differ from the configuration's {} / {} / {}",
+                            b.context, b.tap, b.stack, m.config.context, m.config.bottleneck.position, m.config.bottleneck.stack
+                        ),
+                    ));
+                }
+                Some(Bottleneck {
+                    net: mf.network()?,
+                    input_norm,
+                    output_norm,
+                    context: b.context,
+                    tap: b.tap,
+                    stack: b.stack,
+                })
+            }
+            (None, false) => None,
+            (Some(_), false) => {
+                return Err(bundle_err(
+                    &mpath,
+                    format!("{system} uses no bottleneck net, the manifest lists one"),
+                ))
+            }
+            (None, true) => {
+                return Err(bundle_err(
+                    &mpath,
+                    format!("{system} needs a bottleneck net, the manifest lists none"),
+                ))
+            }
+        };
+        let pipeline = InputPipeline::new(system, m.config.context, bottleneck)
+            .map_err(|e| bundle_err(&mpath, e.to_string()))?;
+        let width = pipeline.width(speech);
+        let mut speakers = BTreeMap::new();
+        for (id, e) in &m.speakers {
+            let p = dir.join(&e.model.file);
+            let mf = read_model(&e.model)?;
+            let want = m.config.speaker_net(system, width)?;
+            if mf.config != want {
+                return Err(bundle_err(
+                    &p,
+                    format!(
+                        "speaker {id}: the network's layout {:?} is not the configuration's {:?}",
+                        mf.config, want
+                    ),
+                ));
+            }
+            let (Some(input_norm), Some(output_norm)) =
+                (mf.input_norm.clone(), mf.output_norm.clone())
+            else {
+                return Err(bundle_err(
+                    &p,
+                    format!("speaker {id}: the network lacks its normalisers"),
+                ));
+            };
+            let rescaler = VarianceRescaler::from_std(e.rescaler_std.clone().into())
+                .map_err(|err| bundle_err(&mpath, format!("speaker {id}: rescaler_std: {err}")))?;
+            speakers.insert(
+                id.clone(),
+                SpeakerModel {
+                    net: mf.network()?,
+                    input_norm,
+                    output_norm,
+                    inference: e.inference,
+                    rescaler,
+                },
+            );
+        }
+        Self::new(m.config, m.speech_columns, pipeline, speakers, m.provenance)
+            .map_err(|e| bundle_err(dir, e.to_string()))
+    }
+
+    /// Whether new speech can be synthesised from (a system trained on measured EMA needs
+    /// EMA that new speech does not have).
+    pub fn takes_audio(&self) -> bool {
+        self.config.ema == EmaInput::None
+    }
+}
+
+/// Removes a temporary folder unless disarmed.
+struct TempDir(Option<PathBuf>);
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        if let Some(p) = self.0.take() {
+            let _ = std::fs::remove_dir_all(p);
+        }
+    }
+}
+
+fn sync_dir(dir: &Path) {
+    // Directory fsync makes the renames durable where the platform supports it.
+    if let Ok(f) = std::fs::File::open(dir) {
+        let _ = f.sync_all();
+    }
+}
+
+/// Fills a temporary sibling folder of `dir` with `fill`, then puts it in place of `dir`. An
+/// existing `dir` must be an earlier bundle (holding [`MANIFEST`]) or empty; it is moved
+/// aside, replaced and removed. Temporary folders are removed on every error path.
+fn write_dir_atomic(dir: &Path, fill: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+    static COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let io = |p: &Path, e: std::io::Error| bundle_err(p, e.to_string());
+    let name = dir
+        .file_name()
+        .ok_or_else(|| bundle_err(dir, "a bundle folder needs a name"))?
+        .to_string_lossy()
+        .into_owned();
+    let parent = match dir.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    if dir.exists() {
+        let is_bundle = dir.join(MANIFEST).is_file();
+        let empty = dir.is_dir()
+            && std::fs::read_dir(dir)
+                .map_err(|e| io(dir, e))?
+                .next()
+                .is_none();
+        if !(dir.is_dir() && (is_bundle || empty)) {
+            return Err(bundle_err(
+                dir,
+                "exists and is not a system bundle; refusing to replace it",
+            ));
+        }
+    }
+    std::fs::create_dir_all(&parent).map_err(|e| io(&parent, e))?;
+    let n = COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let tmp = parent.join(format!(".{name}.tmp-{}-{n}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    std::fs::create_dir(&tmp).map_err(|e| io(&tmp, e))?;
+    let mut guard = TempDir(Some(tmp.clone()));
+    fill(&tmp)?;
+    sync_dir(&tmp);
+    if dir.exists() {
+        let old = parent.join(format!(".{name}.old-{}-{n}", std::process::id()));
+        std::fs::rename(dir, &old).map_err(|e| io(dir, e))?;
+        if let Err(e) = std::fs::rename(&tmp, dir) {
+            // Put the old bundle back.
+            let _ = std::fs::rename(&old, dir);
+            return Err(io(dir, e));
+        }
+        let _ = std::fs::remove_dir_all(&old);
+    } else {
+        std::fs::rename(&tmp, dir).map_err(|e| io(dir, e))?;
+    }
+    guard.0 = None;
+    sync_dir(&parent);
+    Ok(())
+}

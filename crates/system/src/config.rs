@@ -1,0 +1,378 @@
+//! System configurations: the layouts, contexts, training recipe, inference and
+//! post-processing of the four systems, validated once (also when deserialised), with the
+//! paper's and a quick preset.
+
+use crate::error::{Result, SystemError};
+use crate::system::System;
+use hms_cca::LocalCcaConfig;
+use hms_nets::{Inference, NetConfig, TrainConfig};
+use hms_speech::FrontendConfig;
+use serde::{Deserialize, Serialize};
+
+/// Which preset a configuration started from (kept for provenance).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Recipe {
+    /// The paper's sizes and training recipe (section 3.3, PIPELINE.md).
+    Paper,
+    /// Small layers and a short schedule for smoke runs and CI.
+    Quick,
+    /// A recipe beyond the paper's, chosen on validation data (docs/RESULTS.md).
+    Best,
+    /// Changed by hand from one of the above.
+    Custom,
+}
+
+impl std::fmt::Display for Recipe {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Recipe::Paper => "paper",
+            Recipe::Quick => "quick",
+            Recipe::Best => "best",
+            Recipe::Custom => "custom",
+        })
+    }
+}
+
+/// The bottleneck network and how its features are used.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BottleneckConfig {
+    /// Units of the bottleneck layer (16).
+    pub units: usize,
+    /// Hidden layers of the bottleneck net (4: 768, 768, 16, 768).
+    pub hidden_layers: usize,
+    /// Which hidden layer is the bottleneck, 0-based (2: the third); its output is tapped.
+    pub position: usize,
+    /// Bottleneck features are stacked over `t-stack..t+stack` (20: 41 frames).
+    pub stack: usize,
+}
+
+/// How a BLSTM system runs over a whole recording.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum BlstmInference {
+    /// The recording as one sequence.
+    Whole,
+    /// Overlapping windows of the training window's length.
+    Windows {
+        /// Frames shared by consecutive windows.
+        overlap: usize,
+    },
+    /// Both, measured on each speaker's validation recordings after training; the one with
+    /// the lower validation loss is kept (and recorded).
+    Auto {
+        /// The overlap of the windowed candidate.
+        overlap: usize,
+    },
+}
+
+/// Post-processing of synthesised angles (paper 3.3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PostConfig {
+    /// Rescale each angle's variance to the training data's.
+    pub rescale: bool,
+    /// Savitzky-Golay window in frames (odd; 0 = no smoothing).
+    pub smooth_window: usize,
+    /// Savitzky-Golay polynomial order (3).
+    pub smooth_order: usize,
+}
+
+/// Which articulatory input the systems see besides the 28 acoustic columns.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum EmaInput {
+    /// None: 28 input columns.
+    None,
+    /// The measured EMA of the corpus (52 columns; not available for new speech).
+    Truth,
+}
+
+impl std::fmt::Display for EmaInput {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            EmaInput::None => "none",
+            EmaInput::Truth => "truth",
+        })
+    }
+}
+
+/// Everything that defines how the four systems are built, trained, run and scored.
+/// Construct from a preset and change fields, then [`SystemConfig::check`]; deserialising
+/// checks too.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "RawSystemConfig", into = "RawSystemConfig")]
+pub struct SystemConfig {
+    /// The preset it came from.
+    pub recipe: Recipe,
+    /// Units of every hidden tanh layer (768).
+    pub hidden: usize,
+    /// Hidden layers of the `dnn` / `dnn-bn` networks (3).
+    pub dnn_layers: usize,
+    /// Tanh layers below the BLSTM of the `*-blstm*` networks (2).
+    pub blstm_dense_layers: usize,
+    /// BLSTM cells per direction (256; the paper does not say).
+    pub cells: usize,
+    /// Speech-feature context `t-context..t+context` of `dnn` and of the bottleneck net (5).
+    pub context: usize,
+    /// The bottleneck net.
+    pub bottleneck: BottleneckConfig,
+    /// The training recipe of every network (the seed is the run's seed).
+    pub train: TrainConfig,
+    /// Initial forget-gate bias of BLSTM layers (`None`: PyTorch's default initialisation).
+    pub forget_bias: Option<f64>,
+    /// How BLSTM systems run over whole recordings.
+    pub blstm_inference: BlstmInference,
+    /// Post-processing.
+    pub post: PostConfig,
+    /// The speech front-end.
+    pub frontend: FrontendConfig,
+    /// Articulatory inputs.
+    pub ema: EmaInput,
+    /// Local CCA scoring (300-frame windows, hop 1).
+    pub local_cca: LocalCcaConfig,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSystemConfig {
+    recipe: Recipe,
+    hidden: usize,
+    dnn_layers: usize,
+    blstm_dense_layers: usize,
+    cells: usize,
+    context: usize,
+    bottleneck: BottleneckConfig,
+    train: TrainConfig,
+    forget_bias: Option<f64>,
+    blstm_inference: BlstmInference,
+    post: PostConfig,
+    frontend: FrontendConfig,
+    ema: EmaInput,
+    local_cca: LocalCcaConfig,
+}
+
+impl TryFrom<RawSystemConfig> for SystemConfig {
+    type Error = SystemError;
+    fn try_from(r: RawSystemConfig) -> Result<Self> {
+        let c = SystemConfig {
+            recipe: r.recipe,
+            hidden: r.hidden,
+            dnn_layers: r.dnn_layers,
+            blstm_dense_layers: r.blstm_dense_layers,
+            cells: r.cells,
+            context: r.context,
+            bottleneck: r.bottleneck,
+            train: r.train,
+            forget_bias: r.forget_bias,
+            blstm_inference: r.blstm_inference,
+            post: r.post,
+            frontend: r.frontend,
+            ema: r.ema,
+            local_cca: r.local_cca,
+        };
+        c.check()?;
+        Ok(c)
+    }
+}
+
+impl From<SystemConfig> for RawSystemConfig {
+    fn from(c: SystemConfig) -> Self {
+        RawSystemConfig {
+            recipe: c.recipe,
+            hidden: c.hidden,
+            dnn_layers: c.dnn_layers,
+            blstm_dense_layers: c.blstm_dense_layers,
+            cells: c.cells,
+            context: c.context,
+            bottleneck: c.bottleneck,
+            train: c.train,
+            forget_bias: c.forget_bias,
+            blstm_inference: c.blstm_inference,
+            post: c.post,
+            frontend: c.frontend,
+            ema: c.ema,
+            local_cca: c.local_cca,
+        }
+    }
+}
+
+/// Head-motion outputs of every network: pitch, yaw, roll and their first and second deltas.
+pub const OUTPUTS: usize = 9;
+/// Largest accepted layer width, cell count or context (guards against absurd sizes).
+const MAX_SIZE: usize = 1 << 14;
+
+impl SystemConfig {
+    /// The paper's systems (section 3.3, PIPELINE.md): hidden layers of 768, a 16-unit
+    /// bottleneck as the third of four hidden layers stacked over 41 frames, an 11-frame
+    /// speech context, 256 BLSTM cells, the paper's training recipe (lr 0.002 halved once
+    /// after 10 epochs, momentum 0.3 then 0.9, at most 25 epochs, early stopping with patience
+    /// 5, minibatches of 256 frames, one update per 300-frame window for BLSTM nets, the
+    /// per-frame squared error summed over the 9 outputs), BLSTM inference chosen on the
+    /// validation data, variance rescaling and an 11-frame cubic Savitzky-Golay smoother, the
+    /// measured EMA as the articulatory input, seed 2016.
+    pub fn paper() -> Self {
+        SystemConfig {
+            recipe: Recipe::Paper,
+            hidden: 768,
+            dnn_layers: 3,
+            blstm_dense_layers: 2,
+            cells: 256,
+            context: 5,
+            bottleneck: BottleneckConfig {
+                units: 16,
+                hidden_layers: 4,
+                position: 2,
+                stack: 20,
+            },
+            train: TrainConfig {
+                seed: 2016,
+                ..TrainConfig::default()
+            },
+            forget_bias: None,
+            blstm_inference: BlstmInference::Auto { overlap: 150 },
+            post: PostConfig {
+                rescale: true,
+                smooth_window: 11,
+                smooth_order: 3,
+            },
+            frontend: FrontendConfig::default(),
+            ema: EmaInput::Truth,
+            local_cca: LocalCcaConfig::default(),
+        }
+    }
+
+    /// A small, fast version for smoke runs and the CI guard: layers of 128, 32 BLSTM cells,
+    /// a short schedule with a larger learning rate so that it learns in a few epochs (the
+    /// recipe is otherwise the paper's).
+    pub fn quick() -> Self {
+        let mut c = Self::paper();
+        c.recipe = Recipe::Quick;
+        c.hidden = 128;
+        c.cells = 32;
+        c.train.schedule.max_epochs = 10;
+        c.train.schedule.lr = 0.004;
+        c.train.schedule.halve_after = 6;
+        c.train.schedule.momentum_switch = 4;
+        c.train.patience = Some(4);
+        c
+    }
+
+    /// The run's seed (initialisation, shuffling).
+    pub fn seed(&self) -> u64 {
+        self.train.seed
+    }
+
+    /// Checks every field.
+    ///
+    /// # Errors
+    /// [`SystemError::Config`] naming the field, its value and the allowed range.
+    pub fn check(&self) -> Result<()> {
+        let size = |field: &str, v: usize, min: usize| -> Result<()> {
+            if v < min || v > MAX_SIZE {
+                return Err(SystemError::config(
+                    field,
+                    v,
+                    format!("must be in {min}..={MAX_SIZE}"),
+                ));
+            }
+            Ok(())
+        };
+        size("hidden", self.hidden, 1)?;
+        size("dnn_layers", self.dnn_layers, 1)?;
+        size("blstm_dense_layers", self.blstm_dense_layers, 0)?;
+        size("cells", self.cells, 1)?;
+        size("context", self.context, 0)?;
+        size("bottleneck.units", self.bottleneck.units, 1)?;
+        size("bottleneck.hidden_layers", self.bottleneck.hidden_layers, 1)?;
+        size("bottleneck.stack", self.bottleneck.stack, 0)?;
+        if self.bottleneck.position >= self.bottleneck.hidden_layers {
+            return Err(SystemError::config(
+                "bottleneck.position",
+                self.bottleneck.position,
+                format!(
+                    "must name one of the {} hidden layers (0-based)",
+                    self.bottleneck.hidden_layers
+                ),
+            ));
+        }
+        self.train.check()?;
+        if let Some(b) = self.forget_bias {
+            if !(b.is_finite() && b.abs() <= 10.0) {
+                return Err(SystemError::config(
+                    "forget_bias",
+                    b,
+                    "must be in [-10, 10]",
+                ));
+            }
+        }
+        match self.blstm_inference {
+            BlstmInference::Whole => {}
+            BlstmInference::Windows { overlap } | BlstmInference::Auto { overlap } => {
+                if overlap >= self.train.window {
+                    return Err(SystemError::config(
+                        "blstm_inference.overlap",
+                        overlap,
+                        format!("must be below the window of {} frames", self.train.window),
+                    ));
+                }
+            }
+        }
+        if self.post.smooth_window != 0 {
+            hms_post::SavitzkyGolay::new(self.post.smooth_window, self.post.smooth_order).map_err(
+                |e| SystemError::config("post.smooth_window", self.post.smooth_window, e),
+            )?;
+        }
+        hms_speech::Frontend::new(self.frontend)
+            .map_err(|e| SystemError::config("frontend", format!("{:?}", self.frontend), e))?;
+        Ok(())
+    }
+
+    /// The configuration of the bottleneck net for `input` speech columns.
+    ///
+    /// # Errors
+    /// Sizes no network can have.
+    pub fn bottleneck_net(&self, speech_columns: usize) -> Result<NetConfig> {
+        let b = &self.bottleneck;
+        Ok(NetConfig::bottleneck(
+            speech_columns * (2 * self.context + 1),
+            self.hidden,
+            b.hidden_layers,
+            b.units,
+            b.position,
+            OUTPUTS,
+        )?)
+    }
+
+    /// The configuration of `system`'s speaker-dependent network for `input` columns (see
+    /// [`crate::InputPipeline::width`]).
+    ///
+    /// # Errors
+    /// Sizes no network can have.
+    pub fn speaker_net(&self, system: System, input: usize) -> Result<NetConfig> {
+        Ok(if system.is_recurrent() {
+            NetConfig::dnn_blstm(
+                input,
+                &vec![self.hidden; self.blstm_dense_layers],
+                self.cells,
+                OUTPUTS,
+            )?
+        } else {
+            NetConfig::dnn(input, &vec![self.hidden; self.dnn_layers], OUTPUTS)?
+        })
+    }
+
+    /// The candidates for running a BLSTM net over whole recordings.
+    pub fn inference_candidates(&self) -> Vec<Inference> {
+        let windows = |overlap| Inference::Windows {
+            window: self.train.window,
+            overlap,
+        };
+        match self.blstm_inference {
+            BlstmInference::Whole => vec![Inference::Whole],
+            BlstmInference::Windows { overlap } => vec![windows(overlap)],
+            BlstmInference::Auto { overlap } => vec![Inference::Whole, windows(overlap)],
+        }
+    }
+}

@@ -1,0 +1,232 @@
+//! Scoring synthesised head motion as the paper does (global and local CCA, before and after
+//! post-processing) plus the GENEA-style motion metrics, and the linear baselines that every
+//! system is compared with.
+
+use crate::error::{Result, SystemError};
+use hms_cca::{
+    derivative_magnitudes, frechet_distance, global_cca, hellinger_histograms, local_cca,
+    motion_stats, LocalCcaConfig, MotionStats,
+};
+use hms_track::{Normaliser, Track};
+use ndarray::{concatenate, s, Array2, ArrayView2, Axis};
+use ndarray_linalg::Solve;
+use serde::{Deserialize, Serialize};
+
+/// Local CCA windows kept per recording in the results (every `LOCAL_CCA_STRIDE`-th
+/// window start, i.e. once a second at hop 1): enough to plot, small enough to store.
+pub const LOCAL_CCA_STRIDE: usize = 100;
+/// Bins of the velocity and acceleration histograms.
+const HIST_BINS: usize = 100;
+/// Window and hop (frames) of the Fréchet distance's window Gaussians.
+const FRECHET_WINDOW: usize = 30;
+const FRECHET_HOP: usize = 10;
+
+/// Global and local CCA of original vs synthesised `[pitch, yaw, roll]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CcaScores {
+    /// Mean of the canonical correlations (the paper's global CCA).
+    pub global: f64,
+    /// The first (largest) canonical correlation.
+    pub global_first: f64,
+    /// All canonical correlations.
+    pub correlations: Vec<f64>,
+    /// Local CCA (paper Eq. 2): mean over windows.
+    pub local: f64,
+    /// Windows scored.
+    pub windows: usize,
+    /// Windows in which a canonical variate was constant (scored 0).
+    pub degenerate_windows: usize,
+    /// Local CCA of every [`LOCAL_CCA_STRIDE`]-th window start (for plots).
+    pub local_trace: Vec<f64>,
+}
+
+/// Scores `synth` against `orig` (frames x 3 each).
+///
+/// # Errors
+/// Different lengths, too few frames, non-finite or constant columns.
+pub fn cca_scores(
+    orig: ArrayView2<'_, f64>,
+    synth: ArrayView2<'_, f64>,
+    local: &LocalCcaConfig,
+) -> Result<CcaScores> {
+    let g = global_cca(&orig, &synth)?;
+    let l = local_cca(&orig, &synth, &g, local)?;
+    let step = (LOCAL_CCA_STRIDE / local.hop()).max(1);
+    Ok(CcaScores {
+        global: g.mean(),
+        global_first: g.first(),
+        correlations: g.correlations.to_vec(),
+        local: l.score,
+        windows: l.n_windows(),
+        degenerate_windows: l.degenerate_windows,
+        local_trace: l.per_window.iter().step_by(step).copied().collect(),
+    })
+}
+
+/// Motion metrics of synthesised motion against the original (GENEA-style).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MotionScores {
+    /// Mean velocity, acceleration and jerk magnitudes of the synthesised motion (deg/s,
+    /// deg/s^2, deg/s^3).
+    pub stats: MotionStats,
+    /// Hellinger distance of the velocity-magnitude histograms (0 = identical).
+    pub hellinger_velocity: f64,
+    /// Hellinger distance of the acceleration-magnitude histograms.
+    pub hellinger_acceleration: f64,
+    /// Fréchet distance between Gaussian fits of 0.3 s windows.
+    pub frechet: f64,
+}
+
+/// Motion metrics of `synth` against `orig` (frames x 3, degrees, `rate` frames/s). The
+/// histograms share bins up to the original's largest magnitude (larger values fall in the
+/// last bin), so every system is binned alike for one recording.
+///
+/// # Errors
+/// Too few frames or non-finite values.
+pub fn motion_scores(
+    orig: ArrayView2<'_, f64>,
+    synth: ArrayView2<'_, f64>,
+    rate: f64,
+) -> Result<MotionScores> {
+    let upper = |order| -> Result<Option<f64>> {
+        let m = derivative_magnitudes(orig, rate, order)?;
+        let top = m.iter().copied().fold(0.0, f64::max);
+        Ok((top > 0.0).then_some(top))
+    };
+    Ok(MotionScores {
+        stats: motion_stats(synth, rate)?,
+        hellinger_velocity: hellinger_histograms(orig, synth, rate, 1, HIST_BINS, upper(1)?)?
+            .hellinger,
+        hellinger_acceleration: hellinger_histograms(orig, synth, rate, 2, HIST_BINS, upper(2)?)?
+            .hellinger,
+        frechet: frechet_distance(orig, synth, FRECHET_WINDOW, FRECHET_HOP)?,
+    })
+}
+
+/// A linear map from speech features with context to pitch, yaw and roll, fitted by ridge
+/// regression on z-normalised features: the baselines of the experiment (frame-wise, and with
+/// +-1 s of context as `corpus-stats` measures predictability).
+#[derive(Debug, Clone, PartialEq)]
+pub struct LinearMap {
+    offsets: Vec<i64>,
+    norm: Normaliser,
+    /// (features x offsets + 1) x 3, the last row the bias.
+    w: Array2<f64>,
+}
+
+/// Ridge penalty per training frame on z-normalised features (tiny: it only keeps the
+/// normal equations well conditioned).
+const RIDGE: f64 = 1e-4;
+
+impl LinearMap {
+    /// Offsets `-reach, -reach + step, ..., reach` frames (`reach = 0`: frame-wise).
+    fn offsets(reach: usize, step: usize) -> Vec<i64> {
+        if reach == 0 {
+            return vec![0];
+        }
+        let (r, st) = (reach as i64, step.max(1) as i64);
+        (-r / st..=r / st).map(|k| k * st).collect()
+    }
+
+    fn design(&self, x: &Array2<f64>) -> Array2<f64> {
+        let n = x.nrows();
+        let mut cols = Vec::with_capacity(self.offsets.len() + 1);
+        for &o in &self.offsets {
+            let idx: Vec<usize> = (0..n)
+                .map(|t| (t as i64 + o).clamp(0, n as i64 - 1) as usize)
+                .collect();
+            cols.push(x.select(Axis(0), &idx));
+        }
+        cols.push(Array2::ones((n, 1)));
+        let views: Vec<_> = cols.iter().map(|c| c.view()).collect();
+        // Every block has n rows: concatenation cannot fail.
+        concatenate(Axis(1), &views).unwrap_or_else(|_| Array2::zeros((n, 1)))
+    }
+
+    /// Fits the map on pairs of speech features and head tracks (their first 3 columns are
+    /// pitch, yaw, roll), with offsets every `step` frames within `+-reach` frames.
+    ///
+    /// # Errors
+    /// No training data, tracks of other columns, or a singular system.
+    pub fn fit(train: &[(&Track, &Track)], reach: usize, step: usize) -> Result<Self> {
+        let speech: Vec<&Track> = train.iter().map(|(s, _)| *s).collect();
+        let norm = Normaliser::fit(&speech)?;
+        let mut map = LinearMap {
+            offsets: Self::offsets(reach, step),
+            norm,
+            w: Array2::zeros((0, 3)),
+        };
+        let k = speech[0].n_dims() * map.offsets.len() + 1;
+        let mut xtx = Array2::<f64>::zeros((k, k));
+        let mut xty = Array2::<f64>::zeros((k, 3));
+        let mut n = 0usize;
+        for (s, h) in train {
+            let x = map.design(map.norm.apply(s)?.data());
+            let y = h.data().slice(s![.., ..3]);
+            xtx += &x.t().dot(&x);
+            xty += &x.t().dot(&y);
+            n += x.nrows();
+        }
+        for i in 0..k - 1 {
+            xtx[[i, i]] += RIDGE * n as f64;
+        }
+        let mut w = Array2::<f64>::zeros((k, 3));
+        for j in 0..3 {
+            let col = xtx.solve(&xty.column(j).to_owned())?;
+            w.column_mut(j).assign(&col);
+        }
+        map.w = w;
+        Ok(map)
+    }
+
+    /// Predicted pitch, yaw, roll (frames x 3) for speech features.
+    ///
+    /// # Errors
+    /// Features with other columns.
+    pub fn predict(&self, speech: &Track) -> Result<Array2<f64>> {
+        Ok(self.design(self.norm.apply(speech)?.data()).dot(&self.w))
+    }
+}
+
+/// The means over speakers (or recordings) of the four scores of the paper's tables.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ScoreSummary {
+    /// Global CCA before post-processing.
+    pub global_cca: f64,
+    /// Local CCA before post-processing.
+    pub local_cca: f64,
+    /// Global CCA after post-processing.
+    pub global_cca_post: f64,
+    /// Local CCA after post-processing.
+    pub local_cca_post: f64,
+}
+
+impl ScoreSummary {
+    /// The four scores by name, in a fixed order.
+    pub fn named(&self) -> [(&'static str, f64); 4] {
+        [
+            ("global_cca", self.global_cca),
+            ("local_cca", self.local_cca),
+            ("global_cca_post", self.global_cca_post),
+            ("local_cca_post", self.local_cca_post),
+        ]
+    }
+
+    /// The mean of several summaries.
+    ///
+    /// # Errors
+    /// An empty list.
+    pub fn mean(of: &[ScoreSummary]) -> Result<ScoreSummary> {
+        if of.is_empty() {
+            return Err(SystemError::Corpus("no scores to average".into()));
+        }
+        let n = of.len() as f64;
+        let sum = |f: fn(&ScoreSummary) -> f64| of.iter().map(f).sum::<f64>() / n;
+        Ok(ScoreSummary {
+            global_cca: sum(|s| s.global_cca),
+            local_cca: sum(|s| s.local_cca),
+            global_cca_post: sum(|s| s.global_cca_post),
+            local_cca_post: sum(|s| s.local_cca_post),
+        })
+    }
+}

@@ -1,0 +1,263 @@
+//! The one input pipeline of every system, shared by training, scoring and synthesis:
+//! speech features -> (z-normalise -> stack -> bottleneck net -> stack) -> the speaker
+//! network's inputs -> z-normalise -> network -> de-normalise -> pitch, yaw, roll.
+
+use crate::error::{Result, SystemError};
+use crate::system::System;
+use hms_nets::{predict_with, Inference, Network, SeqShape};
+use hms_post::VarianceRescaler;
+use hms_stack::stack_context;
+use hms_track::{Normaliser, Track};
+use ndarray::{s, Array2};
+
+/// Rows per forward pass of the bottleneck net (bounds memory on long recordings).
+const BN_CHUNK: usize = 4096;
+
+/// Converts a feature matrix to the networks' f32.
+pub(crate) fn to_f32(x: &Array2<f64>) -> Array2<f32> {
+    x.mapv(|v| v as f32)
+}
+
+/// The bottleneck stage: a net trained on all speakers, whose tapped layer's activations
+/// are stacked over `t-stack..t+stack` and joined to the speech features.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Bottleneck {
+    /// The bottleneck net (input: z-normalised speech stacked over `t-context..t+context`).
+    pub net: Network<f32>,
+    /// Normalisation of the speech features (training statistics of all speakers).
+    pub input_norm: Normaliser,
+    /// Normalisation of its head-motion targets (used in training only; kept for reuse).
+    pub output_norm: Normaliser,
+    /// Speech context of its input.
+    pub context: usize,
+    /// The layer whose output is the bottleneck feature (0-based).
+    pub tap: usize,
+    /// Context of the stacked bottleneck features.
+    pub stack: usize,
+}
+
+impl Bottleneck {
+    /// Checks that the parts fit one another: input width = speech columns x context
+    /// frames, a tap inside the network, matching normalisers.
+    ///
+    /// # Errors
+    /// [`SystemError::Input`] naming the mismatch.
+    pub fn check(&self) -> Result<()> {
+        let cfg = self.net.config();
+        let frames = 2 * self.context + 1;
+        let speech = self.input_norm.names().len();
+        if cfg.input() != speech * frames {
+            return Err(SystemError::Input(format!(
+                "the bottleneck net takes {} inputs, its normaliser has {speech} speech columns x {frames} context frames = {}",
+                cfg.input(),
+                speech * frames
+            )));
+        }
+        if self.tap + 1 >= cfg.layers().len() {
+            return Err(SystemError::Input(format!(
+                "bottleneck tap layer {} is not a hidden layer of a {}-layer net",
+                self.tap,
+                cfg.layers().len()
+            )));
+        }
+        if self.output_norm.names().len() != cfg.output() {
+            return Err(SystemError::Input(format!(
+                "the bottleneck net has {} outputs, its output normaliser {}",
+                cfg.output(),
+                self.output_norm.names().len()
+            )));
+        }
+        Ok(())
+    }
+
+    /// Units of the bottleneck layer.
+    pub fn units(&self) -> usize {
+        self.net.config().width_after(self.tap)
+    }
+
+    /// The bottleneck features of `speech` (frames x units, named `bn0`, `bn1`, ...).
+    ///
+    /// # Errors
+    /// Speech columns that differ from training.
+    pub fn features(&self, speech: &Track) -> Result<Track> {
+        let x = stack_context(&self.input_norm.apply(speech)?, self.context, self.context)?;
+        let n = x.n_frames();
+        let mut z = Array2::<f64>::zeros((n, self.units()));
+        for start in (0..n).step_by(BN_CHUNK) {
+            let end = (start + BN_CHUNK).min(n);
+            let xs = to_f32(&x.data().slice(s![start..end, ..]).to_owned());
+            let b =
+                self.net
+                    .forward_to(xs.view(), SeqShape::frames(end - start), Some(self.tap))?;
+            z.slice_mut(s![start..end, ..]).assign(&b.mapv(f64::from));
+        }
+        let names: Vec<String> = (0..self.units()).map(|k| format!("bn{k}")).collect();
+        Ok(Track::with_start(z, speech.rate(), speech.start(), names)?)
+    }
+}
+
+/// The inputs of a system's speaker networks, computed the same way in training and
+/// synthesis.
+#[derive(Debug, Clone, PartialEq)]
+pub struct InputPipeline {
+    system: System,
+    context: usize,
+    bottleneck: Option<Bottleneck>,
+}
+
+impl InputPipeline {
+    /// The pipeline of `system` with speech context `context` (used by `dnn`) and, for the
+    /// `*-bn` systems, the bottleneck stage.
+    ///
+    /// # Errors
+    /// A bottleneck stage missing for a `*-bn` system or given to another, or one whose parts
+    /// do not fit.
+    pub fn new(system: System, context: usize, bottleneck: Option<Bottleneck>) -> Result<Self> {
+        match (&bottleneck, system.uses_bottleneck()) {
+            (None, true) => {
+                return Err(SystemError::Input(format!(
+                    "{system} needs a bottleneck net"
+                )))
+            }
+            (Some(_), false) => {
+                return Err(SystemError::Input(format!(
+                    "{system} uses no bottleneck net"
+                )))
+            }
+            (Some(b), true) => b.check()?,
+            (None, false) => {}
+        }
+        Ok(Self {
+            system,
+            context,
+            bottleneck,
+        })
+    }
+
+    /// The system.
+    pub fn system(&self) -> System {
+        self.system
+    }
+
+    /// Speech context of `dnn`'s input.
+    pub fn context(&self) -> usize {
+        self.context
+    }
+
+    /// The bottleneck stage, if the system has one.
+    pub fn bottleneck(&self) -> Option<&Bottleneck> {
+        self.bottleneck.as_ref()
+    }
+
+    /// Columns of the speaker network's input for `speech` speech columns (572 for `dnn`
+    /// with 52 columns, 708 for the `*-bn` systems).
+    pub fn width(&self, speech: usize) -> usize {
+        let base = match self.system {
+            System::Dnn => speech * (2 * self.context + 1),
+            _ => speech,
+        };
+        base + self
+            .bottleneck
+            .as_ref()
+            .map_or(0, |b| b.units() * (2 * b.stack + 1))
+    }
+
+    /// How many frames of speech features on each side an input frame depends on.
+    pub fn reach(&self) -> usize {
+        match (&self.bottleneck, self.system) {
+            (Some(b), _) => b.context + b.stack,
+            (None, System::Dnn) => self.context,
+            (None, _) => 0,
+        }
+    }
+
+    /// The speaker network's (un-normalised) inputs for `speech` (frames x [`width`]).
+    ///
+    /// [`width`]: InputPipeline::width
+    ///
+    /// # Errors
+    /// Speech columns that differ from the bottleneck net's.
+    pub fn inputs(&self, speech: &Track) -> Result<Track> {
+        let base = if self.system == System::Dnn {
+            stack_context(speech, self.context, self.context)?
+        } else {
+            speech.clone()
+        };
+        match &self.bottleneck {
+            Some(b) => {
+                let z = stack_context(&b.features(speech)?, b.stack, b.stack)?;
+                Ok(Track::concat(&[&base, &z])?)
+            }
+            None => Ok(base),
+        }
+    }
+}
+
+/// One speaker's trained network with its normalisers, BLSTM inference and the training
+/// statistics the variance rescaler needs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SpeakerModel {
+    /// The network (z-normalised inputs to z-normalised 9 head-motion columns).
+    pub net: Network<f32>,
+    /// Normalisation of its inputs (this speaker's training statistics).
+    pub input_norm: Normaliser,
+    /// Normalisation of its 9 outputs; predictions are de-normalised with it.
+    pub output_norm: Normaliser,
+    /// How a BLSTM net runs over whole recordings (ignored by feed-forward nets).
+    pub inference: Inference,
+    /// Training standard deviations of pitch, yaw, roll (degrees) for variance rescaling.
+    pub rescaler: VarianceRescaler,
+}
+
+impl SpeakerModel {
+    /// Checks that the parts fit: the input normaliser's width is the net's input, the
+    /// output normaliser's its output (9), three rescaler deviations.
+    ///
+    /// # Errors
+    /// [`SystemError::Input`] naming the mismatch.
+    pub fn check(&self) -> Result<()> {
+        let cfg = self.net.config();
+        if self.input_norm.names().len() != cfg.input() {
+            return Err(SystemError::Input(format!(
+                "the network takes {} inputs, its input normaliser has {}",
+                cfg.input(),
+                self.input_norm.names().len()
+            )));
+        }
+        if self.output_norm.names().len() != cfg.output() || cfg.output() < 3 {
+            return Err(SystemError::Input(format!(
+                "the network has {} outputs, its output normaliser {} (at least pitch, yaw, roll are needed)",
+                cfg.output(),
+                self.output_norm.names().len()
+            )));
+        }
+        if self.rescaler.train_std().len() != 3 {
+            return Err(SystemError::Input(format!(
+                "the variance rescaler has {} deviations, pitch, yaw, roll need 3",
+                self.rescaler.train_std().len()
+            )));
+        }
+        self.inference.check()?;
+        Ok(())
+    }
+
+    /// The raw (not post-processed) pitch, yaw and roll in degrees, frames x 3, for
+    /// `inputs` from [`InputPipeline::inputs`].
+    ///
+    /// # Errors
+    /// Input columns that differ from training.
+    pub fn predict(&self, inputs: &Track) -> Result<Array2<f64>> {
+        self.predict_as(inputs, self.inference)
+    }
+
+    /// As [`SpeakerModel::predict`] with another BLSTM inference.
+    ///
+    /// # Errors
+    /// As [`SpeakerModel::predict`].
+    pub fn predict_as(&self, inputs: &Track, inference: Inference) -> Result<Array2<f64>> {
+        let x = to_f32(self.input_norm.apply(inputs)?.data());
+        let y = predict_with(&self.net, x.view(), inference)?;
+        let pred = self.output_norm.invert_matrix(y.mapv(f64::from).view())?;
+        Ok(pred.slice(s![.., ..3]).to_owned())
+    }
+}

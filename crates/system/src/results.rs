@@ -1,0 +1,377 @@
+//! What an experiment reports (`results.json` is its serialisation) and the CCA regression
+//! guard that compares it with a committed baseline.
+
+use crate::config::SystemConfig;
+use crate::error::{Result, SystemError};
+use crate::eval::{CcaScores, MotionScores, ScoreSummary};
+use crate::system::System;
+use hms_cca::MotionStats;
+use hms_nets::{Inference, NetConfig, TrainReport};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// The `format` field of `results.json`.
+pub const RESULTS_FORMAT: &str = "hmsynth-results";
+/// The results format version.
+pub const RESULTS_VERSION: u32 = 1;
+
+/// One trained network: layout, training curve, cost.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NetSummary {
+    /// Which network (`bottleneck`, `dnn-bn/spk1`).
+    pub name: String,
+    /// Its layout.
+    pub layout: NetConfig,
+    /// Parameters.
+    pub params: usize,
+    /// Frames per training epoch.
+    pub train_frames: usize,
+    /// The training report (every epoch's losses, the best epoch).
+    pub report: TrainReport,
+    /// Wall time of the training in seconds (0 when reused from a stored step).
+    pub seconds: f64,
+    /// FLOPs of the matrix products of the training (forward, weight and input gradients per
+    /// training frame, plus the validation forward passes).
+    pub flops: f64,
+    /// Whether it was reused from a stored step instead of trained in this run.
+    pub reused: bool,
+}
+
+impl NetSummary {
+    /// Achieved GFLOP/s of the training (0 when reused).
+    pub fn gflops(&self) -> f64 {
+        if self.seconds > 0.0 {
+            self.flops / self.seconds / 1e9
+        } else {
+            0.0
+        }
+    }
+}
+
+/// How a BLSTM speaker net runs over whole recordings, and the validation losses that chose it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct InferenceChoice {
+    /// The inference kept.
+    pub chosen: Inference,
+    /// Validation loss of each candidate.
+    pub candidates: Vec<(Inference, f64)>,
+}
+
+/// The scores of one test recording.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RecordingScores {
+    /// Recording id.
+    pub recording: String,
+    /// Frames scored.
+    pub frames: usize,
+    /// Before post-processing.
+    pub raw: CcaScores,
+    /// After post-processing.
+    pub post: CcaScores,
+    /// Motion metrics of the post-processed motion against the original.
+    pub motion: MotionScores,
+}
+
+/// One speaker's part of an entry.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SpeakerResult {
+    /// Speaker id.
+    pub speaker: String,
+    /// The speaker network's training (systems only).
+    pub net: Option<NetSummary>,
+    /// BLSTM inference choice (BLSTM systems only).
+    pub inference: Option<InferenceChoice>,
+    /// Scores per test recording.
+    pub test: Vec<RecordingScores>,
+    /// Means over the test recordings.
+    pub mean: ScoreSummary,
+}
+
+/// What an entry of the comparison is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum EntryKind {
+    /// One of the paper's systems, trained.
+    System(System),
+    /// The same system with its initial (untrained) speaker networks: a control.
+    Untrained(System),
+    /// A ridge-regression map from speech features with `+-reach` frames of context.
+    Linear {
+        /// Context frames on each side (0: frame-wise).
+        reach: usize,
+    },
+}
+
+/// One row of the comparison: a system, a control or a baseline, scored alike.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Entry {
+    /// Display name (`dnn-bn`, `dnn-bn (untrained)`, `linear +-1 s`).
+    pub name: String,
+    /// What it is.
+    pub kind: EntryKind,
+    /// Per speaker.
+    pub speakers: Vec<SpeakerResult>,
+    /// Means over the speakers.
+    pub mean: ScoreSummary,
+}
+
+/// The original motion of a test recording, for comparison with the synthesised metrics.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OriginalMotion {
+    /// Speaker.
+    pub speaker: String,
+    /// Recording.
+    pub recording: String,
+    /// Its mean velocity, acceleration and jerk magnitudes.
+    pub stats: MotionStats,
+}
+
+/// The corpus an experiment ran on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CorpusSummary {
+    /// Corpus name.
+    pub name: String,
+    /// SHA-256 of the manifest file, if known.
+    pub manifest_sha256: Option<String>,
+    /// Speakers.
+    pub speakers: Vec<String>,
+    /// Recording ids per split (`train`, `valid`, `test`).
+    pub recordings: BTreeMap<String, Vec<String>>,
+    /// Frames per split.
+    pub frames: BTreeMap<String, usize>,
+    /// Speech input columns (28 acoustic, or 52 with EMA).
+    pub speech_columns: usize,
+}
+
+/// Wall times and FLOPs of a run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct Timings {
+    /// Whole run, in seconds (loading to results).
+    pub total_seconds: f64,
+    /// Training of all networks, in seconds.
+    pub training_seconds: f64,
+    /// FLOPs of all training (see [`NetSummary::flops`]).
+    pub training_flops: f64,
+    /// The 2-thread sgemm rate measured in the same process, GFLOP/s, if measured.
+    pub sgemm_gflops: Option<f64>,
+    /// `training_flops / sgemm rate`, seconds: the FLOP-bound limit of the training.
+    pub flop_limit_seconds: Option<f64>,
+    /// Named phases (loading, evaluation, ...) in seconds.
+    pub phases: BTreeMap<String, f64>,
+}
+
+/// Everything an experiment reports.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Results {
+    /// [`RESULTS_FORMAT`].
+    pub format: String,
+    /// [`RESULTS_VERSION`].
+    pub version: u32,
+    /// The corpus.
+    pub corpus: CorpusSummary,
+    /// The configuration of every system.
+    pub config: SystemConfig,
+    /// Updates per epoch of each kind of network (frame nets, window nets), per speaker.
+    pub updates_per_epoch: BTreeMap<String, usize>,
+    /// The bottleneck net, if any system used it.
+    pub bottleneck: Option<NetSummary>,
+    /// The trained systems.
+    pub systems: Vec<Entry>,
+    /// Untrained controls, one per system.
+    pub controls: Vec<Entry>,
+    /// Linear baselines.
+    pub baselines: Vec<Entry>,
+    /// The original test motion.
+    pub original: Vec<OriginalMotion>,
+    /// Time and FLOPs.
+    pub timings: Timings,
+    /// Versions, threads, machine (free-form, filled by the program that ran it).
+    pub environment: BTreeMap<String, String>,
+}
+
+impl Results {
+    /// The trained system's entry.
+    pub fn system(&self, s: System) -> Option<&Entry> {
+        self.systems.iter().find(|e| e.kind == EntryKind::System(s))
+    }
+
+    /// Every entry: systems, controls, baselines.
+    pub fn entries(&self) -> impl Iterator<Item = &Entry> {
+        self.systems
+            .iter()
+            .chain(&self.controls)
+            .chain(&self.baselines)
+    }
+
+    /// Reads `results.json` text, checking format and version.
+    ///
+    /// # Errors
+    /// Other JSON, another format or version.
+    pub fn from_json(text: &[u8]) -> Result<Self> {
+        let v: serde_json::Value = serde_json::from_slice(text)
+            .map_err(|e| SystemError::Input(format!("results: not valid JSON: {e}")))?;
+        if v["format"] != RESULTS_FORMAT || v["version"] != RESULTS_VERSION {
+            return Err(SystemError::Input(format!(
+                "results: format {} version {}, this build reads {RESULTS_FORMAT} version {RESULTS_VERSION}",
+                v["format"], v["version"]
+            )));
+        }
+        serde_json::from_value(v).map_err(|e| SystemError::Input(format!("results: {e}")))
+    }
+}
+
+/// A committed baseline of the four mean scores per system, with the settings it was
+/// measured under and the tolerance below it that a run may fall.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Baseline {
+    /// What it is.
+    pub what: String,
+    /// How and where it was measured.
+    pub source: String,
+    /// How to renew it.
+    pub renew: String,
+    /// A run fails if a mean score falls more than this below the baseline's.
+    pub tolerance: f64,
+    /// Why that tolerance.
+    pub tolerance_why: String,
+    /// The corpus name it was measured on.
+    pub corpus: String,
+    /// The configuration it was measured with.
+    pub config: SystemConfig,
+    /// Per system, the mean scores.
+    pub systems: BTreeMap<String, ScoreSummary>,
+    /// Per system, the mean scores of its untrained control (for the margins).
+    #[serde(default)]
+    pub controls: BTreeMap<String, ScoreSummary>,
+}
+
+/// One compared score.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ScoreCheck {
+    /// System.
+    pub system: String,
+    /// Score name.
+    pub score: String,
+    /// This run's value.
+    pub value: f64,
+    /// The baseline's.
+    pub baseline: f64,
+    /// Whether it is within the tolerance (not more than it below the baseline).
+    pub ok: bool,
+}
+
+/// Compares every system of `results` with `baseline`.
+///
+/// # Errors
+/// [`SystemError::Baseline`] for a baseline of other settings (naming the first fields that
+/// differ), a system the baseline lacks, an invalid tolerance, or any score more than the
+/// tolerance below its baseline (listing every one).
+pub fn check_baseline(results: &Results, baseline: &Baseline) -> Result<Vec<ScoreCheck>> {
+    check_baseline_settings(&results.config, &results.corpus.name, baseline)?;
+    let mut checks = Vec::new();
+    for e in &results.systems {
+        let EntryKind::System(s) = e.kind else {
+            continue;
+        };
+        let base = baseline.systems.get(s.name()).ok_or_else(|| {
+            SystemError::Baseline(format!(
+                "the baseline has no entry for {s} (it has: {})",
+                baseline
+                    .systems
+                    .keys()
+                    .cloned()
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ))
+        })?;
+        for ((name, v), (_, b)) in e.mean.named().into_iter().zip(base.named()) {
+            checks.push(ScoreCheck {
+                system: s.name().into(),
+                score: name.into(),
+                value: v,
+                baseline: b,
+                ok: v.is_finite() && v >= b - baseline.tolerance,
+            });
+        }
+    }
+    let failed: Vec<String> = checks
+        .iter()
+        .filter(|c| !c.ok)
+        .map(|c| {
+            format!(
+                "{} {} = {:.4} is below the baseline {:.4} - tolerance {}",
+                c.system, c.score, c.value, c.baseline, baseline.tolerance
+            )
+        })
+        .collect();
+    if !failed.is_empty() {
+        return Err(SystemError::Baseline(format!(
+            "CCA regression:\n{}",
+            failed.join("\n")
+        )));
+    }
+    Ok(checks)
+}
+
+/// Checks that `baseline` was measured with `config` on the corpus named `corpus` and has a
+/// valid tolerance, before anything is trained.
+///
+/// # Errors
+/// As [`check_baseline`].
+pub fn check_baseline_settings(
+    config: &SystemConfig,
+    corpus: &str,
+    baseline: &Baseline,
+) -> Result<()> {
+    if !(baseline.tolerance.is_finite() && baseline.tolerance >= 0.0) {
+        return Err(SystemError::Baseline(format!(
+            "baseline tolerance {} must be a number >= 0",
+            baseline.tolerance
+        )));
+    }
+    if baseline.corpus != corpus {
+        return Err(SystemError::Baseline(format!(
+            "the baseline was measured on corpus {:?}, this run uses {corpus:?}",
+            baseline.corpus
+        )));
+    }
+    if &baseline.config != config {
+        let a = serde_json::to_value(&baseline.config).unwrap_or_default();
+        let b = serde_json::to_value(config).unwrap_or_default();
+        let mut diffs = Vec::new();
+        diff_values("", &a, &b, &mut diffs);
+        return Err(SystemError::Baseline(format!(
+            "the baseline was measured with other settings: {}",
+            diffs.join("; ")
+        )));
+    }
+    Ok(())
+}
+
+/// Leaf paths where two JSON values differ, as `path: baseline A, this run B` (at most 8).
+fn diff_values(path: &str, a: &serde_json::Value, b: &serde_json::Value, out: &mut Vec<String>) {
+    use serde_json::Value;
+    if out.len() >= 8 {
+        return;
+    }
+    match (a, b) {
+        (Value::Object(x), Value::Object(y)) => {
+            let keys: std::collections::BTreeSet<&String> = x.keys().chain(y.keys()).collect();
+            for k in keys {
+                let p = if path.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{path}.{k}")
+                };
+                diff_values(
+                    &p,
+                    x.get(k).unwrap_or(&Value::Null),
+                    y.get(k).unwrap_or(&Value::Null),
+                    out,
+                );
+            }
+        }
+        _ if a != b => out.push(format!("{path}: baseline {a}, this run {b}")),
+        _ => {}
+    }
+}

@@ -1,0 +1,376 @@
+//! Synthesis: speech in, post-processed pitch, yaw and roll out, either from a whole recording
+//! or streamed in chunks (bounded memory for long audio), both through the same pipeline.
+//!
+//! Streaming: the audio is resampled to 16 kHz as it arrives (exactly as for the whole
+//! recording), and every `chunk_frames` frames are computed from the samples of the chunk plus
+//! a halo on each side that covers every context the system uses (framing, smoothing and
+//! deltas of the front-end, the speech and bottleneck stacking, and for BLSTM systems the
+//! recurrent context), then the halo is dropped. Only the raw angles (3 numbers per 10 ms)
+//! are kept until the end, when the variance rescaling (which needs the statistics of the whole
+//! output) and the smoothing run. Feed-forward systems give the same frames as a whole-file run
+//! up to float rounding; BLSTM systems differ by the little that context beyond the halo
+//! changes (measured in the crate's tests).
+
+use crate::bundle::SystemBundle;
+use crate::config::PostConfig;
+use crate::error::{Result, SystemError};
+use crate::pipeline::SpeakerModel;
+use hms_nets::Inference;
+use hms_post::{Edge, SavitzkyGolay, VarianceRescaler};
+use hms_speech::{Frontend, StreamResampler, HOP, RATE};
+use hms_track::Track;
+use ndarray::{s, Array2, Axis};
+
+/// Frames of context the front-end needs on each side of a frame for it to equal the
+/// whole-recording result: the 400-sample window reaches 2 frames, the 11-frame smoother 5 and
+/// the deltas 1 more; one frame of margin.
+const FRONTEND_HALO: usize = 9;
+/// Default extra context of a BLSTM net run as one sequence per chunk (10 s).
+pub const BLSTM_WHOLE_HALO: usize = 1000;
+
+/// Options of a synthesis run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SynthOptions {
+    /// Frames computed per chunk besides its halo (`usize::MAX`: the whole recording at once).
+    pub chunk_frames: usize,
+    /// Extra context frames on each side of a chunk for a BLSTM net run as one sequence
+    /// (windowed BLSTM inference and feed-forward nets need none beyond their own reach).
+    pub blstm_halo: usize,
+    /// Motion amplitude multiplier around the mean (1 = as synthesised).
+    pub scale: f64,
+    /// Savitzky-Golay window in frames (`None`: the bundle's; `Some(0)`: no smoothing).
+    pub smooth_window: Option<usize>,
+    /// Variance rescaling (`None`: the bundle's setting).
+    pub rescale: Option<bool>,
+}
+
+impl Default for SynthOptions {
+    /// Chunks of 2 minutes, a 10 s BLSTM halo, the bundle's post-processing.
+    fn default() -> Self {
+        Self {
+            chunk_frames: 12_000,
+            blstm_halo: BLSTM_WHOLE_HALO,
+            scale: 1.0,
+            smooth_window: None,
+            rescale: None,
+        }
+    }
+}
+
+impl SynthOptions {
+    /// All at once: the whole recording as one chunk.
+    pub fn whole() -> Self {
+        Self {
+            chunk_frames: usize::MAX,
+            ..Self::default()
+        }
+    }
+
+    fn check(&self) -> Result<()> {
+        if self.chunk_frames == 0 {
+            return Err(SystemError::config("chunk_frames", 0, "must be >= 1"));
+        }
+        if !(self.scale.is_finite() && self.scale >= 0.0 && self.scale <= 100.0) {
+            return Err(SystemError::config(
+                "scale",
+                self.scale,
+                "must be in [0, 100]",
+            ));
+        }
+        if let Some(w) = self.smooth_window {
+            if w != 0 && (w % 2 == 0 || !(5..=10_001).contains(&w)) {
+                return Err(SystemError::config(
+                    "smooth_window",
+                    w,
+                    "must be 0 (off) or odd in 5..=10001",
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Post-processes raw angles (frames x 3): variance rescaling to the training statistics
+/// (a column that is constant in `raw`, e.g. for silence, is left as it is), Savitzky-Golay
+/// smoothing (scipy's `interp` edges), then amplitude scaling around the mean.
+///
+/// # Errors
+/// Non-finite values, or fewer frames than the smoothing window.
+pub fn post_process(
+    raw: &Array2<f64>,
+    rescaler: &VarianceRescaler,
+    post: &PostConfig,
+    scale: f64,
+) -> Result<Array2<f64>> {
+    let mut y = raw.clone();
+    if post.rescale {
+        let std = y.std_axis(Axis(0), 0.0);
+        let moving: Vec<usize> = (0..y.ncols()).filter(|&j| std[j] > 1e-9).collect();
+        if !moving.is_empty() {
+            let sel = y.select(Axis(1), &moving);
+            let r = VarianceRescaler::from_std(rescaler.train_std().select(Axis(0), &moving))?;
+            let done = r.apply(sel.view())?;
+            for (k, &j) in moving.iter().enumerate() {
+                y.column_mut(j).assign(&done.column(k));
+            }
+        }
+    }
+    if post.smooth_window > 0 {
+        let w = post.smooth_window;
+        if y.nrows() < w {
+            return Err(SystemError::Input(format!(
+                "{} frames ({:.2} s) are fewer than the {w}-frame smoothing window; synthesis needs at least {:.2} s of audio (or turn smoothing off)",
+                y.nrows(),
+                y.nrows() as f64 / 100.0,
+                w as f64 / 100.0
+            )));
+        }
+        y = SavitzkyGolay::new(w, post.smooth_order)?.apply(y.view(), Edge::Interp)?;
+    }
+    if scale != 1.0 {
+        let mean = y
+            .mean_axis(Axis(0))
+            .unwrap_or_else(|| ndarray::Array1::zeros(3));
+        y = (&y - &mean) * scale + &mean;
+    }
+    Ok(y)
+}
+
+impl SystemBundle {
+    /// Raw pitch, yaw and roll (degrees, frames x 3) for speech features `speech` (the columns
+    /// of [`SystemBundle::speech_columns`], on the 100 Hz grid) of `speaker`: the pipeline and
+    /// the speaker's network, no post-processing.
+    ///
+    /// # Errors
+    /// An unknown speaker or features with other columns.
+    pub fn predict_raw(&self, speech: &Track, speaker: &str) -> Result<Array2<f64>> {
+        let s = self.speaker(speaker)?;
+        s.predict(&self.pipeline().inputs(speech)?)
+    }
+
+    /// Post-processes raw angles of `speaker` as the bundle says (see [`post_process`]).
+    ///
+    /// # Errors
+    /// As [`post_process`].
+    pub fn post_process(
+        &self,
+        raw: &Array2<f64>,
+        speaker: &str,
+        opts: &SynthOptions,
+    ) -> Result<Array2<f64>> {
+        let s = self.speaker(speaker)?;
+        let mut post = *self.post();
+        if let Some(w) = opts.smooth_window {
+            post.smooth_window = w;
+        }
+        if let Some(r) = opts.rescale {
+            post.rescale = r;
+        }
+        post_process(raw, &s.rescaler, &post, opts.scale)
+    }
+
+    /// Head motion for `samples` (one channel, any rate) spoken by `speaker`: pitch, yaw and
+    /// roll in degrees at 100 Hz, one frame per 10 ms of 16 kHz audio (`ceil(n / 160)` frames
+    /// for `n` samples after resampling), post-processed, streamed in chunks with the default
+    /// [`SynthOptions`].
+    ///
+    /// # Errors
+    /// As [`Synthesiser::push`] and [`Synthesiser::finish`].
+    pub fn synthesise(&self, samples: &[f64], rate: u32, speaker: &str) -> Result<Track> {
+        self.synthesise_with(samples, rate, speaker, &SynthOptions::default())
+    }
+
+    /// As [`SystemBundle::synthesise`] with options.
+    ///
+    /// # Errors
+    /// As [`Synthesiser::push`] and [`Synthesiser::finish`].
+    pub fn synthesise_with(
+        &self,
+        samples: &[f64],
+        rate: u32,
+        speaker: &str,
+        opts: &SynthOptions,
+    ) -> Result<Track> {
+        let mut s = self.synthesiser(rate, speaker, *opts)?;
+        s.push(samples)?;
+        s.finish()
+    }
+
+    /// A streaming synthesiser for audio at `rate` Hz spoken by `speaker`.
+    ///
+    /// # Errors
+    /// A system that cannot take audio (trained on measured EMA), an unknown speaker, a bad
+    /// rate or option.
+    pub fn synthesiser(
+        &self,
+        rate: u32,
+        speaker: &str,
+        opts: SynthOptions,
+    ) -> Result<Synthesiser<'_>> {
+        opts.check()?;
+        if !self.takes_audio() {
+            return Err(SystemError::Input(format!(
+                "this {} system was trained with the corpus's measured EMA ({} speech columns), which new speech does not have; train it with 28 acoustic inputs or with EMA from inversion",
+                self.system(),
+                self.speech_columns().len()
+            )));
+        }
+        if !(4_000..=768_000).contains(&rate) {
+            return Err(SystemError::Input(format!(
+                "sample rate {rate} Hz is outside 4000..=768000 Hz"
+            )));
+        }
+        let model = self.speaker(speaker)?;
+        let recurrent_halo = if self.system().is_recurrent() {
+            match model.inference {
+                Inference::Whole => opts.blstm_halo,
+                Inference::Windows { window, .. } => window,
+            }
+        } else {
+            0
+        };
+        Ok(Synthesiser {
+            bundle: self,
+            model,
+            frontend: Frontend::new(self.config().frontend)?,
+            resampler: StreamResampler::new(rate, RATE)?,
+            opts,
+            halo: FRONTEND_HALO + self.pipeline().reach() + recurrent_halo,
+            buf: Vec::new(),
+            buf_start: 0,
+            done: 0,
+            raw: Vec::new(),
+            speaker: speaker.to_string(),
+        })
+    }
+}
+
+/// Synthesis of one recording fed in pieces; see the module docs.
+pub struct Synthesiser<'a> {
+    bundle: &'a SystemBundle,
+    model: &'a SpeakerModel,
+    frontend: Frontend,
+    resampler: StreamResampler,
+    opts: SynthOptions,
+    halo: usize,
+    /// 16 kHz samples from global sample `buf_start` on.
+    buf: Vec<f64>,
+    buf_start: usize,
+    /// Frames computed so far.
+    done: usize,
+    /// Raw angles of the frames computed so far, flat frames x 3.
+    raw: Vec<f64>,
+    speaker: String,
+}
+
+impl std::fmt::Debug for Synthesiser<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Synthesiser")
+            .field("system", &self.bundle.system())
+            .field("speaker", &self.speaker)
+            .field("frames_done", &self.done)
+            .finish()
+    }
+}
+
+impl Synthesiser<'_> {
+    /// Frames computed so far.
+    pub fn frames_done(&self) -> usize {
+        self.done
+    }
+
+    /// Frames of context on each side of a chunk.
+    pub fn halo(&self) -> usize {
+        self.halo
+    }
+
+    /// Feeds more samples (at the synthesiser's rate); computes every chunk they complete.
+    ///
+    /// # Errors
+    /// Non-finite samples, or a failure of the front-end or the networks.
+    pub fn push(&mut self, samples: &[f64]) -> Result<()> {
+        if let Some(i) = samples.iter().position(|v| !v.is_finite()) {
+            return Err(SystemError::Input(format!(
+                "sample {i} of this piece is {}, not a finite number",
+                samples[i]
+            )));
+        }
+        self.resampler.push(samples, &mut self.buf)?;
+        // A frame t is complete when samples up to 160 t + 200 have arrived.
+        let complete = (self.buf_start + self.buf.len()).saturating_sub(200) / HOP;
+        let c = self.opts.chunk_frames;
+        while c != usize::MAX && self.done + c + self.halo <= complete {
+            let end = self.done + c;
+            self.compute(end, false)?;
+        }
+        Ok(())
+    }
+
+    /// Computes frames `self.done..end` from the buffered samples; `last` when the buffer
+    /// ends where the recording does.
+    fn compute(&mut self, end: usize, last: bool) -> Result<()> {
+        let first = self.done.saturating_sub(self.halo);
+        let s0 = first * HOP;
+        let buf_end = self.buf_start + self.buf.len();
+        let s1 = if last {
+            buf_end
+        } else {
+            ((end + self.halo) * HOP + 200).min(buf_end)
+        };
+        let lo = s0 - self.buf_start;
+        let hi = s1 - self.buf_start;
+        let feats = self.frontend.extract(&self.buf[lo..hi], RATE)?;
+        // Sub-buffer frame k is global frame first + k.
+        let speech = Track::with_start(
+            feats.data().clone(),
+            100.0,
+            first as f64 / 100.0,
+            feats.names().to_vec(),
+        )?;
+        let inputs = self.bundle.pipeline().inputs(&speech)?;
+        let raw = self.model.predict(&inputs)?;
+        let (a, b) = (self.done - first, end - first);
+        if b > raw.nrows() {
+            return Err(SystemError::Input(format!(
+                "internal framing: {} frames computed, {b} needed",
+                raw.nrows()
+            )));
+        }
+        self.raw.extend(raw.slice(s![a..b, ..]).iter().copied());
+        self.done = end;
+        // Keep only the samples the next chunk's halo needs.
+        let keep_from = (self.done.saturating_sub(self.halo) * HOP).max(self.buf_start);
+        self.buf.drain(..keep_from - self.buf_start);
+        self.buf_start = keep_from;
+        Ok(())
+    }
+
+    /// Flushes the resampler, computes the remaining frames and post-processes the whole
+    /// output: pitch, yaw and roll in degrees at 100 Hz.
+    ///
+    /// # Errors
+    /// Audio too short for the front-end (25 ms) or the smoothing window, or a failure of
+    /// the front-end, networks or post-processing.
+    pub fn finish(mut self) -> Result<Track> {
+        let mut tail = Vec::new();
+        let resampler = std::mem::replace(&mut self.resampler, StreamResampler::new(RATE, RATE)?);
+        resampler.finish(&mut tail)?;
+        self.buf.extend(tail);
+        let total_samples = self.buf_start + self.buf.len();
+        if total_samples < hms_speech::FRAME_LEN {
+            return Err(SystemError::Input(format!(
+                "{total_samples} samples at 16 kHz ({:.1} ms) are too short: synthesis needs at least {} samples (25 ms)",
+                total_samples as f64 / 16.0,
+                hms_speech::FRAME_LEN
+            )));
+        }
+        let frames = total_samples.div_ceil(HOP);
+        if self.done < frames {
+            self.compute(frames, true)?;
+        }
+        let raw = Array2::from_shape_vec((frames, 3), std::mem::take(&mut self.raw))
+            .map_err(|e| SystemError::Input(format!("internal: {e}")))?;
+        let y = self.bundle.post_process(&raw, &self.speaker, &self.opts)?;
+        Ok(Track::new(y, 100.0, vec!["pitch", "yaw", "roll"])?)
+    }
+}

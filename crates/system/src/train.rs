@@ -1,0 +1,897 @@
+//! Training and scoring the systems on a corpus: the bottleneck net (trained once, shared by
+//! the `*-bn` systems), one speaker-dependent net per speaker and system, the BLSTM inference
+//! choice on validation data, the untrained controls and the linear baselines, all scored on
+//! the test recordings alike. Progress, cancellation and resumable steps go through [`Hooks`],
+//! so this crate neither prints nor knows where anything is stored.
+
+use crate::bundle::{Provenance, SystemBundle};
+use crate::config::{EmaInput, SystemConfig};
+use crate::error::{Result, SystemError};
+use crate::eval::{cca_scores, motion_scores, LinearMap, ScoreSummary};
+use crate::pipeline::{to_f32, Bottleneck, InputPipeline, SpeakerModel};
+use crate::results::{
+    CorpusSummary, Entry, EntryKind, InferenceChoice, NetSummary, OriginalMotion, RecordingScores,
+    Results, SpeakerResult, Timings, RESULTS_FORMAT, RESULTS_VERSION,
+};
+use crate::synth::post_process;
+use crate::system::System;
+use hms_corpus::{LoadedRecording, Split};
+use hms_nets::{
+    evaluate, train_monitored, BatchProgress, EpochReport, Inference, ModelFile, Monitor,
+    NetConfig, NetError, Network, Sequence, TrainReport,
+};
+use hms_post::VarianceRescaler;
+use hms_track::{Normaliser, Track};
+use ndarray::{concatenate, s, Array2, Axis};
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+/// The identity of a resumable step: a readable name and a hash of everything it depends on
+/// (settings and input data), so a changed setting or input gives another key.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub struct StepKey {
+    /// `bottleneck` or `<system>/<speaker>`.
+    pub name: String,
+    /// Hex SHA-256 of its inputs and settings.
+    pub hash: String,
+}
+
+/// Something that happened during a run.
+#[derive(Debug, Clone, Copy)]
+pub enum Event<'a> {
+    /// A step begins (`index` of `of`); `reused` when a stored result will be used.
+    StepStarted {
+        /// Its name.
+        step: &'a str,
+        /// 0-based.
+        index: usize,
+        /// Steps in the run.
+        of: usize,
+        /// Whether its result comes from the step store.
+        reused: bool,
+    },
+    /// A network finished an epoch.
+    Epoch {
+        /// The step.
+        step: &'a str,
+        /// The epoch's report.
+        report: &'a EpochReport,
+        /// The schedule's maximum.
+        max_epochs: usize,
+    },
+    /// A network made an update.
+    Update {
+        /// The step.
+        step: &'a str,
+        /// Progress through the epoch.
+        progress: &'a BatchProgress,
+        /// The schedule's maximum.
+        max_epochs: usize,
+    },
+    /// A step finished.
+    StepDone {
+        /// The step.
+        step: &'a str,
+        /// Its wall time in seconds.
+        seconds: f64,
+    },
+    /// Something worth telling (a stored step that could not be read, a choice made).
+    Note {
+        /// The step.
+        step: &'a str,
+        /// What happened.
+        message: &'a str,
+    },
+}
+
+/// What a run tells and asks its caller. Every method has a default that does nothing.
+pub trait Hooks {
+    /// Progress.
+    fn event(&mut self, _event: Event<'_>) {}
+    /// Asked between updates; `true` stops the run with [`SystemError::Cancelled`].
+    fn cancelled(&self) -> bool {
+        false
+    }
+    /// The stored result of a step, if there is one (resume).
+    fn load_step(&mut self, _key: &StepKey) -> Option<Vec<u8>> {
+        None
+    }
+    /// Stores a completed step's result.
+    ///
+    /// # Errors
+    /// The store's own failures.
+    fn save_step(&mut self, _key: &StepKey, _bytes: &[u8]) -> Result<()> {
+        Ok(())
+    }
+}
+
+/// Hooks that do nothing.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct NoHooks;
+
+impl Hooks for NoHooks {}
+
+/// What an experiment trains and scores.
+#[derive(Debug, Clone, Copy)]
+pub struct ExperimentInput<'a> {
+    /// The loaded corpus (every recording's speech, head and optional EMA tracks).
+    pub corpus: &'a [LoadedRecording],
+    /// Its name.
+    pub corpus_name: &'a str,
+    /// SHA-256 of its manifest, for provenance.
+    pub manifest_sha256: Option<&'a str>,
+    /// The systems to train.
+    pub systems: &'a [System],
+    /// Their configuration.
+    pub config: &'a SystemConfig,
+    /// Also score the untrained controls and the linear baselines.
+    pub comparisons: bool,
+}
+
+/// The synthesised motion of one test recording (for files and plots).
+#[derive(Debug, Clone, PartialEq)]
+pub struct TestMotion {
+    /// The entry (`dnn-bn`, `linear +-1 s`).
+    pub entry: String,
+    /// Speaker.
+    pub speaker: String,
+    /// Recording.
+    pub recording: String,
+    /// Time of the first frame (s).
+    pub start: f64,
+    /// Original pitch, yaw, roll (degrees, frames x 3).
+    pub original: Array2<f64>,
+    /// Synthesised before post-processing.
+    pub raw: Array2<f64>,
+    /// Synthesised after post-processing.
+    pub post: Array2<f64>,
+}
+
+/// The outcome of [`run_experiment`].
+#[derive(Debug, Clone)]
+pub struct Experiment {
+    /// Everything scored.
+    pub results: Results,
+    /// One trained bundle per system, in the order asked.
+    pub bundles: Vec<SystemBundle>,
+    /// The synthesised test motion of every entry.
+    pub motion: Vec<TestMotion>,
+}
+
+/// What a stored net step holds.
+#[derive(Serialize, Deserialize)]
+struct StoredNet {
+    model: Vec<u8>,
+    report: TrainReport,
+    seconds: f64,
+    flops: f64,
+    inference: Option<InferenceChoice>,
+}
+
+/// Version of the stored-step encoding (part of every key).
+const STEP_VERSION: &str = "hmsynth-step-1";
+
+struct KeyHasher(Sha256);
+
+impl KeyHasher {
+    fn new(kind: &str) -> Self {
+        let mut h = Sha256::new();
+        h.update(STEP_VERSION);
+        h.update(kind);
+        KeyHasher(h)
+    }
+    fn json(&mut self, v: &impl Serialize) {
+        self.0.update(serde_json::to_vec(v).unwrap_or_default());
+    }
+    fn text(&mut self, t: &str) {
+        self.0.update((t.len() as u64).to_le_bytes());
+        self.0.update(t);
+    }
+    fn finish(self, name: &str) -> StepKey {
+        StepKey {
+            name: name.to_string(),
+            hash: self
+                .0
+                .finalize()
+                .iter()
+                .map(|b| format!("{b:02x}"))
+                .collect(),
+        }
+    }
+}
+
+fn track_hash(t: &Track) -> String {
+    let mut h = Sha256::new();
+    for n in t.names() {
+        h.update((n.len() as u64).to_le_bytes());
+        h.update(n);
+    }
+    h.update(t.rate().to_le_bytes());
+    h.update(t.start().to_le_bytes());
+    h.update((t.n_frames() as u64).to_le_bytes());
+    for v in t.data().iter() {
+        h.update(v.to_le_bytes());
+    }
+    h.finalize().iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// One recording as the systems see it.
+struct Rec<'a> {
+    r: &'a LoadedRecording,
+    speech: Track,
+    hash: String,
+}
+
+/// Hands a network's progress to the hooks.
+struct NetMonitor<'h> {
+    hooks: &'h mut dyn Hooks,
+    step: String,
+    max_epochs: usize,
+}
+
+impl Monitor for NetMonitor<'_> {
+    fn on_epoch(&mut self, report: &EpochReport) {
+        self.hooks.event(Event::Epoch {
+            step: &self.step,
+            report,
+            max_epochs: self.max_epochs,
+        });
+    }
+    fn on_batch(&mut self, progress: &BatchProgress) {
+        self.hooks.event(Event::Update {
+            step: &self.step,
+            progress,
+            max_epochs: self.max_epochs,
+        });
+    }
+    fn cancelled(&self) -> bool {
+        self.hooks.cancelled()
+    }
+}
+
+fn f32_pair(x: &Track, y: &Track) -> (Array2<f32>, Array2<f32>) {
+    (to_f32(x.data()), to_f32(y.data()))
+}
+
+fn seqs(v: &[(Array2<f32>, Array2<f32>)]) -> Vec<Sequence<'_, f32>> {
+    v.iter()
+        .map(|(x, y)| Sequence {
+            x: x.view(),
+            y: y.view(),
+        })
+        .collect()
+}
+
+/// Trains one net (or takes it from the step store), reporting through the hooks.
+#[allow(clippy::too_many_arguments)]
+fn fit_net(
+    hooks: &mut dyn Hooks,
+    key: &StepKey,
+    stored: Option<Vec<u8>>,
+    layout: &NetConfig,
+    cfg: &SystemConfig,
+    train: &[(Array2<f32>, Array2<f32>)],
+    valid: &[(Array2<f32>, Array2<f32>)],
+    choose_inference: bool,
+) -> Result<(Network<f32>, NetSummary, Option<InferenceChoice>)> {
+    let train_frames: usize = train.iter().map(|(x, _)| x.nrows()).sum();
+    let valid_frames: usize = valid.iter().map(|(x, _)| x.nrows()).sum();
+    if let Some(bytes) = stored {
+        let decoded = bincode::deserialize::<StoredNet>(&bytes)
+            .ok()
+            .and_then(|s| {
+                let m = ModelFile::from_bytes(&s.model, std::path::Path::new(&key.name)).ok()?;
+                (m.config == *layout).then_some((m, s))
+            });
+        match decoded {
+            Some((m, s)) => {
+                let net = m.network()?;
+                let summary = NetSummary {
+                    name: key.name.clone(),
+                    layout: layout.clone(),
+                    params: layout.n_params(),
+                    train_frames,
+                    report: s.report,
+                    seconds: s.seconds,
+                    flops: s.flops,
+                    reused: true,
+                };
+                return Ok((net, summary, s.inference));
+            }
+            None => hooks.event(Event::Note {
+                step: &key.name,
+                message:
+                    "the stored result could not be read or is for another layout; training again",
+            }),
+        }
+    }
+    let t0 = Instant::now();
+    let mut net = Network::<f32>::new(layout, cfg.seed())?;
+    if let Some(b) = cfg.forget_bias {
+        net.set_forget_bias(b as f32);
+    }
+    let tr = seqs(train);
+    let va = seqs(valid);
+    let mut tc = cfg.train;
+    // Early stopping watches what synthesis will do: the first inference candidate.
+    tc.inference = cfg
+        .inference_candidates()
+        .first()
+        .copied()
+        .unwrap_or(Inference::Whole);
+    let report = {
+        let mut mon = NetMonitor {
+            hooks: &mut *hooks,
+            step: key.name.clone(),
+            max_epochs: tc.schedule.max_epochs,
+        };
+        train_monitored(&mut net, &tr, &va, &tc, &mut mon).map_err(|e| match e {
+            NetError::Cancelled { epoch, update } => SystemError::Cancelled {
+                stage: format!("{} (epoch {epoch}, update {update})", key.name),
+            },
+            other => other.into(),
+        })?
+    };
+    let inference = if choose_inference && layout.is_recurrent() {
+        let mut candidates = Vec::new();
+        for inf in cfg.inference_candidates() {
+            candidates.push((inf, evaluate(&net, &va, tc.loss, inf)?));
+        }
+        let chosen = candidates
+            .iter()
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .map(|c| c.0)
+            .unwrap_or(Inference::Whole);
+        Some(InferenceChoice { chosen, candidates })
+    } else {
+        None
+    };
+    let epochs = report.epochs.len() as f64;
+    let n_candidates = inference.as_ref().map_or(0, |c| c.candidates.len()) as f64;
+    let flops = layout.train_flops_per_frame() * train_frames as f64 * epochs
+        + layout.infer_flops_per_frame() * valid_frames as f64 * (epochs + 1.0 + n_candidates);
+    let seconds = t0.elapsed().as_secs_f64();
+    let stored = StoredNet {
+        model: ModelFile::new(&net, None, None).to_bytes()?,
+        report: report.clone(),
+        seconds,
+        flops,
+        inference: inference.clone(),
+    };
+    let bytes = bincode::serialize(&stored)
+        .map_err(|e| SystemError::Store(format!("encoding step {}: {e}", key.name)))?;
+    hooks.save_step(key, &bytes)?;
+    Ok((
+        net,
+        NetSummary {
+            name: key.name.clone(),
+            layout: layout.clone(),
+            params: layout.n_params(),
+            train_frames,
+            report,
+            seconds,
+            flops,
+            reused: false,
+        },
+        inference,
+    ))
+}
+
+fn angles(t: &Track) -> Array2<f64> {
+    t.data().slice(s![.., ..3]).to_owned()
+}
+
+/// Scores post-processed and raw predictions of one test recording.
+fn score(
+    rec: &Rec<'_>,
+    raw: Array2<f64>,
+    rescaler: &VarianceRescaler,
+    cfg: &SystemConfig,
+    entry: &str,
+    motion: &mut Vec<TestMotion>,
+) -> Result<RecordingScores> {
+    let orig = angles(&rec.r.head);
+    let post = post_process(&raw, rescaler, &cfg.post, 1.0)?;
+    let id = &rec.r.id;
+    let named = |e: SystemError| SystemError::Input(format!("scoring {entry} on {id}: {e}"));
+    let scores = RecordingScores {
+        recording: id.clone(),
+        frames: raw.nrows(),
+        raw: cca_scores(orig.view(), raw.view(), &cfg.local_cca).map_err(named)?,
+        post: cca_scores(orig.view(), post.view(), &cfg.local_cca).map_err(named)?,
+        motion: motion_scores(orig.view(), post.view(), rec.r.head.rate()).map_err(named)?,
+    };
+    motion.push(TestMotion {
+        entry: entry.to_string(),
+        speaker: rec.r.speaker.clone(),
+        recording: id.clone(),
+        start: rec.r.head.start(),
+        original: orig,
+        raw,
+        post,
+    });
+    Ok(scores)
+}
+
+fn mean_scores(test: &[RecordingScores]) -> Result<ScoreSummary> {
+    let per: Vec<ScoreSummary> = test
+        .iter()
+        .map(|t| ScoreSummary {
+            global_cca: t.raw.global,
+            local_cca: t.raw.local,
+            global_cca_post: t.post.global,
+            local_cca_post: t.post.local,
+        })
+        .collect();
+    ScoreSummary::mean(&per)
+}
+
+fn entry(name: String, kind: EntryKind, speakers: Vec<SpeakerResult>) -> Result<Entry> {
+    let means: Vec<ScoreSummary> = speakers.iter().map(|s| s.mean).collect();
+    Ok(Entry {
+        name,
+        kind,
+        mean: ScoreSummary::mean(&means)?,
+        speakers,
+    })
+}
+
+/// Checks that the corpus can run the experiment: every speaker has training, validation
+/// and test recordings; recurrent systems get recordings of at least one window; test
+/// recordings hold at least one local-CCA window; the EMA the configuration asks for exists.
+fn check_corpus(input: &ExperimentInput<'_>) -> Result<Vec<String>> {
+    let cfg = input.config;
+    if input.corpus.is_empty() {
+        return Err(SystemError::Corpus("the corpus has no recordings".into()));
+    }
+    if input.systems.is_empty() {
+        return Err(SystemError::Corpus("no systems to train".into()));
+    }
+    let mut speakers: Vec<String> = input.corpus.iter().map(|r| r.speaker.clone()).collect();
+    speakers.sort();
+    speakers.dedup();
+    for spk in &speakers {
+        let of = |split: Split| -> Vec<&str> {
+            input
+                .corpus
+                .iter()
+                .filter(|r| &r.speaker == spk && r.split == split)
+                .map(|r| r.id.as_str())
+                .collect()
+        };
+        for (split, name) in [
+            (Split::Train, "training"),
+            (Split::Valid, "validation"),
+            (Split::Test, "test"),
+        ] {
+            if of(split).is_empty() {
+                let has: Vec<String> = input
+                    .corpus
+                    .iter()
+                    .filter(|r| &r.speaker == spk)
+                    .map(|r| format!("{} ({:?})", r.id, r.split).to_lowercase())
+                    .collect();
+                return Err(SystemError::Corpus(format!(
+                    "speaker {spk} has no {name} recording (it has: {}); every speaker needs training, validation and test recordings",
+                    has.join(", ")
+                )));
+            }
+        }
+    }
+    let recurrent = input.systems.iter().any(|s| s.is_recurrent());
+    for r in input.corpus {
+        let n = r.head.n_frames();
+        if recurrent && n < cfg.train.window {
+            return Err(SystemError::Corpus(format!(
+                "recording {} has {n} frames ({:.2} s), fewer than one {}-frame BLSTM training window",
+                r.id,
+                n as f64 / 100.0,
+                cfg.train.window
+            )));
+        }
+        if r.split == Split::Test && n < cfg.local_cca.window() {
+            return Err(SystemError::Corpus(format!(
+                "test recording {} has {n} frames, fewer than one {}-frame local CCA window",
+                r.id,
+                cfg.local_cca.window()
+            )));
+        }
+        if cfg.ema == EmaInput::Truth && r.ema.is_none() {
+            return Err(SystemError::Corpus(format!(
+                "recording {} has no EMA track, but the configuration asks for the measured EMA (use 28 acoustic inputs instead)",
+                r.id
+            )));
+        }
+    }
+    Ok(speakers)
+}
+
+/// Trains and scores `input.systems` on `input.corpus` (see the module docs).
+///
+/// # Errors
+/// A corpus that cannot run the experiment (named), invalid settings, training failures,
+/// [`SystemError::Cancelled`] when the hooks stop it, or a failing step store.
+pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Result<Experiment> {
+    let t_start = Instant::now();
+    let cfg = input.config;
+    cfg.check()?;
+    let speakers = check_corpus(input)?;
+    let recs: Vec<Rec<'_>> = input
+        .corpus
+        .iter()
+        .map(|r| {
+            let speech = match (cfg.ema, &r.ema) {
+                (EmaInput::Truth, Some(e)) => hms_speech::join_ema(&r.speech, e)?,
+                _ => r.speech.clone(),
+            };
+            let mut h = Sha256::new();
+            h.update(track_hash(&speech));
+            h.update(track_hash(&r.head));
+            h.update(&r.id);
+            h.update(&r.speaker);
+            let hash = h.finalize().iter().map(|b| format!("{b:02x}")).collect();
+            Ok(Rec { r, speech, hash })
+        })
+        .collect::<Result<_>>()?;
+    let speech_columns = recs[0].speech.names().to_vec();
+    if let Some(bad) = recs
+        .iter()
+        .find(|r| r.speech.names() != speech_columns.as_slice())
+    {
+        return Err(SystemError::Corpus(format!(
+            "recording {} has {} speech columns, {} has {}",
+            bad.r.id,
+            bad.speech.n_dims(),
+            recs[0].r.id,
+            speech_columns.len()
+        )));
+    }
+    let pick = |spk: Option<&str>, split: Split| -> Vec<&Rec<'_>> {
+        recs.iter()
+            .filter(|r| r.r.split == split && spk.is_none_or(|s| r.r.speaker == s))
+            .collect()
+    };
+    let uses_bn = input.systems.iter().any(|s| s.uses_bottleneck());
+    let n_steps = usize::from(uses_bn)
+        + input.systems.len() * speakers.len()
+        + if input.comparisons { speakers.len() } else { 0 };
+    let mut step_index = 0;
+    let mut training_seconds = 0.0;
+    let mut training_flops = 0.0;
+    let mut updates_per_epoch = BTreeMap::new();
+
+    // The bottleneck net, on every speaker's training data.
+    let mut bn_key_hash = String::new();
+    let (bottleneck, bn_summary) = if uses_bn {
+        let mut kh = KeyHasher::new("bottleneck");
+        kh.json(&(
+            cfg.hidden,
+            cfg.context,
+            cfg.bottleneck,
+            cfg.train,
+            cfg.ema,
+            &speech_columns,
+        ));
+        for r in pick(None, Split::Train)
+            .iter()
+            .chain(&pick(None, Split::Valid))
+        {
+            kh.text(&r.hash);
+        }
+        let key = kh.finish("bottleneck");
+        bn_key_hash = key.hash.clone();
+        let stored = hooks.load_step(&key);
+        hooks.event(Event::StepStarted {
+            step: &key.name,
+            index: step_index,
+            of: n_steps,
+            reused: stored.is_some(),
+        });
+        step_index += 1;
+        let t0 = Instant::now();
+        let train_recs = pick(None, Split::Train);
+        let norm = Normaliser::fit(&train_recs.iter().map(|r| &r.speech).collect::<Vec<_>>())?;
+        let hnorm = Normaliser::fit(&train_recs.iter().map(|r| &r.r.head).collect::<Vec<_>>())?;
+        let prep = |r: &Rec<'_>| -> Result<(Array2<f32>, Array2<f32>)> {
+            let x = hms_stack::stack_context(&norm.apply(&r.speech)?, cfg.context, cfg.context)?;
+            Ok(f32_pair(&x, &hnorm.apply(&r.r.head)?))
+        };
+        let tr = train_recs
+            .iter()
+            .map(|r| prep(r))
+            .collect::<Result<Vec<_>>>()?;
+        let va = pick(None, Split::Valid)
+            .iter()
+            .map(|r| prep(r))
+            .collect::<Result<Vec<_>>>()?;
+        let layout = cfg.bottleneck_net(speech_columns.len())?;
+        let (net, summary, _) = fit_net(hooks, &key, stored, &layout, cfg, &tr, &va, false)?;
+        updates_per_epoch.insert("bottleneck".to_string(), summary.report.updates_per_epoch);
+        training_seconds += summary.seconds;
+        training_flops += summary.flops;
+        hooks.event(Event::StepDone {
+            step: &key.name,
+            seconds: t0.elapsed().as_secs_f64(),
+        });
+        let b = Bottleneck {
+            net,
+            input_norm: norm,
+            output_norm: hnorm,
+            context: cfg.context,
+            tap: cfg.bottleneck.position,
+            stack: cfg.bottleneck.stack,
+        };
+        b.check()?;
+        (Some(b), Some(summary))
+    } else {
+        (None, None)
+    };
+
+    let mut motion = Vec::new();
+    let mut systems = Vec::new();
+    let mut controls = Vec::new();
+    let mut bundles = Vec::new();
+    for &system in input.systems {
+        let pipeline = InputPipeline::new(
+            system,
+            cfg.context,
+            if system.uses_bottleneck() {
+                bottleneck.clone()
+            } else {
+                None
+            },
+        )?;
+        let mut trained = Vec::new();
+        let mut untrained = Vec::new();
+        let mut models = BTreeMap::new();
+        let mut best_epochs = BTreeMap::new();
+        for spk in &speakers {
+            let mut kh = KeyHasher::new("speaker");
+            kh.json(&(system, cfg));
+            kh.text(&bn_key_hash);
+            let (tri, vai, tei) = (
+                pick(Some(spk), Split::Train),
+                pick(Some(spk), Split::Valid),
+                pick(Some(spk), Split::Test),
+            );
+            for r in tri.iter().chain(&vai) {
+                kh.text(&r.hash);
+            }
+            let key = kh.finish(&format!("{system}/{spk}"));
+            let stored = hooks.load_step(&key);
+            hooks.event(Event::StepStarted {
+                step: &key.name,
+                index: step_index,
+                of: n_steps,
+                reused: stored.is_some(),
+            });
+            step_index += 1;
+            let t0 = Instant::now();
+            let inputs = |rs: &[&Rec<'_>]| -> Result<Vec<Track>> {
+                rs.iter().map(|r| pipeline.inputs(&r.speech)).collect()
+            };
+            let (xtr, xva, xte) = (inputs(&tri)?, inputs(&vai)?, inputs(&tei)?);
+            let xnorm = Normaliser::fit(&xtr.iter().collect::<Vec<_>>())?;
+            let ynorm = Normaliser::fit(&tri.iter().map(|r| &r.r.head).collect::<Vec<_>>())?;
+            let prep = |x: &[Track], rs: &[&Rec<'_>]| -> Result<Vec<(Array2<f32>, Array2<f32>)>> {
+                x.iter()
+                    .zip(rs)
+                    .map(|(x, r)| Ok(f32_pair(&xnorm.apply(x)?, &ynorm.apply(&r.r.head)?)))
+                    .collect()
+            };
+            let (tr, va) = (prep(&xtr, &tri)?, prep(&xva, &vai)?);
+            let layout = cfg.speaker_net(system, pipeline.width(speech_columns.len()))?;
+            let (net, summary, choice) =
+                fit_net(hooks, &key, stored, &layout, cfg, &tr, &va, true)?;
+            updates_per_epoch.insert(key.name.clone(), summary.report.updates_per_epoch);
+            training_seconds += summary.seconds;
+            training_flops += summary.flops;
+            best_epochs.insert(spk.clone(), summary.report.best_epoch);
+            let train_angles: Vec<Array2<f64>> = tri.iter().map(|r| angles(&r.r.head)).collect();
+            let views: Vec<_> = train_angles.iter().map(|a| a.view()).collect();
+            let rescaler = VarianceRescaler::fit(
+                concatenate(Axis(0), &views)
+                    .map_err(|e| SystemError::Input(format!("training angles: {e}")))?
+                    .view(),
+            )?;
+            let model = SpeakerModel {
+                net,
+                input_norm: xnorm.clone(),
+                output_norm: ynorm.clone(),
+                inference: choice.as_ref().map_or(Inference::Whole, |c| c.chosen),
+                rescaler: rescaler.clone(),
+            };
+            model.check()?;
+            let mut test = Vec::new();
+            for (x, r) in xte.iter().zip(&tei) {
+                test.push(score(
+                    r,
+                    model.predict(x)?,
+                    &rescaler,
+                    cfg,
+                    system.name(),
+                    &mut motion,
+                )?);
+            }
+            trained.push(SpeakerResult {
+                speaker: spk.clone(),
+                mean: mean_scores(&test)?,
+                net: Some(summary),
+                inference: choice,
+                test,
+            });
+            if input.comparisons {
+                let control = SpeakerModel {
+                    net: Network::<f32>::new(&layout, cfg.seed())?,
+                    inference: Inference::Whole,
+                    ..model.clone()
+                };
+                let name = format!("{system} (untrained)");
+                let mut test = Vec::new();
+                for (x, r) in xte.iter().zip(&tei) {
+                    test.push(score(
+                        r,
+                        control.predict(x)?,
+                        &rescaler,
+                        cfg,
+                        &name,
+                        &mut motion,
+                    )?);
+                }
+                untrained.push(SpeakerResult {
+                    speaker: spk.clone(),
+                    net: None,
+                    inference: None,
+                    mean: mean_scores(&test)?,
+                    test,
+                });
+            }
+            models.insert(spk.clone(), model);
+            hooks.event(Event::StepDone {
+                step: &key.name,
+                seconds: t0.elapsed().as_secs_f64(),
+            });
+        }
+        systems.push(entry(
+            system.name().into(),
+            EntryKind::System(system),
+            trained,
+        )?);
+        if input.comparisons {
+            controls.push(entry(
+                format!("{system} (untrained)"),
+                EntryKind::Untrained(system),
+                untrained,
+            )?);
+        }
+        bundles.push(SystemBundle::new(
+            cfg.clone(),
+            speech_columns.clone(),
+            pipeline,
+            models,
+            Provenance {
+                hmsynth: env!("CARGO_PKG_VERSION").into(),
+                corpus: input.corpus_name.into(),
+                corpus_manifest_sha256: input.manifest_sha256.map(str::to_string),
+                best_epochs,
+                notes: BTreeMap::new(),
+            },
+        )?);
+    }
+
+    // Linear baselines: frame-wise, and +-1 s of context every 100 ms.
+    let mut baselines = Vec::new();
+    if input.comparisons {
+        let mut per: BTreeMap<usize, Vec<SpeakerResult>> = BTreeMap::new();
+        for spk in &speakers {
+            let name = format!("linear/{spk}");
+            hooks.event(Event::StepStarted {
+                step: &name,
+                index: step_index,
+                of: n_steps,
+                reused: false,
+            });
+            step_index += 1;
+            let t0 = Instant::now();
+            let tri = pick(Some(spk), Split::Train);
+            let pairs: Vec<(&Track, &Track)> = tri.iter().map(|r| (&r.speech, &r.r.head)).collect();
+            let train_angles: Vec<Array2<f64>> = tri.iter().map(|r| angles(&r.r.head)).collect();
+            let views: Vec<_> = train_angles.iter().map(|a| a.view()).collect();
+            let rescaler = VarianceRescaler::fit(
+                concatenate(Axis(0), &views)
+                    .map_err(|e| SystemError::Input(format!("training angles: {e}")))?
+                    .view(),
+            )?;
+            for reach in [0usize, 100] {
+                let map = LinearMap::fit(&pairs, reach, 10)?;
+                let label = linear_name(reach);
+                let mut test = Vec::new();
+                for r in pick(Some(spk), Split::Test) {
+                    test.push(score(
+                        r,
+                        map.predict(&r.speech)?,
+                        &rescaler,
+                        cfg,
+                        &label,
+                        &mut motion,
+                    )?);
+                }
+                per.entry(reach).or_default().push(SpeakerResult {
+                    speaker: spk.clone(),
+                    net: None,
+                    inference: None,
+                    mean: mean_scores(&test)?,
+                    test,
+                });
+            }
+            hooks.event(Event::StepDone {
+                step: &name,
+                seconds: t0.elapsed().as_secs_f64(),
+            });
+        }
+        for (reach, sp) in per {
+            baselines.push(entry(linear_name(reach), EntryKind::Linear { reach }, sp)?);
+        }
+    }
+
+    let mut original = Vec::new();
+    for r in pick(None, Split::Test) {
+        original.push(OriginalMotion {
+            speaker: r.r.speaker.clone(),
+            recording: r.r.id.clone(),
+            stats: hms_cca::motion_stats(angles(&r.r.head).view(), r.r.head.rate())?,
+        });
+    }
+    let mut recordings: BTreeMap<String, Vec<String>> = BTreeMap::new();
+    let mut frames: BTreeMap<String, usize> = BTreeMap::new();
+    for r in input.corpus {
+        let split = format!("{:?}", r.split).to_lowercase();
+        recordings
+            .entry(split.clone())
+            .or_default()
+            .push(r.id.clone());
+        *frames.entry(split).or_default() += r.head.n_frames();
+    }
+    let results = Results {
+        format: RESULTS_FORMAT.into(),
+        version: RESULTS_VERSION,
+        corpus: CorpusSummary {
+            name: input.corpus_name.into(),
+            manifest_sha256: input.manifest_sha256.map(str::to_string),
+            speakers,
+            recordings,
+            frames,
+            speech_columns: speech_columns.len(),
+        },
+        config: cfg.clone(),
+        updates_per_epoch,
+        bottleneck: bn_summary,
+        systems,
+        controls,
+        baselines,
+        original,
+        timings: Timings {
+            total_seconds: t_start.elapsed().as_secs_f64(),
+            training_seconds,
+            training_flops,
+            ..Timings::default()
+        },
+        environment: BTreeMap::new(),
+    };
+    Ok(Experiment {
+        results,
+        bundles,
+        motion,
+    })
+}
+
+/// The display name of a linear baseline with `reach` frames of context on each side.
+pub fn linear_name(reach: usize) -> String {
+    if reach == 0 {
+        "linear (frame-wise)".into()
+    } else {
+        format!("linear +-{} s", reach as f64 / 100.0)
+    }
+}

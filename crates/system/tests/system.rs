@@ -1,0 +1,390 @@
+//! hms-system end to end on a tiny simulated corpus: training the four systems, bundles that
+//! round-trip and refuse damaged or foreign parts, synthesis streamed in chunks equal to the
+//! whole-file run, and a CCA guard that rejects a run trained on targets shuffled in time.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use hms_blas as _;
+use hms_corpus::{load_corpus, simulate, LoadConfig, LoadedRecording, Manifest, SimConfig};
+use hms_system::{
+    check_baseline, run_experiment, Baseline, EmaInput, Experiment, ExperimentInput, NoHooks,
+    SynthOptions, System, SystemBundle, SystemConfig, SystemError,
+};
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("hms-system-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn tiny_config() -> SystemConfig {
+    let mut c = SystemConfig::quick();
+    c.hidden = 24;
+    c.cells = 8;
+    c.train.schedule.max_epochs = 3;
+    c.ema = EmaInput::None;
+    c
+}
+
+struct World {
+    dir: PathBuf,
+    corpus: Vec<LoadedRecording>,
+    exp: Experiment,
+}
+
+fn world() -> &'static World {
+    static W: OnceLock<World> = OnceLock::new();
+    W.get_or_init(|| {
+        let dir = tmp("world");
+        let rep = simulate(
+            &dir.join("corpus"),
+            &SimConfig {
+                seed: 11,
+                speakers: 2,
+                recordings: 3,
+                minutes: 0.2,
+            },
+        )
+        .unwrap();
+        let m = Manifest::load(&rep.manifest).unwrap();
+        let corpus = load_corpus(&m, &LoadConfig::default()).unwrap();
+        let cfg = tiny_config();
+        let exp = run_experiment(
+            &ExperimentInput {
+                corpus: &corpus,
+                corpus_name: &m.name,
+                manifest_sha256: None,
+                systems: &System::ALL,
+                config: &cfg,
+                comparisons: true,
+            },
+            &mut NoHooks,
+        )
+        .unwrap();
+        World { dir, corpus, exp }
+    })
+}
+
+fn bundle(s: System) -> &'static SystemBundle {
+    world()
+        .exp
+        .bundles
+        .iter()
+        .find(|b| b.system() == s)
+        .unwrap()
+}
+
+#[test]
+fn four_systems_train_and_score_with_controls_and_baselines() {
+    let r = &world().exp.results;
+    assert_eq!(r.systems.len(), 4);
+    assert_eq!(r.controls.len(), 4);
+    assert_eq!(r.baselines.len(), 2);
+    assert!(r.bottleneck.is_some(), "dnn-bn needs the bottleneck net");
+    for e in r.entries() {
+        for (name, v) in e.mean.named() {
+            assert!(
+                v.is_finite() && (-1.0..=1.0).contains(&v),
+                "{} {name} {v}",
+                e.name
+            );
+        }
+        assert_eq!(e.speakers.len(), 2);
+    }
+    // One update per 300-frame window: 1 training recording of 12 s = 1200 frames = 4.
+    assert_eq!(r.updates_per_epoch["dnn-blstm/spk1"], 4);
+    // Frame nets: minibatches of 256 frames.
+    assert_eq!(r.updates_per_epoch["dnn/spk1"], 1200usize.div_ceil(256));
+    // The systems see 28 acoustic columns; the inputs are what the paper describes.
+    assert_eq!(r.corpus.speech_columns, 28);
+    assert_eq!(bundle(System::Dnn).pipeline().width(28), 28 * 11);
+    assert_eq!(bundle(System::DnnBn).pipeline().width(28), 28 + 16 * 41);
+    let json = serde_json::to_vec(r).unwrap();
+    assert_eq!(&hms_system::Results::from_json(&json).unwrap(), r);
+}
+
+#[test]
+fn bundles_round_trip_and_refuse_damage() {
+    let b = bundle(System::DnnBlstmBn);
+    let dir = tmp("bundle");
+    let p = dir.join("dnn-blstm-bn");
+    b.save(&p).unwrap();
+    let back = SystemBundle::load(&p).unwrap();
+    assert_eq!(&back, b);
+    // Saving again replaces the bundle atomically; nothing temporary is left beside it.
+    b.save(&p).unwrap();
+    let names: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(names, vec!["dnn-blstm-bn".to_string()]);
+    let damaged = |name: &str, f: &dyn Fn(&Path)| -> String {
+        let q = dir.join(name);
+        b.save(&q).unwrap();
+        f(&q);
+        SystemBundle::load(&q).unwrap_err().to_string()
+    };
+    let e = damaged("truncated", &|q| {
+        let f = q.join("speaker-spk1.hmsnet");
+        let bytes = std::fs::read(&f).unwrap();
+        std::fs::write(&f, &bytes[..bytes.len() - 10]).unwrap();
+    });
+    assert!(
+        e.contains("speaker-spk1.hmsnet") && e.contains("truncated"),
+        "{e}"
+    );
+    let e = damaged("missing", &|q| {
+        std::fs::remove_file(q.join("bottleneck.hmsnet")).unwrap()
+    });
+    assert!(
+        e.contains("bottleneck.hmsnet") && e.contains("missing"),
+        "{e}"
+    );
+    let e = damaged("flipped", &|q| {
+        let f = q.join("speaker-spk2.hmsnet");
+        let mut bytes = std::fs::read(&f).unwrap();
+        let k = bytes.len() / 2;
+        bytes[k] ^= 1;
+        std::fs::write(&f, &bytes).unwrap();
+    });
+    assert!(e.contains("SHA-256"), "{e}");
+    let edit = |q: &Path, from: &str, to: &str| {
+        let m = q.join("manifest.json");
+        let t = std::fs::read_to_string(&m).unwrap();
+        assert!(t.contains(from), "{from}");
+        std::fs::write(&m, t.replacen(from, to, 1)).unwrap();
+    };
+    let e = damaged("version", &|q| edit(q, "\"version\": 1", "\"version\": 2"));
+    assert!(
+        e.contains("version 2") && e.contains("manifest.json"),
+        "{e}"
+    );
+    let e = damaged("layout", &|q| edit(q, "\"cells\": 8", "\"cells\": 9"));
+    assert!(e.contains("layout"), "{e}");
+    let e = damaged("config", &|q| edit(q, "\"hidden\": 24", "\"hidden\": 0"));
+    assert!(e.contains("hidden"), "{e}");
+    assert!(SystemBundle::load(&dir.join("nowhere")).is_err());
+    // A folder that is not a bundle is never replaced.
+    let other = dir.join("photos");
+    std::fs::create_dir_all(&other).unwrap();
+    std::fs::write(other.join("cat.jpg"), b"meow").unwrap();
+    let e = b.save(&other).unwrap_err().to_string();
+    assert!(e.contains("not a system bundle"), "{e}");
+    assert_eq!(std::fs::read(other.join("cat.jpg")).unwrap(), b"meow");
+}
+
+fn speech_of(w: &World, id: &str) -> (Vec<f64>, u32) {
+    let m = Manifest::load(&w.dir.join("corpus/manifest.toml")).unwrap();
+    let r = m.recordings.iter().find(|r| r.id == id).unwrap();
+    let a = hms_speech::read_wav(&r.audio, r.channel).unwrap();
+    (a.samples, a.rate)
+}
+
+#[test]
+fn synthesis_from_audio_matches_the_scored_path_and_streams_without_seams() {
+    let w = world();
+    let (x, rate) = speech_of(w, "spk1_rec3");
+    for s in System::ALL {
+        let b = bundle(s);
+        let whole = b
+            .synthesise_with(&x, rate, "spk1", &SynthOptions::whole())
+            .unwrap();
+        // One frame per 10 ms of 16 kHz audio.
+        let n16 = (x.len() as f64 * 16_000.0 / rate as f64).round() as usize;
+        assert_eq!(whole.n_frames(), n16.div_ceil(160));
+        assert_eq!(whole.names(), ["pitch", "yaw", "roll"]);
+        // Chunks of 1 s, pushed in pieces of 0.3 s.
+        let opts = SynthOptions {
+            chunk_frames: 100,
+            blstm_halo: 300,
+            ..SynthOptions::default()
+        };
+        let mut st = b.synthesiser(rate, "spk1", opts).unwrap();
+        for piece in x.chunks((rate as f64 * 0.3) as usize) {
+            st.push(piece).unwrap();
+        }
+        let chunked = st.finish().unwrap();
+        let err = (whole.data() - chunked.data())
+            .iter()
+            .fold(0.0f64, |e, v| e.max(v.abs()));
+        let scale = whole.data().iter().fold(0.0f64, |e, v| e.max(v.abs()));
+        // Feed-forward systems: float rounding only. BLSTM systems: the context beyond the
+        // 3 s halo changes the recurrent state very little.
+        let tol = if s.is_recurrent() { 1e-3 } else { 1e-9 };
+        assert!(err <= tol * scale.max(1.0), "{s}: {err} of {scale}");
+    }
+    // The synthesis path is the scored path: features from the audio equal the corpus's,
+    // so predictions agree with the scoring pipeline's.
+    let r = w.corpus.iter().find(|r| r.id == "spk1_rec3").unwrap();
+    let b = bundle(System::DnnBn);
+    let raw = b.predict_raw(&r.speech, "spk1").unwrap();
+    let fe = hms_speech::Frontend::new(b.config().frontend).unwrap();
+    let feats = fe.extract(&x, rate).unwrap();
+    let raw2 = b
+        .predict_raw(&feats.slice_frames(0..raw.nrows()).unwrap(), "spk1")
+        .unwrap();
+    let err = (&raw - &raw2).iter().fold(0.0f64, |e, v| e.max(v.abs()));
+    assert!(err < 1e-9, "{err}");
+}
+
+#[test]
+fn synthesis_refuses_bad_input_clearly() {
+    let b = bundle(System::Dnn);
+    let e = b
+        .synthesise(&[0.0; 100], 16_000, "spk1")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("too short"), "{e}");
+    let e = b
+        .synthesise(&vec![0.0; 1600], 16_000, "spk1")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("smoothing window"), "{e}");
+    let e = b.synthesise(&[0.0; 16_000], 16_000, "nobody").unwrap_err();
+    assert!(matches!(e, SystemError::UnknownSpeaker { .. }), "{e}");
+    assert!(e.to_string().contains("spk1, spk2"), "{e}");
+    assert!(b.synthesise(&[0.0; 16_000], 1, "spk1").is_err());
+    let mut x = vec![0.1; 16_000];
+    x[77] = f64::NAN;
+    assert!(b
+        .synthesise(&x, 16_000, "spk1")
+        .unwrap_err()
+        .to_string()
+        .contains("sample 77"));
+    // Digital silence gives still motion, not an error.
+    let still = b.synthesise(&[0.0; 32_000], 16_000, "spk1").unwrap();
+    assert_eq!(still.n_frames(), 200);
+}
+
+fn baseline_of(r: &hms_system::Results, tolerance: f64) -> Baseline {
+    Baseline {
+        what: "test".into(),
+        source: "test".into(),
+        renew: "test".into(),
+        tolerance,
+        tolerance_why: "test".into(),
+        corpus: r.corpus.name.clone(),
+        config: r.config.clone(),
+        systems: r.systems.iter().map(|e| (e.name.clone(), e.mean)).collect(),
+        controls: Default::default(),
+    }
+}
+
+#[test]
+fn the_guard_passes_the_run_itself_and_rejects_shuffled_targets() {
+    let w = world();
+    let r = &w.exp.results;
+    let base = baseline_of(r, 0.01);
+    assert_eq!(check_baseline(r, &base).unwrap().len(), 16);
+    // Other settings are refused before any score is compared.
+    let mut other = base.clone();
+    other.config.cells = 9;
+    let e = check_baseline(r, &other).unwrap_err().to_string();
+    assert!(e.contains("cells: baseline 9, this run 8"), "{e}");
+    // Targets shuffled in time (blocks of 1 s, so the motion keeps its own statistics but
+    // loses its relation to speech): the guard must reject the run.
+    let mut shuffled = w.corpus.clone();
+    for (k, rec) in shuffled.iter_mut().enumerate() {
+        let n = rec.head.n_frames();
+        let mut blocks: Vec<usize> = (0..n.div_ceil(100)).collect();
+        use rand::{seq::SliceRandom, SeedableRng};
+        blocks.shuffle(&mut rand::rngs::StdRng::seed_from_u64(k as u64));
+        let order: Vec<usize> = blocks
+            .iter()
+            .flat_map(|&b| b * 100..((b + 1) * 100).min(n))
+            .collect();
+        let data = rec.head.data().select(ndarray::Axis(0), &order);
+        rec.head = rec.head.with_data(data).unwrap();
+    }
+    let cfg = r.config.clone();
+    let bad = run_experiment(
+        &ExperimentInput {
+            corpus: &shuffled,
+            corpus_name: &r.corpus.name,
+            manifest_sha256: None,
+            systems: &System::ALL,
+            config: &cfg,
+            comparisons: false,
+        },
+        &mut NoHooks,
+    )
+    .unwrap();
+    let e = check_baseline(&bad.results, &base).unwrap_err().to_string();
+    assert!(e.contains("CCA regression"), "{e}");
+}
+
+#[test]
+fn configurations_are_validated_also_when_read() {
+    let c = SystemConfig::paper();
+    assert!(c.check().is_ok());
+    let json = serde_json::to_string(&c).unwrap();
+    let back: SystemConfig = serde_json::from_str(&json).unwrap();
+    assert_eq!(back, c);
+    for (from, to) in [
+        ("\"position\":2", "\"position\":4"),
+        ("\"hidden\":768", "\"hidden\":0"),
+        ("\"smooth_window\":11", "\"smooth_window\":10"),
+        ("\"overlap\":150", "\"overlap\":300"),
+    ] {
+        assert!(json.contains(from), "{from}");
+        let bad = json.replacen(from, to, 1);
+        let e = serde_json::from_str::<SystemConfig>(&bad)
+            .unwrap_err()
+            .to_string();
+        assert!(!e.is_empty());
+    }
+    assert_eq!(
+        "dnn-blstm-bn".parse::<System>().unwrap(),
+        System::DnnBlstmBn
+    );
+    assert!("dnn-lstm".parse::<System>().is_err());
+    assert_eq!(System::DnnBn.to_string(), "dnn-bn");
+}
+
+#[test]
+fn a_corpus_that_cannot_run_the_experiment_is_named() {
+    let w = world();
+    let cfg = tiny_config();
+    let run = |corpus: &[LoadedRecording], cfg: &SystemConfig| {
+        run_experiment(
+            &ExperimentInput {
+                corpus,
+                corpus_name: "x",
+                manifest_sha256: None,
+                systems: &[System::DnnBlstm],
+                config: cfg,
+                comparisons: false,
+            },
+            &mut NoHooks,
+        )
+        .unwrap_err()
+        .to_string()
+    };
+    let no_valid: Vec<LoadedRecording> = w
+        .corpus
+        .iter()
+        .filter(|r| !(r.speaker == "spk2" && r.split == hms_corpus::Split::Valid))
+        .cloned()
+        .collect();
+    let e = run(&no_valid, &cfg);
+    assert!(
+        e.contains("speaker spk2 has no validation recording"),
+        "{e}"
+    );
+    let mut short = w.corpus.clone();
+    short[0].speech = short[0].speech.slice_frames(0..200).unwrap();
+    short[0].head = short[0].head.slice_frames(0..200).unwrap();
+    let e = run(&short, &cfg);
+    assert!(
+        e.contains(&short[0].id) && e.contains("300-frame BLSTM"),
+        "{e}"
+    );
+    let mut truth = cfg.clone();
+    truth.ema = EmaInput::Truth;
+    let mut no_ema = w.corpus.clone();
+    no_ema[1].ema = None;
+    let e = run(&no_ema, &truth);
+    assert!(e.contains(&no_ema[1].id) && e.contains("no EMA"), "{e}");
+}

@@ -1,0 +1,271 @@
+//! `results.md` from `results.json` (one source): the paper's comparison as tables, the
+//! motion metrics, the training, the settings, the corpus, timings and versions, with links to
+//! the plots. `cargo xtask report OUT/results.json` regenerates it (and the plots).
+
+use crate::plots::Plot;
+use anyhow::{Context, Result};
+use hms_system::{Entry, EntryKind, Results};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// Flags of `report`.
+#[derive(clap::Args)]
+pub(crate) struct Args {
+    /// A `results.json` written by `experiment`.
+    results: PathBuf,
+    /// Do not redraw the plots.
+    #[arg(long)]
+    no_plots: bool,
+}
+
+fn f3(v: f64) -> String {
+    if v.is_finite() {
+        format!("{v:.3}")
+    } else {
+        "-".into()
+    }
+}
+
+fn scores_table(s: &mut String, entries: &[&Entry]) {
+    let _ = writeln!(s, "| | global CCA | after post | local CCA | after post |");
+    let _ = writeln!(s, "|---|---|---|---|---|");
+    for e in entries {
+        let m = &e.mean;
+        let name = match e.kind {
+            EntryKind::System(_) => format!("**{}**", e.name),
+            _ => e.name.clone(),
+        };
+        let _ = writeln!(
+            s,
+            "| {name} | {} | {} | {} | {} |",
+            f3(m.global_cca),
+            f3(m.global_cca_post),
+            f3(m.local_cca),
+            f3(m.local_cca_post)
+        );
+    }
+}
+
+/// The markdown report of `r`, linking `plots`.
+pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
+    let mut s = String::new();
+    let c = &r.config;
+    let _ = writeln!(s, "# hmsynth experiment results\n");
+    let _ = writeln!(
+        s,
+        "Corpus **{}** ({} speakers; {} columns of speech input: {}), recipe **{}**, seed {}. Written from `results.json` by `cargo xtask report`.\n",
+        r.corpus.name,
+        r.corpus.speakers.len(),
+        r.corpus.speech_columns,
+        match c.ema {
+            hms_system::EmaInput::None => "28 acoustic",
+            hms_system::EmaInput::Truth => "28 acoustic + 12 measured EMA and deltas",
+        },
+        c.recipe,
+        c.seed()
+    );
+    let all: Vec<&Entry> = r.entries().collect();
+    let _ = writeln!(s, "## Mean over speakers (test recordings)\n");
+    let _ = writeln!(
+        s,
+        "Global CCA: mean of the 3 canonical correlations of original vs synthesised pitch, yaw, roll (paper Eq. 1). Local CCA: Eq. 2, {}-frame windows, hop {}. \"After post\": variance rescaling and Savitzky-Golay ({} frames, order {}). Controls: each system with its untrained speaker networks. Baselines: ridge maps from the same speech features.\n",
+        c.local_cca.window(),
+        c.local_cca.hop(),
+        c.post.smooth_window,
+        c.post.smooth_order
+    );
+    scores_table(&mut s, &all);
+    let _ = writeln!(
+        s,
+        "\n## Per speaker: local CCA after post-processing (global CCA after post-processing)\n"
+    );
+    let mut head = String::from("| |");
+    let mut rule = String::from("|---|");
+    for spk in &r.corpus.speakers {
+        let _ = write!(head, " {spk} |");
+        rule.push_str("---|");
+    }
+    let _ = writeln!(s, "{head}\n{rule}");
+    for e in &all {
+        let mut row = format!("| {} |", e.name);
+        for spk in &r.corpus.speakers {
+            match e.speakers.iter().find(|x| &x.speaker == spk) {
+                Some(x) => {
+                    let _ = write!(
+                        row,
+                        " {} ({}) |",
+                        f3(x.mean.local_cca_post),
+                        f3(x.mean.global_cca_post)
+                    );
+                }
+                None => row.push_str(" - |"),
+            }
+        }
+        let _ = writeln!(s, "{row}");
+    }
+    let _ = writeln!(
+        s,
+        "\n## Motion metrics (after post-processing, mean over test recordings)\n"
+    );
+    let _ = writeln!(s, "Mean magnitudes of velocity (deg/s), acceleration (deg/s^2) and jerk (deg/s^3); Hellinger distance of the velocity and acceleration histograms to the original's (0 = same distribution); Fréchet distance of 0.3 s window Gaussians to the original's.\n");
+    let _ = writeln!(
+        s,
+        "| | velocity | acceleration | jerk | Hellinger vel. | Hellinger acc. | Fréchet |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|");
+    let n_orig = r.original.len().max(1) as f64;
+    let mean_orig = |f: fn(&hms_cca::MotionStats) -> f64| {
+        r.original.iter().map(|o| f(&o.stats)).sum::<f64>() / n_orig
+    };
+    let _ = writeln!(
+        s,
+        "| original | {:.1} | {:.0} | {:.0} | 0 | 0 | 0 |",
+        mean_orig(|m| m.mean_velocity),
+        mean_orig(|m| m.mean_acceleration),
+        mean_orig(|m| m.mean_jerk)
+    );
+    for e in &all {
+        let tests: Vec<_> = e.speakers.iter().flat_map(|x| &x.test).collect();
+        let n = tests.len().max(1) as f64;
+        let m = |f: &dyn Fn(&hms_system::RecordingScores) -> f64| {
+            tests.iter().map(|t| f(t)).sum::<f64>() / n
+        };
+        let _ = writeln!(
+            s,
+            "| {} | {:.1} | {:.0} | {:.0} | {:.3} | {:.3} | {:.1} |",
+            e.name,
+            m(&|t| t.motion.stats.mean_velocity),
+            m(&|t| t.motion.stats.mean_acceleration),
+            m(&|t| t.motion.stats.mean_jerk),
+            m(&|t| t.motion.hellinger_velocity),
+            m(&|t| t.motion.hellinger_acceleration),
+            m(&|t| t.motion.frechet)
+        );
+    }
+    let _ = writeln!(s, "\n## Training\n");
+    let _ = writeln!(s, "| network | parameters | frames / epoch | updates / epoch | initial valid | best valid (epoch) | epochs run | seconds | GFLOP/s | inference |");
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|");
+    let mut nets: Vec<(&hms_system::NetSummary, String)> = Vec::new();
+    if let Some(b) = &r.bottleneck {
+        nets.push((b, "-".into()));
+    }
+    for e in &r.systems {
+        for x in &e.speakers {
+            if let Some(n) = &x.net {
+                let inf = x.inference.as_ref().map_or("-".to_string(), |i| {
+                    let cands: Vec<String> = i
+                        .candidates
+                        .iter()
+                        .map(|(k, v)| format!("{} {v:.4}", inference_name(k)))
+                        .collect();
+                    format!(
+                        "{} (valid: {})",
+                        inference_name(&i.chosen),
+                        cands.join(", ")
+                    )
+                });
+                nets.push((n, inf));
+            }
+        }
+    }
+    for (n, inf) in nets {
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {:.4} | {:.4} ({}) | {} | {:.1}{} | {:.1} | {inf} |",
+            n.name,
+            n.params,
+            n.train_frames,
+            n.report.updates_per_epoch,
+            n.report.initial_valid_loss,
+            n.report.best_valid_loss,
+            n.report.best_epoch,
+            n.report.epochs.len(),
+            n.seconds,
+            if n.reused { " (stored)" } else { "" },
+            n.gflops()
+        );
+    }
+    let t = &r.timings;
+    let _ = writeln!(s, "\n## Timings\n");
+    let _ = writeln!(s, "- whole run: {:.1} s; training: {:.1} s for {:.2} TFLOP of matrix products ({:.1} GFLOP/s)", t.total_seconds, t.training_seconds, t.training_flops / 1e12, if t.training_seconds > 0.0 { t.training_flops / t.training_seconds / 1e9 } else { 0.0 });
+    if let (Some(g), Some(l)) = (t.sgemm_gflops, t.flop_limit_seconds) {
+        let _ = writeln!(
+            s,
+            "- sgemm measured in the same process: {g:.1} GFLOP/s; FLOP-bound limit of the training {l:.1} s; training took {:.2}x the limit",
+            t.training_seconds / l
+        );
+    }
+    for (k, v) in &t.phases {
+        let _ = writeln!(s, "- {k}: {v:.1} s");
+    }
+    let _ = writeln!(s, "\n## Settings\n");
+    let tr = &c.train;
+    let _ = writeln!(s, "- layers: hidden {} ({} dense layers for dnn / dnn-bn, {} below the BLSTM of {} cells per direction); speech context +-{} frames; bottleneck {} units as hidden layer {} of {}, stacked over +-{} frames", c.hidden, c.dnn_layers, c.blstm_dense_layers, c.cells, c.context, c.bottleneck.units, c.bottleneck.position + 1, c.bottleneck.hidden_layers, c.bottleneck.stack);
+    let _ = writeln!(s, "- training: {:?}, loss {:?}, lr {} halved after epoch {} ({}), momentum {} then {} after epoch {}, at most {} epochs, patience {:?}, minibatches of {} frames, BLSTM windows of {} frames x {} per update, gradient clipping {:?}, forget-gate bias {:?}", tr.optimizer, tr.loss, tr.schedule.lr, tr.schedule.halve_after, tr.schedule.halving, tr.schedule.momentum_early, tr.schedule.momentum_late, tr.schedule.momentum_switch, tr.schedule.max_epochs, tr.patience, tr.batch_frames, tr.window, tr.batch_windows, tr.clip_norm, c.forget_bias);
+    let _ = writeln!(s, "- BLSTM inference: {:?}", c.blstm_inference);
+    let _ = writeln!(
+        s,
+        "- corpus: {} frames of training, {} of validation, {} of test; recordings: {}",
+        r.corpus.frames.get("train").unwrap_or(&0),
+        r.corpus.frames.get("valid").unwrap_or(&0),
+        r.corpus.frames.get("test").unwrap_or(&0),
+        r.corpus
+            .recordings
+            .values()
+            .flatten()
+            .cloned()
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    if let Some(h) = &r.corpus.manifest_sha256 {
+        let _ = writeln!(s, "- corpus manifest SHA-256: `{h}`");
+    }
+    let _ = writeln!(s, "\n## Environment\n");
+    for (k, v) in &r.environment {
+        let _ = writeln!(s, "- {k}: {v}");
+    }
+    if !plots.is_empty() {
+        let _ = writeln!(s, "\n## Plots\n");
+        for p in plots {
+            let _ = writeln!(s, "- [{}]({}): {}", p.file, p.file, p.what);
+        }
+    }
+    s
+}
+
+fn inference_name(i: &hms_nets::Inference) -> String {
+    match i {
+        hms_nets::Inference::Whole => "whole recording".into(),
+        hms_nets::Inference::Windows { window, overlap } => {
+            format!("windows of {window} (overlap {overlap})")
+        }
+    }
+}
+
+/// Draws the plots (unless `no_plots`) and writes `results.md` beside `results.json` in
+/// `out`, atomically; returns the report's path.
+pub(crate) fn write(out: &Path, r: &Results, no_plots: bool) -> Result<PathBuf> {
+    let plots = if no_plots {
+        Vec::new()
+    } else {
+        crate::plots::draw_all(out, r)?
+    };
+    let text = markdown(r, &plots);
+    let path = out.join("results.md");
+    hms_track::write_atomic(&path, |w| std::io::Write::write_all(w, text.as_bytes()))
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(path)
+}
+
+pub(crate) fn run(args: &Args) -> Result<()> {
+    let text = std::fs::read(&args.results)
+        .with_context(|| format!("reading {}", args.results.display()))?;
+    let r = Results::from_json(&text).with_context(|| args.results.display().to_string())?;
+    let out = match args.results.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    let path = write(&out, &r, args.no_plots)?;
+    println!("{}", path.display());
+    Ok(())
+}

@@ -1,0 +1,222 @@
+//! `cargo xtask synth --model DIR --wav IN.wav --out OUT.{csv,npy,bvh}`: head motion for new
+//! speech from a trained system bundle (written by `experiment` under `OUT/models/<system>/`),
+//! streamed through the WAV file in bounded memory.
+
+use crate::progress::{Meter, Mode};
+use anyhow::{bail, Context, Result};
+use hms_speech::WavStream;
+use hms_system::{SynthOptions, SystemBundle};
+use hms_track::Track;
+use ndarray::Array2;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Flags of `synth`.
+#[derive(clap::Args)]
+pub(crate) struct Args {
+    /// A trained system bundle folder (e.g. `OUT/models/dnn-blstm-bn`).
+    #[arg(long)]
+    model: PathBuf,
+    /// The speech recording (WAV: 8/16/24/32-bit int or 32-bit float, any rate).
+    #[arg(long)]
+    wav: PathBuf,
+    /// The channel of the speaker in the WAV (0-based).
+    #[arg(long, default_value_t = 0)]
+    channel: usize,
+    /// Whose head-motion style (a speaker of the bundle; needed when it has several).
+    #[arg(long)]
+    speaker: Option<String>,
+    /// The output: `.csv` (time_s,pitch_deg,yaw_deg,roll_deg), `.npy` (+ `.json` sidecar), or
+    /// `.bvh` (one head joint, for Blender and other animation tools).
+    #[arg(long)]
+    out: PathBuf,
+    /// Multiply the motion amplitude around its mean (1 = as synthesised).
+    #[arg(long, default_value_t = 1.0)]
+    scale: f64,
+    /// Savitzky-Golay window in frames (odd, 0 = off; default: the bundle's, 11).
+    #[arg(long)]
+    smooth: Option<usize>,
+    /// Output frame rate (e.g. 24, 25, 30, 50, 60; default 100, the synthesis grid), by
+    /// band-limited interpolation.
+    #[arg(long)]
+    rate: Option<f64>,
+    /// Seconds of audio per synthesis chunk (bounded memory for long audio).
+    #[arg(long, default_value_t = 120.0)]
+    chunk_seconds: f64,
+    /// No progress output.
+    #[arg(long)]
+    quiet: bool,
+    /// OpenBLAS threads per call (see `experiment --blas-threads`).
+    #[arg(long, default_value_t = 1)]
+    blas_threads: usize,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Format {
+    Csv,
+    Npy,
+    Bvh,
+}
+
+fn format_of(p: &Path) -> Result<Format> {
+    match p
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase)
+        .as_deref()
+    {
+        Some("csv") => Ok(Format::Csv),
+        Some("npy") => Ok(Format::Npy),
+        Some("bvh") => Ok(Format::Bvh),
+        _ => bail!(
+            "--out {}: unsupported output type; use .csv, .npy or .bvh",
+            p.display()
+        ),
+    }
+}
+
+/// Fails early (before any work) if `out`'s folder does not exist or cannot be written.
+fn check_writable(out: &Path) -> Result<()> {
+    let dir = match out.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    if !dir.is_dir() {
+        bail!(
+            "--out {}: folder {} does not exist",
+            out.display(),
+            dir.display()
+        );
+    }
+    let probe = dir.join(format!(".hmsynth-write-test-{}", std::process::id()));
+    std::fs::write(&probe, b"")
+        .with_context(|| format!("--out {}: cannot write in {}", out.display(), dir.display()))?;
+    let _ = std::fs::remove_file(probe);
+    if out.is_dir() {
+        bail!("--out {} is a folder", out.display());
+    }
+    Ok(())
+}
+
+/// Writes pitch, yaw, roll (degrees, frames x 3 at `rate`) as a single-joint BVH, atomically.
+pub(crate) fn write_bvh_file(path: &Path, angles: &Array2<f64>, rate: f64) -> Result<()> {
+    let rots: Vec<_> = angles
+        .rows()
+        .into_iter()
+        .map(|r| {
+            hms_mocap::rotation::from_pitch_yaw_roll(
+                r[0].to_radians(),
+                r[1].to_radians(),
+                r[2].to_radians(),
+            )
+        })
+        .collect();
+    hms_mocap::write_bvh(path, "Head", &rots, rate)
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+fn csv_text(angles: &Array2<f64>, rate: f64) -> String {
+    let mut s = String::from("time_s,pitch_deg,yaw_deg,roll_deg\n");
+    for (k, r) in angles.rows().into_iter().enumerate() {
+        s.push_str(&format!(
+            "{:.6},{:.6},{:.6},{:.6}\n",
+            k as f64 / rate,
+            r[0],
+            r[1],
+            r[2]
+        ));
+    }
+    s
+}
+
+pub(crate) fn run(args: &Args) -> Result<()> {
+    crate::configure_blas(args.blas_threads);
+    let t0 = Instant::now();
+    let format = format_of(&args.out)?;
+    check_writable(&args.out)?;
+    if let Some(r) = args.rate {
+        if !(r.is_finite() && hms_post::RATE_RANGE.contains(&r)) {
+            bail!("--rate {r}: must be within 0.1..=10000 frames per second");
+        }
+    }
+    if !(args.chunk_seconds.is_finite() && (1.0..=3600.0).contains(&args.chunk_seconds)) {
+        bail!(
+            "--chunk-seconds {}: must be within 1..=3600",
+            args.chunk_seconds
+        );
+    }
+    let bundle = SystemBundle::load(&args.model)?;
+    let speaker = match &args.speaker {
+        Some(s) => s.clone(),
+        None => match bundle.speakers().as_slice() {
+            [one] => one.to_string(),
+            many => bail!(
+                "{} has {} speakers; choose one with --speaker ({})",
+                args.model.display(),
+                many.len(),
+                many.join(", ")
+            ),
+        },
+    };
+    let mut wav = WavStream::open(&args.wav, args.channel)?;
+    let rate = wav.rate();
+    let opts = SynthOptions {
+        chunk_frames: (args.chunk_seconds * 100.0) as usize,
+        scale: args.scale,
+        smooth_window: args.smooth,
+        ..SynthOptions::default()
+    };
+    let mut synth = bundle
+        .synthesiser(rate, &speaker, opts)
+        .with_context(|| format!("{}", args.model.display()))?;
+    let mode = Mode::detect(args.quiet);
+    // A progress display only for recordings long enough to wait for (a minute or more).
+    let long = wav.frames() >= 60 * u64::from(rate);
+    let mut meter = Meter::new(if long { mode } else { Mode::Quiet }, wav.frames(), "synthesis");
+    let mut block = Vec::new();
+    loop {
+        wav.next_block(rate as usize, &mut block)?;
+        if block.is_empty() {
+            break;
+        }
+        synth.push(&block)?;
+        meter.set(wav.frames_read());
+    }
+    meter.finish();
+    let motion = synth
+        .finish()
+        .with_context(|| format!("synthesising from {}", args.wav.display()))?;
+    let (angles, out_rate) = match args.rate {
+        Some(r) if r != 100.0 => (hms_post::resample_motion(motion.view(), 100.0, r)?, r),
+        _ => (motion.data().clone(), 100.0),
+    };
+    match format {
+        Format::Csv => {
+            let text = csv_text(&angles, out_rate);
+            hms_track::write_atomic(&args.out, |w| std::io::Write::write_all(w, text.as_bytes()))?
+        }
+        Format::Npy => {
+            let t = Track::new(angles.clone(), out_rate, vec!["pitch", "yaw", "roll"])?;
+            let mut extra = serde_json::Map::new();
+            extra.insert("system".into(), bundle.system().name().into());
+            extra.insert("speaker".into(), speaker.clone().into());
+            extra.insert("model".into(), args.model.display().to_string().into());
+            extra.insert("wav".into(), args.wav.display().to_string().into());
+            extra.insert("units".into(), "degrees".into());
+            t.write_npy(&args.out, extra)?;
+        }
+        Format::Bvh => write_bvh_file(&args.out, &angles, out_rate)?,
+    }
+    let seconds = t0.elapsed().as_secs_f64();
+    let audio_s = wav.frames_read() as f64 / rate as f64;
+    if mode != Mode::Quiet {
+        println!(
+            "{}: {} frames at {out_rate} fps from {audio_s:.1} s of speech ({} speaker {speaker}) in {seconds:.2} s ({:.0}x real time)",
+            args.out.display(),
+            angles.nrows(),
+            bundle.system(),
+            audio_s / seconds.max(1e-9)
+        );
+    }
+    Ok(())
+}
