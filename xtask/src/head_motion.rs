@@ -1,10 +1,19 @@
-//! `cargo xtask head-motion`: a marker file (C3D, Motive CSV, TRC) in, the 9 head-motion
-//! columns out (float64 `.npy` with a JSON sidecar), and optionally a BVH of the head.
+//! `cargo xtask head-motion`: head markers in a marker file (C3D, Motive CSV, TRC) or a head
+//! joint in a BVH skeleton in, the 9 head-motion columns out (float64 `.npy` with a JSON
+//! sidecar), and optionally a BVH of the head.
+//!
+//! All outputs of one run are written as one unit: each goes to a temporary name beside its
+//! destination (`.NAME.hms-tmp-PID.EXT`), and only once every part is complete are they renamed
+//! into place, earlier results moved aside first and restored if a rename fails. Temporaries are
+//! removed on every error path; those a killed run left behind are removed by the next run.
 
-use anyhow::{Context, Result};
-use hms_mocap::{head_rotation, read_markers, write_bvh, HeadConfig, UpAxis};
+use anyhow::{bail, Context, Result};
+use hms_mocap::{
+    is_bvh, read_bvh, read_head, write_bvh, BvhForward, BvhHeadConfig, HeadConfig, HeadSpec,
+    UpAxis, OUTPUT_RATE_HZ,
+};
 use serde_json::json;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// The lab up axis on the command line.
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -20,22 +29,34 @@ pub(crate) enum Up {
 /// Flags of `head-motion`.
 #[derive(clap::Args)]
 pub(crate) struct Args {
-    /// Marker file: .c3d, .csv (OptiTrack Motive export 1.23) or .trc.
+    /// Source file: .c3d, .csv (OptiTrack Motive export 1.23), .trc (head markers) or .bvh
+    /// (a skeleton with a head joint).
     #[arg(long)]
     input: PathBuf,
     /// Head markers, comma-separated (at least 3; labels or the part after the subject prefix).
-    #[arg(long, value_delimiter = ',', required = true)]
+    #[arg(long, value_delimiter = ',')]
     markers: Vec<String>,
     /// Front head markers (forward = front minus back).
-    #[arg(long, value_delimiter = ',', required = true)]
+    #[arg(long, value_delimiter = ',')]
     front: Vec<String>,
     /// Back head markers.
-    #[arg(long, value_delimiter = ',', required = true)]
+    #[arg(long, value_delimiter = ',')]
     back: Vec<String>,
-    /// Lab up axis.
+    /// Lab up axis (marker files).
     #[arg(long, value_enum, default_value = "z")]
     up: Up,
-    /// Output frame rate (rotations resampled by SLERP).
+    /// The head joint of a BVH skeleton (e.g. Head).
+    #[arg(long)]
+    joint: Option<String>,
+    /// BVH: head motion relative to this joint (e.g. Neck, Spine2) instead of the world.
+    #[arg(long)]
+    relative_to: Option<String>,
+    /// BVH: the head joint's local axis that points forward at the first frame: +z (the BVH
+    /// convention), -z, +x or -x.
+    #[arg(long, default_value = "+z", allow_hyphen_values = true)]
+    forward: String,
+    /// Output frame rate (rotations resampled by SLERP; the file's own rate is kept as is),
+    /// 10..1000 Hz.
     #[arg(long, default_value_t = 100.0)]
     rate: f64,
     /// Output .npy (frames x 9); the sidecar .json is written next to it.
@@ -46,58 +67,332 @@ pub(crate) struct Args {
     bvh: Option<PathBuf>,
 }
 
-pub(crate) fn run(args: &Args) -> Result<()> {
-    let set = read_markers(&args.input)?;
+/// Outputs staged under temporary names, committed together.
+pub(crate) struct Outputs {
+    /// (temporary, destination) pairs, in commit order.
+    staged: Vec<(PathBuf, PathBuf)>,
+}
+
+/// The temporary name of `dest` for process `pid`: `.STEM.hms-tmp-PID.EXT` beside it (the
+/// extension is kept so that a track's sidecar lands on the temporary's own `.json`).
+fn temp_name(dest: &Path, pid: u32) -> PathBuf {
+    let dir = dest.parent().unwrap_or(Path::new(""));
+    let stem = dest
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let name = match dest.extension() {
+        Some(e) => format!(".{stem}.hms-tmp-{pid}.{}", e.to_string_lossy()),
+        None => format!(".{stem}.hms-tmp-{pid}"),
+    };
+    dir.join(name)
+}
+
+fn backup_name(dest: &Path, pid: u32) -> PathBuf {
+    let dir = dest.parent().unwrap_or(Path::new(""));
+    let name = dest
+        .file_name()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    dir.join(format!(".{name}.hms-old-{pid}"))
+}
+
+/// Whether process `pid` is running (Linux `/proc`; elsewhere every process counts as alive,
+/// so nothing of a running process is ever removed).
+fn alive(pid: u32) -> bool {
+    let proc = Path::new("/proc");
+    !proc.is_dir() || proc.join(pid.to_string()).exists()
+}
+
+/// The pid in a name containing `marker` followed by digits.
+fn pid_after(name: &str, marker: &str) -> Option<u32> {
+    let i = name.find(marker)? + marker.len();
+    let digits: String = name[i..].chars().take_while(char::is_ascii_digit).collect();
+    digits.parse().ok()
+}
+
+impl Outputs {
+    pub(crate) fn new() -> Self {
+        Self { staged: Vec::new() }
+    }
+
+    /// Removes what killed runs left beside `dest`: its temporaries and their atomic-write
+    /// temporaries, and a moved-aside earlier result (restored if `dest` itself is missing).
+    pub(crate) fn sweep(dest: &Path) {
+        let dir = match dest.parent() {
+            Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+            _ => PathBuf::from("."),
+        };
+        let (Some(stem), Some(name)) = (dest.file_stem(), dest.file_name()) else {
+            return;
+        };
+        let (stem, name) = (stem.to_string_lossy(), name.to_string_lossy());
+        let Ok(entries) = std::fs::read_dir(&dir) else {
+            return;
+        };
+        for e in entries.flatten() {
+            let f = e.file_name().to_string_lossy().into_owned();
+            let tmp_marker = format!(".{stem}.hms-tmp-");
+            let old_marker = format!(".{name}.hms-old-");
+            let atomic_marker = format!(".{name}.tmp-");
+            if let Some(pid) = pid_after(&f, &tmp_marker).or_else(|| pid_after(&f, &atomic_marker))
+            {
+                if pid != std::process::id() && !alive(pid) {
+                    let _ = std::fs::remove_file(e.path());
+                }
+            } else if let Some(pid) = pid_after(&f, &old_marker) {
+                if pid != std::process::id() && !alive(pid) {
+                    if dest.exists() {
+                        let _ = std::fs::remove_file(e.path());
+                    } else {
+                        let _ = std::fs::rename(e.path(), dest);
+                    }
+                }
+            }
+        }
+    }
+
+    /// The temporary path for `dest`, registered for the commit.
+    fn stage(&mut self, dest: &Path) -> PathBuf {
+        let tmp = temp_name(dest, std::process::id());
+        self.staged.push((tmp.clone(), dest.to_path_buf()));
+        tmp
+    }
+
+    /// Writes `track` (and its sidecar) under temporary names for `dest`.
+    pub(crate) fn track(
+        &mut self,
+        dest: &Path,
+        track: &hms_track::Track,
+        extra: serde_json::Map<String, serde_json::Value>,
+    ) -> Result<()> {
+        let tmp = self.stage(dest);
+        self.staged
+            .push((hms_track::sidecar_path(&tmp), hms_track::sidecar_path(dest)));
+        track
+            .write_npy(&tmp, extra)
+            .with_context(|| format!("writing {}", dest.display()))
+    }
+
+    /// Writes a head BVH under a temporary name for `dest`.
+    pub(crate) fn bvh(
+        &mut self,
+        dest: &Path,
+        rots: &[hms_mocap::rotation::Mat3],
+        rate: f64,
+    ) -> Result<()> {
+        let tmp = self.stage(dest);
+        write_bvh(&tmp, "Head", rots, rate).with_context(|| format!("writing {}", dest.display()))
+    }
+
+    /// Renames every staged file into place; on a failure the earlier results are restored.
+    pub(crate) fn commit(mut self) -> Result<()> {
+        let pid = std::process::id();
+        let staged = std::mem::take(&mut self.staged);
+        let mut moved: Vec<(PathBuf, PathBuf)> = Vec::new();
+        let mut placed: Vec<PathBuf> = Vec::new();
+        let result = (|| -> std::io::Result<()> {
+            for (_, dest) in &staged {
+                if dest.exists() {
+                    let b = backup_name(dest, pid);
+                    std::fs::rename(dest, &b)?;
+                    moved.push((b, dest.clone()));
+                }
+            }
+            for (tmp, dest) in &staged {
+                std::fs::rename(tmp, dest)?;
+                placed.push(dest.clone());
+            }
+            Ok(())
+        })();
+        match result {
+            Ok(()) => {
+                for (b, _) in moved {
+                    let _ = std::fs::remove_file(b);
+                }
+                Ok(())
+            }
+            Err(e) => {
+                for d in &placed {
+                    let _ = std::fs::remove_file(d);
+                }
+                for (b, dest) in &moved {
+                    let _ = std::fs::rename(b, dest);
+                }
+                for (tmp, _) in &staged {
+                    let _ = std::fs::remove_file(tmp);
+                }
+                Err(e).context("moving the outputs into place (the earlier results are kept)")
+            }
+        }
+    }
+}
+
+impl Drop for Outputs {
+    fn drop(&mut self) {
+        for (tmp, _) in &self.staged {
+            let _ = std::fs::remove_file(tmp);
+        }
+    }
+}
+
+fn spec(args: &Args) -> Result<HeadSpec> {
+    let names = |v: &[String]| v.iter().map(|s| s.trim().to_string()).collect::<Vec<_>>();
+    let (m, f, b) = (names(&args.markers), names(&args.front), names(&args.back));
+    let has_markers = !(m.is_empty() && f.is_empty() && b.is_empty());
+    if is_bvh(&args.input) {
+        if has_markers {
+            bail!(
+                "{} is a BVH skeleton: give --joint (and optionally --relative-to, --forward), not --markers/--front/--back",
+                args.input.display()
+            );
+        }
+        let Some(joint) = &args.joint else {
+            let joints = read_bvh(&args.input)
+                .map(|b| {
+                    b.joints
+                        .iter()
+                        .map(|j| j.name.clone())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                })
+                .unwrap_or_default();
+            bail!(
+                "{} is a BVH skeleton: name its head joint with --joint (its joints: {joints})",
+                args.input.display()
+            );
+        };
+        return Ok(HeadSpec::Joint(BvhHeadConfig {
+            joint: joint.clone(),
+            relative_to: args.relative_to.clone(),
+            forward: BvhForward::parse(&args.forward)?,
+        }));
+    }
+    if args.joint.is_some() || args.relative_to.is_some() {
+        bail!(
+            "{} is a marker file: --joint and --relative-to are for .bvh input; give --markers, --front, --back",
+            args.input.display()
+        );
+    }
+    if m.is_empty() || f.is_empty() || b.is_empty() {
+        bail!(
+            "{}: a marker file needs --markers, --front and --back",
+            args.input.display()
+        );
+    }
+    fn refs(v: &[String]) -> Vec<&str> {
+        v.iter().map(String::as_str).collect()
+    }
     let up = match args.up {
         Up::X => UpAxis::X,
         Up::Y => UpAxis::Y,
         Up::Z => UpAxis::Z,
     };
-    let names = |v: &[String]| v.iter().map(|s| s.trim().to_string()).collect::<Vec<_>>();
-    let (m, f, b) = (names(&args.markers), names(&args.front), names(&args.back));
-    fn refs(v: &[String]) -> Vec<&str> {
-        v.iter().map(String::as_str).collect()
+    Ok(HeadSpec::Markers(HeadConfig::new(
+        &refs(&m),
+        &refs(&f),
+        &refs(&b),
+        up,
+    )?))
+}
+
+pub(crate) fn run(args: &Args) -> Result<()> {
+    if !hms_mocap::rate_in(args.rate, OUTPUT_RATE_HZ) {
+        bail!(
+            "--rate {}: output rates must lie in {}..{} Hz",
+            args.rate,
+            OUTPUT_RATE_HZ.0,
+            OUTPUT_RATE_HZ.1
+        );
     }
-    let cfg = HeadConfig::new(&refs(&m), &refs(&f), &refs(&b), up)?;
-    let head = head_rotation(&set, &cfg)
-        .with_context(|| format!("{}: head rotation", args.input.display()))?;
-    let track = head.head_track(args.rate)?;
+    if args.bvh.as_deref() == Some(args.out.as_path())
+        || args.bvh.as_deref() == Some(hms_track::sidecar_path(&args.out).as_path())
+    {
+        bail!("--bvh must not be --out or its sidecar");
+    }
+    Outputs::sweep(&args.out);
+    Outputs::sweep(&hms_track::sidecar_path(&args.out));
+    if let Some(b) = &args.bvh {
+        Outputs::sweep(b);
+    }
+    let spec = spec(args)?;
+    let src = read_head(&args.input, &spec)?;
+    for w in &src.warnings {
+        eprintln!("warning: {}: {w}", args.input.display());
+    }
+    let head = &src.head;
+    let track = head
+        .head_track(args.rate)
+        .with_context(|| format!("{}: head track at {} Hz", args.input.display(), args.rate))?;
     let counts = head.counts();
     let span = head.span();
-    let extra = json!({
-        "source": args.input, "source_rate": set.rate, "source_frames": set.n_frames(),
-        "source_units": set.source_units,
-        "head_markers": cfg.markers(), "front": f, "back": b,
-        "up": format!("{:?}", up),
+    let mut extra = json!({
+        "source": args.input, "source_rate": src.rate, "source_frames": src.frames,
         "reference_frame": head.reference_frame,
-        "first_fully_visible_frame": head.first_fully_visible,
         "counts": counts,
         "fitted_span_source_frames": span.map(|(a, b)| [a, b]),
-        "reflection_fixes": head.reflections,
+        "warnings": src.warnings,
         "conventions": "R_head = Rz(yaw) Ry(pitch) Rx(roll); pitch>0 nods down, yaw>0 turns left, roll>0 tilts right; degrees, unwrapped; d_ = SPTK delta -d -0.5 0 0.5, dd_ = [1,-2,1]",
         "tool": format!("hmsynth {}", env!("CARGO_PKG_VERSION")),
     });
-    let extra = crate::json_object(extra);
-    track.write_npy(&args.out, extra)?;
+    let what = match &spec {
+        HeadSpec::Markers(cfg) => {
+            extra["source_units"] = json!(src.units);
+            extra["head_markers"] = json!(cfg.markers());
+            extra["front"] = json!(cfg.front());
+            extra["back"] = json!(cfg.back());
+            extra["up"] = json!(format!("{:?}", cfg.up()));
+            extra["first_fully_visible_frame"] = json!(head.first_fully_visible);
+            extra["reflection_fixes"] = json!(head.reflections);
+            format!(
+                "reference frame {}; fitted {} + {} subset, {} SLERP-filled, {} missing",
+                head.reference_frame,
+                counts.fitted_all,
+                counts.fitted_subset,
+                counts.slerp_filled,
+                counts.missing
+            )
+        }
+        HeadSpec::Joint(cfg) => {
+            let chain = &src.chain;
+            extra["joint"] = json!(chain.last());
+            extra["chain"] = json!(chain);
+            extra["relative_to"] = json!(cfg.relative_to);
+            extra["forward"] = json!(cfg.forward.as_str());
+            extra["head_frame"] = json!("reference = first frame; up = BVH +Y; forward = the joint's local forward axis at the first frame, made horizontal; left = up x forward");
+            format!(
+                "joint {}{}",
+                chain.join(" > "),
+                cfg.relative_to
+                    .as_ref()
+                    .map(|r| format!(" relative to {r}"))
+                    .unwrap_or_default()
+            )
+        }
+    };
+    let mut outputs = Outputs::new();
+    outputs.track(&args.out, &track, crate::json_object(extra))?;
+    let bvh_frames = match &args.bvh {
+        Some(bvh) => {
+            let (_, rots) = head.resample(args.rate)?;
+            outputs.bvh(bvh, &rots, args.rate)?;
+            Some(rots.len())
+        }
+        None => None,
+    };
+    outputs.commit()?;
     println!(
-        "{}: {} frames at {} Hz, reference frame {}; fitted {} + {} subset, {} SLERP-filled, {} missing -> {} frames x 9 at {} Hz from {:.3} s -> {}",
+        "{}: {} frames at {} Hz, {what} -> {} frames x 9 at {} Hz from {:.3} s -> {}",
         args.input.display(),
-        set.n_frames(),
-        set.rate,
-        head.reference_frame,
-        counts.fitted_all,
-        counts.fitted_subset,
-        counts.slerp_filled,
-        counts.missing,
+        src.frames,
+        src.rate,
         track.n_frames(),
         args.rate,
         track.start(),
         args.out.display()
     );
-    if let Some(bvh) = &args.bvh {
-        let (_, rots) = head.resample(args.rate)?;
-        write_bvh(bvh, "Head", &rots, args.rate)?;
-        println!("wrote {} ({} frames)", bvh.display(), rots.len());
+    if let (Some(bvh), Some(n)) = (&args.bvh, bvh_frames) {
+        println!("wrote {} ({n} frames)", bvh.display());
     }
     Ok(())
 }

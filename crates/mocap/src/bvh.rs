@@ -1,72 +1,619 @@
-//! BVH out (one head joint, Y up, `Zrotation Xrotation Yrotation`) and a BVH reader for
-//! round-trip checks.
+//! BVH (Biovision hierarchy): a reader for full-body skeletons as the public speech-gesture
+//! corpora ship them (any joint tree, any channel order, with or without position channels,
+//! any rate, offsets and units), head motion from one joint of it, and the single-joint head
+//! BVH that `head-motion --bvh` writes (Y up, `Zrotation Xrotation Yrotation`).
 //!
-//! The BVH frame has X = left, Y = up, Z = forward: `R_bvh = M R_head M^T` with
-//! `M = [[0,1,0],[0,0,1],[1,0,0]]` (FORMATS.md). Blender imports the channel order natively.
+//! Conventions (FORMATS.md section 4): a joint's rotation channels apply in the listed order,
+//! leftmost outermost (`Zrotation Xrotation Yrotation` is `Rz Rx Ry`), in degrees; a joint's
+//! global orientation is its parent's times its own; offsets and position channels translate
+//! and never rotate, so units do not matter for head motion. The world is Y up and a character
+//! faces +Z. The head frame of the design (PIPELINE.md): the reference pose is the first frame,
+//! up is the world's +Y, forward is the head joint's local +Z at the reference pose made
+//! horizontal (`--forward` for files that face elsewhere), left = up x forward; the rotation
+//! `R_head = Rz(yaw) Ry(pitch) Rx(roll)` then gives `[pitch, yaw, roll]` exactly as the marker
+//! path does. Our single-joint writer uses `X = left, Y = up, Z = forward`:
+//! `R_bvh = M R_head M^T` with `M = [[0,1,0],[0,0,1],[1,0,0]]`, so its output reads back to
+//! the same angles.
+//!
+//! Every problem is an error naming the file and line: a joint the file lacks (listing those it
+//! has), a truncated MOTION section, a row with the wrong number of values, a `Frame Time` of 0,
+//! negative or outside [`crate::CAPTURE_RATE_HZ`], NaN values, a joint on the head's chain
+//! without a CHANNELS line. Allocation is bounded by the file's size, never by `Frames:`.
 
 use crate::error::{MocapError, Result};
-use crate::rotation::{from_zxy, mul, transpose, unwrap, zxy, Mat3};
+use crate::head::{FrameStatus, HeadRotation};
+use crate::markers::{rate_in, CAPTURE_RATE_HZ, OUTPUT_RATE_HZ};
+use crate::rotation::{mul, transpose, unwrap, zxy, Mat3, IDENTITY};
+use ndarray::Array2;
 use std::fmt::Write as _;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 const M: Mat3 = [[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]];
 
-/// Head-frame rotation to the BVH frame.
+/// Head-frame rotation to the frame of the head BVH we write (X left, Y up, Z forward).
 pub fn head_to_bvh(r_head: &Mat3) -> Mat3 {
     mul(&mul(&M, r_head), &transpose(&M))
 }
 
-/// BVH-frame rotation back to the head frame.
+/// The frame of the head BVH we write back to the head frame.
 pub fn bvh_to_head(r_bvh: &Mat3) -> Mat3 {
     mul(&mul(&transpose(&M), r_bvh), &M)
 }
 
-/// A parsed single-joint BVH motion.
-#[derive(Debug, Clone, PartialEq)]
-pub struct BvhMotion {
-    /// The joint name.
-    pub joint: String,
-    /// Channel names in file order.
-    pub channels: Vec<String>,
-    /// Seconds per frame.
-    pub frame_time: f64,
-    /// One row of channel values per frame.
-    pub frames: Vec<Vec<f64>>,
+/// One channel of a BVH joint.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BvhChannel {
+    /// Translation along X.
+    Xposition,
+    /// Translation along Y.
+    Yposition,
+    /// Translation along Z.
+    Zposition,
+    /// Rotation about X, degrees.
+    Xrotation,
+    /// Rotation about Y, degrees.
+    Yrotation,
+    /// Rotation about Z, degrees.
+    Zrotation,
 }
 
-impl BvhMotion {
-    /// Head-frame rotation of each frame (needs channels `Zrotation Xrotation Yrotation`).
-    ///
-    /// # Errors
-    /// Another channel layout.
-    pub fn head_rotations(&self) -> Result<Vec<Mat3>> {
-        if self.channels != ["Zrotation", "Xrotation", "Yrotation"] {
-            return Err(MocapError::Parameter {
-                name: "channels",
-                value: self.channels.join(" "),
-                why: "head rotations need exactly Zrotation Xrotation Yrotation",
-            });
+impl BvhChannel {
+    fn parse(s: &str) -> Option<Self> {
+        Some(match s.to_ascii_lowercase().as_str() {
+            "xposition" => Self::Xposition,
+            "yposition" => Self::Yposition,
+            "zposition" => Self::Zposition,
+            "xrotation" => Self::Xrotation,
+            "yrotation" => Self::Yrotation,
+            "zrotation" => Self::Zrotation,
+            _ => return None,
+        })
+    }
+
+    /// The name as BVH files write it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Xposition => "Xposition",
+            Self::Yposition => "Yposition",
+            Self::Zposition => "Zposition",
+            Self::Xrotation => "Xrotation",
+            Self::Yrotation => "Yrotation",
+            Self::Zrotation => "Zrotation",
         }
-        Ok(self
-            .frames
-            .iter()
-            .map(|f| {
-                bvh_to_head(&from_zxy(
-                    f[0].to_radians(),
-                    f[1].to_radians(),
-                    f[2].to_radians(),
-                ))
-            })
-            .collect())
+    }
+
+    /// The rotation axis (0, 1, 2 for X, Y, Z) of a rotation channel.
+    pub fn rotation_axis(self) -> Option<usize> {
+        match self {
+            Self::Xrotation => Some(0),
+            Self::Yrotation => Some(1),
+            Self::Zrotation => Some(2),
+            _ => None,
+        }
     }
 }
 
-/// The BVH text for head-frame rotations sampled at `rate` frames per second: one ROOT joint
+/// One joint of a BVH hierarchy.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BvhJoint {
+    /// Its name (`Head`, `mixamorig:Head`, ...).
+    pub name: String,
+    /// Its parent's index in [`Bvh::joints`] (`None` for a ROOT).
+    pub parent: Option<usize>,
+    /// Translation from the parent, in the file's units.
+    pub offset: [f64; 3],
+    /// Its channels in file order; `None` if the joint has no CHANNELS line.
+    pub channels: Option<Vec<BvhChannel>>,
+    /// Column of its first channel in [`Bvh::motion`].
+    pub first_column: usize,
+    /// Line of its ROOT / JOINT keyword.
+    pub line: usize,
+}
+
+/// A parsed BVH file: the hierarchy and the motion, one row per frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Bvh {
+    /// The file (for messages).
+    pub path: PathBuf,
+    /// Joints in file (depth-first) order; End Sites are not joints.
+    pub joints: Vec<BvhJoint>,
+    /// Seconds per frame as written.
+    pub frame_time: f64,
+    /// Frames per second: `1 / frame_time`, or the whole number whose reciprocal the file
+    /// wrote rounded (`Frame Time: 0.008333` is 120 Hz, not 120.005).
+    pub rate: f64,
+    /// frames x channels, every joint's channels in file order.
+    pub motion: Array2<f64>,
+    /// Oddities read past (extra rows, duplicate joint names).
+    pub warnings: Vec<String>,
+}
+
+/// Which local axis of the head joint points forward at the reference pose.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum BvhForward {
+    /// Local +Z (the BVH convention of a character facing +Z).
+    #[default]
+    PlusZ,
+    /// Local -Z.
+    MinusZ,
+    /// Local +X.
+    PlusX,
+    /// Local -X.
+    MinusX,
+}
+
+impl BvhForward {
+    /// Parses `+z`, `-z`, `+x`, `-x` (also without `+`, any case).
+    ///
+    /// # Errors
+    /// Anything else.
+    pub fn parse(s: &str) -> Result<Self> {
+        Ok(match s.trim().to_ascii_lowercase().as_str() {
+            "+z" | "z" => Self::PlusZ,
+            "-z" => Self::MinusZ,
+            "+x" | "x" => Self::PlusX,
+            "-x" => Self::MinusX,
+            _ => {
+                return Err(MocapError::Parameter {
+                    name: "forward",
+                    value: s.to_string(),
+                    why: "must be one of +z, -z, +x, -x",
+                })
+            }
+        })
+    }
+
+    fn axis(self) -> [f64; 3] {
+        match self {
+            Self::PlusZ => [0.0, 0.0, 1.0],
+            Self::MinusZ => [0.0, 0.0, -1.0],
+            Self::PlusX => [1.0, 0.0, 0.0],
+            Self::MinusX => [-1.0, 0.0, 0.0],
+        }
+    }
+
+    /// The form [`BvhForward::parse`] reads.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::PlusZ => "+z",
+            Self::MinusZ => "-z",
+            Self::PlusX => "+x",
+            Self::MinusX => "-x",
+        }
+    }
+}
+
+/// Which joint is the head and how its frame is set up.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct BvhHeadConfig {
+    /// The head joint.
+    pub joint: String,
+    /// Motion relative to this joint (e.g. the neck or a spine joint) instead of the world.
+    pub relative_to: Option<String>,
+    /// The head joint's local axis that points forward at the reference pose.
+    pub forward: BvhForward,
+}
+
+impl BvhHeadConfig {
+    /// The head joint `joint`, world-relative, facing its local +Z.
+    pub fn new(joint: &str) -> Self {
+        Self {
+            joint: joint.to_string(),
+            relative_to: None,
+            forward: BvhForward::PlusZ,
+        }
+    }
+}
+
+fn axis_rotation(axis: usize, deg: f64) -> Mat3 {
+    let (s, c) = deg.to_radians().sin_cos();
+    match axis {
+        0 => [[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]],
+        1 => [[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]],
+        _ => [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]],
+    }
+}
+
+impl Bvh {
+    /// Number of frames.
+    pub fn n_frames(&self) -> usize {
+        self.motion.nrows()
+    }
+
+    fn err(&self, detail: String) -> MocapError {
+        MocapError::Format {
+            path: self.path.clone(),
+            detail,
+        }
+    }
+
+    /// The index of joint `name`: an exact match, else a case-insensitive one, else a match
+    /// of the part after the last `:` (`mixamorig:Head` for `Head`).
+    ///
+    /// # Errors
+    /// No such joint (the message lists every joint) or several matches.
+    pub fn joint_index(&self, name: &str) -> Result<usize> {
+        let short = |s: &str| s.rsplit(':').next().unwrap_or(s).trim().to_string();
+        let tests: [&dyn Fn(&str) -> bool; 3] = [
+            &|j: &str| j == name,
+            &|j: &str| j.eq_ignore_ascii_case(name),
+            &|j: &str| short(j).eq_ignore_ascii_case(&short(name)),
+        ];
+        for test in tests {
+            let hits: Vec<usize> = (0..self.joints.len())
+                .filter(|&i| test(&self.joints[i].name))
+                .collect();
+            match hits.len() {
+                0 => continue,
+                1 => return Ok(hits[0]),
+                _ => {
+                    return Err(self.err(format!(
+                        "joint {name:?} matches several joints: {}",
+                        hits.iter()
+                            .map(|&i| format!(
+                                "{} (line {})",
+                                self.joints[i].name, self.joints[i].line
+                            ))
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    )))
+                }
+            }
+        }
+        Err(self.err(format!(
+            "no joint {name:?}; the joints are: {}",
+            self.joints
+                .iter()
+                .map(|j| j.name.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        )))
+    }
+
+    /// The joints from the root down to `j`, checked to have CHANNELS lines.
+    fn chain(&self, j: usize) -> Result<Vec<usize>> {
+        let mut chain = vec![j];
+        let mut k = j;
+        while let Some(p) = self.joints[k].parent {
+            chain.push(p);
+            k = p;
+        }
+        chain.reverse();
+        if let Some(&bad) = chain.iter().find(|&&i| self.joints[i].channels.is_none()) {
+            return Err(self.err(format!(
+                "line {}: joint {} on the chain {} has no CHANNELS line",
+                self.joints[bad].line,
+                self.joints[bad].name,
+                chain
+                    .iter()
+                    .map(|&i| self.joints[i].name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(" > ")
+            )));
+        }
+        Ok(chain)
+    }
+
+    /// Joint `j`'s own rotation in frame `t` (its rotation channels in order).
+    pub fn local_rotation(&self, j: usize, t: usize) -> Mat3 {
+        let joint = &self.joints[j];
+        let mut r = IDENTITY;
+        if let Some(ch) = &joint.channels {
+            for (k, c) in ch.iter().enumerate() {
+                if let Some(axis) = c.rotation_axis() {
+                    let v = self.motion[[t, joint.first_column + k]];
+                    r = mul(&r, &axis_rotation(axis, v));
+                }
+            }
+        }
+        r
+    }
+
+    /// Global orientation of joint `j` (local to world) in every frame.
+    ///
+    /// # Errors
+    /// A joint on its chain without a CHANNELS line (named by line).
+    pub fn global_rotations(&self, j: usize) -> Result<Vec<Mat3>> {
+        let chain = self.chain(j)?;
+        Ok((0..self.n_frames())
+            .map(|t| {
+                chain
+                    .iter()
+                    .fold(IDENTITY, |g, &i| mul(&g, &self.local_rotation(i, t)))
+            })
+            .collect())
+    }
+
+    /// Head rotation from a joint of the skeleton, in the head frame of the design (module
+    /// docs): every frame counts as fitted, frame 0 is the reference pose. The result feeds
+    /// the same [`HeadRotation::head_track`] as the marker path.
+    ///
+    /// # Errors
+    /// An unknown joint (listing the joints), a joint on a chain without channels, fewer than 2
+    /// frames, or a forward axis that is vertical at the reference pose.
+    pub fn head_rotation(&self, cfg: &BvhHeadConfig) -> Result<HeadRotation> {
+        let h = self.joint_index(&cfg.joint)?;
+        let gh = self.global_rotations(h)?;
+        let n = gh.len();
+        if n < 2 {
+            return Err(MocapError::TooFewFrames {
+                fitted: n,
+                needed: 2,
+            });
+        }
+        // Rotation from the reference pose in world coordinates, R(t) = G(t) G(0)^T, or for a
+        // relative head G_J0 (G_rel(t) G_rel(0)^T) G_J0^T with G_rel = G_J^T G_H.
+        let rot: Vec<Mat3> = match &cfg.relative_to {
+            None => gh.iter().map(|g| mul(g, &transpose(&gh[0]))).collect(),
+            Some(name) => {
+                let j = self.joint_index(name)?;
+                let gj = self.global_rotations(j)?;
+                let rel: Vec<Mat3> = gj
+                    .iter()
+                    .zip(&gh)
+                    .map(|(a, b)| mul(&transpose(a), b))
+                    .collect();
+                let back = transpose(&rel[0]);
+                rel.iter()
+                    .map(|r| mul(&mul(&gj[0], &mul(r, &back)), &transpose(&gj[0])))
+                    .collect()
+            }
+        };
+        let fwd_local = cfg.forward.axis();
+        let g0 = &gh[0];
+        let mut f = [0.0; 3];
+        for i in 0..3 {
+            f[i] = (0..3).map(|k| g0[i][k] * fwd_local[k]).sum();
+        }
+        f[1] = 0.0;
+        let nf = (f[0] * f[0] + f[2] * f[2]).sqrt();
+        if nf.is_nan() || nf <= 1e-6 {
+            return Err(self.err(format!(
+                "joint {}: its local {} axis is vertical in frame 0, so it gives no forward direction; choose another --forward",
+                self.joints[h].name,
+                cfg.forward.as_str()
+            )));
+        }
+        let f = [f[0] / nf, 0.0, f[2] / nf];
+        let u = [0.0, 1.0, 0.0];
+        let l = [
+            u[1] * f[2] - u[2] * f[1],
+            u[2] * f[0] - u[0] * f[2],
+            u[0] * f[1] - u[1] * f[0],
+        ];
+        let heading_axes = [[f[0], l[0], u[0]], [f[1], l[1], u[1]], [f[2], l[2], u[2]]];
+        let rot: Vec<Option<Mat3>> = rot.into_iter().map(Some).collect();
+        Ok(HeadRotation {
+            rate: self.rate,
+            reference_frame: 0,
+            first_fully_visible: 0,
+            heading_axes,
+            rot_lab_raw: rot.clone(),
+            rot_lab: rot,
+            status: vec![FrameStatus::Fitted; n],
+            fit_rms_mm: vec![f64::NAN; n],
+            rigidity_dev_mm: vec![f64::NAN; n],
+            reflections: 0,
+        })
+    }
+}
+
+impl Bvh {
+    /// The BVH text of this skeleton and motion: joints in [`Bvh::joints`] order (each after
+    /// its parent, children in order), an `End Site` on every leaf (10 units along its offset),
+    /// `Frame Time` written with full precision, motion values with `decimals` decimals.
+    ///
+    /// # Errors
+    /// Joints out of order (a parent after its child), a joint name with spaces or braces, a
+    /// motion matrix whose width is not the channel count, or a bad rate.
+    pub fn to_text(&self, decimals: usize) -> Result<String> {
+        let bad = |d: String| MocapError::Parameter {
+            name: "bvh",
+            value: d,
+            why: "a BVH needs joints after their parents, plain names and one column per channel",
+        };
+        let n_ch: usize = self
+            .joints
+            .iter()
+            .map(|j| j.channels.as_ref().map_or(0, Vec::len))
+            .sum();
+        if n_ch != self.motion.ncols() || n_ch == 0 {
+            return Err(bad(format!(
+                "{} channels, {} motion columns",
+                n_ch,
+                self.motion.ncols()
+            )));
+        }
+        if !rate_in(1.0 / self.frame_time, CAPTURE_RATE_HZ) {
+            return Err(bad(format!("frame time {}", self.frame_time)));
+        }
+        let mut s = String::from("HIERARCHY\n");
+        let mut open: Vec<usize> = Vec::new();
+        let mut column = 0;
+        for (i, j) in self.joints.iter().enumerate() {
+            if j.name.is_empty()
+                || j.name
+                    .chars()
+                    .any(|c| c.is_whitespace() || c == '{' || c == '}')
+            {
+                return Err(bad(format!("joint name {:?}", j.name)));
+            }
+            if j.parent.is_some_and(|p| p >= i) {
+                return Err(bad(format!("joint {} comes before its parent", j.name)));
+            }
+            while let Some(&top) = open.last() {
+                if Some(top) == j.parent {
+                    break;
+                }
+                self.close(&mut s, &mut open)?;
+            }
+            if j.parent.is_some() && open.is_empty() {
+                return Err(bad(format!("joint {}: its parent is not open", j.name)));
+            }
+            let tab = "\t".repeat(open.len());
+            let kw = if j.parent.is_none() { "ROOT" } else { "JOINT" };
+            let _ = writeln!(s, "{tab}{kw} {}\n{tab}{{", j.name);
+            let _ = writeln!(
+                s,
+                "{tab}\tOFFSET {:.6} {:.6} {:.6}",
+                j.offset[0], j.offset[1], j.offset[2]
+            );
+            let ch = j.channels.as_deref().unwrap_or(&[]);
+            let names: Vec<&str> = ch.iter().map(|c| c.name()).collect();
+            let _ = writeln!(s, "{tab}\tCHANNELS {} {}", ch.len(), names.join(" "));
+            if j.first_column != column {
+                return Err(bad(format!(
+                    "joint {}: first column {} is not {column}",
+                    j.name, j.first_column
+                )));
+            }
+            column += ch.len();
+            open.push(i);
+        }
+        while !open.is_empty() {
+            self.close(&mut s, &mut open)?;
+        }
+        let _ = write!(
+            s,
+            "MOTION\nFrames: {}\nFrame Time: {}\n",
+            self.n_frames(),
+            self.frame_time
+        );
+        for row in self.motion.rows() {
+            let vals: Vec<String> = row.iter().map(|v| format!("{v:.decimals$}")).collect();
+            let _ = writeln!(s, "{}", vals.join(" "));
+        }
+        Ok(s)
+    }
+
+    /// A BVH from per-joint, per-frame local rotations and translations: `rotations[j][t]`
+    /// is joint `j`'s own rotation in frame `t` (written as its rotation channels in their
+    /// order, degrees), `translations[j][t]` fills its position channels (file units). Joints
+    /// need all three rotation channels or none (then their rotation must be the identity);
+    /// `first_column` is recomputed.
+    ///
+    /// # Errors
+    /// Lists whose lengths differ from the joints or frames, or a joint with one or two
+    /// rotation channels.
+    pub fn from_local_poses(
+        path: &Path,
+        mut joints: Vec<BvhJoint>,
+        frame_time: f64,
+        rotations: &[Vec<Mat3>],
+        translations: &[Vec<[f64; 3]>],
+    ) -> Result<Bvh> {
+        let bad = |d: String| MocapError::Parameter {
+            name: "poses",
+            value: d,
+            why: "one rotation and one translation list per joint, one entry per frame",
+        };
+        let frames = rotations.first().map_or(0, Vec::len);
+        if rotations.len() != joints.len()
+            || translations.len() != joints.len()
+            || rotations.iter().any(|r| r.len() != frames)
+            || translations.iter().any(|r| r.len() != frames)
+        {
+            return Err(bad(format!("{} joints", joints.len())));
+        }
+        let mut column = 0;
+        for j in joints.iter_mut() {
+            j.first_column = column;
+            column += j.channels.as_ref().map_or(0, Vec::len);
+        }
+        let mut motion = Array2::<f64>::zeros((frames, column));
+        for (ji, j) in joints.iter().enumerate() {
+            let ch = j.channels.as_deref().unwrap_or(&[]);
+            let order: Vec<usize> = ch.iter().filter_map(|c| c.rotation_axis()).collect();
+            if !(order.is_empty() || order.len() == 3) {
+                return Err(bad(format!(
+                    "joint {} has {} rotation channels",
+                    j.name,
+                    order.len()
+                )));
+            }
+            let mut prev: Option<[f64; 3]> = None;
+            for t in 0..frames {
+                let mut ang = [0.0; 3];
+                if order.len() == 3 {
+                    ang = crate::rotation::euler_angles(
+                        [order[0], order[1], order[2]],
+                        &rotations[ji][t],
+                    );
+                    // Keep each angle continuous in time (2 pi jumps are the same rotation).
+                    if let Some(p) = prev {
+                        for k in 0..3 {
+                            let d = ang[k] - p[k];
+                            ang[k] -= (d / std::f64::consts::TAU).round() * std::f64::consts::TAU;
+                        }
+                    }
+                    prev = Some(ang);
+                }
+                let mut r = 0;
+                for (k, c) in ch.iter().enumerate() {
+                    let v = match c {
+                        BvhChannel::Xposition => translations[ji][t][0],
+                        BvhChannel::Yposition => translations[ji][t][1],
+                        BvhChannel::Zposition => translations[ji][t][2],
+                        _ => {
+                            r += 1;
+                            ang[r - 1].to_degrees()
+                        }
+                    };
+                    motion[[t, j.first_column + k]] = v;
+                }
+            }
+        }
+        Ok(Bvh {
+            path: path.to_path_buf(),
+            rate: rate_of(frame_time, &frame_time.to_string()),
+            joints,
+            frame_time,
+            motion,
+            warnings: Vec::new(),
+        })
+    }
+
+    /// Closes the innermost open joint, with an End Site if it is a leaf.
+    fn close(&self, s: &mut String, open: &mut Vec<usize>) -> Result<()> {
+        let Some(top) = open.pop() else {
+            return Ok(());
+        };
+        let tab = "\t".repeat(open.len());
+        if !self.joints.iter().any(|j| j.parent == Some(top)) {
+            let o = self.joints[top].offset;
+            let n = (o[0] * o[0] + o[1] * o[1] + o[2] * o[2]).sqrt();
+            let e = if n > 0.0 {
+                o.map(|v| 10.0 * v / n)
+            } else {
+                [0.0, 10.0, 0.0]
+            };
+            let _ = writeln!(
+                s,
+                "{tab}\tEnd Site\n{tab}\t{{\n{tab}\t\tOFFSET {:.6} {:.6} {:.6}\n{tab}\t}}",
+                e[0], e[1], e[2]
+            );
+        }
+        let _ = writeln!(s, "{tab}}}");
+        Ok(())
+    }
+
+    /// Writes [`Bvh::to_text`] to `path` atomically.
+    ///
+    /// # Errors
+    /// As [`Bvh::to_text`], and I/O errors.
+    pub fn write(&self, path: &Path, decimals: usize) -> Result<()> {
+        let text = self.to_text(decimals)?;
+        hms_track::write_atomic(path, |w| std::io::Write::write_all(w, text.as_bytes()))?;
+        Ok(())
+    }
+}
+
+/// The BVH text of head-frame rotations sampled at `rate` frames per second: one ROOT joint
 /// with 3 rotation channels, angles unwrapped, 9 decimals (round trip well below 1e-6 deg) and
 /// the frame time written with full precision (`1/120` is not `0.008333`).
 ///
 /// # Errors
-/// No frames or a bad rate.
+/// No frames, a bad joint name, or a rate outside [`crate::OUTPUT_RATE_HZ`].
 pub fn bvh_string(joint: &str, rotations: &[Mat3], rate: f64) -> Result<String> {
     if rotations.is_empty() {
         return Err(MocapError::TooFewFrames {
@@ -74,11 +621,22 @@ pub fn bvh_string(joint: &str, rotations: &[Mat3], rate: f64) -> Result<String> 
             needed: 1,
         });
     }
-    if !(rate.is_finite() && rate > 0.0) {
+    if !rate_in(rate, OUTPUT_RATE_HZ) {
         return Err(MocapError::Parameter {
             name: "rate",
             value: rate.to_string(),
-            why: "must be finite and > 0",
+            why: "output rates must lie in 10..1000 Hz",
+        });
+    }
+    if joint.is_empty()
+        || joint
+            .chars()
+            .any(|c| c.is_whitespace() || c == '{' || c == '}')
+    {
+        return Err(MocapError::Parameter {
+            name: "joint",
+            value: joint.to_string(),
+            why: "a BVH joint name must be non-empty, without spaces or braces",
         });
     }
     let mut angles: Vec<[f64; 3]> = rotations.iter().map(|r| zxy(&head_to_bvh(r))).collect();
@@ -112,107 +670,379 @@ pub fn write_bvh(path: &Path, joint: &str, rotations: &[Mat3], rate: f64) -> Res
     Ok(())
 }
 
-/// Reads a single-joint BVH file (ROOT with CHANNELS, then MOTION).
+/// Reads a BVH file.
 ///
 /// # Errors
-/// A missing file, a file without HIERARCHY / ROOT / CHANNELS / MOTION, a frame count or frame
-/// time that does not parse, or a motion row with the wrong number of values (named by line).
-pub fn read_bvh(path: &Path) -> Result<BvhMotion> {
-    let text = std::fs::read_to_string(path).map_err(|source| MocapError::Io {
+/// See [`parse_bvh`]; also a missing or non-UTF-8 file.
+pub fn read_bvh(path: &Path) -> Result<Bvh> {
+    let bytes = std::fs::read(path).map_err(|source| MocapError::Io {
         path: path.to_path_buf(),
         source,
     })?;
-    let err = |d: String| MocapError::Format {
+    let text = String::from_utf8(bytes).map_err(|e| MocapError::Format {
         path: path.to_path_buf(),
-        detail: d,
+        detail: format!("not UTF-8 text (byte {})", e.utf8_error().valid_up_to()),
+    })?;
+    parse_bvh(&text, path)
+}
+
+/// The rate of a `Frame Time` as written: `1/dt`, or the whole number `n` when `dt` is `1/n`
+/// rounded to the decimals written.
+fn rate_of(dt: f64, text: &str) -> f64 {
+    let n = (1.0 / dt).round();
+    let decimals = text
+        .trim()
+        .split_once('.')
+        .filter(|(_, frac)| frac.bytes().all(|b| b.is_ascii_digit()))
+        .map(|(_, frac)| frac.len());
+    match decimals {
+        Some(d) if n >= 1.0 && d <= 12 => {
+            let half_ulp = 0.5 * 10f64.powi(-(d as i32)) * (1.0 + 1e-9);
+            if (1.0 / n - dt).abs() <= half_ulp {
+                n
+            } else {
+                1.0 / dt
+            }
+        }
+        _ => 1.0 / dt,
+    }
+}
+
+/// Parses BVH text; `path` names the file in messages.
+///
+/// # Errors
+/// A file without HIERARCHY, ROOT or MOTION; unbalanced braces; a CHANNELS line whose count
+/// differs from its list or that names an unknown channel; an OFFSET without 3 numbers; a
+/// `Frames:` or `Frame Time:` line that does not parse; a frame time that is not positive or
+/// whose rate lies outside [`crate::CAPTURE_RATE_HZ`]; a motion row with the wrong number of
+/// values or a value that is not a finite number; fewer rows than `Frames:` (truncated).
+pub fn parse_bvh(text: &str, path: &Path) -> Result<Bvh> {
+    let err = |line: usize, d: String| MocapError::Format {
+        path: path.to_path_buf(),
+        detail: format!("line {line}: {d}"),
     };
     let lines: Vec<&str> = text.lines().collect();
-    if lines.first().map(|l| l.trim()) != Some("HIERARCHY") {
-        return Err(err("line 1 must be HIERARCHY".into()));
+    let first = lines
+        .iter()
+        .position(|l| !l.trim().is_empty())
+        .ok_or_else(|| err(1, "empty file; a BVH file starts with HIERARCHY".into()))?;
+    if !lines[first]
+        .trim()
+        .trim_start_matches('\u{feff}')
+        .eq_ignore_ascii_case("HIERARCHY")
+    {
+        return Err(err(
+            first + 1,
+            format!(
+                "expected HIERARCHY, found {:?}",
+                lines[first].chars().take(40).collect::<String>()
+            ),
+        ));
     }
-    let mut joint = None;
-    let mut channels: Option<Vec<String>> = None;
-    let mut motion = None;
-    for (i, l) in lines.iter().enumerate() {
-        let toks: Vec<&str> = l.split_whitespace().collect();
-        match toks.first().copied() {
-            Some("ROOT") if joint.is_none() => joint = toks.get(1).map(|s| s.to_string()),
-            Some("JOINT") => {
-                return Err(err(format!(
-                    "line {}: more than one joint; only single-joint files are read",
-                    i + 1
-                )))
-            }
-            Some("CHANNELS") if channels.is_none() => {
-                let n: usize = toks
-                    .get(1)
-                    .and_then(|v| v.parse().ok())
-                    .ok_or_else(|| err(format!("line {}: CHANNELS count", i + 1)))?;
-                let ch: Vec<String> = toks.iter().skip(2).map(|s| s.to_string()).collect();
-                if ch.len() != n {
-                    return Err(err(format!(
-                        "line {}: CHANNELS says {n}, lists {}",
-                        i + 1,
-                        ch.len()
-                    )));
+    // Hierarchy: tokens with their line numbers, braces split off.
+    let motion_line = lines
+        .iter()
+        .position(|l| l.trim().eq_ignore_ascii_case("MOTION"))
+        .ok_or_else(|| err(lines.len(), "no MOTION section".into()))?;
+    let mut toks: Vec<(&str, usize)> = Vec::new();
+    for (i, l) in lines.iter().enumerate().take(motion_line).skip(first + 1) {
+        for t in l.split_whitespace() {
+            let mut rest = t;
+            while !rest.is_empty() {
+                let cut = rest.find(['{', '}']).unwrap_or(rest.len());
+                if cut == 0 {
+                    toks.push((&rest[..1], i + 1));
+                    rest = &rest[1..];
+                } else {
+                    toks.push((&rest[..cut], i + 1));
+                    rest = &rest[cut..];
                 }
-                channels = Some(ch);
             }
-            Some("MOTION") => {
-                motion = Some(i);
-                break;
-            }
-            _ => {}
         }
     }
-    let joint = joint.ok_or_else(|| err("no ROOT joint".into()))?;
-    let channels = channels.ok_or_else(|| err("no CHANNELS line".into()))?;
-    let k = motion.ok_or_else(|| err("no MOTION section".into()))?;
-    let frames_line = lines.get(k + 1).copied().unwrap_or("");
-    let ft_line = lines.get(k + 2).copied().unwrap_or("");
-    let n: usize = frames_line
+    let mut joints: Vec<BvhJoint> = Vec::new();
+    let mut warnings = Vec::new();
+    // Stack of open blocks: Some(joint) or None for an End Site.
+    let mut stack: Vec<Option<usize>> = Vec::new();
+    let mut columns = 0usize;
+    let mut i = 0;
+    let number = |s: &str, line: usize, what: &str| -> Result<f64> {
+        s.parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite())
+            .ok_or_else(|| err(line, format!("{what}: {s:?} is not a finite number")))
+    };
+    while i < toks.len() {
+        let (t, line) = toks[i];
+        let kw = t.to_ascii_uppercase();
+        match kw.as_str() {
+            "ROOT" | "JOINT" => {
+                if kw == "ROOT" && !stack.is_empty() {
+                    return Err(err(line, "ROOT inside another joint".into()));
+                }
+                if kw == "JOINT" && !matches!(stack.last(), Some(Some(_))) {
+                    return Err(err(line, "JOINT outside a ROOT or JOINT block".into()));
+                }
+                // The name: the rest of the line up to a brace.
+                let mut name_parts = Vec::new();
+                i += 1;
+                while i < toks.len() && toks[i].1 == line && toks[i].0 != "{" {
+                    name_parts.push(toks[i].0);
+                    i += 1;
+                }
+                if name_parts.is_empty() {
+                    return Err(err(line, format!("{t} without a name")));
+                }
+                if i >= toks.len() || toks[i].0 != "{" {
+                    return Err(err(
+                        toks.get(i).map(|t| t.1).unwrap_or(line),
+                        format!("expected {{ after {t} {}", name_parts.join(" ")),
+                    ));
+                }
+                i += 1;
+                let name = name_parts.join(" ");
+                if joints.iter().any(|j| j.name == name) {
+                    warnings.push(format!("line {line}: a second joint named {name:?}"));
+                }
+                joints.push(BvhJoint {
+                    name,
+                    parent: stack.last().copied().flatten(),
+                    offset: [0.0; 3],
+                    channels: None,
+                    first_column: columns,
+                    line,
+                });
+                stack.push(Some(joints.len() - 1));
+            }
+            "END" => {
+                let site = toks.get(i + 1).map(|t| t.0.to_ascii_uppercase());
+                if site.as_deref() != Some("SITE") {
+                    return Err(err(line, "expected End Site".into()));
+                }
+                if !matches!(stack.last(), Some(Some(_))) {
+                    return Err(err(line, "End Site outside a joint".into()));
+                }
+                if toks.get(i + 2).map(|t| t.0) != Some("{") {
+                    return Err(err(line, "expected { after End Site".into()));
+                }
+                i += 3;
+                stack.push(None);
+            }
+            "OFFSET" => {
+                let vals: Vec<&(&str, usize)> = toks[i + 1..]
+                    .iter()
+                    .take_while(|t| t.1 == line && t.0 != "{" && t.0 != "}")
+                    .collect();
+                if vals.len() < 3 {
+                    return Err(err(
+                        line,
+                        format!("OFFSET needs 3 numbers, has {}", vals.len()),
+                    ));
+                }
+                let mut o = [0.0; 3];
+                for k in 0..3 {
+                    o[k] = number(vals[k].0, line, "OFFSET")?;
+                }
+                match stack.last() {
+                    Some(Some(j)) => joints[*j].offset = o,
+                    Some(None) => {}
+                    None => return Err(err(line, "OFFSET outside a joint".into())),
+                }
+                i += 1 + vals.len();
+            }
+            "CHANNELS" => {
+                let Some(Some(j)) = stack.last().copied() else {
+                    return Err(err(line, "CHANNELS outside a joint".into()));
+                };
+                if joints[j].channels.is_some() {
+                    return Err(err(
+                        line,
+                        format!("a second CHANNELS line for joint {}", joints[j].name),
+                    ));
+                }
+                let vals: Vec<&str> = toks[i + 1..]
+                    .iter()
+                    .take_while(|t| t.1 == line && t.0 != "{" && t.0 != "}")
+                    .map(|t| t.0)
+                    .collect();
+                let n: usize = vals
+                    .first()
+                    .and_then(|v| v.parse().ok())
+                    .ok_or_else(|| err(line, "CHANNELS needs a count".into()))?;
+                let names = &vals[1..];
+                if names.len() != n {
+                    return Err(err(
+                        line,
+                        format!("CHANNELS says {n}, lists {}", names.len()),
+                    ));
+                }
+                let ch = names
+                    .iter()
+                    .map(|s| {
+                        BvhChannel::parse(s)
+                            .ok_or_else(|| err(line, format!("unknown channel {s:?}")))
+                    })
+                    .collect::<Result<Vec<_>>>()?;
+                for (k, c) in ch.iter().enumerate() {
+                    if ch[..k].contains(c) {
+                        return Err(err(line, format!("channel {} listed twice", c.name())));
+                    }
+                }
+                joints[j].first_column = columns;
+                columns += n;
+                joints[j].channels = Some(ch);
+                i += 1 + vals.len();
+            }
+            "}" => {
+                if stack.pop().is_none() {
+                    return Err(err(line, "unbalanced }".into()));
+                }
+                i += 1;
+            }
+            _ => {
+                return Err(err(line, format!("unexpected {t:?} in the HIERARCHY")));
+            }
+        }
+    }
+    if !stack.is_empty() {
+        return Err(err(
+            motion_line + 1,
+            format!("{} block(s) not closed before MOTION", stack.len()),
+        ));
+    }
+    if joints.is_empty() {
+        return Err(err(motion_line + 1, "no ROOT joint before MOTION".into()));
+    }
+    // MOTION: "Frames: N", "Frame Time: dt", then N rows.
+    let mut k = motion_line + 1;
+    let next_line = |k: &mut usize| -> Option<(usize, &str)> {
+        while *k < lines.len() {
+            let l = lines[*k].trim();
+            *k += 1;
+            if !l.is_empty() {
+                return Some((*k, l));
+            }
+        }
+        None
+    };
+    let (fl, frames_text) =
+        next_line(&mut k).ok_or_else(|| err(lines.len(), "MOTION without 'Frames: N'".into()))?;
+    let n_frames: u64 = frames_text
         .strip_prefix("Frames:")
         .and_then(|v| v.trim().parse().ok())
-        .ok_or_else(|| {
-            err(format!(
-                "line {}: expected 'Frames: N', got {frames_line:?}",
-                k + 2
-            ))
-        })?;
-    let frame_time: f64 = ft_line
+        .ok_or_else(|| err(fl, format!("expected 'Frames: N', got {frames_text:?}")))?;
+    let (tl, ft_text) = next_line(&mut k)
+        .ok_or_else(|| err(lines.len(), "MOTION without 'Frame Time: dt'".into()))?;
+    let dt_text = ft_text
         .strip_prefix("Frame Time:")
-        .and_then(|v| v.trim().parse().ok())
-        .ok_or_else(|| {
-            err(format!(
-                "line {}: expected 'Frame Time: dt', got {ft_line:?}",
-                k + 3
-            ))
-        })?;
-    let mut frames = Vec::with_capacity(n);
-    for (i, l) in lines.iter().enumerate().skip(k + 3) {
+        .map(str::trim)
+        .ok_or_else(|| err(tl, format!("expected 'Frame Time: dt', got {ft_text:?}")))?;
+    let dt: f64 = dt_text
+        .parse()
+        .map_err(|_| err(tl, format!("Frame Time {dt_text:?} is not a number")))?;
+    if !(dt.is_finite() && dt > 0.0) {
+        return Err(err(
+            tl,
+            format!("Frame Time {dt_text} must be a positive number of seconds"),
+        ));
+    }
+    let rate = rate_of(dt, dt_text);
+    if !rate_in(rate, CAPTURE_RATE_HZ) {
+        return Err(err(
+            tl,
+            format!(
+                "Frame Time {dt_text} s is {rate} frames per second; capture rates must lie in {}..{} Hz",
+                CAPTURE_RATE_HZ.0, CAPTURE_RATE_HZ.1
+            ),
+        ));
+    }
+    if columns == 0 {
+        return Err(err(motion_line + 1, "no joint has channels".into()));
+    }
+    // Rows: never trust N for allocation; each value takes at least 2 bytes of the file.
+    let remaining: usize = lines[k.min(lines.len())..]
+        .iter()
+        .map(|l| l.len() + 1)
+        .sum();
+    let can_hold = remaining / (2 * columns) + 1;
+    let mut data: Vec<f64> = Vec::with_capacity(columns * (n_frames as usize).min(can_hold));
+    let mut rows = 0u64;
+    let mut extra = 0usize;
+    let mut last_line = tl;
+    for (li, l) in lines.iter().enumerate().skip(k) {
         if l.trim().is_empty() {
             continue;
         }
-        let row: std::result::Result<Vec<f64>, _> =
-            l.split_whitespace().map(str::parse::<f64>).collect();
-        let row = row.map_err(|_| err(format!("line {}: not a row of numbers", i + 1)))?;
-        if row.len() != channels.len() {
-            return Err(err(format!(
-                "line {}: {} values for {} channels",
-                i + 1,
-                row.len(),
-                channels.len()
-            )));
+        if rows == n_frames {
+            extra += 1;
+            continue;
         }
-        frames.push(row);
+        let before = data.len();
+        for (c, v) in l.split_whitespace().enumerate() {
+            if c >= columns {
+                return Err(err(
+                    li + 1,
+                    format!(
+                        "{} values for {columns} channels",
+                        l.split_whitespace().count()
+                    ),
+                ));
+            }
+            let x: f64 = v
+                .parse()
+                .map_err(|_| err(li + 1, format!("value {} ({v:?}) is not a number", c + 1)))?;
+            if !x.is_finite() {
+                let (jn, cn) = channel_of(&joints, c);
+                return Err(err(
+                    li + 1,
+                    format!("value {} ({jn} {cn}) is {v}, not a finite number", c + 1),
+                ));
+            }
+            data.push(x);
+        }
+        if data.len() - before != columns {
+            return Err(err(
+                li + 1,
+                format!("{} values for {columns} channels", data.len() - before),
+            ));
+        }
+        rows += 1;
+        last_line = li + 1;
     }
-    if frames.len() != n {
-        return Err(err(format!("Frames: {n} but {} motion rows", frames.len())));
+    if rows < n_frames {
+        return Err(err(
+            last_line,
+            format!("the MOTION section is truncated: Frames: {n_frames} but {rows} rows"),
+        ));
     }
-    Ok(BvhMotion {
-        joint,
-        channels,
-        frame_time,
-        frames,
+    if extra > 0 {
+        warnings.push(format!(
+            "{extra} row(s) after the {n_frames} frames that 'Frames:' declares were ignored"
+        ));
+    }
+    let motion =
+        Array2::from_shape_vec((rows as usize, columns), data).map_err(|e| MocapError::Format {
+            path: path.to_path_buf(),
+            detail: e.to_string(),
+        })?;
+    Ok(Bvh {
+        path: path.to_path_buf(),
+        joints,
+        frame_time: dt,
+        rate,
+        motion,
+        warnings,
     })
+}
+
+/// The joint and channel names of motion column `c`.
+fn channel_of(joints: &[BvhJoint], c: usize) -> (String, &'static str) {
+    for j in joints {
+        if let Some(ch) = &j.channels {
+            if c >= j.first_column && c < j.first_column + ch.len() {
+                return (j.name.clone(), ch[c - j.first_column].name());
+            }
+        }
+    }
+    (String::from("?"), "?")
 }

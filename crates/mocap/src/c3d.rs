@@ -5,10 +5,19 @@
 //! the parameter block number and 0x50; byte 4 of the parameter section is the processor type
 //! (84 Intel, 85 DEC, 86 MIPS); `POINT:SCALE < 0` means float storage; a point is invalid when
 //! its fourth word is negative or a coordinate is not finite. Frame counts come from
-//! `POINT:FRAMES`, not the header.
+//! `POINT:FRAMES` (`POINT:LONG_FRAMES` or `TRIAL:ACTUAL_START_FIELD` / `ACTUAL_END_FIELD`
+//! above 65535 frames), not the header.
+//!
+//! Other writers get fields wrong (an Optotrak header whose last frame is 1149 for 29 frames
+//! of data, a header point count or data start that differs from the parameters, a scale of
+//! the wrong sign, a parameter section longer than its header says, processor types 1-3): the
+//! reader trusts the parameters as ezc3d does, lets the size of the data present settle what
+//! the parameters cannot (as btk does), and reports every disagreement in
+//! [`MarkerSet::warnings`]. Every size taken from the file is checked against the file's
+//! length before anything is allocated.
 
 use crate::error::{MocapError, Result};
-use crate::markers::{mm_per_unit, MarkerSet};
+use crate::markers::{check_capture_rate, mm_per_unit, rate_in, MarkerSet};
 use ndarray::Array3;
 use std::collections::HashMap;
 use std::path::Path;
@@ -103,6 +112,10 @@ impl Params {
         self.map.get(&(group.to_string(), name.to_string()))
     }
 
+    fn has(&self, group: &str, name: &str) -> bool {
+        self.get(group, name).is_some()
+    }
+
     fn number(&self, group: &str, name: &str) -> Option<f64> {
         match self.get(group, name)? {
             Value::Ints(v) => v.first().map(|&x| x as f64),
@@ -111,11 +124,21 @@ impl Params {
         }
     }
 
-    /// An int16 parameter read as unsigned (counts and block numbers).
+    /// An int16 parameter read as unsigned (counts and block numbers); a float one if it is a
+    /// whole number in `0..2^53`.
     fn unsigned(&self, group: &str, name: &str) -> Option<usize> {
         match self.get(group, name)? {
             Value::Ints(v) => v.first().map(|&x| (x as i16 as u16) as usize),
-            Value::Floats(v) => v.first().map(|&x| x as usize),
+            Value::Floats(v) => v.first().and_then(|&x| whole(x)),
+            Value::Chars { .. } => None,
+        }
+    }
+
+    /// The unsigned 16-bit words of an integer parameter (TRIAL:ACTUAL_*_FIELD).
+    fn words(&self, group: &str, name: &str) -> Option<Vec<usize>> {
+        match self.get(group, name)? {
+            Value::Ints(v) => Some(v.iter().map(|&x| (x as i16 as u16) as usize).collect()),
+            Value::Floats(v) => v.iter().map(|&x| whole(x)).collect(),
             Value::Chars { .. } => None,
         }
     }
@@ -139,6 +162,12 @@ impl Params {
     }
 }
 
+/// `x` as a count if it is a whole number in `0..2^53`.
+fn whole(x: f64) -> Option<usize> {
+    (x.is_finite() && x >= 0.0 && x.fract() == 0.0 && x < 9.007_199_254_740_992e15)
+        .then_some(x as usize)
+}
+
 fn fmt_err(path: &Path, detail: String) -> MocapError {
     MocapError::Format {
         path: path.to_path_buf(),
@@ -150,7 +179,8 @@ fn fmt_err(path: &Path, detail: String) -> MocapError {
 ///
 /// # Errors
 /// A missing or truncated file, a wrong magic byte, an unknown processor type, missing
-/// POINT parameters, header/parameter disagreement, unknown units.
+/// POINT parameters, a capture rate outside [`crate::CAPTURE_RATE_HZ`], unknown units, or
+/// header and parameters that disagree in a way the data cannot settle.
 pub fn read_c3d(path: &Path) -> Result<MarkerSet> {
     let bytes = std::fs::read(path).map_err(|source| MocapError::Io {
         path: path.to_path_buf(),
@@ -159,11 +189,67 @@ pub fn read_c3d(path: &Path) -> Result<MarkerSet> {
     parse_c3d(&bytes, path)
 }
 
+/// One way of reading the data section: a value for every size that header and parameters
+/// may disagree on, and how far each is from the most trusted source.
+#[derive(Debug, Clone, Copy)]
+struct Layout {
+    used: usize,
+    float: bool,
+    analog: usize,
+    start_block: usize,
+    frames: usize,
+    /// Index into each candidate list (0 = most trusted): used, storage, analog, start, frames.
+    ranks: [usize; 5],
+}
+
+impl Layout {
+    fn stride(&self) -> Option<usize> {
+        let word = if self.float { 4 } else { 2 };
+        self.used
+            .checked_mul(4)?
+            .checked_add(self.analog)?
+            .checked_mul(word)
+    }
+
+    /// End of the point data in bytes (`None` on overflow).
+    fn end(&self) -> Option<usize> {
+        (self.start_block - 1)
+            .checked_mul(BLOCK)?
+            .checked_add(self.frames.checked_mul(self.stride()?)?)
+    }
+}
+
+/// A value with the fields that state it, most trusted first.
+struct Candidates<T> {
+    items: Vec<(T, String)>,
+}
+
+impl<T: PartialEq + Copy> Candidates<T> {
+    fn new() -> Self {
+        Self { items: Vec::new() }
+    }
+
+    fn push(&mut self, v: T, source: impl Into<String>) {
+        if let Some(e) = self.items.iter_mut().find(|(x, _)| *x == v) {
+            e.1 = format!("{} = {}", e.1, source.into());
+        } else {
+            self.items.push((v, source.into()));
+        }
+    }
+}
+
 /// Parses C3D bytes; `path` is used in error messages only.
+///
+/// Where the header and the parameters disagree, the reader does what ezc3d and btk do: the
+/// parameters are trusted (`POINT:FRAMES`, or `POINT:LONG_FRAMES` / `TRIAL:ACTUAL_*_FIELD`
+/// above 65535 frames; `POINT:USED`, `POINT:SCALE`, `POINT:DATA_START`), unless the data
+/// actually present contradict them and agree with the header; every disagreement becomes a
+/// warning in [`MarkerSet::warnings`].
 ///
 /// # Errors
 /// As [`read_c3d`].
 pub fn parse_c3d(bytes: &[u8], path: &Path) -> Result<MarkerSet> {
+    let mut warnings: Vec<String> = Vec::new();
     if bytes.len() < BLOCK {
         return Err(fmt_err(
             path,
@@ -200,75 +286,377 @@ pub fn parse_c3d(bytes: &[u8], path: &Path) -> Result<MarkerSet> {
         ));
     }
     let proc_byte = bytes[pstart + 3];
-    let proc = Processor::from_byte(proc_byte).ok_or_else(|| {
-        fmt_err(
-            path,
-            format!("unknown processor type {proc_byte} (expected 84 Intel, 85 DEC or 86 MIPS)"),
-        )
-    })?;
-    let n_pblocks = bytes[pstart + 2] as usize;
-    let pend = (pstart + n_pblocks.max(1) * BLOCK).min(bytes.len());
-    let params = parse_params(&bytes[pstart..pend], proc, path)?;
-
+    let proc = match (Processor::from_byte(proc_byte), proc_byte) {
+        (Some(p), _) => p,
+        // btk's rule: some writers store 1, 2, 3 instead of 83 + 1, 2, 3.
+        (None, b @ 1..=3) => {
+            let p = [Processor::Intel, Processor::Dec, Processor::Mips][b as usize - 1];
+            warnings.push(format!(
+                "processor type is {b}, not {}; read as {p:?}",
+                p.byte()
+            ));
+            p
+        }
+        _ => {
+            return Err(fmt_err(
+                path,
+                format!(
+                    "unknown processor type {proc_byte} (expected 84 Intel, 85 DEC or 86 MIPS)"
+                ),
+            ))
+        }
+    };
     let header_points = proc.u16(&bytes[2..4]) as usize;
     let header_analog = proc.u16(&bytes[4..6]) as usize;
     let header_first = proc.u16(&bytes[6..8]) as usize;
     let header_last = proc.u16(&bytes[8..10]) as usize;
+    let header_scale = proc.f32(&bytes[12..16]) as f64;
     let header_start = proc.u16(&bytes[16..18]) as usize;
+    let header_rate = proc.f32(&bytes[20..24]) as f64;
+
+    // The parameter section: the block count of its header, but records may run on (btk reads
+    // on up to the data section and warns).
+    let declared_blocks = bytes[pstart + 2] as usize;
+    let mut hard_end = pstart + declared_blocks.max(1) * BLOCK;
+    if header_start > pblock {
+        hard_end = hard_end.max((header_start - 1) * BLOCK);
+    }
+    let hard_end = hard_end.min(bytes.len());
+    let (params, used_bytes) = parse_params(&bytes[pstart..hard_end], proc, path)?;
+    let read_blocks = used_bytes.div_ceil(BLOCK).max(1);
+    if read_blocks > declared_blocks {
+        warnings.push(format!(
+            "the parameter header declares {declared_blocks} block(s), the parameter records fill {read_blocks}; read them all"
+        ));
+    }
 
     let need = |name: &str| fmt_err(path, format!("missing parameter POINT:{name}"));
-    let used = params
+    // Rate: POINT:RATE, or the header's when the parameter is missing or 0 (ezc3d's rule).
+    let rate = match params.number("POINT", "RATE") {
+        Some(r) if r != 0.0 => {
+            if rate_in(header_rate, crate::CAPTURE_RATE_HZ)
+                && (header_rate - r).abs() > 1e-4 * r.abs().max(1.0)
+            {
+                warnings.push(format!(
+                    "header rate {header_rate} Hz, POINT:RATE {r} Hz; trusting POINT:RATE"
+                ));
+            }
+            check_capture_rate(path, "POINT:RATE", r)?;
+            r
+        }
+        other => {
+            let what = if other.is_some() {
+                "is 0"
+            } else {
+                "is missing"
+            };
+            check_capture_rate(path, "the header rate (POINT:RATE missing)", header_rate)?;
+            warnings.push(format!(
+                "POINT:RATE {what}; using the header rate {header_rate} Hz"
+            ));
+            header_rate
+        }
+    };
+    let param_used = params
         .unsigned("POINT", "USED")
         .ok_or_else(|| need("USED"))?;
     let scale = params
         .number("POINT", "SCALE")
         .ok_or_else(|| need("SCALE"))?;
-    let rate = params.number("POINT", "RATE").ok_or_else(|| need("RATE"))?;
-    let data_start = params
-        .unsigned("POINT", "DATA_START")
-        .unwrap_or(header_start);
-    if used != header_points {
-        return Err(fmt_err(
-            path,
-            format!("corrupt C3D: header says {header_points} points, POINT:USED says {used}"),
-        ));
-    }
-    if data_start != header_start {
-        return Err(fmt_err(path, format!("corrupt C3D: header says data block {header_start}, POINT:DATA_START says {data_start}")));
-    }
-    if data_start < 2 {
-        return Err(fmt_err(
-            path,
-            format!("POINT:DATA_START {data_start} is invalid"),
-        ));
-    }
-    let mut frames = params.unsigned("POINT", "FRAMES").unwrap_or(0);
-    if frames == 65535 {
-        if let Some(lf) = params.number("POINT", "LONG_FRAMES") {
-            frames = lf as usize;
-        } else {
-            frames = header_last.saturating_sub(header_first) + 1;
-        }
-    }
-    if params.get("POINT", "FRAMES").is_none() {
-        frames = header_last.saturating_sub(header_first) + 1;
-    }
-    if !(rate.is_finite() && rate > 0.0) {
-        return Err(fmt_err(path, format!("POINT:RATE is {rate}, must be > 0")));
-    }
     if scale == 0.0 || !scale.is_finite() {
         return Err(fmt_err(path, format!("POINT:SCALE is {scale}")));
     }
-    let float = scale < 0.0;
-    let word = if float { 4 } else { 2 };
-    // Analog samples stored after each frame's points.
-    let analog_per_frame = match (
+
+    // Candidate values, most trusted first.
+    let mut used_c = Candidates::new();
+    used_c.push(param_used, "POINT:USED");
+    used_c.push(header_points, "header word 2");
+    let mut float_c = Candidates::new();
+    float_c.push(scale < 0.0, "the sign of POINT:SCALE");
+    if header_scale.is_finite() && header_scale != 0.0 {
+        float_c.push(header_scale < 0.0, "the sign of the header scale");
+    }
+    // Least trusted: the other storage, read only if it alone fits the data exactly.
+    float_c.push(scale > 0.0, "the data size");
+    let mut analog_c = Candidates::new();
+    match (
         params.unsigned("ANALOG", "USED"),
         params.number("ANALOG", "RATE"),
     ) {
-        (Some(ch), Some(ar)) if ch > 0 && ar > 0.0 => ch * (ar / rate).round() as usize,
-        _ => header_analog,
+        (Some(ch), Some(ar)) if ch > 0 && ar.is_finite() && ar > 0.0 => {
+            match whole((ar / rate).round()).and_then(|k| ch.checked_mul(k)) {
+                Some(n) => analog_c.push(n, "ANALOG:USED x ANALOG:RATE / POINT:RATE"),
+                None => warnings.push(format!(
+                    "ANALOG:RATE {ar} over POINT:RATE {rate} is not a sample count; ignored"
+                )),
+            }
+        }
+        (Some(0), _) => analog_c.push(0, "ANALOG:USED"),
+        _ => {}
+    }
+    analog_c.push(header_analog, "header word 3");
+    let mut start_c = Candidates::new();
+    let first_data_block = pblock + read_blocks;
+    let mut bad_starts = Vec::new();
+    for (v, src) in [
+        (params.unsigned("POINT", "DATA_START"), "POINT:DATA_START"),
+        (Some(header_start), "header word 9"),
+    ] {
+        match v {
+            Some(b) if b >= first_data_block => start_c.push(b, src),
+            Some(b) => bad_starts.push(format!("{src} = {b}")),
+            None => {}
+        }
+    }
+    if start_c.items.is_empty() {
+        return Err(fmt_err(
+            path,
+            format!(
+                "no valid data start: {} point(s) into the header or the parameter section (blocks {pblock}..{})",
+                bad_starts.join(", "),
+                first_data_block - 1
+            ),
+        ));
+    }
+    let mut frames_c = Candidates::new();
+    let frames_param = params.unsigned("POINT", "FRAMES");
+    let long_frames = params.get("POINT", "LONG_FRAMES").map(|_| {
+        params
+            .number("POINT", "LONG_FRAMES")
+            .and_then(whole)
+            .ok_or_else(|| format!("{:?}", params.number("POINT", "LONG_FRAMES")))
+    });
+    let trial = match (
+        params.words("TRIAL", "ACTUAL_START_FIELD"),
+        params.words("TRIAL", "ACTUAL_END_FIELD"),
+    ) {
+        (Some(a), Some(b)) if a.len() >= 2 && b.len() >= 2 => {
+            let (a, b) = (a[0] | a[1] << 16, b[0] | b[1] << 16);
+            (b >= a).then(|| b - a + 1)
+        }
+        _ => None,
     };
+    let long_first = frames_param.map_or(true, |f| f == 65535);
+    let push_long = |c: &mut Candidates<usize>, warnings: &mut Vec<String>| {
+        match &long_frames {
+            Some(Ok(n)) => c.push(*n, "POINT:LONG_FRAMES"),
+            Some(Err(v)) => warnings.push(format!(
+                "POINT:LONG_FRAMES is {v}, not a frame count; ignored"
+            )),
+            None => {}
+        }
+        if let Some(n) = trial {
+            c.push(n, "TRIAL:ACTUAL_END_FIELD - ACTUAL_START_FIELD + 1");
+        }
+    };
+    if long_first {
+        push_long(&mut frames_c, &mut warnings);
+    }
+    if let Some(f) = frames_param {
+        frames_c.push(f, "POINT:FRAMES");
+    }
+    if !long_first {
+        push_long(&mut frames_c, &mut warnings);
+    }
+    if header_last >= header_first {
+        frames_c.push(
+            header_last - header_first + 1,
+            format!("header words 4-5 (frames {header_first}..{header_last})"),
+        );
+    }
+
+    // Every combination, the one the data hold best and that trusts the parameters most.
+    let mut best: Option<((bool, bool, bool, usize), Layout)> = None;
+    for (iu, &(used, _)) in used_c.items.iter().enumerate() {
+        for (is, &(float, _)) in float_c.items.iter().enumerate() {
+            for (ia, &(analog, _)) in analog_c.items.iter().enumerate() {
+                for (ib, &(start_block, _)) in start_c.items.iter().enumerate() {
+                    let declared = frames_c.items.iter().map(|&(f, _)| Some(f));
+                    for (ifr, frames) in declared.chain(std::iter::once(None)).enumerate() {
+                        // Least trusted: the complete frames present, when the file ends on a
+                        // frame or block boundary after them (a writer's file, not a cut one).
+                        let frames = match frames {
+                            Some(f) => f,
+                            None => {
+                                let probe = Layout {
+                                    used,
+                                    float,
+                                    analog,
+                                    start_block,
+                                    frames: 0,
+                                    ranks: [0; 5],
+                                };
+                                let (Some(stride), Some(begin)) = (probe.stride(), probe.end())
+                                else {
+                                    continue;
+                                };
+                                if stride == 0 || begin >= bytes.len() {
+                                    continue;
+                                }
+                                let n = (bytes.len() - begin) / stride;
+                                let rest = bytes.len() - begin - n * stride;
+                                if n == 0
+                                    || (rest != 0 && bytes.len() % BLOCK != 0)
+                                    || rest >= BLOCK
+                                {
+                                    continue;
+                                }
+                                n
+                            }
+                        };
+                        let l = Layout {
+                            used,
+                            float,
+                            analog,
+                            start_block,
+                            frames,
+                            ranks: [iu, is, ia, ib, ifr],
+                        };
+                        let Some(end) = l.end() else { continue };
+                        let fits = end <= bytes.len() && used > 0;
+                        let exact = fits && bytes.len() - end < BLOCK.max(l.stride().unwrap_or(0));
+                        // The storage the declared scales contradict is read only if the
+                        // data fit it exactly (a cut float file is not an int16 one).
+                        let fits = fits && (float_c.items[is].1 != "the data size" || exact);
+                        let distrust: usize = l.ranks.iter().sum();
+                        // The frames present count only when no declared count fits.
+                        let present = ifr == frames_c.items.len();
+                        let key = (!fits, present, !exact, distrust);
+                        if best.as_ref().map_or(true, |b| key < b.0) {
+                            best = Some((key, l));
+                        }
+                    }
+                }
+            }
+        }
+    }
+    let trusted = Layout {
+        used: used_c.items[0].0,
+        float: float_c.items[0].0,
+        analog: analog_c.items[0].0,
+        start_block: start_c.items[0].0,
+        frames: frames_c.items.first().map_or(0, |f| f.0),
+        ranks: [0; 5],
+    };
+    let chosen = match best {
+        Some(((false, ..), l)) => l,
+        _ => {
+            if frames_c.items.is_empty() {
+                return Err(fmt_err(
+                    path,
+                    format!("no frame count: POINT:FRAMES is missing, the header's frames run {header_first}..{header_last}, and the file does not end on a frame"),
+                ));
+            }
+            if trusted.used == 0 {
+                return Err(fmt_err(
+                    path,
+                    "POINT:USED is 0: the file has no 3-D points".into(),
+                ));
+            }
+            let need = trusted
+                .end()
+                .map(|e| format!("{e} bytes"))
+                .unwrap_or_else(|| "more bytes than any file holds".into());
+            return Err(fmt_err(
+                path,
+                format!(
+                    "truncated C3D: {} frames of {} points ({}) from block {} need {need}, the file has {}",
+                    trusted.frames,
+                    trusted.used,
+                    frames_c.items.first().map_or("", |f| f.1.as_str()),
+                    trusted.start_block,
+                    bytes.len()
+                ),
+            ));
+        }
+    };
+    // Report every disagreement and the value read. Each list holds (text, rank, shown).
+    let why = |rank: usize| {
+        if rank == 0 {
+            ""
+        } else {
+            " (the data present contradict the more trusted value)"
+        }
+    };
+    let list = |c: &Candidates<usize>| {
+        c.items
+            .iter()
+            .enumerate()
+            .map(|(i, (v, s))| (format!("{s} = {v}"), i, *v))
+            .collect::<Vec<_>>()
+    };
+    let mut frame_list = list(&frames_c);
+    if chosen.ranks[4] == frames_c.items.len() {
+        frame_list.push((
+            format!("complete frames in the file = {}", chosen.frames),
+            frames_c.items.len(),
+            chosen.frames,
+        ));
+    }
+    // Above 65535 frames, POINT:FRAMES and the header hold 65535 by the manual's rule: no
+    // disagreement.
+    if chosen.frames > 65_535 && long_first {
+        frame_list.retain(|(_, i, v)| *v != 65_535 || *i == chosen.ranks[4]);
+    }
+    let storage: Vec<(String, usize, usize)> = float_c
+        .items
+        .iter()
+        .enumerate()
+        .map(|(i, (f, s))| {
+            (
+                format!("{s}: {}", if *f { "float32" } else { "int16" }),
+                i,
+                0,
+            )
+        })
+        // The data-size fallback is shown only if it was read.
+        .filter(|(t, i, _)| !t.starts_with("the data size") || *i == chosen.ranks[1])
+        .collect();
+    let lists = [
+        ("point counts", list(&used_c)),
+        ("storage", storage),
+        ("analog samples per frame", list(&analog_c)),
+        ("data start blocks", list(&start_c)),
+        ("frame counts", frame_list),
+    ];
+    for (k, (what, items)) in lists.into_iter().enumerate() {
+        if items.len() < 2 {
+            continue;
+        }
+        let read = items
+            .iter()
+            .find(|(_, i, _)| *i == chosen.ranks[k])
+            .map(|(t, _, _)| t.clone())
+            .unwrap_or_default();
+        let all: Vec<&str> = items.iter().map(|(t, _, _)| t.as_str()).collect();
+        warnings.push(format!(
+            "{what} disagree: {}; read {read}{}",
+            all.join(", "),
+            why(chosen.ranks[k])
+        ));
+    }
+    for b in bad_starts {
+        warnings.push(format!("{b} points into the header or parameters; ignored"));
+    }
+    let stride = chosen.stride().unwrap_or(usize::MAX);
+    let start = (chosen.start_block - 1) * BLOCK;
+    let present = (bytes.len() - start) / stride.max(1);
+    if present > chosen.frames && bytes.len() - start - chosen.frames * stride >= BLOCK {
+        warnings.push(format!(
+            "the data section holds {present} complete frames, {} are declared; read {}",
+            chosen.frames, chosen.frames
+        ));
+    }
+    if !chosen.float
+        && header_scale.is_finite()
+        && (header_scale.abs() - scale.abs()).abs() > 1e-6 * scale.abs()
+    {
+        warnings.push(format!(
+            "header scale {header_scale}, POINT:SCALE {scale}; using POINT:SCALE"
+        ));
+    }
+    let (frames, used, float) = (chosen.frames, chosen.used, chosen.float);
+    let word = if float { 4 } else { 2 };
     let units_raw = params
         .strings("POINT", "UNITS")
         .into_iter()
@@ -280,9 +668,23 @@ pub fn parse_c3d(bytes: &[u8], path: &Path) -> Result<MarkerSet> {
             format!("POINT:UNITS {units_raw:?} is not one of mm, cm, dm, m"),
         )
     })?;
+    // Labels: POINT:LABELS, then LABELS2, LABELS3, ... (ezc3d's rule: until one is missing).
     let mut labels = params.strings("POINT", "LABELS");
-    for extra in ["LABELS2", "LABELS3", "LABELS4"] {
-        labels.extend(params.strings("POINT", extra));
+    let mut k = 2;
+    while params.has("POINT", &format!("LABELS{k}")) {
+        labels.extend(params.strings("POINT", &format!("LABELS{k}")));
+        k += 1;
+    }
+    if labels.len() < used {
+        warnings.push(format!(
+            "POINT:LABELS{} names {} of {used} points; the others are called Point<n>",
+            if k > 2 {
+                "..LABELS".to_string() + &(k - 1).to_string()
+            } else {
+                String::new()
+            },
+            labels.len()
+        ));
     }
     labels.truncate(used);
     while labels.len() < used {
@@ -298,36 +700,20 @@ pub fn parse_c3d(bytes: &[u8], path: &Path) -> Result<MarkerSet> {
         }
     }
 
-    let stride = (4 * used + analog_per_frame) * word;
-    let start = (data_start - 1) * BLOCK;
-    let needed = start + frames * stride;
-    if bytes.len() < needed {
-        return Err(fmt_err(
-            path,
-            format!(
-                "truncated C3D: {frames} frames of {used} points need {needed} bytes, the file has {}",
-                bytes.len()
-            ),
-        ));
-    }
+    // The layout fits the file, so frames x used x 3 values are bounded by its size.
     let mut pos = Array3::<f64>::from_elem((frames, used, 3), f64::NAN);
-    let unit = scale.abs();
     for t in 0..frames {
         let base = start + t * stride;
         for m in 0..used {
             let p = base + m * 4 * word;
             let (xyz, w4) = if float {
-                let v: Vec<f64> = (0..4)
-                    .map(|k| proc.f32(&bytes[p + 4 * k..p + 4 * k + 4]) as f64)
-                    .collect();
-                ([v[0], v[1], v[2]], v[3])
+                let v = |k: usize| proc.f32(&bytes[p + 4 * k..p + 4 * k + 4]) as f64;
+                ([v(0), v(1), v(2)], v(3))
             } else {
-                let v: Vec<f64> = (0..4)
-                    .map(|k| proc.i16(&bytes[p + 2 * k..p + 2 * k + 2]) as f64)
-                    .collect();
-                ([v[0] * scale, v[1] * scale, v[2] * scale], v[3])
+                let v = |k: usize| proc.i16(&bytes[p + 2 * k..p + 2 * k + 2]) as f64;
+                let unit = scale.abs();
+                ([v(0) * unit, v(1) * unit, v(2) * unit], v(3))
             };
-            let _ = unit;
             if w4 < 0.0 || xyz.iter().any(|c| !c.is_finite()) {
                 continue;
             }
@@ -336,13 +722,18 @@ pub fn parse_c3d(bytes: &[u8], path: &Path) -> Result<MarkerSet> {
             }
         }
     }
-    MarkerSet::new(pos, rate, labels, &units_raw)
+    let mut set = MarkerSet::new(pos, rate, labels, &units_raw)?;
+    set.warnings = warnings;
+    Ok(set)
 }
 
-fn parse_params(sec: &[u8], proc: Processor, path: &Path) -> Result<Params> {
+/// Parses the parameter records of `sec` (the parameter section from its first byte); returns
+/// the parameters and the bytes the records span.
+fn parse_params(sec: &[u8], proc: Processor, path: &Path) -> Result<(Params, usize)> {
     let mut groups: HashMap<i8, String> = HashMap::new();
     let mut raw: Vec<(i8, String, Value)> = Vec::new();
     let mut pos = 4usize;
+    let mut end = 4usize;
     let trunc = |at: usize| {
         fmt_err(
             path,
@@ -368,8 +759,9 @@ fn parse_params(sec: &[u8], proc: Processor, path: &Path) -> Result<Params> {
         let off_pos = name_end;
         let offset = proc.i16(&sec[off_pos..off_pos + 2]);
         let body = off_pos + 2;
+        end = end.max(body);
         if id < 0 {
-            groups.insert(-id, name);
+            groups.insert(id.saturating_neg(), name);
         } else {
             if body + 2 > sec.len() {
                 return Err(trunc(body));
@@ -383,20 +775,25 @@ fn parse_params(sec: &[u8], proc: Processor, path: &Path) -> Result<Params> {
                 .iter()
                 .map(|&d| d as usize)
                 .collect();
-            let count: usize = dims
-                .iter()
-                .product::<usize>()
-                .max(if nd == 0 { 1 } else { 0 });
             let size = (ty as i32).unsigned_abs() as usize;
             let d0 = body + 2 + nd;
-            let d1 = d0 + count * size;
-            if d1 > sec.len() {
-                return Err(fmt_err(
-                    path,
-                    format!("parameter {name}: data runs past the parameter section (byte {d1})"),
-                ));
-            }
+            let d1 = dims
+                .iter()
+                .try_fold(1usize, |a, &d| a.checked_mul(d))
+                .and_then(|count| count.checked_mul(size))
+                .and_then(|n| n.checked_add(d0))
+                .filter(|&d1| d1 <= sec.len())
+                .ok_or_else(|| {
+                    fmt_err(
+                        path,
+                        format!(
+                            "parameter {name}: {dims:?} values of {size} bytes run past the parameter section ({} bytes)",
+                            sec.len()
+                        ),
+                    )
+                })?;
             let data = &sec[d0..d1];
+            end = end.max(d1);
             let value = match ty {
                 -1 => Value::Chars {
                     dims,
@@ -425,6 +822,7 @@ fn parse_params(sec: &[u8], proc: Processor, path: &Path) -> Result<Params> {
             ));
         }
         pos = next as usize;
+        end = end.max(pos.min(sec.len()));
     }
     let mut map = HashMap::new();
     for (id, name, value) in raw {
@@ -432,7 +830,7 @@ fn parse_params(sec: &[u8], proc: Processor, path: &Path) -> Result<Params> {
             map.insert((g.clone(), name), value);
         }
     }
-    Ok(Params { map })
+    Ok((Params { map }, end))
 }
 
 /// Storage of the point data written by [`write_c3d`].
@@ -453,12 +851,22 @@ fn put_param_header(out: &mut Vec<u8>, name: &str, id: i8) {
     out.extend_from_slice(name.as_bytes());
 }
 
+/// Most frames [`write_c3d`] writes: `POINT:LONG_FRAMES` is a float32, exact up to 2^24.
+pub const C3D_MAX_FRAMES: usize = 1 << 24;
+/// Most points [`write_c3d`] writes: `POINT:USED` is a signed int16 for most readers.
+pub const C3D_MAX_POINTS: usize = 32_767;
+
 /// Writes `markers` (millimetres, NaN = missing) as a C3D file in mm: header, a POINT group
-/// with USED, SCALE, RATE, DATA_START, FRAMES, UNITS and LABELS, and the point data. Missing
-/// points get a fourth word of -1 (invalid). The file is written atomically.
+/// with USED, SCALE, RATE, DATA_START, FRAMES, UNITS and LABELS (LABELS2, LABELS3, ... past
+/// 255 points), and the point data. Above 65,535 frames `POINT:FRAMES` is 65535 and the count
+/// is in `POINT:LONG_FRAMES` and `TRIAL:ACTUAL_START_FIELD` / `ACTUAL_END_FIELD`, as the C3D
+/// manual describes. Missing points get a fourth word of -1 (invalid). The file is written
+/// atomically.
 ///
 /// # Errors
-/// More than 65,535 frames or 255 markers, labels longer than 255 bytes, or I/O errors.
+/// No markers, more than [`C3D_MAX_FRAMES`] frames or [`C3D_MAX_POINTS`] markers, labels
+/// longer than 255 bytes, a parameter section over 255 blocks, coordinates that do not fit
+/// int16 storage, a scale that is not finite and > 0, or I/O errors.
 pub fn write_c3d(
     path: &Path,
     markers: &MarkerSet,
@@ -476,9 +884,9 @@ fn encode_c3d(
     proc: Processor,
 ) -> std::result::Result<Vec<u8>, String> {
     let (frames, used) = (ms.n_frames(), ms.n_markers());
-    if frames > 65_535 || used > 255 || used == 0 {
+    if frames > C3D_MAX_FRAMES || used > C3D_MAX_POINTS || used == 0 {
         return Err(format!(
-            "cannot write {frames} frames x {used} markers (max 65535 x 255, at least 1 marker)"
+            "cannot write {frames} frames x {used} markers (max {C3D_MAX_FRAMES} x {C3D_MAX_POINTS}, at least 1 marker)"
         ));
     }
     let label_len = ms.labels.iter().map(|l| l.len()).max().unwrap_or(1).max(1);
@@ -486,21 +894,30 @@ fn encode_c3d(
         return Err("a label is longer than 255 bytes".into());
     }
     let scale: f32 = match storage {
-        Storage::Int16 { scale } => scale,
+        Storage::Int16 { scale } if scale.is_finite() && scale > 0.0 => scale,
+        Storage::Int16 { scale } => return Err(format!("int16 scale {scale} must be > 0")),
         Storage::Float => -1.0,
     };
-    // Parameter section: records for group POINT (id 1).
-    let mut p: Vec<u8> = vec![1, 80, 0, proc.byte()];
+    let long = frames > 65_535;
+    // Parameter records: group POINT (id 1) and, for long files, TRIAL (id 2).
     let mut records: Vec<Vec<u8>> = Vec::new();
-    let mut group = Vec::new();
-    put_param_header(&mut group, "POINT", -1);
-    records.push(group);
-    let int_param = |name: &str, v: i16| {
+    let group = |name: &str, id: i8| {
         let mut r = Vec::new();
-        put_param_header(&mut r, name, 1);
+        put_param_header(&mut r, name, id);
+        r
+    };
+    let ints = |name: &str, gid: i8, v: &[i16]| {
+        let mut r = Vec::new();
+        put_param_header(&mut r, name, gid);
         r.push(2); // type int16
-        r.push(0); // scalar
-        proc.put_i16(v, &mut r);
+        if v.len() == 1 {
+            r.push(0); // scalar
+        } else {
+            r.extend_from_slice(&[1, v.len() as u8]);
+        }
+        for &x in v {
+            proc.put_i16(x, &mut r);
+        }
         r
     };
     let float_param = |name: &str, v: f32| {
@@ -511,33 +928,56 @@ fn encode_c3d(
         proc.put_f32(v, &mut r);
         r
     };
-    records.push(int_param("USED", used as i16));
+    records.push(group("POINT", -1));
+    records.push(ints("USED", 1, &[used as i16]));
     records.push(float_param("SCALE", scale));
     records.push(float_param("RATE", ms.rate as f32));
-    records.push(int_param("FRAMES", frames as u16 as i16));
-    // DATA_START is fixed below once the parameter size is known; reserve a record.
+    records.push(ints("FRAMES", 1, &[frames.min(65_535) as u16 as i16]));
+    if long {
+        records.push(float_param("LONG_FRAMES", frames as f32));
+    }
     let mut units = Vec::new();
     put_param_header(&mut units, "UNITS", 1);
     units.extend_from_slice(&[0xFF, 1, 2]);
     units.extend_from_slice(b"mm");
     records.push(units);
-    let mut labels = Vec::new();
-    put_param_header(&mut labels, "LABELS", 1);
-    labels.extend_from_slice(&[0xFF, 2, label_len as u8, used as u8]);
-    for l in &ms.labels {
-        let mut b = l.as_bytes().to_vec();
-        b.resize(label_len, b' ');
-        labels.extend_from_slice(&b);
+    for (k, chunk) in ms.labels.chunks(255).enumerate() {
+        let name = if k == 0 {
+            "LABELS".to_string()
+        } else {
+            format!("LABELS{}", k + 1)
+        };
+        let mut labels = Vec::new();
+        put_param_header(&mut labels, &name, 1);
+        labels.extend_from_slice(&[0xFF, 2, label_len as u8, chunk.len() as u8]);
+        for l in chunk {
+            let mut b = l.as_bytes().to_vec();
+            b.resize(label_len, b' ');
+            labels.extend_from_slice(&b);
+        }
+        records.push(labels);
     }
-    records.push(labels);
-    records.push(int_param("DATA_START", 0));
+    if long {
+        records.push(group("TRIAL", -2));
+        let words = |v: usize| [(v & 0xFFFF) as u16 as i16, (v >> 16) as u16 as i16];
+        records.push(ints("ACTUAL_START_FIELD", 2, &words(1)));
+        records.push(ints("ACTUAL_END_FIELD", 2, &words(frames)));
+    }
+    // DATA_START is fixed below once the parameter size is known; reserve its record.
+    records.push(ints("DATA_START", 1, &[0]));
     // Each record gains a 2-byte offset word and a 1-byte (empty) description.
     let body: usize = records.iter().map(|r| r.len() + 3).sum();
     let n_pblocks = (4 + body).div_ceil(BLOCK);
+    if n_pblocks > 255 {
+        return Err(format!(
+            "the parameter section needs {n_pblocks} blocks, at most 255 fit"
+        ));
+    }
     let data_start = 2 + n_pblocks;
     if let Some(last) = records.last_mut() {
-        *last = int_param("DATA_START", data_start as i16);
+        *last = ints("DATA_START", 1, &[data_start as i16]);
     }
+    let mut p: Vec<u8> = vec![1, 80, n_pblocks as u8, proc.byte()];
     let n = records.len();
     for (i, r) in records.into_iter().enumerate() {
         let (name_len, rest) = (r[0] as usize, &r[2 + r[0] as usize..]);
@@ -552,14 +992,13 @@ fn encode_c3d(
         p.extend_from_slice(rest);
         p.push(0); // empty description
     }
-    p[2] = n_pblocks as u8;
     p.resize(n_pblocks * BLOCK, 0);
 
     let mut h: Vec<u8> = vec![2, 0x50];
-    proc.put_i16(used as i16, &mut h);
+    proc.put_i16(used as u16 as i16, &mut h);
     proc.put_i16(0, &mut h); // analog
     proc.put_i16(1, &mut h); // first frame
-    proc.put_i16(frames as u16 as i16, &mut h);
+    proc.put_i16(frames.min(65_535) as u16 as i16, &mut h);
     proc.put_i16(0, &mut h); // max gap
     proc.put_f32(scale, &mut h);
     proc.put_i16(data_start as i16, &mut h);
@@ -567,7 +1006,13 @@ fn encode_c3d(
     proc.put_f32(ms.rate as f32, &mut h);
     h.resize(BLOCK, 0);
 
+    let word = if matches!(storage, Storage::Float) {
+        4
+    } else {
+        2
+    };
     let mut out = h;
+    out.reserve(p.len() + frames * used * 4 * word + BLOCK);
     out.extend_from_slice(&p);
     for t in 0..frames {
         for m in 0..used {
@@ -576,7 +1021,7 @@ fn encode_c3d(
                 let v = if valid { ms.positions[[t, m, k]] } else { 0.0 };
                 match storage {
                     Storage::Float => proc.put_f32(v as f32, &mut out),
-                    Storage::Int16 { scale } => {
+                    Storage::Int16 { .. } => {
                         let q = (v / scale as f64).round();
                         if !(-32768.0..=32767.0).contains(&q) {
                             return Err(format!(

@@ -81,6 +81,15 @@ pub enum MocapError {
         /// The allowed range.
         why: &'static str,
     },
+    /// An error about a file's content that does not name the file by itself.
+    #[error("{path}: {source}")]
+    InFile {
+        /// The file.
+        path: PathBuf,
+        /// What went wrong.
+        #[source]
+        source: Box<MocapError>,
+    },
     /// Building a track failed.
     #[error(transparent)]
     Track(#[from] hms_track::TrackError),

@@ -4,11 +4,15 @@
 
 use crate::error::{MocapError, Result};
 use crate::markers::MarkerSet;
+use crate::markers::{rate_in, CAPTURE_RATE_HZ, OUTPUT_RATE_HZ};
 use crate::rotation::{
     angle_between, kabsch, matrix_from_quat, mul, pitch_yaw_roll, quat_from_matrix, slerp,
     sym_eigen3, transpose, unwrap, Mat3,
 };
 use hms_track::{DeltaWindow, Track};
+
+/// Most frames a resampled head track may have (2^25: 93 hours at 100 Hz).
+const MAX_OUTPUT_FRAMES: usize = 1 << 25;
 use ndarray::Array2;
 use serde::{Deserialize, Serialize};
 
@@ -33,8 +37,10 @@ impl UpAxis {
     }
 }
 
-/// Which markers are on the head and how they orient it; validated by [`HeadConfig::new`].
+/// Which markers are on the head and how they orient it; validated by [`HeadConfig::new`],
+/// when deserialised, and again by [`head_rotation`] (the tolerances are public fields).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "HeadConfigFields")]
 pub struct HeadConfig {
     markers: Vec<String>,
     front: Vec<String>,
@@ -47,7 +53,77 @@ pub struct HeadConfig {
     pub collinear_tol: f64,
 }
 
+/// The serialised form of [`HeadConfig`], checked by `TryFrom` before it becomes one.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct HeadConfigFields {
+    markers: Vec<String>,
+    front: Vec<String>,
+    back: Vec<String>,
+    up: UpAxis,
+    #[serde(default = "default_rigidity")]
+    rigidity_tol_mm: f64,
+    #[serde(default = "default_collinear")]
+    collinear_tol: f64,
+}
+
+fn default_rigidity() -> f64 {
+    3.0
+}
+
+fn default_collinear() -> f64 {
+    0.05
+}
+
+impl TryFrom<HeadConfigFields> for HeadConfig {
+    type Error = MocapError;
+
+    fn try_from(f: HeadConfigFields) -> Result<Self> {
+        fn refs(v: &[String]) -> Vec<&str> {
+            v.iter().map(String::as_str).collect()
+        }
+        let mut cfg = HeadConfig::new(&refs(&f.markers), &refs(&f.front), &refs(&f.back), f.up)?;
+        cfg.rigidity_tol_mm = f.rigidity_tol_mm;
+        cfg.collinear_tol = f.collinear_tol;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+}
+
 impl HeadConfig {
+    /// Checks the invariants: at least 3 distinct head markers, non-empty front and back lists
+    /// among them, a rigidity tolerance that is finite and > 0, a collinearity threshold in
+    /// (0, 1).
+    ///
+    /// # Errors
+    /// The first broken invariant, named.
+    pub fn validate(&self) -> Result<()> {
+        fn refs(v: &[String]) -> Vec<&str> {
+            v.iter().map(String::as_str).collect()
+        }
+        HeadConfig::new(
+            &refs(&self.markers),
+            &refs(&self.front),
+            &refs(&self.back),
+            self.up,
+        )?;
+        if !(self.rigidity_tol_mm.is_finite() && self.rigidity_tol_mm > 0.0) {
+            return Err(MocapError::Parameter {
+                name: "rigidity_tol_mm",
+                value: self.rigidity_tol_mm.to_string(),
+                why: "must be finite and > 0",
+            });
+        }
+        if !(self.collinear_tol > 0.0 && self.collinear_tol < 1.0) {
+            return Err(MocapError::Parameter {
+                name: "collinear_tol",
+                value: self.collinear_tol.to_string(),
+                why: "must lie in (0, 1)",
+            });
+        }
+        Ok(())
+    }
+
     /// Head markers (at least 3), the front and back markers among them that define forward,
     /// and the lab up axis.
     ///
@@ -96,6 +172,21 @@ impl HeadConfig {
     /// The head markers.
     pub fn markers(&self) -> &[String] {
         &self.markers
+    }
+
+    /// The front markers.
+    pub fn front(&self) -> &[String] {
+        &self.front
+    }
+
+    /// The back markers.
+    pub fn back(&self) -> &[String] {
+        &self.back
+    }
+
+    /// The lab up axis.
+    pub fn up(&self) -> UpAxis {
+        self.up
     }
 }
 
@@ -211,13 +302,22 @@ impl HeadRotation {
     /// lies inside the span; returns the first grid frame and the rotations.
     ///
     /// # Errors
-    /// A bad rate or a span of fewer than 2 frames.
+    /// A rate outside [`crate::OUTPUT_RATE_HZ`], a capture rate outside
+    /// [`crate::CAPTURE_RATE_HZ`], a grid of more than 2^25 frames, or a span of fewer than 2
+    /// frames.
     pub fn resample(&self, rate: f64) -> Result<(usize, Vec<Mat3>)> {
-        if !(rate.is_finite() && rate > 0.0) {
+        if !rate_in(rate, OUTPUT_RATE_HZ) {
             return Err(MocapError::Parameter {
                 name: "rate",
                 value: rate.to_string(),
-                why: "must be finite and > 0",
+                why: "output rates must lie in 10..1000 Hz",
+            });
+        }
+        if !rate_in(self.rate, CAPTURE_RATE_HZ) {
+            return Err(MocapError::Parameter {
+                name: "capture rate",
+                value: self.rate.to_string(),
+                why: "capture rates must lie in 10..10000 Hz",
             });
         }
         let (a, b) = self.span().ok_or(MocapError::TooFewFrames {
@@ -236,9 +336,18 @@ impl HeadRotation {
         let t0 = a as f64 / self.rate;
         let t1 = (b - 1) as f64 / self.rate;
         let eps = 1e-9;
-        let k0 = (t0 * rate - eps).ceil().max(0.0) as usize;
-        let k1 = (t1 * rate + eps).floor() as usize;
-        if k1 < k0 {
+        let k0f = (t0 * rate - eps).ceil().max(0.0);
+        let k1f = (t1 * rate + eps).floor();
+        // Both rates are bounded, so the grid is at most 100 times the capture: still check.
+        if (k1f - k0f).is_nan() || k1f - k0f >= MAX_OUTPUT_FRAMES as f64 {
+            return Err(MocapError::Parameter {
+                name: "rate",
+                value: rate.to_string(),
+                why: "the resampled track would exceed 2^25 frames (93 hours at 100 Hz)",
+            });
+        }
+        let (k0, k1) = (k0f as usize, k1f as usize);
+        if k1f < k0f {
             return Err(MocapError::TooFewFrames {
                 fitted: 0,
                 needed: 1,
@@ -303,6 +412,7 @@ fn median(v: &mut [f64]) -> f64 {
 /// marker visible (every frame occluded), no rigid-consistent reference, collinear markers
 /// in the reference pose, fewer than 2 fitted frames.
 pub fn head_rotation(set: &MarkerSet, cfg: &HeadConfig) -> Result<HeadRotation> {
+    cfg.validate()?;
     let names: Vec<&str> = cfg.markers.iter().map(String::as_str).collect();
     let sel = set.select(&names)?;
     let (t_len, m) = (sel.n_frames(), sel.n_markers());

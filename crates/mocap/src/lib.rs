@@ -17,7 +17,12 @@
 //!    by SLERP to any rate, with first (`d_*`) and second (`dd_*`) deltas: 9 columns.
 //!
 //! Marker sets are frames x markers x 3 in millimetres with NaN for missing markers
-//! ([`MarkerSet`]); readers convert the file's units.
+//! ([`MarkerSet`]); readers convert the file's units, check every size against the file
+//! before allocating, and report what they read past in [`MarkerSet::warnings`].
+//!
+//! Head motion also comes from one joint of a full-body BVH skeleton ([`read_bvh`],
+//! [`Bvh::head_rotation`]), as the public speech-gesture corpora ship it; it yields the same
+//! [`HeadRotation`] and so the same 9 columns.
 //!
 //! # References
 //! - W. Kabsch (1976), *A solution for the best rotation to relate two sets of vectors*;
@@ -57,13 +62,18 @@ mod error;
 mod head;
 mod markers;
 pub mod rotation;
+mod source;
 mod text;
 
-pub use bvh::{bvh_string, bvh_to_head, head_to_bvh, read_bvh, write_bvh, BvhMotion};
-pub use c3d::{parse_c3d, read_c3d, write_c3d, Processor, Storage};
+pub use bvh::{
+    bvh_string, bvh_to_head, head_to_bvh, parse_bvh, read_bvh, write_bvh, Bvh, BvhChannel,
+    BvhForward, BvhHeadConfig, BvhJoint,
+};
+pub use c3d::{parse_c3d, read_c3d, write_c3d, Processor, Storage, C3D_MAX_FRAMES, C3D_MAX_POINTS};
 pub use error::{MocapError, Result};
 pub use head::{head_rotation, FrameStatus, HeadConfig, HeadRotation, StatusCounts, UpAxis};
-pub use markers::{mm_per_unit, MarkerSet};
+pub use markers::{mm_per_unit, rate_in, MarkerSet, CAPTURE_RATE_HZ, OUTPUT_RATE_HZ};
+pub use source::{is_bvh, read_head, HeadSource, HeadSpec};
 pub use text::{read_motive_csv, read_trc};
 
 /// Reads a marker file by its extension: `.c3d`, `.csv` (Motive export) or `.trc`.

@@ -3,6 +3,34 @@
 
 use crate::error::{MocapError, Result};
 use ndarray::{Array3, Axis};
+use std::path::Path;
+
+/// Capture rates (frames per second) the readers accept: a file claiming a rate outside is
+/// rejected, naming the file and the field. Head motion is not resolved below 10 Hz, and no
+/// optical or inertial system records above 10 kHz.
+pub const CAPTURE_RATE_HZ: (f64, f64) = (10.0, 10_000.0);
+
+/// Output rates (frames per second) head tracks and BVH files can be resampled to.
+pub const OUTPUT_RATE_HZ: (f64, f64) = (10.0, 1_000.0);
+
+/// Whether `rate` lies in `range` (inclusive; NaN and infinities do not).
+pub fn rate_in(rate: f64, range: (f64, f64)) -> bool {
+    rate.is_finite() && rate >= range.0 && rate <= range.1
+}
+
+/// The error for a file whose `field` states a capture rate outside [`CAPTURE_RATE_HZ`].
+pub(crate) fn check_capture_rate(path: &Path, field: &str, rate: f64) -> Result<()> {
+    if rate_in(rate, CAPTURE_RATE_HZ) {
+        return Ok(());
+    }
+    Err(MocapError::Format {
+        path: path.to_path_buf(),
+        detail: format!(
+            "{field} is {rate} Hz; capture rates must lie in {}..{} Hz",
+            CAPTURE_RATE_HZ.0, CAPTURE_RATE_HZ.1
+        ),
+    })
+}
 
 /// Marker trajectories in lab coordinates.
 ///
@@ -19,6 +47,9 @@ pub struct MarkerSet {
     pub labels: Vec<String>,
     /// The units the file stated (`mm`, `m`, ...), for information; positions are in mm.
     pub source_units: String,
+    /// What the reader found odd but could read (fields that disagree, and which one it
+    /// trusted); empty for a clean file. Commands show them and record them in sidecars.
+    pub warnings: Vec<String>,
 }
 
 impl MarkerSet {
@@ -26,19 +57,19 @@ impl MarkerSet {
     /// whole marker missing in that frame.
     ///
     /// # Errors
-    /// A bad rate, a label count that differs from the marker count, or a shape that is not
-    /// frames x markers x 3.
+    /// A rate outside [`CAPTURE_RATE_HZ`], a label count that differs from the marker count,
+    /// or a shape that is not frames x markers x 3.
     pub fn new(
         mut positions: Array3<f64>,
         rate: f64,
         labels: Vec<String>,
         source_units: &str,
     ) -> Result<Self> {
-        if !(rate.is_finite() && rate > 0.0) {
+        if !rate_in(rate, CAPTURE_RATE_HZ) {
             return Err(MocapError::Parameter {
                 name: "rate",
                 value: rate.to_string(),
-                why: "the capture rate must be finite and > 0",
+                why: "the capture rate must lie in 10..10000 Hz",
             });
         }
         let (_, m, k) = positions.dim();
@@ -61,6 +92,7 @@ impl MarkerSet {
             rate,
             labels,
             source_units: source_units.to_string(),
+            warnings: Vec::new(),
         })
     }
 
@@ -79,8 +111,9 @@ impl MarkerSet {
         !self.positions[[t, m, 0]].is_nan()
     }
 
-    /// Index of the marker `name`: an exact label match, else a match of the part after the
-    /// last `:` (Motive prefixes labels with the subject), else a case-insensitive match.
+    /// Index of the marker `name`: an exact label match, else a unique case-insensitive one,
+    /// else a match of the part after the last `:` (Motive and Vicon prefix labels with the
+    /// subject), exact and then case-insensitive.
     ///
     /// # Errors
     /// No match (the error lists every label) or several matches.
@@ -88,7 +121,13 @@ impl MarkerSet {
         if let Some(i) = self.labels.iter().position(|l| l == name) {
             return Ok(i);
         }
-        let short = |l: &String| l.rsplit(':').next().unwrap_or(l).to_string();
+        let ci: Vec<usize> = (0..self.labels.len())
+            .filter(|&i| self.labels[i].eq_ignore_ascii_case(name))
+            .collect();
+        if ci.len() == 1 {
+            return Ok(ci[0]);
+        }
+        let short = |l: &String| l.rsplit(':').next().unwrap_or(l).trim().to_string();
         for eq in [
             &(|a: &str, b: &str| a == b) as &dyn Fn(&str, &str) -> bool,
             &|a: &str, b: &str| a.eq_ignore_ascii_case(b),
@@ -131,6 +170,7 @@ impl MarkerSet {
             rate: self.rate,
             labels: idx.iter().map(|&i| self.labels[i].clone()).collect(),
             source_units: self.source_units.clone(),
+            warnings: self.warnings.clone(),
         })
     }
 }

@@ -417,3 +417,37 @@ pub fn unwrap(series: &mut [[f64; 3]]) {
         }
     }
 }
+
+/// `R_i(a) R_j(b) R_k(c)` (radians) for the axis order `[i, j, k]`, a permutation of
+/// `[0, 1, 2]` (X, Y, Z): the rotation of BVH channels listed in that order.
+pub fn from_euler(order: [usize; 3], angles: [f64; 3]) -> Mat3 {
+    let r = |axis: usize, a: f64| match axis {
+        0 => rx(a),
+        1 => ry(a),
+        _ => rz(a),
+    };
+    mul(
+        &mul(&r(order[0], angles[0]), &r(order[1], angles[1])),
+        &r(order[2], angles[2]),
+    )
+}
+
+/// The angles `[a, b, c]` (radians) of `R = R_i(a) R_j(b) R_k(c)` for the axis order
+/// `[i, j, k]` (a permutation of `[0, 1, 2]`), `b` in `[-pi/2, pi/2]`; at gimbal lock `c` is 0.
+/// [`zxy`] is the order `[2, 0, 1]`.
+pub fn euler_angles(order: [usize; 3], r: &Mat3) -> [f64; 3] {
+    let [i, j, k] = order;
+    // +1 for the cyclic orders XYZ, YZX, ZXY, -1 for the others.
+    let s = if (j + 3 - i) % 3 == 1 { 1.0 } else { -1.0 };
+    let sb = (s * r[i][k]).clamp(-1.0, 1.0);
+    let cb = (r[i][i] * r[i][i] + r[i][j] * r[i][j]).sqrt();
+    let b = sb.atan2(cb);
+    if cb < 1e-12 {
+        // Only a +- c is defined: c = 0, a from the rotation about the first axis.
+        let a = (s * r[k][j]).atan2(r[j][j]);
+        return [a, b, 0.0];
+    }
+    let a = (-s * r[j][k]).atan2(r[k][k]);
+    let c = (-s * r[i][j]).atan2(r[i][i]);
+    [a, b, c]
+}

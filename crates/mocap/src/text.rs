@@ -1,8 +1,10 @@
 //! Text marker formats: OptiTrack Motive CSV export (format 1.23) and TRC (OpenSim / Motion
 //! Analysis). Both mark a missing marker with an empty field (TRC writers also use NaN).
+//! A UTF-8 byte-order mark (Excel and some Windows exports write one) is skipped; rates are
+//! checked against [`crate::CAPTURE_RATE_HZ`] with the line and field named.
 
 use crate::error::{MocapError, Result};
-use crate::markers::{mm_per_unit, MarkerSet};
+use crate::markers::{check_capture_rate, mm_per_unit, MarkerSet};
 use ndarray::Array3;
 use std::path::Path;
 
@@ -11,10 +13,14 @@ fn read_text(path: &Path) -> Result<String> {
         path: path.to_path_buf(),
         source,
     })?;
-    String::from_utf8(bytes).map_err(|e| MocapError::Format {
+    let mut text = String::from_utf8(bytes).map_err(|e| MocapError::Format {
         path: path.to_path_buf(),
         detail: format!("not UTF-8 text (byte {})", e.utf8_error().valid_up_to()),
-    })
+    })?;
+    if text.starts_with('\u{feff}') {
+        text.drain(..'\u{feff}'.len_utf8());
+    }
+    Ok(text)
 }
 
 fn err(path: &Path, detail: String) -> MocapError {
@@ -80,10 +86,21 @@ pub fn read_motive_csv(path: &Path) -> Result<MarkerSet> {
             "line 1: no 'Format Version' (not a Motive CSV export)".into(),
         ));
     }
-    let rate: f64 = get("Export Frame Rate")
-        .or_else(|| get("Capture Frame Rate"))
-        .and_then(|r| r.parse().ok())
-        .ok_or_else(|| err(path, "line 1: no numeric 'Export Frame Rate'".into()))?;
+    let (field, rate_text) = match get("Export Frame Rate") {
+        Some(r) => ("Export Frame Rate", r),
+        None => (
+            "Capture Frame Rate",
+            get("Capture Frame Rate")
+                .ok_or_else(|| err(path, "line 1: no 'Export Frame Rate'".into()))?,
+        ),
+    };
+    let rate: f64 = rate_text.parse().map_err(|_| {
+        err(
+            path,
+            format!("line 1: {field} {rate_text:?} is not a number"),
+        )
+    })?;
+    check_capture_rate(path, &format!("line 1: {field}"), rate)?;
     let units = get("Length Units").unwrap_or_else(|| "Millimeters".into());
     let to_mm = mm_per_unit(&units).ok_or_else(|| {
         err(
@@ -190,15 +207,24 @@ pub fn read_trc(path: &Path) -> Result<MarkerSet> {
             .position(|k| k.eq_ignore_ascii_case(key))
             .and_then(|i| vals.get(i).copied())
     };
-    let rate: f64 = val("DataRate")
-        .and_then(|v| v.parse().ok())
-        .ok_or_else(|| err(path, "line 3: DataRate is not a number".into()))?;
+    let rate_text = val("DataRate").unwrap_or("");
+    let rate: f64 = rate_text.parse().map_err(|_| {
+        err(
+            path,
+            format!("line 3: DataRate {rate_text:?} is not a number"),
+        )
+    })?;
+    check_capture_rate(path, "line 3: DataRate", rate)?;
     let units = val("Units").unwrap_or("mm").to_string();
     let to_mm = mm_per_unit(&units)
         .ok_or_else(|| err(path, format!("line 3: Units {units:?} not understood")))?;
-    let n_markers: usize = val("NumMarkers")
-        .and_then(|v| v.parse().ok())
-        .ok_or_else(|| err(path, "line 3: NumMarkers is not a number".into()))?;
+    let n_text = val("NumMarkers").unwrap_or("");
+    let n_markers: usize = n_text.parse().map_err(|_| {
+        err(
+            path,
+            format!("line 3: NumMarkers {n_text:?} is not a whole number"),
+        )
+    })?;
     let head: Vec<&str> = lines[3].split('\t').collect();
     let labels: Vec<String> = head
         .iter()

@@ -280,3 +280,82 @@ fn motive_csv_and_trc_readers() {
         .to_string()
         .contains("PathFileType"));
 }
+
+#[test]
+fn motive_csv_with_a_byte_order_mark_and_absurd_rates() {
+    let body = ",Type,Marker,Marker,Marker\n,Name,A,A,A\n,,Position,Position,Position\nFrame,Time,X,Y,Z\n0,0,1,2,3\n1,0.01,1,2,3\n";
+    let csv = tmp("bom.csv");
+    std::fs::write(
+        &csv,
+        format!(
+            "\u{feff}Format Version,1.23,Export Frame Rate,100,Length Units,Millimeters\n{body}"
+        ),
+    )
+    .unwrap();
+    let s = read_motive_csv(&csv).unwrap();
+    assert_eq!((s.n_frames(), s.labels[0].as_str()), (2, "A"));
+    for rate in ["1e-30", "0", "-1", "NaN", "inf", "1e308", "99999999999999"] {
+        let p = tmp(&format!("rate{rate}.csv"));
+        std::fs::write(
+            &p,
+            format!(
+                "Format Version,1.23,Export Frame Rate,{rate},Length Units,Millimeters\n{body}"
+            ),
+        )
+        .unwrap();
+        let msg = read_motive_csv(&p).unwrap_err().to_string();
+        assert!(
+            msg.contains(&format!("rate{rate}.csv")) && msg.contains("Export Frame Rate"),
+            "{msg}"
+        );
+        let t = tmp(&format!("rate{rate}.trc"));
+        std::fs::write(
+            &t,
+            format!("PathFileType\t4\t(X/Y/Z)\tx.trc\nDataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames\n{rate}\t{rate}\t1\t1\tmm\t{rate}\t1\t1\nFrame#\tTime\tA\t\t\n\t\tX1\tY1\tZ1\n1\t0\t1\t2\t3\n"),
+        )
+        .unwrap();
+        let msg = read_trc(&t).unwrap_err().to_string();
+        assert!(
+            msg.contains(&format!("rate{rate}.trc")) && msg.contains("DataRate"),
+            "{msg}"
+        );
+    }
+}
+
+#[test]
+fn head_config_keeps_its_invariants_when_deserialised() {
+    let good = serde_json::to_string(&cfg()).unwrap();
+    let back: HeadConfig = serde_json::from_str(&good).unwrap();
+    assert_eq!(back, cfg());
+    for bad in [
+        r#"{"markers":["A","B"],"front":["A"],"back":["B"],"up":"Z"}"#,
+        r#"{"markers":["A","B","C"],"front":["D"],"back":["B"],"up":"Z"}"#,
+        r#"{"markers":["A","B","A"],"front":["A"],"back":["B"],"up":"Z"}"#,
+        r#"{"markers":["A","B","C"],"front":[],"back":["B"],"up":"Z"}"#,
+        r#"{"markers":["A","B","C"],"front":["A"],"back":["B"],"up":"Z","rigidity_tol_mm":-1}"#,
+        r#"{"markers":["A","B","C"],"front":["A"],"back":["B"],"up":"Z","collinear_tol":2}"#,
+        r#"{"markers":["A","B","C"],"front":["A"],"back":["B"],"up":"Z","colinear_tol":0.1}"#,
+    ] {
+        assert!(serde_json::from_str::<HeadConfig>(bad).is_err(), "{bad}");
+    }
+    // The tolerances are public: head_rotation checks them again.
+    let mut c = cfg();
+    c.rigidity_tol_mm = f64::NAN;
+    assert!(matches!(
+        head_rotation(&head_set(20), &c),
+        Err(MocapError::Parameter {
+            name: "rigidity_tol_mm",
+            ..
+        })
+    ));
+}
+
+#[test]
+fn output_rates_are_bounded() {
+    let h = head_rotation(&head_set(50), &cfg()).unwrap();
+    for r in [1e9, 1e-30, 0.0, -1.0, f64::NAN, f64::INFINITY, 5.0, 2000.0] {
+        let e = h.head_track(r).unwrap_err().to_string();
+        assert!(e.contains("10..1000 Hz"), "{r}: {e}");
+    }
+    assert_eq!(h.head_track(1000.0).unwrap().n_frames(), 491);
+}

@@ -204,9 +204,15 @@ fn bvh_round_trip_and_reference_bvh() {
     let path = std::env::temp_dir().join(format!("hms-mocap-{}.bvh", std::process::id()));
     write_bvh(&path, "Head", &rots, 50.0).unwrap();
     let back = read_bvh(&path).unwrap();
-    assert_eq!(back.frames.len(), rots.len());
+    assert_eq!(back.n_frames(), rots.len());
     assert!((back.frame_time - 0.02).abs() < 1e-15);
-    let rb = back.head_rotations().unwrap();
+    assert_eq!(back.rate, 50.0);
+    let rb: Vec<Mat3> = back
+        .global_rotations(0)
+        .unwrap()
+        .iter()
+        .map(bvh_to_head)
+        .collect();
     let worst = rots
         .iter()
         .zip(&rb)
@@ -216,10 +222,11 @@ fn bvh_round_trip_and_reference_bvh() {
     assert!(worst < 1e-6);
     // Our channels agree with the reference BVH (written by make_refs.py with 6 decimals).
     let reference = read_bvh(&fx("out/tennis_serve/head_zxy.bvh")).unwrap();
-    assert_eq!(reference.channels, back.channels);
+    assert_eq!(reference.joints[0].channels, back.joints[0].channels);
     let worst = reference
-        .frames
-        .iter()
+        .motion
+        .rows()
+        .into_iter()
         .zip(&rots)
         .map(|(f, r)| {
             let rr = bvh_to_head(&from_zxy(
