@@ -4,18 +4,37 @@
 
 use anyhow::{Context, Result};
 use hms_cca::{global_cca, local_cca, LocalCcaConfig};
-use hms_corpus::{load_corpus, simulate, LoadConfig, Manifest, SimConfig, Split};
+use hms_corpus::{
+    load_corpus, simulate_with, LoadConfig, Manifest, SimConfig, SimMocap, SimOptions, Split,
+};
 use ndarray::{concatenate, s, Array2, Axis};
 use ndarray_linalg::LeastSquaresSvd;
 use std::path::PathBuf;
 use std::time::Instant;
 
+/// Head-motion files of the simulated corpus.
+#[derive(Clone, Copy, clap::ValueEnum)]
+pub(crate) enum Mocap {
+    /// C3D with 4 head markers.
+    C3d,
+    /// A full-body-style BVH skeleton (Hips, Spine, Neck, Head).
+    Bvh,
+    /// Both (manifest.toml: C3D, manifest_bvh.toml: BVH).
+    Both,
+}
+
 /// Flags of `simulate`.
 #[derive(clap::Args)]
 pub(crate) struct SimArgs {
-    /// Output folder (created).
+    /// Output folder (created; written complete or not at all).
     #[arg(long)]
     out: PathBuf,
+    /// Head-motion files to write.
+    #[arg(long, value_enum, default_value = "c3d")]
+    mocap: Mocap,
+    /// Replace an existing non-empty output folder.
+    #[arg(long)]
+    force: bool,
     /// Seed.
     #[arg(long, default_value_t = 2016)]
     seed: u64,
@@ -25,7 +44,7 @@ pub(crate) struct SimArgs {
     /// Recordings per speaker (the last is test, the one before validation).
     #[arg(long, default_value_t = 4)]
     recordings: usize,
-    /// Minutes per recording.
+    /// Minutes per recording (0.1 to 30).
     #[arg(long, default_value_t = 4.0)]
     minutes: f64,
 }
@@ -38,15 +57,26 @@ pub(crate) fn run_simulate(a: &SimArgs) -> Result<()> {
         recordings: a.recordings,
         minutes: a.minutes,
     };
-    let rep = simulate(&a.out, &cfg)?;
+    let opts = SimOptions {
+        mocap: match a.mocap {
+            Mocap::C3d => SimMocap::C3d,
+            Mocap::Bvh => SimMocap::Bvh,
+            Mocap::Both => SimMocap::Both,
+        },
+        force: a.force,
+    };
+    let rep = simulate_with(&a.out, &cfg, &opts)?;
     println!(
-        "wrote {} recordings ({} speakers x {} x {} min) in {:.1} s; manifest {}",
+        "wrote {} recordings ({} speakers x {} x {} min) in {:.1} s; manifest {}{}",
         rep.recordings.len(),
         a.speakers,
         a.recordings,
         a.minutes,
         t0.elapsed().as_secs_f64(),
-        rep.manifest.display()
+        rep.manifest.display(),
+        rep.bvh_manifest
+            .map(|m| format!(", BVH manifest {}", m.display()))
+            .unwrap_or_default()
     );
     Ok(())
 }
@@ -84,6 +114,9 @@ fn design(x: &Array2<f64>, context: bool) -> Array2<f64> {
 
 pub(crate) fn run_stats(a: &StatsArgs) -> Result<()> {
     let m = Manifest::load(&a.manifest)?;
+    for w in &m.warnings {
+        eprintln!("warning: {}: {w}", a.manifest.display());
+    }
     let cache = a.cache.clone().unwrap_or_else(|| {
         a.manifest
             .parent()

@@ -35,7 +35,10 @@ mod sim;
 pub use error::{CorpusError, Problem, Result};
 pub use load::{load_corpus, load_recording, LoadConfig, LoadedRecording, Source};
 pub use manifest::{Manifest, Recording, Split};
-pub use sim::{simulate, SimConfig, SimReport, MARKER_NOISE_MM, SIM_AUDIO_RATE};
+pub use sim::{
+    simulate, simulate_with, SimConfig, SimMocap, SimOptions, SimReport, MARKER_NOISE_MM,
+    SIM_AUDIO_RATE, SIM_MAX_COUNT, SIM_MAX_MINUTES,
+};
 
 #[cfg(test)]
 use hms_blas as _;

@@ -146,14 +146,10 @@ fn head_track(r: &Recording, rate: f64) -> Result<Track> {
         id: r.id.clone(),
         detail: d,
     };
-    let set = hms_mocap::read_markers(&r.mocap).map_err(|e| err(e.to_string()))?;
-    fn refs(v: &[String]) -> Vec<&str> {
-        v.iter().map(String::as_str).collect()
-    }
-    let cfg = hms_mocap::HeadConfig::new(&refs(&r.markers), &refs(&r.front), &refs(&r.back), r.up)
-        .map_err(|e| err(e.to_string()))?;
-    let head = hms_mocap::head_rotation(&set, &cfg).map_err(|e| err(e.to_string()))?;
-    head.head_track(rate).map_err(|e| err(e.to_string()))
+    // Marker files (C3D, Motive CSV, TRC) or a joint of a BVH skeleton: one path.
+    let spec = r.head_spec().map_err(|e| err(e.to_string()))?;
+    let src = hms_mocap::read_head(&r.mocap, &spec).map_err(|e| err(e.to_string()))?;
+    src.head.head_track(rate).map_err(|e| err(e.to_string()))
 }
 
 /// Loads one recording (see [`load_corpus`]).
@@ -178,8 +174,8 @@ pub fn load_recording(r: &Recording, cfg: &LoadConfig) -> Result<LoadedRecording
     let mut hh = Sha256::new();
     hh.update(CACHE_VERSION);
     hh.update(format!(
-        "head {:?} {:?} {:?} {:?} {}",
-        r.markers, r.front, r.back, r.up, cfg.rate
+        "head {:?} {:?} {:?} {:?} {:?} {:?} {:?} {}",
+        r.markers, r.front, r.back, r.up, r.joint, r.relative_to, r.forward, cfg.rate
     ));
     hash_file(&mut hh, &r.mocap)?;
     let hkey = hex(&hh.finalize());

@@ -1,11 +1,17 @@
-//! Corpus manifests (TOML): which recordings exist, where their audio, mocap and optional EMA
-//! files are, and how to read them. Paths are relative to the manifest. See
-//! `docs/CORPUS.md` for the format.
+//! Corpus manifests (TOML): which recordings exist, where their audio, head-motion source
+//! (marker capture or BVH skeleton) and optional EMA files are, and how to read them. Paths
+//! are relative to the manifest. See `docs/CORPUS.md` for the format.
+//!
+//! The loader walks the parsed document itself (toml_edit keeps every key's and value's byte
+//! span) instead of deserialising it, so that every unknown field, missing field and wrong type
+//! is reported together with the missing files and the other problems, each with its line.
 
 use crate::error::{CorpusError, Problem, Result};
+use hms_mocap::{BvhForward, BvhHeadConfig, HeadConfig, HeadSpec, UpAxis};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
+use toml_edit::{Item, TableLike, Value};
 
 /// Training, validation or test.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
@@ -17,39 +23,6 @@ pub enum Split {
     Valid,
     /// Evaluation only.
     Test,
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawManifest {
-    name: String,
-    #[serde(default, rename = "recording")]
-    recordings: Vec<toml::Spanned<RawRecording>>,
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawRecording {
-    id: String,
-    speaker: String,
-    split: String,
-    audio: String,
-    #[serde(default)]
-    channel: usize,
-    mocap: String,
-    markers: Vec<String>,
-    front: Vec<String>,
-    back: Vec<String>,
-    #[serde(default = "default_up")]
-    up: String,
-    #[serde(default)]
-    ema: Option<String>,
-    #[serde(default)]
-    offset: f64,
-}
-
-fn default_up() -> String {
-    "z".into()
 }
 
 /// One recording of a corpus, paths resolved against the manifest's folder.
@@ -65,22 +38,53 @@ pub struct Recording {
     pub audio: PathBuf,
     /// Channel of the speaker in the WAV (0-based).
     pub channel: usize,
-    /// The marker file (.c3d, .csv, .trc).
+    /// The head-motion source: a marker file (.c3d, .csv, .trc) or a BVH skeleton (.bvh).
     pub mocap: PathBuf,
-    /// Head markers (at least 3).
+    /// Head markers (at least 3; marker files only, empty for BVH).
     pub markers: Vec<String>,
-    /// Front markers.
+    /// Front markers (marker files).
     pub front: Vec<String>,
-    /// Back markers.
+    /// Back markers (marker files).
     pub back: Vec<String>,
-    /// Lab up axis.
-    pub up: hms_mocap::UpAxis,
+    /// Lab up axis (marker files).
+    pub up: UpAxis,
+    /// The head joint (BVH only).
+    pub joint: Option<String>,
+    /// BVH: head motion relative to this joint instead of the world.
+    pub relative_to: Option<String>,
+    /// BVH: the head joint's local axis that points forward at the first frame.
+    pub forward: BvhForward,
     /// Optional EMA track (`.npy` with sidecar, 12 columns at 100 Hz).
     pub ema: Option<PathBuf>,
     /// Audio time (s) at which mocap frame 0 was captured; a whole number of 10 ms frames.
     pub offset: f64,
-    /// Manifest line of this recording's `id`.
+    /// Manifest line of this recording's `[[recording]]` header.
     pub line: usize,
+}
+
+impl Recording {
+    /// How hms-mocap finds the head in [`Recording::mocap`].
+    ///
+    /// # Errors
+    /// An invalid marker configuration (the manifest loader has already checked it).
+    pub fn head_spec(&self) -> hms_mocap::Result<HeadSpec> {
+        if let Some(joint) = &self.joint {
+            return Ok(HeadSpec::Joint(BvhHeadConfig {
+                joint: joint.clone(),
+                relative_to: self.relative_to.clone(),
+                forward: self.forward,
+            }));
+        }
+        fn refs(v: &[String]) -> Vec<&str> {
+            v.iter().map(String::as_str).collect()
+        }
+        Ok(HeadSpec::Markers(HeadConfig::new(
+            &refs(&self.markers),
+            &refs(&self.front),
+            &refs(&self.back),
+            self.up,
+        )?))
+    }
 }
 
 /// A parsed and validated corpus manifest.
@@ -92,6 +96,10 @@ pub struct Manifest {
     pub path: PathBuf,
     /// Recordings in manifest order.
     pub recordings: Vec<Recording>,
+    /// What the readers read past in the recordings' files (C3D header/parameter
+    /// disagreements, extra BVH rows, ...), with the recording's line; commands print them.
+    #[serde(default)]
+    pub warnings: Vec<Problem>,
 }
 
 fn line_of(text: &str, byte: usize) -> usize {
@@ -102,134 +110,260 @@ fn line_of(text: &str, byte: usize) -> usize {
         + 1
 }
 
+const RECORDING_FIELDS: [&str; 15] = [
+    "id",
+    "speaker",
+    "split",
+    "audio",
+    "channel",
+    "mocap",
+    "markers",
+    "front",
+    "back",
+    "up",
+    "joint",
+    "relative_to",
+    "forward",
+    "ema",
+    "offset",
+];
+const MARKER_ONLY: [&str; 4] = ["markers", "front", "back", "up"];
+const BVH_ONLY: [&str; 3] = ["joint", "relative_to", "forward"];
+
+/// Collects the problems of one table, each with its line.
+struct Fields<'a> {
+    text: &'a str,
+    table: &'a dyn TableLike,
+    /// Line of the table's header (missing fields are reported there).
+    line: usize,
+    /// Prefix of every message (`recording "x": `).
+    who: String,
+    problems: &'a mut Vec<Problem>,
+}
+
+impl Fields<'_> {
+    fn item_line(&self, key: &str) -> usize {
+        self.table
+            .get_key_value(key)
+            .and_then(|(k, _)| k.span())
+            .map(|s| line_of(self.text, s.start))
+            .unwrap_or(self.line)
+    }
+
+    fn problem(&mut self, line: usize, m: String) {
+        self.problems.push(Problem {
+            line,
+            message: format!("{}{m}", self.who),
+        });
+    }
+
+    fn value(&self, key: &str) -> Option<&Value> {
+        self.table.get(key).and_then(Item::as_value)
+    }
+
+    fn type_error(&mut self, key: &str, want: &str) {
+        let found = self
+            .table
+            .get(key)
+            .map(|i| match i.as_value() {
+                Some(v) => {
+                    let src = v.span().and_then(|s| self.text.get(s)).unwrap_or("").trim();
+                    let src: String = src.chars().take(60).collect();
+                    format!("{} {src}", v.type_name())
+                }
+                None => i.type_name().to_string(),
+            })
+            .unwrap_or_default();
+        let line = self.item_line(key);
+        self.problem(line, format!("field {key:?} must be {want}, found {found}"));
+    }
+
+    fn missing(&mut self, key: &str, why: &str) {
+        let line = self.line;
+        self.problem(line, format!("missing field {key:?}{why}"));
+    }
+
+    fn string(&mut self, key: &str, required: Option<&str>) -> Option<String> {
+        match self.table.get(key) {
+            None => {
+                if let Some(why) = required {
+                    self.missing(key, why);
+                }
+                None
+            }
+            Some(_) => match self.value(key).and_then(Value::as_str) {
+                Some(s) => Some(s.to_string()),
+                None => {
+                    self.type_error(key, "a string");
+                    None
+                }
+            },
+        }
+    }
+
+    fn strings(&mut self, key: &str, required: Option<&str>) -> Option<Vec<String>> {
+        match self.table.get(key) {
+            None => {
+                if let Some(why) = required {
+                    self.missing(key, why);
+                }
+                None
+            }
+            Some(_) => {
+                let v = self
+                    .value(key)
+                    .and_then(Value::as_array)
+                    .and_then(|a| a.iter().map(|x| x.as_str().map(String::from)).collect());
+                if v.is_none() {
+                    self.type_error(key, "an array of strings");
+                }
+                v
+            }
+        }
+    }
+
+    fn integer(&mut self, key: &str) -> Option<Option<usize>> {
+        match self.table.get(key) {
+            None => Some(None),
+            Some(_) => match self.value(key).and_then(Value::as_integer) {
+                Some(i) if i >= 0 => Some(Some(i as usize)),
+                _ => {
+                    self.type_error(key, "a non-negative integer");
+                    None
+                }
+            },
+        }
+    }
+
+    fn float(&mut self, key: &str) -> Option<Option<f64>> {
+        match self.table.get(key) {
+            None => Some(None),
+            Some(_) => match self.value(key) {
+                Some(Value::Float(f)) => Some(Some(*f.value())),
+                Some(Value::Integer(i)) => Some(Some(*i.value() as f64)),
+                _ => {
+                    self.type_error(key, "a number (seconds)");
+                    None
+                }
+            },
+        }
+    }
+}
+
+/// Every `[[recording]]` table with its header's byte offset, or the problem with the key.
+fn recording_tables<'a>(
+    text: &str,
+    root: &'a toml_edit::Table,
+    problems: &mut Vec<Problem>,
+) -> Vec<(&'a dyn TableLike, usize)> {
+    let Some((key, item)) = root.get_key_value("recording") else {
+        return Vec::new();
+    };
+    let key_line = key.span().map(|s| line_of(text, s.start)).unwrap_or(0);
+    if let Some(aot) = item.as_array_of_tables() {
+        return aot
+            .iter()
+            .map(|t| {
+                let line = t.span().map(|s| line_of(text, s.start)).unwrap_or(key_line);
+                (t as &dyn TableLike, line)
+            })
+            .collect();
+    }
+    if let Some(arr) = item.as_array() {
+        let mut out = Vec::new();
+        for v in arr.iter() {
+            let line = v.span().map(|s| line_of(text, s.start)).unwrap_or(key_line);
+            match v.as_inline_table() {
+                Some(t) => out.push((t as &dyn TableLike, line)),
+                None => problems.push(Problem {
+                    line,
+                    message: format!(
+                        "an entry of \"recording\" is a {}, not a table",
+                        v.type_name()
+                    ),
+                }),
+            }
+        }
+        return out;
+    }
+    problems.push(Problem {
+        line: key_line,
+        message: format!(
+            "\"recording\" must be an array of tables ([[recording]]), found {}",
+            item.type_name()
+        ),
+    });
+    Vec::new()
+}
+
 impl Manifest {
     /// Reads and validates a manifest. Every problem is collected and reported at once, each
-    /// with its manifest line: missing files, a channel the WAV does not have, unknown head
-    /// markers, bad splits or up axes, duplicate ids, a speaker without a test recording (or
-    /// without a training recording), offsets off the 10 ms grid.
+    /// with its manifest line: unknown fields, missing fields and values of the wrong type
+    /// (every one of them), missing files, a channel the WAV does not have, unknown head
+    /// markers or joints, bad splits, up axes or forward axes, fields of the other kind of head
+    /// source (markers for a BVH, a joint for a marker file), duplicate ids, a speaker without
+    /// a test recording (or without a training recording), offsets off the 10 ms grid. A TOML
+    /// syntax error stops the reading: it is reported alone, with its line and column.
     ///
     /// # Errors
-    /// [`CorpusError::Parse`] for TOML errors, [`CorpusError::Invalid`] listing the problems.
+    /// [`CorpusError::Parse`] for TOML syntax errors, [`CorpusError::Invalid`] listing the
+    /// problems.
     pub fn load(path: &Path) -> Result<Manifest> {
         let text = std::fs::read_to_string(path).map_err(|e| CorpusError::Io {
             path: path.to_path_buf(),
             detail: e.to_string(),
         })?;
-        let raw: RawManifest = toml::from_str(&text).map_err(|e| CorpusError::Parse {
+        let doc = toml_edit::ImDocument::parse(text.as_str()).map_err(|e| CorpusError::Parse {
             path: path.to_path_buf(),
-            detail: e.to_string(),
+            detail: e.to_string().trim_end().to_string(),
         })?;
+        let root = doc.as_table();
         let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
         let mut problems = Vec::new();
-        let mut recordings = Vec::new();
-        let mut seen: HashMap<String, usize> = HashMap::new();
-        for sp in &raw.recordings {
-            let line = line_of(&text, sp.span().start);
-            let r = sp.get_ref();
-            let mut bad = |m: String| {
+        let mut warnings = Vec::new();
+        // The top level: `name` and `recording`, nothing else.
+        for (k, _) in root.iter() {
+            if k != "name" && k != "recording" {
+                let line = root
+                    .get_key_value(k)
+                    .and_then(|(key, _)| key.span())
+                    .map(|s| line_of(&text, s.start))
+                    .unwrap_or(0);
                 problems.push(Problem {
                     line,
-                    message: format!("recording {:?}: {m}", r.id),
-                })
-            };
-            if let Some(first) = seen.insert(r.id.clone(), line) {
-                bad(format!("duplicate id (first at line {first})"));
-            }
-            let split = match r.split.as_str() {
-                "train" => Some(Split::Train),
-                "valid" => Some(Split::Valid),
-                "test" => Some(Split::Test),
-                other => {
-                    bad(format!("split {other:?} is not one of train, valid, test"));
-                    None
-                }
-            };
-            let up = match r.up.to_ascii_lowercase().as_str() {
-                "x" => Some(hms_mocap::UpAxis::X),
-                "y" => Some(hms_mocap::UpAxis::Y),
-                "z" => Some(hms_mocap::UpAxis::Z),
-                other => {
-                    bad(format!("up {other:?} is not one of x, y, z"));
-                    None
-                }
-            };
-            let audio = base.join(&r.audio);
-            let mocap = base.join(&r.mocap);
-            let ema = r.ema.as_ref().map(|e| base.join(e));
-            match hound::WavReader::open(&audio) {
-                Ok(w) => {
-                    let ch = w.spec().channels as usize;
-                    if r.channel >= ch {
-                        bad(format!(
-                            "channel {} requested, {} has {ch} channel(s)",
-                            r.channel,
-                            audio.display()
-                        ));
-                    }
-                }
-                Err(e) => bad(format!("audio {}: {e}", audio.display())),
-            }
-            if r.markers.len() < 3 {
-                bad(format!(
-                    "{} head marker(s) listed, at least 3 are needed",
-                    r.markers.len()
-                ));
-            }
-            for m in r.front.iter().chain(&r.back) {
-                if !r.markers.contains(m) {
-                    bad(format!(
-                        "front/back marker {m:?} is not among the head markers"
-                    ));
-                }
-            }
-            if r.front.is_empty() || r.back.is_empty() {
-                bad("front and back marker lists must not be empty".into());
-            }
-            if mocap.exists() {
-                match hms_mocap::read_markers(&mocap) {
-                    Ok(set) => {
-                        for m in &r.markers {
-                            if let Err(e) = set.index_of(m) {
-                                bad(format!("{}: {e}", mocap.display()));
-                            }
-                        }
-                    }
-                    Err(e) => bad(e.to_string()),
-                }
-            } else {
-                bad(format!("mocap file {} does not exist", mocap.display()));
-            }
-            if let Some(e) = &ema {
-                if !e.exists() {
-                    bad(format!("EMA file {} does not exist", e.display()));
-                }
-            }
-            let frames = r.offset * 100.0;
-            if !r.offset.is_finite() || (frames - frames.round()).abs() > 1e-6 {
-                bad(format!(
-                    "offset {} s is not a whole number of 10 ms frames",
-                    r.offset
-                ));
-            }
-            if let (Some(split), Some(up)) = (split, up) {
-                recordings.push(Recording {
-                    id: r.id.clone(),
-                    speaker: r.speaker.clone(),
-                    split,
-                    audio,
-                    channel: r.channel,
-                    mocap,
-                    markers: r.markers.clone(),
-                    front: r.front.clone(),
-                    back: r.back.clone(),
-                    up,
-                    ema,
-                    offset: r.offset,
-                    line,
+                    message: format!(
+                        "unknown field {k:?} (the top level has name and [[recording]])"
+                    ),
                 });
             }
         }
-        if raw.recordings.is_empty() {
+        let name = {
+            let mut f = Fields {
+                text: &text,
+                table: root,
+                line: 1,
+                who: String::new(),
+                problems: &mut problems,
+            };
+            f.string("name", Some(" (the corpus name)"))
+        };
+        let tables = recording_tables(&text, root, &mut problems);
+        let mut recordings = Vec::new();
+        let mut seen: HashMap<String, usize> = HashMap::new();
+        for (table, line) in &tables {
+            if let Some(r) = read_recording(
+                &text,
+                *table,
+                *line,
+                &base,
+                &mut seen,
+                &mut problems,
+                &mut warnings,
+            ) {
+                recordings.push(r);
+            }
+        }
+        if tables.is_empty() && !problems.iter().any(|p| p.message.contains("\"recording\"")) {
             problems.push(Problem {
                 line: 0,
                 message: "the manifest lists no [[recording]]".into(),
@@ -245,26 +379,27 @@ impl Manifest {
                 .find(|r| r.speaker == *spk)
                 .map(|r| r.line)
                 .unwrap_or(0);
-            for (need, name) in [(Split::Train, "training"), (Split::Test, "test")] {
+            for (need, what) in [(Split::Train, "training"), (Split::Test, "test")] {
                 if !splits.contains(&need) {
                     problems.push(Problem {
                         line: first_line,
-                        message: format!("speaker {spk:?} has no {name} recording"),
+                        message: format!("speaker {spk:?} has no {what} recording"),
                     });
                 }
             }
         }
         problems.sort_by_key(|p| p.line);
-        if !problems.is_empty() {
+        if !problems.is_empty() || name.is_none() {
             return Err(CorpusError::Invalid {
                 path: path.to_path_buf(),
                 problems,
             });
         }
         Ok(Manifest {
-            name: raw.name,
+            name: name.unwrap_or_default(),
             path: path.to_path_buf(),
             recordings,
+            warnings,
         })
     }
 
@@ -274,5 +409,279 @@ impl Manifest {
         s.sort();
         s.dedup();
         s
+    }
+}
+
+/// One `[[recording]]`: its fields checked (all problems collected), its files opened.
+fn read_recording(
+    text: &str,
+    table: &dyn TableLike,
+    line: usize,
+    base: &Path,
+    seen: &mut HashMap<String, usize>,
+    problems: &mut Vec<Problem>,
+    warnings: &mut Vec<Problem>,
+) -> Option<Recording> {
+    let id_text = table
+        .get("id")
+        .and_then(Item::as_str)
+        .map(|s| format!("recording {s:?}: "))
+        .unwrap_or_else(|| "recording: ".into());
+    let mut f = Fields {
+        text,
+        table,
+        line,
+        who: id_text,
+        problems,
+    };
+    for (k, _) in table.iter() {
+        if !RECORDING_FIELDS.contains(&k) {
+            let l = f.item_line(k);
+            f.problem(
+                l,
+                format!(
+                    "unknown field {k:?} (known: {})",
+                    RECORDING_FIELDS.join(", ")
+                ),
+            );
+        }
+    }
+    let req = Some("");
+    let id = f.string("id", req);
+    let speaker = f.string("speaker", req);
+    let split_s = f.string("split", req);
+    let audio_s = f.string("audio", req);
+    let channel = f.integer("channel");
+    let mocap_s = f.string("mocap", Some(" (a .c3d, .csv, .trc or .bvh file)"));
+    let ema_s = f.string("ema", None);
+    let offset = f.float("offset");
+    let is_bvh = mocap_s
+        .as_deref()
+        .map(|m| hms_mocap::is_bvh(Path::new(m)))
+        .unwrap_or(false);
+    // The head: markers for marker files, a joint for BVH skeletons.
+    let mut markers = Vec::new();
+    let mut front = Vec::new();
+    let mut back = Vec::new();
+    let mut up = Some(UpAxis::Z);
+    let mut joint = None;
+    let mut relative_to = None;
+    let mut forward = Some(BvhForward::PlusZ);
+    let mut head_ok = true;
+    if mocap_s.is_some() {
+        let (wrong, kind, fix) = if is_bvh {
+            (
+                &MARKER_ONLY[..],
+                "a .bvh skeleton",
+                "name its head joint with joint = \"...\"",
+            )
+        } else {
+            (
+                &BVH_ONLY[..],
+                "a marker file",
+                "joint, relative_to and forward are for .bvh files",
+            )
+        };
+        for k in wrong {
+            if table.contains_key(k) {
+                let l = f.item_line(k);
+                f.problem(l, format!("field {k:?} does not apply to {kind}; {fix}"));
+                head_ok = false;
+            }
+        }
+    }
+    if is_bvh {
+        let why = " (the head joint of the BVH skeleton, e.g. \"Head\")";
+        joint = f.string("joint", Some(why));
+        head_ok &= joint.is_some();
+        relative_to = f.string("relative_to", None);
+        if let Some(s) = f.string("forward", None) {
+            match BvhForward::parse(&s) {
+                Ok(v) => forward = Some(v),
+                Err(_) => {
+                    let l = f.item_line("forward");
+                    f.problem(l, format!("forward {s:?} is not one of +z, -z, +x, -x"));
+                    forward = None;
+                }
+            }
+        }
+    } else if mocap_s.is_some() {
+        let why = " (the head markers of the marker file)";
+        let m = f.strings("markers", Some(why));
+        let fr = f.strings("front", Some(why));
+        let b = f.strings("back", Some(why));
+        head_ok &= m.is_some() && fr.is_some() && b.is_some();
+        markers = m.unwrap_or_default();
+        front = fr.unwrap_or_default();
+        back = b.unwrap_or_default();
+        if let Some(s) = f.string("up", None) {
+            up = match s.to_ascii_lowercase().as_str() {
+                "x" => Some(UpAxis::X),
+                "y" => Some(UpAxis::Y),
+                "z" => Some(UpAxis::Z),
+                other => {
+                    let l = f.item_line("up");
+                    f.problem(l, format!("up {other:?} is not one of x, y, z"));
+                    None
+                }
+            };
+        }
+        if head_ok {
+            if markers.len() < 3 {
+                let l = f.item_line("markers");
+                f.problem(
+                    l,
+                    format!(
+                        "{} head marker(s) listed, at least 3 are needed",
+                        markers.len()
+                    ),
+                );
+            }
+            for m in front.iter().chain(&back) {
+                if !markers.contains(m) {
+                    let l = f.item_line("front");
+                    f.problem(
+                        l,
+                        format!("front/back marker {m:?} is not among the head markers"),
+                    );
+                }
+            }
+            if front.is_empty() || back.is_empty() {
+                let l = f.item_line("front");
+                f.problem(l, "front and back marker lists must not be empty".into());
+            }
+        }
+    }
+    if let Some(id) = &id {
+        if let Some(first) = seen.insert(id.clone(), line) {
+            f.problem(line, format!("duplicate id (first at line {first})"));
+        }
+    }
+    let split = split_s.as_deref().and_then(|s| match s {
+        "train" => Some(Split::Train),
+        "valid" => Some(Split::Valid),
+        "test" => Some(Split::Test),
+        other => {
+            let l = f.item_line("split");
+            f.problem(
+                l,
+                format!("split {other:?} is not one of train, valid, test"),
+            );
+            None
+        }
+    });
+    let audio = audio_s.as_ref().map(|a| base.join(a));
+    let mocap = mocap_s.as_ref().map(|m| base.join(m));
+    let ema = ema_s.as_ref().map(|e| base.join(e));
+    if let Some(audio) = &audio {
+        let l = f.item_line("audio");
+        match hound::WavReader::open(audio) {
+            Ok(w) => {
+                let ch = w.spec().channels as usize;
+                let want = channel.flatten().unwrap_or(0);
+                if want >= ch {
+                    let l = f.item_line("channel");
+                    f.problem(
+                        l,
+                        format!(
+                            "channel {want} requested, {} has {ch} channel(s)",
+                            audio.display()
+                        ),
+                    );
+                }
+            }
+            Err(e) => f.problem(l, format!("audio {}: {e}", audio.display())),
+        }
+    }
+    if let Some(mocap) = &mocap {
+        let l = f.item_line("mocap");
+        if !mocap.exists() {
+            f.problem(l, format!("mocap file {} does not exist", mocap.display()));
+        } else if is_bvh {
+            match hms_mocap::read_bvh(mocap) {
+                Ok(bvh) => {
+                    let mut joints_ok = true;
+                    for (key, name) in [("joint", &joint), ("relative_to", &relative_to)] {
+                        if let Some(n) = name {
+                            if let Err(e) = bvh.joint_index(n) {
+                                let lj = f.item_line(key);
+                                f.problem(lj, e.to_string());
+                                joints_ok = false;
+                            }
+                        }
+                    }
+                    if let (true, Some(j), Some(fw)) = (joints_ok, &joint, forward) {
+                        let cfg = BvhHeadConfig {
+                            joint: j.clone(),
+                            relative_to: relative_to.clone(),
+                            forward: fw,
+                        };
+                        if let Err(e) = bvh.head_rotation(&cfg) {
+                            f.problem(l, format!("{}: {e}", mocap.display()));
+                        }
+                    }
+                    warn(&mut f, warnings, l, mocap, &bvh.warnings);
+                }
+                Err(e) => f.problem(l, e.to_string()),
+            }
+        } else {
+            match hms_mocap::read_markers(mocap) {
+                Ok(set) => {
+                    for m in &markers {
+                        if let Err(e) = set.index_of(m) {
+                            let lm = f.item_line("markers");
+                            f.problem(lm, format!("{}: {e}", mocap.display()));
+                        }
+                    }
+                    warn(&mut f, warnings, l, mocap, &set.warnings);
+                }
+                Err(e) => f.problem(l, e.to_string()),
+            }
+        }
+    }
+    if let Some(e) = &ema {
+        if !e.exists() {
+            let l = f.item_line("ema");
+            f.problem(l, format!("EMA file {} does not exist", e.display()));
+        }
+    }
+    let offset_v = offset.map(|o| o.unwrap_or(0.0));
+    if let Some(o) = offset_v {
+        let frames = o * 100.0;
+        if !o.is_finite() || (frames - frames.round()).abs() > 1e-6 {
+            let l = f.item_line("offset");
+            f.problem(
+                l,
+                format!("offset {o} s is not a whole number of 10 ms frames"),
+            );
+        }
+    }
+    Some(Recording {
+        id: id?,
+        speaker: speaker?,
+        split: split?,
+        audio: audio?,
+        channel: channel?.unwrap_or(0),
+        mocap: mocap?,
+        markers,
+        front,
+        back,
+        up: up?,
+        joint,
+        relative_to,
+        forward: forward?,
+        ema,
+        offset: offset_v?,
+        line,
+    })
+    .filter(|_| head_ok)
+}
+
+fn warn(f: &mut Fields<'_>, warnings: &mut Vec<Problem>, line: usize, file: &Path, ws: &[String]) {
+    for w in ws {
+        warnings.push(Problem {
+            line,
+            message: format!("{}{}: {w}", f.who, file.display()),
+        });
     }
 }

@@ -1,12 +1,16 @@
 //! The simulated talker corpus: speech from a source-filter talker whose articulators are the
 //! EMA ground truth, head motion driven by its prosody, written in the real formats
-//! (multichannel 44.1 kHz WAV, C3D at 100 Hz with 4 head markers, EMA `.npy`) with a
-//! manifest, so it reads back through the same path as real data. Deterministic for a seed.
-//! `docs/CORPUS.md` describes the model.
+//! (multichannel 44.1 kHz WAV, C3D at 100 Hz with 4 head markers and/or a full-body-style BVH
+//! skeleton, EMA `.npy`) with a manifest, so it reads back through the same path as real data.
+//! Deterministic for a seed. `docs/CORPUS.md` describes the model.
+//!
+//! The corpus is written into a temporary folder beside `out` and renamed into place when
+//! complete: an interrupted run never leaves a half corpus at `out` (its temporary folder is
+//! removed by the next run), and an existing non-empty `out` is refused unless `force` is set.
 
 use crate::error::{CorpusError, Result};
-use hms_mocap::rotation::{apply, from_pitch_yaw_roll};
-use hms_mocap::{write_c3d, MarkerSet, Processor, Storage};
+use hms_mocap::rotation::{apply, from_euler, from_pitch_yaw_roll, mul, transpose, Mat3};
+use hms_mocap::{write_c3d, Bvh, BvhChannel, BvhJoint, MarkerSet, Processor, Storage};
 use hms_track::Track;
 use ndarray::{Array2, Array3};
 use rand::{rngs::StdRng, Rng, SeedableRng};
@@ -459,21 +463,185 @@ fn normalise(x: &mut [f64], peak: f64) {
 /// What [`simulate`] wrote.
 #[derive(Debug, Clone)]
 pub struct SimReport {
-    /// The manifest.
+    /// The manifest (`manifest.toml`: markers for C3D or both, the skeleton for BVH only).
     pub manifest: PathBuf,
+    /// `manifest_bvh.toml`, the same corpus with the BVH skeletons, when both were written.
+    pub bvh_manifest: Option<PathBuf>,
     /// Recording ids.
     pub recordings: Vec<String>,
 }
 
-/// Writes a complete simulated corpus into `out`: `manifest.toml`, `audio/<id>.wav` (3
-/// channels at 44.1 kHz: the speaker, a dialogue partner, a sync pulse), `mocap/<id>.c3d`
-/// (4 head markers at 100 Hz, mm), `ema/<id>.npy` (12 articulator columns at 100 Hz) and
-/// `truth/<id>_head.npy` (the generator's pitch, yaw, roll). Per speaker the last recording
-/// is the test one, the one before it validation, the rest training.
+/// Which head-motion files [`simulate_with`] writes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum SimMocap {
+    /// C3D with 4 head markers (the default).
+    #[default]
+    C3d,
+    /// A full-body-style BVH skeleton (Hips, Spine, Neck, Head; body sway on the root).
+    Bvh,
+    /// Both, with a manifest for each.
+    Both,
+}
+
+/// How [`simulate_with`] writes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct SimOptions {
+    /// Head-motion files.
+    pub mocap: SimMocap,
+    /// Replace an existing non-empty output folder (otherwise refused).
+    pub force: bool,
+}
+
+/// Longest recording [`simulate`] writes, in minutes (each recording's three audio channels
+/// are held in memory: 30 minutes are about 1.9 GB per recording being written).
+pub const SIM_MAX_MINUTES: f64 = 30.0;
+/// Most speakers and most recordings per speaker.
+pub const SIM_MAX_COUNT: usize = 100;
+
+/// BVH joints of the simulated skeleton: name, offset (cm) and channels.
+const SKELETON: [(&str, [f64; 3], &[BvhChannel]); 4] = {
+    use BvhChannel::*;
+    [
+        (
+            "Hips",
+            [0.0, 0.0, 0.0],
+            &[
+                Xposition, Yposition, Zposition, Zrotation, Xrotation, Yrotation,
+            ],
+        ),
+        (
+            "Spine",
+            [0.0, 10.0, 0.0],
+            &[Zrotation, Yrotation, Xrotation],
+        ),
+        ("Neck", [0.0, 45.0, 2.0], &[Yrotation, Xrotation, Zrotation]),
+        ("Head", [0.0, 10.0, 1.0], &[Zrotation, Xrotation, Yrotation]),
+    ]
+};
+
+/// A full-body-style BVH (centimetres, 100 Hz) whose Head joint's global orientation is the
+/// generator's head angles: the body sways on the root (turning, leaning, moving), spine and
+/// neck bend, and the head's local rotation makes up the rest. The head frame of the design
+/// maps to the BVH world as forward = +Z, left = +X, up = +Y.
+fn skeleton(rng: &mut StdRng, angles: &Array2<f64>, path: &Path) -> Result<Bvh> {
+    const M: Mat3 = [[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]];
+    let n = angles.nrows();
+    let deg = |sd: f64, tau: f64, rng: &mut StdRng| -> Vec<f64> {
+        ou(rng, n, sd, tau)
+            .into_iter()
+            .map(f64::to_radians)
+            .collect()
+    };
+    let (yaw, lean, side) = (deg(6.0, 3.0, rng), deg(2.0, 2.0, rng), deg(1.5, 2.0, rng));
+    let (sx, sz) = (ou(rng, n, 1.5, 2.0), ou(rng, n, 1.5, 2.0));
+    let (bend, twist) = (deg(3.0, 1.5, rng), deg(2.0, 1.5, rng));
+    let (nod, tilt) = (deg(4.0, 1.0, rng), deg(2.0, 1.0, rng));
+    let joints: Vec<BvhJoint> = SKELETON
+        .iter()
+        .enumerate()
+        .map(|(j, (name, offset, ch))| BvhJoint {
+            name: name.to_string(),
+            parent: j.checked_sub(1),
+            offset: *offset,
+            channels: Some(ch.to_vec()),
+            first_column: 0,
+            line: 0,
+        })
+        .collect();
+    let mut rots: Vec<Vec<Mat3>> = (0..4).map(|_| Vec::with_capacity(n)).collect();
+    let mut trans = vec![vec![[0.0; 3]; n]; 4];
+    for t in 0..n {
+        let root = from_euler([1, 0, 2], [yaw[t], lean[t], side[t]]);
+        let spine = from_euler([0, 1, 2], [bend[t], twist[t], 0.0]);
+        let neck = from_euler([0, 2, 1], [nod[t], tilt[t], 0.0]);
+        let r = from_pitch_yaw_roll(
+            angles[[t, 0]].to_radians(),
+            angles[[t, 1]].to_radians(),
+            angles[[t, 2]].to_radians(),
+        );
+        let head_world = mul(&mul(&M, &r), &transpose(&M));
+        let parent = mul(&mul(&root, &spine), &neck);
+        for (j, rot) in [root, spine, neck, mul(&transpose(&parent), &head_world)]
+            .into_iter()
+            .enumerate()
+        {
+            rots[j].push(rot);
+        }
+        trans[0][t] = [sx[t], 95.0, sz[t]];
+    }
+    Bvh::from_local_poses(path, joints, 1.0 / RATE, &rots, &trans).map_err(|e| io_err(path, e))
+}
+
+/// Whether process `pid` is running (Linux `/proc`; elsewhere every process counts as alive).
+fn alive(pid: u32) -> bool {
+    let proc = Path::new("/proc");
+    !proc.is_dir() || proc.join(pid.to_string()).exists()
+}
+
+/// Removes the temporary folders killed runs left beside `out` (`.NAME.hms-tmp-PID`,
+/// `.NAME.hms-old-PID` whose process is gone).
+fn sweep(out: &Path, parent: &Path, name: &str) {
+    let Ok(entries) = std::fs::read_dir(parent) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let f = e.file_name().to_string_lossy().into_owned();
+        for marker in [format!(".{name}.hms-tmp-"), format!(".{name}.hms-old-")] {
+            let Some(rest) = f.strip_prefix(&marker) else {
+                continue;
+            };
+            let Ok(pid) = rest.parse::<u32>() else {
+                continue;
+            };
+            if pid == std::process::id() || alive(pid) {
+                continue;
+            }
+            if marker.contains("hms-old") && !out.exists() {
+                // A --force run died between moving the old corpus aside and renaming the new
+                // one in: the old corpus goes back.
+                let _ = std::fs::rename(e.path(), out);
+            } else {
+                let _ = std::fs::remove_dir_all(e.path());
+            }
+        }
+    }
+}
+
+/// Removes a temporary folder when dropped (every error path of [`simulate_with`]).
+struct TempDir(Option<PathBuf>);
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        if let Some(d) = self.0.take() {
+            let _ = std::fs::remove_dir_all(d);
+        }
+    }
+}
+
+/// [`simulate_with`] with the default options: C3D markers, an existing non-empty `out`
+/// refused.
 ///
 /// # Errors
-/// Fewer than 3 recordings per speaker, no speakers, a non-positive length, or I/O errors.
+/// As [`simulate_with`].
 pub fn simulate(out: &Path, cfg: &SimConfig) -> Result<SimReport> {
+    simulate_with(out, cfg, &SimOptions::default())
+}
+
+/// Writes a complete simulated corpus into `out`: `manifest.toml`, `audio/<id>.wav` (3
+/// channels at 44.1 kHz: the speaker, a dialogue partner, a sync pulse), `mocap/<id>.c3d`
+/// (4 head markers at 100 Hz, mm) and/or `mocap/<id>.bvh` (a Hips-Spine-Neck-Head skeleton at
+/// 100 Hz, cm, body sway on the root), `ema/<id>.npy` (12 articulator columns at 100 Hz) and
+/// `truth/<id>_head.npy` (the generator's pitch, yaw, roll). Per speaker the last recording
+/// is the test one, the one before it validation, the rest training. With
+/// [`SimMocap::Both`], `manifest.toml` uses the C3D files and `manifest_bvh.toml` the BVH.
+///
+/// The corpus appears at `out` complete or not at all (see the module docs).
+///
+/// # Errors
+/// Fewer than 3 or more than [`SIM_MAX_COUNT`] recordings per speaker, no speakers or more
+/// than [`SIM_MAX_COUNT`], minutes outside 0.1..=[`SIM_MAX_MINUTES`], an existing non-empty
+/// `out` without `force`, or I/O errors.
+pub fn simulate_with(out: &Path, cfg: &SimConfig, opts: &SimOptions) -> Result<SimReport> {
     if cfg.speakers == 0 || cfg.recordings < 3 {
         return Err(CorpusError::Parameter {
             name: "speakers/recordings",
@@ -481,16 +649,85 @@ pub fn simulate(out: &Path, cfg: &SimConfig) -> Result<SimReport> {
             why: "need at least 1 speaker with 3 recordings (train, valid, test)",
         });
     }
-    if !(cfg.minutes.is_finite() && cfg.minutes >= 0.1) {
+    if cfg.speakers > SIM_MAX_COUNT || cfg.recordings > SIM_MAX_COUNT {
+        return Err(CorpusError::Parameter {
+            name: "speakers/recordings",
+            value: format!("{} x {}", cfg.speakers, cfg.recordings),
+            why: "at most 100 speakers and 100 recordings per speaker",
+        });
+    }
+    if !(cfg.minutes.is_finite() && (0.1..=SIM_MAX_MINUTES).contains(&cfg.minutes)) {
         return Err(CorpusError::Parameter {
             name: "minutes",
             value: cfg.minutes.to_string(),
-            why: "must be >= 0.1",
+            why: "must lie in 0.1..=30 minutes per recording",
         });
     }
+    let name = out
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .filter(|n| n != "..")
+        .ok_or_else(|| io_err(out, "the output folder needs a name"))?;
+    let parent = match out.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    std::fs::create_dir_all(&parent).map_err(|e| io_err(&parent, e))?;
+    sweep(out, &parent, &name);
+    let existing = match std::fs::read_dir(out) {
+        Ok(mut d) => Some(d.next().is_some()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
+        Err(e) => return Err(io_err(out, e)),
+    };
+    if existing == Some(true) && !opts.force {
+        return Err(CorpusError::Io {
+            path: out.to_path_buf(),
+            detail:
+                "the folder exists and is not empty; remove it, or replace it with simulate --force"
+                    .into(),
+        });
+    }
+    let pid = std::process::id();
+    let tmp = parent.join(format!(".{name}.hms-tmp-{pid}"));
+    let _ = std::fs::remove_dir_all(&tmp);
+    let guard = TempDir(Some(tmp.clone()));
+    let ids = write_corpus(&tmp, cfg, opts.mocap)?;
+    // Into place: an empty `out` is removed first, a non-empty one (force) moved aside and
+    // deleted only once the new corpus is in.
+    let old = parent.join(format!(".{name}.hms-old-{pid}"));
+    match existing {
+        Some(true) => std::fs::rename(out, &old).map_err(|e| io_err(out, e))?,
+        Some(false) => std::fs::remove_dir(out).map_err(|e| io_err(out, e))?,
+        None => {}
+    }
+    if let Err(e) = std::fs::rename(&tmp, out) {
+        if existing == Some(true) {
+            let _ = std::fs::rename(&old, out);
+        }
+        return Err(io_err(out, e));
+    }
+    drop(guard);
+    if existing == Some(true) {
+        let _ = std::fs::remove_dir_all(&old);
+    }
+    let both = opts.mocap == SimMocap::Both;
+    Ok(SimReport {
+        manifest: out.join("manifest.toml"),
+        bvh_manifest: both.then(|| out.join("manifest_bvh.toml")),
+        recordings: ids,
+    })
+}
+
+/// Writes every file of the corpus into `out` (a fresh folder); returns the recording ids.
+fn write_corpus(out: &Path, cfg: &SimConfig, mocap: SimMocap) -> Result<Vec<String>> {
     for d in ["audio", "mocap", "ema", "truth"] {
         std::fs::create_dir_all(out.join(d)).map_err(|e| io_err(&out.join(d), e))?;
     }
+    let (c3d, bvh) = match mocap {
+        SimMocap::C3d => (true, false),
+        SimMocap::Bvh => (false, true),
+        SimMocap::Both => (true, true),
+    };
     let jobs: Vec<(usize, usize)> = (0..cfg.speakers)
         .flat_map(|s| (0..cfg.recordings).map(move |r| (s, r)))
         .collect();
@@ -505,9 +742,9 @@ pub fn simulate(out: &Path, cfg: &SimConfig) -> Result<SimReport> {
                 StdRng::seed_from_u64(cfg.seed.wrapping_mul(1_000_003).wrapping_add(s as u64));
             let spk = Speaker::draw(&mut srng);
             let partner = Speaker::draw(&mut srng);
-            let mut rng = StdRng::seed_from_u64(
-                cfg.seed ^ ((s as u64) << 32 | r as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
-            );
+            let stream =
+                cfg.seed ^ ((s as u64) << 32 | r as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+            let mut rng = StdRng::seed_from_u64(stream);
             let n = (cfg.minutes * 60.0 * RATE) as usize;
             let n_samples = (cfg.minutes * 60.0 * SIM_AUDIO_RATE as f64) as usize;
             let c = control(&mut rng, &spk, n, false);
@@ -528,14 +765,19 @@ pub fn simulate(out: &Path, cfg: &SimConfig) -> Result<SimReport> {
                 .collect();
             write_wav(&out.join(format!("audio/{id}.wav")), &[voice, other, sync])?;
             let angles = head_motion(&mut rng, &c, &spk);
-            let set = markers(&mut rng, &angles, &format!("Spk{}", s + 1))?;
-            write_c3d(
-                &out.join(format!("mocap/{id}.c3d")),
-                &set,
-                Storage::Float,
-                Processor::Intel,
-            )
-            .map_err(|e| io_err(&out.join(format!("mocap/{id}.c3d")), e))?;
+            if c3d {
+                let set = markers(&mut rng, &angles, &format!("Spk{}", s + 1))?;
+                let p = out.join(format!("mocap/{id}.c3d"));
+                write_c3d(&p, &set, Storage::Float, Processor::Intel).map_err(|e| io_err(&p, e))?;
+            }
+            if bvh {
+                // Its own stream, so that the C3D files of a seed do not depend on the mode.
+                let mut brng = StdRng::seed_from_u64(stream ^ 0x5EED_B0D1_E5CA_FF01);
+                let p = out.join(format!("mocap/{id}.bvh"));
+                skeleton(&mut brng, &angles, &p)?
+                    .write(&p, 6)
+                    .map_err(|e| io_err(&p, e))?;
+            }
             let ema = Track::new(c.ema.clone(), RATE, hms_speech::EMA_COLUMNS.to_vec())
                 .map_err(|e| io_err(out, e))?;
             let p = out.join(format!("ema/{id}.npy"));
@@ -548,28 +790,39 @@ pub fn simulate(out: &Path, cfg: &SimConfig) -> Result<SimReport> {
                 .write_npy(&p, serde_json::Map::new())
                 .map_err(|e| io_err(&p, e))
         })?;
-    let mut toml = format!(
-        "# Simulated talker corpus (hmsynth), seed {}\nname = \"simulated-{}\"\n",
-        cfg.seed, cfg.seed
-    );
-    for (&(s, r), id) in jobs.iter().zip(&ids) {
-        let split = if r + 1 == cfg.recordings {
-            "test"
-        } else if r + 2 == cfg.recordings {
-            "valid"
-        } else {
-            "train"
-        };
-        toml.push_str(&format!(
-            "\n[[recording]]\nid = \"{id}\"\nspeaker = \"spk{}\"\nsplit = \"{split}\"\naudio = \"audio/{id}.wav\"\nchannel = 0\nmocap = \"mocap/{id}.c3d\"\nmarkers = [\"LFHD\", \"RFHD\", \"LBHD\", \"RBHD\"]\nfront = [\"LFHD\", \"RFHD\"]\nback = [\"LBHD\", \"RBHD\"]\nup = \"z\"\nema = \"ema/{id}.npy\"\noffset = 0.0\n",
-            s + 1
-        ));
+    let manifest = |bvh: bool| {
+        let mut toml = format!(
+            "# Simulated talker corpus (hmsynth), seed {}\nname = \"simulated-{}\"\n",
+            cfg.seed, cfg.seed
+        );
+        for (&(s, r), id) in jobs.iter().zip(&ids) {
+            let split = if r + 1 == cfg.recordings {
+                "test"
+            } else if r + 2 == cfg.recordings {
+                "valid"
+            } else {
+                "train"
+            };
+            let head = if bvh {
+                format!("mocap = \"mocap/{id}.bvh\"\njoint = \"Head\"\n")
+            } else {
+                format!("mocap = \"mocap/{id}.c3d\"\nmarkers = [\"LFHD\", \"RFHD\", \"LBHD\", \"RBHD\"]\nfront = [\"LFHD\", \"RFHD\"]\nback = [\"LBHD\", \"RBHD\"]\nup = \"z\"\n")
+            };
+            toml.push_str(&format!(
+                "\n[[recording]]\nid = \"{id}\"\nspeaker = \"spk{}\"\nsplit = \"{split}\"\naudio = \"audio/{id}.wav\"\nchannel = 0\n{head}ema = \"ema/{id}.npy\"\noffset = 0.0\n",
+                s + 1
+            ));
+        }
+        toml
+    };
+    let mut files = vec![("manifest.toml", manifest(bvh && !c3d))];
+    if c3d && bvh {
+        files.push(("manifest_bvh.toml", manifest(true)));
     }
-    let manifest = out.join("manifest.toml");
-    hms_track::write_atomic(&manifest, |w| std::io::Write::write_all(w, toml.as_bytes()))
-        .map_err(|e| io_err(&manifest, e))?;
-    Ok(SimReport {
-        manifest,
-        recordings: ids,
-    })
+    for (name, text) in files {
+        let p = out.join(name);
+        hms_track::write_atomic(&p, |w| std::io::Write::write_all(w, text.as_bytes()))
+            .map_err(|e| io_err(&p, e))?;
+    }
+    Ok(ids)
 }

@@ -129,16 +129,20 @@ pub struct Bvh {
 }
 
 /// Which local axis of the head joint points forward at the reference pose.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub enum BvhForward {
     /// Local +Z (the BVH convention of a character facing +Z).
     #[default]
+    #[serde(rename = "+z")]
     PlusZ,
     /// Local -Z.
+    #[serde(rename = "-z")]
     MinusZ,
     /// Local +X.
+    #[serde(rename = "+x")]
     PlusX,
     /// Local -X.
+    #[serde(rename = "-x")]
     MinusX,
 }
 

@@ -31,18 +31,32 @@ fn quat() -> impl Strategy<Value = [f64; 4]> {
         .prop_filter("non-zero", |q| q.iter().map(|v| v * v).sum::<f64>() > 1e-3)
 }
 
+/// Seeded (the same cases on every run) and without regression files.
+fn config() -> ProptestConfig {
+    ProptestConfig {
+        rng_seed: proptest::test_runner::RngSeed::Fixed(2016),
+        failure_persistence: None,
+        ..ProptestConfig::default()
+    }
+}
+
+/// `s2 / s1` of the centred points: below 0.05 the pipeline calls them collinear, and the
+/// rotation about their line is ill-conditioned.
+fn spread(pc: &[[f64; 3]]) -> f64 {
+    let c = hms_mocap::rotation::cross_covariance(pc, pc);
+    let (l, _) = hms_mocap::rotation::sym_eigen3(&c);
+    (l[1] / l[0]).sqrt()
+}
+
 proptest! {
+    #![proptest_config(config())]
+
     #[test]
     fn rotations_are_recovered_exactly(q in quat(), k in 3usize..7, pts in prop::collection::vec(prop::array::uniform3(-150.0..150.0f64), 6), shift in prop::array::uniform3(-2000.0..2000.0f64)) {
         let p: Vec<[f64; 3]> = pts[..k].to_vec();
         let pc = centred(&p);
         // Skip nearly collinear draws (the pipeline rejects them too).
-        let spread = {
-            let c = hms_mocap::rotation::cross_covariance(&pc, &pc);
-            let (l, _) = hms_mocap::rotation::sym_eigen3(&c);
-            (l[1] / l[0]).sqrt()
-        };
-        prop_assume!(spread > 0.05);
+        prop_assume!(spread(&pc) > 0.05);
         let r = rot_from(q);
         let moved: Vec<[f64; 3]> = p.iter().map(|v| { let w = apply(&r, v); [w[0] + shift[0], w[1] + shift[1], w[2] + shift[2]] }).collect();
         let (fit, _) = kabsch(&pc, &centred(&moved)).unwrap();
@@ -57,6 +71,9 @@ proptest! {
     #[test]
     fn noisy_fits_match_lapack_and_are_proper(q in quat(), noise in prop::collection::vec(prop::array::uniform3(-3.0..3.0f64), 4), pts in prop::collection::vec(prop::array::uniform3(-100.0..100.0f64), 4), k in 3usize..5) {
         let p = centred(&pts[..k]);
+        // Nearly collinear draws are rejected by the pipeline: there the two SVDs may differ
+        // by more than 1e-7 degrees (a draw with s2/s1 ~ 0.03 differed by 7e-7).
+        prop_assume!(spread(&p) > 0.05);
         let r = rot_from(q);
         let qn: Vec<[f64; 3]> = p.iter().zip(&noise).map(|(v, e)| { let w = apply(&r, v); [w[0] + e[0], w[1] + e[1], w[2] + e[2]] }).collect();
         let qn = centred(&qn);
