@@ -465,6 +465,8 @@ pub fn parse_c3d(bytes: &[u8], path: &Path) -> Result<MarkerSet> {
         );
     }
 
+    let declared_in_params =
+        frames_param.is_some() || matches!(long_frames, Some(Ok(_))) || trial.is_some();
     // Every combination, the one the data hold best and that trusts the parameters most.
     let mut best: Option<((bool, bool, bool, usize), Layout)> = None;
     for (iu, &(used, _)) in used_c.items.iter().enumerate() {
@@ -473,10 +475,13 @@ pub fn parse_c3d(bytes: &[u8], path: &Path) -> Result<MarkerSet> {
                 for (ib, &(start_block, _)) in start_c.items.iter().enumerate() {
                     let declared = frames_c.items.iter().map(|&(f, _)| Some(f));
                     for (ifr, frames) in declared.chain(std::iter::once(None)).enumerate() {
-                        // Least trusted: the complete frames present, when the file ends on a
-                        // frame or block boundary after them (a writer's file, not a cut one).
+                        // Least trusted: the complete frames present, only for a file that
+                        // declares no frame count in its parameters (POINT:FRAMES, LONG_FRAMES,
+                        // TRIAL) and ends on a frame or block boundary after them. A declared
+                        // count the data do not hold is a truncated file, never read in part.
                         let frames = match frames {
                             Some(f) => f,
+                            None if declared_in_params => continue,
                             None => {
                                 let probe = Layout {
                                     used,

@@ -514,6 +514,17 @@ fn processor_types_one_to_three_and_missing_frame_counts() {
     b.pad = false;
     let set = parse_c3d(&b.bytes(), p()).unwrap();
     check_data(&set, 33, 1e-3);
+    // A file with POINT:FRAMES cut on a block boundary (as a partial copy often is) is not
+    // read in part: truncation is an error.
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/mocap");
+    let tennis = std::fs::read(root.join("kinematics_tennis_serve.c3d")).unwrap();
+    let msg = parse_c3d(&tennis[..596 * 512], p())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        msg.contains("truncated") && msg.contains("1092 frames"),
+        "{msg}"
+    );
     // A file cut in the middle of a frame is not read: truncation is an error.
     let mut bytes = Builder::new(33).bytes();
     bytes.truncate(bytes.len() - 600);

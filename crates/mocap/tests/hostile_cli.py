@@ -283,7 +283,9 @@ def main():
     for v in ext_f:
         hm_case("c3d-param", f"RATE={v}", f"rate_{v}.c3d", c3d_bytes(rate=v))
         hm_case("c3d-param", f"SCALE={v}", f"scale_{v}.c3d", c3d_bytes(scale=v, header_scale=v), expect_error=False)
-        hm_case("c3d-param", f"LONG_FRAMES={v}", f"lf_{v}.c3d", c3d_bytes(frames_param=65535, long_frames=v))
+        # Valid results too: the header and the data agree on 120 frames.
+        hm_case("c3d-param", f"LONG_FRAMES={v}", f"lf_{v}.c3d", c3d_bytes(frames_param=65535, long_frames=v),
+                expect_error=False)
     for v in ext_u16:
         hm_case("c3d-param", f"FRAMES={v}", f"fr_{v}.c3d", c3d_bytes(frames_param=v), expect_error=False)
         hm_case("c3d-param", f"USED={v}", f"used_{v}.c3d", c3d_bytes(used=v), expect_error=False)
@@ -363,7 +365,8 @@ def main():
             for f in tmpjson:
                 os.remove(os.path.join(tempfile.gettempdir(), f))
         rc, _, err, _ = run([xt, "head-motion", "--input", p, "--joint", "Head", "--out", p + ".npy"], dd)
-        cen.add("bvh-head-motion", label, rc, err, [label + ".bvh"], partial=bool(temporaries(dd)), expect_error=True)
+        cen.add("bvh-head-motion", label, rc, err, [label + ".bvh"], partial=bool(temporaries(dd)),
+                expect_error=label != "one-channel")
 
     # --- simulate: absurd sizes, an existing corpus folder.
     sd = os.path.join(work, "sim")
@@ -395,55 +398,66 @@ def main():
         cen.add("manifest", f"5 problems (found {found})", rc if found == len(want) else 1,
                 err if found == len(want) else "", ["bad.toml"], expect_error=True)
 
-    # --- interruptions (SIGKILL at random points).
-    kills = {"head-motion": {"runs": 0, "mixed": 0, "temporaries": 0},
-             "simulate": {"runs": 0, "mixed": 0, "temporaries": 0, "partial_folder": 0}}
+    # --- interruptions (SIGKILL at random points), then the same command run again.
+    kills = {"head-motion": {"runs": 0, "mixed": 0, "temporaries_when_killed": 0, "temporaries_after_rerun": 0},
+             "simulate": {"runs": 0, "partial_folder": 0, "temporaries_when_killed": 0,
+                          "temporaries_after_rerun": 0}}
     d = os.path.join(work, "kill")
     os.makedirs(d, exist_ok=True)
     out, bvh = os.path.join(d, "h.npy"), os.path.join(d, "h.bvh")
     big = os.path.join(d, "big.c3d")
     open(big, "wb").write(c3d_bytes(frames=20000))
+    paths = (out, out[:-4] + ".json", bvh)
     run(head_motion(xt, big, out, hm4, ["--rate", "100", "--bvh", bvh]), d)
-    old = (open(out, "rb").read(), open(out[:-4] + ".json", "rb").read(), open(bvh, "rb").read())
-    _, _, _, dur = run(head_motion(xt, big, out, hm4, ["--rate", "50", "--bvh", bvh]), d)
-    new = (open(out, "rb").read(), open(out[:-4] + ".json", "rb").read(), open(bvh, "rb").read())
+    old = tuple(open(x, "rb").read() for x in paths)
+    new_cmd = head_motion(xt, big, out, hm4, ["--rate", "50", "--bvh", bvh])
+    _, _, _, dur = run(new_cmd, d)
+    new = tuple(open(x, "rb").read() for x in paths)
     for i in range(a.kills):
-        # restore the old result, then kill a run that writes the new one.
-        for pth, content in zip((out, out[:-4] + ".json", bvh), old):
+        for pth, content in zip(paths, old):
             open(pth, "wb").write(content)
-        p = subprocess.Popen(head_motion(xt, big, out, hm4, ["--rate", "50", "--bvh", bvh]), cwd=d,
-                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        p = subprocess.Popen(new_cmd, cwd=d, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         time.sleep(rng.uniform(0.0, dur * 1.1))
         p.send_signal(signal.SIGKILL)
         p.wait()
-        got = tuple(open(pth, "rb").read() if os.path.exists(pth) else None for pth in (out, out[:-4] + ".json", bvh))
-        kills["head-motion"]["runs"] += 1
-        if got != old and got != new:
-            kills["head-motion"]["mixed"] += 1
+        got = tuple(open(x, "rb").read() if os.path.exists(x) else None for x in paths)
+        k = kills["head-motion"]
+        k["runs"] += 1
+        k["mixed"] += got != old and got != new
+        k["temporaries_when_killed"] += bool(temporaries(d))
+        run(new_cmd, d)
         t = temporaries(d)
-        kills["head-motion"]["temporaries"] += bool(t)
+        k["temporaries_after_rerun"] += bool(t)
         for x in t:
             os.remove(x)
     sd = os.path.join(work, "killsim")
     os.makedirs(sd, exist_ok=True)
     simargs = ["--minutes", "0.2", "--speakers", "1", "--recordings", "3"]
     t0 = time.time()
-    run([xt, "simulate", "--out", os.path.join(sd, "ref")] + simargs, sd)
+    ref = os.path.join(sd, "ref")
+    run([xt, "simulate", "--out", ref] + simargs, sd)
     sdur = time.time() - t0
+    ref_files = sorted(os.path.relpath(os.path.join(r, f), ref) for r, _, fs in os.walk(ref) for f in fs)
     for i in range(max(4, a.kills // 2)):
         target = os.path.join(sd, f"c{i}")
-        p = subprocess.Popen([xt, "simulate", "--out", target] + simargs, cwd=sd, stdout=subprocess.DEVNULL,
-                             stderr=subprocess.DEVNULL)
+        cmd = [xt, "simulate", "--out", target] + simargs
+        p = subprocess.Popen(cmd, cwd=sd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         time.sleep(rng.uniform(0.0, sdur))
         p.send_signal(signal.SIGKILL)
         p.wait()
-        kills["simulate"]["runs"] += 1
-        t = temporaries(sd)
-        kills["simulate"]["temporaries"] += bool(t)
-        if os.path.isdir(target) and not os.path.exists(os.path.join(target, "manifest.toml")) and os.listdir(target):
-            kills["simulate"]["partial_folder"] += 1
-        for x in t:
-            (shutil.rmtree if os.path.isdir(x) else os.remove)(x)
+        k = kills["simulate"]
+        k["runs"] += 1
+        if os.path.isdir(target):
+            files = sorted(os.path.relpath(os.path.join(r, f), target) for r, _, fs in os.walk(target) for f in fs)
+            k["partial_folder"] += files != ref_files
+        k["temporaries_when_killed"] += bool(temporaries(sd))
+        run(cmd, sd)
+        k["temporaries_after_rerun"] += bool(temporaries(sd))
+        for x in sorted(temporaries(sd), key=len):
+            if os.path.isdir(x):
+                shutil.rmtree(x, ignore_errors=True)
+            elif os.path.exists(x):
+                os.remove(x)
 
     s = cen.summary()
     s["interruptions"] = kills
