@@ -172,7 +172,7 @@ fn synth_turns_speech_into_head_motion_with_the_bundles() {
     let bvh = dir.join("m.bvh");
     ok(&synth(&bvh, &["--rate", "25"]), "synth bvh");
     let b = hms_mocap::read_bvh(&bvh).unwrap();
-    assert_eq!(b.frames.len(), 100);
+    assert_eq!(b.motion.nrows(), 100);
     assert!((b.frame_time - 0.04).abs() < 1e-12);
     // Bad input: a clear error, non-zero exit, and the earlier output left intact.
     let before = std::fs::read(&csv).unwrap();
