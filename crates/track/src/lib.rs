@@ -40,6 +40,7 @@
 
 mod delta;
 mod error;
+mod est;
 mod io;
 mod norm;
 mod smooth;
@@ -47,6 +48,9 @@ mod track;
 
 pub use delta::{delta, DeltaWindow};
 pub use error::{Result, TrackError};
+pub use est::{
+    is_est, parse_est, read_est, write_est, ByteOrder, EstError, EstFormat, EstResult, EstTrack,
+};
 pub use io::{read_matrix_npy, sidecar_path, write_atomic, write_matrix_npy, TrackMeta};
 pub use norm::{Normaliser, MIN_STD};
 pub use smooth::{contour_smoother, moving_average};
