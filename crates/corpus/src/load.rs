@@ -142,7 +142,10 @@ fn speech_track(r: &Recording, fe: &Frontend) -> Result<Track> {
         })
 }
 
-/// The recording's EMA track (12 columns at 100 Hz on the audio's clock), if it has one.
+/// The recording's EMA track (12 columns at 100 Hz on the audio's clock), if it has one: an
+/// EST track (ASCII or binary, MNGU0's format) or a `.npy` matrix with its sidecar, channels
+/// found by name, short gaps filled, resampled to 100 Hz (`hms_speech::read_ema`). It must
+/// cover the audio to within `hms_speech::EMA_COVERAGE_TOLERANCE_S` (0.05 s) at each end.
 fn ema_track(r: &Recording) -> Result<Option<Track>> {
     let Some(p) = &r.ema else {
         return Ok(None);
@@ -151,14 +154,15 @@ fn ema_track(r: &Recording) -> Result<Option<Track>> {
         id: r.id.clone(),
         detail: format!("EMA {}: {d}", p.display()),
     };
-    let (t, _) = Track::read_npy(p).map_err(|e| err(e.to_string()))?;
-    if t.n_dims() != hms_speech::EMA_COLUMNS.len() || (t.rate() - 100.0).abs() > 1e-9 {
-        return Err(err(format!(
-            "{} columns at {} Hz; an EMA track has the 12 coordinates at 100 Hz",
-            t.n_dims(),
-            t.rate()
-        )));
-    }
+    let (t, _report) = hms_speech::read_ema(p, &hms_speech::EmaConfig::default())
+        .map_err(|e| err(e.to_string()))?;
+    let wav = hound::WavReader::open(&r.audio).map_err(|e| CorpusError::Recording {
+        id: r.id.clone(),
+        detail: format!("audio {}: {e}", r.audio.display()),
+    })?;
+    let audio_seconds = f64::from(wav.duration()) / f64::from(wav.spec().sample_rate);
+    hms_speech::check_ema_covers(&t, audio_seconds)
+        .map_err(|e| err(format!("{e} (audio {})", r.audio.display())))?;
     Ok(Some(t))
 }
 
