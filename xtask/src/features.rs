@@ -1,7 +1,9 @@
-//! `cargo xtask features`: a WAV file in, the frames x 28 acoustic feature matrix out
-//! (float64 `.npy` with a JSON sidecar naming the columns, frame rate and parameters).
+//! `cargo xtask features`: a WAV file in, the frames x 28 acoustic feature matrix out (52 with
+//! `--inversion`), as float64 `.npy` with a JSON sidecar naming the columns, frame rate and
+//! parameters.
 
 use anyhow::{Context, Result};
+use hms_articulatory::InversionModel;
 use hms_speech::{read_wav, Frontend, FrontendConfig, DEFAULT_MCEP_FLOOR};
 use serde_json::json;
 use std::path::PathBuf;
@@ -19,12 +21,21 @@ pub(crate) struct Args {
     /// behaviour, including its error on digital silence.
     #[arg(long, default_value_t = DEFAULT_MCEP_FLOOR)]
     mcep_floor: f64,
+    /// Inversion model (`cargo xtask train-inversion`): add its 12 estimated EMA coordinates
+    /// and their deltas, the paper's 52 columns (statics, EMA, deltas, EMA deltas).
+    #[arg(long)]
+    inversion: Option<PathBuf>,
     /// Output .npy (the sidecar .json is written next to it).
     #[arg(long)]
     out: PathBuf,
 }
 
 pub(crate) fn run(args: &Args) -> Result<()> {
+    let inversion = args
+        .inversion
+        .as_deref()
+        .map(InversionModel::load)
+        .transpose()?;
     let audio = read_wav(&args.wav, args.channel)?;
     let mut cfg = FrontendConfig::default();
     cfg.mcep.floor = args.mcep_floor;
@@ -33,6 +44,12 @@ pub(crate) fn run(args: &Args) -> Result<()> {
     let track = fe
         .extract(&audio.samples, audio.rate)
         .with_context(|| format!("{}: channel {}", args.wav.display(), args.channel))?;
+    let track = match (&inversion, &args.inversion) {
+        (Some(m), Some(p)) => m
+            .features(&track, &cfg)
+            .with_context(|| format!("{}: inversion model {}", args.wav.display(), p.display()))?,
+        _ => track,
+    };
     let seconds = started.elapsed().as_secs_f64();
     let m = &cfg.mcep;
     let extra = json!({
@@ -48,6 +65,8 @@ pub(crate) fn run(args: &Args) -> Result<()> {
         "smoothing": {"columns": ["voicing", "energy"], "openSMILE_smaWin": cfg.smooth_window},
         "deltas": "SPTK delta -d -0.5 0 0.5, edges clamped",
         "tool": format!("hmsynth {}", env!("CARGO_PKG_VERSION")),
+        "inversion": args.inversion.as_ref().map(|p| json!({"model": p,
+            "columns": "14 acoustic statics, 12 estimated EMA (mm), 14 acoustic deltas, 12 EMA deltas"})),
     });
     let extra = crate::json_object(extra);
     track.write_npy(&args.out, extra)?;

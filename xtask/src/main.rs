@@ -14,6 +14,7 @@ mod cca;
 mod experiment;
 mod features;
 mod head_motion;
+mod inversion;
 mod simulate;
 mod validate;
 
@@ -32,7 +33,8 @@ enum Command {
     Validate(validate::Args),
     /// Global and local CCA and motion metrics of original vs synthesised motion (.npy).
     Cca(cca::Args),
-    /// Speech features (28 columns at 100 Hz) of one WAV channel, to .npy + sidecar .json.
+    /// Speech features (28 columns at 100 Hz; 52 with --inversion) of one WAV channel, to .npy +
+    /// sidecar .json.
     Features(features::Args),
     /// Head motion (9 columns at 100 Hz) from head markers in a C3D, Motive CSV or TRC file.
     HeadMotion(head_motion::Args),
@@ -47,6 +49,8 @@ enum Command {
     CorpusStats(simulate::StatsArgs),
     /// Run one of the paper's four systems end to end and score it with CCA.
     Experiment(experiment::Args),
+    /// Train the acoustic-to-articulatory inversion model on a corpus's audio + EMA.
+    TrainInversion(inversion::Args),
 }
 
 /// The fields of a JSON object (an empty map for anything else), for track sidecars.
@@ -79,5 +83,6 @@ fn main() -> Result<()> {
         Command::Simulate(args) => simulate::run_simulate(&args),
         Command::CorpusStats(args) => simulate::run_stats(&args),
         Command::Experiment(args) => experiment::run(&args),
+        Command::TrainInversion(args) => inversion::run(&args),
     }
 }

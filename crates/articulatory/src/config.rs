@@ -169,8 +169,8 @@ impl InversionConfig {
         }
     }
 
-    /// A smaller recipe for smoke runs: DNN 2 x 128 on +-5 frames, BLSTM 64 + 32 cells, at
-    /// most 6 epochs each (patience 2).
+    /// A smaller recipe for smoke runs: DNN 2 x 128 on +-5 frames, BLSTM 64 + 32 cells (2
+    /// windows per update), at most 6 epochs each (patience 2).
     pub fn quick() -> Self {
         let mut c = Self::paper();
         c.dnn.context = 5;
@@ -180,6 +180,7 @@ impl InversionConfig {
         c.dnn.train.patience = Some(2);
         c.blstm.hidden = vec![64];
         c.blstm.cells = 32;
+        c.blstm.train.batch_windows = 2;
         c.blstm.train.schedule.max_epochs = 6;
         c.blstm.train.schedule.halve_after = 4;
         c.blstm.train.patience = Some(2);
