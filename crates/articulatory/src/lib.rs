@@ -25,6 +25,19 @@
 //! - [`evaluate`] / [`score_tracks`]: RMSE in mm, overall and per coordinate, and Pearson
 //!   correlation per coordinate, pooled over frames.
 //!
+//! # Measured (simulated corpus)
+//! `cargo xtask train-inversion --out MODEL` on the default simulated corpus (seed 2016,
+//! 3 speakers x 4 recordings x 4 minutes; 6 recordings train, 3 validate, 3 test) with
+//! [`InversionConfig::paper`]: validation RMSE 1.984 mm for the DNN, 1.974 mm for the BLSTM
+//! (kept); test RMSE 1.985 mm (the DNN alone, `--net dnn`: 1.993 mm), correlation 0.997-0.999 for the lip and jaw heights, 0.90 /
+//! 0.80 / 0.64 / 0.45 for the tongue-tip height, tongue-body front-back and height and
+//! tongue-dorsum height, about 0 for the other five coordinates. Those five (lip and jaw
+//! front-back, tongue-tip and tongue-dorsum front-back) are random walks in the simulator
+//! that do not reach the audio, and the tongue coordinates only partly do (`docs/CORPUS.md`),
+//! so about 1.8 mm is the floor there; deep networks reach about 1 mm on real MNGU0 data
+//! (Uria et al. 2012), which this repository does not have: the EST reader is checked
+//! against speech_tools' `ch_track` on hand-written files instead.
+//!
 //! # References
 //! - K. Richmond, *Estimating articulatory parameters from the acoustic speech signal*, PhD
 //!   thesis, University of Edinburgh, 2002 (MLP inversion on context windows).
