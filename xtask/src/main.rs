@@ -17,6 +17,7 @@ mod head_motion;
 mod plots;
 mod progress;
 mod report;
+mod inversion;
 mod simulate;
 mod synth;
 mod validate;
@@ -36,7 +37,8 @@ enum Command {
     Validate(validate::Args),
     /// Global and local CCA and motion metrics of original vs synthesised motion (.npy).
     Cca(cca::Args),
-    /// Speech features (28 columns at 100 Hz) of one WAV channel, to .npy + sidecar .json.
+    /// Speech features (28 columns at 100 Hz; 52 with --inversion) of one WAV channel, to .npy +
+    /// sidecar .json.
     Features(features::Args),
     /// Head motion (9 columns at 100 Hz) from head markers in a C3D, Motive CSV or TRC file.
     HeadMotion(head_motion::Args),
@@ -57,6 +59,8 @@ enum Command {
     Synth(synth::Args),
     /// Regenerate OUT/results.md and OUT/plots/ from OUT/results.json.
     Report(report::Args),
+    /// Train the acoustic-to-articulatory inversion model on a corpus's audio + EMA.
+    TrainInversion(inversion::Args),
 }
 
 /// The fields of a JSON object (an empty map for anything else), for track sidecars.
@@ -91,5 +95,6 @@ fn main() -> Result<()> {
         Command::Experiment(args) => experiment::run(&args),
         Command::Synth(args) => synth::run(&args),
         Command::Report(args) => report::run(&args),
+        Command::TrainInversion(args) => inversion::run(&args),
     }
 }
