@@ -50,8 +50,11 @@ pub(crate) struct Args {
     /// The two readings of "halved after 10 epochs": once (the default) or every-epoch.
     #[arg(long, value_parser = parse_halving)]
     lr_halving: Option<LrHalving>,
-    /// Articulatory inputs: `truth` (the corpus's measured EMA, 52 columns) or `none` (28
-    /// acoustic columns). Default: truth when every recording has EMA, else none.
+    /// Articulatory inputs: `inversion` (EMA estimated from the audio by an inversion model
+    /// trained on the training recordings' measured EMA, 52 columns, the paper's input),
+    /// `truth` (the corpus's measured EMA, 52 columns; such systems cannot synthesise from new
+    /// speech) or `none` (28 acoustic columns). Default: inversion when every recording has
+    /// EMA, else none.
     #[arg(long)]
     ema: Option<String>,
     /// Skip the untrained controls and the linear baselines.
@@ -127,7 +130,7 @@ fn config(args: &Args, has_ema: bool) -> Result<SystemConfig> {
         SystemConfig::paper()
     };
     let base = cfg.clone();
-    cfg.train.seed = args.seed;
+    cfg.set_seed(args.seed);
     if let Some(e) = args.epochs {
         if e == 0 {
             bail!("--epochs 0 trains nothing; the untrained controls are scored in every run (use --epochs 1 or more)");
@@ -141,11 +144,14 @@ fn config(args: &Args, has_ema: bool) -> Result<SystemConfig> {
         cfg.train.schedule.halving = h;
     }
     cfg.ema = match args.ema.as_deref() {
-        None if has_ema => EmaInput::Truth,
+        None if has_ema => EmaInput::Inversion,
         None | Some("none") => EmaInput::None,
         Some("truth") if has_ema => EmaInput::Truth,
-        Some("truth") => bail!("--ema truth: the corpus has recordings without an EMA track"),
-        Some(other) => bail!("--ema {other:?} is not one of truth, none"),
+        Some("inversion") if has_ema => EmaInput::Inversion,
+        Some(e @ ("truth" | "inversion")) => {
+            bail!("--ema {e}: the corpus has recordings without an EMA track (use --ema none)")
+        }
+        Some(other) => bail!("--ema {other:?} is not one of inversion, truth, none"),
     };
     if cfg.train.schedule != base.train.schedule || cfg.cells != base.cells {
         cfg.recipe = hms_system::Recipe::Custom;

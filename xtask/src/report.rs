@@ -60,6 +60,7 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
         match c.ema {
             hms_system::EmaInput::None => "28 acoustic",
             hms_system::EmaInput::Truth => "28 acoustic + 12 measured EMA and deltas",
+            hms_system::EmaInput::Inversion => "28 acoustic + 12 EMA estimated by inversion and deltas",
         },
         c.recipe,
         c.seed()
@@ -141,6 +142,46 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
             m(&|t| t.motion.hellinger_acceleration),
             m(&|t| t.motion.frechet)
         );
+    }
+    if let Some(inv) = &r.inversion {
+        let _ = writeln!(s, "\n## Acoustic-to-articulatory inversion\n");
+        let _ = writeln!(
+            s,
+            "Trained on the training recordings' measured EMA ({} frames), chosen on the validation recordings ({} frames): **{}** kept{}. On the test recordings: RMSE **{:.3} mm**, mean correlation {}.\n",
+            inv.report.train_frames,
+            inv.report.valid_frames,
+            inv.report.chosen,
+            if inv.reused { " (stored result)" } else { "" },
+            inv.test.rmse,
+            inv.test.mean_correlation.map_or("-".into(), |c| format!("{c:.3}"))
+        );
+        let _ = writeln!(
+            s,
+            "| network | parameters | validation RMSE (mm) | epochs | seconds |"
+        );
+        let _ = writeln!(s, "|---|---|---|---|---|");
+        for c in &inv.report.candidates {
+            let _ = writeln!(
+                s,
+                "| {} | {} | {:.3} | {} | {:.1} |",
+                c.kind,
+                c.params,
+                c.valid.rmse,
+                c.train.epochs.len(),
+                c.seconds
+            );
+        }
+        let _ = writeln!(s, "\n| coordinate | test RMSE (mm) | correlation |");
+        let _ = writeln!(s, "|---|---|---|");
+        for ch in &inv.test.channels {
+            let _ = writeln!(
+                s,
+                "| {} | {:.3} | {} |",
+                ch.name,
+                ch.rmse,
+                ch.correlation.map_or("-".into(), |c| format!("{c:.3}"))
+            );
+        }
     }
     let _ = writeln!(s, "\n## Training\n");
     let _ = writeln!(s, "| network | parameters | frames / epoch | updates / epoch | initial valid | best valid (epoch) | epochs run | seconds | GFLOP/s | inference |");

@@ -172,7 +172,11 @@ pub(crate) fn run(args: &Args) -> Result<()> {
     let mode = Mode::detect(args.quiet);
     // A progress display only for recordings long enough to wait for (a minute or more).
     let long = wav.frames() >= 60 * u64::from(rate);
-    let mut meter = Meter::new(if long { mode } else { Mode::Quiet }, wav.frames(), "synthesis");
+    let mut meter = Meter::new(
+        if long { mode } else { Mode::Quiet },
+        wav.frames(),
+        "synthesis",
+    );
     let mut block = Vec::new();
     loop {
         wav.next_block(rate as usize, &mut block)?;

@@ -156,6 +156,22 @@ impl InversionModel {
         self.stored.context
     }
 
+    /// How the network runs over a recording.
+    pub fn inference(&self) -> Inference {
+        self.stored.inference
+    }
+
+    /// Frames of acoustic context on each side that an output frame depends on: the stacked
+    /// context, plus for a recurrent network run in windows the window length, or `None` for a
+    /// recurrent network run over the whole recording (every frame depends on every other).
+    pub fn reach(&self) -> Option<usize> {
+        match (self.net.config().is_recurrent(), self.stored.inference) {
+            (false, _) => Some(self.stored.context),
+            (true, Inference::Windows { window, .. }) => Some(self.stored.context + window),
+            (true, Inference::Whole) => None,
+        }
+    }
+
     /// The acoustic column names the model expects, in order.
     pub fn input_names(&self) -> &[String] {
         &self.stored.input_names

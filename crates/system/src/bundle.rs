@@ -1,7 +1,8 @@
 //! Trained systems as files: a [`SystemBundle`] directory holds a human-readable
 //! `manifest.json` (format and version, system, configuration, speech columns, speakers,
 //! post-processing, provenance, and the size and SHA-256 of every model file) beside the
-//! model files (`bottleneck.hmsnet`, `speaker-<id>.hmsnet`). It is written atomically (into
+//! model files (`bottleneck.hmsnet`, `speaker-<id>.hmsnet`, `inversion.hmsinv`). It is
+//! written atomically (into
 //! a temporary sibling folder that replaces the old one only when complete) and validated
 //! field by field when loaded.
 
@@ -9,6 +10,7 @@ use crate::config::{EmaInput, PostConfig, SystemConfig};
 use crate::error::{Result, SystemError};
 use crate::pipeline::{Bottleneck, InputPipeline, SpeakerModel};
 use crate::system::System;
+use hms_articulatory::InversionModel;
 use hms_nets::{Inference, ModelFile};
 use hms_post::VarianceRescaler;
 use hms_track::Track;
@@ -77,18 +79,32 @@ struct BundleManifest {
     config: SystemConfig,
     speech_columns: Vec<String>,
     bottleneck: Option<BottleneckEntry>,
+    inversion: Option<FileEntry>,
     speakers: BTreeMap<String, SpeakerEntry>,
     provenance: Provenance,
 }
 
 /// Everything needed to synthesise head motion from speech with one trained system.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 pub struct SystemBundle {
     config: SystemConfig,
     speech_columns: Vec<String>,
+    inversion: Option<InversionModel>,
     pipeline: InputPipeline,
     speakers: BTreeMap<String, SpeakerModel>,
     provenance: Provenance,
+}
+
+impl PartialEq for SystemBundle {
+    fn eq(&self, o: &Self) -> bool {
+        let inv = |m: &Option<InversionModel>| m.as_ref().map(|m| m.to_bytes().ok());
+        self.config == o.config
+            && self.speech_columns == o.speech_columns
+            && self.pipeline == o.pipeline
+            && self.speakers == o.speakers
+            && self.provenance == o.provenance
+            && inv(&self.inversion) == inv(&o.inversion)
+    }
 }
 
 fn hex(d: &[u8]) -> String {
@@ -116,15 +132,17 @@ fn file_stem(id: &str) -> String {
 }
 
 impl SystemBundle {
-    /// Assembles a bundle and checks that its parts fit: every speaker network takes the
-    /// pipeline's inputs for `speech_columns`, with normalisers fitted on exactly those
-    /// columns (checked by running the pipeline on one frame).
+    /// Assembles a bundle and checks that its parts fit: an inversion model exactly when the
+    /// configuration asks for estimated EMA, trained for the same front-end; every speaker
+    /// network takes the pipeline's inputs for `speech_columns`, with normalisers fitted on
+    /// exactly those columns (checked by running the pipeline on one frame).
     ///
     /// # Errors
     /// No speakers, or parts that do not fit (named).
     pub fn new(
         config: SystemConfig,
         speech_columns: Vec<String>,
+        inversion: Option<InversionModel>,
         pipeline: InputPipeline,
         speakers: BTreeMap<String, SpeakerModel>,
         provenance: Provenance,
@@ -134,6 +152,22 @@ impl SystemBundle {
             return Err(SystemError::Input(
                 "a system needs at least one speaker".into(),
             ));
+        }
+        match (&inversion, config.ema) {
+            (Some(m), EmaInput::Inversion) => m.check_frontend(&config.frontend)?,
+            (None, EmaInput::Inversion) => {
+                return Err(SystemError::Input(
+                    "the configuration asks for EMA by inversion, but no inversion model is given"
+                        .into(),
+                ))
+            }
+            (Some(_), _) => {
+                return Err(SystemError::Input(format!(
+                    "an inversion model is given, but the configuration's EMA input is {}",
+                    config.ema
+                )))
+            }
+            (None, _) => {}
         }
         let probe = Track::new(
             Array2::zeros((1, speech_columns.len())),
@@ -165,10 +199,35 @@ impl SystemBundle {
         Ok(Self {
             config,
             speech_columns,
+            inversion,
             pipeline,
             speakers,
             provenance,
         })
+    }
+
+    /// The inversion model, if the system's inputs include EMA estimated from the audio.
+    pub fn inversion(&self) -> Option<&InversionModel> {
+        self.inversion.as_ref()
+    }
+
+    /// The speech feature columns the system takes, from the 28 acoustic columns of the
+    /// front-end: the acoustic columns themselves, or joined with the EMA the inversion
+    /// model estimates from them.
+    ///
+    /// # Errors
+    /// A system trained on measured EMA (which only a corpus has), or acoustic features of
+    /// other columns.
+    pub fn speech_features(&self, acoustic: &Track) -> Result<Track> {
+        match (self.config.ema, &self.inversion) {
+            (EmaInput::None, _) => Ok(acoustic.clone()),
+            (EmaInput::Inversion, Some(m)) => Ok(m.features(acoustic, &self.config.frontend)?),
+            _ => Err(SystemError::Input(format!(
+                "this {} system was trained with the corpus's measured EMA ({} speech columns), which new speech does not have; train it with 28 acoustic inputs or with EMA from inversion",
+                self.system(),
+                self.speech_columns.len()
+            ))),
+        }
     }
 
     /// The system.
@@ -254,6 +313,21 @@ impl SystemBundle {
                 }
                 None => None,
             };
+            let inversion = match &self.inversion {
+                Some(m) => {
+                    let bytes = m.to_bytes()?;
+                    let name = "inversion.hmsinv";
+                    hms_track::write_atomic(&tmp.join(name), |w| {
+                        std::io::Write::write_all(w, &bytes)
+                    })?;
+                    Some(FileEntry {
+                        file: name.into(),
+                        bytes: bytes.len() as u64,
+                        sha256: hex(&Sha256::digest(&bytes)),
+                    })
+                }
+                None => None,
+            };
             let mut speakers = BTreeMap::new();
             let mut used = std::collections::HashSet::new();
             for (id, s) in &self.speakers {
@@ -285,6 +359,7 @@ impl SystemBundle {
                 config: self.config.clone(),
                 speech_columns: self.speech_columns.clone(),
                 bottleneck,
+                inversion,
                 speakers,
                 provenance: self.provenance.clone(),
             };
@@ -345,7 +420,7 @@ impl SystemBundle {
         }
         let m: BundleManifest = serde_json::from_value(value)
             .map_err(|e| bundle_err(&mpath, format!("invalid manifest: {e}")))?;
-        let read_model = |e: &FileEntry| -> Result<ModelFile> {
+        let read_bytes = |e: &FileEntry| -> Result<(PathBuf, Vec<u8>)> {
             if e.file.contains(['/', '\\']) || e.file.starts_with('.') {
                 return Err(bundle_err(
                     &mpath,
@@ -376,7 +451,21 @@ impl SystemBundle {
                     ),
                 ));
             }
+            Ok((p, bytes))
+        };
+        let read_model = |e: &FileEntry| -> Result<ModelFile> {
+            let (p, bytes) = read_bytes(e)?;
             Ok(ModelFile::from_bytes(&bytes, &p)?)
+        };
+        let inversion = match &m.inversion {
+            Some(e) => {
+                let (p, bytes) = read_bytes(e)?;
+                Some(
+                    InversionModel::from_bytes(&bytes, &p)
+                        .map_err(|err| bundle_err(&p, err.to_string()))?,
+                )
+            }
+            None => None,
         };
         let system = m.system;
         let speech = m.speech_columns.len();
@@ -472,14 +561,21 @@ impl SystemBundle {
                 },
             );
         }
-        Self::new(m.config, m.speech_columns, pipeline, speakers, m.provenance)
-            .map_err(|e| bundle_err(dir, e.to_string()))
+        Self::new(
+            m.config,
+            m.speech_columns,
+            inversion,
+            pipeline,
+            speakers,
+            m.provenance,
+        )
+        .map_err(|e| bundle_err(dir, e.to_string()))
     }
 
     /// Whether new speech can be synthesised from (a system trained on measured EMA needs
     /// EMA that new speech does not have).
     pub fn takes_audio(&self) -> bool {
-        self.config.ema == EmaInput::None
+        self.config.ema != EmaInput::Truth
     }
 }
 

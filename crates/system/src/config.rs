@@ -4,6 +4,7 @@
 
 use crate::error::{Result, SystemError};
 use crate::system::System;
+use hms_articulatory::InversionConfig;
 use hms_cca::LocalCcaConfig;
 use hms_nets::{Inference, NetConfig, TrainConfig};
 use hms_speech::FrontendConfig;
@@ -87,6 +88,10 @@ pub enum EmaInput {
     None,
     /// The measured EMA of the corpus (52 columns; not available for new speech).
     Truth,
+    /// EMA estimated from the audio by acoustic-to-articulatory inversion (52 columns), the
+    /// paper's input: the inversion model is trained on the training recordings' measured EMA
+    /// and travels with the trained system, so new speech gets it too.
+    Inversion,
 }
 
 impl std::fmt::Display for EmaInput {
@@ -94,6 +99,7 @@ impl std::fmt::Display for EmaInput {
         f.write_str(match self {
             EmaInput::None => "none",
             EmaInput::Truth => "truth",
+            EmaInput::Inversion => "inversion",
         })
     }
 }
@@ -130,6 +136,9 @@ pub struct SystemConfig {
     pub frontend: FrontendConfig,
     /// Articulatory inputs.
     pub ema: EmaInput,
+    /// The acoustic-to-articulatory inversion (used with [`EmaInput::Inversion`]; its
+    /// front-end must be [`SystemConfig::frontend`]).
+    pub inversion: InversionConfig,
     /// Local CCA scoring (300-frame windows, hop 1).
     pub local_cca: LocalCcaConfig,
 }
@@ -150,6 +159,7 @@ struct RawSystemConfig {
     post: PostConfig,
     frontend: FrontendConfig,
     ema: EmaInput,
+    inversion: InversionConfig,
     local_cca: LocalCcaConfig,
 }
 
@@ -170,6 +180,7 @@ impl TryFrom<RawSystemConfig> for SystemConfig {
             post: r.post,
             frontend: r.frontend,
             ema: r.ema,
+            inversion: r.inversion,
             local_cca: r.local_cca,
         };
         c.check()?;
@@ -193,6 +204,7 @@ impl From<SystemConfig> for RawSystemConfig {
             post: c.post,
             frontend: c.frontend,
             ema: c.ema,
+            inversion: c.inversion,
             local_cca: c.local_cca,
         }
     }
@@ -210,8 +222,8 @@ impl SystemConfig {
     /// after 10 epochs, momentum 0.3 then 0.9, at most 25 epochs, early stopping with patience
     /// 5, minibatches of 256 frames, one update per 300-frame window for BLSTM nets, the
     /// per-frame squared error summed over the 9 outputs), BLSTM inference chosen on the
-    /// validation data, variance rescaling and an 11-frame cubic Savitzky-Golay smoother, the
-    /// measured EMA as the articulatory input, seed 2016.
+    /// validation data, variance rescaling and an 11-frame cubic Savitzky-Golay smoother, EMA
+    /// estimated from the audio by inversion as the articulatory input, seed 2016.
     pub fn paper() -> Self {
         SystemConfig {
             recipe: Recipe::Paper,
@@ -238,7 +250,11 @@ impl SystemConfig {
                 smooth_order: 3,
             },
             frontend: FrontendConfig::default(),
-            ema: EmaInput::Truth,
+            ema: EmaInput::Inversion,
+            inversion: InversionConfig {
+                seed: 2016,
+                ..InversionConfig::paper()
+            },
             local_cca: LocalCcaConfig::default(),
         }
     }
@@ -256,7 +272,18 @@ impl SystemConfig {
         c.train.schedule.halve_after = 6;
         c.train.schedule.momentum_switch = 4;
         c.train.patience = Some(4);
+        c.inversion = InversionConfig {
+            seed: c.inversion.seed,
+            ..InversionConfig::quick()
+        };
         c
+    }
+
+    /// Sets the seed of every random choice: initialisation and shuffling of every network,
+    /// the inversion's included.
+    pub fn set_seed(&mut self, seed: u64) {
+        self.train.seed = seed;
+        self.inversion.seed = seed;
     }
 
     /// The run's seed (initialisation, shuffling).
@@ -326,6 +353,16 @@ impl SystemConfig {
         }
         hms_speech::Frontend::new(self.frontend)
             .map_err(|e| SystemError::config("frontend", format!("{:?}", self.frontend), e))?;
+        self.inversion
+            .check()
+            .map_err(|e| SystemError::config("inversion", "", e))?;
+        if self.inversion.frontend != self.frontend {
+            return Err(SystemError::config(
+                "inversion.frontend",
+                format!("{:?}", self.inversion.frontend),
+                format!("must be the systems' front-end {:?}", self.frontend),
+            ));
+        }
         Ok(())
     }
 

@@ -67,6 +67,9 @@ pub enum SystemError {
     /// Post-processing failed.
     #[error(transparent)]
     Post(#[from] hms_post::PostError),
+    /// The acoustic-to-articulatory inversion failed.
+    #[error(transparent)]
+    Inversion(#[from] hms_articulatory::InversionError),
     /// Scoring failed.
     #[error(transparent)]
     Cca(#[from] hms_cca::CcaError),

@@ -48,6 +48,20 @@ impl NetSummary {
     }
 }
 
+/// The acoustic-to-articulatory inversion of a run: its training and its scores on the test
+/// recordings (RMSE in mm, per-coordinate correlation).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct InversionSummary {
+    /// Every candidate network's training, and the one kept.
+    pub report: hms_articulatory::InversionReport,
+    /// Scores on the test recordings.
+    pub test: hms_articulatory::InversionScores,
+    /// Wall time of the training (0 when reused).
+    pub seconds: f64,
+    /// Whether it was reused from a stored step.
+    pub reused: bool,
+}
+
 /// How a BLSTM speaker net runs over whole recordings, and the validation losses that chose it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct InferenceChoice {
@@ -175,6 +189,8 @@ pub struct Results {
     pub updates_per_epoch: BTreeMap<String, usize>,
     /// The bottleneck net, if any system used it.
     pub bottleneck: Option<NetSummary>,
+    /// The inversion model, if the inputs hold EMA estimated from the audio.
+    pub inversion: Option<InversionSummary>,
     /// The trained systems.
     pub systems: Vec<Entry>,
     /// Untrained controls, one per system.

@@ -144,6 +144,7 @@ impl SystemBundle {
     /// # Errors
     /// An unknown speaker or features with other columns.
     pub fn predict_raw(&self, speech: &Track, speaker: &str) -> Result<Array2<f64>> {
+        // `speech` holds the system's speech columns (with EMA if it uses any).
         let s = self.speaker(speaker)?;
         s.predict(&self.pipeline().inputs(speech)?)
     }
@@ -209,11 +210,9 @@ impl SystemBundle {
     ) -> Result<Synthesiser<'_>> {
         opts.check()?;
         if !self.takes_audio() {
-            return Err(SystemError::Input(format!(
-                "this {} system was trained with the corpus's measured EMA ({} speech columns), which new speech does not have; train it with 28 acoustic inputs or with EMA from inversion",
-                self.system(),
-                self.speech_columns().len()
-            )));
+            // The reason, from the one place that knows it.
+            let probe = Track::new(Array2::zeros((1, 1)), 100.0, vec!["x"])?;
+            self.speech_features(&probe)?;
         }
         if !(4_000..=768_000).contains(&rate) {
             return Err(SystemError::Input(format!(
@@ -235,7 +234,12 @@ impl SystemBundle {
             frontend: Frontend::new(self.config().frontend)?,
             resampler: StreamResampler::new(rate, RATE)?,
             opts,
-            halo: FRONTEND_HALO + self.pipeline().reach() + recurrent_halo,
+            halo: FRONTEND_HALO
+                + self.pipeline().reach()
+                + recurrent_halo
+                + self
+                    .inversion()
+                    .map_or(0, |m| m.reach().unwrap_or(opts.blstm_halo)),
             buf: Vec::new(),
             buf_start: 0,
             done: 0,
@@ -321,12 +325,13 @@ impl Synthesiser<'_> {
         let hi = s1 - self.buf_start;
         let feats = self.frontend.extract(&self.buf[lo..hi], RATE)?;
         // Sub-buffer frame k is global frame first + k.
-        let speech = Track::with_start(
+        let acoustic = Track::with_start(
             feats.data().clone(),
             100.0,
             first as f64 / 100.0,
             feats.names().to_vec(),
         )?;
+        let speech = self.bundle.speech_features(&acoustic)?;
         let inputs = self.bundle.pipeline().inputs(&speech)?;
         let raw = self.model.predict(&inputs)?;
         let (a, b) = (self.done - first, end - first);

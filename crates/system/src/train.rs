@@ -10,11 +10,15 @@ use crate::error::{Result, SystemError};
 use crate::eval::{cca_scores, motion_scores, LinearMap, ScoreSummary};
 use crate::pipeline::{to_f32, Bottleneck, InputPipeline, SpeakerModel};
 use crate::results::{
-    CorpusSummary, Entry, EntryKind, InferenceChoice, NetSummary, OriginalMotion, RecordingScores,
-    Results, SpeakerResult, Timings, RESULTS_FORMAT, RESULTS_VERSION,
+    CorpusSummary, Entry, EntryKind, InferenceChoice, InversionSummary, NetSummary, OriginalMotion,
+    RecordingScores, Results, SpeakerResult, Timings, RESULTS_FORMAT, RESULTS_VERSION,
 };
 use crate::synth::post_process;
 use crate::system::System;
+use hms_articulatory::{
+    evaluate as evaluate_inversion, train_inversion, InversionError, InversionModel,
+    InversionReport,
+};
 use hms_corpus::{LoadedRecording, Split};
 use hms_nets::{
     evaluate, train_monitored, BatchProgress, EpochReport, Inference, ModelFile, Monitor,
@@ -438,6 +442,108 @@ fn entry(name: String, kind: EntryKind, speakers: Vec<SpeakerResult>) -> Result<
     })
 }
 
+/// What a stored inversion step holds.
+#[derive(Serialize, Deserialize)]
+struct StoredInversion {
+    model: Vec<u8>,
+    report: InversionReport,
+    seconds: f64,
+}
+
+/// Trains the inversion model (or takes it from the step store) and scores it on the test
+/// recordings.
+fn fit_inversion(
+    input: &ExperimentInput<'_>,
+    hooks: &mut dyn Hooks,
+    index: usize,
+    of: usize,
+) -> Result<(InversionModel, InversionSummary)> {
+    let cfg = input.config;
+    let pairs = |split: Split| -> Result<Vec<(&Track, &Track)>> {
+        input
+            .corpus
+            .iter()
+            .filter(|r| r.split == split)
+            .map(|r| {
+                r.ema.as_ref().map(|e| (&r.speech, e)).ok_or_else(|| {
+                    SystemError::Corpus(format!(
+                        "recording {} has no EMA track to train or score the inversion on (use --ema none)",
+                        r.id
+                    ))
+                })
+            })
+            .collect()
+    };
+    let (train, valid, test) = (
+        pairs(Split::Train)?,
+        pairs(Split::Valid)?,
+        pairs(Split::Test)?,
+    );
+    let mut kh = KeyHasher::new("inversion");
+    kh.json(&cfg.inversion);
+    for (a, e) in train.iter().chain(&valid) {
+        kh.text(&track_hash(a));
+        kh.text(&track_hash(e));
+    }
+    let key = kh.finish("inversion");
+    let stored = hooks.load_step(&key);
+    hooks.event(Event::StepStarted {
+        step: &key.name,
+        index,
+        of,
+        reused: stored.is_some(),
+    });
+    let t0 = Instant::now();
+    let decoded = stored.and_then(|bytes| {
+        let s: StoredInversion = bincode::deserialize(&bytes).ok()?;
+        let m = InversionModel::from_bytes(&s.model, std::path::Path::new("inversion")).ok()?;
+        Some((m, s))
+    });
+    let (model, report, seconds, reused) = match decoded {
+        Some((m, s)) => (m, s.report, s.seconds, true),
+        None => {
+            let mut mon = NetMonitor {
+                hooks: &mut *hooks,
+                step: key.name.clone(),
+                max_epochs: cfg.inversion.dnn.train.schedule.max_epochs,
+            };
+            let (m, report) =
+                train_inversion(&train, &valid, &cfg.inversion, &mut mon).map_err(|e| match e {
+                    InversionError::Net(NetError::Cancelled { epoch, update }) => {
+                        SystemError::Cancelled {
+                            stage: format!("inversion (epoch {epoch}, update {update})"),
+                        }
+                    }
+                    other => other.into(),
+                })?;
+            let seconds = t0.elapsed().as_secs_f64();
+            let stored = StoredInversion {
+                model: m.to_bytes()?,
+                report: report.clone(),
+                seconds,
+            };
+            let bytes = bincode::serialize(&stored)
+                .map_err(|e| SystemError::Store(format!("encoding step inversion: {e}")))?;
+            hooks.save_step(&key, &bytes)?;
+            (m, report, seconds, false)
+        }
+    };
+    let test_scores = evaluate_inversion(&model, &test)?;
+    hooks.event(Event::StepDone {
+        step: &key.name,
+        seconds: t0.elapsed().as_secs_f64(),
+    });
+    Ok((
+        model,
+        InversionSummary {
+            report,
+            test: test_scores,
+            seconds: if reused { 0.0 } else { seconds },
+            reused,
+        },
+    ))
+}
+
 /// Checks that the corpus can run the experiment: every speaker has training, validation
 /// and test recordings; recurrent systems get recordings of at least one window; test
 /// recordings hold at least one local-CCA window; the EMA the configuration asks for exists.
@@ -498,10 +604,11 @@ fn check_corpus(input: &ExperimentInput<'_>) -> Result<Vec<String>> {
                 cfg.local_cca.window()
             )));
         }
-        if cfg.ema == EmaInput::Truth && r.ema.is_none() {
+        if cfg.ema != EmaInput::None && r.ema.is_none() {
             return Err(SystemError::Corpus(format!(
-                "recording {} has no EMA track, but the configuration asks for the measured EMA (use 28 acoustic inputs instead)",
-                r.id
+                "recording {} has no EMA track, but the configuration asks for {} EMA (use 28 acoustic inputs instead: --ema none)",
+                r.id,
+                if cfg.ema == EmaInput::Truth { "the measured" } else { "inverted (trained on measured)" }
             )));
         }
     }
@@ -518,12 +625,34 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
     let cfg = input.config;
     cfg.check()?;
     let speakers = check_corpus(input)?;
+    let mut step_index = 0;
+    let uses_bn = input.systems.iter().any(|s| s.uses_bottleneck());
+    let uses_inv = cfg.ema == EmaInput::Inversion;
+    let n_steps = usize::from(uses_inv)
+        + usize::from(uses_bn)
+        + input.systems.len() * speakers.len()
+        + if input.comparisons { speakers.len() } else { 0 };
+    let mut training_seconds = 0.0;
+    let mut training_flops = 0.0;
+    // The inversion model, trained on every speaker's training recordings (their measured
+    // EMA), early-stopped and chosen on the validation recordings, scored on the test ones.
+    let (inversion, inversion_summary) = if uses_inv {
+        let (model, summary) = fit_inversion(input, hooks, step_index, n_steps)?;
+        step_index += 1;
+        training_seconds += summary.seconds;
+        (Some(model), Some(summary))
+    } else {
+        (None, None)
+    };
     let recs: Vec<Rec<'_>> = input
         .corpus
         .iter()
         .map(|r| {
-            let speech = match (cfg.ema, &r.ema) {
-                (EmaInput::Truth, Some(e)) => hms_speech::join_ema(&r.speech, e)?,
+            let speech = match (cfg.ema, &r.ema, &inversion) {
+                (EmaInput::Truth, Some(e), _) => hms_speech::join_ema(&r.speech, e)?,
+                (EmaInput::Inversion, _, Some(m)) => m
+                    .features(&r.speech, &cfg.frontend)
+                    .map_err(|e| SystemError::Input(format!("recording {}: {e}", r.id)))?,
                 _ => r.speech.clone(),
             };
             let mut h = Sha256::new();
@@ -553,13 +682,6 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
             .filter(|r| r.r.split == split && spk.is_none_or(|s| r.r.speaker == s))
             .collect()
     };
-    let uses_bn = input.systems.iter().any(|s| s.uses_bottleneck());
-    let n_steps = usize::from(uses_bn)
-        + input.systems.len() * speakers.len()
-        + if input.comparisons { speakers.len() } else { 0 };
-    let mut step_index = 0;
-    let mut training_seconds = 0.0;
-    let mut training_flops = 0.0;
     let mut updates_per_epoch = BTreeMap::new();
 
     // The bottleneck net, on every speaker's training data.
@@ -769,6 +891,7 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
         bundles.push(SystemBundle::new(
             cfg.clone(),
             speech_columns.clone(),
+            inversion.clone(),
             pipeline,
             models,
             Provenance {
@@ -868,6 +991,7 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
         config: cfg.clone(),
         updates_per_epoch,
         bottleneck: bn_summary,
+        inversion: inversion_summary,
         systems,
         controls,
         baselines,
