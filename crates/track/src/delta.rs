@@ -4,6 +4,10 @@ use crate::error::{Result, TrackError};
 use crate::track::Track;
 use ndarray::{Array2, ArrayView2};
 
+/// Largest half width of any filter window (delta, regression, moving average), in frames:
+/// 10 s at 100 Hz, far beyond any window in use (1 to 5 frames).
+pub const MAX_HALF_WINDOW: usize = 1000;
+
 /// A centred regression window of odd length `2h + 1`; coefficient `j` weighs frame `t + j - h`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DeltaWindow {
@@ -14,8 +18,18 @@ impl DeltaWindow {
     /// A window from explicit coefficients, as SPTK `delta -d c_-h ... c_h`.
     ///
     /// # Errors
-    /// An even or zero length, or a non-finite coefficient.
+    /// An even or zero length, a half width above [`MAX_HALF_WINDOW`], or a non-finite
+    /// coefficient.
     pub fn new(coeffs: Vec<f64>) -> Result<Self> {
+        if coeffs.len() / 2 > MAX_HALF_WINDOW {
+            return Err(TrackError::Window {
+                detail: format!(
+                    "a delta window of {} coefficients; at most {}",
+                    coeffs.len(),
+                    2 * MAX_HALF_WINDOW + 1
+                ),
+            });
+        }
         if coeffs.is_empty() || coeffs.len() % 2 == 0 {
             return Err(TrackError::Window {
                 detail: format!(
@@ -49,11 +63,13 @@ impl DeltaWindow {
     /// SPTK `delta -r 1 theta` (HTK regression): `c_j = j / (2 sum_{i=1..theta} i^2)`.
     ///
     /// # Errors
-    /// `theta == 0`.
+    /// `theta == 0` or `theta >` [`MAX_HALF_WINDOW`].
     pub fn regression(theta: usize) -> Result<Self> {
-        if theta == 0 {
+        if theta == 0 || theta > MAX_HALF_WINDOW {
             return Err(TrackError::Window {
-                detail: "regression width theta must be >= 1, got 0".into(),
+                detail: format!(
+                    "regression width theta must be in 1..={MAX_HALF_WINDOW}, got {theta}"
+                ),
             });
         }
         let denom: f64 = 2.0 * (1..=theta).map(|i| (i * i) as f64).sum::<f64>();

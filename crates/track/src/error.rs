@@ -9,13 +9,13 @@ pub type Result<T> = std::result::Result<T, TrackError>;
 #[derive(Debug, thiserror::Error)]
 pub enum TrackError {
     /// The frame rate is not a finite positive number.
-    #[error("frame rate must be finite and > 0, got {rate}")]
+    #[error("frame rate must be finite and > 0, got {rate:?}")]
     BadRate {
         /// The rejected rate in frames per second.
         rate: f64,
     },
     /// The start time is not finite.
-    #[error("start time must be finite, got {start}")]
+    #[error("start time must be finite, got {start:?}")]
     BadStart {
         /// The rejected start time in seconds.
         start: f64,
@@ -126,6 +126,24 @@ pub enum TrackError {
         path: PathBuf,
         /// What the npy codec said.
         detail: String,
+    },
+    /// An output path cannot be used: a missing folder, a folder, a collision with an input
+    /// or with another output of the same command.
+    #[error("{path}: {detail}")]
+    Output {
+        /// The output path.
+        path: PathBuf,
+        /// Why it is refused.
+        detail: String,
+    },
+    /// A file's content breaks a track's invariants (the error names the file).
+    #[error("{path}: {source}")]
+    File {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong with its content.
+        #[source]
+        source: Box<TrackError>,
     },
     /// The JSON sidecar of a `.npy` file is missing or wrong.
     #[error("{path}: sidecar: {detail}")]

@@ -13,7 +13,9 @@
 //! - [`contour_smoother`] (openSMILE `cContourSmoother`, `smaWin = 10` is an 11-frame mean)
 //!   and general [`moving_average`] with edge replication.
 //! - [`Normaliser`]: z-scores fitted on training tracks; apply, invert, serde.
-//! - `.npy` storage with a JSON sidecar ([`TrackMeta`]) and [`write_atomic`].
+//! - `.npy` storage with a JSON sidecar ([`TrackMeta`]): a reader whose memory use is bounded
+//!   by the file's size ([`read_matrix_npy`]), pairs checked by a SHA-256 in the sidecar,
+//!   [`write_atomic`] for one file and [`OutputSet`] for all outputs of a command as one unit.
 //!
 //! Rows are frames and columns are features, everywhere.
 //!
@@ -38,16 +40,22 @@
 //! # Ok::<(), hms_track::TrackError>(())
 //! ```
 
+mod commit;
 mod delta;
 mod error;
 mod io;
 mod norm;
+mod npy;
 mod smooth;
 mod track;
 
-pub use delta::{delta, DeltaWindow};
+pub use commit::{temporaries_of, OutputSet};
+pub use delta::{delta, DeltaWindow, MAX_HALF_WINDOW};
 pub use error::{Result, TrackError};
-pub use io::{read_matrix_npy, sidecar_path, write_atomic, write_matrix_npy, TrackMeta};
+pub use io::{
+    read_matrix_npy, sidecar_path, write_atomic, write_matrix_npy, TrackMeta, MAX_SIDECAR_LEN,
+};
 pub use norm::{Normaliser, MIN_STD};
+pub use npy::MAX_HEADER_LEN;
 pub use smooth::{contour_smoother, moving_average};
 pub use track::{align, Aligned, Track};

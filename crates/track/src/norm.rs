@@ -1,7 +1,7 @@
 //! Z-score normalisation fitted on training tracks: apply, invert, serialise.
 
 use crate::error::{Result, TrackError};
-use crate::track::Track;
+use crate::track::{check_finite, names_differ, validate_names, Track};
 use ndarray::{Array1, Array2, ArrayView2, Axis};
 use serde::{Deserialize, Serialize};
 
@@ -12,12 +12,60 @@ pub const MIN_STD: f64 = 1e-12;
 ///
 /// A column that is constant in training keeps its mean and gets std 1, so it maps to 0
 /// instead of dividing by zero; [`Normaliser::constant_columns`] lists those columns.
+///
+/// Invariants (kept by [`Normaliser::fit`] and checked when deserialised): one mean, std and
+/// constant flag per name, unique non-empty names, finite means, finite positive stds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "NormaliserRepr")]
 pub struct Normaliser {
     names: Vec<String>,
     mean: Vec<f64>,
     std: Vec<f64>,
     constant: Vec<bool>,
+}
+
+/// The serialised form of a [`Normaliser`], checked on the way in.
+#[derive(Deserialize)]
+struct NormaliserRepr {
+    names: Vec<String>,
+    mean: Vec<f64>,
+    std: Vec<f64>,
+    constant: Vec<bool>,
+}
+
+impl TryFrom<NormaliserRepr> for Normaliser {
+    type Error = TrackError;
+
+    fn try_from(r: NormaliserRepr) -> Result<Self> {
+        let d = r.names.len();
+        if r.mean.len() != d || r.std.len() != d || r.constant.len() != d {
+            return Err(TrackError::Normaliser {
+                detail: format!(
+                    "{d} names but {} means, {} stds and {} constant flags",
+                    r.mean.len(),
+                    r.std.len(),
+                    r.constant.len()
+                ),
+            });
+        }
+        validate_names(&r.names, d)?;
+        for (j, (&m, &s)) in r.mean.iter().zip(&r.std).enumerate() {
+            if !(m.is_finite() && s.is_finite() && s > 0.0) {
+                return Err(TrackError::Normaliser {
+                    detail: format!(
+                        "column {j} ({:?}) has mean {m} and std {s}; both must be finite and the std > 0",
+                        r.names[j]
+                    ),
+                });
+            }
+        }
+        Ok(Self {
+            names: r.names,
+            mean: r.mean,
+            std: r.std,
+            constant: r.constant,
+        })
+    }
 }
 
 impl Normaliser {
@@ -33,9 +81,8 @@ impl Normaliser {
             if t.names() != first.names() {
                 return Err(TrackError::Normaliser {
                     detail: format!(
-                        "training track {i} has columns [{}], track 0 has [{}]",
-                        t.names().join(", "),
-                        first.names().join(", ")
+                        "training track {i} and track 0 have different columns: {}",
+                        names_differ(t.names(), first.names())
                     ),
                 });
             }
@@ -47,9 +94,11 @@ impl Normaliser {
     /// As [`Normaliser::fit`], on bare matrices with the given column names.
     ///
     /// # Errors
-    /// No rows, or matrices whose widths differ from `names`.
+    /// No rows, matrices whose widths differ from `names`, empty or repeated names, or a
+    /// non-finite value.
     pub fn fit_matrices(xs: &[ArrayView2<'_, f64>], names: Vec<String>) -> Result<Self> {
         let d = names.len();
+        validate_names(&names, d)?;
         let mut count = 0usize;
         let mut mean = Array1::<f64>::zeros(d);
         for (i, x) in xs.iter().enumerate() {
@@ -58,6 +107,9 @@ impl Normaliser {
                     detail: format!("matrix {i} has {} columns, expected {d}", x.ncols()),
                 });
             }
+            check_finite(*x, &names).map_err(|e| TrackError::Normaliser {
+                detail: format!("training matrix {i}: {e}"),
+            })?;
             count += x.nrows();
             mean += &x.sum_axis(Axis(0));
         }
@@ -173,9 +225,8 @@ impl Normaliser {
         if track.names() != self.names.as_slice() {
             return Err(TrackError::Normaliser {
                 detail: format!(
-                    "track has columns [{}], the normaliser was fitted on [{}]",
-                    track.names().join(", "),
-                    self.names.join(", ")
+                    "the track's columns differ from those the normaliser was fitted on: {}",
+                    names_differ(track.names(), &self.names)
                 ),
             });
         }

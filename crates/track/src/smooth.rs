@@ -1,5 +1,6 @@
 //! Moving-average smoothing with edge replication, including openSMILE's cContourSmoother.
 
+use crate::delta::MAX_HALF_WINDOW;
 use crate::error::{Result, TrackError};
 use crate::track::Track;
 use ndarray::{Array2, ArrayView2};
@@ -9,12 +10,20 @@ use ndarray::{Array2, ArrayView2};
 /// `before = 5, after = 4` is `scipy.ndimage.uniform_filter1d(size=10, mode='nearest')`.
 ///
 /// # Errors
-/// An input with no frames.
+/// An input with no frames, or `before` or `after` above [`MAX_HALF_WINDOW`].
 pub fn moving_average(x: ArrayView2<'_, f64>, before: usize, after: usize) -> Result<Array2<f64>> {
     let (t_len, dims) = x.dim();
     if t_len == 0 {
         return Err(TrackError::Empty {
             what: "input to moving_average".into(),
+        });
+    }
+    if before > MAX_HALF_WINDOW || after > MAX_HALF_WINDOW {
+        return Err(TrackError::Window {
+            detail: format!(
+                "moving average over {before} frames before and {after} after; at most \
+                 {MAX_HALF_WINDOW} on each side"
+            ),
         });
     }
     let last = t_len as i64 - 1;
@@ -36,7 +45,7 @@ pub fn moving_average(x: ArrayView2<'_, f64>, before: usize, after: usize) -> Re
 /// openSMILE's `smaWin = 10` is an 11-frame mean, as PIPELINE.md states.
 ///
 /// # Errors
-/// `win == 0` or an input with no frames.
+/// `win == 0`, `win / 2 >` [`MAX_HALF_WINDOW`], or an input with no frames.
 pub fn contour_smoother(x: ArrayView2<'_, f64>, win: usize) -> Result<Array2<f64>> {
     if win == 0 {
         return Err(TrackError::Window {

@@ -14,14 +14,32 @@ const GRID_TOL_FRAMES: f64 = 1e-6;
 /// A multichannel time series: rows are frames, columns are features.
 ///
 /// Frame `t` sits at time `start + t / rate` seconds. Invariants (checked by every
-/// constructor): the rate is finite and positive, the start time is finite, there is one
-/// non-empty, unique name per column, and every value is finite.
+/// constructor, and when deserialised): the rate is finite and positive, the start time is
+/// finite, there is one non-empty, unique name per column, and every value is finite.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "TrackRepr")]
 pub struct Track {
     data: Array2<f64>,
     rate: f64,
     start: f64,
     names: Vec<String>,
+}
+
+/// The serialised form of a [`Track`], checked by [`Track::with_start`] on the way in.
+#[derive(Deserialize)]
+struct TrackRepr {
+    data: Array2<f64>,
+    rate: f64,
+    start: f64,
+    names: Vec<String>,
+}
+
+impl TryFrom<TrackRepr> for Track {
+    type Error = TrackError;
+
+    fn try_from(r: TrackRepr) -> Result<Self> {
+        Track::with_start(r.data, r.rate, r.start, r.names)
+    }
 }
 
 impl Track {
@@ -132,7 +150,7 @@ impl Track {
             .position(|n| n == name)
             .ok_or_else(|| TrackError::UnknownColumn {
                 name: name.to_string(),
-                available: self.names.join(", "),
+                available: name_list(&self.names),
             })
     }
 
@@ -344,6 +362,36 @@ pub fn align(tracks: &[&Track]) -> Result<Aligned> {
         tracks: out,
         trimmed,
     })
+}
+
+/// Names shown in a message before the list is cut short.
+const SHOWN_NAMES: usize = 6;
+
+/// At most a few names, then how many there are in all: `a, b, c, ... (52 columns)`.
+pub(crate) fn name_list(names: &[String]) -> String {
+    if names.len() <= SHOWN_NAMES {
+        return names.join(", ");
+    }
+    format!(
+        "{}, ... ({} columns)",
+        names[..SHOWN_NAMES - 1].join(", "),
+        names.len()
+    )
+}
+
+/// How two column lists differ, in a line: the counts, and the first column that differs.
+pub(crate) fn names_differ(a: &[String], b: &[String]) -> String {
+    let first = a.iter().zip(b).position(|(x, y)| x != y);
+    let at = match first {
+        Some(i) => format!(
+            "; they first differ at column {i}: {:?} vs {:?}",
+            a[i], b[i]
+        ),
+        None if a.len() > b.len() => format!("; the extra columns start with {:?}", a[b.len()]),
+        None if b.len() > a.len() => format!("; the missing columns start with {:?}", b[a.len()]),
+        None => String::new(),
+    };
+    format!("{} columns vs {}{at}", a.len(), b.len())
 }
 
 fn rates_equal(a: f64, b: f64) -> bool {
