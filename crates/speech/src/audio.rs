@@ -1,8 +1,10 @@
-//! Audio in: WAV decoding (hound) with an explicit channel, and resampling to 16 kHz with
-//! rubato's FFT resampler (anti-aliased; delay compensated).
+//! Audio in: WAV decoding (a RIFF chunk walk of our own, then hound) with an explicit channel,
+//! and resampling to 16 kHz with rubato's FFT resampler (anti-aliased; delay compensated).
 
 use crate::error::{Result, SpeechError};
 use rubato::{FftFixedIn, Resampler};
+use std::fs::File;
+use std::io::{BufReader, Read, Seek, SeekFrom};
 use std::path::Path;
 
 /// One channel of a recording, as `f64` samples in [-1, 1) (integers scaled by `2^(bits-1)`,
@@ -21,18 +23,226 @@ pub struct Audio {
     pub format: String,
 }
 
+/// Lowest sample rate [`read_wav`] accepts, in Hz (telephone speech is 8 kHz).
+pub const MIN_SAMPLE_RATE: u32 = 4_000;
+/// Highest sample rate [`read_wav`] accepts, in Hz (the highest common studio rate).
+pub const MAX_SAMPLE_RATE: u32 = 768_000;
+
+/// Longest `fmt ` chunk accepted, in bytes (`WAVE_FORMAT_EXTENSIBLE` needs 40).
+const MAX_FMT_LEN: u32 = 1024;
+
+/// Where the parts of a RIFF/WAVE file are, found by walking its chunks.
+#[derive(Debug, Clone, PartialEq, Eq)]
+struct RiffLayout {
+    /// The body of the `fmt ` chunk.
+    fmt: Vec<u8>,
+    /// Offset of the first data byte.
+    data_offset: u64,
+    /// Bytes of sample data, cut to whole frames.
+    data_len: u32,
+}
+
+/// The fields of a `fmt ` chunk that are checked before decoding.
+#[derive(Debug, Clone, Copy)]
+struct FmtFields {
+    channels: u16,
+    rate: u32,
+    block_align: u16,
+    bits: u16,
+}
+
+fn fmt_fields(fmt: &[u8]) -> FmtFields {
+    let u16_at = |i: usize| u16::from_le_bytes([fmt[i], fmt[i + 1]]);
+    FmtFields {
+        channels: u16_at(2),
+        rate: u32::from_le_bytes([fmt[4], fmt[5], fmt[6], fmt[7]]),
+        block_align: u16_at(12),
+        bits: u16_at(14),
+    }
+}
+
+/// True for a plausible chunk id: four printable ASCII characters.
+fn plausible_id(id: &[u8]) -> bool {
+    id.len() == 4 && id.iter().all(|b| (0x20..=0x7e).contains(b))
+}
+
+/// The 8-byte chunk header (id, little-endian length) at byte `at`.
+fn chunk_header_at<R: Read + Seek>(r: &mut R, at: u64) -> std::result::Result<[u8; 8], String> {
+    let mut h = [0u8; 8];
+    r.seek(SeekFrom::Start(at)).map_err(|e| e.to_string())?;
+    r.read_exact(&mut h).map_err(|e| e.to_string())?;
+    Ok(h)
+}
+
+/// Walks the RIFF chunks of a WAVE file of `file_len` bytes, following RIFF's rule that a
+/// chunk of odd length is followed by one pad byte (and accepting writers that forget the
+/// pad, when the unpadded position is where the next chunk id is). Nothing is allocated from
+/// a length field before it is checked against the file's length.
+fn walk_riff<R: Read + Seek>(r: &mut R, file_len: u64) -> std::result::Result<RiffLayout, String> {
+    if file_len == 0 {
+        return Err("empty file (0 bytes)".into());
+    }
+    let mut head = [0u8; 12];
+    if file_len < 12 {
+        return Err(format!(
+            "not a valid WAV file: {file_len} bytes, too short for a RIFF header"
+        ));
+    }
+    r.read_exact(&mut head).map_err(|e| e.to_string())?;
+    match &head[..4] {
+        b"RIFF" => {}
+        b"RIFX" | b"RF64" | b"BW64" => {
+            return Err(format!(
+                "unsupported WAV variant {:?} (only little-endian RIFF WAVE is read)",
+                String::from_utf8_lossy(&head[..4])
+            ))
+        }
+        _ => return Err("not a valid WAV file: no RIFF tag at the start".into()),
+    }
+    if &head[8..12] != b"WAVE" {
+        return Err("not a valid WAV file: a RIFF file, but not WAVE".into());
+    }
+    let mut pos: u64 = 12;
+    let mut fmt: Option<Vec<u8>> = None;
+    let mut data: Option<(u64, u32)> = None;
+    let mut prev_odd = false;
+    while pos + 8 <= file_len && !(fmt.is_some() && data.is_some()) {
+        let mut h = chunk_header_at(r, pos)?;
+        if prev_odd && !plausible_id(&h[..4]) {
+            // A writer that left out the pad byte: the chunk starts one byte earlier.
+            let alt = chunk_header_at(r, pos - 1)?;
+            if plausible_id(&alt[..4]) {
+                pos -= 1;
+                h = alt;
+            }
+        }
+        let id = [h[0], h[1], h[2], h[3]];
+        let len = u32::from_le_bytes([h[4], h[5], h[6], h[7]]);
+        let body = pos + 8;
+        let end = body + len as u64;
+        let name = String::from_utf8_lossy(&id).into_owned();
+        match &id {
+            b"fmt " => {
+                if fmt.is_some() {
+                    return Err(format!(
+                        "not a valid WAV file: a second fmt chunk at byte {pos}"
+                    ));
+                }
+                if !(16..=MAX_FMT_LEN).contains(&len) {
+                    return Err(format!(
+                        "not a valid WAV file: the fmt chunk declares {len} bytes (16..={MAX_FMT_LEN} expected)"
+                    ));
+                }
+                if end > file_len {
+                    return Err(format!(
+                        "truncated file: the fmt chunk at byte {pos} declares {len} bytes, the file ends at byte {file_len}"
+                    ));
+                }
+                let mut b = vec![0u8; len as usize];
+                r.read_exact(&mut b).map_err(|e| e.to_string())?;
+                fmt = Some(b);
+            }
+            b"data" => {
+                if data.is_some() {
+                    return Err(format!(
+                        "not a valid WAV file: a second data chunk at byte {pos}"
+                    ));
+                }
+                if end > file_len {
+                    return Err(format!(
+                        "truncated: the data chunk declares {len} bytes, the file holds {} after its header",
+                        file_len - body
+                    ));
+                }
+                data = Some((body, len));
+            }
+            _ => {
+                if end > file_len {
+                    return Err(format!(
+                        "not a valid WAV file: chunk {name:?} at byte {pos} declares {len} bytes, past the end of the file ({file_len} bytes)"
+                    ));
+                }
+            }
+        }
+        prev_odd = len % 2 == 1;
+        pos = end + u64::from(prev_odd);
+    }
+    let Some(fmt) = fmt else {
+        return Err("not a valid WAV file: no fmt chunk".into());
+    };
+    let Some((data_offset, data_len)) = data else {
+        return Err("not a valid WAV file: no data chunk".into());
+    };
+    let f = fmt_fields(&fmt);
+    if f.channels == 0 {
+        return Err("not a valid WAV file: the fmt chunk declares 0 channels".into());
+    }
+    if f.block_align == 0 || !f.block_align.is_multiple_of(f.channels) || f.bits == 0 {
+        return Err(format!(
+            "not a valid WAV file: fmt declares {} channels of {} bits in blocks of {} bytes",
+            f.channels, f.bits, f.block_align
+        ));
+    }
+    // A partial frame at the end (an odd stray byte, a cut file) is dropped, as other readers do.
+    let data_len = data_len - data_len % u32::from(f.block_align);
+    Ok(RiffLayout {
+        fmt,
+        data_offset,
+        data_len,
+    })
+}
+
+/// A minimal RIFF header of just `fmt ` and `data`, which hound reads correctly.
+fn clean_header(layout: &RiffLayout) -> Vec<u8> {
+    let fmt_len = layout.fmt.len() as u32;
+    let pad = fmt_len % 2;
+    let riff_len = 4 + 8 + fmt_len + pad + 8 + layout.data_len;
+    let mut h = Vec::with_capacity(44 + layout.fmt.len());
+    h.extend_from_slice(b"RIFF");
+    h.extend_from_slice(&riff_len.to_le_bytes());
+    h.extend_from_slice(b"WAVEfmt ");
+    h.extend_from_slice(&fmt_len.to_le_bytes());
+    h.extend_from_slice(&layout.fmt);
+    if pad == 1 {
+        h.push(0);
+    }
+    h.extend_from_slice(b"data");
+    h.extend_from_slice(&layout.data_len.to_le_bytes());
+    h
+}
+
 /// Reads channel `channel` (0-based) of a WAV file: 8/16/24/32-bit integer or 32-bit float,
-/// any rate, any channel count.
+/// rates from [`MIN_SAMPLE_RATE`] to [`MAX_SAMPLE_RATE`], any channel count.
+///
+/// The RIFF chunks are walked here (pad bytes after odd-sized chunks such as `LIST` are
+/// honoured, and every length is checked against the file's size before anything is
+/// allocated); hound then decodes the `fmt ` and `data` chunks. Memory use is bounded by the
+/// file's size.
 ///
 /// # Errors
-/// A missing, empty, truncated or non-WAV file; an unsupported format; a channel out of
-/// range; a non-finite float sample. Messages name the file.
+/// A missing, empty, truncated or non-WAV file; a chunk that claims more bytes than the file
+/// holds; an unsupported format; a sample rate out of range; a channel out of range; a
+/// non-finite float sample. Messages name the file.
 pub fn read_wav(path: &Path, channel: usize) -> Result<Audio> {
     let wav_err = |detail: String| SpeechError::Wav {
         path: path.to_path_buf(),
         detail,
     };
-    let mut reader = hound::WavReader::open(path).map_err(|e| wav_err(describe(&e)))?;
+    let file = File::open(path).map_err(|e| wav_err(e.to_string()))?;
+    let file_len = file.metadata().map_err(|e| wav_err(e.to_string()))?.len();
+    let mut file = BufReader::new(file);
+    let layout = walk_riff(&mut file, file_len).map_err(wav_err)?;
+    let f = fmt_fields(&layout.fmt);
+    if !(MIN_SAMPLE_RATE..=MAX_SAMPLE_RATE).contains(&f.rate) {
+        return Err(wav_err(format!(
+            "sample rate {} Hz is outside the supported {MIN_SAMPLE_RATE}..={MAX_SAMPLE_RATE} Hz",
+            f.rate
+        )));
+    }
+    file.seek(SeekFrom::Start(layout.data_offset))
+        .map_err(|e| wav_err(e.to_string()))?;
+    let view = std::io::Cursor::new(clean_header(&layout)).chain(file.take(layout.data_len as u64));
+    let mut reader = hound::WavReader::new(view).map_err(|e| wav_err(describe(&e)))?;
     let spec = reader.spec();
     let channels = spec.channels as usize;
     if channel >= channels {
@@ -42,6 +252,7 @@ pub fn read_wav(path: &Path, channel: usize) -> Result<Audio> {
             channels,
         });
     }
+    // Bounded: the data chunk was checked against the file's length.
     let declared = reader.duration() as usize;
     let format;
     let mut samples = Vec::with_capacity(declared);

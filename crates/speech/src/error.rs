@@ -86,6 +86,12 @@ pub enum SpeechError {
         #[source]
         source: Box<SpeechError>,
     },
+    /// An EMA track does not fit the audio.
+    #[error("EMA: {detail}")]
+    Ema {
+        /// The lengths, times and frames involved.
+        detail: String,
+    },
     /// FFT planning or execution failed.
     #[error("FFT: {0}")]
     Fft(String),

@@ -81,7 +81,7 @@ mod opensmile;
 #[cfg(target_arch = "x86_64")]
 mod simd;
 
-pub use audio::{read_wav, resample, Audio};
+pub use audio::{read_wav, resample, Audio, MAX_SAMPLE_RATE, MIN_SAMPLE_RATE};
 pub use error::{Result, SpeechError};
 pub use frame::{
     blackman_sptk, centred_count, centred_frame, hamming, left_count, FRAME_LEN, HOP, RATE,
@@ -100,6 +100,10 @@ use rayon::prelude::*;
 /// changes c1..c12 of speech frames by far less than the SPTK/pysptk agreement (see the
 /// crate's tests). Set 0 for exact SPTK behaviour.
 pub const DEFAULT_MCEP_FLOOR: f64 = 1e-12;
+
+/// Frames an EMA track may lack at the end of the audio (rounding of the two streams'
+/// lengths); the output is then cut to the EMA's length. A shorter EMA is an error.
+pub const EMA_SLACK_FRAMES: usize = 5;
 
 /// Names of the 12 EMA columns (x, y of upper lip, lower lip, jaw, tongue tip, body, dorsum).
 pub const EMA_COLUMNS: [&str; 12] = [
@@ -275,10 +279,12 @@ impl Frontend {
     }
 
     /// As [`Frontend::extract`], with an optional EMA track (frames x 12, on the same 100 Hz
-    /// grid; trimmed to the common length) giving the paper's 52 columns.
+    /// grid from 0 s; both are cut to the common length, and the EMA may lack at most
+    /// [`EMA_SLACK_FRAMES`] frames at the end) giving the paper's 52 columns.
     ///
     /// # Errors
-    /// As [`Frontend::extract`], and an EMA track that is not 12 columns at 100 Hz.
+    /// As [`Frontend::extract`], and an EMA track that is not 12 columns at 100 Hz, does not
+    /// start at 0 s, or covers too few frames.
     pub fn extract_with_ema(
         &self,
         samples: &[f64],
@@ -301,7 +307,7 @@ impl Frontend {
     /// Smoothing, column naming and deltas on analysed frames.
     ///
     /// # Errors
-    /// An EMA track of the wrong shape or rate.
+    /// An EMA track of the wrong shape, rate or start, or one that covers too few frames.
     pub fn assemble(&self, f: &FrameFeatures, ema: Option<&Track>) -> Result<Track> {
         let t_len = f.mcep.nrows();
         let m = self.cfg.mcep.order;
@@ -325,6 +331,29 @@ impl Frontend {
                     name: "ema",
                     value: format!("{} columns at {} Hz", ema.n_dims(), ema.rate()),
                     why: "the EMA stream must have 12 columns at 100 Hz",
+                });
+            }
+            if (ema.start() * 100.0).abs() > 1e-6 {
+                return Err(SpeechError::Ema {
+                    detail: format!(
+                        "the EMA track starts at {} s, the speech frames at 0 s; cut or shift it \
+                         onto the speech grid first",
+                        ema.start()
+                    ),
+                });
+            }
+            if ema.n_frames() + EMA_SLACK_FRAMES < t_len {
+                return Err(SpeechError::Ema {
+                    detail: format!(
+                        "the EMA track covers {} frames ({:.2} s), the audio {t_len} frames \
+                         ({:.2} s): frames {}.. (from {:.2} s) have no EMA; at most \
+                         {EMA_SLACK_FRAMES} frames may be missing at the end",
+                        ema.n_frames(),
+                        ema.n_frames() as f64 / 100.0,
+                        t_len as f64 / 100.0,
+                        ema.n_frames(),
+                        ema.n_frames() as f64 / 100.0
+                    ),
                 });
             }
             let n = t_len.min(ema.n_frames());
