@@ -81,6 +81,15 @@ pub enum CcaError {
         /// The allowed range.
         why: &'static str,
     },
+    /// A [`crate::GlobalCca`] whose parts do not fit together (built by hand or loaded).
+    #[error("inconsistent CCA coefficients: {detail}")]
+    Inconsistent {
+        /// The sizes that differ.
+        detail: String,
+    },
+    /// A matrix that should be contiguous after `as_standard_layout` is not.
+    #[error("internal error: a standard-layout matrix is not contiguous")]
+    Layout,
     /// LAPACK failed.
     #[error("linear algebra failed: {0}")]
     Linalg(#[from] ndarray_linalg::error::LinalgError),

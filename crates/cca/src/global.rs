@@ -45,6 +45,44 @@ impl GlobalCca {
     pub fn n_pairs(&self) -> usize {
         self.correlations.len()
     }
+
+    /// Checks that the parts fit together: `d` correlations in `[0, 1]`, `a` p x d, `b`
+    /// q x d, `p` X means and `q` Y means, all finite (the fields are public, so a value built
+    /// by hand or deserialised is checked before use).
+    ///
+    /// # Errors
+    /// [`CcaError::Inconsistent`] with the sizes.
+    pub fn check(&self) -> Result<()> {
+        let d = self.correlations.len();
+        let bad = |detail: String| Err(CcaError::Inconsistent { detail });
+        if d == 0 || self.a.ncols() != d || self.b.ncols() != d {
+            return bad(format!(
+                "{d} correlations, A has {} columns and B {}",
+                self.a.ncols(),
+                self.b.ncols()
+            ));
+        }
+        if self.x_mean.len() != self.a.nrows() || self.y_mean.len() != self.b.nrows() {
+            return bad(format!(
+                "A has {} rows for {} X means, B {} rows for {} Y means",
+                self.a.nrows(),
+                self.x_mean.len(),
+                self.b.nrows(),
+                self.y_mean.len()
+            ));
+        }
+        if !self.a.iter().all(|x| x.is_finite())
+            || !self.b.iter().all(|x| x.is_finite())
+            || !self.x_mean.iter().all(|x| x.is_finite())
+            || !self.y_mean.iter().all(|x| x.is_finite())
+            || !self.correlations.iter().all(|r| (0.0..=1.0).contains(r))
+        {
+            return bad(
+                "a coefficient or mean is not finite, or a correlation is outside [0, 1]".into(),
+            );
+        }
+        Ok(())
+    }
 }
 
 /// Global CCA of `x` (n x p) and `y` (n x q), rows are frames.
@@ -78,8 +116,8 @@ where
         });
     }
     let d = p.min(q);
-    let (x_mean, xc) = centre_columns(x.view());
-    let (y_mean, yc) = centre_columns(y.view());
+    let (x_mean, xc) = centre_columns(x.view())?;
+    let (y_mean, yc) = centre_columns(y.view())?;
     let (qx, rx) = thin_qr(xc, "X")?;
     let (qy, ry) = thin_qr(yc, "Y")?;
     // Qx^T Qy, p x q; qx and qy hold the Q columns as contiguous rows.
@@ -155,10 +193,10 @@ pub(crate) fn check_matrix(x: ArrayView2<'_, f64>, which: &'static str) -> Resul
 }
 
 /// Column means and the centred data, transposed: row `j` of the result is column `j`.
-fn centre_columns(x: ArrayView2<'_, f64>) -> (Array1<f64>, Array2<f64>) {
+fn centre_columns(x: ArrayView2<'_, f64>) -> Result<(Array1<f64>, Array2<f64>)> {
     let (n, p) = x.dim();
     let xs = x.as_standard_layout();
-    let flat = xs.as_slice().unwrap_or(&[]);
+    let flat = standard_slice(&xs)?;
     let mut mean = vec![0.0_f64; p];
     for row in flat.chunks_exact(p.max(1)) {
         for (m, &v) in mean.iter_mut().zip(row) {
@@ -172,8 +210,15 @@ fn centre_columns(x: ArrayView2<'_, f64>) -> (Array1<f64>, Array2<f64>) {
             ct[j * n + t] = row[j] - mean[j];
         }
     }
-    let ct = Array2::from_shape_vec((p, n), ct).unwrap_or_else(|_| Array2::zeros((p, n)));
-    (Array1::from(mean), ct)
+    let ct = Array2::from_shape_vec((p, n), ct)
+        .map_err(|e| CcaError::Linalg(ndarray_linalg::error::LinalgError::Shape(e)))?;
+    Ok((Array1::from(mean), ct))
+}
+
+/// The elements of a standard-layout (C order, contiguous) matrix as one slice. Never fails
+/// on the result of `as_standard_layout`; a typed error instead of an empty slice if it did.
+pub(crate) fn standard_slice<'a>(x: &'a ndarray::CowArray<'_, f64, Ix2>) -> Result<&'a [f64]> {
+    x.as_slice().ok_or(CcaError::Layout)
 }
 
 /// Dot product of two equally long slices, in a vectorisable form (eight accumulators).

@@ -52,7 +52,7 @@ pub use global::{global_cca, GlobalCca};
 pub use local::{local_cca, LocalCca, LocalCcaConfig};
 pub use metrics::{
     columnwise_correlation, derivative_magnitudes, frechet_distance, hellinger_histograms,
-    motion_stats, HistogramComparison, MotionStats,
+    motion_stats, HistogramComparison, MotionStats, MAX_BINS, MAX_FRECHET_DIMS, RATE_RANGE,
 };
 
 #[cfg(test)]

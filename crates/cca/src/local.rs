@@ -2,15 +2,16 @@
 //! computed from compensated running sums in O(T d), not window by window.
 
 use crate::error::{CcaError, Result};
-use crate::global::{check_pair, GlobalCca};
+use crate::global::{check_pair, standard_slice, GlobalCca};
 use ndarray::{Array1, Array2, ArrayBase, ArrayView1, ArrayView2, Data, Ix2};
 use serde::{Deserialize, Serialize};
 
 /// Window variance (of unit-variance variates) at most this, per frame, counts as constant.
 const DEGENERATE_VAR: f64 = 1e-12;
 
-/// Parameters of local CCA, validated by [`LocalCcaConfig::new`].
+/// Parameters of local CCA, validated by [`LocalCcaConfig::new`] (also when deserialised).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(try_from = "LocalCcaRepr")]
 pub struct LocalCcaConfig {
     window: usize,
     hop: usize,
@@ -23,6 +24,21 @@ impl Default for LocalCcaConfig {
             window: 300,
             hop: 1,
         }
+    }
+}
+
+/// The serialised form of a [`LocalCcaConfig`], checked by [`LocalCcaConfig::new`].
+#[derive(Deserialize)]
+struct LocalCcaRepr {
+    window: usize,
+    hop: usize,
+}
+
+impl TryFrom<LocalCcaRepr> for LocalCcaConfig {
+    type Error = CcaError;
+
+    fn try_from(r: LocalCcaRepr) -> Result<Self> {
+        LocalCcaConfig::new(r.window, r.hop)
     }
 }
 
@@ -115,6 +131,7 @@ where
             got: y.ncols(),
         });
     }
+    cca.check()?;
     let t_len = x.nrows();
     let w = config.window;
     if t_len < w {
@@ -126,8 +143,8 @@ where
     }
     let d = cca.n_pairs();
     // Variates of the centred data: zero mean overall, so the running sums stay well scaled.
-    let u = variates(x.view(), &cca.x_mean, &cca.a);
-    let v = variates(y.view(), &cca.y_mean, &cca.b);
+    let u = variates(x.view(), &cca.x_mean, &cca.a)?;
+    let v = variates(y.view(), &cca.y_mean, &cca.b)?;
     let starts: Vec<usize> = (0..=t_len - w).step_by(config.hop).collect();
     let n_win = starts.len();
     let mut per_window = Array1::<f64>::zeros(n_win);
@@ -157,11 +174,11 @@ where
 }
 
 /// Canonical variates `(x - mean) A`, transposed: row `i` is variate `i` over all frames.
-fn variates(x: ArrayView2<'_, f64>, mean: &Array1<f64>, a: &Array2<f64>) -> Array2<f64> {
+fn variates(x: ArrayView2<'_, f64>, mean: &Array1<f64>, a: &Array2<f64>) -> Result<Array2<f64>> {
     let (n, p) = x.dim();
     let d = a.ncols();
     let xs = x.as_standard_layout();
-    let flat = xs.as_slice().unwrap_or(&[]);
+    let flat = standard_slice(&xs)?;
     let mut out = vec![0.0_f64; d * n];
     let mut centred = vec![0.0_f64; p];
     for (t, row) in flat.chunks_exact(p.max(1)).enumerate() {
@@ -176,7 +193,8 @@ fn variates(x: ArrayView2<'_, f64>, mean: &Array1<f64>, a: &Array2<f64>) -> Arra
             out[i * n + t] = s;
         }
     }
-    Array2::from_shape_vec((d, n), out).unwrap_or_else(|_| Array2::zeros((d, n)))
+    Array2::from_shape_vec((d, n), out)
+        .map_err(|e| CcaError::Linalg(ndarray_linalg::error::LinalgError::Shape(e)))
 }
 
 /// One Neumaier-compensated running sum.

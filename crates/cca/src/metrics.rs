@@ -19,12 +19,23 @@ pub struct MotionStats {
     pub mean_jerk: f64,
 }
 
+/// Frame rates the motion metrics accept, in frames per second (motion capture runs at
+/// 30 to 1,000 Hz; the paper's tracks at 100 Hz).
+pub const RATE_RANGE: std::ops::RangeInclusive<f64> = 1.0..=10_000.0;
+
+/// Most histogram bins [`hellinger_histograms`] accepts.
+pub const MAX_BINS: usize = 100_000;
+
+/// Largest `window * columns` [`frechet_distance`] accepts: the Gaussians then have at most
+/// 1,024 dimensions (an 8 MiB covariance), and the windows take at most 8 KiB per frame.
+pub const MAX_FRECHET_DIMS: usize = 1024;
+
 fn check_rate(rate: f64) -> Result<()> {
-    if !(rate.is_finite() && rate > 0.0) {
+    if !RATE_RANGE.contains(&rate) {
         return Err(CcaError::Parameter {
             name: "rate",
-            value: rate.to_string(),
-            why: "the frame rate must be finite and > 0",
+            value: format!("{rate:?}"),
+            why: "the frame rate must lie in 1..=10000 frames per second",
         });
     }
     Ok(())
@@ -34,7 +45,7 @@ fn check_rate(rate: f64) -> Result<()> {
 /// `rate^order`: `order` 1 is speed, 2 acceleration, 3 jerk. Length `T - order`.
 ///
 /// # Errors
-/// A bad rate, `order` not in 1..=3, or too few frames.
+/// A rate outside [`RATE_RANGE`], `order` not in 1..=3, or too few frames.
 pub fn derivative_magnitudes(
     x: ArrayView2<'_, f64>,
     rate: f64,
@@ -112,7 +123,8 @@ pub struct HistogramComparison {
 /// the last bin.
 ///
 /// # Errors
-/// As [`derivative_magnitudes`], different column counts, `bins == 0` or a bad `upper`.
+/// As [`derivative_magnitudes`], different column counts, `bins` outside `1..=`[`MAX_BINS`]
+/// or a bad `upper`.
 pub fn hellinger_histograms(
     original: ArrayView2<'_, f64>,
     synthesised: ArrayView2<'_, f64>,
@@ -128,11 +140,11 @@ pub fn hellinger_histograms(
             got: synthesised.ncols(),
         });
     }
-    if bins == 0 {
+    if bins == 0 || bins > MAX_BINS {
         return Err(CcaError::Parameter {
             name: "bins",
-            value: "0".into(),
-            why: "a histogram needs at least one bin",
+            value: bins.to_string(),
+            why: "a histogram needs 1..=100000 bins",
         });
     }
     let mo = derivative_magnitudes(original, rate, order)?;
@@ -182,8 +194,9 @@ pub fn hellinger_histograms(
 /// The two motions may differ in length.
 ///
 /// # Errors
-/// Different column counts, non-finite values, `window == 0`, `hop == 0`, fewer than two
-/// windows in either motion, or an eigen-decomposition failure.
+/// Different column counts, non-finite values, `window == 0`, `hop == 0`,
+/// `window * columns >` [`MAX_FRECHET_DIMS`], fewer than two windows in either motion, or an
+/// eigen-decomposition failure.
 pub fn frechet_distance(
     original: ArrayView2<'_, f64>,
     synthesised: ArrayView2<'_, f64>,
@@ -204,6 +217,13 @@ pub fn frechet_distance(
             name: if window == 0 { "window" } else { "hop" },
             value: "0".into(),
             why: "window and hop must be at least 1 frame",
+        });
+    }
+    if window.saturating_mul(original.ncols()) > MAX_FRECHET_DIMS {
+        return Err(CcaError::Parameter {
+            name: "window",
+            value: format!("{window} (x {} columns)", original.ncols()),
+            why: "window x columns must be at most 1024 (the dimension of the fitted Gaussians)",
         });
     }
     let (m1, s1) = window_gaussian(original, window, hop)?;

@@ -120,18 +120,43 @@ fn check_finite(x: ArrayView2<'_, f64>, what: &'static str) -> Result<()> {
 const MIN_STD: f64 = 1e-12;
 
 /// Per-column training standard deviations, to rescale synthesised motion to.
+///
+/// Invariant (kept by the constructors and checked when deserialised): at least one column,
+/// every std finite and above 1e-12.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "RescalerRepr")]
 pub struct VarianceRescaler {
     train_std: Array1<f64>,
+}
+
+/// The serialised form of a [`VarianceRescaler`], checked by [`VarianceRescaler::from_std`].
+#[derive(Deserialize)]
+struct RescalerRepr {
+    train_std: Array1<f64>,
+}
+
+impl TryFrom<RescalerRepr> for VarianceRescaler {
+    type Error = PostError;
+
+    fn try_from(r: RescalerRepr) -> Result<Self> {
+        VarianceRescaler::from_std(r.train_std)
+    }
 }
 
 impl VarianceRescaler {
     /// Fits on training motion (frames x columns), population std (ddof 0).
     ///
     /// # Errors
-    /// Fewer than 2 frames, non-finite values, or a constant column.
+    /// No columns, fewer than 2 frames, non-finite values, or a constant column.
     pub fn fit(train: ArrayView2<'_, f64>) -> Result<Self> {
         check_finite(train, "training motion")?;
+        if train.ncols() == 0 {
+            return Err(PostError::Parameter {
+                name: "columns",
+                value: 0,
+                why: "a rescaler needs at least one column",
+            });
+        }
         if train.nrows() < 2 {
             return Err(PostError::TooShort {
                 what: "variance statistics",
@@ -153,8 +178,15 @@ impl VarianceRescaler {
     /// Builds a rescaler from known training standard deviations.
     ///
     /// # Errors
-    /// A non-positive or non-finite value.
+    /// No columns, or a non-positive or non-finite value.
     pub fn from_std(train_std: Array1<f64>) -> Result<Self> {
+        if train_std.is_empty() {
+            return Err(PostError::Parameter {
+                name: "train_std",
+                value: 0,
+                why: "a rescaler needs at least one column",
+            });
+        }
         if let Some((column, &std)) = train_std
             .iter()
             .enumerate()
@@ -221,6 +253,9 @@ pub enum Edge {
     Nearest,
 }
 
+/// Longest Savitzky-Golay window accepted, in frames (10 s at 100 Hz; the paper uses 11).
+pub const MAX_SAVGOL_WINDOW: usize = 1001;
+
 /// A Savitzky-Golay smoother: polynomial order `p` over an odd window of `w` frames.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SavitzkyGolay {
@@ -239,16 +274,17 @@ impl SavitzkyGolay {
         Self::new(11, 3)
     }
 
-    /// A smoother of odd `window` and polynomial `order < window`.
+    /// A smoother of odd `window` (at most [`MAX_SAVGOL_WINDOW`] frames) and polynomial
+    /// `order < window`.
     ///
     /// # Errors
-    /// An even or zero window, or `order >= window`.
+    /// An even or zero window, one above [`MAX_SAVGOL_WINDOW`], or `order >= window`.
     pub fn new(window: usize, order: usize) -> Result<Self> {
-        if window == 0 || window % 2 == 0 {
+        if window == 0 || window % 2 == 0 || window > MAX_SAVGOL_WINDOW {
             return Err(PostError::Parameter {
                 name: "window",
                 value: window,
-                why: "the Savitzky-Golay window must be odd and >= 1",
+                why: "the Savitzky-Golay window must be odd, in 1..=1001 frames",
             });
         }
         if order >= window {

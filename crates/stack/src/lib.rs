@@ -60,11 +60,16 @@ pub enum StackError {
     Track(#[from] TrackError),
 }
 
+/// Most context frames on either side [`stack_matrix`] accepts (10 s at 100 Hz; the paper
+/// uses 5 and 20).
+pub const MAX_CONTEXT: usize = 1000;
+
 /// Stacks `x` (frames x dims) over `t-before ..= t+after` with edge replication; the output is
 /// frames x `dims * (before + after + 1)`, offset-major.
 ///
 /// # Errors
-/// An input with no frames or columns.
+/// An input with no frames or columns, `before` or `after` above [`MAX_CONTEXT`], or an
+/// output too large to allocate (reported, not aborted on).
 pub fn stack_matrix(x: ArrayView2<'_, f64>, before: usize, after: usize) -> Result<Array2<f64>> {
     let (t_len, dims) = x.dim();
     if t_len == 0 || dims == 0 {
@@ -73,9 +78,30 @@ pub fn stack_matrix(x: ArrayView2<'_, f64>, before: usize, after: usize) -> Resu
             columns: dims,
         });
     }
+    if before > MAX_CONTEXT || after > MAX_CONTEXT {
+        return Err(StackError::Window {
+            detail: format!(
+                "context of {before} frames before and {after} after; at most {MAX_CONTEXT} on each side"
+            ),
+        });
+    }
     let n_off = before + after + 1;
     let last = t_len as i64 - 1;
-    let mut out = Array2::<f64>::zeros((t_len, dims * n_off));
+    let too_large = || StackError::Window {
+        detail: format!(
+            "stacking {t_len} frames x {dims} columns over {n_off} offsets needs more memory than \
+             can be allocated"
+        ),
+    };
+    let width = dims.checked_mul(n_off).ok_or_else(too_large)?;
+    let len = t_len
+        .checked_mul(width)
+        .filter(|n| n.checked_mul(8).is_some_and(|b| b <= isize::MAX as usize))
+        .ok_or_else(too_large)?;
+    let mut buf: Vec<f64> = Vec::new();
+    buf.try_reserve_exact(len).map_err(|_| too_large())?;
+    buf.resize(len, 0.0);
+    let mut out = Array2::from_shape_vec((t_len, width), buf).map_err(|_| too_large())?;
     for t in 0..t_len {
         let mut row = out.row_mut(t);
         for k in 0..n_off {

@@ -95,3 +95,13 @@ fn names_and_errors() {
         vec![0..300, 300..600]
     );
 }
+
+#[test]
+fn contexts_that_ask_for_gigabytes_are_refused() {
+    let x = Array2::<f64>::zeros((100, 52));
+    let e = stack_matrix(x.view(), 1_000_000_000, 5).unwrap_err();
+    assert!(e.to_string().contains("at most 1000"), "{e}");
+    assert!(stack_matrix(x.view(), usize::MAX, usize::MAX).is_err());
+    let s = stack_matrix(x.view(), hms_stack::MAX_CONTEXT, 0).unwrap();
+    assert_eq!(s.ncols(), 52 * 1001);
+}
