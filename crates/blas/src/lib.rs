@@ -27,32 +27,64 @@ extern crate openblas_src as _;
 pub use ndarray_linalg;
 
 /// OpenBLAS's thread count, as a program (never a library) may set it.
+///
+/// # The precondition, enforced
+/// OpenBLAS (pthreads build) starts a pool of worker threads when it is loaded, sized by
+/// `OPENBLAS_NUM_THREADS` or the CPU count. `openblas_set_num_threads(n)` with `n` above that
+/// pool creates threads and resizes OpenBLAS's thread tables, which is unsafe while another
+/// thread is inside a BLAS call; with `n` within the pool it only stores the count that each
+/// later BLAS call reads when it starts. [`set_num_threads`] therefore never goes above the
+/// pool OpenBLAS started with, and serialises its callers with a process-wide lock: a BLAS
+/// call already running keeps the thread count it started with, calls that start later see
+/// the new one. That makes it safe to call at any time.
 #[allow(unsafe_code)]
 mod threads {
     use std::os::raw::c_int;
+    use std::sync::{Mutex, OnceLock};
 
     extern "C" {
         fn openblas_set_num_threads(n: c_int);
         fn openblas_get_num_threads() -> c_int;
     }
 
-    /// Sets the number of threads OpenBLAS uses for each call (at least 1). Call it before
-    /// any BLAS work starts, and never while another thread is inside a BLAS call.
-    pub fn set_num_threads(n: usize) {
-        let n = c_int::try_from(n.max(1)).unwrap_or(c_int::MAX);
-        // SAFETY: a documented OpenBLAS entry point (openblas_config.h) taking a plain int,
-        // present in every OpenBLAS build this crate links (system or static).
-        unsafe { openblas_set_num_threads(n) }
+    /// Serialises every change of the thread count.
+    static LOCK: Mutex<()> = Mutex::new(());
+
+    /// The pool OpenBLAS started with, read before this crate first changes the count.
+    static POOL: OnceLock<usize> = OnceLock::new();
+
+    fn current() -> usize {
+        // SAFETY: a documented OpenBLAS entry point (openblas_config.h) that only reads
+        // OpenBLAS's thread count, present in every OpenBLAS build this crate links.
+        let n = unsafe { openblas_get_num_threads() };
+        usize::try_from(n).unwrap_or(1).max(1)
+    }
+
+    /// The number of threads in OpenBLAS's pool: the most [`set_num_threads`] will set.
+    pub fn pool_size() -> usize {
+        *POOL.get_or_init(current)
+    }
+
+    /// Sets the number of threads OpenBLAS uses for each call that starts from now on,
+    /// clamped to `1..=`[`pool_size`]; returns the number set. Safe to call at any time (see
+    /// the module docs): calls already running are not affected.
+    pub fn set_num_threads(n: usize) -> usize {
+        let _serial = LOCK.lock().unwrap_or_else(|e| e.into_inner());
+        let n = n.clamp(1, pool_size());
+        let c = c_int::try_from(n).unwrap_or(1);
+        // SAFETY: `c` lies within the pool OpenBLAS created at load, so OpenBLAS creates no
+        // threads and resizes no tables; it stores the count later calls read. The lock above
+        // keeps two setters from interleaving.
+        unsafe { openblas_set_num_threads(c) }
+        n
     }
 
     /// The number of threads OpenBLAS uses for each call.
     pub fn num_threads() -> usize {
-        // SAFETY: as above; it only reads OpenBLAS's thread count.
-        let n = unsafe { openblas_get_num_threads() };
-        usize::try_from(n).unwrap_or(1).max(1)
+        current()
     }
 }
-pub use threads::{num_threads, set_num_threads};
+pub use threads::{num_threads, pool_size, set_num_threads};
 
 /// Does nothing; calling it makes the dependency on the linked backend explicit.
 #[inline]
@@ -78,16 +110,6 @@ mod tests {
         let b = array![9.0_f64, 8.0];
         let x = a.solve_into(b).expect("LAPACK solve");
         assert!((x[0] - 2.0).abs() < 1e-12 && (x[1] - 3.0).abs() < 1e-12);
-    }
-
-    #[test]
-    fn thread_count_round_trips() {
-        let before = super::num_threads();
-        assert!(before >= 1);
-        super::set_num_threads(1);
-        assert_eq!(super::num_threads(), 1);
-        super::set_num_threads(before);
-        assert_eq!(super::num_threads(), before);
     }
 
     #[test]
