@@ -169,6 +169,12 @@ impl OutputSet {
         if dest.is_dir() {
             return Err(out_err(dest, "is a folder; give a file name"));
         }
+        if std::fs::metadata(dest).is_ok_and(|m| !m.is_file()) {
+            return Err(out_err(
+                dest,
+                "exists and is not a regular file (a device, pipe or socket); refusing to replace it",
+            ));
+        }
         if let Some((input, _)) = self.inputs.iter().find(|(_, i)| i.same(&id)) {
             return Err(out_err(
                 dest,
@@ -282,6 +288,16 @@ impl OutputSet {
                 "was reserved but never written; nothing was replaced",
             ));
         }
+        // The files being replaced stay open until every rename is done: the renames then only
+        // swap names, and freeing the old files' blocks (slow on some file systems: about 4 ms
+        // per file on ext4 mounted with `discard`) happens afterwards, outside the window in
+        // which an interruption would leave some targets new and others old.
+        let replaced: Vec<File> = self
+            .targets
+            .iter()
+            .filter(|t| std::fs::metadata(&t.dest).is_ok_and(|m| m.is_file()))
+            .filter_map(|t| File::open(&t.dest).ok())
+            .collect();
         let mut folders: Vec<PathBuf> = Vec::new();
         for t in &mut self.targets {
             let Some(tmp) = t.tmp.as_ref() else { continue };
@@ -295,6 +311,7 @@ impl OutputSet {
                 folders.push(folder);
             }
         }
+        drop(replaced);
         for folder in folders {
             // Makes the renames durable. Some file systems cannot sync a folder; the renames
             // have happened either way, so that is not reported as a failure.

@@ -299,6 +299,9 @@ fn output_paths_that_collide_are_refused_before_anything_is_written() {
     assert!(set.reserve(&d).is_err());
     let e = set.reserve(&d.join("missing/o.npy")).unwrap_err();
     assert!(e.to_string().contains("missing"), "{e}");
+    // A device is never replaced by a file (as root, `--out /dev/null` would have).
+    #[cfg(unix)]
+    assert!(OutputSet::new().reserve(Path::new("/dev/null")).is_err());
     // Committing a reserved but unwritten target replaces nothing.
     assert!(set.commit().is_err());
     assert_eq!(std::fs::read(&input).unwrap(), b"input");
