@@ -1,12 +1,24 @@
 //! `cargo xtask cca`: global and local CCA plus motion metrics of an original and a
 //! synthesised head-motion matrix (`.npy`, frames x angles).
+//!
+//! A sidecar `.json` next to an input (as `features`, `head-motion` and `experiment` write
+//! them) is used: its hash must match the matrix, its column names appear in messages, and
+//! its frame rate is the one used (a `--rate` that disagrees is refused). Without sidecars
+//! the rate is `--rate`, or 100 frames per second. Inputs are checked for non-finite values
+//! and constant columns first, so that every error names the file and the column.
 
-use anyhow::{bail, Context, Result};
+use anyhow::{anyhow, bail, Context, Result};
 use hms_cca::{
-    frechet_distance, global_cca, hellinger_histograms, local_cca, motion_stats, LocalCcaConfig,
+    frechet_distance, global_cca, hellinger_histograms, local_cca, motion_stats, CcaError,
+    LocalCcaConfig, RATE_RANGE,
 };
+use hms_track::{sidecar_path, OutputSet, Track};
+use ndarray::Array2;
 use serde_json::json;
 use std::path::{Path, PathBuf};
+
+/// Frame rate assumed when neither a sidecar nor `--rate` gives one.
+const DEFAULT_RATE: f64 = 100.0;
 
 /// Flags of `cca`.
 #[derive(clap::Args)]
@@ -17,66 +29,219 @@ pub(crate) struct Args {
     /// Synthesised motion, same shape.
     #[arg(long)]
     b: PathBuf,
-    /// Local CCA window in frames.
+    /// Local CCA window in frames (at least 3, at most the number of frames).
     #[arg(long, default_value_t = 300)]
     window: usize,
-    /// Local CCA hop in frames.
+    /// Local CCA hop in frames (at least 1).
     #[arg(long, default_value_t = 1)]
     hop: usize,
-    /// Frame rate in frames per second (for velocity, acceleration and jerk).
-    #[arg(long, default_value_t = 100.0)]
-    rate: f64,
+    /// Frame rate in frames per second (1..=10000), for velocity, acceleration and jerk. The
+    /// sidecars' rate is used when they have one; a --rate that differs from it is refused.
+    /// Without either, 100.
+    #[arg(long, allow_negative_numbers = true)]
+    rate: Option<f64>,
     /// Use only the first N columns (e.g. 3 for pitch, yaw, roll of a 9-column head track).
     #[arg(long)]
     columns: Option<usize>,
-    /// Histogram bins for the Hellinger distances.
+    /// Histogram bins for the Hellinger distances (1..=100000).
     #[arg(long, default_value_t = 50)]
     bins: usize,
-    /// Window (frames) of the Fréchet distance between Gaussian fits.
+    /// Window (frames) of the Fréchet distance between Gaussian fits; window x columns must
+    /// be at most 1024.
     #[arg(long, default_value_t = 30)]
     fd_window: usize,
-    /// Write the results as JSON here (atomically).
+    /// Write the results as JSON here (atomically; not one of the inputs or their sidecars).
     #[arg(long)]
     out: Option<PathBuf>,
 }
 
-fn load(path: &Path, columns: Option<usize>) -> Result<ndarray::Array2<f64>> {
-    let x = hms_track::read_matrix_npy(path)?;
-    match columns {
-        Some(c) if c == 0 || c > x.ncols() => bail!(
-            "{}: --columns {c} is out of range; the matrix has {} columns",
+/// One input matrix with what its sidecar says, if it has one.
+struct Input {
+    path: PathBuf,
+    data: Array2<f64>,
+    names: Option<Vec<String>>,
+    rate: Option<f64>,
+}
+
+impl Input {
+    /// `column 2 ("roll")`, or `column 2` without a sidecar.
+    fn column(&self, j: usize) -> String {
+        match self.names.as_ref().and_then(|n| n.get(j)) {
+            Some(name) => format!("column {j} ({name:?})"),
+            None => format!("column {j}"),
+        }
+    }
+}
+
+fn load(path: &Path, columns: Option<usize>) -> Result<Input> {
+    let (data, names, rate) = if sidecar_path(path).exists() {
+        let (t, _) = Track::read_npy(path)?;
+        let (rate, names) = (t.rate(), t.names().to_vec());
+        (t.into_data(), Some(names), Some(rate))
+    } else {
+        (hms_track::read_matrix_npy(path)?, None, None)
+    };
+    let mut input = Input {
+        path: path.to_path_buf(),
+        data,
+        names,
+        rate,
+    };
+    if let Some(c) = columns {
+        if c == 0 || c > input.data.ncols() {
+            bail!(
+                "{}: --columns {c} is out of range; the matrix has {} columns",
+                path.display(),
+                input.data.ncols()
+            );
+        }
+        input.data = input.data.slice(ndarray::s![.., ..c]).to_owned();
+        if let Some(n) = &mut input.names {
+            n.truncate(c);
+        }
+    }
+    if input.data.ncols() == 0 || input.data.nrows() == 0 {
+        bail!(
+            "{}: the matrix is {} x {} (frames x columns); CCA needs frames and columns",
             path.display(),
-            x.ncols()
+            input.data.nrows(),
+            input.data.ncols()
+        );
+    }
+    for ((t, j), &v) in input.data.indexed_iter() {
+        if !v.is_finite() {
+            bail!(
+                "{}: non-finite value {v} at frame {t}, {}",
+                path.display(),
+                input.column(j)
+            );
+        }
+    }
+    for (j, col) in input.data.columns().into_iter().enumerate() {
+        let first = col[0];
+        if col.iter().all(|&v| v == first) {
+            bail!(
+                "{}: {} is constant ({first} in all {} frames); CCA is undefined for it: drop \
+                 it (--columns) or fix the file",
+                path.display(),
+                input.column(j),
+                col.len()
+            );
+        }
+    }
+    Ok(input)
+}
+
+/// The frame rate: the sidecars', `--rate`, or the default; conflicts are errors.
+fn frame_rate(a: &Input, b: &Input, flag: Option<f64>) -> Result<(f64, &'static str)> {
+    if let (Some(ra), Some(rb)) = (a.rate, b.rate) {
+        if (ra - rb).abs() > 1e-9 * ra.max(rb) {
+            bail!(
+                "{} is at {ra:?} Hz but {} at {rb:?} Hz (their sidecars); resample one first",
+                sidecar_path(&a.path).display(),
+                sidecar_path(&b.path).display()
+            );
+        }
+    }
+    let side = a
+        .rate
+        .map(|r| (r, &a.path))
+        .or(b.rate.map(|r| (r, &b.path)));
+    let (rate, source) = match (side, flag) {
+        (Some((r, p)), Some(f)) if (r - f).abs() > 1e-9 * r.max(f.abs()) => bail!(
+            "--rate {f:?} conflicts with the {r:?} Hz in {}; drop --rate (the sidecar's rate is used)",
+            sidecar_path(p).display()
         ),
-        Some(c) => Ok(x.slice(ndarray::s![.., ..c]).to_owned()),
-        None => Ok(x),
+        (Some((r, _)), _) => (r, "sidecar"),
+        (None, Some(f)) => (f, "--rate"),
+        (None, None) => (DEFAULT_RATE, "default (no sidecar, no --rate)"),
+    };
+    if !RATE_RANGE.contains(&rate) {
+        bail!(
+            "frame rate {rate:?} ({source}) is outside {}..={} frames per second",
+            RATE_RANGE.start(),
+            RATE_RANGE.end()
+        );
+    }
+    Ok((rate, source))
+}
+
+/// Puts the file and column names into a CCA error about "X" or "Y".
+fn name_cca_error(e: CcaError, a: &Input, b: &Input) -> anyhow::Error {
+    let input = |which: &str| if which == "Y" { b } else { a };
+    match e {
+        CcaError::RankDeficient { which, column, .. } => {
+            let i = input(which);
+            anyhow!(
+                "{}: {} is a linear combination of the columns before it; CCA is undefined, \
+                 drop it (--columns) ({e})",
+                i.path.display(),
+                i.column(column)
+            )
+        }
+        CcaError::NonFinite {
+            which,
+            frame,
+            column,
+            value,
+        } => {
+            let i = input(which);
+            anyhow!(
+                "{}: non-finite value {value} at frame {frame}, {}",
+                i.path.display(),
+                i.column(column)
+            )
+        }
+        other => anyhow!(other),
     }
 }
 
 pub(crate) fn run(args: &Args) -> Result<()> {
+    let mut outputs = OutputSet::new();
+    for input in [&args.a, &args.b] {
+        outputs.protect(input)?;
+        outputs.protect(&sidecar_path(input))?;
+    }
+    if let Some(out) = &args.out {
+        outputs.reserve(out).context("--out")?;
+    }
     let a = load(&args.a, args.columns)?;
     let b = load(&args.b, args.columns)?;
-    if a.dim() != b.dim() {
+    if a.data.dim() != b.data.dim() {
         bail!(
             "{} is {} x {} but {} is {} x {} (frames x columns); trim them to one length first",
             args.a.display(),
-            a.nrows(),
-            a.ncols(),
+            a.data.nrows(),
+            a.data.ncols(),
             args.b.display(),
-            b.nrows(),
-            b.ncols()
+            b.data.nrows(),
+            b.data.ncols()
         );
     }
-    let cfg = LocalCcaConfig::new(args.window, args.hop)?;
-    let g = global_cca(&a, &b).context("global CCA")?;
-    let l = local_cca(&a, &b, &g, &cfg).context("local CCA")?;
-    let sa = motion_stats(a.view(), args.rate)?;
-    let sb = motion_stats(b.view(), args.rate)?;
-    let hv = hellinger_histograms(a.view(), b.view(), args.rate, 1, args.bins, None)?;
-    let ha = hellinger_histograms(a.view(), b.view(), args.rate, 2, args.bins, None)?;
-    let fd = frechet_distance(a.view(), b.view(), args.fd_window, 1)?;
+    let (rate, rate_source) = frame_rate(&a, &b, args.rate)?;
+    let cfg = LocalCcaConfig::new(args.window, args.hop)
+        .with_context(|| format!("--window {} --hop {}", args.window, args.hop))?;
+    let g = global_cca(&a.data, &b.data)
+        .map_err(|e| name_cca_error(e, &a, &b).context("global CCA"))?;
+    let l = local_cca(&a.data, &b.data, &g, &cfg).map_err(|e| {
+        name_cca_error(e, &a, &b).context(format!("local CCA (--window {})", cfg.window()))
+    })?;
+    let sa = motion_stats(a.data.view(), rate).with_context(|| format!("{}", args.a.display()))?;
+    let sb = motion_stats(b.data.view(), rate).with_context(|| format!("{}", args.b.display()))?;
+    let hist = |order| {
+        hellinger_histograms(a.data.view(), b.data.view(), rate, order, args.bins, None)
+            .with_context(|| format!("Hellinger distance (--bins {})", args.bins))
+    };
+    let hv = hist(1)?;
+    let ha = hist(2)?;
+    let fd = frechet_distance(a.data.view(), b.data.view(), args.fd_window, 1)
+        .with_context(|| format!("Fréchet distance (--fd-window {})", args.fd_window))?;
 
-    println!("frames {} x columns {}", a.nrows(), a.ncols());
+    println!(
+        "frames {} x columns {} at {rate} Hz ({rate_source})",
+        a.data.nrows(),
+        a.data.ncols()
+    );
     println!(
         "global CCA: mean {:.4}, first {:.4}, per pair [{}]",
         g.mean(),
@@ -114,7 +279,9 @@ pub(crate) fn run(args: &Args) -> Result<()> {
     if let Some(out) = &args.out {
         let report = json!({
             "original": args.a, "synthesised": args.b,
-            "frames": a.nrows(), "columns": a.ncols(), "rate": args.rate,
+            "frames": a.data.nrows(), "columns": a.data.ncols(), "rate": rate,
+            "rate_source": rate_source,
+            "column_names": a.names.as_ref().or(b.names.as_ref()),
             "global_cca": {"mean": g.mean(), "first": g.first(), "correlations": g.correlations.to_vec()},
             "local_cca": {"window": cfg.window(), "hop": cfg.hop(), "score": l.score,
                           "windows": l.n_windows(), "per_pair": l.per_pair.to_vec(),
@@ -124,7 +291,8 @@ pub(crate) fn run(args: &Args) -> Result<()> {
             "frechet": {"window": args.fd_window, "distance": fd},
         });
         let text = serde_json::to_vec_pretty(&report)?;
-        hms_track::write_atomic(out, |w| std::io::Write::write_all(w, &text))?;
+        outputs.stage_bytes(out, &text)?;
+        outputs.commit()?;
         println!("wrote {}", out.display());
     }
     Ok(())

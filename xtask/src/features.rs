@@ -1,34 +1,42 @@
 //! `cargo xtask features`: a WAV file in, the frames x 28 acoustic feature matrix out
 //! (float64 `.npy` with a JSON sidecar naming the columns, frame rate and parameters).
+//!
+//! The output path is checked before any work (it must not end in `.json`, be the input or
+//! lie in a missing folder), and the matrix and its sidecar are written as one unit
+//! ([`hms_track::OutputSet`]): an error or an interruption leaves an earlier result whole.
 
 use anyhow::{Context, Result};
 use hms_speech::{read_wav, Frontend, FrontendConfig, DEFAULT_MCEP_FLOOR};
+use hms_track::{OutputSet, Track};
 use serde_json::json;
 use std::path::PathBuf;
 
 /// Flags of `features`.
 #[derive(clap::Args)]
 pub(crate) struct Args {
-    /// Input WAV (8/16/24/32-bit integer or 32-bit float, any rate, any channels).
+    /// Input WAV (8/16/24/32-bit integer or 32-bit float, 4 kHz to 768 kHz, any channels).
     #[arg(long)]
     wav: PathBuf,
     /// Channel to analyse (0-based).
     #[arg(long, default_value_t = 0)]
     channel: usize,
-    /// Periodogram floor of the mel-cepstral analysis (SPTK -e); 0 gives SPTK's exact
-    /// behaviour, including its error on digital silence.
-    #[arg(long, default_value_t = DEFAULT_MCEP_FLOOR)]
+    /// Periodogram floor of the mel-cepstral analysis (SPTK -e), finite and >= 0; 0 gives
+    /// SPTK's exact behaviour, including its error on digital silence.
+    #[arg(long, default_value_t = DEFAULT_MCEP_FLOOR, allow_negative_numbers = true)]
     mcep_floor: f64,
-    /// Output .npy (the sidecar .json is written next to it).
+    /// Output .npy (the sidecar .json is written next to it; the name must not end in .json).
     #[arg(long)]
     out: PathBuf,
 }
 
 pub(crate) fn run(args: &Args) -> Result<()> {
-    let audio = read_wav(&args.wav, args.channel)?;
+    let mut outputs = OutputSet::new();
+    outputs.protect(&args.wav)?;
+    Track::reserve_npy(&mut outputs, &args.out).context("--out")?;
     let mut cfg = FrontendConfig::default();
     cfg.mcep.floor = args.mcep_floor;
-    let fe = Frontend::new(cfg)?;
+    let fe = Frontend::new(cfg).with_context(|| format!("--mcep-floor {}", args.mcep_floor))?;
+    let audio = read_wav(&args.wav, args.channel)?;
     let started = std::time::Instant::now();
     let track = fe
         .extract(&audio.samples, audio.rate)
@@ -50,7 +58,8 @@ pub(crate) fn run(args: &Args) -> Result<()> {
         "tool": format!("hmsynth {}", env!("CARGO_PKG_VERSION")),
     });
     let extra = crate::json_object(extra);
-    track.write_npy(&args.out, extra)?;
+    track.stage_npy(&mut outputs, &args.out, extra)?;
+    outputs.commit()?;
     println!(
         "{}: {} frames x {} columns ({:.2} s of audio at {} Hz, channel {}) in {:.3} s -> {}",
         args.wav.display(),
