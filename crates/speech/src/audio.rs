@@ -328,11 +328,15 @@ fn describe(e: &hound::Error) -> String {
 /// sample `k` is at time `k / to`. Length: `round(len * to / from)`.
 ///
 /// # Errors
-/// A zero rate, or a resampler failure.
+/// A rate outside [`MIN_SAMPLE_RATE`]..=[`MAX_SAMPLE_RATE`] (a 1 Hz input asked rubato for
+/// gigabytes), or a resampler failure.
 pub fn resample(x: &[f64], from: u32, to: u32) -> Result<Vec<f64>> {
     let rs_err = |detail: String| SpeechError::Resample { from, to, detail };
-    if from == 0 || to == 0 {
-        return Err(rs_err("sample rates must be > 0".into()));
+    let range = MIN_SAMPLE_RATE..=MAX_SAMPLE_RATE;
+    if !range.contains(&from) || !range.contains(&to) {
+        return Err(rs_err(format!(
+            "sample rates must lie in {MIN_SAMPLE_RATE}..={MAX_SAMPLE_RATE} Hz"
+        )));
     }
     if from == to {
         return Ok(x.to_vec());

@@ -187,6 +187,15 @@ fn lying_lengths_and_absurd_rates_are_clear_errors() {
             "{msg}"
         );
     }
+    // The same limits hold for audio that never was a file.
+    for rate in [0, 1, 768_001] {
+        let msg = hms_speech::resample(&[0.0; 100], rate, 16_000)
+            .unwrap_err()
+            .to_string();
+        assert!(msg.contains("4000..=768000"), "{msg}");
+    }
+    let fe = Frontend::new(FrontendConfig::default()).unwrap();
+    assert!(fe.extract(&[0.0; 1000], 1).is_err());
     for rate in [4000, 768_000] {
         let w = riff(&[fmt(1, rate, 16), chunk(b"data", &s, None, true)]);
         assert_eq!(read_bytes("okrate.wav", &w).unwrap().rate, rate);

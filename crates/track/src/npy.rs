@@ -356,13 +356,20 @@ impl Parser<'_> {
                     self.i += 1;
                 }
                 let start = self.i;
+                // The value, or `None` once it exceeds 2^64 - 1.
+                let mut value: Option<u64> = Some(0);
+                let mut nonzero = false;
                 while self.i < self.s.len() && self.s[self.i].is_ascii_digit() {
+                    let digit = u64::from(self.s[self.i] - b'0');
+                    nonzero |= digit != 0;
+                    value = value
+                        .and_then(|v| v.checked_mul(10))
+                        .and_then(|v| v.checked_add(digit));
                     self.i += 1;
                 }
                 if start == self.i {
                     return Err(format!("a number expected at byte {start}"));
                 }
-                let digits = std::str::from_utf8(&self.s[start..self.i]).unwrap_or("");
                 // Python 2 era files write long integers as `3L`.
                 if self.s.get(self.i) == Some(&b'L') {
                     self.i += 1;
@@ -370,10 +377,10 @@ impl Parser<'_> {
                 if matches!(self.s.get(self.i), Some(b'.' | b'e' | b'E' | b'j')) {
                     return Err(format!("a non-integer number at byte {start}"));
                 }
-                if neg && digits.bytes().any(|b| b != b'0') {
+                if neg && nonzero {
                     return Ok(Lit::NegInt);
                 }
-                Ok(Lit::Int(digits.parse::<u64>().ok()))
+                Ok(Lit::Int(value))
             }
             Some(_) => {
                 let rest = &self.s[self.i..];
