@@ -169,31 +169,46 @@ fn frame_rate(a: &Input, b: &Input, flag: Option<f64>) -> Result<(f64, &'static 
 /// Puts the file and column names into a CCA error about "X" or "Y".
 fn name_cca_error(e: CcaError, a: &Input, b: &Input) -> anyhow::Error {
     let input = |which: &str| if which == "Y" { b } else { a };
-    match e {
-        CcaError::RankDeficient { which, column, .. } => {
-            let i = input(which);
-            anyhow!(
-                "{}: {} is a linear combination of the columns before it; CCA is undefined, \
-                 drop it (--columns) ({e})",
-                i.path.display(),
-                i.column(column)
-            )
-        }
+    let (which, column, what) = match &e {
+        CcaError::RankDeficient { which, column, .. } => (
+            *which,
+            *column,
+            "is a linear combination of the columns before it; CCA is undefined for it: drop it \
+             (--columns) or fix the file"
+                .to_string(),
+        ),
+        CcaError::Scale {
+            which,
+            column,
+            r_max,
+            ..
+        } => (
+            *which,
+            *column,
+            format!(
+                "varies by less than 1e-10 of the largest column (norm {r_max:.3e}); the columns' \
+                 scales differ too much: rescale them"
+            ),
+        ),
+        CcaError::Overflow { which, column } => (
+            *which,
+            *column,
+            "holds values too large for CCA (its sum of squares overflows)".to_string(),
+        ),
         CcaError::NonFinite {
             which,
             frame,
             column,
             value,
-        } => {
-            let i = input(which);
-            anyhow!(
-                "{}: non-finite value {value} at frame {frame}, {}",
-                i.path.display(),
-                i.column(column)
-            )
-        }
-        other => anyhow!(other),
-    }
+        } => (
+            *which,
+            *column,
+            format!("non-finite value {value} at frame {frame}"),
+        ),
+        _ => return anyhow!(e),
+    };
+    let i = input(which);
+    anyhow!("{}: {} {what}", i.path.display(), i.column(column))
 }
 
 pub(crate) fn run(args: &Args) -> Result<()> {

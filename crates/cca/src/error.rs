@@ -61,6 +61,32 @@ pub enum CcaError {
         /// The largest diagonal entry of R.
         r_max: f64,
     },
+    /// A column's own variation is below 1e-10 of the largest column's: the columns' scales
+    /// differ too much for the rank decision (e.g. one column in 1e39).
+    #[error(
+        "{which}: column {column} is negligible next to the largest column (|R[{column},{column}]| \
+         = {r:.3e}, largest {r_max:.3e}): the columns' scales differ by more than 10^10; rescale them"
+    )]
+    Scale {
+        /// Which input.
+        which: &'static str,
+        /// The negligible column.
+        column: usize,
+        /// Its diagonal entry of R.
+        r: f64,
+        /// The largest column norm.
+        r_max: f64,
+    },
+    /// Values so large that a column's sum of squares overflows.
+    #[error(
+        "{which}: column {column} holds values too large for CCA (its sum of squares overflows)"
+    )]
+    Overflow {
+        /// Which input.
+        which: &'static str,
+        /// The column.
+        column: usize,
+    },
     /// The coefficients do not fit the data.
     #[error("coefficients expect {expected} columns in {which}, got {got}")]
     CoefficientShape {

@@ -255,6 +255,9 @@ fn thin_qr(ct: Array2<f64>, which: &'static str) -> Result<(Array2<f64>, Array2<
         .chunks_exact(n.max(1))
         .map(|c| dot_slices(c, c).sqrt())
         .collect();
+    if let Some(column) = norms.iter().position(|n| !n.is_finite()) {
+        return Err(CcaError::Overflow { which, column });
+    }
     let scale = norms.iter().copied().fold(0.0, f64::max);
     let mut r = Array2::<f64>::zeros((k, k));
     for j in 0..k {
@@ -271,8 +274,16 @@ fn thin_qr(ct: Array2<f64>, which: &'static str) -> Result<(Array2<f64>, Array2<
             }
         }
         let rjj = dot_slices(cj, cj).sqrt();
-        if scale == 0.0 || rjj <= RANK_RTOL * scale || rjj <= RANK_RTOL * norms[j] {
+        if scale == 0.0 || rjj <= RANK_RTOL * norms[j] {
             return Err(CcaError::RankDeficient {
+                which,
+                column: j,
+                r: rjj,
+                r_max: scale,
+            });
+        }
+        if rjj <= RANK_RTOL * scale {
+            return Err(CcaError::Scale {
                 which,
                 column: j,
                 r: rjj,

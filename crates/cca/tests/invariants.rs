@@ -62,3 +62,37 @@ fn sizes_and_rates_that_ask_for_gigabytes_are_refused() {
     }
     assert!(motion_stats(x.view(), 1.0).is_ok() && motion_stats(x.view(), 10_000.0).is_ok());
 }
+
+#[test]
+fn columns_of_wildly_different_scale_are_named_as_such() {
+    let x = motion(400, 0.0);
+    // One column in 1e39: the others look negligible next to it, but are not dependent.
+    let mut y = motion(400, 0.9);
+    y.column_mut(2).mapv_inplace(|v| v * 1e39);
+    let e = global_cca(&x, &y).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            CcaError::Scale {
+                which: "Y",
+                column: 0,
+                ..
+            }
+        ),
+        "{e}"
+    );
+    assert!(e.to_string().contains("rescale"), "{e}");
+    // Values whose squares overflow.
+    y.column_mut(2).mapv_inplace(|v| v * 1e120);
+    let e = global_cca(&x, &y).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            CcaError::Overflow {
+                which: "Y",
+                column: 2
+            }
+        ),
+        "{e}"
+    );
+}
