@@ -87,7 +87,7 @@ fn write_npy_to<W: Write>(w: W, x: &Array2<f64>) -> std::io::Result<()> {
 /// than [`npy::MAX_HEADER_LEN`](crate::MAX_HEADER_LEN) bytes, or a data size that differs
 /// from the header's shape (truncated or with extra bytes).
 pub fn read_matrix_npy(path: &Path) -> Result<Array2<f64>> {
-    Ok(npy::read(path)?.data)
+    Ok(npy::read(path, false)?.data)
 }
 
 /// A writer that hashes what passes through it.
@@ -223,12 +223,13 @@ impl Track {
     /// A missing or malformed matrix or sidecar, a sidecar that does not fit the matrix (shape
     /// or SHA-256), or values that break a track's invariants (named with the file).
     pub fn read_npy(path: &Path) -> Result<(Track, TrackMeta)> {
-        let m = npy::read(path)?;
+        let m = npy::read(path, true)?;
+        let sha256 = m.sha256.unwrap_or_default();
         let data = m.data;
         let side = sidecar_path(path);
         let meta = read_sidecar(&side)?;
         if let Some(want) = &meta.npy_sha256 {
-            if !want.eq_ignore_ascii_case(&m.sha256) {
+            if !want.eq_ignore_ascii_case(&sha256) {
                 return Err(TrackError::Sidecar {
                     path: side,
                     detail: format!(
@@ -236,7 +237,7 @@ impl Track {
                          is {}; the two were not written together (an interrupted write?); \
                          rewrite them",
                         path.display(),
-                        m.sha256
+                        sha256
                     ),
                 });
             }

@@ -34,10 +34,10 @@ struct Header {
     data_offset: u64,
 }
 
-/// A float64 matrix read from `.npy`, with the SHA-256 of the whole file.
+/// A float64 matrix read from `.npy`, with the SHA-256 of the whole file if asked for.
 pub(crate) struct NpyMatrix {
     pub(crate) data: Array2<f64>,
-    pub(crate) sha256: String,
+    pub(crate) sha256: Option<String>,
 }
 
 /// Lower-case hex of a digest.
@@ -52,8 +52,9 @@ fn npy_err(path: &Path, detail: impl Into<String>) -> TrackError {
     }
 }
 
-/// Reads a 2-D float64 `.npy` (little- or big-endian, C or Fortran order) and hashes it.
-pub(crate) fn read(path: &Path) -> Result<NpyMatrix> {
+/// Reads a 2-D float64 `.npy` (little- or big-endian, C or Fortran order), and hashes it
+/// when `hash` is set.
+pub(crate) fn read(path: &Path, hash: bool) -> Result<NpyMatrix> {
     let io_err = |source| TrackError::Io {
         path: path.to_path_buf(),
         source,
@@ -64,8 +65,8 @@ pub(crate) fn read(path: &Path) -> Result<NpyMatrix> {
         return Err(npy_err(path, "is a folder, not a .npy file"));
     }
     let file_len = meta.len();
-    let mut hasher = Sha256::new();
-    let header = read_header(&mut file, file_len, path, &mut hasher)?;
+    let mut hasher = hash.then(Sha256::new);
+    let header = read_header(&mut file, file_len, path, hasher.as_mut())?;
     if header.shape.len() != 2 {
         return Err(npy_err(
             path,
@@ -135,7 +136,9 @@ pub(crate) fn read(path: &Path) -> Result<NpyMatrix> {
                 format!("the file shrank while it was read ({e}); was it being rewritten?"),
             )
         })?;
-        hasher.update(&buf[..k]);
+        if let Some(h) = hasher.as_mut() {
+            h.update(&buf[..k]);
+        }
         values.extend(buf[..k].chunks_exact(8).map(|b| {
             let b: [u8; 8] = [b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]];
             if big_endian {
@@ -155,11 +158,16 @@ pub(crate) fn read(path: &Path) -> Result<NpyMatrix> {
     .map_err(|e| npy_err(path, format!("shape ({rows}, {cols}): {e}")))?;
     Ok(NpyMatrix {
         data,
-        sha256: hex(&hasher.finalize()),
+        sha256: hasher.map(|h| hex(&h.finalize())),
     })
 }
 
-fn read_header(file: &mut File, file_len: u64, path: &Path, hasher: &mut Sha256) -> Result<Header> {
+fn read_header(
+    file: &mut File,
+    file_len: u64,
+    path: &Path,
+    hasher: Option<&mut Sha256>,
+) -> Result<Header> {
     let short = |what: &str| {
         npy_err(
             path,
@@ -223,8 +231,10 @@ fn read_header(file: &mut File, file_len: u64, path: &Path, hasher: &mut Sha256)
     let mut text = vec![0u8; header_len as usize];
     file.read_exact(&mut text)
         .map_err(|e| npy_err(path, e.to_string()))?;
-    hasher.update(&pre[..8 + len_bytes]);
-    hasher.update(&text);
+    if let Some(h) = hasher {
+        h.update(&pre[..8 + len_bytes]);
+        h.update(&text);
+    }
     let Some((&b'\n', body)) = text.split_last() else {
         return Err(npy_err(path, "header does not end in a newline"));
     };
