@@ -260,18 +260,31 @@ pub fn read_wav(path: &Path, channel: usize) -> Result<Audio> {
         (hound::SampleFormat::Int, bits @ (8 | 16 | 24 | 32)) => {
             format = format!("int{bits}");
             let scale = 1.0 / (1u64 << (bits - 1)) as f64;
+            // `k` is the channel of sample `i` (a counter: a division per sample costs more
+            // than the decoding).
+            let mut k = 0;
             for (i, s) in reader.samples::<i32>().enumerate() {
                 let s = s.map_err(|e| wav_err(format!("sample {i}: {}", describe(&e))))?;
-                if i % channels == channel {
+                if k == channel {
                     samples.push(s as f64 * scale);
+                }
+                k += 1;
+                if k == channels {
+                    k = 0;
                 }
             }
         }
         (hound::SampleFormat::Float, 32) => {
             format = "float32".into();
+            let mut k = 0;
             for (i, s) in reader.samples::<f32>().enumerate() {
                 let s = s.map_err(|e| wav_err(format!("sample {i}: {}", describe(&e))))?;
-                if i % channels == channel {
+                let mine = k == channel;
+                k += 1;
+                if k == channels {
+                    k = 0;
+                }
+                if mine {
                     if !s.is_finite() {
                         return Err(wav_err(format!(
                             "non-finite sample {s} at frame {} of channel {channel}",
