@@ -904,7 +904,7 @@ fn all_cases() -> Vec<Case> {
 }
 
 /// Every case that crashed, lost data or gave an unclear message before this census existed
-/// (`HMS_XTASK_BIN` pointing at a build of 32d4392), as a fast regression test.
+/// (`HMS_XTASK_BIN` pointing at a build of f5ae030), as a fast regression test.
 const REGRESSIONS: &[&str] = &[
     "features/data-claims-4GiB",
     "features/data-claims-2GiB",

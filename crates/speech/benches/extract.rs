@@ -5,7 +5,7 @@
 //!
 //! `read_wav_4min` reads 4 minutes of 44.1 kHz int16 (21 MB) with `read_wav` (RIFF chunk walk,
 //! then hound), side by side with `read_wav_before_4min`: hound alone with the sample loop
-//! `read_wav` had before (commit 32d4392).
+//! `read_wav` had before (commit f5ae030).
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use criterion::{criterion_group, criterion_main, Criterion};
