@@ -148,7 +148,11 @@ fn cache_hits_misses_and_rebuilds() {
     let victim = std::fs::read_dir(&cache)
         .unwrap()
         .map(|e| e.unwrap().path())
-        .find(|p| p.extension().map(|e| e == "npy").unwrap_or(false))
+        .find(|p| {
+            p.extension().is_some_and(|e| e == "npy")
+                && p.file_name()
+                    .is_some_and(|n| n.to_string_lossy().starts_with("head-"))
+        })
         .unwrap();
     let bytes = std::fs::read(&victim).unwrap();
     std::fs::write(&victim, &bytes[..bytes.len() / 3]).unwrap();

@@ -1085,6 +1085,7 @@ mod tests {
             rate,
             start: 0.0,
             frames: n,
+            npy_sha256: None,
             extra: Default::default(),
         };
         std::fs::write(sidecar_path(&pn), serde_json::to_vec(&meta).unwrap()).unwrap();
