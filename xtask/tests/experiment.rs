@@ -61,8 +61,6 @@ fn quick_all() -> &'static Results {
             "experiment",
             "all",
             "--quick",
-            "--ema",
-            "none",
             "--baseline",
             baseline.to_str().unwrap(),
             "--out",
@@ -236,13 +234,11 @@ fn an_interrupted_run_resumes_to_the_same_result() {
         "experiment",
         "dnn-bn",
         "--quick",
-        "--ema",
-        "none",
         "--no-comparisons",
         "--out",
         out.to_str().unwrap(),
     ];
-    // Kill the run as soon as its first step (the bottleneck net) is stored.
+    // Kill the run as soon as its first step (the inversion model) is stored.
     let mut child = Command::new(env!("CARGO_BIN_EXE_xtask"))
         .args(args)
         .stdout(std::process::Stdio::null())
@@ -266,14 +262,14 @@ fn an_interrupted_run_resumes_to_the_same_result() {
     }
     let _ = child.kill();
     let _ = child.wait();
-    // Rerun: the bottleneck step is reused, the result equals the uninterrupted run's.
+    // Rerun: the inversion step is reused, the result equals the uninterrupted run's.
     let o = xtask(&args);
     let stdout = ok(&o, "resumed experiment");
     let r = read_results(&out);
     assert!(
         r.environment
             .get("reused_steps")
-            .is_some_and(|s| s.contains("bottleneck")),
+            .is_some_and(|s| s.contains("inversion")),
         "{:?}\n{stdout}",
         r.environment
     );
@@ -298,7 +294,7 @@ fn a_baseline_of_other_settings_fails_before_training_and_a_high_one_after() {
         &std::fs::read(root().join("fixtures/experiment/cca_baseline.json")).unwrap(),
     )
     .unwrap();
-    b.config.train.seed = 7;
+    b.config.set_seed(7);
     let p = dir.join("seed7.json");
     std::fs::write(&p, serde_json::to_vec(&b).unwrap()).unwrap();
     let t0 = std::time::Instant::now();
@@ -306,8 +302,6 @@ fn a_baseline_of_other_settings_fails_before_training_and_a_high_one_after() {
         "experiment",
         "dnn",
         "--quick",
-        "--ema",
-        "none",
         "--baseline",
         p.to_str().unwrap(),
         "--out",
@@ -315,7 +309,7 @@ fn a_baseline_of_other_settings_fails_before_training_and_a_high_one_after() {
     ]);
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(
-        !o.status.success() && e.contains("train.seed: baseline 7, this run 2016"),
+        !o.status.success() && e.contains("seed: baseline 7, this run 2016"),
         "{e}"
     );
     assert!(t0.elapsed().as_secs() < 30, "checked before training");
@@ -331,8 +325,6 @@ fn a_baseline_of_other_settings_fails_before_training_and_a_high_one_after() {
         "experiment",
         "dnn",
         "--quick",
-        "--ema",
-        "none",
         "--baseline",
         p.to_str().unwrap(),
         "--out",

@@ -388,3 +388,71 @@ fn a_corpus_that_cannot_run_the_experiment_is_named() {
     let e = run(&no_ema, &truth);
     assert!(e.contains(&no_ema[1].id) && e.contains("no EMA"), "{e}");
 }
+
+#[test]
+fn inverted_ema_travels_with_the_bundle_to_new_speech() {
+    let w = world();
+    let mut cfg = tiny_config();
+    cfg.ema = EmaInput::Inversion;
+    cfg.inversion = hms_articulatory::InversionConfig {
+        seed: 3,
+        ..hms_articulatory::InversionConfig::tiny()
+    };
+    let exp = run_experiment(
+        &ExperimentInput {
+            corpus: &w.corpus,
+            corpus_name: "tiny",
+            manifest_sha256: None,
+            systems: &[System::DnnBn],
+            config: &cfg,
+            comparisons: false,
+        },
+        &mut NoHooks,
+    )
+    .unwrap();
+    let inv = exp.results.inversion.as_ref().expect("inversion scored");
+    assert!(inv.test.rmse.is_finite() && inv.test.rmse > 0.0);
+    assert_eq!(inv.test.channels.len(), 12);
+    assert_eq!(exp.results.corpus.speech_columns, 52);
+    let b = &exp.bundles[0];
+    assert!(b.inversion().is_some() && b.takes_audio());
+    let dir = tmp("inversion-bundle");
+    b.save(&dir.join("b")).unwrap();
+    assert!(dir.join("b/inversion.hmsinv").exists());
+    let back = SystemBundle::load(&dir.join("b")).unwrap();
+    assert_eq!(&back, b);
+    // New speech: the bundle estimates the EMA itself.
+    let (x, rate) = speech_of(w, "spk2_rec3");
+    let m = back.synthesise(&x, rate, "spk2").unwrap();
+    let r = w.corpus.iter().find(|r| r.id == "spk2_rec3").unwrap();
+    let raw = back
+        .predict_raw(&back.speech_features(&r.speech).unwrap(), "spk2")
+        .unwrap();
+    assert!(m.n_frames() >= raw.nrows());
+    // A bundle whose inversion model is damaged is refused by name.
+    let f = dir.join("b/inversion.hmsinv");
+    let bytes = std::fs::read(&f).unwrap();
+    std::fs::write(&f, &bytes[..bytes.len() / 2]).unwrap();
+    let e = SystemBundle::load(&dir.join("b")).unwrap_err().to_string();
+    assert!(e.contains("inversion.hmsinv"), "{e}");
+    // A system trained on measured EMA cannot take new speech, and says why.
+    let mut truth = tiny_config();
+    truth.ema = EmaInput::Truth;
+    let exp = run_experiment(
+        &ExperimentInput {
+            corpus: &w.corpus,
+            corpus_name: "tiny",
+            manifest_sha256: None,
+            systems: &[System::Dnn],
+            config: &truth,
+            comparisons: false,
+        },
+        &mut NoHooks,
+    )
+    .unwrap();
+    let e = exp.bundles[0]
+        .synthesise(&x, rate, "spk1")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("measured EMA"), "{e}");
+}
