@@ -72,6 +72,10 @@ pub(crate) struct Args {
     /// The tolerance recorded by --write-baseline.
     #[arg(long, default_value_t = 0.01)]
     tolerance: f64,
+    /// Replace the results in OUT of a run with other settings (without it, such a folder is
+    /// refused; its stored steps are kept and reused where they match).
+    #[arg(long)]
+    force: bool,
     /// Ignore stored steps in OUT/steps (train everything again).
     #[arg(long)]
     fresh: bool,
@@ -247,13 +251,60 @@ pub(crate) fn run(args: &Args) -> Result<()> {
     }
     let mut hooks = RunHooks::new(mode, Some(steps_dir(&out)));
     if let Ok(text) = std::fs::read(out.join("results.json")) {
-        if let Ok(old) = Results::from_json(&text) {
-            if old.config != cfg || old.corpus.name != manifest.name {
-                hooks.line(&format!(
-                    "{} holds results of a run with other settings or another corpus; they will be replaced, and only the stored steps whose inputs and settings match are reused",
-                    out.display()
-                ));
+        let differs = match Results::from_json(&text) {
+            Ok(old) => {
+                let old_systems: Vec<System> = old
+                    .systems
+                    .iter()
+                    .filter_map(|e| match e.kind {
+                        hms_system::EntryKind::System(s) => Some(s),
+                        _ => None,
+                    })
+                    .collect();
+                let mut what = Vec::new();
+                if old.corpus.name != manifest.name {
+                    what.push(format!(
+                        "corpus {} (now {})",
+                        old.corpus.name, manifest.name
+                    ));
+                }
+                if old_systems != systems {
+                    let n: Vec<&str> = old_systems.iter().map(|s| s.name()).collect();
+                    what.push(format!("systems {}", n.join(", ")));
+                }
+                if old.config != cfg {
+                    what.push("other settings".into());
+                }
+                what
             }
+            Err(e) => vec![format!("unreadable results ({e})")],
+        };
+        if !differs.is_empty() {
+            if !args.force {
+                bail!(
+                    "{} holds the results of another run ({}); choose another --out, or add --force to replace them (stored steps that match are reused either way)",
+                    out.display(),
+                    differs.join("; ")
+                );
+            }
+            for d in ["models", "motion", "plots", "results.json", "results.md"] {
+                let p = out.join(d);
+                let r = if p.is_dir() {
+                    std::fs::remove_dir_all(&p)
+                } else {
+                    std::fs::remove_file(&p)
+                };
+                if let Err(e) = r {
+                    if e.kind() != std::io::ErrorKind::NotFound {
+                        return Err(e).with_context(|| format!("removing {}", p.display()));
+                    }
+                }
+            }
+            hooks.line(&format!(
+                "replacing the results of another run in {} ({})",
+                out.display(),
+                differs.join("; ")
+            ));
         }
     }
     hooks.line(&format!(

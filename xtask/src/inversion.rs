@@ -9,11 +9,11 @@ use hms_articulatory::{
     evaluate, train_inversion, InversionConfig, InversionReport, InversionScores, NetChoice,
     NetKind,
 };
-use hms_corpus::{load_corpus, simulate, LoadConfig, LoadedRecording, Manifest, SimConfig, Split};
+use hms_corpus::{load_corpus, LoadConfig, LoadedRecording, Manifest, Split};
 use hms_nets::{EpochReport, Monitor};
 use hms_track::Track;
 use serde_json::json;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 /// Which inversion network to train.
@@ -52,33 +52,6 @@ pub(crate) struct Args {
     /// OpenBLAS threads per call (see `experiment --blas-threads`).
     #[arg(long, default_value_t = 1)]
     blas_threads: usize,
-}
-
-/// The simulated corpus as `experiment` makes it (same folder, same sizes).
-fn default_corpus(root: &Path, seed: u64, quick: bool) -> Result<PathBuf> {
-    let cfg = if quick {
-        SimConfig {
-            seed,
-            speakers: 3,
-            recordings: 3,
-            minutes: 1.0,
-        }
-    } else {
-        SimConfig {
-            seed,
-            ..SimConfig::default()
-        }
-    };
-    let dir = root.join("target/hmsynth-corpus").join(format!(
-        "seed{}-{}x{}x{}min",
-        seed, cfg.speakers, cfg.recordings, cfg.minutes
-    ));
-    let manifest = dir.join("manifest.toml");
-    if !manifest.exists() {
-        println!("generating the simulated corpus into {} ...", dir.display());
-        simulate(&dir, &cfg)?;
-    }
-    Ok(manifest)
 }
 
 /// Prints one line per epoch with RMSEs in mm (the losses it hears are in mm², summed over the
@@ -142,7 +115,10 @@ pub(crate) fn run(args: &Args) -> Result<()> {
     let root = crate::validate::project_root();
     let manifest_path = match &args.corpus {
         Some(p) => p.clone(),
-        None => default_corpus(&root, args.seed, args.quick)?,
+        None => crate::experiment::default_corpus(
+            &root,
+            &crate::experiment::sim_config(args.seed, args.quick),
+        )?,
     };
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;

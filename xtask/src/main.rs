@@ -81,8 +81,19 @@ pub(crate) fn configure_blas(n: usize) {
     hms_nets::set_single_threaded_blas(n == 1);
 }
 
-fn main() -> Result<()> {
-    let cli = Cli::parse();
+/// Runs the command; an error is printed as its chain of causes on one line each (never as a
+/// backtrace, whatever `RUST_BACKTRACE` says), with exit status 1.
+fn main() {
+    if let Err(e) = run(Cli::parse()) {
+        eprintln!("Error: {e}");
+        for cause in e.chain().skip(1) {
+            eprintln!("  caused by: {cause}");
+        }
+        std::process::exit(1);
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Validate(args) => validate::run(&args),
         Command::Cca(args) => cca::run(&args),

@@ -2,13 +2,12 @@
 //! load a corpus (timing the first and the cached load) and measure how much of the head
 //! motion a linear map from the speech features explains, frame-wise and with +-1 s context.
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use hms_cca::{global_cca, local_cca, LocalCcaConfig};
 use hms_corpus::{
     load_corpus, simulate_with, LoadConfig, Manifest, SimConfig, SimMocap, SimOptions, Split,
 };
-use ndarray::{concatenate, s, Array2, Axis};
-use ndarray_linalg::LeastSquaresSvd;
+use ndarray::s;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -92,26 +91,6 @@ pub(crate) struct StatsArgs {
     cache: Option<PathBuf>,
 }
 
-/// Columns 0..28 (acoustic) at offsets -100..=100 step 10 (+-1 s), plus a bias column.
-fn design(x: &Array2<f64>, context: bool) -> Array2<f64> {
-    let n = x.nrows();
-    let offsets: Vec<i64> = if context {
-        (-10..=10).map(|k| k * 10).collect()
-    } else {
-        vec![0]
-    };
-    let mut cols = Vec::new();
-    for &o in &offsets {
-        let idx: Vec<usize> = (0..n)
-            .map(|t| (t as i64 + o).clamp(0, n as i64 - 1) as usize)
-            .collect();
-        cols.push(x.select(Axis(0), &idx));
-    }
-    cols.push(Array2::ones((n, 1)));
-    let views: Vec<_> = cols.iter().map(|c| c.view()).collect();
-    concatenate(Axis(1), &views).unwrap_or_else(|_| Array2::zeros((n, 1)))
-}
-
 pub(crate) fn run_stats(a: &StatsArgs) -> Result<()> {
     let m = Manifest::load(&a.manifest)?;
     for w in &m.warnings {
@@ -161,25 +140,16 @@ pub(crate) fn run_stats(a: &StatsArgs) -> Result<()> {
                 .collect::<Vec<_>>()
         };
         let (train, test) = (pick(Split::Train), pick(Split::Test));
+        let pairs: Vec<(&hms_track::Track, &hms_track::Track)> =
+            train.iter().map(|r| (&r.speech, &r.head)).collect();
         let mut cells = Vec::new();
-        for context in [false, true] {
-            let xs: Vec<Array2<f64>> = train
-                .iter()
-                .map(|r| design(&r.speech.data().slice(s![.., ..28]).to_owned(), context))
-                .collect();
-            let ys: Vec<Array2<f64>> = train
-                .iter()
-                .map(|r| r.head.data().slice(s![.., ..3]).to_owned())
-                .collect();
-            let xv: Vec<_> = xs.iter().map(|x| x.view()).collect();
-            let yv: Vec<_> = ys.iter().map(|y| y.view()).collect();
-            let x = concatenate(Axis(0), &xv)?;
-            let y = concatenate(Axis(0), &yv)?;
-            let w = x.least_squares(&y).context("least squares")?.solution;
+        // The experiment's linear baselines (ridge on z-normalised acoustic features):
+        // frame-wise, and +-1 s of context every 100 ms.
+        for reach in [0, 100] {
+            let map = hms_system::LinearMap::fit(&pairs, reach, 10)?;
             let mut scores = Vec::new();
             for r in &test {
-                let xt = design(&r.speech.data().slice(s![.., ..28]).to_owned(), context);
-                let pred = xt.dot(&w);
+                let pred = map.predict(&r.speech)?;
                 let orig = r.head.data().slice(s![.., ..3]).to_owned();
                 let g = global_cca(&orig, &pred)?;
                 let l = local_cca(&orig, &pred, &g, &LocalCcaConfig::default())?;
