@@ -60,6 +60,11 @@ pub(crate) struct Args {
     /// Skip the untrained controls and the linear baselines.
     #[arg(long)]
     no_comparisons: bool,
+    /// Diagnose every speaker network: gradient norms per layer and epoch, its losses beside
+    /// a linear map's, saturation of its tanh layers, its BLSTM forget gates (in results.json
+    /// and results.md).
+    #[arg(long)]
+    diagnose: bool,
     /// Regression guard: a baseline JSON file (e.g. `fixtures/experiment/cca_baseline.json`),
     /// checked against the settings before training; fail if a mean CCA score falls more
     /// than its tolerance below the baseline's.
@@ -347,6 +352,7 @@ pub(crate) fn run(args: &Args) -> Result<()> {
         systems: &systems,
         config: &cfg,
         comparisons: !args.no_comparisons,
+        diagnose: args.diagnose,
     };
     let exp = match run_experiment(&input, &mut hooks) {
         Ok(e) => e,

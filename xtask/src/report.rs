@@ -226,6 +226,60 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
             n.gflops()
         );
     }
+    let diag: Vec<(&str, &hms_system::SpeakerResult)> = r
+        .systems
+        .iter()
+        .flat_map(|e| e.speakers.iter().map(move |x| (e.name.as_str(), x)))
+        .filter(|(_, x)| x.diagnostics.is_some())
+        .collect();
+    if !diag.is_empty() {
+        let _ = writeln!(s, "\n## Diagnostics\n");
+        let _ = writeln!(s, "Losses of the kept network over whole recordings, beside ridge maps from the same speech features to the same z-normalised targets (the same criterion); saturation: the share of tanh outputs with |a| > 0.99 per hidden layer; forget gate: the mean forget-gate activation of the BLSTM's forward / backward direction (on the first validation recording); gradient norm: the L2 norm of each layer's parameter gradient, mean over the updates of the first and the last epoch.\n");
+        let _ = writeln!(s, "| network | train loss | valid loss | linear frame-wise (train / valid) | linear +-1 s (train / valid) | saturation per layer | forget gate | gradient norms, first -> last epoch |");
+        let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
+        for (name, x) in diag {
+            let Some(d) = &x.diagnostics else { continue };
+            let lin = |k: usize| {
+                d.linear.get(k).map_or("-".into(), |l| {
+                    format!("{:.3} / {:.3}", l.train_loss, l.valid_loss)
+                })
+            };
+            let sat: Vec<String> = d
+                .layers
+                .iter()
+                .filter(|l| l.layer.contains("tanh"))
+                .map(|l| format!("{:.1}%", 100.0 * l.saturated))
+                .collect();
+            let fg = d
+                .layers
+                .iter()
+                .find_map(|l| l.forget_gate)
+                .map_or("-".into(), |(f, b)| format!("{f:.2} / {b:.2}"));
+            let grads = x.net.as_ref().map_or("-".to_string(), |n| {
+                let e = &n.report.epochs;
+                match (e.first(), e.last()) {
+                    (Some(a), Some(b)) if !a.grad_norms.is_empty() => a
+                        .grad_norms
+                        .iter()
+                        .zip(&b.grad_norms)
+                        .map(|(p, q)| format!("{p:.2}->{q:.2}"))
+                        .collect::<Vec<_>>()
+                        .join(", "),
+                    _ => "-".into(),
+                }
+            });
+            let _ = writeln!(
+                s,
+                "| {name}/{} | {:.3} | {:.3} | {} | {} | {} | {fg} | {grads} |",
+                x.speaker,
+                d.train_loss,
+                d.valid_loss,
+                lin(0),
+                lin(1),
+                sat.join(", ")
+            );
+        }
+    }
     let t = &r.timings;
     let _ = writeln!(s, "\n## Timings\n");
     let _ = writeln!(s, "- whole run: {:.1} s; training: {:.1} s for {:.2} TFLOP of matrix products ({:.1} GFLOP/s)", t.total_seconds, t.training_seconds, t.training_flops / 1e12, if t.training_seconds > 0.0 { t.training_flops / t.training_seconds / 1e9 } else { 0.0 });

@@ -57,6 +57,7 @@ mod lstm;
 mod model;
 mod net;
 mod par;
+mod stats;
 mod train;
 
 pub use dense::{Activation, Dense};
@@ -66,6 +67,7 @@ pub use lstm::{Blstm, BlstmCache, Lstm, LstmCache, SeqShape, BLAS_STEP_MIN_BATCH
 pub use model::{ModelFile, FORMAT_VERSION, MAGIC};
 pub use net::{mse, Layer, LayerSpec, Loss, NetConfig, Network, Trace};
 pub use par::{set_single_threaded_blas, single_threaded_blas};
+pub use stats::{layer_stats, ActivationStats, SATURATED};
 pub use train::{
     adam_step, evaluate, predict, predict_with, sgd_step, train, train_monitored, window_starts,
     BatchProgress, EpochReport, Inference, LrHalving, Monitor, Optimizer, Schedule, Sequence,

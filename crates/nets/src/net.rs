@@ -270,7 +270,7 @@ pub struct Network<F: Float> {
 pub struct Trace<F: Float> {
     /// `outputs[i]` is layer `i`'s output (rows x width).
     pub outputs: Vec<Array2<F>>,
-    caches: Vec<Option<BlstmCache<F>>>,
+    pub(crate) caches: Vec<Option<BlstmCache<F>>>,
 }
 
 impl<F: Float> Network<F> {

@@ -103,14 +103,15 @@ pub fn motion_scores(
     })
 }
 
-/// A linear map from speech features with context to pitch, yaw and roll, fitted by ridge
+/// A linear map from speech features with context to head motion, fitted by ridge
 /// regression on z-normalised features: the baselines of the experiment (frame-wise, and with
-/// +-1 s of context as `corpus-stats` measures predictability).
+/// +-1 s of context as `corpus-stats` measures predictability), and the linear reference of the
+/// training diagnostics.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LinearMap {
     offsets: Vec<i64>,
     norm: Normaliser,
-    /// (features x offsets + 1) x 3, the last row the bias.
+    /// (features x offsets + 1) x targets, the last row the bias.
     w: Array2<f64>,
 }
 
@@ -143,35 +144,60 @@ impl LinearMap {
         concatenate(Axis(1), &views).unwrap_or_else(|_| Array2::zeros((n, 1)))
     }
 
-    /// Fits the map on pairs of speech features and head tracks (their first 3 columns are
-    /// pitch, yaw, roll), with offsets every `step` frames within `+-reach` frames.
+    /// Fits the map from speech features to pitch, yaw and roll (the first 3 columns of each
+    /// head track), with offsets every `step` frames within `+-reach` frames.
     ///
     /// # Errors
     /// No training data, tracks of other columns, or a singular system.
     pub fn fit(train: &[(&Track, &Track)], reach: usize, step: usize) -> Result<Self> {
+        let targets: Vec<(&Track, ArrayView2<'_, f64>)> = train
+            .iter()
+            .map(|(s, h)| (*s, h.data().slice(s![.., ..3])))
+            .collect();
+        Self::fit_targets(&targets, reach, step)
+    }
+
+    /// Fits the map from speech features to any target columns (frames x targets, as many
+    /// frames as each speech track).
+    ///
+    /// # Errors
+    /// No training data, tracks of other columns or lengths, or a singular system.
+    pub fn fit_targets(
+        train: &[(&Track, ArrayView2<'_, f64>)],
+        reach: usize,
+        step: usize,
+    ) -> Result<Self> {
         let speech: Vec<&Track> = train.iter().map(|(s, _)| *s).collect();
         let norm = Normaliser::fit(&speech)?;
+        let d = train.first().map_or(0, |(_, y)| y.ncols());
         let mut map = LinearMap {
             offsets: Self::offsets(reach, step),
             norm,
-            w: Array2::zeros((0, 3)),
+            w: Array2::zeros((0, d)),
         };
         let k = speech[0].n_dims() * map.offsets.len() + 1;
         let mut xtx = Array2::<f64>::zeros((k, k));
-        let mut xty = Array2::<f64>::zeros((k, 3));
+        let mut xty = Array2::<f64>::zeros((k, d));
         let mut n = 0usize;
-        for (s, h) in train {
-            let x = map.design(map.norm.apply(s)?.data());
-            let y = h.data().slice(s![.., ..3]);
+        for (sp, y) in train {
+            if y.nrows() != sp.n_frames() || y.ncols() != d {
+                return Err(SystemError::Input(format!(
+                    "linear map: {} x {} targets for {} frames of speech, {d} target columns expected",
+                    y.nrows(),
+                    y.ncols(),
+                    sp.n_frames()
+                )));
+            }
+            let x = map.design(map.norm.apply(sp)?.data());
             xtx += &x.t().dot(&x);
-            xty += &x.t().dot(&y);
+            xty += &x.t().dot(y);
             n += x.nrows();
         }
         for i in 0..k - 1 {
             xtx[[i, i]] += RIDGE * n as f64;
         }
-        let mut w = Array2::<f64>::zeros((k, 3));
-        for j in 0..3 {
+        let mut w = Array2::<f64>::zeros((k, d));
+        for j in 0..d {
             let col = xtx.solve(&xty.column(j).to_owned())?;
             w.column_mut(j).assign(&col);
         }
@@ -179,7 +205,7 @@ impl LinearMap {
         Ok(map)
     }
 
-    /// Predicted pitch, yaw, roll (frames x 3) for speech features.
+    /// Predictions (frames x targets) for speech features.
     ///
     /// # Errors
     /// Features with other columns.

@@ -62,8 +62,9 @@ pub use eval::{
 pub use pipeline::{Bottleneck, InputPipeline, SpeakerModel};
 pub use results::{
     check_baseline, check_baseline_settings, Baseline, CorpusSummary, Entry, EntryKind,
-    InferenceChoice, InversionSummary, NetSummary, OriginalMotion, RecordingScores, Results,
-    ScoreCheck, SpeakerResult, Timings, RESULTS_FORMAT, RESULTS_VERSION,
+    InferenceChoice, InversionSummary, LayerStats, LinearLoss, NetDiagnostics, NetSummary,
+    OriginalMotion, RecordingScores, Results, ScoreCheck, SpeakerResult, Timings, RESULTS_FORMAT,
+    RESULTS_VERSION,
 };
 pub use synth::{post_process, SynthOptions, Synthesiser, BLSTM_WHOLE_HALO};
 pub use system::System;

@@ -71,6 +71,45 @@ pub struct InferenceChoice {
     pub candidates: Vec<(Inference, f64)>,
 }
 
+/// A linear map's losses in a network's own terms (the same inputs' speech features, the
+/// same z-normalised 9 targets, the same criterion), for comparison with the network.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LinearLoss {
+    /// Context frames on each side (0: frame-wise).
+    pub reach: usize,
+    /// Loss on the training recordings.
+    pub train_loss: f64,
+    /// Loss on the validation recordings.
+    pub valid_loss: f64,
+}
+
+/// Activation statistics of one layer on the validation recordings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LayerStats {
+    /// Layer index and kind (`0 dense-tanh 768`, `2 blstm 2x256`).
+    pub layer: String,
+    /// Mean absolute activation.
+    pub mean_abs: f64,
+    /// Fraction of activations with |a| > 0.99 (saturated tanh units).
+    pub saturated: f64,
+    /// BLSTM layers: mean forget-gate activation per direction (forward, backward).
+    pub forget_gate: Option<(f64, f64)>,
+}
+
+/// Why a network learns what it learns: its losses beside a linear map's, its layers'
+/// saturation and gates (gradient norms per layer and epoch are in its training report).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NetDiagnostics {
+    /// Loss of the kept network over the whole training recordings (run as in synthesis).
+    pub train_loss: f64,
+    /// Loss over the validation recordings.
+    pub valid_loss: f64,
+    /// The same losses of ridge maps from the speech features, frame-wise and with +-1 s.
+    pub linear: Vec<LinearLoss>,
+    /// Per layer, on the first validation recording.
+    pub layers: Vec<LayerStats>,
+}
+
 /// The scores of one test recording.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RecordingScores {
@@ -95,6 +134,9 @@ pub struct SpeakerResult {
     pub net: Option<NetSummary>,
     /// BLSTM inference choice (BLSTM systems only).
     pub inference: Option<InferenceChoice>,
+    /// Training diagnostics (systems, when asked for).
+    #[serde(default)]
+    pub diagnostics: Option<NetDiagnostics>,
     /// Scores per test recording.
     pub test: Vec<RecordingScores>,
     /// Means over the test recordings.

@@ -13,6 +13,7 @@ use crate::results::{
     CorpusSummary, Entry, EntryKind, InferenceChoice, InversionSummary, NetSummary, OriginalMotion,
     RecordingScores, Results, SpeakerResult, Timings, RESULTS_FORMAT, RESULTS_VERSION,
 };
+use crate::results::{LayerStats, LinearLoss, NetDiagnostics};
 use crate::synth::post_process;
 use crate::system::System;
 use hms_articulatory::{
@@ -132,6 +133,9 @@ pub struct ExperimentInput<'a> {
     pub config: &'a SystemConfig,
     /// Also score the untrained controls and the linear baselines.
     pub comparisons: bool,
+    /// Record gradient norms per layer and epoch, and diagnose every speaker network
+    /// ([`NetDiagnostics`]).
+    pub diagnose: bool,
 }
 
 /// The synthesised motion of one test recording (for files and plots).
@@ -279,6 +283,7 @@ fn fit_net(
     train: &[(Array2<f32>, Array2<f32>)],
     valid: &[(Array2<f32>, Array2<f32>)],
     choose_inference: bool,
+    diagnose: bool,
 ) -> Result<(Network<f32>, NetSummary, Option<InferenceChoice>)> {
     let train_frames: usize = train.iter().map(|(x, _)| x.nrows()).sum();
     let valid_frames: usize = valid.iter().map(|(x, _)| x.nrows()).sum();
@@ -319,6 +324,7 @@ fn fit_net(
     let tr = seqs(train);
     let va = seqs(valid);
     let mut tc = cfg.train;
+    tc.grad_norms = tc.grad_norms || diagnose;
     // Early stopping watches what synthesis will do: the first inference candidate.
     tc.inference = cfg
         .inference_candidates()
@@ -439,6 +445,68 @@ fn entry(name: String, kind: EntryKind, speakers: Vec<SpeakerResult>) -> Result<
         kind,
         mean: ScoreSummary::mean(&means)?,
         speakers,
+    })
+}
+
+/// The diagnostics of a trained speaker model (see [`NetDiagnostics`]).
+fn diagnose(
+    model: &SpeakerModel,
+    cfg: &SystemConfig,
+    (tr, va): (&[(Array2<f32>, Array2<f32>)], &[(Array2<f32>, Array2<f32>)]),
+    (tri, vai): (&[&Rec<'_>], &[&Rec<'_>]),
+    (yt, yv): (&[Array2<f64>], &[Array2<f64>]),
+) -> Result<NetDiagnostics> {
+    let loss = cfg.train.loss;
+    let train_loss = evaluate(&model.net, &seqs(tr), loss, model.inference)?;
+    let valid_loss = evaluate(&model.net, &seqs(va), loss, model.inference)?;
+    let frame_loss = |pred: &Array2<f64>, y: &Array2<f64>| -> (f64, usize) {
+        let sum: f64 = (pred - y).iter().map(|e| e * e).sum();
+        let per_frame = match loss {
+            hms_nets::Loss::FrameSum => sum,
+            hms_nets::Loss::ElementMean => sum / y.ncols().max(1) as f64,
+        };
+        (per_frame, y.nrows())
+    };
+    let mut linear = Vec::new();
+    for reach in [0usize, 100] {
+        let pairs: Vec<(&Track, ndarray::ArrayView2<'_, f64>)> = tri
+            .iter()
+            .zip(yt)
+            .map(|(r, y)| (&r.speech, y.view()))
+            .collect();
+        let map = LinearMap::fit_targets(&pairs, reach, 10)?;
+        let pooled = |rs: &[&Rec<'_>], ys: &[Array2<f64>]| -> Result<f64> {
+            let (mut s, mut n) = (0.0, 0usize);
+            for (r, y) in rs.iter().zip(ys) {
+                let (a, b) = frame_loss(&map.predict(&r.speech)?, y);
+                s += a;
+                n += b;
+            }
+            Ok(s / n.max(1) as f64)
+        };
+        linear.push(LinearLoss {
+            reach,
+            train_loss: pooled(tri, yt)?,
+            valid_loss: pooled(vai, yv)?,
+        });
+    }
+    let layers = match va.first() {
+        Some((x, _)) => hms_nets::layer_stats(&model.net, x.view())?
+            .into_iter()
+            .map(|l| LayerStats {
+                layer: l.layer,
+                mean_abs: l.mean_abs,
+                saturated: l.saturated,
+                forget_gate: l.forget_gate,
+            })
+            .collect(),
+        None => Vec::new(),
+    };
+    Ok(NetDiagnostics {
+        train_loss,
+        valid_loss,
+        linear,
+        layers,
     })
 }
 
@@ -696,6 +764,7 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
             cfg.ema,
             &speech_columns,
         ));
+        kh.json(&input.diagnose);
         for r in pick(None, Split::Train)
             .iter()
             .chain(&pick(None, Split::Valid))
@@ -729,7 +798,17 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
             .map(|r| prep(r))
             .collect::<Result<Vec<_>>>()?;
         let layout = cfg.bottleneck_net(speech_columns.len())?;
-        let (net, summary, _) = fit_net(hooks, &key, stored, &layout, cfg, &tr, &va, false)?;
+        let (net, summary, _) = fit_net(
+            hooks,
+            &key,
+            stored,
+            &layout,
+            cfg,
+            &tr,
+            &va,
+            false,
+            input.diagnose,
+        )?;
         updates_per_epoch.insert("bottleneck".to_string(), summary.report.updates_per_epoch);
         training_seconds += summary.seconds;
         training_flops += summary.flops;
@@ -771,7 +850,7 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
         let mut best_epochs = BTreeMap::new();
         for spk in &speakers {
             let mut kh = KeyHasher::new("speaker");
-            kh.json(&(system, cfg));
+            kh.json(&(system, cfg, input.diagnose));
             kh.text(&bn_key_hash);
             let (tri, vai, tei) = (
                 pick(Some(spk), Split::Train),
@@ -805,8 +884,17 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
             };
             let (tr, va) = (prep(&xtr, &tri)?, prep(&xva, &vai)?);
             let layout = cfg.speaker_net(system, pipeline.width(speech_columns.len()))?;
-            let (net, summary, choice) =
-                fit_net(hooks, &key, stored, &layout, cfg, &tr, &va, true)?;
+            let (net, summary, choice) = fit_net(
+                hooks,
+                &key,
+                stored,
+                &layout,
+                cfg,
+                &tr,
+                &va,
+                true,
+                input.diagnose,
+            )?;
             updates_per_epoch.insert(key.name.clone(), summary.report.updates_per_epoch);
             training_seconds += summary.seconds;
             training_flops += summary.flops;
@@ -837,11 +925,31 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
                     &mut motion,
                 )?);
             }
+            let diagnostics = if input.diagnose {
+                let train_heads: Vec<Array2<f64>> = tri
+                    .iter()
+                    .map(|r| Ok(ynorm.apply(&r.r.head)?.into_data()))
+                    .collect::<Result<_>>()?;
+                let valid_heads: Vec<Array2<f64>> = vai
+                    .iter()
+                    .map(|r| Ok(ynorm.apply(&r.r.head)?.into_data()))
+                    .collect::<Result<_>>()?;
+                Some(diagnose(
+                    &model,
+                    cfg,
+                    (&tr, &va),
+                    (&tri, &vai),
+                    (&train_heads, &valid_heads),
+                )?)
+            } else {
+                None
+            };
             trained.push(SpeakerResult {
                 speaker: spk.clone(),
                 mean: mean_scores(&test)?,
                 net: Some(summary),
                 inference: choice,
+                diagnostics,
                 test,
             });
             if input.comparisons {
@@ -866,6 +974,7 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
                     speaker: spk.clone(),
                     net: None,
                     inference: None,
+                    diagnostics: None,
                     mean: mean_scores(&test)?,
                     test,
                 });
@@ -945,6 +1054,7 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
                     speaker: spk.clone(),
                     net: None,
                     inference: None,
+                    diagnostics: None,
                     mean: mean_scores(&test)?,
                     test,
                 });

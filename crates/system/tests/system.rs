@@ -59,6 +59,7 @@ fn world() -> &'static World {
                 systems: &System::ALL,
                 config: &cfg,
                 comparisons: true,
+                diagnose: true,
             },
             &mut NoHooks,
         )
@@ -101,6 +102,26 @@ fn four_systems_train_and_score_with_controls_and_baselines() {
     assert_eq!(r.corpus.speech_columns, 28);
     assert_eq!(bundle(System::Dnn).pipeline().width(28), 28 * 11);
     assert_eq!(bundle(System::DnnBn).pipeline().width(28), 28 + 16 * 41);
+    // Diagnostics: gradient norms per layer and epoch, linear references, layer statistics.
+    let d = r.system(System::DnnBlstm).unwrap().speakers[0].clone();
+    let rep = &d.net.as_ref().unwrap().report;
+    assert_eq!(rep.epochs[0].grad_norms.len(), 4);
+    assert!(rep.epochs[0]
+        .grad_norms
+        .iter()
+        .all(|g| g.is_finite() && *g > 0.0));
+    let diag = d.diagnostics.unwrap();
+    assert_eq!(diag.linear.len(), 2);
+    assert!(diag
+        .linear
+        .iter()
+        .all(|l| l.train_loss > 0.0 && l.valid_loss > 0.0));
+    // With +-1 s of context the linear map fits its training data better.
+    assert!(diag.linear[1].train_loss < diag.linear[0].train_loss);
+    assert_eq!(diag.layers.len(), 4);
+    let (f, b) = diag.layers[2].forget_gate.unwrap();
+    assert!((0.0..1.0).contains(&f) && (0.0..1.0).contains(&b));
+    assert!(diag.layers[0].saturated >= 0.0 && diag.layers[0].saturated <= 1.0);
     let json = serde_json::to_vec(r).unwrap();
     assert_eq!(&hms_system::Results::from_json(&json).unwrap(), r);
 }
@@ -307,6 +328,7 @@ fn the_guard_passes_the_run_itself_and_rejects_shuffled_targets() {
             systems: &System::ALL,
             config: &cfg,
             comparisons: false,
+            diagnose: false,
         },
         &mut NoHooks,
     )
@@ -356,6 +378,7 @@ fn a_corpus_that_cannot_run_the_experiment_is_named() {
                 systems: &[System::DnnBlstm],
                 config: cfg,
                 comparisons: false,
+                diagnose: false,
             },
             &mut NoHooks,
         )
@@ -406,6 +429,7 @@ fn inverted_ema_travels_with_the_bundle_to_new_speech() {
             systems: &[System::DnnBn],
             config: &cfg,
             comparisons: false,
+            diagnose: false,
         },
         &mut NoHooks,
     )
@@ -446,6 +470,7 @@ fn inverted_ema_travels_with_the_bundle_to_new_speech() {
             systems: &[System::Dnn],
             config: &truth,
             comparisons: false,
+            diagnose: false,
         },
         &mut NoHooks,
     )
