@@ -448,11 +448,14 @@ fn entry(name: String, kind: EntryKind, speakers: Vec<SpeakerResult>) -> Result<
     })
 }
 
+/// A network's (inputs, targets) per recording, frames x columns.
+type NetData = [(Array2<f32>, Array2<f32>)];
+
 /// The diagnostics of a trained speaker model (see [`NetDiagnostics`]).
 fn diagnose(
     model: &SpeakerModel,
     cfg: &SystemConfig,
-    (tr, va): (&[(Array2<f32>, Array2<f32>)], &[(Array2<f32>, Array2<f32>)]),
+    (tr, va): (&NetData, &NetData),
     (tri, vai): (&[&Rec<'_>], &[&Rec<'_>]),
     (yt, yv): (&[Array2<f64>], &[Array2<f64>]),
 ) -> Result<NetDiagnostics> {
