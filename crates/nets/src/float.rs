@@ -1,5 +1,6 @@
 //! The element type of the networks: f32 for speed, f64 for exact checks against PyTorch.
 
+use crate::kernel::Packed;
 use ndarray::{LinalgScalar, ScalarOperand};
 use serde::{de::DeserializeOwned, Serialize};
 use std::fmt::Debug;
@@ -29,7 +30,10 @@ pub trait Float:
     /// The logistic sigmoid of every element, in place (f32: 8 lanes at a time).
     fn sigmoid_slice(xs: &mut [Self]);
     /// `C = A B` (or `C += A B` if `accumulate`) for row-major contiguous `A` (m x k), `B`
-    /// (k x n) and `C` (m x n), on the calling thread (the LSTM's step kernel).
+    /// (k x n) and `C` (m x n), on the calling thread (packs `B`, then [`Float::packed_gemm`]).
+    ///
+    /// # Panics
+    /// If `a`, `b` or `c` holds fewer values than its shape needs.
     fn small_gemm(
         m: usize,
         k: usize,
@@ -39,48 +43,75 @@ pub trait Float:
         accumulate: bool,
         c: &mut [Self],
     );
+    /// `C = A B` (or `C += A B` if `accumulate`) for row-major `A` (m x k), a packed `B`
+    /// (k x n) and row-major `C` (m x n), on the calling thread (the LSTM's step kernel).
+    ///
+    /// # Panics
+    /// If `a` holds fewer than `m k` or `c` fewer than `m n` values.
+    fn packed_gemm(m: usize, a: &[Self], b: &Packed<Self>, accumulate: bool, c: &mut [Self]);
 }
 
-/// Whether long element-wise kernels are split over rayon's threads (measured: on, slightly
-/// faster than off on 2 cores).
-pub(crate) const PARALLEL_ELEMENTWISE: bool = true;
-
-/// Elements per parallel task of the element-wise kernels.
+/// Elements per parallel task of the element-wise parameter updates.
 pub(crate) const PAR_CHUNK: usize = 1 << 14;
 
-/// Applies `f` to `xs` in parallel chunks when it is long.
-pub(crate) fn par_apply<F: Float>(xs: &mut [F], f: fn(&mut [F])) {
-    use rayon::prelude::*;
-    if xs.len() <= PAR_CHUNK || !PARALLEL_ELEMENTWISE {
-        f(xs);
+/// `tanh` in f32 as a 13/6 rational function of `x` on `[-c, c]` (Eigen's
+/// `generic_fast_tanh_float`, whose coefficients it uses), `+-1` beyond, and `x` itself for
+/// `|x| < 0.0004`, where `tanh x = x` in f32. Error below 5e-7 absolute and 4 f32 epsilons
+/// relative, largest near |x| = 6 (tested against f64 `tanh` on every 97th f32 in [-20, 20]);
+/// NaN stays NaN. Branch-free selects, so LLVM
+/// vectorises a loop over it.
+#[inline(always)]
+fn tanh_rational(x: f32) -> f32 {
+    const C: f32 = 7.905_311;
+    const A1: f32 = 4.893_524_6e-3;
+    const A3: f32 = 6.372_619_3e-4;
+    const A5: f32 = 1.485_722_4e-5;
+    const A7: f32 = 5.122_297e-8;
+    const A9: f32 = -8.604_672e-11;
+    const A11: f32 = 2.000_188e-13;
+    const A13: f32 = -2.760_768_5e-16;
+    const B0: f32 = 4.893_525e-3;
+    const B2: f32 = 2.268_434_6e-3;
+    const B4: f32 = 1.185_347_1e-4;
+    const B6: f32 = 1.198_258_4e-6;
+    // Comparisons are false for NaN, which therefore passes through unclamped.
+    let xc = if x > C {
+        C
+    } else if x < -C {
+        -C
     } else {
-        xs.par_chunks_mut(PAR_CHUNK).for_each(f);
+        x
+    };
+    let x2 = xc * xc;
+    let p = ((((((A13 * x2 + A11) * x2 + A9) * x2 + A7) * x2 + A5) * x2 + A3) * x2 + A1) * xc;
+    let q = ((B6 * x2 + B4) * x2 + B2) * x2 + B0;
+    if x.abs() < 4e-4 {
+        x
+    } else {
+        p / q
     }
 }
 
+/// The f32 `tanh` of every element, compiled for AVX-512 and AVX2 CPUs too.
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512vl+avx512bw+avx512dq+avx2+fma",
+    "x86_64+avx2+fma"
+))]
 fn tanh_f32(xs: &mut [f32]) {
-    use wide::f32x8;
-    let mut it = xs.chunks_exact_mut(8);
-    for c in &mut it {
-        let v = f32x8::new([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]);
-        c.copy_from_slice(&v.tanh().to_array());
-    }
-    for v in it.into_remainder() {
-        *v = v.tanh();
+    for v in xs.iter_mut() {
+        *v = tanh_rational(*v);
     }
 }
 
+/// The f32 logistic sigmoid of every element as `(1 + tanh(x / 2)) / 2` (absolute error below
+/// 2.5e-7), compiled for AVX-512 and AVX2 CPUs too.
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512vl+avx512bw+avx512dq+avx2+fma",
+    "x86_64+avx2+fma"
+))]
 fn sigmoid_f32(xs: &mut [f32]) {
-    use wide::f32x8;
-    let one = f32x8::splat(1.0);
-    let mut it = xs.chunks_exact_mut(8);
-    for c in &mut it {
-        let v = f32x8::new([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]);
-        // 1 / (1 + e^-x); e^-x overflows to inf for x < -88, giving exactly 0.
-        c.copy_from_slice(&(one / (one + (-v).exp())).to_array());
-    }
-    for v in it.into_remainder() {
-        *v = sigmoid(*v);
+    for v in xs.iter_mut() {
+        *v = 0.5 * tanh_rational(0.5 * *v) + 0.5;
     }
 }
 
@@ -106,7 +137,10 @@ impl Float for f32 {
         accumulate: bool,
         c: &mut [Self],
     ) {
-        crate::kernel::gemm_f32(m, k, n, a, b, accumulate, c);
+        small_gemm_via_packing(m, k, n, a, b, accumulate, c);
+    }
+    fn packed_gemm(m: usize, a: &[Self], b: &Packed<Self>, accumulate: bool, c: &mut [Self]) {
+        crate::kernel::gemm_packed_f32(m, a, b, accumulate, c);
     }
 }
 
@@ -132,8 +166,24 @@ impl Float for f64 {
         accumulate: bool,
         c: &mut [Self],
     ) {
-        crate::kernel::gemm_f64(m, k, n, a, b, accumulate, c);
+        small_gemm_via_packing(m, k, n, a, b, accumulate, c);
     }
+    fn packed_gemm(m: usize, a: &[Self], b: &Packed<Self>, accumulate: bool, c: &mut [Self]) {
+        crate::kernel::gemm_packed_f64(m, a, b, accumulate, c);
+    }
+}
+
+/// [`Float::small_gemm`] through the packed kernel (packs `b` on every call).
+fn small_gemm_via_packing<F: Float>(
+    m: usize,
+    k: usize,
+    n: usize,
+    a: &[F],
+    b: &[F],
+    accumulate: bool,
+    c: &mut [F],
+) {
+    F::packed_gemm(m, a, &Packed::from_row_major(k, n, b), accumulate, c);
 }
 
 /// Logistic sigmoid, computed without overflow for large |x|.
@@ -150,6 +200,47 @@ pub fn sigmoid<F: Float>(x: F) -> F {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn rational_tanh_is_accurate_everywhere_and_keeps_nan() {
+        // Every 97th f32 bit pattern in [-20, 20] (about 22 million values).
+        let mut worst_abs = 0.0f64;
+        let mut worst_rel = 0.0f64;
+        let mut xs: Vec<f32> = Vec::new();
+        let hi = 20.0f32.to_bits();
+        for bits in (0..hi).step_by(97) {
+            let x = f32::from_bits(bits);
+            xs.push(x);
+            xs.push(-x);
+        }
+        let mut t = xs.clone();
+        f32::tanh_slice(&mut t);
+        let mut s = xs.clone();
+        f32::sigmoid_slice(&mut s);
+        for (k, &x) in xs.iter().enumerate() {
+            let want = (x as f64).tanh();
+            let e = (t[k] as f64 - want).abs();
+            worst_abs = worst_abs.max(e);
+            if want != 0.0 {
+                worst_rel = worst_rel.max(e / want.abs());
+            }
+            let ws = 1.0 / (1.0 + (-(x as f64)).exp());
+            assert!((s[k] as f64 - ws).abs() < 2.5e-7, "sigmoid({x}) = {}", s[k]);
+        }
+        assert!(worst_abs < 5e-7, "tanh abs error {worst_abs:e}");
+        assert!(
+            worst_rel < 4.0 * f32::EPSILON as f64,
+            "tanh rel error {worst_rel:e}"
+        );
+        let mut v = [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, 0.0, -0.0, 1e30];
+        f32::tanh_slice(&mut v);
+        assert!(v[0].is_nan());
+        assert_eq!(&v[1..], &[1.0, -1.0, 0.0, -0.0, 1.0]);
+        let mut v = [f32::NAN, f32::INFINITY, f32::NEG_INFINITY];
+        f32::sigmoid_slice(&mut v);
+        assert!(v[0].is_nan());
+        assert_eq!(&v[1..], &[1.0, 0.0]);
+    }
 
     #[test]
     fn vector_tanh_and_sigmoid_match_libm() {

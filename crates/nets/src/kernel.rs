@@ -1,91 +1,160 @@
-//! A single-threaded, register-blocked GEMM for the small per-time-step products of the LSTM
-//! (`B x H @ H x 4H` forwards, `B x 4H @ 4H x H` backwards, with `B` = 16 sequences).
+//! A single-threaded GEMM on pre-packed weights for the small per-time-step products of the
+//! LSTM: `B x H @ H x 4H` forwards and `B x 4H @ 4H x H` backwards, with `B` = 1 (one window
+//! per update, one whole recording at inference) up to a few sequences.
 //!
 //! Why not BLAS: the two LSTM directions are independent, so the layer runs them on two
-//! threads at once, and each time step is far too small to split again. A second concurrent
-//! caller would make OpenBLAS's thread pool serialise or oversubscribe; this kernel runs
-//! entirely on the calling thread. Its weights (`H x 4H`, 1 MiB for 256 cells in f32) stay in
-//! the core's L2 cache across the time steps.
+//! threads at once, and each time step is far too small to split again. A one-row product is
+//! bound by streaming the weights (1 MiB for 256 cells in f32), so they are packed once per
+//! pass into contiguous panels of [`PW`] columns that the core's L2 cache holds across the
+//! time steps and its prefetchers stream in order; BLAS would re-read the strided matrix at
+//! every step.
 //!
-//! The kernel computes 4 x 16 blocks of `C` in fixed-size accumulators, streaming a
-//! 16-column panel of `B` once per 4 rows; LLVM vectorises the fixed-size loops, and the
-//! AVX2 version is chosen at run time (multiversion).
+//! The panels are arrays (`[F; PW]` per row of `B`), so every block the kernel touches has
+//! its size in its type: there is no bounds-checked conversion that could fail. The kernel
+//! keeps a 1 x 64 (one row) or 4 x 16 block of `C` in fixed-size accumulators that LLVM
+//! vectorises; the AVX-512 and AVX2 versions are chosen at run time (multiversion).
 
 use crate::float::Float;
+use ndarray::ArrayView2;
 
-/// Rows of `C` per register block.
+/// Columns per packed panel.
+pub(crate) const PW: usize = 64;
+/// Rows of `C` per register block in the multi-row kernel.
 const MR: usize = 4;
-/// Columns of `C` per register block.
+/// Columns of `C` per register block in the multi-row kernel.
 const NR: usize = 16;
 
-/// `C = A B`, or `C += A B` if `accumulate`, for row-major contiguous `A` (m x k), `B`
-/// (k x n) and `C` (m x n); overwriting ignores what `C` held (NaN included). The callers
-/// pass owned contiguous buffers of exactly these sizes.
-///
-/// Multiplies and adds separately: LLVM vectorises this form of the 4 x 16 block (measured:
-/// the `mul_add` form was left scalar), and on AMD Zen cores separate multiply and add pipes
-/// give the same peak as fused multiply-adds.
-#[inline(always)]
-fn gemm_generic<F: Float>(
-    m: usize,
+/// A `k x n` matrix `B` packed for the LSTM step kernel ([`Float::packed_gemm`]): column
+/// panels of 64, each `k` rows of 64 contiguous values (the last panel zero-padded), so one
+/// product streams it in order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Packed<F: Float> {
     k: usize,
     n: usize,
-    a: &[F],
-    b: &[F],
-    accumulate: bool,
-    c: &mut [F],
-) {
-    let (a, b, c) = (&a[..m * k], &b[..k * n], &mut c[..m * n]);
-    let n_main = n / NR * NR;
-    let m_main = m / MR * MR;
-    // Full 16-column panels.
-    for j in (0..n_main).step_by(NR) {
-        let mut i = 0;
-        while i < m_main {
-            let mut acc = [[F::zero(); NR]; MR];
+    panels: Vec<[F; PW]>,
+}
+
+impl<F: Float> Packed<F> {
+    /// Packs `b` (any memory layout).
+    pub fn new(b: ArrayView2<'_, F>) -> Self {
+        let (k, n) = b.dim();
+        let np = n.div_ceil(PW);
+        let mut panels = vec![[F::zero(); PW]; np * k];
+        for j in 0..np {
+            let c0 = j * PW;
+            let w = PW.min(n - c0);
             for p in 0..k {
-                let brow: &[F; NR] = match b[p * n + j..p * n + j + NR].try_into() {
-                    Ok(r) => r,
-                    Err(_) => return,
-                };
-                for (r, accr) in acc.iter_mut().enumerate() {
-                    let av = a[(i + r) * k + p];
-                    for (x, &bv) in accr.iter_mut().zip(brow) {
-                        *x = av * bv + *x;
-                    }
+                let row = &mut panels[j * k + p];
+                for (x, v) in row[..w].iter_mut().enumerate() {
+                    *v = b[[p, c0 + x]];
                 }
             }
-            for (r, accr) in acc.iter().enumerate() {
-                let crow = &mut c[(i + r) * n + j..(i + r) * n + j + NR];
-                store(crow, accr, accumulate);
+        }
+        Self { k, n, panels }
+    }
+
+    /// Packs the first `k n` values of `b`, a row-major `k x n` matrix.
+    ///
+    /// # Panics
+    /// If `b` holds fewer than `k n` values.
+    pub fn from_row_major(k: usize, n: usize, b: &[F]) -> Self {
+        let b = &b[..k * n];
+        let np = n.div_ceil(PW);
+        let mut panels = vec![[F::zero(); PW]; np * k];
+        for j in 0..np {
+            let c0 = j * PW;
+            let w = PW.min(n - c0);
+            for p in 0..k {
+                panels[j * k + p][..w].copy_from_slice(&b[p * n + c0..p * n + c0 + w]);
+            }
+        }
+        Self { k, n, panels }
+    }
+
+    /// Re-packs `b` into this buffer (same shape) without allocating; a new buffer otherwise.
+    pub fn repack(&mut self, b: ArrayView2<'_, F>) {
+        if b.dim() != (self.k, self.n) {
+            *self = Self::new(b);
+            return;
+        }
+        let (k, n) = (self.k, self.n);
+        for j in 0..n.div_ceil(PW) {
+            let c0 = j * PW;
+            let w = PW.min(n - c0);
+            for p in 0..k {
+                let row = &mut self.panels[j * k + p];
+                for (x, v) in row[..w].iter_mut().enumerate() {
+                    *v = b[[p, c0 + x]];
+                }
+            }
+        }
+    }
+
+    /// Rows of `B`.
+    pub fn k(&self) -> usize {
+        self.k
+    }
+
+    /// Columns of `B`.
+    pub fn n(&self) -> usize {
+        self.n
+    }
+}
+
+/// `C = A B` or `C += A B` (if `accumulate`) for row-major `A` (`m x k`, `a.len() >= m k`),
+/// packed `B` and row-major `C` (`m x n`, `c.len() >= m n`); overwriting ignores what `C`
+/// held (NaN included).
+///
+/// # Panics
+/// If `a` or `c` is shorter than stated (an internal caller's error, never data).
+#[inline(always)]
+fn gemm_generic<F: Float>(m: usize, a: &[F], b: &Packed<F>, accumulate: bool, c: &mut [F]) {
+    let (k, n) = (b.k, b.n);
+    let (a, c) = (&a[..m * k], &mut c[..m * n]);
+    if k == 0 {
+        if !accumulate {
+            c.fill(F::zero());
+        }
+        return;
+    }
+    for (j, panel) in b.panels.chunks_exact(k).enumerate() {
+        let c0 = j * PW;
+        let w = PW.min(n - c0);
+        let mut i = 0;
+        while i + MR <= m && m > 1 {
+            for s in 0..PW / NR {
+                if s * NR >= w {
+                    break;
+                }
+                let mut acc = [[F::zero(); NR]; MR];
+                for (p, row) in panel.iter().enumerate() {
+                    for (r, accr) in acc.iter_mut().enumerate() {
+                        let av = a[(i + r) * k + p];
+                        for x in 0..NR {
+                            accr[x] = av.mul_add(row[s * NR + x], accr[x]);
+                        }
+                    }
+                }
+                let ws = NR.min(w - s * NR);
+                for (r, accr) in acc.iter().enumerate() {
+                    let o = (i + r) * n + c0 + s * NR;
+                    store(&mut c[o..o + ws], &accr[..ws], accumulate);
+                }
             }
             i += MR;
         }
-        // Remaining rows, one at a time.
+        // One row at a time: a 1 x PW block.
         while i < m {
-            let mut acc = [F::zero(); NR];
-            for p in 0..k {
-                let av = a[i * k + p];
-                for (x, &bv) in acc.iter_mut().zip(&b[p * n + j..p * n + j + NR]) {
-                    *x = av * bv + *x;
+            let mut acc = [F::zero(); PW];
+            let ar = &a[i * k..(i + 1) * k];
+            for (row, &av) in panel.iter().zip(ar) {
+                for x in 0..PW {
+                    acc[x] = av.mul_add(row[x], acc[x]);
                 }
             }
-            store(&mut c[i * n + j..i * n + j + NR], &acc, accumulate);
+            let o = i * n + c0;
+            store(&mut c[o..o + w], &acc[..w], accumulate);
             i += 1;
-        }
-    }
-    // Remaining columns.
-    if n_main < n {
-        let w = n - n_main;
-        for i in 0..m {
-            let mut acc = [F::zero(); NR];
-            for p in 0..k {
-                let av = a[i * k + p];
-                for (x, &bv) in acc[..w].iter_mut().zip(&b[p * n + n_main..p * n + n]) {
-                    *x = av * bv + *x;
-                }
-            }
-            store(&mut c[i * n + n_main..i * n + n], &acc[..w], accumulate);
         }
     }
 }
@@ -97,41 +166,44 @@ fn store<F: Float>(c: &mut [F], acc: &[F], accumulate: bool) {
             *x += v;
         }
     } else {
-        c.copy_from_slice(&acc[..c.len()]);
+        c.copy_from_slice(acc);
     }
 }
 
-/// The f32 kernel, compiled for AVX2 CPUs too and chosen at run time.
-#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
-pub(crate) fn gemm_f32(
+/// The f32 kernel, compiled for AVX-512 and AVX2 CPUs too and chosen at run time.
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512vl+avx512bw+avx512dq+avx2+fma",
+    "x86_64+avx2+fma"
+))]
+pub(crate) fn gemm_packed_f32(
     m: usize,
-    k: usize,
-    n: usize,
     a: &[f32],
-    b: &[f32],
+    b: &Packed<f32>,
     accumulate: bool,
     c: &mut [f32],
 ) {
-    gemm_generic(m, k, n, a, b, accumulate, c);
+    gemm_generic(m, a, b, accumulate, c);
 }
 
-/// The f64 kernel (exact-check path), compiled for AVX2 CPUs too and chosen at run time.
-#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
-pub(crate) fn gemm_f64(
+/// The f64 kernel (exact-check path), compiled for AVX-512 and AVX2 CPUs too.
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512vl+avx512bw+avx512dq+avx2+fma",
+    "x86_64+avx2+fma"
+))]
+pub(crate) fn gemm_packed_f64(
     m: usize,
-    k: usize,
-    n: usize,
     a: &[f64],
-    b: &[f64],
+    b: &Packed<f64>,
     accumulate: bool,
     c: &mut [f64],
 ) {
-    gemm_generic(m, k, n, a, b, accumulate, c);
+    gemm_generic(m, a, b, accumulate, c);
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use ndarray::Array2;
 
     fn naive(
         m: usize,
@@ -159,11 +231,15 @@ mod tests {
     fn matches_the_naive_product_on_every_remainder_shape() {
         for &(m, k, n) in &[
             (16, 256, 1024),
+            (1, 256, 1024),
+            (1, 1024, 256),
             (1, 7, 3),
             (5, 9, 17),
             (4, 1, 16),
             (9, 33, 50),
             (3, 2, 15),
+            (6, 5, 130),
+            (2, 0, 3),
         ] {
             let a: Vec<f64> = (0..m * k)
                 .map(|i| ((i * 37 % 101) as f64 - 50.0) / 17.0)
@@ -172,36 +248,53 @@ mod tests {
                 .map(|i| ((i * 53 % 89) as f64 - 44.0) / 13.0)
                 .collect();
             let c0: Vec<f64> = (0..m * n).map(|i| (i % 7) as f64).collect();
-            for acc in [false, true] {
-                let want = naive(m, k, n, &a, &b, &c0, acc);
-                let mut c = c0.clone();
-                f64::small_gemm(m, k, n, &a, &b, acc, &mut c);
-                for (x, y) in c.iter().zip(&want) {
-                    assert!(
-                        (x - y).abs() <= 1e-12 * (1.0 + y.abs()),
-                        "{m}x{k}x{n}: {x} vs {y}"
-                    );
-                }
-                let af: Vec<f32> = a.iter().map(|&v| v as f32).collect();
-                let bf: Vec<f32> = b.iter().map(|&v| v as f32).collect();
-                let mut cf: Vec<f32> = c0.iter().map(|&v| v as f32).collect();
-                f32::small_gemm(m, k, n, &af, &bf, acc, &mut cf);
-                let scale: f64 = (k as f64).sqrt() * 20.0;
-                for (x, y) in cf.iter().zip(&want) {
-                    assert!(
-                        ((*x as f64) - y).abs() <= 1e-5 * scale * (1.0 + y.abs()),
-                        "f32 {m}x{k}x{n}"
-                    );
+            let bm = Array2::from_shape_vec((k, n), b.clone()).unwrap();
+            // Packed from a transposed (column-major) view too.
+            let bt = bm.t().as_standard_layout().into_owned();
+            for (pb, what) in [
+                (Packed::new(bm.view()), "row-major"),
+                (Packed::new(bt.t()), "transposed"),
+            ] {
+                assert_eq!((pb.k(), pb.n()), (k, n));
+                for acc in [false, true] {
+                    let want = naive(m, k, n, &a, &b, &c0, acc);
+                    let mut c = c0.clone();
+                    gemm_packed_f64(m, &a, &pb, acc, &mut c);
+                    for (x, y) in c.iter().zip(&want) {
+                        assert!(
+                            (x - y).abs() <= 1e-12 * (1.0 + y.abs()),
+                            "{what} {m}x{k}x{n}: {x} vs {y}"
+                        );
+                    }
+                    let af: Vec<f32> = a.iter().map(|&v| v as f32).collect();
+                    let bf = bm.mapv(|v| v as f32);
+                    let mut cf: Vec<f32> = c0.iter().map(|&v| v as f32).collect();
+                    gemm_packed_f32(m, &af, &Packed::new(bf.view()), acc, &mut cf);
+                    let scale: f64 = (k as f64).sqrt() * 20.0;
+                    for (x, y) in cf.iter().zip(&want) {
+                        assert!(
+                            ((*x as f64) - y).abs() <= 1e-5 * scale * (1.0 + y.abs()),
+                            "f32 {m}x{k}x{n}"
+                        );
+                    }
                 }
             }
         }
     }
 
     #[test]
-    fn overwrite_ignores_nan_in_the_output() {
-        let (a, b) = ([1.0f32, 2.0], [3.0f32, 4.0]);
+    fn overwrite_ignores_nan_in_the_output_and_repack_reuses_the_buffer() {
+        let b = Array2::from_shape_vec((2, 1), vec![3.0f32, 4.0]).unwrap();
+        let mut pb = Packed::new(b.view());
         let mut c = [f32::NAN];
-        f32::small_gemm(1, 2, 1, &a, &b, false, &mut c);
+        gemm_packed_f32(1, &[1.0, 2.0], &pb, false, &mut c);
         assert_eq!(c[0], 11.0);
+        let b2 = Array2::from_shape_vec((2, 1), vec![5.0f32, 6.0]).unwrap();
+        pb.repack(b2.view());
+        gemm_packed_f32(1, &[1.0, 2.0], &pb, true, &mut c);
+        assert_eq!(c[0], 28.0);
+        let b3 = Array2::from_shape_vec((1, 2), vec![1.0f32, 2.0]).unwrap();
+        pb.repack(b3.view());
+        assert_eq!((pb.k(), pb.n()), (1, 2));
     }
 }

@@ -49,6 +49,7 @@
 //! # Ok::<(), hms_nets::NetError>(())
 //! ```
 
+pub mod ceiling;
 mod dense;
 mod error;
 mod float;
@@ -57,11 +58,13 @@ mod lstm;
 mod model;
 mod net;
 mod par;
+mod sink;
 mod train;
 
 pub use dense::{Activation, Dense};
 pub use error::{NetError, Result};
 pub use float::{sigmoid, Float};
+pub use kernel::Packed;
 pub use lstm::{Blstm, BlstmCache, Lstm, LstmCache, SeqShape, BLAS_STEP_MIN_BATCH};
 pub use model::{ModelFile, FORMAT_VERSION, MAGIC};
 pub use net::{mse, Layer, LayerSpec, Loss, NetConfig, Network, Trace};

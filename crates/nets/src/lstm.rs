@@ -5,59 +5,71 @@
 //! Sequences come as a batch of `B` sequences of `T` frames in **time-major** rows (row
 //! `t * B + b` is frame `t` of sequence `b`), so every time step is a contiguous block of `B`
 //! rows. The input half of the gates is one GEMM over all steps; only the recurrent
-//! `B x H @ H x 4H` product runs per step, into a buffer allocated before the loop.
+//! `B x H @ H x 4H` product runs per step. With one sequence (one window per update, one
+//! whole recording at inference) that product is bound by streaming the recurrent weights:
+//! each direction runs on its own thread with its weights packed once per pass
+//! ([`crate::Packed`]) so that they stay in that core's L2 cache across the steps.
+//!
+//! Any memory layout of the inputs and of a caller's [`LstmCache`] is handled (rows are
+//! copied when they are not contiguous); the buffers of the time loops are this module's own.
 
+use crate::dense::product_with_epilogue;
 use crate::float::Float;
-use crate::par::mat_mul;
+use crate::kernel::Packed;
+use crate::par::single_threaded_blas;
+use crate::sink::{weight_and_bias_grads, BiasSink, Sgd, WeightSink};
 use ndarray::linalg::general_mat_mul;
-use ndarray::{s, Array1, Array2, ArrayView2, Axis};
+use ndarray::{s, Array1, Array2, ArrayView2, ArrayViewMut2, Axis};
+use std::borrow::Cow;
 
-/// Sequences per batch from which the per-step recurrent products go through BLAS (every
-/// BLAS thread on each product, the two directions one after the other) rather than the
-/// single-threaded step kernel (the two directions at once, one per thread). Measured on a
-/// 2-core AMD EPYC (Zen 1) with the Debian OpenBLAS 0.3.21, 256 cells: with 16 sequences
-/// (training) BLAS is ~5% faster; with 1 sequence (inference over a whole recording) the
-/// kernel is 2.7x faster.
+/// Sequences per batch from which the per-step recurrent products go through BLAS rather
+/// than the packed single-threaded step kernel. Measured on a 2-core Xeon (AVX-512) with the
+/// Debian OpenBLAS 0.3.21, 256 cells: see `docs/PERFORMANCE.md`.
 pub const BLAS_STEP_MIN_BATCH: usize = 8;
 
-/// The per-step product `C (+)= A B` (row-major contiguous): through BLAS for batches of
-/// [`BLAS_STEP_MIN_BATCH`] or more rows, else the single-threaded kernel.
-fn step_gemm<F: Float>(
-    m: usize,
-    k: usize,
-    n: usize,
-    a: &[F],
-    b: &[F],
-    accumulate: bool,
-    c: &mut [F],
-) {
-    if m >= BLAS_STEP_MIN_BATCH {
-        let views = (
-            ArrayView2::from_shape((m, k), a),
-            ArrayView2::from_shape((k, n), b),
-            ndarray::ArrayViewMut2::from_shape((m, n), c),
-        );
-        if let (Ok(a), Ok(b), Ok(mut c)) = views {
-            let beta = if accumulate { F::one() } else { F::zero() };
-            general_mat_mul(F::one(), &a, &b, beta, &mut c);
-            return;
-        }
-    }
-    F::small_gemm(m, k, n, a, b, accumulate, c);
-}
-
-/// Runs `fa` and `fb` in parallel (rayon) when the batch is small enough for the step kernel
-/// or BLAS is single-threaded ([`crate::set_single_threaded_blas`]), else one after the other
-/// so that BLAS has every thread.
+/// Runs `fa` and `fb` at once on rayon's pool when the two directions' time loops use the
+/// single-threaded step kernel or BLAS is single-threaded ([`crate::set_single_threaded_blas`]),
+/// else one after the other so that BLAS has every thread.
 fn both<A: Send, B: Send>(
-    batch: usize,
+    parallel: bool,
     fa: impl FnOnce() -> A + Send,
     fb: impl FnOnce() -> B + Send,
 ) -> (A, B) {
-    if batch >= BLAS_STEP_MIN_BATCH && !crate::par::single_threaded_blas() {
-        (fa(), fb())
-    } else {
+    if parallel {
         rayon::join(fa, fb)
+    } else {
+        (fa(), fb())
+    }
+}
+
+/// Whether the two directions run at once for a batch of `b` sequences.
+fn directions_in_parallel(b: usize) -> bool {
+    rayon::current_num_threads() > 1 && (b < BLAS_STEP_MIN_BATCH || single_threaded_blas())
+}
+
+/// The elements of `a` in row-major order: borrowed when `a` is in standard layout, else
+/// copied.
+pub(crate) fn row_major<'v, F: Float>(a: ArrayView2<'v, F>) -> Cow<'v, [F]> {
+    match a.to_slice() {
+        Some(s) => Cow::Borrowed(s),
+        None => Cow::Owned(a.iter().copied().collect()),
+    }
+}
+
+/// The elements of an array this crate owns, row-major, as one mutable slice (converted to
+/// standard layout first if it is not).
+pub(crate) fn flat_mut<F: Float>(a: &mut Array2<F>) -> &mut [F] {
+    if !a.is_standard_layout() {
+        *a = a.as_standard_layout().into_owned();
+    }
+    // Cannot be `None`: the array is in standard layout now.
+    a.as_slice_mut().unwrap_or_default()
+}
+
+/// Resizes `a` to `rows x cols` (keeping nothing) unless it has that shape already.
+pub(crate) fn ensure_shape<F: Float>(a: &mut Array2<F>, rows: usize, cols: usize) {
+    if a.dim() != (rows, cols) || !a.is_standard_layout() {
+        *a = Array2::zeros((rows, cols));
     }
 }
 
@@ -106,6 +118,137 @@ pub struct LstmCache<F: Float> {
     pub tc: Array2<F>,
 }
 
+impl<F: Float> LstmCache<F> {
+    fn empty() -> Self {
+        Self {
+            gates: Array2::zeros((0, 0)),
+            c: Array2::zeros((0, 0)),
+            tc: Array2::zeros((0, 0)),
+        }
+    }
+}
+
+/// The reusable buffers of one direction's passes (kept across training steps).
+#[derive(Debug, Clone)]
+pub(crate) struct DirScratch<F: Float> {
+    /// `W_hh^T` packed (H x 4H): the forward steps' weights.
+    w_t: Option<Packed<F>>,
+    /// `W_hh` packed (4H x H): the backward steps' weights.
+    w: Option<Packed<F>>,
+    /// Gradients of the gate pre-activations, rows x 4H.
+    dg: Array2<F>,
+    /// The previous step's hidden state, B x H.
+    h_prev: Array2<F>,
+    /// The previous step's cell states, B x H.
+    c_prev: Vec<F>,
+    /// This step's cell state (no cache), H.
+    c_cur: Vec<F>,
+    /// `tanh` of the cell state (no cache), H.
+    tc: Vec<F>,
+    /// The gradient flowing to the previous step's hidden state, B x H.
+    dh_next: Array2<F>,
+    /// The gradient flowing to the previous step's cell state, B x H.
+    dc_next: Vec<F>,
+    /// One row of the hidden-state gradient, H.
+    dhv: Vec<F>,
+}
+
+impl<F: Float> Default for DirScratch<F> {
+    fn default() -> Self {
+        Self {
+            w_t: None,
+            w: None,
+            dg: Array2::zeros((0, 0)),
+            h_prev: Array2::zeros((0, 0)),
+            c_prev: Vec::new(),
+            c_cur: Vec::new(),
+            tc: Vec::new(),
+            dh_next: Array2::zeros((0, 0)),
+            dc_next: Vec::new(),
+            dhv: Vec::new(),
+        }
+    }
+}
+
+/// `W_hh^T` or `W_hh` packed into `slot`, re-using its buffer.
+fn packed<'a, F: Float>(slot: &'a mut Option<Packed<F>>, m: ArrayView2<'_, F>) -> &'a Packed<F> {
+    match slot {
+        Some(p) => {
+            p.repack(m);
+            p
+        }
+        None => slot.insert(Packed::new(m)),
+    }
+}
+
+/// One time step's recurrent product `C += A B` (`A`: B x k rows of `a`, `C`: B x n rows):
+/// through BLAS for [`BLAS_STEP_MIN_BATCH`] or more rows, else the packed kernel.
+fn step_product<F: Float>(
+    a: ArrayView2<'_, F>,
+    b_blas: ArrayView2<'_, F>,
+    b_packed: &Packed<F>,
+    accumulate: bool,
+    mut c: ArrayViewMut2<'_, F>,
+) {
+    let beta = if accumulate { F::one() } else { F::zero() };
+    if a.nrows() >= BLAS_STEP_MIN_BATCH {
+        general_mat_mul(F::one(), &a, &b_blas, beta, &mut c);
+        return;
+    }
+    let m = a.nrows();
+    let a = row_major(a);
+    match c.as_slice_mut() {
+        Some(cs) => F::packed_gemm(m, &a, b_packed, accumulate, cs),
+        None => {
+            let mut tmp: Vec<F> = c.iter().copied().collect();
+            F::packed_gemm(m, &a, b_packed, accumulate, &mut tmp);
+            for (d, v) in c.iter_mut().zip(tmp) {
+                *d = v;
+            }
+        }
+    }
+}
+
+/// The gate nonlinearities of one row of pre-activations `[i, f, g, o]` (in place) and the
+/// new cell state `c = f c_prev + i g` (`c_prev` `None` at the first step), its `tanh` and
+/// the hidden state `h = o tanh(c)`.
+#[inline]
+fn cell_step<F: Float>(g: &mut [F], c_prev: Option<&[F]>, c: &mut [F], tc: &mut [F], h: &mut [F]) {
+    let hn = c.len();
+    let (ifg, go) = g.split_at_mut(3 * hn);
+    let (if_, gg) = ifg.split_at_mut(2 * hn);
+    F::sigmoid_slice(if_);
+    F::tanh_slice(gg);
+    F::sigmoid_slice(go);
+    let (gi, gf) = if_.split_at(hn);
+    match c_prev {
+        Some(cp) => {
+            for j in 0..hn {
+                c[j] = gf[j] * cp[j] + gi[j] * gg[j];
+            }
+        }
+        None => {
+            for j in 0..hn {
+                c[j] = gi[j] * gg[j];
+            }
+        }
+    }
+    tc.copy_from_slice(c);
+    F::tanh_slice(tc);
+    for j in 0..hn {
+        h[j] = go[j] * tc[j];
+    }
+}
+
+/// Writes `src` into row `r` of `m` (any layout).
+fn write_row<F: Float>(m: &mut ArrayViewMut2<'_, F>, r: usize, src: &[F]) {
+    let mut row = m.row_mut(r);
+    match row.as_slice_mut() {
+        Some(d) => d.copy_from_slice(src),
+        None => row.iter_mut().zip(src).for_each(|(d, &v)| *d = v),
+    }
+}
+
 impl<F: Float> Lstm<F> {
     /// A zero direction with `inp` inputs and `h` cells.
     pub fn zeros(inp: usize, h: usize) -> Self {
@@ -122,98 +265,72 @@ impl<F: Float> Lstm<F> {
         self.w_hh.ncols()
     }
 
-    /// The input half of the gates for every row at once (one BLAS GEMM), both biases
-    /// folded in: rows x 4H.
-    fn project(&self, x: ArrayView2<'_, F>) -> Array2<F> {
-        let bias = &self.b_ih + &self.b_hh;
-        let mut gates = Array2::<F>::zeros((x.nrows(), 4 * self.hidden()));
-        for mut r in gates.rows_mut() {
-            r.assign(&bias);
-        }
-        mat_mul(
-            F::one(),
-            &x,
-            &self.w_ih.t(),
-            F::one(),
-            &mut gates.view_mut(),
-        );
-        gates
+    /// The input half of the gates for every row at once (one GEMM, no bias): `gates` is
+    /// resized to rows x 4H.
+    fn project_into(&self, x: ArrayView2<'_, F>, gates: &mut Array2<F>) {
+        ensure_shape(gates, x.nrows(), 4 * self.hidden());
+        general_mat_mul(F::one(), &x, &self.w_ih.t(), F::zero(), gates);
     }
 
-    /// The time loop of the forward pass over projected `gates` (rows x 4H, overwritten by
-    /// the gate activations); the recurrent product of each step goes through [`step_gemm`].
+    /// The time loop of the forward pass over projected `gates` (rows x 4H, both biases still
+    /// to add; overwritten by the gate activations), writing the hidden states into `h_out`
+    /// (rows x H, any layout) and, with `cache`, the cell states and their `tanh` (resized to
+    /// rows x H).
     fn recur(
         &self,
-        mut gates: Array2<F>,
+        gates: &mut Array2<F>,
         seq: SeqShape,
         reverse: bool,
-        keep: bool,
-    ) -> (Array2<F>, Option<LstmCache<F>>) {
+        mut h_out: ArrayViewMut2<'_, F>,
+        mut cache: Option<(&mut Array2<F>, &mut Array2<F>)>,
+        sc: &mut DirScratch<F>,
+    ) {
         let h = self.hidden();
         let (t_len, b) = (seq.t, seq.b);
-        let rows = seq.rows();
-        let mut hs = Array2::<F>::zeros((rows, h));
-        let mut cs = Array2::<F>::zeros((rows, h));
-        let mut tcs = Array2::<F>::zeros((rows, h));
-        let mut h_prev = vec![F::zero(); b * h];
-        let mut c_prev = vec![F::zero(); b * h];
-        // W_hh^T laid out contiguously once, so the per-step product needs no transpose.
-        let w_hh_t = self.w_hh.t().as_standard_layout().into_owned();
-        let (Some(w_t), Some(g_all), Some(h_all), Some(c_all), Some(tc_all)) = (
-            w_hh_t.as_slice(),
-            gates.as_slice_mut(),
-            hs.as_slice_mut(),
-            cs.as_slice_mut(),
-            tcs.as_slice_mut(),
-        ) else {
-            // Owned arrays built above are always contiguous.
-            return (Array2::zeros((rows, h)), None);
-        };
+        let bias = &self.b_ih + &self.b_hh;
+        let w_t = packed(&mut sc.w_t, self.w_hh.t());
+        ensure_shape(&mut sc.h_prev, b, h);
+        sc.c_prev.resize(b * h, F::zero());
+        sc.c_cur.resize(h, F::zero());
+        sc.tc.resize(h, F::zero());
+        if let Some((c, tc)) = cache.as_mut() {
+            ensure_shape(c, seq.rows(), h);
+            ensure_shape(tc, seq.rows(), h);
+        }
         for step in 0..t_len {
             let t = if reverse { t_len - 1 - step } else { step };
             let r0 = t * b;
-            let g_step = &mut g_all[r0 * 4 * h..(r0 + b) * 4 * h];
-            if step > 0 {
-                step_gemm(b, h, 4 * h, &h_prev, w_t, true, g_step);
+            {
+                let mut g_step = gates.slice_mut(s![r0..r0 + b, ..]);
+                g_step += &bias;
+                if step > 0 {
+                    step_product(sc.h_prev.view(), self.w_hh.t(), w_t, true, g_step);
+                }
             }
+            let g_all = flat_mut(gates);
+            let h_prev = flat_mut(&mut sc.h_prev);
             for bi in 0..b {
-                let g = &mut g_step[bi * 4 * h..(bi + 1) * 4 * h];
-                let r = (r0 + bi) * h;
-                let (c, tc, hv) = (
-                    &mut c_all[r..r + h],
-                    &mut tc_all[r..r + h],
-                    &mut h_all[r..r + h],
-                );
-                let cp = &c_prev[bi * h..(bi + 1) * h];
-                let (gi, rest) = g.split_at_mut(h);
-                let (gf, rest) = rest.split_at_mut(h);
-                let (gg, go) = rest.split_at_mut(h);
-                F::sigmoid_slice(gi);
-                F::sigmoid_slice(gf);
-                F::tanh_slice(gg);
-                F::sigmoid_slice(go);
-                for j in 0..h {
-                    c[j] = gf[j] * cp[j] + gi[j] * gg[j];
-                }
-                tc.copy_from_slice(c);
-                F::tanh_slice(tc);
-                for j in 0..h {
-                    hv[j] = go[j] * tc[j];
-                }
+                let r = r0 + bi;
+                let g = &mut g_all[r * 4 * h..(r + 1) * 4 * h];
+                let hv = &mut h_prev[bi * h..(bi + 1) * h];
+                let cp = &mut sc.c_prev[bi * h..(bi + 1) * h];
+                let cp_in = (step > 0).then_some(&*cp);
+                let c_new = match cache.as_mut() {
+                    Some((c_all, tc_all)) => {
+                        let c = &mut flat_mut(c_all)[r * h..(r + 1) * h];
+                        let tc = &mut flat_mut(tc_all)[r * h..(r + 1) * h];
+                        cell_step(g, cp_in, c, tc, hv);
+                        &*c
+                    }
+                    None => {
+                        cell_step(g, cp_in, &mut sc.c_cur, &mut sc.tc, hv);
+                        &sc.c_cur[..]
+                    }
+                };
+                cp.copy_from_slice(c_new);
+                write_row(&mut h_out, r, hv);
             }
-            h_prev.copy_from_slice(&h_all[r0 * h..(r0 + b) * h]);
-            c_prev.copy_from_slice(&c_all[r0 * h..(r0 + b) * h]);
         }
-        let cache = if keep {
-            Some(LstmCache {
-                gates,
-                c: cs,
-                tc: tcs,
-            })
-        } else {
-            None
-        };
-        (hs, cache)
     }
 
     /// Runs the direction over `x` (rows x I, time-major) forwards in time, or backwards if
@@ -225,36 +342,43 @@ impl<F: Float> Lstm<F> {
         reverse: bool,
         keep: bool,
     ) -> (Array2<F>, Option<LstmCache<F>>) {
-        self.recur(self.project(x), seq, reverse, keep)
+        let mut hs = Array2::<F>::zeros((seq.rows(), self.hidden()));
+        let mut sc = DirScratch::default();
+        let mut cache = LstmCache::empty();
+        self.project_into(x, &mut cache.gates);
+        let kept = keep.then_some((&mut cache.c, &mut cache.tc));
+        self.recur(&mut cache.gates, seq, reverse, hs.view_mut(), kept, &mut sc);
+        (hs, keep.then_some(cache))
     }
 
-    /// The time loop of backpropagation through time, on the calling thread: returns the
-    /// gate pre-activation gradients (rows x 4H) and the previous hidden state of every row
-    /// (rows x H, zero at the first step), from which [`Lstm::param_grads`] forms the
-    /// parameter and input gradients with BLAS.
+    /// The time loop of backpropagation through time, on the calling thread: writes the
+    /// gate pre-activation gradients (rows x 4H) into `sc.dg`, from the hidden-state
+    /// gradient `dh` (rows x H, any layout) and the cache of the forward pass.
     fn backprop_time(
         &self,
         seq: SeqShape,
         reverse: bool,
-        hs: ArrayView2<'_, F>,
         cache: &LstmCache<F>,
         dh: ArrayView2<'_, F>,
-    ) -> (Array2<F>, Array2<F>) {
+        sc: &mut DirScratch<F>,
+    ) {
         let h = self.hidden();
         let (t_len, b) = (seq.t, seq.b);
         let rows = seq.rows();
-        let mut dg = Array2::<F>::zeros((rows, 4 * h));
-        let mut dh_next = vec![F::zero(); b * h];
-        let mut dc_next = vec![F::zero(); b * h];
-        let mut h_prev_all = Array2::<F>::zeros((rows, h));
-        let w_hh = self.w_hh.as_standard_layout();
-        let zeros = vec![F::zero(); h];
+        let w = packed(&mut sc.w, self.w_hh.view());
+        ensure_shape(&mut sc.dg, rows, 4 * h);
+        ensure_shape(&mut sc.dh_next, b, h);
+        sc.dh_next.fill(F::zero());
+        sc.dc_next.clear();
+        sc.dc_next.resize(b * h, F::zero());
+        sc.dhv.resize(h, F::zero());
+        let gates = row_major(cache.gates.view());
+        let c_all = row_major(cache.c.view());
+        let tc_all = row_major(cache.tc.view());
         let one = F::one();
-        let (Some(w), Some(dg_all)) = (w_hh.as_slice(), dg.as_slice_mut()) else {
-            return (Array2::zeros((rows, 4 * h)), h_prev_all);
-        };
         for step in (0..t_len).rev() {
             let t = if reverse { t_len - 1 - step } else { step };
+            let r0 = t * b;
             let prev = if step == 0 {
                 None
             } else if reverse {
@@ -262,83 +386,143 @@ impl<F: Float> Lstm<F> {
             } else {
                 Some(t - 1)
             };
-            let r0 = t * b;
+            let dh_next = flat_mut(&mut sc.dh_next);
+            let dg_all = flat_mut(&mut sc.dg);
             for bi in 0..b {
                 let r = r0 + bi;
-                let cp_row = prev.map(|p| cache.c.row(p * b + bi));
-                let cp: &[F] = match &cp_row {
-                    Some(v) => match v.to_slice() {
-                        Some(v) => v,
-                        None => continue,
-                    },
-                    None => &zeros,
-                };
-                let (Some(g), Some(tc), Some(dhr)) = (
-                    cache.gates.row(r).to_slice(),
-                    cache.tc.row(r).to_slice(),
-                    dh.row(r).to_slice(),
-                ) else {
-                    continue;
-                };
-                let dgr = &mut dg_all[r * 4 * h..(r + 1) * 4 * h];
+                let cp = prev.map(|p| &c_all[(p * b + bi) * h..(p * b + bi + 1) * h]);
+                let g = &gates[r * 4 * h..(r + 1) * 4 * h];
+                let tc = &tc_all[r * h..(r + 1) * h];
                 let dhn = &dh_next[bi * h..(bi + 1) * h];
-                let dcn = &mut dc_next[bi * h..(bi + 1) * h];
+                for ((d, &a), &n) in sc.dhv.iter_mut().zip(dh.row(r)).zip(dhn) {
+                    *d = a + n;
+                }
+                let dgr = &mut dg_all[r * 4 * h..(r + 1) * 4 * h];
+                let dcn = &mut sc.dc_next[bi * h..(bi + 1) * h];
                 let (gi, rest) = g.split_at(h);
                 let (gf, rest) = rest.split_at(h);
                 let (gg, go) = rest.split_at(h);
                 let (di_, rest) = dgr.split_at_mut(h);
                 let (df_, rest) = rest.split_at_mut(h);
                 let (dg_, do_) = rest.split_at_mut(h);
+                let dhv = &sc.dhv;
                 for j in 0..h {
                     let (i, f, g, o, tcj) = (gi[j], gf[j], gg[j], go[j], tc[j]);
-                    let dhv = dhr[j] + dhn[j];
-                    let dc = dcn[j] + dhv * o * (one - tcj * tcj);
+                    let dc = dcn[j] + dhv[j] * o * (one - tcj * tcj);
                     dcn[j] = dc * f;
                     di_[j] = dc * g * i * (one - i);
-                    df_[j] = dc * cp[j] * f * (one - f);
+                    df_[j] = match cp {
+                        Some(cp) => dc * cp[j] * f * (one - f),
+                        None => F::zero(),
+                    };
                     dg_[j] = dc * i * (one - g * g);
-                    do_[j] = dhv * tcj * o * (one - o);
-                }
-                if let Some(p) = prev {
-                    h_prev_all.row_mut(r).assign(&hs.row(p * b + bi));
+                    do_[j] = dhv[j] * tc[j] * o * (one - o);
                 }
             }
-            let dgs = &dg_all[r0 * 4 * h..(r0 + b) * 4 * h];
-            step_gemm(b, 4 * h, h, dgs, w, false, &mut dh_next);
-        }
-        (dg, h_prev_all)
-    }
-
-    /// Parameter gradients from the gate gradients `dg` (BLAS GEMMs over all rows) into
-    /// `grad`; the input gradient `dg W_ih` is added to `dx` if given.
-    fn param_grads(
-        &self,
-        x: ArrayView2<'_, F>,
-        dg: &Array2<F>,
-        h_prev_all: &Array2<F>,
-        grad: &mut Lstm<F>,
-        dx: Option<&mut Array2<F>>,
-    ) {
-        let one = F::one();
-        mat_mul(one, &dg.t(), &x, F::zero(), &mut grad.w_ih.view_mut());
-        mat_mul(
-            one,
-            &dg.t(),
-            &h_prev_all.view(),
-            F::zero(),
-            &mut grad.w_hh.view_mut(),
-        );
-        let db = dg.sum_axis(Axis(0));
-        grad.b_ih.assign(&db);
-        grad.b_hh.assign(&db);
-        if let Some(dx) = dx {
-            mat_mul(one, &dg.view(), &self.w_ih.view(), one, &mut dx.view_mut());
+            if step > 0 {
+                let dgs = sc.dg.slice(s![r0..r0 + b, ..]);
+                step_product(dgs, self.w_hh.view(), w, false, sc.dh_next.view_mut());
+            }
         }
     }
+}
 
+/// Where one direction's parameter gradients go.
+pub(crate) enum DirTarget<'a, F: Float> {
+    /// Written into a gradient direction.
+    Grad(&'a mut Lstm<F>),
+    /// Folded into the SGD update of `p` with velocity `v`.
+    Sgd {
+        /// Parameters.
+        p: &'a mut Lstm<F>,
+        /// Velocity.
+        v: &'a mut Lstm<F>,
+        /// Step.
+        step: Sgd<F>,
+    },
+}
+
+/// The gradients of one direction's parameters from its gate gradients `dg` (rows x 4H),
+/// its input `x` (rows x I) and hidden states `hs` (rows x H): `dW_ih = dg^T x`,
+/// `dW_hh = dg^T h_prev` (`h_prev` is `hs` shifted by one step, zero at the first), both
+/// biases the column sums of `dg`; cut into `parts` blocks.
+fn dir_grads<F: Float>(
+    parts: usize,
+    x: ArrayView2<'_, F>,
+    seq: SeqShape,
+    reverse: bool,
+    hs: ArrayView2<'_, F>,
+    dg: ArrayView2<'_, F>,
+    target: DirTarget<'_, F>,
+) {
+    let (b, rows) = (seq.b, seq.rows());
+    // Rows of dg paired with the previous step's hidden state (none for the first step).
+    let (dgs, hps) = if reverse {
+        (dg.slice(s![..rows - b, ..]), hs.slice(s![b.., ..]))
+    } else {
+        (dg.slice(s![b.., ..]), hs.slice(s![..rows - b, ..]))
+    };
+    match target {
+        DirTarget::Grad(g) => {
+            weight_and_bias_grads(
+                parts,
+                dg,
+                x,
+                WeightSink::Grad(g.w_ih.view_mut()),
+                Some(BiasSink::Grad(g.b_ih.view_mut())),
+                Some(BiasSink::Grad(g.b_hh.view_mut())),
+            );
+            weight_and_bias_grads(
+                parts,
+                dgs,
+                hps,
+                WeightSink::Grad(g.w_hh.view_mut()),
+                None,
+                None,
+            );
+        }
+        DirTarget::Sgd { p, v, step } => {
+            weight_and_bias_grads(
+                parts,
+                dg,
+                x,
+                WeightSink::Sgd {
+                    p: p.w_ih.view_mut(),
+                    v: v.w_ih.view_mut(),
+                    step,
+                },
+                Some(BiasSink::Sgd {
+                    p: p.b_ih.view_mut(),
+                    v: v.b_ih.view_mut(),
+                    step,
+                }),
+                Some(BiasSink::Sgd {
+                    p: p.b_hh.view_mut(),
+                    v: v.b_hh.view_mut(),
+                    step,
+                }),
+            );
+            weight_and_bias_grads(
+                parts,
+                dgs,
+                hps,
+                WeightSink::Sgd {
+                    p: p.w_hh.view_mut(),
+                    v: v.w_hh.view_mut(),
+                    step,
+                },
+                None,
+                None,
+            );
+        }
+    }
+}
+
+impl<F: Float> Lstm<F> {
     /// Backpropagation through time. `dh` is the loss gradient with respect to the hidden
-    /// states (rows x H); `hs` the hidden states of the forward pass. Writes the parameter
-    /// gradients into `grad` and returns the input gradient (rows x I) if `need_dx`.
+    /// states (rows x H, any layout); `hs` the hidden states of the forward pass. Writes the
+    /// parameter gradients into `grad` and returns the input gradient (rows x I) if
+    /// `need_dx`.
     #[allow(clippy::too_many_arguments)]
     pub fn backward(
         &self,
@@ -351,9 +535,27 @@ impl<F: Float> Lstm<F> {
         grad: &mut Lstm<F>,
         need_dx: bool,
     ) -> Option<Array2<F>> {
-        let (dg, h_prev_all) = self.backprop_time(seq, reverse, hs, cache, dh);
-        let mut dx = need_dx.then(|| Array2::<F>::zeros((x.nrows(), x.ncols())));
-        self.param_grads(x, &dg, &h_prev_all, grad, dx.as_mut());
+        let mut sc = DirScratch::default();
+        self.backprop_time(seq, reverse, cache, dh, &mut sc);
+        let dx = need_dx.then(|| {
+            let mut dx = Array2::<F>::zeros((x.nrows(), x.ncols()));
+            product_with_epilogue(
+                &[(sc.dg.view(), self.w_ih.view())],
+                dx.view_mut(),
+                &|_, _, _| {},
+            );
+            dx
+        });
+        let parts = crate::par::parts_for(seq.rows() * 4 * self.hidden() * x.ncols());
+        dir_grads(
+            parts,
+            x,
+            seq,
+            reverse,
+            hs,
+            sc.dg.view(),
+            DirTarget::Grad(grad),
+        );
         dx
     }
 }
@@ -376,6 +578,52 @@ pub struct BlstmCache<F: Float> {
     pub bwd: LstmCache<F>,
 }
 
+impl<F: Float> BlstmCache<F> {
+    /// An empty cache (its buffers are sized by the first forward pass).
+    pub(crate) fn empty() -> Self {
+        Self {
+            fwd: LstmCache::empty(),
+            bwd: LstmCache::empty(),
+        }
+    }
+}
+
+/// The reusable buffers of a BLSTM layer's passes.
+#[derive(Debug, Clone)]
+pub(crate) struct BlstmScratch<F: Float> {
+    fwd: DirScratch<F>,
+    bwd: DirScratch<F>,
+    /// Gate buffers of the two directions when no cache is kept, rows x 4H.
+    gates_f: Array2<F>,
+    gates_b: Array2<F>,
+}
+
+impl<F: Float> Default for BlstmScratch<F> {
+    fn default() -> Self {
+        Self {
+            fwd: DirScratch::default(),
+            bwd: DirScratch::default(),
+            gates_f: Array2::zeros((0, 0)),
+            gates_b: Array2::zeros((0, 0)),
+        }
+    }
+}
+
+/// Where a BLSTM layer's parameter gradients go.
+pub(crate) enum BlstmTarget<'a, F: Float> {
+    /// Written into a gradient layer.
+    Grad(&'a mut Blstm<F>),
+    /// Folded into the SGD update of `p` with velocity `v`.
+    Sgd {
+        /// Parameters.
+        p: &'a mut Blstm<F>,
+        /// Velocity.
+        v: &'a mut Blstm<F>,
+        /// Step.
+        step: Sgd<F>,
+    },
+}
+
 impl<F: Float> Blstm<F> {
     /// A zero layer.
     pub fn zeros(inp: usize, h: usize) -> Self {
@@ -385,30 +633,162 @@ impl<F: Float> Blstm<F> {
         }
     }
 
-    /// Forward pass: rows x I to rows x 2H. The input projections of both directions are
-    /// BLAS GEMMs over all rows (every thread); then the two time loops run, at once on the
-    /// single-threaded step kernel for small batches (see [`BLAS_STEP_MIN_BATCH`]).
+    /// Forward pass: rows x I to rows x 2H. The input projections are GEMMs over all rows;
+    /// the two time loops run at once on two threads for small batches (see
+    /// [`BLAS_STEP_MIN_BATCH`]) or with single-threaded BLAS.
     pub fn forward(
         &self,
         x: ArrayView2<'_, F>,
         seq: SeqShape,
         keep: bool,
     ) -> (Array2<F>, Option<BlstmCache<F>>) {
+        let mut out = Array2::<F>::zeros((seq.rows(), 2 * self.fwd.hidden()));
+        let mut sc = BlstmScratch::default();
+        let mut cache = BlstmCache::empty();
+        self.forward_into(x, seq, out.view_mut(), keep.then_some(&mut cache), &mut sc);
+        (out, keep.then_some(cache))
+    }
+
+    /// Forward pass into `out` (rows x 2H, any layout), keeping the cache in `cache` if given
+    /// (its buffers re-used when their shapes fit).
+    pub(crate) fn forward_into(
+        &self,
+        x: ArrayView2<'_, F>,
+        seq: SeqShape,
+        out: ArrayViewMut2<'_, F>,
+        cache: Option<&mut BlstmCache<F>>,
+        sc: &mut BlstmScratch<F>,
+    ) {
         let h = self.fwd.hidden();
-        let (pf, pb) = (self.fwd.project(x), self.bwd.project(x));
-        let ((hf, cf), (hb, cb)) = both(
-            seq.b,
-            || self.fwd.recur(pf, seq, false, keep),
-            || self.bwd.recur(pb, seq, true, keep),
+        let (of, ob) = out.split_at(Axis(1), h);
+        let parallel = directions_in_parallel(seq.b);
+        let BlstmScratch {
+            fwd: sf,
+            bwd: sb,
+            gates_f,
+            gates_b,
+        } = sc;
+        // Per direction: the gate buffer and, when kept, the cell-state buffers.
+        type Bufs<'b, F> = (
+            &'b mut Array2<F>,
+            Option<(&'b mut Array2<F>, &'b mut Array2<F>)>,
         );
-        let mut out = Array2::<F>::zeros((seq.rows(), 2 * h));
-        out.slice_mut(s![.., ..h]).assign(&hf);
-        out.slice_mut(s![.., h..]).assign(&hb);
-        let cache = match (cf, cb) {
-            (Some(fwd), Some(bwd)) => Some(BlstmCache { fwd, bwd }),
-            _ => None,
+        let (bf, bb): (Bufs<'_, F>, Bufs<'_, F>) = match cache {
+            Some(c) => {
+                let BlstmCache { fwd: cf, bwd: cb } = c;
+                (
+                    (&mut cf.gates, Some((&mut cf.c, &mut cf.tc))),
+                    (&mut cb.gates, Some((&mut cb.c, &mut cb.tc))),
+                )
+            }
+            None => ((gates_f, None), (gates_b, None)),
         };
-        (out, cache)
+        let (gf, kf) = bf;
+        let (gb, kb) = bb;
+        if parallel && !single_threaded_blas() {
+            // BLAS has every thread: project one direction after the other, then run the two
+            // time loops (step kernel) at once.
+            self.fwd.project_into(x, gf);
+            self.bwd.project_into(x, gb);
+            rayon::join(
+                || self.fwd.recur(gf, seq, false, of, kf, sf),
+                || self.bwd.recur(gb, seq, true, ob, kb, sb),
+            );
+        } else {
+            both(
+                parallel,
+                || {
+                    self.fwd.project_into(x, gf);
+                    self.fwd.recur(gf, seq, false, of, kf, sf)
+                },
+                || {
+                    self.bwd.project_into(x, gb);
+                    self.bwd.recur(gb, seq, true, ob, kb, sb)
+                },
+            );
+        }
+    }
+
+    /// The two directions' time loops of the backward pass (into the gate gradients of
+    /// `sc`) and, if `dx` is given, the input gradient `dg_f W_ih_f + dg_b W_ih_b` into it,
+    /// multiplied by the derivative of the previous layer's tanh output if given.
+    pub(crate) fn backward_time_and_input(
+        &self,
+        seq: SeqShape,
+        cache: &BlstmCache<F>,
+        dy: ArrayView2<'_, F>,
+        dx: Option<(ArrayViewMut2<'_, F>, Option<ArrayView2<'_, F>>)>,
+        sc: &mut BlstmScratch<F>,
+    ) {
+        let h = self.fwd.hidden();
+        let BlstmScratch {
+            fwd: sf, bwd: sb, ..
+        } = sc;
+        both(
+            directions_in_parallel(seq.b),
+            || {
+                self.fwd
+                    .backprop_time(seq, false, &cache.fwd, dy.slice(s![.., ..h]), sf)
+            },
+            || {
+                self.bwd
+                    .backprop_time(seq, true, &cache.bwd, dy.slice(s![.., h..]), sb)
+            },
+        );
+        if let Some((dx, prev_tanh)) = dx {
+            product_with_epilogue(
+                &[
+                    (sf.dg.view(), self.fwd.w_ih.view()),
+                    (sb.dg.view(), self.bwd.w_ih.view()),
+                ],
+                dx,
+                &|cols, rows, blk| {
+                    if let Some(a) = prev_tanh {
+                        crate::dense::tanh_derivative(blk, a.slice(s![rows, cols]));
+                    }
+                },
+            );
+        }
+    }
+
+    /// The parameter gradients from the gate gradients that
+    /// [`Blstm::backward_time_and_input`] left in `sc`, the layer's input `x` and output `y`
+    /// (rows x 2H), into `target`; the two directions at once when they ran at once.
+    pub(crate) fn param_grads(
+        x: ArrayView2<'_, F>,
+        seq: SeqShape,
+        y: ArrayView2<'_, F>,
+        sc: &BlstmScratch<F>,
+        target: BlstmTarget<'_, F>,
+    ) {
+        let h = y.ncols() / 2;
+        let (tf, tb) = match target {
+            BlstmTarget::Grad(g) => (DirTarget::Grad(&mut g.fwd), DirTarget::Grad(&mut g.bwd)),
+            BlstmTarget::Sgd { p, v, step } => (
+                DirTarget::Sgd {
+                    p: &mut p.fwd,
+                    v: &mut v.fwd,
+                    step,
+                },
+                DirTarget::Sgd {
+                    p: &mut p.bwd,
+                    v: &mut v.bwd,
+                    step,
+                },
+            ),
+        };
+        let parallel = rayon::current_num_threads() > 1 && single_threaded_blas();
+        let parts = if parallel {
+            1
+        } else {
+            crate::par::parts_for(seq.rows() * 4 * h * x.ncols())
+        };
+        let (yf, yb) = (y.slice(s![.., ..h]), y.slice(s![.., h..]));
+        both(
+            parallel,
+            || dir_grads(parts, x, seq, false, yf, sc.fwd.dg.view(), tf),
+            || dir_grads(parts, x, seq, true, yb, sc.bwd.dg.view(), tb),
+        );
     }
 
     /// Backward pass; `y` is the layer output, `dy` its gradient (rows x 2H). The two
@@ -424,33 +804,16 @@ impl<F: Float> Blstm<F> {
         grad: &mut Blstm<F>,
         need_dx: bool,
     ) -> Option<Array2<F>> {
-        let h = self.fwd.hidden();
-        let ((dgf, hpf), (dgb, hpb)) = both(
-            seq.b,
-            || {
-                self.fwd.backprop_time(
-                    seq,
-                    false,
-                    y.slice(s![.., ..h]),
-                    &cache.fwd,
-                    dy.slice(s![.., ..h]),
-                )
-            },
-            || {
-                self.bwd.backprop_time(
-                    seq,
-                    true,
-                    y.slice(s![.., h..]),
-                    &cache.bwd,
-                    dy.slice(s![.., h..]),
-                )
-            },
-        );
+        let mut sc = BlstmScratch::default();
         let mut dx = need_dx.then(|| Array2::<F>::zeros((x.nrows(), x.ncols())));
-        self.fwd
-            .param_grads(x, &dgf, &hpf, &mut grad.fwd, dx.as_mut());
-        self.bwd
-            .param_grads(x, &dgb, &hpb, &mut grad.bwd, dx.as_mut());
+        self.backward_time_and_input(
+            seq,
+            cache,
+            dy,
+            dx.as_mut().map(|d| (d.view_mut(), None)),
+            &mut sc,
+        );
+        Self::param_grads(x, seq, y, &sc, BlstmTarget::Grad(grad));
         dx
     }
 }

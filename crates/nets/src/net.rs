@@ -4,7 +4,8 @@
 use crate::dense::{Activation, Dense};
 use crate::error::{NetError, Result};
 use crate::float::Float;
-use crate::lstm::{Blstm, BlstmCache, SeqShape};
+use crate::lstm::{ensure_shape, Blstm, BlstmCache, BlstmScratch, BlstmTarget, SeqShape};
+use crate::sink::Sgd;
 use ndarray::{Array2, ArrayView2, Zip};
 use rand::{rngs::StdRng, Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
@@ -273,6 +274,16 @@ pub struct Trace<F: Float> {
     caches: Vec<Option<BlstmCache<F>>>,
 }
 
+impl<F: Float> Trace<F> {
+    /// An empty trace (filled by a forward pass).
+    pub(crate) fn empty() -> Self {
+        Self {
+            outputs: Vec::new(),
+            caches: Vec::new(),
+        }
+    }
+}
+
 impl<F: Float> Network<F> {
     /// A network with zero parameters (the shape of gradient and velocity buffers).
     ///
@@ -412,23 +423,42 @@ impl<F: Float> Network<F> {
     /// # Errors
     /// An input whose shape does not fit.
     pub fn forward_trace(&self, x: ArrayView2<'_, F>, seq: SeqShape) -> Result<Trace<F>> {
+        let mut trace = Trace::empty();
+        self.forward_trace_into(x, seq, &mut trace, &mut Workspace::new())?;
+        Ok(trace)
+    }
+
+    /// [`Network::forward_trace`] into a trace and workspace kept across calls (their
+    /// buffers are re-used when the shapes fit).
+    pub(crate) fn forward_trace_into(
+        &self,
+        x: ArrayView2<'_, F>,
+        seq: SeqShape,
+        trace: &mut Trace<F>,
+        ws: &mut Workspace<F>,
+    ) -> Result<()> {
         self.check_input(x, seq)?;
-        let mut outputs: Vec<Array2<F>> = Vec::with_capacity(self.layers.len());
-        let mut caches = Vec::with_capacity(self.layers.len());
-        for (i, l) in self.layers.iter().enumerate() {
-            let inp = if i == 0 {
-                x.view()
-            } else {
-                outputs[i - 1].view()
-            };
-            let (y, c) = match l {
-                Layer::Dense(d) => (d.forward(inp), None),
-                Layer::Blstm(b) => b.forward(inp, seq, true),
-            };
-            outputs.push(y);
-            caches.push(c);
+        let n = self.layers.len();
+        ws.fit(n);
+        trace.outputs.resize_with(n, || Array2::zeros((0, 0)));
+        trace.caches.resize_with(n, || None);
+        for i in 0..n {
+            let (done, rest) = trace.outputs.split_at_mut(i);
+            let inp = if i == 0 { x.view() } else { done[i - 1].view() };
+            let out = &mut rest[0];
+            ensure_shape(out, seq.rows(), self.config.width_after(i));
+            match &self.layers[i] {
+                Layer::Dense(d) => {
+                    d.forward_into(inp, out.view_mut());
+                    trace.caches[i] = None;
+                }
+                Layer::Blstm(b) => {
+                    let cache = trace.caches[i].get_or_insert_with(BlstmCache::empty);
+                    b.forward_into(inp, seq, out.view_mut(), Some(cache), ws.blstm(i));
+                }
+            }
         }
-        Ok(Trace { outputs, caches })
+        Ok(())
     }
 
     /// Forward pass; returns the output of layer `upto` (the last layer if `None`).
@@ -441,24 +471,52 @@ impl<F: Float> Network<F> {
         seq: SeqShape,
         upto: Option<usize>,
     ) -> Result<Array2<F>> {
-        self.check_input(x, seq)?;
         let last = upto.unwrap_or(self.layers.len() - 1);
-        if last >= self.layers.len() {
+        self.forward_range(x, seq, 0..last + 1, &mut Workspace::new())
+    }
+
+    /// Runs layers `range` (from `range.start`, whose input `x` is) without keeping a trace;
+    /// returns the output of the last.
+    pub(crate) fn forward_range(
+        &self,
+        x: ArrayView2<'_, F>,
+        seq: SeqShape,
+        range: std::ops::Range<usize>,
+        ws: &mut Workspace<F>,
+    ) -> Result<Array2<F>> {
+        if range.end > self.layers.len() || range.is_empty() {
             return Err(NetError::Shape(format!(
-                "layer {last} requested, the network has {}",
+                "layers {}..{} requested, the network has {}",
+                range.start,
+                range.end,
                 self.layers.len()
             )));
         }
+        let want = self.config.width_after(range.start.wrapping_sub(1));
+        if x.ncols() != want || x.nrows() != seq.rows() || seq.rows() == 0 {
+            return Err(NetError::Shape(format!(
+                "input is {} x {}, layer {} expects {} x {} ({} sequences of {} frames)",
+                x.nrows(),
+                x.ncols(),
+                range.start,
+                seq.rows(),
+                want,
+                seq.b,
+                seq.t
+            )));
+        }
+        ws.fit(self.layers.len());
         let mut cur: Option<Array2<F>> = None;
-        for l in &self.layers[..=last] {
+        for i in range {
             let inp = match &cur {
                 Some(c) => c.view(),
                 None => x.view(),
             };
-            let y = match l {
-                Layer::Dense(d) => d.forward(inp),
-                Layer::Blstm(b) => b.forward(inp, seq, false).0,
-            };
+            let mut y = Array2::<F>::zeros((seq.rows(), self.config.width_after(i)));
+            match &self.layers[i] {
+                Layer::Dense(d) => d.forward_into(inp, y.view_mut()),
+                Layer::Blstm(b) => b.forward_into(inp, seq, y.view_mut(), None, ws.blstm(i)),
+            }
             cur = Some(y);
         }
         cur.ok_or_else(|| NetError::Shape("no layers".into()))
@@ -510,43 +568,128 @@ impl<F: Float> Network<F> {
                 "gradient buffer has another configuration".into(),
             ));
         }
+        self.check_trace(x, seq, trace)?;
         let n = self.layers.len();
-        if trace.outputs.len() != n || dy.dim() != trace.outputs[n - 1].dim() {
+        if dy.dim() != trace.outputs[n - 1].dim() {
             return Err(NetError::Shape(format!(
                 "output gradient is {:?}, the output is {:?}",
                 dy.dim(),
-                trace.outputs.last().map(|o| o.dim())
+                trace.outputs[n - 1].dim()
             )));
         }
-        let mut d = dy;
-        for i in (0..n).rev() {
-            let inp = if i == 0 {
-                x.view()
-            } else {
-                trace.outputs[i - 1].view()
-            };
-            let want_dx = i > 0 || need_dx;
-            let out = trace.outputs[i].view();
-            let dx = match (&self.layers[i], &mut grads.layers[i]) {
-                (Layer::Dense(l), Layer::Dense(g)) => l.backward(inp, out, d, g, want_dx),
-                (Layer::Blstm(l), Layer::Blstm(g)) => {
-                    let cache = trace.caches[i]
-                        .as_ref()
-                        .ok_or_else(|| NetError::Shape("missing BLSTM cache".into()))?;
-                    l.backward(inp, seq, out, cache, d.view(), g, want_dx)
-                }
-                _ => {
-                    return Err(NetError::Shape(
-                        "gradient buffer does not match the network".into(),
-                    ))
-                }
-            };
-            match dx {
-                Some(dx) => d = dx,
-                None => return Ok(None),
+        let mut ws = Workspace::new();
+        ws.fit(n);
+        ws.d[n - 1] = dy;
+        self.output_derivative(trace, &mut ws);
+        backward_core(
+            Target::Grad { net: self, grads },
+            x,
+            seq,
+            trace,
+            &mut ws,
+            need_dx,
+        );
+        Ok(need_dx.then(|| std::mem::replace(&mut ws.dx0, Array2::zeros((0, 0)))))
+    }
+
+    /// Checks that `trace` is a forward trace of this network on `x`.
+    fn check_trace(&self, x: ArrayView2<'_, F>, seq: SeqShape, trace: &Trace<F>) -> Result<()> {
+        self.check_input(x, seq)?;
+        let n = self.layers.len();
+        let ok = trace.outputs.len() == n
+            && trace.caches.len() == n
+            && trace
+                .outputs
+                .iter()
+                .enumerate()
+                .all(|(i, o)| o.dim() == (seq.rows(), self.config.width_after(i)))
+            && self.layers.iter().zip(&trace.caches).all(|(l, c)| match l {
+                Layer::Blstm(_) => c.is_some(),
+                Layer::Dense(_) => true,
+            });
+        if !ok {
+            return Err(NetError::Shape(
+                "the trace is not a forward trace of this network on this input".into(),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Multiplies the output gradient in `ws.d[last]` by the output activation's derivative.
+    fn output_derivative(&self, trace: &Trace<F>, ws: &mut Workspace<F>) {
+        let n = self.layers.len();
+        if let Layer::Dense(d) = &self.layers[n - 1] {
+            if d.act == Activation::Tanh {
+                crate::dense::tanh_derivative(ws.d[n - 1].view_mut(), trace.outputs[n - 1].view());
             }
         }
-        Ok(Some(d))
+    }
+
+    /// One training step's forward pass and loss: gradient of the loss with respect to the
+    /// output's pre-activation left in `ws` for [`Network::step_backward`].
+    pub(crate) fn step_forward(
+        &self,
+        x: ArrayView2<'_, F>,
+        target: ArrayView2<'_, F>,
+        seq: SeqShape,
+        loss: Loss,
+        trace: &mut Trace<F>,
+        ws: &mut Workspace<F>,
+    ) -> Result<f64> {
+        self.forward_trace_into(x, seq, trace, ws)?;
+        let n = self.layers.len();
+        let y = trace.outputs[n - 1].view();
+        if y.dim() != target.dim() {
+            return Err(NetError::Shape(format!(
+                "target is {:?}, the output is {:?}",
+                target.dim(),
+                y.dim()
+            )));
+        }
+        ensure_shape(&mut ws.d[n - 1], y.nrows(), y.ncols());
+        let value = loss.value_and_grad_into(y, target, ws.d[n - 1].view_mut());
+        self.output_derivative(trace, ws);
+        Ok(value)
+    }
+
+    /// The backward pass of a step prepared by [`Network::step_forward`]: the parameter
+    /// gradients into `grads`.
+    pub(crate) fn step_grads(
+        &self,
+        x: ArrayView2<'_, F>,
+        seq: SeqShape,
+        trace: &Trace<F>,
+        ws: &mut Workspace<F>,
+        grads: &mut Network<F>,
+    ) {
+        backward_core(Target::Grad { net: self, grads }, x, seq, trace, ws, false);
+    }
+
+    /// The backward pass of a step prepared by [`Network::step_forward`] with the
+    /// SGD-with-momentum update folded in: every parameter moves as [`crate::sgd_step`]
+    /// would move it (`v <- mu v + g; p <- p - lr v`), without forming the gradient.
+    pub(crate) fn step_sgd(
+        &mut self,
+        x: ArrayView2<'_, F>,
+        seq: SeqShape,
+        trace: &Trace<F>,
+        ws: &mut Workspace<F>,
+        velocity: &mut Network<F>,
+        lr: F,
+        mu: F,
+    ) {
+        backward_core(
+            Target::Sgd {
+                net: self,
+                velocity,
+                step: Sgd { lr, mu },
+            },
+            x,
+            seq,
+            trace,
+            ws,
+            false,
+        );
     }
 
     /// The `loss` of the output for `x` against `target`, its parameter gradients, and the
@@ -562,30 +705,23 @@ impl<F: Float> Network<F> {
         loss: Loss,
         need_dx: bool,
     ) -> Result<(f64, Network<F>, Option<Array2<F>>)> {
-        let (loss, trace, dy) = self.loss_trace(x, target, seq, loss)?;
-        let (g, dx) = self.backward(x, seq, &trace, dy, need_dx)?;
-        Ok((loss, g, dx))
-    }
-
-    /// Forward pass, loss and its output gradient.
-    fn loss_trace(
-        &self,
-        x: ArrayView2<'_, F>,
-        target: ArrayView2<'_, F>,
-        seq: SeqShape,
-        loss: Loss,
-    ) -> Result<(f64, Trace<F>, Array2<F>)> {
-        let trace = self.forward_trace(x, seq)?;
-        let y = &trace.outputs[self.layers.len() - 1];
-        if y.dim() != target.dim() {
-            return Err(NetError::Shape(format!(
-                "target is {:?}, the output is {:?}",
-                target.dim(),
-                y.dim()
-            )));
-        }
-        let (value, dy) = loss.value_and_grad(y.view(), target);
-        Ok((value, trace, dy))
+        let mut grads = Network::zeros(&self.config)?;
+        let mut trace = Trace::empty();
+        let mut ws = Workspace::new();
+        let value = self.step_forward(x, target, seq, loss, &mut trace, &mut ws)?;
+        backward_core(
+            Target::Grad {
+                net: self,
+                grads: &mut grads,
+            },
+            x,
+            seq,
+            &trace,
+            &mut ws,
+            need_dx,
+        );
+        let dx = need_dx.then(|| std::mem::replace(&mut ws.dx0, Array2::zeros((0, 0))));
+        Ok((value, grads, dx))
     }
 
     /// As [`Network::loss_and_grads`], writing the parameter gradients into `grads`.
@@ -600,9 +736,178 @@ impl<F: Float> Network<F> {
         loss: Loss,
         grads: &mut Network<F>,
     ) -> Result<f64> {
-        let (loss, trace, dy) = self.loss_trace(x, target, seq, loss)?;
-        self.backward_into(x, seq, &trace, dy, grads, false)?;
-        Ok(loss)
+        if grads.config != self.config {
+            return Err(NetError::Shape(
+                "gradient buffer has another configuration".into(),
+            ));
+        }
+        let mut trace = Trace::empty();
+        let mut ws = Workspace::new();
+        let value = self.step_forward(x, target, seq, loss, &mut trace, &mut ws)?;
+        self.step_grads(x, seq, &trace, &mut ws, grads);
+        Ok(value)
+    }
+}
+
+/// The reusable buffers of forward and backward passes (kept across training steps).
+#[derive(Debug, Clone)]
+pub(crate) struct Workspace<F: Float> {
+    /// Per layer, the gradient with respect to its output's pre-activation, rows x width.
+    d: Vec<Array2<F>>,
+    /// The input gradient, rows x input width.
+    dx0: Array2<F>,
+    /// Per layer, the BLSTM buffers (unused for dense layers).
+    blstm: Vec<BlstmScratch<F>>,
+}
+
+impl<F: Float> Workspace<F> {
+    /// An empty workspace (buffers are sized by the first pass).
+    pub(crate) fn new() -> Self {
+        Self {
+            d: Vec::new(),
+            dx0: Array2::zeros((0, 0)),
+            blstm: Vec::new(),
+        }
+    }
+
+    fn fit(&mut self, layers: usize) {
+        self.d.resize_with(layers, || Array2::zeros((0, 0)));
+        self.blstm.resize_with(layers, BlstmScratch::default);
+    }
+
+    fn blstm(&mut self, i: usize) -> &mut BlstmScratch<F> {
+        &mut self.blstm[i]
+    }
+}
+
+/// Where a backward pass's parameter gradients go.
+enum Target<'a, F: Float> {
+    /// Written into `grads`; `net` unchanged.
+    Grad {
+        net: &'a Network<F>,
+        grads: &'a mut Network<F>,
+    },
+    /// Folded into the SGD update of `net` with `velocity`.
+    Sgd {
+        net: &'a mut Network<F>,
+        velocity: &'a mut Network<F>,
+        step: Sgd<F>,
+    },
+}
+
+/// One layer's share of a [`Target`].
+enum LayerTarget<'a, F: Float> {
+    Grad(&'a Layer<F>, &'a mut Layer<F>),
+    Sgd(&'a mut Layer<F>, &'a mut Layer<F>, Sgd<F>),
+}
+
+/// The backward pass from the output pre-activation gradient in `ws.d[last]` through
+/// `trace` (a checked forward trace on `x`), layer by layer from the top: each layer first
+/// forms the gradient of its input (the layer below's `d`, or `ws.dx0` for the network's
+/// input if `need_dx`) with its current parameters, then its parameter gradients go to the
+/// target.
+fn backward_core<F: Float>(
+    target: Target<'_, F>,
+    x: ArrayView2<'_, F>,
+    seq: SeqShape,
+    trace: &Trace<F>,
+    ws: &mut Workspace<F>,
+    need_dx: bool,
+) {
+    let (config, mut targets): (NetConfig, Vec<LayerTarget<'_, F>>) = match target {
+        Target::Grad { net, grads } => (
+            net.config.clone(),
+            net.layers
+                .iter()
+                .zip(grads.layers.iter_mut())
+                .map(|(l, g)| LayerTarget::Grad(l, g))
+                .collect(),
+        ),
+        Target::Sgd {
+            net,
+            velocity,
+            step,
+        } => (
+            net.config.clone(),
+            net.layers
+                .iter_mut()
+                .zip(velocity.layers.iter_mut())
+                .map(|(l, v)| LayerTarget::Sgd(l, v, step))
+                .collect(),
+        ),
+    };
+    let n = targets.len();
+    ws.fit(n);
+    let rows = seq.rows();
+    let Workspace { d, dx0, blstm } = ws;
+    for i in (0..n).rev() {
+        let Some(lt) = targets.pop() else { break };
+        let inp = if i == 0 {
+            x.view()
+        } else {
+            trace.outputs[i - 1].view()
+        };
+        let out = trace.outputs[i].view();
+        let prev_tanh = (i > 0
+            && matches!(
+                config.layers()[i - 1],
+                LayerSpec::Dense {
+                    act: Activation::Tanh,
+                    ..
+                }
+            ))
+        .then_some(inp);
+        let (lo, hi) = d.split_at_mut(i);
+        let dz = hi[0].view();
+        let dx: Option<&mut Array2<F>> = if i > 0 {
+            Some(&mut lo[i - 1])
+        } else if need_dx {
+            Some(&mut *dx0)
+        } else {
+            None
+        };
+        let dx = dx.map(|b| {
+            ensure_shape(b, rows, config.width_after(i.wrapping_sub(1)));
+            b.view_mut()
+        });
+        let layer: &Layer<F> = match &lt {
+            LayerTarget::Grad(l, _) => l,
+            LayerTarget::Sgd(l, _, _) => l,
+        };
+        // The input gradient, with the current parameters.
+        match layer {
+            Layer::Dense(l) => {
+                if let Some(dx) = dx {
+                    l.input_grad_into(dz, dx, prev_tanh);
+                }
+            }
+            Layer::Blstm(l) => {
+                if let Some(cache) = &trace.caches[i] {
+                    l.backward_time_and_input(
+                        seq,
+                        cache,
+                        dz,
+                        dx.map(|v| (v, prev_tanh)),
+                        &mut blstm[i],
+                    );
+                }
+            }
+        }
+        // Then the parameters.
+        match lt {
+            LayerTarget::Grad(Layer::Dense(_), Layer::Dense(g)) => Dense::grads_into(dz, inp, g),
+            LayerTarget::Sgd(Layer::Dense(l), Layer::Dense(v), step) => {
+                l.sgd_from(dz, inp, v, step)
+            }
+            LayerTarget::Grad(Layer::Blstm(_), Layer::Blstm(g)) => {
+                Blstm::param_grads(inp, seq, out, &blstm[i], BlstmTarget::Grad(g))
+            }
+            LayerTarget::Sgd(Layer::Blstm(p), Layer::Blstm(v), step) => {
+                Blstm::param_grads(inp, seq, out, &blstm[i], BlstmTarget::Sgd { p, v, step })
+            }
+            // Gradient and velocity networks are built from the same configuration.
+            _ => {}
+        }
     }
 }
 
@@ -634,7 +939,24 @@ impl Loss {
             Loss::ElementMean => y.len(),
         }
         .max(1) as f64;
+        let _ = n;
         let mut d = Array2::<F>::zeros(y.dim());
+        let value = self.value_and_grad_into(y, t, d.view_mut());
+        (value, d)
+    }
+
+    /// As [`Loss::value_and_grad`], writing the gradient into `d` (the shape of `y`).
+    pub(crate) fn value_and_grad_into<F: Float>(
+        self,
+        y: ArrayView2<'_, F>,
+        t: ArrayView2<'_, F>,
+        mut d: ndarray::ArrayViewMut2<'_, F>,
+    ) -> f64 {
+        let n = match self {
+            Loss::FrameSum => y.nrows(),
+            Loss::ElementMean => y.len(),
+        }
+        .max(1) as f64;
         let mut sum = 0.0;
         let scale = F::of(2.0 / n);
         Zip::from(&mut d).and(&y).and(&t).for_each(|d, &a, &b| {
@@ -642,7 +964,7 @@ impl Loss {
             sum += (e * e).f64();
             *d = e * scale;
         });
-        (sum / n, d)
+        sum / n
     }
 
     /// The loss alone.

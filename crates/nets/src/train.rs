@@ -6,8 +6,9 @@
 
 use crate::error::{NetError, Result};
 use crate::float::Float;
+use crate::lstm::ensure_shape;
 use crate::lstm::SeqShape;
-use crate::net::{Loss, Network};
+use crate::net::{Loss, Network, Trace, Workspace};
 use ndarray::{s, Array2, ArrayView2};
 use rand::{rngs::StdRng, seq::SliceRandom, SeedableRng};
 use serde::{Deserialize, Serialize};
@@ -305,6 +306,9 @@ pub struct EpochReport {
     pub momentum: f64,
     /// Wall time of the epoch in seconds (training and validation).
     pub seconds: f64,
+    /// Of which the training updates (gathering, forward, backward, update) took this many.
+    #[serde(default)]
+    pub train_seconds: f64,
     /// Frames trained on.
     pub frames: usize,
     /// Parameter updates made.
@@ -692,6 +696,24 @@ fn units<F: Float>(
     units
 }
 
+/// Copies the frames of `batch` (units of `(sequence, start, length)`, equal lengths) into
+/// `x` and `y` in time-major order (row `k b + i` is frame `k` of unit `i`).
+fn gather<F: Float>(
+    train: &[Sequence<'_, F>],
+    batch: &[(usize, usize, usize)],
+    x: &mut Array2<F>,
+    y: &mut Array2<F>,
+) {
+    let b = batch.len();
+    for (bi, &(si, st, len)) in batch.iter().enumerate() {
+        for k in 0..len {
+            let r = k * b + bi;
+            x.row_mut(r).assign(&train[si].x.row(st + k));
+            y.row_mut(r).assign(&train[si].y.row(st + k));
+        }
+    }
+}
+
 /// Trains `net` in place on `train`, validating on `valid` after every epoch (on `train` if
 /// `valid` is empty); keeps the parameters of the epoch with the lowest validation loss.
 /// `monitor` hears every update and epoch and may stop the run between updates.
@@ -742,6 +764,14 @@ pub fn train_monitored<'a, F: Float>(
     let mut step: u64 = 0;
     let mut updates_per_epoch = 0;
     let (din, dout) = (net.config().input(), net.config().output());
+    // Plain SGD with momentum folds its update into the backward pass; clipping, gradient
+    // norms and Adam need the gradient itself.
+    let fused =
+        cfg.optimizer == Optimizer::SgdMomentum && cfg.clip_norm.is_none() && !cfg.grad_norms;
+    let mut trace = Trace::empty();
+    let mut ws = Workspace::new();
+    let mut xb = Array2::<F>::zeros((0, din));
+    let mut yb = Array2::<F>::zeros((0, dout));
     for epoch in 1..=cfg.schedule.max_epochs {
         let start = Instant::now();
         let (lr, mu) = cfg.schedule.at(epoch);
@@ -786,45 +816,53 @@ pub fn train_monitored<'a, F: Float>(
             }
             let (t, b) = (batch[0].2, batch.len());
             let seq = SeqShape { t, b };
-            let mut x = Array2::<F>::zeros((t * b, din));
-            let mut y = Array2::<F>::zeros((t * b, dout));
-            for (bi, &(si, st, len)) in batch.iter().enumerate() {
-                for k in 0..len {
-                    let r = k * b + bi;
-                    x.row_mut(r).assign(&train[si].x.row(st + k));
-                    y.row_mut(r).assign(&train[si].y.row(st + k));
-                }
-            }
-            let loss = net.loss_and_grads_into(x.view(), y.view(), seq, cfg.loss, &mut grads)?;
+            ensure_shape(&mut xb, t * b, din);
+            ensure_shape(&mut yb, t * b, dout);
+            gather(train, batch, &mut xb, &mut yb);
+            let loss =
+                net.step_forward(xb.view(), yb.view(), seq, cfg.loss, &mut trace, &mut ws)?;
             if !loss.is_finite() {
                 return Err(NetError::Diverged { epoch, loss });
-            }
-            if cfg.grad_norms {
-                for (s, v) in norm_sums.iter_mut().zip(layer_norms(&grads)) {
-                    *s += v;
-                }
-            }
-            if let Some(c) = cfg.clip_norm {
-                let g = global_norm(&grads);
-                if g > c {
-                    scale_grads(&mut grads, c / g);
-                    clipped += 1;
-                }
             }
             loss_sum += loss * (t * b) as f64;
             frames += t * b;
             step += 1;
-            match (cfg.optimizer, second.as_mut()) {
-                (Optimizer::Adam { beta1, beta2, eps }, Some(m2)) => adam_step(
-                    net,
-                    &grads,
+            if fused {
+                net.step_sgd(
+                    xb.view(),
+                    seq,
+                    &trace,
+                    &mut ws,
                     &mut velocity,
-                    m2,
-                    lr,
-                    (beta1, beta2, eps),
-                    step,
-                ),
-                _ => sgd_step(net, &grads, &mut velocity, F::of(lr), F::of(mu)),
+                    F::of(lr),
+                    F::of(mu),
+                );
+            } else {
+                net.step_grads(xb.view(), seq, &trace, &mut ws, &mut grads);
+                if cfg.grad_norms {
+                    for (s, v) in norm_sums.iter_mut().zip(layer_norms(&grads)) {
+                        *s += v;
+                    }
+                }
+                if let Some(c) = cfg.clip_norm {
+                    let g = global_norm(&grads);
+                    if g > c {
+                        scale_grads(&mut grads, c / g);
+                        clipped += 1;
+                    }
+                }
+                match (cfg.optimizer, second.as_mut()) {
+                    (Optimizer::Adam { beta1, beta2, eps }, Some(m2)) => adam_step(
+                        net,
+                        &grads,
+                        &mut velocity,
+                        m2,
+                        lr,
+                        (beta1, beta2, eps),
+                        step,
+                    ),
+                    _ => sgd_step(net, &grads, &mut velocity, F::of(lr), F::of(mu)),
+                }
             }
             monitor.on_batch(&BatchProgress {
                 epoch,
@@ -833,6 +871,7 @@ pub fn train_monitored<'a, F: Float>(
                 loss,
             });
         }
+        let train_seconds = start.elapsed().as_secs_f64();
         let train_loss = loss_sum / frames.max(1) as f64;
         let valid_loss = evaluate(net, validation, cfg.loss, cfg.inference)?;
         if !valid_loss.is_finite() {
@@ -849,6 +888,7 @@ pub fn train_monitored<'a, F: Float>(
             lr,
             momentum: mu,
             seconds: start.elapsed().as_secs_f64(),
+            train_seconds,
             frames,
             updates: batches.len(),
             clipped,

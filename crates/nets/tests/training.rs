@@ -517,3 +517,54 @@ fn configs_are_validated_when_deserialised_and_count_their_work() {
     let bad = json.replace("\"input\":572", "\"input\":0");
     assert!(serde_json::from_str::<NetConfig>(&bad).is_err());
 }
+
+#[test]
+fn sgd_folded_into_the_backward_pass_equals_a_separate_sgd_step() {
+    // Plain SGD with momentum folds `v <- mu v + g` into the weight-gradient GEMM's beta and
+    // `p <- p - lr v` into its blocks; a clipping threshold that is never reached forces the
+    // separate path (gradient, then `sgd_step`). Both must give the same weights (f64, so
+    // rounding differences stay near 1e-15) for a feed-forward and a BLSTM net, including
+    // the momentum switch after epoch 1.
+    let mut rng = StdRng::seed_from_u64(21);
+    let x = Array2::from_shape_fn((120, 3), |_| rng.gen_range(-1.0f64..1.0));
+    let y = Array2::from_shape_fn((120, 2), |_| rng.gen_range(-1.0f64..1.0));
+    let data = [Sequence {
+        x: x.view(),
+        y: y.view(),
+    }];
+    for cfg_net in [
+        NetConfig::bottleneck(3, 6, 3, 2, 1, 2).unwrap(),
+        NetConfig::dnn_blstm(3, &[5], 4, 2).unwrap(),
+    ] {
+        let tc = TrainConfig {
+            schedule: Schedule {
+                lr: 0.05,
+                max_epochs: 3,
+                halve_after: 1,
+                momentum_switch: 1,
+                ..Schedule::default()
+            },
+            batch_frames: 16,
+            window: 25,
+            patience: None,
+            ..TrainConfig::default()
+        };
+        let mut fused = Network::<f64>::new(&cfg_net, 4).unwrap();
+        let mut separate = fused.clone();
+        let rf = train(&mut fused, &data, &data, &tc, |_| {}).unwrap();
+        let tc2 = TrainConfig {
+            clip_norm: Some(1e300),
+            ..tc
+        };
+        let rs = train(&mut separate, &data, &data, &tc2, |_| {}).unwrap();
+        assert_eq!(rf.best_epoch, rs.best_epoch);
+        for (a, b) in fused.tensors().iter().zip(separate.tensors()) {
+            for (p, q) in a.iter().zip(b) {
+                assert!((p - q).abs() <= 1e-12 * (1.0 + q.abs()), "{p} vs {q}");
+            }
+        }
+        // And training moved the weights.
+        let start = Network::<f64>::new(&cfg_net, 4).unwrap();
+        assert_ne!(start.tensors(), fused.tensors());
+    }
+}

@@ -1,0 +1,337 @@
+//! The machine's sgemm ceiling, measured in the running process, so that benchmarks and
+//! training reports give shares of what *this* machine can do (no constant from another one).
+//!
+//! [`measure`] times float32 GEMMs (`C = A B`, row-major, through the same BLAS the networks
+//! use) on the paper's shapes in three ways:
+//! - **single**: BLAS on one thread, called from one thread: the per-core rate;
+//! - **concurrent**: BLAS on one thread, every rayon thread running its own GEMM at once (what
+//!   hms-nets' column split achieves at best; shared caches and clocks included);
+//! - **blas_threaded**: one GEMM at a time on BLAS's own thread pool (`threads` threads).
+//!
+//! The **ceiling** ([`Ceiling::peak`]) is the best single-thread rate times the number of
+//! threads: what perfect use of every core would give. Shares of it are what the benchmarks
+//! report.
+//!
+//! The library never chooses BLAS's thread count on its own: the caller passes
+//! [`BlasThreads`] (e.g. `hms_blas::num_threads` / `hms_blas::set_num_threads`) and [`measure`]
+//! restores the count it found. Run it while no other thread calls BLAS.
+
+use crate::error::{NetError, Result};
+use ndarray::linalg::general_mat_mul;
+use ndarray::Array2;
+use serde::Serialize;
+use std::time::Instant;
+
+/// A GEMM shape `m x k @ k x n`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct GemmShape {
+    /// What the product is in the networks.
+    pub name: &'static str,
+    /// Rows of `A` and `C`.
+    pub m: usize,
+    /// Columns of `A`, rows of `B`.
+    pub k: usize,
+    /// Columns of `B` and `C`.
+    pub n: usize,
+}
+
+impl GemmShape {
+    /// FLOPs of one product (2 per multiply-add).
+    pub fn flops(&self) -> f64 {
+        2.0 * (self.m * self.k * self.n) as f64
+    }
+}
+
+/// The paper-size products of the four networks: a DNN's first and hidden layers and their
+/// weight gradient (256-frame minibatches), the DNN-BN second net's first layer, and the
+/// BLSTM's input projection over one 300-frame window (both directions) and over 16 windows.
+pub const PAPER_SHAPES: [GemmShape; 6] = [
+    GemmShape {
+        name: "dnn_l1_fwd",
+        m: 256,
+        k: 572,
+        n: 768,
+    },
+    GemmShape {
+        name: "dnn_hid_fwd",
+        m: 256,
+        k: 768,
+        n: 768,
+    },
+    GemmShape {
+        name: "dnn_dW_hid",
+        m: 768,
+        k: 256,
+        n: 768,
+    },
+    GemmShape {
+        name: "dnnbn_l1_fwd",
+        m: 256,
+        k: 708,
+        n: 768,
+    },
+    GemmShape {
+        name: "lstm_in_window",
+        m: 300,
+        k: 768,
+        n: 2048,
+    },
+    GemmShape {
+        name: "lstm_in_batched",
+        m: 4800,
+        k: 768,
+        n: 1024,
+    },
+];
+
+/// How [`measure`] reads and sets BLAS's thread count (the program's BLAS crate provides
+/// both, e.g. `hms_blas::num_threads` and `hms_blas::set_num_threads`).
+#[derive(Debug, Clone, Copy)]
+pub struct BlasThreads {
+    /// BLAS's current thread count per call.
+    pub get: fn() -> usize,
+    /// Sets BLAS's thread count per call.
+    pub set: fn(usize),
+}
+
+/// What [`measure`] times.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CeilingOptions {
+    /// The shapes (default [`PAPER_SHAPES`]).
+    pub shapes: Vec<GemmShape>,
+    /// Seconds per timed batch of calls (default 0.1).
+    pub min_seconds: f64,
+    /// Timed batches per shape and mode; the median is kept (default 5).
+    pub reps: usize,
+    /// Threads for the concurrent and BLAS-threaded modes (default: rayon's thread count).
+    pub threads: Option<usize>,
+}
+
+impl Default for CeilingOptions {
+    fn default() -> Self {
+        Self {
+            shapes: PAPER_SHAPES.to_vec(),
+            min_seconds: 0.1,
+            reps: 5,
+            threads: None,
+        }
+    }
+}
+
+impl CeilingOptions {
+    /// A quick measurement (about 1 s on 2 cores): 2 shapes, 3 batches of 50 ms.
+    pub fn quick() -> Self {
+        Self {
+            shapes: vec![PAPER_SHAPES[1], PAPER_SHAPES[2]],
+            min_seconds: 0.05,
+            reps: 3,
+            threads: None,
+        }
+    }
+}
+
+/// The median rates of one shape, GFLOP/s.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ShapeRate {
+    /// The shape.
+    pub shape: GemmShape,
+    /// One thread, BLAS single-threaded.
+    pub single: f64,
+    /// Every thread running its own single-threaded GEMM at once (total over the threads).
+    pub concurrent: f64,
+    /// One GEMM at a time on BLAS's own `threads` threads.
+    pub blas_threaded: f64,
+}
+
+/// The measured ceiling of this machine (float32 GEMM through the linked BLAS).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Ceiling {
+    /// Threads (cores) the ceiling counts.
+    pub threads: usize,
+    /// Per shape.
+    pub shapes: Vec<ShapeRate>,
+    /// Seconds the measurement took.
+    pub seconds: f64,
+}
+
+impl Ceiling {
+    /// The best single-thread rate over the shapes, GFLOP/s.
+    pub fn single_thread(&self) -> f64 {
+        self.best(|s| s.single)
+    }
+
+    /// The ceiling: [`Ceiling::single_thread`] times [`Ceiling::threads`], GFLOP/s.
+    pub fn peak(&self) -> f64 {
+        self.single_thread() * self.threads as f64
+    }
+
+    /// The best rate of single-threaded GEMMs running on every thread at once, GFLOP/s.
+    pub fn concurrent(&self) -> f64 {
+        self.best(|s| s.concurrent)
+    }
+
+    /// The best rate of BLAS's own multi-threaded GEMM, GFLOP/s.
+    pub fn blas_threaded(&self) -> f64 {
+        self.best(|s| s.blas_threaded)
+    }
+
+    /// `gflops` as a fraction of [`Ceiling::peak`].
+    pub fn share(&self, gflops: f64) -> f64 {
+        gflops / self.peak()
+    }
+
+    fn best(&self, f: impl Fn(&ShapeRate) -> f64) -> f64 {
+        self.shapes.iter().map(f).fold(0.0, f64::max)
+    }
+}
+
+/// Deterministic operands in [-1, 1).
+fn operand(rows: usize, cols: usize, salt: usize) -> Array2<f32> {
+    Array2::from_shape_fn((rows, cols), |(i, j)| {
+        ((i * 31 + j * 17 + salt * 7) % 101) as f32 / 50.5 - 1.0
+    })
+}
+
+/// Calls per timed batch so one batch lasts about `min_seconds` (after one warm-up call).
+fn calibrate(mut call: impl FnMut(), min_seconds: f64) -> usize {
+    call();
+    let mut n = 1usize;
+    loop {
+        let t0 = Instant::now();
+        for _ in 0..n {
+            call();
+        }
+        let dt = t0.elapsed().as_secs_f64();
+        if dt >= min_seconds / 4.0 || n >= 1 << 20 {
+            return ((n as f64 * min_seconds / dt.max(1e-9)).ceil() as usize).max(1);
+        }
+        n *= 2;
+    }
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    match v.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => v[n / 2],
+        n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
+    }
+}
+
+/// Median GFLOP/s of `reps` batches of `calls` products of `shape` on the calling thread.
+fn time_one(shape: GemmShape, calls: Option<usize>, opts: &CeilingOptions, salt: usize) -> f64 {
+    let a = operand(shape.m, shape.k, salt);
+    let b = operand(shape.k, shape.n, salt + 1);
+    let mut c = Array2::<f32>::zeros((shape.m, shape.n));
+    let mut call = || general_mat_mul(1.0, &a, &b, 0.0, &mut c);
+    let calls = calls.unwrap_or_else(|| calibrate(&mut call, opts.min_seconds));
+    let rates = (0..opts.reps.max(1))
+        .map(|_| {
+            let t0 = Instant::now();
+            for _ in 0..calls {
+                call();
+            }
+            shape.flops() * calls as f64 / t0.elapsed().as_secs_f64() / 1e9
+        })
+        .collect();
+    median(rates)
+}
+
+/// `threads` single-threaded GEMMs at once on a pool of `threads` threads: the median over
+/// `reps` batches of the total rate (every thread starts each batch together).
+fn time_concurrent(shape: GemmShape, threads: usize, opts: &CeilingOptions) -> Result<f64> {
+    use std::sync::Barrier;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| NetError::Config(format!("cannot start {threads} threads: {e}")))?;
+    // Calibrate on one thread; every thread then makes the same number of calls.
+    let calls = {
+        let a = operand(shape.m, shape.k, 0);
+        let b = operand(shape.k, shape.n, 1);
+        let mut c = Array2::<f32>::zeros((shape.m, shape.n));
+        calibrate(
+            || general_mat_mul(1.0, &a, &b, 0.0, &mut c),
+            opts.min_seconds,
+        )
+    };
+    let barrier = Barrier::new(threads);
+    let mut rates = Vec::with_capacity(opts.reps.max(1));
+    for _ in 0..opts.reps.max(1) {
+        let t0 = Instant::now();
+        pool.broadcast(|ctx| {
+            let a = operand(shape.m, shape.k, 2 * ctx.index());
+            let b = operand(shape.k, shape.n, 2 * ctx.index() + 1);
+            let mut c = Array2::<f32>::zeros((shape.m, shape.n));
+            general_mat_mul(1.0, &a, &b, 0.0, &mut c);
+            barrier.wait();
+            for _ in 0..calls {
+                general_mat_mul(1.0, &a, &b, 0.0, &mut c);
+            }
+        });
+        // The operands' set-up is a small part of a batch (one product's worth of writes).
+        let dt = t0.elapsed().as_secs_f64();
+        rates.push(threads as f64 * shape.flops() * calls as f64 / dt / 1e9);
+    }
+    Ok(median(rates))
+}
+
+/// Measures the ceiling on `opts.shapes` (see the module docs). BLAS's thread count is set
+/// through `blas` for each mode and restored afterwards. Takes about `3 x shapes x reps x
+/// min_seconds` plus calibration (about 12 s with the defaults, 1 s with
+/// [`CeilingOptions::quick`]).
+///
+/// # Errors
+/// No shapes, a zero shape, or a thread pool that cannot start.
+pub fn measure(opts: &CeilingOptions, blas: BlasThreads) -> Result<Ceiling> {
+    if opts.shapes.is_empty() || opts.shapes.iter().any(|s| s.m * s.k * s.n == 0) {
+        return Err(NetError::Config(
+            "ceiling: no shapes, or a shape with a zero dimension".into(),
+        ));
+    }
+    if !(opts.min_seconds.is_finite() && opts.min_seconds > 0.0) {
+        return Err(NetError::Training {
+            name: "ceiling min_seconds",
+            value: opts.min_seconds.to_string(),
+            why: "must be finite and > 0",
+        });
+    }
+    let threads = opts
+        .threads
+        .unwrap_or_else(rayon::current_num_threads)
+        .max(1);
+    let before = (blas.get)();
+    let t0 = Instant::now();
+    let mut out = Vec::with_capacity(opts.shapes.len());
+    let mut result = Ok(());
+    (blas.set)(1);
+    for &shape in &opts.shapes {
+        let single = time_one(shape, None, opts, 0);
+        let concurrent = match time_concurrent(shape, threads, opts) {
+            Ok(v) => v,
+            Err(e) => {
+                result = Err(e);
+                break;
+            }
+        };
+        out.push(ShapeRate {
+            shape,
+            single,
+            concurrent,
+            blas_threaded: f64::NAN,
+        });
+    }
+    if result.is_ok() {
+        (blas.set)(threads);
+        for r in &mut out {
+            r.blas_threaded = time_one(r.shape, None, opts, 0);
+        }
+    }
+    (blas.set)(before);
+    result?;
+    Ok(Ceiling {
+        threads,
+        shapes: out,
+        seconds: t0.elapsed().as_secs_f64(),
+    })
+}
