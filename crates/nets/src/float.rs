@@ -74,14 +74,8 @@ fn tanh_rational(x: f32) -> f32 {
     const B2: f32 = 2.268_434_6e-3;
     const B4: f32 = 1.185_347_1e-4;
     const B6: f32 = 1.198_258_4e-6;
-    // Comparisons are false for NaN, which therefore passes through unclamped.
-    let xc = if x > C {
-        C
-    } else if x < -C {
-        -C
-    } else {
-        x
-    };
+    // `clamp` keeps NaN.
+    let xc = x.clamp(-C, C);
     let x2 = xc * xc;
     let p = ((((((A13 * x2 + A11) * x2 + A9) * x2 + A7) * x2 + A5) * x2 + A3) * x2 + A1) * xc;
     let q = ((B6 * x2 + B4) * x2 + B2) * x2 + B0;

@@ -7,6 +7,7 @@
 
 use crate::error::{NetError, Result};
 use crate::net::{NetConfig, Network};
+use bincode::Options;
 use hms_track::Normaliser;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -57,11 +58,72 @@ impl ModelFile {
         Network::from_tensors(&self.config, &views)
     }
 
+    /// Checks that the model is consistent: every tensor fits the configuration and is
+    /// finite, and each normaliser has as many column names, means and standard deviations
+    /// as the network has inputs (`input_norm`) or outputs (`output_norm`), with finite
+    /// means and positive finite standard deviations.
+    ///
+    /// # Errors
+    /// [`NetError::Shape`] naming the field (e.g. `input_norm`), what it holds and what the
+    /// network needs.
+    pub fn check(&self) -> Result<()> {
+        self.network()?;
+        for (i, t) in self.tensors.iter().enumerate() {
+            if let Some((k, v)) = t.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+                return Err(NetError::Shape(format!(
+                    "tensors[{i}][{k}] is {v}: parameters must be finite"
+                )));
+            }
+        }
+        for (field, norm, width, what) in [
+            (
+                "input_norm",
+                &self.input_norm,
+                self.config.input(),
+                "inputs",
+            ),
+            (
+                "output_norm",
+                &self.output_norm,
+                self.config.output(),
+                "outputs",
+            ),
+        ] {
+            let Some(n) = norm else { continue };
+            let (names, mean, std) = (n.names().len(), n.mean().len(), n.std().len());
+            if names != width || mean != width || std != width {
+                return Err(NetError::Shape(format!(
+                    "{field} has {names} column names, {mean} means and {std} standard \
+                     deviations; the network has {width} {what}"
+                )));
+            }
+            if let Some((j, v)) = n.mean().iter().enumerate().find(|(_, v)| !v.is_finite()) {
+                return Err(NetError::Shape(format!(
+                    "{field}: mean of column {j} ({}) is {v}",
+                    n.names()[j]
+                )));
+            }
+            if let Some((j, v)) = n
+                .std()
+                .iter()
+                .enumerate()
+                .find(|(_, v)| !(v.is_finite() && **v > 0.0))
+            {
+                return Err(NetError::Shape(format!(
+                    "{field}: standard deviation of column {j} ({}) is {v}, must be finite and > 0",
+                    n.names()[j]
+                )));
+            }
+        }
+        Ok(())
+    }
+
     /// Encodes to bytes (magic, version, payload).
     ///
     /// # Errors
-    /// A serialisation failure.
+    /// An inconsistent model (see [`ModelFile::check`]) or a serialisation failure.
     pub fn to_bytes(&self) -> Result<Vec<u8>> {
+        self.check()?;
         let mut out = MAGIC.to_vec();
         out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
         let body = bincode::serialize(self)
@@ -101,9 +163,17 @@ impl ModelFile {
         if version == 0 {
             return Err(err("model format version 0 is invalid".into()));
         }
-        let m: ModelFile = bincode::deserialize(&bytes[12..])
+        // bincode 1's own encoding (what `to_bytes` writes), with nothing allowed after the
+        // payload. Lengths in the payload are never trusted for allocation: serde grows
+        // vectors as their elements arrive (at most 1 MiB ahead), so a claimed length beyond
+        // the file ends in an "unexpected end" error, and memory stays bounded by the file.
+        let m: ModelFile = bincode::DefaultOptions::new()
+            .with_fixint_encoding()
+            .reject_trailing_bytes()
+            .with_limit(bytes.len() as u64)
+            .deserialize(&bytes[12..])
             .map_err(|e| err(format!("truncated or corrupt model payload: {e}")))?;
-        m.network().map_err(|e| err(e.to_string()))?;
+        m.check().map_err(|e| err(e.to_string()))?;
         Ok(m)
     }
 

@@ -185,6 +185,44 @@ impl NetConfig {
             .any(|l| matches!(l, LayerSpec::Blstm { .. }))
     }
 
+    /// The number of values of every parameter tensor, in the order of
+    /// [`Network::tensors`].
+    ///
+    /// # Errors
+    /// [`NetError::Config`] if a size overflows `usize` (a configuration no machine can hold).
+    pub fn tensor_sizes(&self) -> Result<Vec<usize>> {
+        let overflow = || NetError::Config("parameter count overflows".into());
+        let mul = |a: usize, b: usize| a.checked_mul(b).ok_or_else(overflow);
+        let mut out = Vec::new();
+        let mut inp = self.input;
+        for l in &self.layers {
+            match *l {
+                LayerSpec::Dense { units, .. } => {
+                    out.push(mul(units, inp)?);
+                    out.push(units);
+                    inp = units;
+                }
+                LayerSpec::Blstm { cells } => {
+                    let g = mul(4, cells)?;
+                    for _ in 0..2 {
+                        out.push(mul(g, inp)?);
+                        out.push(mul(g, cells)?);
+                        out.push(g);
+                        out.push(g);
+                    }
+                    inp = mul(2, cells)?;
+                }
+            }
+        }
+        // Every value must be addressable as f64 by ndarray (isize::MAX bytes at most).
+        out.iter()
+            .try_fold(0usize, |a, &b| a.checked_add(b))
+            .and_then(|n| n.checked_mul(size_of::<f64>()))
+            .filter(|&bytes| bytes <= isize::MAX as usize)
+            .ok_or_else(overflow)?;
+        Ok(out)
+    }
+
     /// Number of parameters (weights and biases; a BLSTM direction has PyTorch's two bias
     /// vectors).
     pub fn n_params(&self) -> usize {
@@ -290,6 +328,7 @@ impl<F: Float> Network<F> {
     /// # Errors
     /// An invalid configuration.
     pub fn zeros(config: &NetConfig) -> Result<Self> {
+        config.tensor_sizes()?;
         let mut layers = Vec::with_capacity(config.layers.len());
         let mut inp = config.input;
         for l in &config.layers {
@@ -338,23 +377,26 @@ impl<F: Float> Network<F> {
     /// # Errors
     /// A wrong number of tensors or a tensor of the wrong size (naming it).
     pub fn from_tensors(config: &NetConfig, tensors: &[&[F]]) -> Result<Self> {
-        let mut net = Self::zeros(config)?;
-        let mut slots = net.tensors_mut();
-        if slots.len() != tensors.len() {
+        // Sizes first, from the configuration alone, so a configuration claiming huge layers
+        // fails here instead of allocating them.
+        let want = config.tensor_sizes()?;
+        if want.len() != tensors.len() {
             return Err(NetError::Shape(format!(
                 "{} tensors given, the configuration needs {}",
                 tensors.len(),
-                slots.len()
+                want.len()
             )));
         }
-        for (i, (dst, src)) in slots.iter_mut().zip(tensors).enumerate() {
-            if dst.len() != src.len() {
+        for (i, (&n, src)) in want.iter().zip(tensors).enumerate() {
+            if n != src.len() {
                 return Err(NetError::Shape(format!(
-                    "tensor {i} holds {} values, the configuration needs {}",
-                    src.len(),
-                    dst.len()
+                    "tensor {i} holds {} values, the configuration needs {n}",
+                    src.len()
                 )));
             }
+        }
+        let mut net = Self::zeros(config)?;
+        for (dst, src) in net.tensors_mut().into_iter().zip(tensors) {
             dst.copy_from_slice(src);
         }
         Ok(net)
@@ -989,41 +1031,48 @@ pub fn mse<F: Float>(y: ArrayView2<'_, F>, t: ArrayView2<'_, F>) -> (f64, Array2
     Loss::ElementMean.value_and_grad(y, t)
 }
 
+/// The values of a parameter array as one row-major slice. The arrays of a [`Network`] are
+/// built by [`Network::zeros`] in standard layout and never replaced (its layers are
+/// private; [`Network::tensors_mut`] hands out slices), so the slice always exists.
+fn params<F: Float, D: ndarray::Dimension>(a: &ndarray::Array<F, D>) -> &[F] {
+    a.as_slice().unwrap_or_default()
+}
+
+/// As [`params`], mutable.
+fn params_mut<F: Float, D: ndarray::Dimension>(a: &mut ndarray::Array<F, D>) -> &mut [F] {
+    a.as_slice_mut().unwrap_or_default()
+}
+
 /// The flat parameter tensors of one layer, in the order of [`Network::tensors`].
 pub(crate) fn layer_tensors<F: Float>(l: &Layer<F>) -> Vec<&[F]> {
-    let mut out: Vec<&[F]> = Vec::new();
     match l {
-        Layer::Dense(d) => {
-            out.push(d.w.as_slice().unwrap_or(&[]));
-            out.push(d.b.as_slice().unwrap_or(&[]));
-        }
-        Layer::Blstm(b) => {
-            for dir in [&b.fwd, &b.bwd] {
-                out.push(dir.w_ih.as_slice().unwrap_or(&[]));
-                out.push(dir.w_hh.as_slice().unwrap_or(&[]));
-                out.push(dir.b_ih.as_slice().unwrap_or(&[]));
-                out.push(dir.b_hh.as_slice().unwrap_or(&[]));
-            }
-        }
+        Layer::Dense(d) => vec![params(&d.w), params(&d.b)],
+        Layer::Blstm(b) => [&b.fwd, &b.bwd]
+            .into_iter()
+            .flat_map(|d| {
+                [
+                    params(&d.w_ih),
+                    params(&d.w_hh),
+                    params(&d.b_ih),
+                    params(&d.b_hh),
+                ]
+            })
+            .collect(),
     }
-    out
 }
 
 fn layer_tensors_mut<F: Float>(l: &mut Layer<F>) -> Vec<&mut [F]> {
-    let mut out: Vec<&mut [F]> = Vec::new();
     match l {
-        Layer::Dense(d) => {
-            out.extend(d.w.as_slice_mut());
-            out.extend(d.b.as_slice_mut());
-        }
+        Layer::Dense(d) => vec![params_mut(&mut d.w), params_mut(&mut d.b)],
         Layer::Blstm(b) => {
-            for dir in [&mut b.fwd, &mut b.bwd] {
-                out.extend(dir.w_ih.as_slice_mut());
-                out.extend(dir.w_hh.as_slice_mut());
-                out.extend(dir.b_ih.as_slice_mut());
-                out.extend(dir.b_hh.as_slice_mut());
+            let mut out = Vec::with_capacity(8);
+            for d in [&mut b.fwd, &mut b.bwd] {
+                out.push(params_mut(&mut d.w_ih));
+                out.push(params_mut(&mut d.w_hh));
+                out.push(params_mut(&mut d.b_ih));
+                out.push(params_mut(&mut d.b_hh));
             }
+            out
         }
     }
-    out
 }
