@@ -1,33 +1,42 @@
-//! `cargo xtask bench nets`: one training epoch of 48,000 frames and inference for each
-//! network of PIPELINE.md (float32), with frames/s, achieved GFLOP/s and the PyTorch anchors.
+//! `cargo xtask bench nets`: training epochs of 48,000 frames and inference for each network
+//! of PIPELINE.md (float32), with frames/s, achieved GFLOP/s, its share of this machine's
+//! sgemm ceiling measured in the same process (`hms_nets::ceiling`), and PyTorch's figures
+//! measured side by side (`--torch`). `cargo xtask bench ceiling`: the ceiling alone.
 //! `cargo xtask bench speech`: the whole speech front-end on 4 minutes of 16 kHz speech, with
 //! the ratio to pysptk's mcep (and openSMILE) on the anchors or side by side.
 
 use anyhow::{bail, Result};
-use hms_nets::{predict, train, NetConfig, Network, Schedule, Sequence, TrainConfig};
+use hms_nets::ceiling::{BlasThreads, Ceiling, CeilingOptions};
+use hms_nets::{
+    predict_with, train, Inference, NetConfig, Network, Schedule, Sequence, TrainConfig,
+};
 use ndarray::Array2;
 use std::time::Instant;
 
 /// Flags of `bench`.
 #[derive(clap::Args)]
 pub(crate) struct Args {
-    /// What to benchmark (`nets` or `speech`).
+    /// What to benchmark (`nets`, `ceiling` or `speech`).
     what: String,
-    /// Epochs to time per network (the best is reported).
-    #[arg(long, default_value_t = 2)]
+    /// `nets`: timed training epochs per network (the median is reported, and the best).
+    #[arg(long, default_value_t = 3)]
     repeats: usize,
-    /// Only these networks (dnn, bndnn, dnnbn2, blstm); all by default.
+    /// Only these networks (dnn, bndnn, dnnbn2, blstm, blstm-w1); all by default. `blstm`
+    /// trains on 16 windows of 300 frames per update (as `bench_torch.py` does by default),
+    /// `blstm-w1` on one window per update (the paper's recipe).
     #[arg(long, value_delimiter = ',')]
     only: Vec<String>,
     /// PyTorch figures measured side by side on this machine: the JSON lines that
-    /// `shared/refs/perf/bench_torch.py --out FILE` writes (2-thread records are used);
-    /// without it the ratios are against the anchors of results.md (another machine).
+    /// `shared/refs/perf/bench_torch.py --out FILE` writes (2-thread records; the last of each
+    /// network and batch wins). Without it no PyTorch ratio is printed.
     #[arg(long)]
     torch: Option<std::path::PathBuf>,
-    /// The machine's 2-thread sgemm ceiling in GFLOP/s (default: results.md's, ~205 on a
-    /// Zen 4 machine; measure yours with `bench_gemm.py --lib sysopenblas`).
-    #[arg(long, default_value_t = SGEMM_CEILING)]
-    ceiling: f64,
+    /// `nets`: append one JSON record per network and the ceilings to this file.
+    #[arg(long)]
+    out: Option<std::path::PathBuf>,
+    /// `nets`: a quick ceiling (2 shapes) instead of the full one (6 shapes).
+    #[arg(long)]
+    quick_ceiling: bool,
     /// pysptk and openSMILE timings measured side by side on this machine: the JSON that
     /// `shared/refs/speech/bench_speed.py` prints (saved to a file); without it the ratios
     /// are against the anchors of the Zen 4 machine (pysptk 7.2 s, openSMILE 0.53 s).
@@ -119,13 +128,23 @@ fn run_speech(args: &Args) -> Result<()> {
     Ok(())
 }
 
-/// 2-thread PyTorch training and inference frames/s per network from `bench_torch.py`'s JSON
-/// lines (the last record of each network wins).
-fn read_torch(path: &std::path::Path) -> Result<Vec<(String, f64, Option<f64>)>> {
+/// One network's 2-thread PyTorch figures from `bench_torch.py`: training frames/s and
+/// inference frames/s per inference mode.
+struct TorchNet {
+    net: String,
+    /// Windows per update for `blstm` records (from `train.batch`), 0 for frame nets.
+    windows: usize,
+    train: f64,
+    infer: Vec<(String, f64)>,
+}
+
+/// 2-thread `torch_net` records from `bench_torch.py`'s JSON lines (the last record of each
+/// network and batch wins).
+fn read_torch(path: &std::path::Path) -> Result<Vec<TorchNet>> {
     use anyhow::Context;
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let mut out: Vec<(String, f64, Option<f64>)> = Vec::new();
+    let mut out: Vec<TorchNet> = Vec::new();
     for (i, line) in text
         .lines()
         .enumerate()
@@ -144,13 +163,32 @@ fn read_torch(path: &std::path::Path) -> Result<Vec<(String, f64, Option<f64>)>>
                 i + 1
             );
         };
-        let infer = if net == "blstm" {
-            v["infer"]["sequence_1x24000"]["frames_per_s"].as_f64()
+        // "16 windows x 300 frames" or "256 frames".
+        let batch = v["train"]["batch"].as_str().unwrap_or("");
+        let windows = if batch.contains("windows") {
+            batch
+                .split_whitespace()
+                .next()
+                .and_then(|w| w.parse().ok())
+                .unwrap_or(0)
         } else {
-            v["infer"]["batch_4096"]["frames_per_s"].as_f64()
+            0
         };
-        out.retain(|(n, _, _)| n != net);
-        out.push((net.to_string(), fps, infer));
+        let infer = v["infer"]
+            .as_object()
+            .map(|m| {
+                m.iter()
+                    .filter_map(|(k, r)| Some((k.clone(), r["frames_per_s"].as_f64()?)))
+                    .collect()
+            })
+            .unwrap_or_default();
+        out.retain(|t| !(t.net == net && t.windows == windows));
+        out.push(TorchNet {
+            net: net.to_string(),
+            windows,
+            train: fps,
+            infer,
+        });
     }
     if out.is_empty() {
         bail!("{}: no 2-thread torch_net records", path.display());
@@ -158,44 +196,182 @@ fn read_torch(path: &std::path::Path) -> Result<Vec<(String, f64, Option<f64>)>>
     Ok(out)
 }
 
-/// PyTorch 2.15 (MKL/oneDNN), 2 threads, training frames/s: best medians quoted in the issue
-/// from shared/refs/perf/results.md (measured 2026-12-12 on this kind of machine).
-const TORCH_TRAIN: [(&str, f64); 4] = [
-    ("dnn", 15_800.0),
-    ("bndnn", 18_200.0),
-    ("dnnbn2", 12_700.0),
-    ("blstm", 8_800.0),
-];
-/// The 2-thread sgemm ceiling of the anchors' machine (results.md).
-const SGEMM_CEILING: f64 = 205.0;
+/// CPU time other processes took while `f` ran, in cores (busy time of the whole machine
+/// from `/proc/stat` minus this process's own from `/proc/self/stat`, over the wall time);
+/// `None` where `/proc` cannot be read.
+fn foreign_load<T>(f: impl FnOnce() -> T) -> (T, Option<f64>) {
+    fn machine_busy() -> Option<f64> {
+        let s = std::fs::read_to_string("/proc/stat").ok()?;
+        let v: Vec<f64> = s
+            .lines()
+            .next()?
+            .split_whitespace()
+            .skip(1)
+            .filter_map(|x| x.parse().ok())
+            .collect();
+        // user nice system (idle iowait) irq softirq
+        Some(v.first()? + v.get(1)? + v.get(2)? + v.get(5)? + v.get(6)?)
+    }
+    fn own() -> Option<f64> {
+        let s = std::fs::read_to_string("/proc/self/stat").ok()?;
+        let rest = s.rsplit_once(')')?.1;
+        let f: Vec<&str> = rest.split_whitespace().collect();
+        // utime and stime are fields 14 and 15 (1-based) of the line, 12 and 13 after ')'.
+        Some(f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?)
+    }
+    // Clock ticks per second: 100 on Linux unless configured otherwise.
+    const TICK: f64 = 100.0;
+    let (b0, o0) = (machine_busy(), own());
+    let t0 = Instant::now();
+    let r = f();
+    let wall = t0.elapsed().as_secs_f64();
+    let load = match (b0, o0, machine_busy(), own()) {
+        (Some(b0), Some(o0), Some(b1), Some(o1)) if wall > 0.0 => {
+            Some((((b1 - b0) - (o1 - o0)) / TICK / wall).max(0.0))
+        }
+        _ => None,
+    };
+    (r, load)
+}
+
+fn median(v: &[f64]) -> f64 {
+    let mut v = v.to_vec();
+    v.sort_by(f64::total_cmp);
+    match v.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => v[n / 2],
+        n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
+    }
+}
+
+/// `hms_blas`'s thread controls for the ceiling measurement.
+fn blas_threads() -> BlasThreads {
+    BlasThreads {
+        get: hms_blas::num_threads,
+        set: hms_blas::set_num_threads,
+    }
+}
+
+fn print_ceiling(c: &Ceiling, when: &str) {
+    println!(
+        "sgemm ceiling ({when}, {:.1} s): {:.1} GFLOP/s = {} threads x {:.1} (best single-thread median); \
+         {} single-threaded GEMMs at once: {:.1}; OpenBLAS on {} threads: {:.1}",
+        c.seconds,
+        c.peak(),
+        c.threads,
+        c.single_thread(),
+        c.threads,
+        c.concurrent(),
+        c.threads,
+        c.blas_threaded()
+    );
+}
 
 pub(crate) fn run(args: &Args) -> Result<()> {
     match args.what.as_str() {
         "nets" => run_nets(args),
+        "ceiling" => run_ceiling(args),
         "speech" => run_speech(args),
-        other => bail!("unknown benchmark {other:?}; available: nets, speech"),
+        other => bail!("unknown benchmark {other:?}; available: nets, ceiling, speech"),
     }
+}
+
+/// `bench ceiling`: the full ceiling measurement, per shape.
+fn run_ceiling(args: &Args) -> Result<()> {
+    crate::configure_blas(args.blas_threads);
+    let (c, load) =
+        foreign_load(|| hms_nets::ceiling::measure(&CeilingOptions::default(), blas_threads()));
+    let c = c?;
+    println!(
+        "sgemm ceiling, float32, backend {}, rayon threads {}; other processes took {} cores meanwhile",
+        hms_blas::backend_name(),
+        rayon::current_num_threads(),
+        load.map_or("n/a".into(), |l| format!("{l:.2}"))
+    );
+    println!(
+        "| shape | m x k @ k x n | 1 thread | {0} at once (total) | OpenBLAS {0} threads |",
+        c.threads
+    );
+    println!("|---|---|---|---|---|");
+    for s in &c.shapes {
+        println!(
+            "| {} | {}x{} @ {}x{} | {:.1} | {:.1} | {:.1} |",
+            s.shape.name,
+            s.shape.m,
+            s.shape.k,
+            s.shape.k,
+            s.shape.n,
+            s.single,
+            s.concurrent,
+            s.blas_threaded
+        );
+    }
+    print_ceiling(&c, "full");
+    Ok(())
+}
+
+/// One network to benchmark.
+struct NetCase {
+    name: &'static str,
+    cfg: NetConfig,
+    /// Windows per update (recurrent nets), 0 for frame nets.
+    windows: usize,
 }
 
 /// `bench nets`.
 fn run_nets(args: &Args) -> Result<()> {
     crate::configure_blas(args.blas_threads);
-    let nets = [
-        ("dnn", NetConfig::dnn(572, &[768; 3], 9)?),
-        ("bndnn", NetConfig::bottleneck(572, 768, 4, 16, 2, 9)?),
-        ("dnnbn2", NetConfig::dnn(708, &[768; 3], 9)?),
-        ("blstm", NetConfig::dnn_blstm(52, &[768; 2], 256, 9)?),
+    let cases = [
+        NetCase {
+            name: "dnn",
+            cfg: NetConfig::dnn(572, &[768; 3], 9)?,
+            windows: 0,
+        },
+        NetCase {
+            name: "bndnn",
+            cfg: NetConfig::bottleneck(572, 768, 4, 16, 2, 9)?,
+            windows: 0,
+        },
+        NetCase {
+            name: "dnnbn2",
+            cfg: NetConfig::dnn(708, &[768; 3], 9)?,
+            windows: 0,
+        },
+        NetCase {
+            name: "blstm",
+            cfg: NetConfig::dnn_blstm(52, &[768; 2], 256, 9)?,
+            windows: 16,
+        },
+        NetCase {
+            name: "blstm-w1",
+            cfg: NetConfig::dnn_blstm(52, &[768; 2], 256, 9)?,
+            windows: 1,
+        },
     ];
+    for o in &args.only {
+        if !cases.iter().any(|c| c.name == o) {
+            bail!("unknown network {o:?}; available: dnn, bndnn, dnnbn2, blstm, blstm-w1");
+        }
+    }
     println!(
         "hmsynth nets benchmark: float32, 48,000 training frames per epoch (2 x 24,000), backend {}, \
-         OpenBLAS threads {} (OPENBLAS_NUM_THREADS={}), rayon threads {}, GEMMs split by hms-nets: {}",
+         OpenBLAS threads {} (OPENBLAS_NUM_THREADS={}, OPENBLAS_CORETYPE={}), rayon threads {}, GEMMs split by hms-nets: {}",
         hms_blas::backend_name(),
         hms_blas::num_threads(),
         std::env::var("OPENBLAS_NUM_THREADS").unwrap_or_else(|_| "unset".into()),
+        std::env::var("OPENBLAS_CORETYPE").unwrap_or_else(|_| "unset".into()),
         rayon::current_num_threads(),
         hms_nets::single_threaded_blas()
     );
-    let side_by_side = match &args.torch {
+    let copts = if args.quick_ceiling {
+        CeilingOptions::quick()
+    } else {
+        CeilingOptions::default()
+    };
+    let ceiling = hms_nets::ceiling::measure(&copts, blas_threads())?;
+    print_ceiling(&ceiling, "before");
+    let peak = ceiling.peak();
+    let torch = match &args.torch {
         Some(p) => Some(read_torch(p)?),
         None => None,
     };
@@ -203,15 +379,17 @@ fn run_nets(args: &Args) -> Result<()> {
         "PyTorch figures: {}",
         match &args.torch {
             Some(p) => format!("measured on this machine ({})", p.display()),
-            None => "the anchors of shared/refs/perf/results.md (another machine: compare side by side with --torch)".into(),
+            None => "none (measure side by side with bench_torch.py and pass --torch)".into(),
         }
     );
-    println!("| network | params | train frames/s | PyTorch | vs PyTorch | train GFLOP/s | % of {} | inference frames/s | PyTorch inference |", args.ceiling);
-    println!("|---|---|---|---|---|---|---|---|---|");
-    for (name, cfg) in nets {
-        if !args.only.is_empty() && !args.only.iter().any(|o| o == name) {
+    println!("| network | params | train frames/s (median, best) | GFLOP/s | % of ceiling {peak:.0} | PyTorch train | ours / PyTorch | inference frames/s | PyTorch inference | ours / PyTorch | other load (cores) |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    let mut records = Vec::new();
+    for case in &cases {
+        if !args.only.is_empty() && !args.only.iter().any(|o| o == case.name) {
             continue;
         }
+        let cfg = &case.cfg;
         let n = 24_000;
         let make = |seed: usize, cols: usize| {
             Array2::<f32>::from_shape_fn((n, cols), |(t, j)| {
@@ -230,49 +408,123 @@ fn run_nets(args: &Args) -> Result<()> {
                 y: y2.view(),
             },
         ];
-        let mut net = Network::<f32>::new(&cfg, 1)?;
+        // A short validation recording: the epochs are timed without validation anyway.
+        let valid = [Sequence {
+            x: x1.slice(ndarray::s![..600, ..]),
+            y: y1.slice(ndarray::s![..600, ..]),
+        }];
+        let mut net = Network::<f32>::new(cfg, 1)?;
         let tc = TrainConfig {
             schedule: Schedule {
-                max_epochs: 1,
+                max_epochs: args.repeats.max(1) + 1,
                 ..Schedule::default()
             },
+            batch_windows: case.windows.max(1),
             patience: None,
             ..TrainConfig::default()
         };
-        let mut best = f64::INFINITY;
-        for _ in 0..args.repeats.max(1) {
-            let mut secs = 0.0;
-            train(&mut net, &data, &[], &tc, |r| secs = r.seconds)?;
-            best = best.min(secs);
-        }
-        let fps = 48_000.0 / best;
+        let mut secs = Vec::new();
+        let (res, load) =
+            foreign_load(|| train(&mut net, &data, &valid, &tc, |r| secs.push(r.train_seconds)));
+        res?;
+        // The first epoch warms up (page faults, BLAS buffers); the rest are timed.
+        let timed = &secs[1..];
+        let fps = 48_000.0 / median(timed);
+        let best = 48_000.0 / timed.iter().copied().fold(f64::INFINITY, f64::min);
         let gflops = cfg.train_flops_per_frame() * fps / 1e9;
-        let (torch, torch_infer) = match &side_by_side {
-            Some(list) => list
-                .iter()
-                .find(|(k, _, _)| k == name)
-                .map(|(_, v, i)| (*v, *i))
-                .unwrap_or((f64::NAN, None)),
-            None => (
-                TORCH_TRAIN
-                    .iter()
-                    .find(|(k, _)| *k == name)
-                    .map(|(_, v)| *v)
-                    .unwrap_or(f64::NAN),
-                None,
-            ),
+        let t = torch.as_ref().and_then(|list| {
+            list.iter()
+                .find(|t| t.net == case.name.trim_end_matches("-w1") && t.windows == case.windows)
+        });
+        // Inference: frame nets over 48,000 frames (chunks of 4,096, as PyTorch's batch 4096);
+        // BLSTM nets over one 24,000-frame recording as one sequence.
+        let (mode, inference, frames, x_inf) = if case.windows > 0 {
+            ("sequence_1x24000", Inference::Whole, n, x1.view())
+        } else {
+            ("batch_4096", Inference::Whole, n, x1.view())
         };
-        let t0 = Instant::now();
-        let _ = predict(&net, x1.view())?;
-        let ifps = n as f64 / t0.elapsed().as_secs_f64();
-        let igflops = cfg.infer_flops_per_frame() * ifps / 1e9;
+        let mut inf_times = Vec::new();
+        for _ in 0..3 {
+            let t0 = Instant::now();
+            let _ = predict_with(&net, x_inf, inference)?;
+            inf_times.push(t0.elapsed().as_secs_f64());
+        }
+        let ifps = frames as f64 / median(&inf_times);
+        let t_inf = t.and_then(|t| t.infer.iter().find(|(k, _)| k == mode).map(|(_, v)| *v));
         println!(
-            "| {name} | {} | {fps:.0} | {torch:.0} | {:.2}x | {gflops:.1} | {:.0}% | {ifps:.0} ({igflops:.1} GFLOP/s) | {} |",
+            "| {} | {} | {fps:.0}, {best:.0} | {gflops:.1} | {:.0}% | {} | {} | {ifps:.0} ({mode}) | {} | {} | {} |",
+            case.name,
             net.n_params(),
-            fps / torch,
-            100.0 * gflops / args.ceiling,
-            torch_infer.map_or("-".into(), |v| format!("{v:.0} ({:.2}x)", ifps / v))
+            100.0 * gflops / peak,
+            t.map_or("-".into(), |t| format!("{:.0}", t.train)),
+            t.map_or("-".into(), |t| format!("{:.2}x", fps / t.train)),
+            t_inf.map_or("-".into(), |v| format!("{v:.0}")),
+            t_inf.map_or("-".into(), |v| format!("{:.2}x", ifps / v)),
+            load.map_or("n/a".into(), |l| format!("{l:.2}")),
         );
+        let mut rec = serde_json::json!({
+            "bench": "hms_net", "net": case.name, "windows_per_update": case.windows,
+            "train": {"frames_per_s": fps, "frames_per_s_best": best, "epoch_s": timed, "gflops": gflops, "share_of_ceiling": gflops / peak},
+            "infer": {mode: {"frames_per_s": ifps, "s": inf_times}},
+            "foreign_load_cores": load,
+            "torch": t.map(|t| serde_json::json!({"train": t.train, "infer": t_inf})),
+        });
+        if case.windows > 0 {
+            // Windowed inference over the same recording: 300-frame windows without overlap
+            // (PyTorch's 16 x 300 windows), and with 100 frames of overlap.
+            for overlap in [0, 100] {
+                let inf = Inference::Windows {
+                    window: 300,
+                    overlap,
+                };
+                let mut ts = Vec::new();
+                for _ in 0..3 {
+                    let t0 = Instant::now();
+                    let _ = predict_with(&net, x1.view(), inf)?;
+                    ts.push(t0.elapsed().as_secs_f64());
+                }
+                let wfps = n as f64 / median(&ts);
+                let tw = t.and_then(|t| {
+                    t.infer
+                        .iter()
+                        .find(|(k, _)| k.starts_with("windows_"))
+                        .map(|(_, v)| *v)
+                });
+                println!(
+                    "|   windows of 300, overlap {overlap} | | | | | | | {wfps:.0} | {} | {} | |",
+                    if overlap == 0 {
+                        tw.map_or("-".into(), |v| format!("{v:.0}"))
+                    } else {
+                        "-".into()
+                    },
+                    if overlap == 0 {
+                        tw.map_or("-".into(), |v| format!("{:.2}x", wfps / v))
+                    } else {
+                        "-".into()
+                    },
+                );
+                rec["infer"][format!("windows_300_overlap_{overlap}")] =
+                    serde_json::json!({"frames_per_s": wfps, "s": ts});
+            }
+        }
+        records.push(rec);
+    }
+    let after = hms_nets::ceiling::measure(&copts, blas_threads())?;
+    print_ceiling(&after, "after");
+    if let Some(p) = &args.out {
+        use std::io::Write;
+        let mut f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(p)?;
+        for r in records {
+            writeln!(f, "{r}")?;
+        }
+        writeln!(
+            f,
+            "{}",
+            serde_json::json!({"bench": "hms_ceiling", "before": ceiling, "after": after})
+        )?;
     }
     Ok(())
 }
