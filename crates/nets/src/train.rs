@@ -594,6 +594,85 @@ fn window_owner(n: usize, window: usize, starts: &[usize]) -> Vec<usize> {
     owner
 }
 
+/// [`Inference::Windows`] over a recording longer than one window. The layers before the first
+/// BLSTM and after the last work frame by frame, so they run once per frame rather than once
+/// per window that holds it: for each group of [`INFER_WINDOWS`] windows, the leading layers
+/// run over the frames the group spans, the windows are cut from their output and run through
+/// the recurrent layers as one batch, and the trailing layers run on the frames whose output
+/// each window owns (see `window_owner`). Memory is bounded by the group's span.
+fn predict_windows<F: Float>(
+    net: &Network<F>,
+    x: ArrayView2<'_, F>,
+    window: usize,
+    overlap: usize,
+) -> Result<Array2<F>> {
+    let n = x.nrows();
+    let layers = net.config().layers();
+    let is_rec = |l: &crate::net::LayerSpec| matches!(l, crate::net::LayerSpec::Blstm { .. });
+    let first = layers.iter().position(is_rec).unwrap_or(0);
+    let last = layers.iter().rposition(is_rec).unwrap_or(layers.len() - 1);
+    let dout = net.config().output();
+    let mid_in = net.config().width_after(first.wrapping_sub(1));
+    let starts = window_starts(n, window, overlap);
+    let owner = window_owner(n, window, &starts);
+    let mut ws = Workspace::new();
+    let mut out = Array2::<F>::zeros((n, dout));
+    for (c, group) in starts.chunks(INFER_WINDOWS).enumerate() {
+        let b = group.len();
+        let (lo, hi) = (group[0], group[b - 1] + window);
+        // The leading frame-wise layers over the group's span.
+        let span = x.slice(s![lo..hi, ..]);
+        let pre = if first > 0 {
+            Some(net.forward_range(span, SeqShape::frames(hi - lo), 0..first, &mut ws)?)
+        } else {
+            None
+        };
+        let pre_v = pre.as_ref().map_or(span, |p| p.view());
+        let mut xb = Array2::<F>::zeros((window * b, mid_in));
+        for (bi, &st) in group.iter().enumerate() {
+            for k in 0..window {
+                xb.row_mut(k * b + bi).assign(&pre_v.row(st - lo + k));
+            }
+        }
+        let yb = net.forward_range(
+            xb.view(),
+            SeqShape { t: window, b },
+            first..last + 1,
+            &mut ws,
+        )?;
+        // The frames this group's windows own, and the recurrent output for each.
+        let mut frames = Vec::new();
+        let mut rows = Vec::new();
+        for (bi, &st) in group.iter().enumerate() {
+            let k_global = c * INFER_WINDOWS + bi;
+            for k in 0..window {
+                if owner[st + k] == k_global {
+                    frames.push(st + k);
+                    rows.push(k * b + bi);
+                }
+            }
+        }
+        if frames.is_empty() {
+            continue;
+        }
+        let owned = yb.select(ndarray::Axis(0), &rows);
+        let y = if last + 1 < layers.len() {
+            net.forward_range(
+                owned.view(),
+                SeqShape::frames(frames.len()),
+                last + 1..layers.len(),
+                &mut ws,
+            )?
+        } else {
+            owned
+        };
+        for (r, &t) in frames.iter().enumerate() {
+            out.row_mut(t).assign(&y.row(r));
+        }
+    }
+    Ok(out)
+}
+
 /// Runs `net` over one whole recording (frames x inputs). Feed-forward nets run in chunks of
 /// 4,096 frames (bounded memory). A recurrent net sees the recording as one sequence
 /// ([`Inference::Whole`], memory growing with its length, about 8 x cells bytes per frame in
@@ -610,6 +689,13 @@ pub fn predict_with<F: Float>(
     inference.check()?;
     let n = x.nrows();
     let dout = net.config().output();
+    if x.ncols() != net.config().input() || n == 0 {
+        return Err(NetError::Shape(format!(
+            "recording is {n} x {}, the network takes {} input columns (and at least one frame)",
+            x.ncols(),
+            net.config().input()
+        )));
+    }
     if net.config().is_recurrent() {
         let Inference::Windows { window, overlap } = inference else {
             return net.forward(x, SeqShape { t: n, b: 1 });
@@ -617,30 +703,7 @@ pub fn predict_with<F: Float>(
         if n <= window {
             return net.forward(x, SeqShape { t: n, b: 1 });
         }
-        let starts = window_starts(n, window, overlap);
-        let owner = window_owner(n, window, &starts);
-        let mut out = Array2::<F>::zeros((n, dout));
-        let din = x.ncols();
-        for (c, group) in starts.chunks(INFER_WINDOWS).enumerate() {
-            let b = group.len();
-            let mut xb = Array2::<F>::zeros((window * b, din));
-            for (bi, &st) in group.iter().enumerate() {
-                for k in 0..window {
-                    xb.row_mut(k * b + bi).assign(&x.row(st + k));
-                }
-            }
-            let yb = net.forward(xb.view(), SeqShape { t: window, b })?;
-            for (bi, &st) in group.iter().enumerate() {
-                let k_global = c * INFER_WINDOWS + bi;
-                for k in 0..window {
-                    let t = st + k;
-                    if owner[t] == k_global {
-                        out.row_mut(t).assign(&yb.row(k * b + bi));
-                    }
-                }
-            }
-        }
-        return Ok(out);
+        return predict_windows(net, x, window, overlap);
     }
     let mut out = Array2::<F>::zeros((n, dout));
     let mut r = 0;

@@ -568,3 +568,78 @@ fn sgd_folded_into_the_backward_pass_equals_a_separate_sgd_step() {
         assert_ne!(start.tensors(), fused.tensors());
     }
 }
+
+#[test]
+fn windowed_inference_equals_running_each_window_alone() {
+    // The frame-wise layers before and after the BLSTM run once per frame over each group of
+    // 32 windows; every frame must still equal the output of its most central window run on
+    // its own. 50 windows make two groups.
+    use hms_nets::{predict_with, window_starts, SeqShape};
+    let cfg = NetConfig::new(
+        3,
+        vec![
+            LayerSpec::Dense {
+                units: 5,
+                act: Activation::Tanh,
+            },
+            LayerSpec::Blstm { cells: 4 },
+            LayerSpec::Dense {
+                units: 6,
+                act: Activation::Tanh,
+            },
+            LayerSpec::Dense {
+                units: 2,
+                act: Activation::Linear,
+            },
+        ],
+    )
+    .unwrap();
+    let net = Network::<f64>::new(&cfg, 12).unwrap();
+    let mut rng = StdRng::seed_from_u64(13);
+    let n = 1500;
+    let x = Array2::from_shape_fn((n, 3), |_| rng.gen_range(-1.0..1.0));
+    let (window, overlap) = (40, 10);
+    let y = predict_with(&net, x.view(), Inference::Windows { window, overlap }).unwrap();
+    let starts = window_starts(n, window, overlap);
+    assert!(starts.len() > 32);
+    let outs: Vec<Array2<f64>> = starts
+        .iter()
+        .map(|&st| {
+            net.forward(
+                x.slice(ndarray::s![st..st + window, ..]),
+                SeqShape { t: window, b: 1 },
+            )
+            .unwrap()
+        })
+        .collect();
+    for t in 0..n {
+        // The documented rule: furthest from a cut edge, ties to the earlier window.
+        let mut best = (i64::MIN, 0);
+        for (k, &st) in starts.iter().enumerate() {
+            if t < st || t >= st + window {
+                continue;
+            }
+            let left = if st == 0 { i64::MAX } else { (t - st) as i64 };
+            let right = if st + window == n {
+                i64::MAX
+            } else {
+                (st + window - 1 - t) as i64
+            };
+            if left.min(right) > best.0 {
+                best = (left.min(right), k);
+            }
+        }
+        let k = best.1;
+        for j in 0..2 {
+            let want = outs[k][[t - starts[k], j]];
+            assert!(
+                (y[[t, j]] - want).abs() < 1e-12,
+                "frame {t}: {} vs {want}",
+                y[[t, j]]
+            );
+        }
+    }
+    // A recording of the wrong width is an error, not a panic.
+    let bad = Array2::<f64>::zeros((100, 4));
+    assert!(predict_with(&net, bad.view(), Inference::Windows { window, overlap }).is_err());
+}
