@@ -65,12 +65,35 @@ pub(crate) fn product_in_parts<F: Float>(
     c: ArrayViewMut2<'_, F>,
     epi: &(impl Fn(std::ops::Range<usize>, std::ops::Range<usize>, ArrayViewMut2<'_, F>) + Sync),
 ) {
+    product_init_in_parts(parts, None, products, c, epi);
+}
+
+/// [`product_in_parts`] with `c` starting from `bias` in every row (`c = bias + sum_i a_i
+/// b_i`) if given: the rows are filled first and the products accumulate with `beta = 1`,
+/// which spares OpenBLAS its separate pass over `c` for `beta = 0`.
+pub(crate) fn product_init_in_parts<F: Float>(
+    parts: usize,
+    bias: Option<ndarray::ArrayView1<'_, F>>,
+    products: &[(ArrayView2<'_, F>, ArrayView2<'_, F>)],
+    c: ArrayViewMut2<'_, F>,
+    epi: &(impl Fn(std::ops::Range<usize>, std::ops::Range<usize>, ArrayViewMut2<'_, F>) + Sync),
+) {
     let (m, n) = c.dim();
     let gemms = |c: &mut ArrayViewMut2<'_, F>,
                  rows: std::ops::Range<usize>,
                  cols: std::ops::Range<usize>| {
+        if let Some(b) = bias {
+            let b = b.slice(s![cols.clone()]);
+            for mut row in c.rows_mut() {
+                row.assign(&b);
+            }
+        }
         for (i, (a, b)) in products.iter().enumerate() {
-            let beta = if i == 0 { F::zero() } else { F::one() };
+            let beta = if i == 0 && bias.is_none() {
+                F::zero()
+            } else {
+                F::one()
+            };
             general_mat_mul(
                 F::one(),
                 &a.slice(s![rows.clone(), ..]),
@@ -79,11 +102,13 @@ pub(crate) fn product_in_parts<F: Float>(
                 c,
             );
         }
-        if products.is_empty() {
+        if products.is_empty() && bias.is_none() {
             c.fill(F::zero());
         }
     };
-    if parts > 1 && n >= MIN_COL_SPLIT {
+    // Cut the longer side: by columns, every block packs all of `a` (cheap for the 256-row
+    // minibatches); by rows, all of `b` (cheap for long recordings).
+    if parts > 1 && n >= MIN_COL_SPLIT && n >= m {
         for_blocks(n, parts, 16, Cols(c), &|cols, mut cb| {
             gemms(&mut cb.0, 0..m, cols.clone());
             epi(cols, 0..m, cb.0);
@@ -132,20 +157,26 @@ impl<F: Float> Dense<F> {
 
     /// Forward pass into `y` (rows x out; every value overwritten).
     pub(crate) fn forward_into(&self, x: ArrayView2<'_, F>, y: ArrayViewMut2<'_, F>) {
-        let (b, act) = (&self.b, self.act);
-        product_with_epilogue(&[(x, self.w.t())], y, &|cols, _rows, mut blk| {
-            let bias = b.slice(s![cols]);
-            for mut row in blk.rows_mut() {
-                row += &bias;
+        let act = self.act;
+        let parts = parts_for(x.nrows() * x.ncols() * self.w.nrows());
+        let products = [(x, self.w.t())];
+        product_init_in_parts(
+            parts,
+            Some(self.b.view()),
+            &products,
+            y,
+            &|_cols, _rows, mut blk| {
                 if act == Activation::Tanh {
-                    if let Some(v) = row.as_slice_mut() {
-                        F::tanh_slice(v);
-                    } else {
-                        row.mapv_inplace(|v| v.tanh());
+                    for mut row in blk.rows_mut() {
+                        if let Some(v) = row.as_slice_mut() {
+                            F::tanh_slice(v);
+                        } else {
+                            row.mapv_inplace(|v| v.tanh());
+                        }
                     }
                 }
-            }
-        });
+            },
+        );
     }
 
     /// The input gradient `dx = dz W` (rows x in) from the gradient `dz` with respect to the

@@ -882,26 +882,28 @@ pub fn train_monitored<'a, F: Float>(
             ensure_shape(&mut xb, t * b, din);
             ensure_shape(&mut yb, t * b, dout);
             gather(train, batch, &mut xb, &mut yb);
-            let loss =
-                net.step_forward(xb.view(), yb.view(), seq, cfg.loss, &mut trace, &mut ws)?;
+            // The step runs on one of rayon's threads, so that each pair of parallel blocks
+            // runs one half in place instead of handing both to the pool and waiting.
+            let (xv, yv, loss_kind) = (xb.view(), yb.view(), cfg.loss);
+            let (tr, w, vel, g) = (&mut trace, &mut ws, &mut velocity, &mut grads);
+            let net_ref = &mut *net;
+            let mut body = || -> Result<f64> {
+                let loss = net_ref.step_forward(xv, yv, seq, loss_kind, tr, w)?;
+                if loss.is_finite() && fused {
+                    net_ref.step_sgd(xv, seq, tr, w, vel, F::of(lr), F::of(mu));
+                } else if loss.is_finite() {
+                    net_ref.step_grads(xv, seq, tr, w, g);
+                }
+                Ok(loss)
+            };
+            let loss = rayon::scope(|_| body())?;
             if !loss.is_finite() {
                 return Err(NetError::Diverged { epoch, loss });
             }
             loss_sum += loss * (t * b) as f64;
             frames += t * b;
             step += 1;
-            if fused {
-                net.step_sgd(
-                    xb.view(),
-                    seq,
-                    &trace,
-                    &mut ws,
-                    &mut velocity,
-                    F::of(lr),
-                    F::of(mu),
-                );
-            } else {
-                net.step_grads(xb.view(), seq, &trace, &mut ws, &mut grads);
+            if !fused {
                 if cfg.grad_norms {
                     for (s, v) in norm_sums.iter_mut().zip(layer_norms(&grads)) {
                         *s += v;
