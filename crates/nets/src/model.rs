@@ -59,9 +59,10 @@ impl ModelFile {
     }
 
     /// Checks that the model is consistent: every tensor fits the configuration and is
-    /// finite, and each normaliser has as many column names, means and standard deviations
-    /// as the network has inputs (`input_norm`) or outputs (`output_norm`), with finite
-    /// means and positive finite standard deviations.
+    /// finite; each normaliser has as many column names as means and standard deviations,
+    /// finite means and positive finite standard deviations; the output normaliser has one
+    /// column per network output, and the network's inputs are one or more whole frames of
+    /// the input normaliser's columns (normalised, then stacked over context).
     ///
     /// # Errors
     /// [`NetError::Shape`] naming the field (e.g. `input_norm`), what it holds and what the
@@ -91,10 +92,28 @@ impl ModelFile {
         ] {
             let Some(n) = norm else { continue };
             let (names, mean, std) = (n.names().len(), n.mean().len(), n.std().len());
-            if names != width || mean != width || std != width {
+            if names != mean || names != std || names == 0 {
                 return Err(NetError::Shape(format!(
                     "{field} has {names} column names, {mean} means and {std} standard \
-                     deviations; the network has {width} {what}"
+                     deviations (they must be equal and non-zero)"
+                )));
+            }
+            // The input may be several frames of the normalised columns stacked (normalise,
+            // then stack context: the bottleneck net's 572 inputs are 11 frames of 52); the
+            // output is de-normalised column by column.
+            let fits = if field == "input_norm" {
+                width % names == 0
+            } else {
+                width == names
+            };
+            if !fits {
+                return Err(NetError::Shape(format!(
+                    "{field} has {names} columns; the network has {width} {what}{}",
+                    if field == "input_norm" {
+                        ", which is not a whole number of frames of them"
+                    } else {
+                        ""
+                    }
                 )));
             }
             if let Some((j, v)) = n.mean().iter().enumerate().find(|(_, v)| !v.is_finite()) {

@@ -133,6 +133,14 @@ fn normalisers_that_do_not_fit_the_network_fail_at_load_naming_the_field() {
         e.contains("input_norm") && e.contains('3') && e.contains('4'),
         "{e}"
     );
+    // Stacked inputs: 8 inputs are 2 frames of a 4-column normaliser, and that is fine.
+    let stacked = NetConfig::dnn(8, &[5], 2).unwrap();
+    let ok = ModelFile::new(
+        &Network::<f32>::new(&stacked, 1).unwrap(),
+        Some(norm(4, "in")),
+        Some(norm(2, "out")),
+    );
+    ok.check().unwrap();
     let bad = ModelFile::new(&net, Some(norm(4, "in")), Some(norm(9, "out")));
     let e = bad.check().unwrap_err().to_string();
     assert!(e.contains("output_norm") && e.contains('9'), "{e}");
