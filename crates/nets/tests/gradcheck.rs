@@ -290,3 +290,82 @@ fn each_lstm_direction_alone() {
         }
     }
 }
+
+#[test]
+fn one_sequence_and_one_frame_batches() {
+    // One window per update (b = 1, the packed single-row step kernel) and a single frame
+    // (t = 1: no recurrent product, so W_hh's gradient is zero).
+    let t = |units| LayerSpec::Dense {
+        units,
+        act: Activation::Tanh,
+    };
+    let cfg = NetConfig::new(
+        3,
+        vec![
+            t(4),
+            LayerSpec::Blstm { cells: 3 },
+            LayerSpec::Dense {
+                units: 2,
+                act: Activation::Linear,
+            },
+        ],
+    )
+    .unwrap();
+    check_net(cfg.clone(), SeqShape { t: 6, b: 1 }, 31);
+    check_net(cfg, SeqShape { t: 1, b: 1 }, 32);
+}
+
+#[test]
+fn lstm_backward_takes_any_layout_of_its_inputs() {
+    // The hidden-state gradient, the input and the cache in column-major (transposed) memory
+    // must give the same gradients as in row-major memory (they used to be skipped).
+    let mut rng = StdRng::seed_from_u64(33);
+    let (i, h) = (3, 4);
+    let seq = SeqShape { t: 5, b: 2 };
+    let mut l = Lstm::<f64>::zeros(i, h);
+    for m in [&mut l.w_ih, &mut l.w_hh] {
+        m.mapv_inplace(|_| rng.gen_range(-1.0..1.0));
+    }
+    let x = rand_mat(&mut rng, seq.rows(), i);
+    let dh = rand_mat(&mut rng, seq.rows(), h);
+    let (hs, cache) = l.forward(x.view(), seq, true, true);
+    let cache = cache.unwrap();
+    let mut g_std = Lstm::<f64>::zeros(i, h);
+    let dx_std = l
+        .backward(
+            x.view(),
+            seq,
+            true,
+            hs.view(),
+            &cache,
+            dh.view(),
+            &mut g_std,
+            true,
+        )
+        .unwrap();
+    let col_major = |m: &Array2<f64>| m.t().as_standard_layout().into_owned().reversed_axes();
+    let (xc, dhc, hsc) = (col_major(&x), col_major(&dh), col_major(&hs));
+    assert!(!dhc.is_standard_layout() && dhc == dh);
+    let mut cache_c = cache.clone();
+    cache_c.gates = col_major(&cache.gates);
+    cache_c.c = col_major(&cache.c);
+    cache_c.tc = col_major(&cache.tc);
+    let mut g_col = Lstm::<f64>::zeros(i, h);
+    let dx_col = l
+        .backward(
+            xc.view(),
+            seq,
+            true,
+            hsc.view(),
+            &cache_c,
+            dhc.view(),
+            &mut g_col,
+            true,
+        )
+        .unwrap();
+    let close =
+        |a: &Array2<f64>, b: &Array2<f64>| a.iter().zip(b).all(|(p, q)| (p - q).abs() < 1e-12);
+    assert!(close(&g_std.w_ih, &g_col.w_ih) && close(&g_std.w_hh, &g_col.w_hh));
+    assert!(close(&dx_std, &dx_col));
+    assert!(g_std.w_hh.iter().any(|v| v.abs() > 1e-6));
+}

@@ -643,3 +643,30 @@ fn windowed_inference_equals_running_each_window_alone() {
     let bad = Array2::<f64>::zeros((100, 4));
     assert!(predict_with(&net, bad.view(), Inference::Windows { window, overlap }).is_err());
 }
+
+#[test]
+fn parameter_tensors_always_fit_the_configuration_and_huge_ones_fail_cleanly() {
+    // Every way to build a network gives tensors of exactly the configured sizes (the
+    // tensors are slices of arrays the network owns in standard layout).
+    let cfg = NetConfig::dnn_blstm(3, &[5], 4, 2).unwrap();
+    let sizes = cfg.tensor_sizes().unwrap();
+    let a = Network::<f32>::new(&cfg, 1).unwrap();
+    let views: Vec<&[f32]> = a.tensors();
+    let b = Network::<f32>::from_tensors(&cfg, &views).unwrap();
+    let c = b.clone();
+    for n in [&a, &b, &c] {
+        let got: Vec<usize> = n.tensors().iter().map(|t| t.len()).collect();
+        assert_eq!(got, sizes);
+    }
+    assert_eq!(sizes.iter().sum::<usize>(), cfg.n_params());
+    // A configuration no machine can hold is an error, before anything is allocated.
+    let huge = NetConfig::dnn(1 << 40, &[1 << 40], 2).unwrap();
+    assert!(huge.tensor_sizes().is_err());
+    assert!(Network::<f32>::zeros(&huge).is_err());
+    assert!(Network::<f32>::from_tensors(&huge, &[]).is_err());
+    let big = NetConfig::dnn(1 << 20, &[1 << 20], 2).unwrap();
+    let e = Network::<f32>::from_tensors(&big, &views)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("tensors given"), "{e}");
+}
