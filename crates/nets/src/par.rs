@@ -1,9 +1,11 @@
 //! How the networks share the two kinds of threads: BLAS's own and rayon's.
 //!
 //! By default BLAS runs each GEMM on all its threads and hms-nets calls it from one thread.
-//! OpenBLAS splits the GEMMs of minibatch training poorly over its threads (on a 2-core Xeon:
-//! 170-250 GFLOP/s with its 2 threads, against ~280 for two single-threaded GEMMs running at
-//! once), so a program may instead make BLAS single-threaded
+//! OpenBLAS splits the 256-row GEMMs of minibatch training poorly over its threads on AMD Zen
+//! machines (62-76 GFLOP/s on a Zen 1 pair that reaches 89 with two single-threaded GEMMs at
+//! once; on the 2-core Xeon of `docs/PERFORMANCE.md` the two are about equal), and it cannot
+//! fuse the element-wise work into its blocks, so a program may instead make BLAS
+//! single-threaded
 //! (`hms_blas::set_num_threads(1)`) and say so with [`set_single_threaded_blas`]: hms-nets
 //! then cuts every large GEMM into blocks on rayon's pool, one per thread, and runs the
 //! element-wise work that follows a product (bias and activation, activation derivative,
