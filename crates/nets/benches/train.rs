@@ -1,7 +1,7 @@
 //! Criterion benchmarks: one training epoch of 48,000 frames (2 recordings x 24,000) for each
-//! network of PIPELINE.md in float32, and inference over 24,000 frames. PyTorch 2.15 anchors
-//! (results.md): DNN 15,800 frames/s, bottleneck DNN 18,200, DNN-BN second net 12,700,
-//! DNN-BLSTM 8,800. `cargo xtask bench nets` prints the same as a table with GFLOP/s.
+//! network of PIPELINE.md in float32, and inference over 24,000 frames. `cargo xtask bench
+//! nets` prints the same as a table with GFLOP/s, shares of the ceiling measured in the same
+//! process and PyTorch's figures measured side by side (`docs/PERFORMANCE.md`).
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
@@ -70,41 +70,39 @@ fn bench(c: &mut Criterion) {
     g.finish();
 }
 
-/// The LSTM's per-step recurrent products (16 sequences, 256 cells) through the
+/// The LSTM's per-step recurrent products (one sequence, 256 cells) through the packed
 /// single-threaded step kernel, against BLAS (ndarray `dot`, every BLAS thread).
 fn step_kernel(c: &mut Criterion) {
-    use hms_nets::Float;
-    let (m, k, n) = (16, 256, 1024);
+    use hms_nets::{Float, Packed};
+    let (m, k, n) = (1, 256, 1024);
     let a = data(m, k, 5);
     let b = data(k, n, 6);
     let mut out = Array2::<f32>::zeros((m, n));
     let mut g = c.benchmark_group("lstm_step");
     g.throughput(Throughput::Elements((2 * m * k * n) as u64));
-    g.bench_function("kernel_16x256_256x1024", |bch| {
+    let pb = Packed::new(b.view());
+    g.bench_function("kernel_1x256_256x1024", |bch| {
         bch.iter(|| {
-            f32::small_gemm(
+            f32::packed_gemm(
                 m,
-                k,
-                n,
                 a.as_slice().unwrap(),
-                b.as_slice().unwrap(),
+                &pb,
                 false,
                 out.as_slice_mut().unwrap(),
             )
         })
     });
-    g.bench_function("blas_16x256_256x1024", |bch| bch.iter(|| a.dot(&b)));
+    g.bench_function("blas_1x256_256x1024", |bch| bch.iter(|| a.dot(&b)));
     let bt = data(n, k, 7);
-    g.bench_function("kernel_16x1024_1024x256", |bch| {
+    let pbt = Packed::new(bt.view());
+    g.bench_function("kernel_1x1024_1024x256", |bch| {
         let a2 = data(m, n, 8);
         let mut o2 = Array2::<f32>::zeros((m, k));
         bch.iter(|| {
-            f32::small_gemm(
+            f32::packed_gemm(
                 m,
-                n,
-                k,
                 a2.as_slice().unwrap(),
-                bt.as_slice().unwrap(),
+                &pbt,
                 false,
                 o2.as_slice_mut().unwrap(),
             )
