@@ -6,8 +6,9 @@
 
 use crate::error::{NetError, Result};
 use crate::float::Float;
+use crate::lstm::ensure_shape;
 use crate::lstm::SeqShape;
-use crate::net::{Loss, Network};
+use crate::net::{Loss, Network, Trace, Workspace};
 use ndarray::{s, Array2, ArrayView2};
 use rand::{rngs::StdRng, seq::SliceRandom, SeedableRng};
 use serde::{Deserialize, Serialize};
@@ -305,6 +306,9 @@ pub struct EpochReport {
     pub momentum: f64,
     /// Wall time of the epoch in seconds (training and validation).
     pub seconds: f64,
+    /// Of which the training updates (gathering, forward, backward, update) took this many.
+    #[serde(default)]
+    pub train_seconds: f64,
     /// Frames trained on.
     pub frames: usize,
     /// Parameter updates made.
@@ -590,6 +594,85 @@ fn window_owner(n: usize, window: usize, starts: &[usize]) -> Vec<usize> {
     owner
 }
 
+/// [`Inference::Windows`] over a recording longer than one window. The layers before the first
+/// BLSTM and after the last work frame by frame, so they run once per frame rather than once
+/// per window that holds it: for each group of [`INFER_WINDOWS`] windows, the leading layers
+/// run over the frames the group spans, the windows are cut from their output and run through
+/// the recurrent layers as one batch, and the trailing layers run on the frames whose output
+/// each window owns (see `window_owner`). Memory is bounded by the group's span.
+fn predict_windows<F: Float>(
+    net: &Network<F>,
+    x: ArrayView2<'_, F>,
+    window: usize,
+    overlap: usize,
+) -> Result<Array2<F>> {
+    let n = x.nrows();
+    let layers = net.config().layers();
+    let is_rec = |l: &crate::net::LayerSpec| matches!(l, crate::net::LayerSpec::Blstm { .. });
+    let first = layers.iter().position(is_rec).unwrap_or(0);
+    let last = layers.iter().rposition(is_rec).unwrap_or(layers.len() - 1);
+    let dout = net.config().output();
+    let mid_in = net.config().width_after(first.wrapping_sub(1));
+    let starts = window_starts(n, window, overlap);
+    let owner = window_owner(n, window, &starts);
+    let mut ws = Workspace::new();
+    let mut out = Array2::<F>::zeros((n, dout));
+    for (c, group) in starts.chunks(INFER_WINDOWS).enumerate() {
+        let b = group.len();
+        let (lo, hi) = (group[0], group[b - 1] + window);
+        // The leading frame-wise layers over the group's span.
+        let span = x.slice(s![lo..hi, ..]);
+        let pre = if first > 0 {
+            Some(net.forward_range(span, SeqShape::frames(hi - lo), 0..first, &mut ws)?)
+        } else {
+            None
+        };
+        let pre_v = pre.as_ref().map_or(span, |p| p.view());
+        let mut xb = Array2::<F>::zeros((window * b, mid_in));
+        for (bi, &st) in group.iter().enumerate() {
+            for k in 0..window {
+                xb.row_mut(k * b + bi).assign(&pre_v.row(st - lo + k));
+            }
+        }
+        let yb = net.forward_range(
+            xb.view(),
+            SeqShape { t: window, b },
+            first..last + 1,
+            &mut ws,
+        )?;
+        // The frames this group's windows own, and the recurrent output for each.
+        let mut frames = Vec::new();
+        let mut rows = Vec::new();
+        for (bi, &st) in group.iter().enumerate() {
+            let k_global = c * INFER_WINDOWS + bi;
+            for k in 0..window {
+                if owner[st + k] == k_global {
+                    frames.push(st + k);
+                    rows.push(k * b + bi);
+                }
+            }
+        }
+        if frames.is_empty() {
+            continue;
+        }
+        let owned = yb.select(ndarray::Axis(0), &rows);
+        let y = if last + 1 < layers.len() {
+            net.forward_range(
+                owned.view(),
+                SeqShape::frames(frames.len()),
+                last + 1..layers.len(),
+                &mut ws,
+            )?
+        } else {
+            owned
+        };
+        for (r, &t) in frames.iter().enumerate() {
+            out.row_mut(t).assign(&y.row(r));
+        }
+    }
+    Ok(out)
+}
+
 /// Runs `net` over one whole recording (frames x inputs). Feed-forward nets run in chunks of
 /// 4,096 frames (bounded memory). A recurrent net sees the recording as one sequence
 /// ([`Inference::Whole`], memory growing with its length, about 8 x cells bytes per frame in
@@ -606,6 +689,13 @@ pub fn predict_with<F: Float>(
     inference.check()?;
     let n = x.nrows();
     let dout = net.config().output();
+    if x.ncols() != net.config().input() || n == 0 {
+        return Err(NetError::Shape(format!(
+            "recording is {n} x {}, the network takes {} input columns (and at least one frame)",
+            x.ncols(),
+            net.config().input()
+        )));
+    }
     if net.config().is_recurrent() {
         let Inference::Windows { window, overlap } = inference else {
             return net.forward(x, SeqShape { t: n, b: 1 });
@@ -613,30 +703,7 @@ pub fn predict_with<F: Float>(
         if n <= window {
             return net.forward(x, SeqShape { t: n, b: 1 });
         }
-        let starts = window_starts(n, window, overlap);
-        let owner = window_owner(n, window, &starts);
-        let mut out = Array2::<F>::zeros((n, dout));
-        let din = x.ncols();
-        for (c, group) in starts.chunks(INFER_WINDOWS).enumerate() {
-            let b = group.len();
-            let mut xb = Array2::<F>::zeros((window * b, din));
-            for (bi, &st) in group.iter().enumerate() {
-                for k in 0..window {
-                    xb.row_mut(k * b + bi).assign(&x.row(st + k));
-                }
-            }
-            let yb = net.forward(xb.view(), SeqShape { t: window, b })?;
-            for (bi, &st) in group.iter().enumerate() {
-                let k_global = c * INFER_WINDOWS + bi;
-                for k in 0..window {
-                    let t = st + k;
-                    if owner[t] == k_global {
-                        out.row_mut(t).assign(&yb.row(k * b + bi));
-                    }
-                }
-            }
-        }
-        return Ok(out);
+        return predict_windows(net, x, window, overlap);
     }
     let mut out = Array2::<F>::zeros((n, dout));
     let mut r = 0;
@@ -692,6 +759,24 @@ fn units<F: Float>(
     units
 }
 
+/// Copies the frames of `batch` (units of `(sequence, start, length)`, equal lengths) into
+/// `x` and `y` in time-major order (row `k b + i` is frame `k` of unit `i`).
+fn gather<F: Float>(
+    train: &[Sequence<'_, F>],
+    batch: &[(usize, usize, usize)],
+    x: &mut Array2<F>,
+    y: &mut Array2<F>,
+) {
+    let b = batch.len();
+    for (bi, &(si, st, len)) in batch.iter().enumerate() {
+        for k in 0..len {
+            let r = k * b + bi;
+            x.row_mut(r).assign(&train[si].x.row(st + k));
+            y.row_mut(r).assign(&train[si].y.row(st + k));
+        }
+    }
+}
+
 /// Trains `net` in place on `train`, validating on `valid` after every epoch (on `train` if
 /// `valid` is empty); keeps the parameters of the epoch with the lowest validation loss.
 /// `monitor` hears every update and epoch and may stop the run between updates.
@@ -742,6 +827,14 @@ pub fn train_monitored<'a, F: Float>(
     let mut step: u64 = 0;
     let mut updates_per_epoch = 0;
     let (din, dout) = (net.config().input(), net.config().output());
+    // Plain SGD with momentum folds its update into the backward pass; clipping, gradient
+    // norms and Adam need the gradient itself.
+    let fused =
+        cfg.optimizer == Optimizer::SgdMomentum && cfg.clip_norm.is_none() && !cfg.grad_norms;
+    let mut trace = Trace::empty();
+    let mut ws = Workspace::new();
+    let mut xb = Array2::<F>::zeros((0, din));
+    let mut yb = Array2::<F>::zeros((0, dout));
     for epoch in 1..=cfg.schedule.max_epochs {
         let start = Instant::now();
         let (lr, mu) = cfg.schedule.at(epoch);
@@ -786,45 +879,55 @@ pub fn train_monitored<'a, F: Float>(
             }
             let (t, b) = (batch[0].2, batch.len());
             let seq = SeqShape { t, b };
-            let mut x = Array2::<F>::zeros((t * b, din));
-            let mut y = Array2::<F>::zeros((t * b, dout));
-            for (bi, &(si, st, len)) in batch.iter().enumerate() {
-                for k in 0..len {
-                    let r = k * b + bi;
-                    x.row_mut(r).assign(&train[si].x.row(st + k));
-                    y.row_mut(r).assign(&train[si].y.row(st + k));
+            ensure_shape(&mut xb, t * b, din);
+            ensure_shape(&mut yb, t * b, dout);
+            gather(train, batch, &mut xb, &mut yb);
+            // The step runs on one of rayon's threads, so that each pair of parallel blocks
+            // runs one half in place instead of handing both to the pool and waiting.
+            let (xv, yv, loss_kind) = (xb.view(), yb.view(), cfg.loss);
+            let (tr, w, vel, g) = (&mut trace, &mut ws, &mut velocity, &mut grads);
+            let net_ref = &mut *net;
+            let mut body = || -> Result<f64> {
+                let loss = net_ref.step_forward(xv, yv, seq, loss_kind, tr, w)?;
+                if loss.is_finite() && fused {
+                    net_ref.step_sgd(xv, seq, tr, w, vel, F::of(lr), F::of(mu));
+                } else if loss.is_finite() {
+                    net_ref.step_grads(xv, seq, tr, w, g);
                 }
-            }
-            let loss = net.loss_and_grads_into(x.view(), y.view(), seq, cfg.loss, &mut grads)?;
+                Ok(loss)
+            };
+            let loss = rayon::scope(|_| body())?;
             if !loss.is_finite() {
                 return Err(NetError::Diverged { epoch, loss });
-            }
-            if cfg.grad_norms {
-                for (s, v) in norm_sums.iter_mut().zip(layer_norms(&grads)) {
-                    *s += v;
-                }
-            }
-            if let Some(c) = cfg.clip_norm {
-                let g = global_norm(&grads);
-                if g > c {
-                    scale_grads(&mut grads, c / g);
-                    clipped += 1;
-                }
             }
             loss_sum += loss * (t * b) as f64;
             frames += t * b;
             step += 1;
-            match (cfg.optimizer, second.as_mut()) {
-                (Optimizer::Adam { beta1, beta2, eps }, Some(m2)) => adam_step(
-                    net,
-                    &grads,
-                    &mut velocity,
-                    m2,
-                    lr,
-                    (beta1, beta2, eps),
-                    step,
-                ),
-                _ => sgd_step(net, &grads, &mut velocity, F::of(lr), F::of(mu)),
+            if !fused {
+                if cfg.grad_norms {
+                    for (s, v) in norm_sums.iter_mut().zip(layer_norms(&grads)) {
+                        *s += v;
+                    }
+                }
+                if let Some(c) = cfg.clip_norm {
+                    let g = global_norm(&grads);
+                    if g > c {
+                        scale_grads(&mut grads, c / g);
+                        clipped += 1;
+                    }
+                }
+                match (cfg.optimizer, second.as_mut()) {
+                    (Optimizer::Adam { beta1, beta2, eps }, Some(m2)) => adam_step(
+                        net,
+                        &grads,
+                        &mut velocity,
+                        m2,
+                        lr,
+                        (beta1, beta2, eps),
+                        step,
+                    ),
+                    _ => sgd_step(net, &grads, &mut velocity, F::of(lr), F::of(mu)),
+                }
             }
             monitor.on_batch(&BatchProgress {
                 epoch,
@@ -833,6 +936,7 @@ pub fn train_monitored<'a, F: Float>(
                 loss,
             });
         }
+        let train_seconds = start.elapsed().as_secs_f64();
         let train_loss = loss_sum / frames.max(1) as f64;
         let valid_loss = evaluate(net, validation, cfg.loss, cfg.inference)?;
         if !valid_loss.is_finite() {
@@ -849,6 +953,7 @@ pub fn train_monitored<'a, F: Float>(
             lr,
             momentum: mu,
             seconds: start.elapsed().as_secs_f64(),
+            train_seconds,
             frames,
             updates: batches.len(),
             clipped,

@@ -517,3 +517,156 @@ fn configs_are_validated_when_deserialised_and_count_their_work() {
     let bad = json.replace("\"input\":572", "\"input\":0");
     assert!(serde_json::from_str::<NetConfig>(&bad).is_err());
 }
+
+#[test]
+fn sgd_folded_into_the_backward_pass_equals_a_separate_sgd_step() {
+    // Plain SGD with momentum folds `v <- mu v + g` into the weight-gradient GEMM's beta and
+    // `p <- p - lr v` into its blocks; a clipping threshold that is never reached forces the
+    // separate path (gradient, then `sgd_step`). Both must give the same weights (f64, so
+    // rounding differences stay near 1e-15) for a feed-forward and a BLSTM net, including
+    // the momentum switch after epoch 1.
+    let mut rng = StdRng::seed_from_u64(21);
+    let x = Array2::from_shape_fn((120, 3), |_| rng.gen_range(-1.0f64..1.0));
+    let y = Array2::from_shape_fn((120, 2), |_| rng.gen_range(-1.0f64..1.0));
+    let data = [Sequence {
+        x: x.view(),
+        y: y.view(),
+    }];
+    for cfg_net in [
+        NetConfig::bottleneck(3, 6, 3, 2, 1, 2).unwrap(),
+        NetConfig::dnn_blstm(3, &[5], 4, 2).unwrap(),
+    ] {
+        let tc = TrainConfig {
+            schedule: Schedule {
+                lr: 0.05,
+                max_epochs: 3,
+                halve_after: 1,
+                momentum_switch: 1,
+                ..Schedule::default()
+            },
+            batch_frames: 16,
+            window: 25,
+            patience: None,
+            ..TrainConfig::default()
+        };
+        let mut fused = Network::<f64>::new(&cfg_net, 4).unwrap();
+        let mut separate = fused.clone();
+        let rf = train(&mut fused, &data, &data, &tc, |_| {}).unwrap();
+        let tc2 = TrainConfig {
+            clip_norm: Some(1e300),
+            ..tc
+        };
+        let rs = train(&mut separate, &data, &data, &tc2, |_| {}).unwrap();
+        assert_eq!(rf.best_epoch, rs.best_epoch);
+        for (a, b) in fused.tensors().iter().zip(separate.tensors()) {
+            for (p, q) in a.iter().zip(b) {
+                assert!((p - q).abs() <= 1e-12 * (1.0 + q.abs()), "{p} vs {q}");
+            }
+        }
+        // And training moved the weights.
+        let start = Network::<f64>::new(&cfg_net, 4).unwrap();
+        assert_ne!(start.tensors(), fused.tensors());
+    }
+}
+
+#[test]
+fn windowed_inference_equals_running_each_window_alone() {
+    // The frame-wise layers before and after the BLSTM run once per frame over each group of
+    // 32 windows; every frame must still equal the output of its most central window run on
+    // its own. 50 windows make two groups.
+    use hms_nets::{predict_with, window_starts, SeqShape};
+    let cfg = NetConfig::new(
+        3,
+        vec![
+            LayerSpec::Dense {
+                units: 5,
+                act: Activation::Tanh,
+            },
+            LayerSpec::Blstm { cells: 4 },
+            LayerSpec::Dense {
+                units: 6,
+                act: Activation::Tanh,
+            },
+            LayerSpec::Dense {
+                units: 2,
+                act: Activation::Linear,
+            },
+        ],
+    )
+    .unwrap();
+    let net = Network::<f64>::new(&cfg, 12).unwrap();
+    let mut rng = StdRng::seed_from_u64(13);
+    let n = 1500;
+    let x = Array2::from_shape_fn((n, 3), |_| rng.gen_range(-1.0..1.0));
+    let (window, overlap) = (40, 10);
+    let y = predict_with(&net, x.view(), Inference::Windows { window, overlap }).unwrap();
+    let starts = window_starts(n, window, overlap);
+    assert!(starts.len() > 32);
+    let outs: Vec<Array2<f64>> = starts
+        .iter()
+        .map(|&st| {
+            net.forward(
+                x.slice(ndarray::s![st..st + window, ..]),
+                SeqShape { t: window, b: 1 },
+            )
+            .unwrap()
+        })
+        .collect();
+    for t in 0..n {
+        // The documented rule: furthest from a cut edge, ties to the earlier window.
+        let mut best = (i64::MIN, 0);
+        for (k, &st) in starts.iter().enumerate() {
+            if t < st || t >= st + window {
+                continue;
+            }
+            let left = if st == 0 { i64::MAX } else { (t - st) as i64 };
+            let right = if st + window == n {
+                i64::MAX
+            } else {
+                (st + window - 1 - t) as i64
+            };
+            if left.min(right) > best.0 {
+                best = (left.min(right), k);
+            }
+        }
+        let k = best.1;
+        for j in 0..2 {
+            let want = outs[k][[t - starts[k], j]];
+            assert!(
+                (y[[t, j]] - want).abs() < 1e-12,
+                "frame {t}: {} vs {want}",
+                y[[t, j]]
+            );
+        }
+    }
+    // A recording of the wrong width is an error, not a panic.
+    let bad = Array2::<f64>::zeros((100, 4));
+    assert!(predict_with(&net, bad.view(), Inference::Windows { window, overlap }).is_err());
+}
+
+#[test]
+fn parameter_tensors_always_fit_the_configuration_and_huge_ones_fail_cleanly() {
+    // Every way to build a network gives tensors of exactly the configured sizes (the
+    // tensors are slices of arrays the network owns in standard layout).
+    let cfg = NetConfig::dnn_blstm(3, &[5], 4, 2).unwrap();
+    let sizes = cfg.tensor_sizes().unwrap();
+    let a = Network::<f32>::new(&cfg, 1).unwrap();
+    let views: Vec<&[f32]> = a.tensors();
+    let b = Network::<f32>::from_tensors(&cfg, &views).unwrap();
+    let c = b.clone();
+    for n in [&a, &b, &c] {
+        let got: Vec<usize> = n.tensors().iter().map(|t| t.len()).collect();
+        assert_eq!(got, sizes);
+    }
+    assert_eq!(sizes.iter().sum::<usize>(), cfg.n_params());
+    // A configuration no machine can hold is an error, before anything is allocated.
+    let huge = NetConfig::dnn(1 << 40, &[1 << 40], 2).unwrap();
+    assert!(huge.tensor_sizes().is_err());
+    assert!(Network::<f32>::zeros(&huge).is_err());
+    assert!(Network::<f32>::from_tensors(&huge, &[]).is_err());
+    let big = NetConfig::dnn(1 << 20, &[1 << 20], 2).unwrap();
+    let e = Network::<f32>::from_tensors(&big, &views)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("tensors given"), "{e}");
+}
