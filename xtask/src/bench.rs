@@ -4,6 +4,8 @@
 //! measured side by side (`--torch`). `cargo xtask bench ceiling`: the ceiling alone.
 //! `cargo xtask bench speech`: the whole speech front-end on 4 minutes of 16 kHz speech, with
 //! the ratio to pysptk's mcep (and openSMILE) on the anchors or side by side.
+//! `cargo xtask bench synth`: the real-time factor of `xtask synth` per system against its
+//! FLOP-bound factor, and the memory of an hour of audio (`bench_synth.rs`).
 
 use anyhow::{bail, Result};
 use hms_nets::ceiling::{BlasThreads, Ceiling, CeilingOptions};
@@ -16,8 +18,11 @@ use std::time::Instant;
 /// Flags of `bench`.
 #[derive(clap::Args)]
 pub(crate) struct Args {
-    /// What to benchmark (`nets`, `ceiling` or `speech`).
+    /// What to benchmark (`nets`, `ceiling`, `speech` or `synth`).
     what: String,
+    /// `synth`'s flags.
+    #[command(flatten)]
+    synth: crate::bench_synth::SynthArgs,
     /// `nets`: timed training epochs per network (the median is reported, and the best).
     #[arg(long, default_value_t = 3)]
     repeats: usize,
@@ -274,7 +279,8 @@ pub(crate) fn run(args: &Args) -> Result<()> {
         "nets" => run_nets(args),
         "ceiling" => run_ceiling(args),
         "speech" => run_speech(args),
-        other => bail!("unknown benchmark {other:?}; available: nets, ceiling, speech"),
+        "synth" => crate::bench_synth::run(&args.synth, args.repeats),
+        other => bail!("unknown benchmark {other:?}; available: nets, ceiling, speech, synth"),
     }
 }
 

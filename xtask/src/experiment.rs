@@ -354,6 +354,16 @@ pub(crate) fn run(args: &Args) -> Result<()> {
         comparisons: !args.no_comparisons,
         diagnose: args.diagnose,
     };
+    // The machine's sgemm ceiling, measured in this process before and after the run; the
+    // FLOP-bound limit of the training is its FLOPs at the better of the two.
+    let ceiling = || {
+        hms_nets::ceiling::measure(
+            &hms_nets::ceiling::CeilingOptions::quick(),
+            crate::bench::blas_threads(),
+        )
+    };
+    let before = ceiling()?;
+    crate::configure_blas(args.blas_threads);
     let exp = match run_experiment(&input, &mut hooks) {
         Ok(e) => e,
         Err(SystemError::Cancelled { stage }) => {
@@ -367,7 +377,25 @@ pub(crate) fn run(args: &Args) -> Result<()> {
         Err(e) => return Err(e.into()),
     };
     hooks.clear();
+    let after = ceiling()?;
+    crate::configure_blas(args.blas_threads);
     let mut results = exp.results;
+    let peak = before.peak().max(after.peak());
+    results.timings.sgemm_gflops = Some(peak);
+    results.timings.flop_limit_seconds = Some(results.timings.training_flops / (peak * 1e9));
+    results.environment.insert(
+        "sgemm_ceiling".into(),
+        format!(
+            "{:.1} / {:.1} GFLOP/s before / after the run ({:.1} / {:.1} per thread x {} threads; OpenBLAS's own threading {:.1} / {:.1})",
+            before.peak(),
+            after.peak(),
+            before.single_thread(),
+            after.single_thread(),
+            rayon::current_num_threads(),
+            before.blas_threaded(),
+            after.blas_threaded()
+        ),
+    );
     results
         .timings
         .phases

@@ -286,8 +286,9 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
     if let (Some(g), Some(l)) = (t.sgemm_gflops, t.flop_limit_seconds) {
         let _ = writeln!(
             s,
-            "- sgemm measured in the same process: {g:.1} GFLOP/s; FLOP-bound limit of the training {l:.1} s; training took {:.2}x the limit",
-            t.training_seconds / l
+            "- sgemm ceiling measured in the same process (2 threads): {g:.1} GFLOP/s; FLOP-bound limit of the training {l:.1} s; the training took {:.2}x the limit, the whole run {:.2}x",
+            t.training_seconds / l,
+            t.total_seconds / l
         );
     }
     for (k, v) in &t.phases {

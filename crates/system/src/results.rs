@@ -28,7 +28,7 @@ pub struct NetSummary {
     pub train_frames: usize,
     /// The training report (every epoch's losses, the best epoch).
     pub report: TrainReport,
-    /// Wall time of the training in seconds (0 when reused from a stored step).
+    /// Wall time of the training in seconds (of the run that trained it, when reused).
     pub seconds: f64,
     /// FLOPs of the matrix products of the training (forward, weight and input gradients per
     /// training frame, plus the validation forward passes).
@@ -38,7 +38,7 @@ pub struct NetSummary {
 }
 
 impl NetSummary {
-    /// Achieved GFLOP/s of the training (0 when reused).
+    /// Achieved GFLOP/s of the training.
     pub fn gflops(&self) -> f64 {
         if self.seconds > 0.0 {
             self.flops / self.seconds / 1e9
@@ -204,9 +204,10 @@ pub struct CorpusSummary {
 pub struct Timings {
     /// Whole run, in seconds (loading to results).
     pub total_seconds: f64,
-    /// Training of all networks, in seconds.
+    /// Training of the networks trained in this run (not those reused from stored steps), in
+    /// seconds.
     pub training_seconds: f64,
-    /// FLOPs of all training (see [`NetSummary::flops`]).
+    /// FLOPs of that training (see [`NetSummary::flops`]; the inversion's included).
     pub training_flops: f64,
     /// The 2-thread sgemm rate measured in the same process, GFLOP/s, if measured.
     pub sgemm_gflops: Option<f64>,

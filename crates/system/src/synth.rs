@@ -149,6 +149,24 @@ impl SystemBundle {
         s.predict(&self.pipeline().inputs(speech)?)
     }
 
+    /// FLOPs of the matrix products per 10 ms frame of synthesis for `speaker`: the inversion
+    /// model, the bottleneck net and the speaker's network, each run once per frame (windowed
+    /// BLSTM inference computes overlapping frames more than once on top of this).
+    ///
+    /// # Errors
+    /// An unknown speaker.
+    pub fn flops_per_frame(&self, speaker: &str) -> Result<f64> {
+        let s = self.speaker(speaker)?;
+        Ok(s.net.config().infer_flops_per_frame()
+            + self
+                .pipeline()
+                .bottleneck()
+                .map_or(0.0, |b| b.net.config().infer_flops_per_frame())
+            + self
+                .inversion()
+                .map_or(0.0, |m| m.network().config().infer_flops_per_frame()))
+    }
+
     /// Post-processes raw angles of `speaker` as the bundle says (see [`post_process`]).
     ///
     /// # Errors

@@ -711,6 +711,15 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
         let (model, summary) = fit_inversion(input, hooks, step_index, n_steps)?;
         step_index += 1;
         training_seconds += summary.seconds;
+        if !summary.reused {
+            // Matrix-product FLOPs of each candidate's training and validation passes.
+            let r = &summary.report;
+            for c in &r.candidates {
+                let epochs = c.train.epochs.len() as f64;
+                training_flops += c.net.train_flops_per_frame() * r.train_frames as f64 * epochs
+                    + c.net.infer_flops_per_frame() * r.valid_frames as f64 * (epochs + 2.0);
+            }
+        }
         (Some(model), Some(summary))
     } else {
         (None, None)
@@ -813,8 +822,12 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
             input.diagnose,
         )?;
         updates_per_epoch.insert("bottleneck".to_string(), summary.report.updates_per_epoch);
-        training_seconds += summary.seconds;
-        training_flops += summary.flops;
+        if !summary.reused {
+            if !summary.reused {
+                training_seconds += summary.seconds;
+                training_flops += summary.flops;
+            }
+        }
         hooks.event(Event::StepDone {
             step: &key.name,
             seconds: t0.elapsed().as_secs_f64(),
@@ -899,8 +912,10 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
                 input.diagnose,
             )?;
             updates_per_epoch.insert(key.name.clone(), summary.report.updates_per_epoch);
-            training_seconds += summary.seconds;
-            training_flops += summary.flops;
+            if !summary.reused {
+                training_seconds += summary.seconds;
+                training_flops += summary.flops;
+            }
             best_epochs.insert(spk.clone(), summary.report.best_epoch);
             let train_angles: Vec<Array2<f64>> = tri.iter().map(|r| angles(&r.r.head)).collect();
             let views: Vec<_> = train_angles.iter().map(|a| a.view()).collect();
