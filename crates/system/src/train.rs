@@ -823,10 +823,8 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
         )?;
         updates_per_epoch.insert("bottleneck".to_string(), summary.report.updates_per_epoch);
         if !summary.reused {
-            if !summary.reused {
-                training_seconds += summary.seconds;
-                training_flops += summary.flops;
-            }
+            training_seconds += summary.seconds;
+            training_flops += summary.flops;
         }
         hooks.event(Event::StepDone {
             step: &key.name,
