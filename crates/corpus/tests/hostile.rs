@@ -3,67 +3,17 @@
 //! random points leaves the output folder with the old or the new complete corpus, never a
 //! mix, and the next run leaves no temporary behind.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stderr)]
-#![allow(unsafe_code)] // the counting allocator below
 
 use hms_blas as _;
 use hms_corpus::{simulate, simulate_with, CorpusError, Manifest, SimConfig, SimMocap, SimOptions};
 use rand::{rngs::StdRng, Rng, SeedableRng};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-/// Largest single allocation allowed in this test binary (a refusal aborts the run).
-const MAX_ALLOC: usize = 512 << 20;
-
-struct Counting;
-
-thread_local! {
-    static LIVE: Cell<usize> = const { Cell::new(0) };
-    static PEAK: Cell<usize> = const { Cell::new(0) };
-}
-
-fn track(add: usize, sub: usize) {
-    let _ = LIVE.try_with(|l| {
-        let v = l.get().saturating_add(add).saturating_sub(sub);
-        l.set(v);
-        let _ = PEAK.try_with(|p| p.set(p.get().max(v)));
-    });
-}
-
-// SAFETY: forwards to the system allocator, or refuses with a null pointer; the counters are
-// thread-local cells without destructors.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        if l.size() > MAX_ALLOC {
-            return std::ptr::null_mut();
-        }
-        let p = System.alloc(l);
-        if !p.is_null() {
-            track(l.size(), 0);
-        }
-        p
-    }
-
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        System.dealloc(p, l);
-        track(0, l.size());
-    }
-
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, new: usize) -> *mut u8 {
-        if new > MAX_ALLOC {
-            return std::ptr::null_mut();
-        }
-        let q = System.realloc(p, l, new);
-        if !q.is_null() {
-            track(new, l.size());
-        }
-        q
-    }
-}
-
+/// This test binary's allocator: single allocations above 512 MiB are refused (the process then
+/// aborts, failing the run); it records the largest request and each thread's peak.
 #[global_allocator]
-static ALLOC: Counting = Counting;
+static ALLOC: hms_testkit::CappedAllocator = hms_testkit::CappedAllocator::new(512 << 20);
 
 fn tmp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("hms-hostile-{}-{name}", std::process::id()));
@@ -275,9 +225,9 @@ fn mutated_manifests_never_panic_and_stay_small() {
         let p = corpus().join(format!("m{k}.toml"));
         std::fs::write(&p, &text).unwrap();
         cases += 1;
-        let start = LIVE.with(Cell::get);
-        PEAK.with(|c| c.set(start));
-        match std::panic::catch_unwind(|| Manifest::load(&p)) {
+        let (outcome, peak) =
+            hms_testkit::peak_during(|| std::panic::catch_unwind(|| Manifest::load(&p)));
+        match outcome {
             Err(_) => panics.push(label.clone()),
             Ok(Ok(_)) => ok += 1,
             Ok(Err(e)) => assert!(
@@ -286,7 +236,6 @@ fn mutated_manifests_never_panic_and_stay_small() {
                 "{label}: {e}"
             ),
         }
-        let peak = PEAK.with(Cell::get).saturating_sub(start);
         // The C3D files (~40 KB) are read whole: a few MB at most.
         if peak > 64 << 20 {
             over.push(format!("{label}: {peak} bytes"));

@@ -8,7 +8,6 @@
 //! tracks the live bytes per thread, so that each case's peak is checked against a bound
 //! proportional to the input. Case counts are fixed (seeded), so the suite stays fast.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stderr)]
-#![allow(unsafe_code)] // the counting allocator below
 
 use hms_blas as _;
 use hms_mocap::{
@@ -17,87 +16,16 @@ use hms_mocap::{
 };
 use ndarray::Array3;
 use rand::{rngs::StdRng, Rng, SeedableRng};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
 
-/// Largest single allocation allowed in this test binary.
-const MAX_ALLOC: usize = 512 << 20;
-
-struct Counting;
-
-static REFUSED: AtomicUsize = AtomicUsize::new(0);
-
-thread_local! {
-    static LIVE: Cell<usize> = const { Cell::new(0) };
-    static PEAK: Cell<usize> = const { Cell::new(0) };
-}
-
-fn track(add: usize, sub: usize) {
-    let _ = LIVE.try_with(|l| {
-        let v = l.get().saturating_add(add).saturating_sub(sub);
-        l.set(v);
-        let _ = PEAK.try_with(|p| p.set(p.get().max(v)));
-    });
-}
-
-// SAFETY: every call is forwarded to the system allocator unchanged, or refused with a null
-// pointer (which the caller handles as an allocation failure); the counters are plain
-// thread-local cells without destructors.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        if l.size() > MAX_ALLOC {
-            REFUSED.fetch_add(1, Ordering::Relaxed);
-            return std::ptr::null_mut();
-        }
-        let p = System.alloc(l);
-        if !p.is_null() {
-            track(l.size(), 0);
-        }
-        p
-    }
-
-    unsafe fn alloc_zeroed(&self, l: Layout) -> *mut u8 {
-        if l.size() > MAX_ALLOC {
-            REFUSED.fetch_add(1, Ordering::Relaxed);
-            return std::ptr::null_mut();
-        }
-        let p = System.alloc_zeroed(l);
-        if !p.is_null() {
-            track(l.size(), 0);
-        }
-        p
-    }
-
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        System.dealloc(p, l);
-        track(0, l.size());
-    }
-
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, new: usize) -> *mut u8 {
-        if new > MAX_ALLOC {
-            REFUSED.fetch_add(1, Ordering::Relaxed);
-            return std::ptr::null_mut();
-        }
-        let q = System.realloc(p, l, new);
-        if !q.is_null() {
-            track(new, l.size());
-        }
-        q
-    }
-}
-
+/// This test binary's allocator: single allocations above 512 MiB are refused (the process then
+/// aborts, failing the run); it records the largest request and each thread's peak.
 #[global_allocator]
-static ALLOC: Counting = Counting;
+static ALLOC: hms_testkit::CappedAllocator = hms_testkit::CappedAllocator::new(512 << 20);
 
 /// Runs `f` and returns its result and the peak of live bytes above the start.
 fn measured<T>(f: impl FnOnce() -> T) -> (T, usize) {
-    let start = LIVE.with(Cell::get);
-    PEAK.with(|p| p.set(start));
-    let out = f();
-    let peak = PEAK.with(Cell::get).saturating_sub(start);
-    (out, peak)
+    hms_testkit::peak_during(f)
 }
 
 #[derive(Default)]
@@ -159,7 +87,7 @@ impl Tally {
             self.unclear
         );
         assert!(self.memory.is_empty(), "{what}: {:#?}", self.memory);
-        assert_eq!(REFUSED.load(Ordering::Relaxed), 0);
+        assert_eq!(hms_testkit::refused(), 0);
     }
 }
 

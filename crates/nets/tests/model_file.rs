@@ -3,50 +3,21 @@
 //! panic, with memory bounded; a model whose normalisers do not fit the network fails at
 //! load, naming the file and the field.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
-// The counting allocator below is the only unsafe code: `GlobalAlloc` is an unsafe trait.
-#![allow(unsafe_code)]
 
 use hms_blas as _;
 use hms_nets::{ModelFile, NetConfig, Network};
 use hms_track::Normaliser;
 use ndarray::Array2;
 use proptest::prelude::*;
-use std::alloc::{GlobalAlloc, Layout, System};
 use std::path::Path;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
-/// Refuses (aborting the test binary) any single allocation above `LIMIT` and records the
-/// largest one seen, so a file whose header claims gigabytes cannot make the reader allocate
-/// them.
-struct Bounded;
-
-const LIMIT: usize = 64 << 20;
-static LARGEST: AtomicUsize = AtomicUsize::new(0);
-
-// SAFETY: forwards to the system allocator unchanged, except that requests above LIMIT
-// return null (which the standard library reports as an allocation failure).
-unsafe impl GlobalAlloc for Bounded {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        LARGEST.fetch_max(layout.size(), Ordering::Relaxed);
-        if layout.size() > LIMIT {
-            return std::ptr::null_mut();
-        }
-        System.alloc(layout)
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        System.dealloc(ptr, layout)
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        LARGEST.fetch_max(new_size, Ordering::Relaxed);
-        if new_size > LIMIT {
-            return std::ptr::null_mut();
-        }
-        System.realloc(ptr, layout, new_size)
-    }
-}
-
+/// This test binary's allocator: single allocations above `LIMIT` are refused (the process then
+/// aborts, failing the run); it records the largest request and each thread's peak.
 #[global_allocator]
-static ALLOC: Bounded = Bounded;
+static ALLOC: hms_testkit::CappedAllocator = hms_testkit::CappedAllocator::new(LIMIT);
+
+/// The largest single allocation this test binary allows.
+const LIMIT: usize = 64 << 20;
 
 fn norm(cols: usize, prefix: &str) -> Normaliser {
     let x = Array2::from_shape_fn((20, cols), |(t, j)| ((t * 3 + j * 7) % 11) as f64);
@@ -75,7 +46,7 @@ fn load_is_sound(bytes: &[u8]) {
         }
         Err(e) => assert!(e.to_string().contains("mutated.hmsnet"), "{e}"),
     }
-    assert!(LARGEST.load(Ordering::Relaxed) <= LIMIT);
+    assert!(hms_testkit::largest() <= LIMIT);
 }
 
 proptest! {

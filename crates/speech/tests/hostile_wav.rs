@@ -4,8 +4,6 @@
 //! binary's allocator refuses those, which aborts it). Also: EMA tracks that do not cover
 //! the audio get a short, specific error.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
-// The one `unsafe` here is the capped test allocator below.
-#![allow(unsafe_code)]
 
 use hms_blas as _;
 
@@ -14,46 +12,15 @@ use hms_track::Track;
 use ndarray::Array2;
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngSeed};
-use std::alloc::{GlobalAlloc, Layout, System};
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 /// Largest single allocation this test binary allows.
 const CAP: usize = 256 << 20;
 
-static LARGEST: AtomicUsize = AtomicUsize::new(0);
-
-/// The system allocator, refusing (null: Rust then aborts) any request above [`CAP`].
-struct Capped;
-
-// SAFETY: forwards to `System` unchanged, or returns null, which `GlobalAlloc` permits.
-unsafe impl GlobalAlloc for Capped {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        LARGEST.fetch_max(layout.size(), Ordering::Relaxed);
-        if layout.size() > CAP {
-            return std::ptr::null_mut();
-        }
-        // SAFETY: the caller's contract for `alloc` is passed on.
-        unsafe { System.alloc(layout) }
-    }
-
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: `ptr` came from `System.alloc` with this layout.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        LARGEST.fetch_max(new_size, Ordering::Relaxed);
-        if new_size > CAP {
-            return std::ptr::null_mut();
-        }
-        // SAFETY: as for `dealloc`; `new_size` is non-zero by the caller's contract.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
+/// This test binary's allocator: single allocations above `CAP` are refused (the process then
+/// aborts, failing the run); it records the largest request and each thread's peak.
 #[global_allocator]
-static ALLOC: Capped = Capped;
+static ALLOC: hms_testkit::CappedAllocator = hms_testkit::CappedAllocator::new(CAP);
 
 fn tmp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("hms-speech-hostile-{}", std::process::id()));
@@ -234,7 +201,7 @@ fn lying_lengths_and_absurd_rates_are_clear_errors() {
         .unwrap_err()
         .to_string()
         .contains("unsupported WAV variant"));
-    assert!(LARGEST.load(Ordering::Relaxed) <= CAP);
+    assert!(hms_testkit::largest() <= CAP);
 }
 
 fn seeded(cases: u32, seed: u64) -> Config {
@@ -289,7 +256,7 @@ proptest! {
                 prop_assert!(msg.len() < 300, "{}", msg);
             }
         }
-        prop_assert!(LARGEST.load(Ordering::Relaxed) <= CAP);
+        prop_assert!(hms_testkit::largest() <= CAP);
     }
 }
 

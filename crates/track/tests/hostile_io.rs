@@ -3,8 +3,6 @@
 //! allocator refuses those, which aborts the binary, so a regression cannot pass silently);
 //! the output set keeps earlier files whole and leaves no temporaries.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
-// The one `unsafe` here is the capped test allocator below.
-#![allow(unsafe_code)]
 
 use hms_track::{
     read_matrix_npy, sidecar_path, temporaries_of, write_matrix_npy, Normaliser, OutputSet, Track,
@@ -13,48 +11,15 @@ use hms_track::{
 use ndarray::{array, Array2};
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngSeed};
-use std::alloc::{GlobalAlloc, Layout, System};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 /// Largest single allocation this test binary allows.
 const CAP: usize = 256 << 20;
 
-/// Largest single allocation seen, for the assertions below.
-static LARGEST: AtomicUsize = AtomicUsize::new(0);
-
-/// The system allocator, refusing (null: Rust then aborts with "memory allocation failed")
-/// any single request above [`CAP`], and recording the largest request.
-struct Capped;
-
-// SAFETY: forwards to `System` unchanged, or returns null, which `GlobalAlloc` permits.
-unsafe impl GlobalAlloc for Capped {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        LARGEST.fetch_max(layout.size(), Ordering::Relaxed);
-        if layout.size() > CAP {
-            return std::ptr::null_mut();
-        }
-        // SAFETY: the caller's contract for `alloc` is passed on.
-        unsafe { System.alloc(layout) }
-    }
-
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: `ptr` came from `System.alloc` with this layout.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        LARGEST.fetch_max(new_size, Ordering::Relaxed);
-        if new_size > CAP {
-            return std::ptr::null_mut();
-        }
-        // SAFETY: as for `dealloc`; `new_size` is non-zero by the caller's contract.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
+/// This test binary's allocator: single allocations above `CAP` are refused (the process then
+/// aborts, failing the run); it records the largest request and each thread's peak.
 #[global_allocator]
-static ALLOC: Capped = Capped;
+static ALLOC: hms_testkit::CappedAllocator = hms_testkit::CappedAllocator::new(CAP);
 
 fn dir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("hms-track-hostile-{}-{name}", std::process::id()));
@@ -131,7 +96,7 @@ fn header_sizes_are_checked_against_the_file_before_allocating() {
         let msg = err_of(&npy(&f8("(3, 4)", false, descr), &data), &d);
         assert!(msg.contains(descr), "{msg}");
     }
-    assert!(LARGEST.load(Ordering::Relaxed) <= CAP);
+    assert!(hms_testkit::largest() <= CAP);
     std::fs::remove_dir_all(&d).unwrap();
 }
 
@@ -229,7 +194,7 @@ proptest! {
             }
         }
         let _ = read_matrix_npy(&p);
-        prop_assert!(LARGEST.load(Ordering::Relaxed) <= CAP);
+        prop_assert!(hms_testkit::largest() <= CAP);
     }
 }
 
