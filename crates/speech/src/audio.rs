@@ -211,19 +211,14 @@ fn clean_header(layout: &RiffLayout) -> Vec<u8> {
     h
 }
 
-/// Reads channel `channel` (0-based) of a WAV file: 8/16/24/32-bit integer or 32-bit float,
-/// rates from [`MIN_SAMPLE_RATE`] to [`MAX_SAMPLE_RATE`], any channel count.
-///
-/// The RIFF chunks are walked here (pad bytes after odd-sized chunks such as `LIST` are
-/// honoured, and every length is checked against the file's size before anything is
-/// allocated); hound then decodes the `fmt ` and `data` chunks. Memory use is bounded by the
-/// file's size.
-///
-/// # Errors
-/// A missing, empty, truncated or non-WAV file; a chunk that claims more bytes than the file
-/// holds; an unsupported format; a sample rate out of range; a channel out of range; a
-/// non-finite float sample. Messages name the file.
-pub fn read_wav(path: &Path, channel: usize) -> Result<Audio> {
+/// The decoder of a WAV file's `fmt ` and `data` chunks, behind the RIFF walk.
+pub(crate) type WavView =
+    hound::WavReader<std::io::Chain<std::io::Cursor<Vec<u8>>, std::io::Take<BufReader<File>>>>;
+
+/// Opens `path` for decoding: walks the RIFF chunks (pad bytes after odd-sized chunks such as
+/// `LIST` honoured, every length checked against the file's size before anything is
+/// allocated), checks the sample rate, and hands hound a clean `fmt ` + `data` view.
+pub(crate) fn open_wav(path: &Path) -> Result<WavView> {
     let wav_err = |detail: String| SpeechError::Wav {
         path: path.to_path_buf(),
         detail,
@@ -242,84 +237,44 @@ pub fn read_wav(path: &Path, channel: usize) -> Result<Audio> {
     file.seek(SeekFrom::Start(layout.data_offset))
         .map_err(|e| wav_err(e.to_string()))?;
     let view = std::io::Cursor::new(clean_header(&layout)).chain(file.take(layout.data_len as u64));
-    let mut reader = hound::WavReader::new(view).map_err(|e| wav_err(describe(&e)))?;
-    let spec = reader.spec();
-    let channels = spec.channels as usize;
-    if channel >= channels {
-        return Err(SpeechError::Channel {
-            path: path.to_path_buf(),
-            channel,
-            channels,
-        });
-    }
+    hound::WavReader::new(view).map_err(|e| wav_err(describe(&e)))
+}
+
+/// Reads channel `channel` (0-based) of a WAV file: 8/16/24/32-bit integer or 32-bit float,
+/// rates from [`MIN_SAMPLE_RATE`] to [`MAX_SAMPLE_RATE`], any channel count (through
+/// [`crate::WavStream`], which reads the same files block by block).
+///
+/// The RIFF chunks are walked here (pad bytes after odd-sized chunks such as `LIST` are
+/// honoured, and every length is checked against the file's size before anything is
+/// allocated); hound then decodes the `fmt ` and `data` chunks. Memory use is bounded by the
+/// file's size.
+///
+/// # Errors
+/// A missing, empty, truncated or non-WAV file; a chunk that claims more bytes than the file
+/// holds; an unsupported format; a sample rate out of range; a channel out of range; a
+/// non-finite float sample. Messages name the file.
+pub fn read_wav(path: &Path, channel: usize) -> Result<Audio> {
+    let mut stream = crate::WavStream::open(path, channel)?;
     // Bounded: the data chunk was checked against the file's length.
-    let declared = reader.duration() as usize;
-    let format;
-    let mut samples = Vec::with_capacity(declared);
-    match (spec.sample_format, spec.bits_per_sample) {
-        (hound::SampleFormat::Int, bits @ (8 | 16 | 24 | 32)) => {
-            format = format!("int{bits}");
-            let scale = 1.0 / (1u64 << (bits - 1)) as f64;
-            // `k` is the channel of sample `i` (a counter: a division per sample costs more
-            // than the decoding).
-            let mut k = 0;
-            for (i, s) in reader.samples::<i32>().enumerate() {
-                let s = s.map_err(|e| wav_err(format!("sample {i}: {}", describe(&e))))?;
-                if k == channel {
-                    samples.push(s as f64 * scale);
-                }
-                k += 1;
-                if k == channels {
-                    k = 0;
-                }
-            }
-        }
-        (hound::SampleFormat::Float, 32) => {
-            format = "float32".into();
-            let mut k = 0;
-            for (i, s) in reader.samples::<f32>().enumerate() {
-                let s = s.map_err(|e| wav_err(format!("sample {i}: {}", describe(&e))))?;
-                let mine = k == channel;
-                k += 1;
-                if k == channels {
-                    k = 0;
-                }
-                if mine {
-                    if !s.is_finite() {
-                        return Err(wav_err(format!(
-                            "non-finite sample {s} at frame {} of channel {channel}",
-                            i / channels
-                        )));
-                    }
-                    samples.push(s as f64);
-                }
-            }
-        }
-        (fmt, bits) => {
-            return Err(wav_err(format!(
-                "unsupported sample format {fmt:?} with {bits} bits (supported: 8/16/24/32-bit int, 32-bit float)"
-            )))
-        }
-    }
-    if samples.len() < declared {
-        return Err(wav_err(format!(
-            "truncated: header declares {declared} frames, data holds {}",
-            samples.len()
-        )));
-    }
+    let declared = stream.frames() as usize;
+    let mut samples = Vec::new();
+    stream.next_block(declared, &mut samples)?;
     if samples.is_empty() {
-        return Err(wav_err("no audio samples".into()));
+        return Err(SpeechError::Wav {
+            path: path.to_path_buf(),
+            detail: "no audio samples".into(),
+        });
     }
     Ok(Audio {
         samples,
-        rate: spec.sample_rate,
-        channels,
+        rate: stream.rate(),
+        channels: stream.channels(),
         channel,
-        format,
+        format: stream.format().to_string(),
     })
 }
 
-fn describe(e: &hound::Error) -> String {
+pub(crate) fn describe(e: &hound::Error) -> String {
     match e {
         hound::Error::IoError(io) if io.kind() == std::io::ErrorKind::UnexpectedEof => {
             "truncated file (unexpected end of data)".into()

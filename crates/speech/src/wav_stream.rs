@@ -1,21 +1,22 @@
 //! Reading one channel of a WAV file block by block, for recordings too long to hold in
-//! memory (an hour at 44.1 kHz is 1.3 GB of f64 samples). Same formats and scaling as
-//! [`crate::read_wav`].
+//! memory (an hour at 44.1 kHz is 1.3 GB of f64 samples): the one decoder of WAV samples,
+//! which [`crate::read_wav`] also uses, behind the validated RIFF walk of `audio.rs`.
 
+use crate::audio::{describe, open_wav, WavView};
 use crate::error::{Result, SpeechError};
-use std::io::BufReader;
 use std::path::{Path, PathBuf};
 
 /// An open WAV file delivering one channel's samples in blocks.
 pub struct WavStream {
     path: PathBuf,
-    reader: hound::WavReader<BufReader<std::fs::File>>,
+    reader: WavView,
     channel: usize,
     channels: usize,
     rate: u32,
     frames: u64,
     read: u64,
     scale: Option<f64>,
+    format: String,
 }
 
 impl std::fmt::Debug for WavStream {
@@ -34,13 +35,14 @@ impl WavStream {
     /// Opens `path` to read channel `channel` (0-based).
     ///
     /// # Errors
-    /// A missing or non-WAV file, an unsupported format, or a channel out of range.
+    /// A missing, truncated or non-WAV file, a chunk claiming more than the file holds, an
+    /// unsupported format, a sample rate out of range, or a channel out of range.
     pub fn open(path: &Path, channel: usize) -> Result<Self> {
         let wav_err = |detail: String| SpeechError::Wav {
             path: path.to_path_buf(),
             detail,
         };
-        let reader = hound::WavReader::open(path).map_err(|e| wav_err(e.to_string()))?;
+        let reader = open_wav(path)?;
         let spec = reader.spec();
         let channels = spec.channels as usize;
         if channel >= channels {
@@ -50,11 +52,11 @@ impl WavStream {
                 channels,
             });
         }
-        let scale = match (spec.sample_format, spec.bits_per_sample) {
+        let (scale, format) = match (spec.sample_format, spec.bits_per_sample) {
             (hound::SampleFormat::Int, bits @ (8 | 16 | 24 | 32)) => {
-                Some(1.0 / (1u64 << (bits - 1)) as f64)
+                (Some(1.0 / (1u64 << (bits - 1)) as f64), format!("int{bits}"))
             }
-            (hound::SampleFormat::Float, 32) => None,
+            (hound::SampleFormat::Float, 32) => (None, "float32".to_string()),
             (fmt, bits) => {
                 return Err(wav_err(format!(
                     "unsupported sample format {fmt:?} with {bits} bits (supported: 8/16/24/32-bit int, 32-bit float)"
@@ -71,7 +73,13 @@ impl WavStream {
             frames,
             read: 0,
             scale,
+            format,
         })
+    }
+
+    /// Bits per sample and format, e.g. "int16", "float32".
+    pub fn format(&self) -> &str {
+        &self.format
     }
 
     /// Sample rate in Hz.
@@ -112,16 +120,23 @@ impl WavStream {
         let (ch, chs) = (self.channel, self.channels);
         match self.scale {
             Some(scale) => {
+                // `k` is the channel of sample `i` (a counter: a division per sample costs
+                // more than the decoding).
+                let mut k = 0;
                 for (i, s) in self.reader.samples::<i32>().take(n).enumerate() {
-                    let s = s.map_err(|e| wav_err(format!("truncated or unreadable: {e}")))?;
-                    if i % chs == ch {
+                    let s = s.map_err(|e| wav_err(format!("sample {i}: {}", describe(&e))))?;
+                    if k == ch {
                         out.push(s as f64 * scale);
+                    }
+                    k += 1;
+                    if k == chs {
+                        k = 0;
                     }
                 }
             }
             None => {
                 for (i, s) in self.reader.samples::<f32>().take(n).enumerate() {
-                    let s = s.map_err(|e| wav_err(format!("truncated or unreadable: {e}")))?;
+                    let s = s.map_err(|e| wav_err(format!("sample {i}: {}", describe(&e))))?;
                     if i % chs == ch {
                         if !s.is_finite() {
                             return Err(wav_err(format!(

@@ -65,16 +65,12 @@ fn a_wav_read_in_blocks_equals_the_whole_file() {
     }
     assert_eq!(all, whole.samples);
     assert!(WavStream::open(&p, 3).is_err());
-    // A truncated file is an error naming it, not a short read.
+    // A truncated file is an error naming it when it is opened, not a short read later.
     let bytes = std::fs::read(&p).unwrap();
     std::fs::write(&p, &bytes[..bytes.len() - 100]).unwrap();
-    let mut s = WavStream::open(&p, 0).unwrap();
-    let e = loop {
-        match s.next_block(4096, &mut block) {
-            Err(e) => break e.to_string(),
-            Ok(()) if block.is_empty() => panic!("no error"),
-            Ok(()) => {}
-        }
+    let e = match WavStream::open(&p, 0) {
+        Err(e) => e.to_string(),
+        Ok(_) => panic!("a truncated file opened"),
     };
     assert!(e.contains("s.wav") && e.contains("truncated"), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();
