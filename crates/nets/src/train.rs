@@ -450,8 +450,13 @@ fn global_norm<F: Float>(grads: &Network<F>) -> f64 {
         .tensors()
         .iter()
         .map(|t| {
+            // Per-chunk sums are collected in order and added sequentially: a rayon
+            // `sum` reduces in an order that depends on work stealing, so the norm
+            // (and through clipping every later weight) would differ between runs.
             t.par_chunks(crate::float::PAR_CHUNK)
                 .map(|c| c.iter().map(|v| v.f64() * v.f64()).sum::<f64>())
+                .collect::<Vec<f64>>()
+                .into_iter()
                 .sum::<f64>()
         })
         .sum::<f64>()
