@@ -546,7 +546,8 @@ impl Mcep {
         let bad = |name: &'static str, value: String, why: &'static str| {
             Err(SpeechError::Parameter { name, value, why })
         };
-        if cfg.fft_len < 2 * (cfg.order + 1) || !cfg.fft_len.is_multiple_of(2) {
+        let least = cfg.order.checked_add(1).and_then(|n| n.checked_mul(2));
+        if least.is_none_or(|least| cfg.fft_len < least) || !cfg.fft_len.is_multiple_of(2) {
             return bad(
                 "fft_len",
                 cfg.fft_len.to_string(),
