@@ -9,7 +9,6 @@ use hms_cca::{
 };
 use hms_track::{Normaliser, Track};
 use ndarray::{concatenate, s, Array2, ArrayView2, Axis};
-use ndarray_linalg::Solve;
 use serde::{Deserialize, Serialize};
 
 /// Local CCA windows kept per recording in the results (every `LOCAL_CCA_STRIDE`-th
@@ -196,12 +195,7 @@ impl LinearMap {
         for i in 0..k - 1 {
             xtx[[i, i]] += RIDGE * n as f64;
         }
-        let mut w = Array2::<f64>::zeros((k, d));
-        for j in 0..d {
-            let col = xtx.solve(&xty.column(j).to_owned())?;
-            w.column_mut(j).assign(&col);
-        }
-        map.w = w;
+        map.w = solve_spd(&xtx, &xty)?;
         Ok(map)
     }
 
@@ -254,5 +248,84 @@ impl ScoreSummary {
             global_cca_post: sum(|s| s.global_cca_post),
             local_cca_post: sum(|s| s.local_cca_post),
         })
+    }
+}
+
+/// Solves `a x = b` for a symmetric positive definite `a` (k x k) and every column of `b`, by
+/// Cholesky factorisation in Rust. LAPACK is not used here on purpose: OpenBLAS's threaded LU
+/// (`dgetrf_parallel`) keeps per-thread job tables on the stack and overflows the 2 MiB stack of
+/// a spawned thread (a segfault, seen in the test harness); a Cholesky of the ridge system
+/// (k ~ 1,100) takes a fraction of a second.
+fn solve_spd(a: &Array2<f64>, b: &Array2<f64>) -> Result<Array2<f64>> {
+    let k = a.nrows();
+    if a.ncols() != k || b.nrows() != k {
+        return Err(SystemError::Input(format!(
+            "linear map: normal equations of {} x {} with {} right-hand rows",
+            a.nrows(),
+            a.ncols(),
+            b.nrows()
+        )));
+    }
+    // Lower factor, row-major, so that every inner product runs over two contiguous rows.
+    let mut l = vec![0.0f64; k * k];
+    for j in 0..k {
+        let (done, rest) = l.split_at_mut(j * k);
+        let row_j = &mut rest[..k];
+        for i in 0..j {
+            let row_i = &done[i * k..i * k + i];
+            let dot: f64 = row_i.iter().zip(&row_j[..i]).map(|(p, q)| p * q).sum();
+            row_j[i] = (a[[j, i]] - dot) / done[i * k + i];
+        }
+        let diag = a[[j, j]] - row_j[..j].iter().map(|v| v * v).sum::<f64>();
+        if !(diag.is_finite() && diag > 0.0) {
+            return Err(SystemError::Input(format!(
+                "linear map: the normal equations are not positive definite (pivot {j} of {k} is {diag})"
+            )));
+        }
+        row_j[j] = diag.sqrt();
+    }
+    let mut x = b.to_owned();
+    for mut col in x.columns_mut() {
+        // L z = b, then L^T x = z.
+        for i in 0..k {
+            let row = &l[i * k..i * k + i];
+            let dot: f64 = row.iter().zip(col.iter()).map(|(p, q)| p * q).sum();
+            col[i] = (col[i] - dot) / l[i * k + i];
+        }
+        for i in (0..k).rev() {
+            let mut v = col[i];
+            for r in i + 1..k {
+                v -= l[r * k + i] * col[r];
+            }
+            col[i] = v / l[i * k + i];
+        }
+    }
+    Ok(x)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cholesky_solves_spd_systems_and_refuses_the_rest() {
+        // a = m m^T + k I from a fixed, non-trivial m; b = a x0 for a known x0.
+        let k = 37;
+        let m = Array2::from_shape_fn((k, k), |(i, j)| ((i * 7 + j * 13) % 11) as f64 - 5.0);
+        let a = m.dot(&m.t()) + Array2::<f64>::eye(k) * k as f64;
+        let x0 = Array2::from_shape_fn((k, 3), |(i, j)| (i as f64 - 0.5 * j as f64).sin());
+        let b = a.dot(&x0);
+        let x = solve_spd(&a, &b).unwrap();
+        let err = (&x - &x0).iter().fold(0.0f64, |e, v| e.max(v.abs()));
+        assert!(err < 1e-10, "{err}");
+        // Not positive definite: named, not a NaN result.
+        let mut bad = a.clone();
+        bad[[5, 5]] = -1.0;
+        let e = solve_spd(&bad, &b).unwrap_err().to_string();
+        assert!(
+            e.contains("positive definite") && e.contains("pivot 5"),
+            "{e}"
+        );
+        assert!(solve_spd(&a, &b.slice(s![..3, ..]).to_owned()).is_err());
     }
 }
