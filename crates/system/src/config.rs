@@ -279,6 +279,22 @@ impl SystemConfig {
         c
     }
 
+    /// A recipe beyond the paper's, chosen on the validation recordings of the default
+    /// simulated corpus (docs/RESULTS.md has the measurements): the paper's sizes and inputs,
+    /// trained with Adam (lr 0.001, halved once after 10 epochs), gradients clipped to a global
+    /// norm of 5, BLSTM forget-gate biases initialised to 1, at most 40 epochs with patience 8.
+    pub fn best() -> Self {
+        let mut c = Self::paper();
+        c.recipe = Recipe::Best;
+        c.train.optimizer = hms_nets::Optimizer::adam();
+        c.train.schedule.lr = 0.001;
+        c.train.schedule.max_epochs = 40;
+        c.train.clip_norm = Some(5.0);
+        c.train.patience = Some(8);
+        c.forget_bias = Some(1.0);
+        c
+    }
+
     /// Sets the seed of every random choice: initialisation and shuffling of every network,
     /// the inversion's included.
     pub fn set_seed(&mut self, seed: u64) {

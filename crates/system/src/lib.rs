@@ -9,7 +9,8 @@
 //! - [`InputPipeline`]: speech features -> (z-normalise -> stack over `t-5..t+5` -> bottleneck
 //!   net -> stack its 16 activations over `t-20..t+20`) -> the speaker network's inputs;
 //!   [`SpeakerModel`]: z-normalise -> network -> de-normalise -> pitch, yaw, roll.
-//! - [`run_experiment`]: the bottleneck net on every speaker's training data, one network per
+//! - [`run_experiment`] (several systems) and [`train_system`] (one): the inversion model and
+//!   the bottleneck net on every speaker's training data, one network per
 //!   speaker and system (2 recordings train, 1 validates, 1 tests), the BLSTM inference chosen
 //!   on validation data, untrained controls and linear baselines, all scored alike with
 //!   global and local CCA before and after post-processing and motion metrics ([`Results`]);
@@ -69,8 +70,8 @@ pub use results::{
 pub use synth::{post_process, SynthOptions, Synthesiser, BLSTM_WHOLE_HALO};
 pub use system::System;
 pub use train::{
-    linear_name, run_experiment, Event, Experiment, ExperimentInput, Hooks, NoHooks, StepKey,
-    TestMotion,
+    linear_name, run_experiment, train_system, Event, Experiment, ExperimentInput, Hooks, NoHooks,
+    StepKey, TestMotion,
 };
 
 #[cfg(test)]

@@ -141,6 +141,10 @@ pub struct SpeakerResult {
     pub test: Vec<RecordingScores>,
     /// Means over the test recordings.
     pub mean: ScoreSummary,
+    /// Means over the validation recordings (systems and linear baselines): what recipes
+    /// are chosen on, never the test recordings.
+    #[serde(default)]
+    pub valid_mean: Option<ScoreSummary>,
 }
 
 /// What an entry of the comparison is.
@@ -169,6 +173,9 @@ pub struct Entry {
     pub speakers: Vec<SpeakerResult>,
     /// Means over the speakers.
     pub mean: ScoreSummary,
+    /// Means over the speakers of the validation scores, where every speaker has them.
+    #[serde(default)]
+    pub valid_mean: Option<ScoreSummary>,
 }
 
 /// The original motion of a test recording, for comparison with the synthesised metrics.

@@ -232,6 +232,43 @@ struct Rec<'a> {
     hash: String,
 }
 
+/// Numbers the steps of a run and announces them to the hooks.
+struct Steps {
+    index: usize,
+    of: usize,
+}
+
+impl Steps {
+    /// Announces the step `name` (keyed by `key` when its result can be stored) and returns
+    /// its stored result, if any, with its start time.
+    fn begin(
+        &mut self,
+        hooks: &mut dyn Hooks,
+        name: &str,
+        key: Option<&StepKey>,
+    ) -> (Option<Vec<u8>>, Instant) {
+        let stored = key.and_then(|k| hooks.load_step(k));
+        hooks.event(Event::StepStarted {
+            step: name,
+            index: self.index,
+            of: self.of,
+            reused: stored.is_some(),
+        });
+        self.index += 1;
+        (stored, Instant::now())
+    }
+}
+
+/// The variance rescaler of a speaker: the standard deviations of pitch, yaw and roll over
+/// its training recordings.
+fn train_rescaler(train: &[&Rec<'_>]) -> Result<VarianceRescaler> {
+    let angles: Vec<Array2<f64>> = train.iter().map(|r| angles(&r.r.head)).collect();
+    let views: Vec<_> = angles.iter().map(|a| a.view()).collect();
+    let all = concatenate(Axis(0), &views)
+        .map_err(|e| SystemError::Input(format!("training angles: {e}")))?;
+    Ok(VarianceRescaler::fit(all.view())?)
+}
+
 /// Hands a network's progress to the hooks.
 struct NetMonitor<'h> {
     hooks: &'h mut dyn Hooks,
@@ -440,10 +477,12 @@ fn mean_scores(test: &[RecordingScores]) -> Result<ScoreSummary> {
 
 fn entry(name: String, kind: EntryKind, speakers: Vec<SpeakerResult>) -> Result<Entry> {
     let means: Vec<ScoreSummary> = speakers.iter().map(|s| s.mean).collect();
+    let valid: Option<Vec<ScoreSummary>> = speakers.iter().map(|s| s.valid_mean).collect();
     Ok(Entry {
         name,
         kind,
         mean: ScoreSummary::mean(&means)?,
+        valid_mean: valid.map(|v| ScoreSummary::mean(&v)).transpose()?,
         speakers,
     })
 }
@@ -526,8 +565,7 @@ struct StoredInversion {
 fn fit_inversion(
     input: &ExperimentInput<'_>,
     hooks: &mut dyn Hooks,
-    index: usize,
-    of: usize,
+    steps: &mut Steps,
 ) -> Result<(InversionModel, InversionSummary)> {
     let cfg = input.config;
     let pairs = |split: Split| -> Result<Vec<(&Track, &Track)>> {
@@ -557,14 +595,7 @@ fn fit_inversion(
         kh.text(&track_hash(e));
     }
     let key = kh.finish("inversion");
-    let stored = hooks.load_step(&key);
-    hooks.event(Event::StepStarted {
-        step: &key.name,
-        index,
-        of,
-        reused: stored.is_some(),
-    });
-    let t0 = Instant::now();
+    let (stored, t0) = steps.begin(hooks, &key.name, Some(&key));
     let decoded = stored.and_then(|bytes| {
         let s: StoredInversion = bincode::deserialize(&bytes).ok()?;
         let m = InversionModel::from_bytes(&s.model, std::path::Path::new("inversion")).ok()?;
@@ -668,9 +699,14 @@ fn check_corpus(input: &ExperimentInput<'_>) -> Result<Vec<String>> {
                 cfg.train.window
             )));
         }
-        if r.split == Split::Test && n < cfg.local_cca.window() {
+        if r.split != Split::Train && n < cfg.local_cca.window() {
             return Err(SystemError::Corpus(format!(
-                "test recording {} has {n} frames, fewer than one {}-frame local CCA window",
+                "{} recording {} has {n} frames, fewer than one {}-frame local CCA window",
+                if r.split == Split::Test {
+                    "test"
+                } else {
+                    "validation"
+                },
                 r.id,
                 cfg.local_cca.window()
             )));
@@ -696,20 +732,21 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
     let cfg = input.config;
     cfg.check()?;
     let speakers = check_corpus(input)?;
-    let mut step_index = 0;
     let uses_bn = input.systems.iter().any(|s| s.uses_bottleneck());
     let uses_inv = cfg.ema == EmaInput::Inversion;
-    let n_steps = usize::from(uses_inv)
-        + usize::from(uses_bn)
-        + input.systems.len() * speakers.len()
-        + if input.comparisons { speakers.len() } else { 0 };
+    let mut steps = Steps {
+        index: 0,
+        of: usize::from(uses_inv)
+            + usize::from(uses_bn)
+            + input.systems.len() * speakers.len()
+            + if input.comparisons { speakers.len() } else { 0 },
+    };
     let mut training_seconds = 0.0;
     let mut training_flops = 0.0;
     // The inversion model, trained on every speaker's training recordings (their measured
     // EMA), early-stopped and chosen on the validation recordings, scored on the test ones.
     let (inversion, inversion_summary) = if uses_inv {
-        let (model, summary) = fit_inversion(input, hooks, step_index, n_steps)?;
-        step_index += 1;
+        let (model, summary) = fit_inversion(input, hooks, &mut steps)?;
         training_seconds += summary.seconds;
         if !summary.reused {
             // Matrix-product FLOPs of each candidate's training and validation passes.
@@ -785,15 +822,7 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
         }
         let key = kh.finish("bottleneck");
         bn_key_hash = key.hash.clone();
-        let stored = hooks.load_step(&key);
-        hooks.event(Event::StepStarted {
-            step: &key.name,
-            index: step_index,
-            of: n_steps,
-            reused: stored.is_some(),
-        });
-        step_index += 1;
-        let t0 = Instant::now();
+        let (stored, t0) = steps.begin(hooks, &key.name, Some(&key));
         let train_recs = pick(None, Split::Train);
         let norm = Normaliser::fit(&train_recs.iter().map(|r| &r.speech).collect::<Vec<_>>())?;
         let hnorm = Normaliser::fit(&train_recs.iter().map(|r| &r.r.head).collect::<Vec<_>>())?;
@@ -875,15 +904,7 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
                 kh.text(&r.hash);
             }
             let key = kh.finish(&format!("{system}/{spk}"));
-            let stored = hooks.load_step(&key);
-            hooks.event(Event::StepStarted {
-                step: &key.name,
-                index: step_index,
-                of: n_steps,
-                reused: stored.is_some(),
-            });
-            step_index += 1;
-            let t0 = Instant::now();
+            let (stored, t0) = steps.begin(hooks, &key.name, Some(&key));
             let inputs = |rs: &[&Rec<'_>]| -> Result<Vec<Track>> {
                 rs.iter().map(|r| pipeline.inputs(&r.speech)).collect()
             };
@@ -915,13 +936,7 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
                 training_flops += summary.flops;
             }
             best_epochs.insert(spk.clone(), summary.report.best_epoch);
-            let train_angles: Vec<Array2<f64>> = tri.iter().map(|r| angles(&r.r.head)).collect();
-            let views: Vec<_> = train_angles.iter().map(|a| a.view()).collect();
-            let rescaler = VarianceRescaler::fit(
-                concatenate(Axis(0), &views)
-                    .map_err(|e| SystemError::Input(format!("training angles: {e}")))?
-                    .view(),
-            )?;
+            let rescaler = train_rescaler(&tri)?;
             let model = SpeakerModel {
                 net,
                 input_norm: xnorm.clone(),
@@ -939,6 +954,17 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
                     cfg,
                     system.name(),
                     &mut motion,
+                )?);
+            }
+            let mut valid = Vec::new();
+            for (x, r) in xva.iter().zip(&vai) {
+                valid.push(score(
+                    r,
+                    model.predict(x)?,
+                    &rescaler,
+                    cfg,
+                    system.name(),
+                    &mut Vec::new(),
                 )?);
             }
             let diagnostics = if input.diagnose {
@@ -962,6 +988,7 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
             };
             trained.push(SpeakerResult {
                 speaker: spk.clone(),
+                valid_mean: Some(mean_scores(&valid)?),
                 mean: mean_scores(&test)?,
                 net: Some(summary),
                 inference: choice,
@@ -992,6 +1019,7 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
                     inference: None,
                     diagnostics: None,
                     mean: mean_scores(&test)?,
+                    valid_mean: None,
                     test,
                 });
             }
@@ -1035,23 +1063,10 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
         let mut per: BTreeMap<usize, Vec<SpeakerResult>> = BTreeMap::new();
         for spk in &speakers {
             let name = format!("linear/{spk}");
-            hooks.event(Event::StepStarted {
-                step: &name,
-                index: step_index,
-                of: n_steps,
-                reused: false,
-            });
-            step_index += 1;
-            let t0 = Instant::now();
+            let (_, t0) = steps.begin(hooks, &name, None);
             let tri = pick(Some(spk), Split::Train);
             let pairs: Vec<(&Track, &Track)> = tri.iter().map(|r| (&r.speech, &r.r.head)).collect();
-            let train_angles: Vec<Array2<f64>> = tri.iter().map(|r| angles(&r.r.head)).collect();
-            let views: Vec<_> = train_angles.iter().map(|a| a.view()).collect();
-            let rescaler = VarianceRescaler::fit(
-                concatenate(Axis(0), &views)
-                    .map_err(|e| SystemError::Input(format!("training angles: {e}")))?
-                    .view(),
-            )?;
+            let rescaler = train_rescaler(&tri)?;
             for reach in [0usize, 100] {
                 let map = LinearMap::fit(&pairs, reach, 10)?;
                 let label = linear_name(reach);
@@ -1066,12 +1081,24 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
                         &mut motion,
                     )?);
                 }
+                let mut valid = Vec::new();
+                for r in pick(Some(spk), Split::Valid) {
+                    valid.push(score(
+                        r,
+                        map.predict(&r.speech)?,
+                        &rescaler,
+                        cfg,
+                        &label,
+                        &mut Vec::new(),
+                    )?);
+                }
                 per.entry(reach).or_default().push(SpeakerResult {
                     speaker: spk.clone(),
                     net: None,
                     inference: None,
                     diagnostics: None,
                     mean: mean_scores(&test)?,
+                    valid_mean: Some(mean_scores(&valid)?),
                     test,
                 });
             }
@@ -1135,6 +1162,38 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
         bundles,
         motion,
     })
+}
+
+/// Trains one system on a loaded corpus (the systems' default comparisons included) and
+/// returns its bundle with the scores: [`run_experiment`] for a single system.
+///
+/// # Errors
+/// As [`run_experiment`].
+pub fn train_system(
+    corpus: &[LoadedRecording],
+    corpus_name: &str,
+    system: System,
+    cfg: &SystemConfig,
+    hooks: &mut dyn Hooks,
+) -> Result<(SystemBundle, Results)> {
+    let exp = run_experiment(
+        &ExperimentInput {
+            corpus,
+            corpus_name,
+            manifest_sha256: None,
+            systems: &[system],
+            config: cfg,
+            comparisons: true,
+            diagnose: false,
+        },
+        hooks,
+    )?;
+    let bundle = exp
+        .bundles
+        .into_iter()
+        .next()
+        .ok_or_else(|| SystemError::Corpus("no system was trained".into()))?;
+    Ok((bundle, exp.results))
 }
 
 /// The display name of a linear baseline with `reach` frames of context on each side.

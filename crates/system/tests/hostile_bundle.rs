@@ -1,0 +1,215 @@
+//! Hostile system bundles: mutated manifests (truncations, bit flips, fields replaced by
+//! extreme values) and mutated model files (re-hashed in the manifest, so the model readers
+//! themselves are exercised) never panic, load or fail with a message naming the file, and
+//! stay in bounded memory.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stderr)]
+
+use hms_blas as _;
+use hms_corpus::{load_corpus, simulate, LoadConfig, Manifest, SimConfig};
+use hms_system::{
+    run_experiment, EmaInput, ExperimentInput, NoHooks, System, SystemBundle, SystemConfig,
+};
+use rand::{rngs::StdRng, Rng, SeedableRng};
+use sha2::{Digest, Sha256};
+use std::path::{Path, PathBuf};
+
+/// Single allocations above 256 MiB are refused (the test binary then aborts).
+#[global_allocator]
+static ALLOC: hms_testkit::CappedAllocator = hms_testkit::CappedAllocator::new(256 << 20);
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("hms-hostile-bundle-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// A small trained dnn-blstm-bn bundle with an inversion model, saved under `dir/good`.
+fn good_bundle(dir: &Path) -> PathBuf {
+    let rep = simulate(
+        &dir.join("corpus"),
+        &SimConfig {
+            seed: 5,
+            speakers: 1,
+            recordings: 3,
+            minutes: 0.1,
+        },
+    )
+    .unwrap();
+    let m = Manifest::load(&rep.manifest).unwrap();
+    let corpus = load_corpus(&m, &LoadConfig::default()).unwrap();
+    let mut cfg = SystemConfig::quick();
+    cfg.hidden = 12;
+    cfg.cells = 4;
+    cfg.train.schedule.max_epochs = 1;
+    cfg.ema = EmaInput::Inversion;
+    cfg.inversion = hms_articulatory::InversionConfig::tiny();
+    let exp = run_experiment(
+        &ExperimentInput {
+            corpus: &corpus,
+            corpus_name: &m.name,
+            manifest_sha256: None,
+            systems: &[System::DnnBlstmBn],
+            config: &cfg,
+            comparisons: false,
+            diagnose: false,
+        },
+        &mut NoHooks,
+    )
+    .unwrap();
+    let p = dir.join("good");
+    exp.bundles[0].save(&p).unwrap();
+    p
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    let _ = std::fs::remove_dir_all(to);
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let p = e.unwrap().path();
+        std::fs::copy(&p, to.join(p.file_name().unwrap())).unwrap();
+    }
+}
+
+/// Loads `dir`; returns whether it loaded, checking that a failure names a file of it and
+/// that no call panics or uses more than 64 MiB at its peak.
+fn probe(dir: &Path, label: &str, tally: &mut (usize, usize, Vec<String>)) {
+    let (outcome, peak) =
+        hms_testkit::peak_during(|| std::panic::catch_unwind(|| SystemBundle::load(dir)));
+    tally.0 += 1;
+    match outcome {
+        Err(_) => tally.2.push(format!("{label}: panic")),
+        Ok(Ok(_)) => tally.1 += 1,
+        Ok(Err(e)) => {
+            let msg = e.to_string();
+            if !msg.contains(&dir.display().to_string()) {
+                tally
+                    .2
+                    .push(format!("{label}: message names no file: {msg}"));
+            }
+        }
+    }
+    if peak > 64 << 20 {
+        tally.2.push(format!("{label}: {peak} bytes at peak"));
+    }
+}
+
+#[test]
+fn mutated_bundles_fail_cleanly_in_bounded_memory() {
+    let dir = tmp("mut");
+    let good = good_bundle(&dir);
+    let manifest = std::fs::read(good.join("manifest.json")).unwrap();
+    let text = String::from_utf8(manifest.clone()).unwrap();
+    let mut rng = StdRng::seed_from_u64(2016);
+    let mut tally = (0, 0, Vec::new());
+    let case = dir.join("case");
+    // Manifest truncations and bit flips.
+    for k in 0..60 {
+        copy_dir(&good, &case);
+        let mut m = manifest.clone();
+        if k % 2 == 0 {
+            m.truncate(rng.gen_range(0..manifest.len()));
+        } else {
+            for _ in 0..rng.gen_range(1..4) {
+                let i = rng.gen_range(0..m.len());
+                m[i] ^= 1 << rng.gen_range(0..8);
+            }
+        }
+        std::fs::write(case.join("manifest.json"), &m).unwrap();
+        probe(&case, &format!("manifest mutation {k}"), &mut tally);
+    }
+    // Every number of the manifest replaced by extreme values, one at a time.
+    let numbers: Vec<(usize, usize)> = {
+        let b = text.as_bytes();
+        let mut v = Vec::new();
+        let mut i = 0;
+        while i < b.len() {
+            if b[i].is_ascii_digit() && i > 0 && (b[i - 1] == b' ' || b[i - 1] == b'[') {
+                let j = (i..b.len())
+                    .find(|&j| {
+                        !(b[j].is_ascii_digit() || b[j] == b'.' || b[j] == b'e' || b[j] == b'-')
+                    })
+                    .unwrap_or(b.len());
+                v.push((i, j));
+                i = j;
+            } else {
+                i += 1;
+            }
+        }
+        v
+    };
+    for (n, &(a, b)) in numbers
+        .iter()
+        .enumerate()
+        .step_by(numbers.len().div_ceil(80).max(1))
+    {
+        for v in [
+            "0",
+            "-1",
+            "1e308",
+            "18446744073709551615",
+            "4294967297",
+            "0.5",
+        ] {
+            copy_dir(&good, &case);
+            let m = format!("{}{v}{}", &text[..a], &text[b..]);
+            std::fs::write(case.join("manifest.json"), m).unwrap();
+            probe(&case, &format!("number {n} = {v}"), &mut tally);
+        }
+    }
+    // Model files truncated or flipped, re-hashed in the manifest so the readers see them.
+    for k in 0..60 {
+        copy_dir(&good, &case);
+        let files: Vec<PathBuf> = std::fs::read_dir(&case)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.extension().is_some_and(|e| e != "json"))
+            .collect();
+        let f = &files[k % files.len()];
+        let mut bytes = std::fs::read(f).unwrap();
+        let old_len = bytes.len();
+        let old_sha: String = Sha256::digest(&bytes)
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect();
+        if k % 3 == 0 {
+            bytes.truncate(rng.gen_range(0..bytes.len()));
+        } else {
+            for _ in 0..rng.gen_range(1..8) {
+                let i = rng.gen_range(0..bytes.len());
+                bytes[i] = if k % 3 == 1 {
+                    bytes[i] ^ (1 << rng.gen_range(0..8))
+                } else {
+                    0xFF
+                };
+            }
+        }
+        std::fs::write(f, &bytes).unwrap();
+        let new_sha: String = Sha256::digest(&bytes)
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect();
+        let m = text.replace(&old_sha, &new_sha).replace(
+            &format!("\"bytes\": {old_len},"),
+            &format!("\"bytes\": {},", bytes.len()),
+        );
+        std::fs::write(case.join("manifest.json"), m).unwrap();
+        probe(
+            &case,
+            &format!("model file {} mutation {k}", f.display()),
+            &mut tally,
+        );
+    }
+    eprintln!(
+        "bundles: {} cases, {} loaded, {} problems; largest allocation {} bytes",
+        tally.0,
+        tally.1,
+        tally.2.len(),
+        hms_testkit::largest()
+    );
+    assert!(tally.2.is_empty(), "{:#?}", tally.2);
+    assert_eq!(hms_testkit::refused(), 0);
+    // The unmutated bundle still loads.
+    assert!(SystemBundle::load(&good).is_ok());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
