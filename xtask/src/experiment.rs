@@ -47,6 +47,28 @@ pub(crate) struct Args {
     /// corpus: a smoke run that learns, in about a minute.
     #[arg(long)]
     quick: bool,
+    /// The training recipe: `paper` (the default, for reproduction) or `best` (chosen on
+    /// validation data, docs/RESULTS.md). Ignored with --quick.
+    #[arg(long, default_value = "paper")]
+    recipe: String,
+    /// Optimiser: `sgd` (SGD with the schedule's momentum, the paper's) or `adam`.
+    #[arg(long)]
+    optimizer: Option<String>,
+    /// Initial learning rate.
+    #[arg(long)]
+    lr: Option<f64>,
+    /// Clip each update's gradient to this global L2 norm.
+    #[arg(long)]
+    clip_norm: Option<f64>,
+    /// Initial forget-gate bias of the BLSTM layers.
+    #[arg(long, allow_negative_numbers = true)]
+    forget_bias: Option<f64>,
+    /// Early-stopping patience in epochs.
+    #[arg(long)]
+    patience: Option<usize>,
+    /// BLSTM windows per update (the paper: 1).
+    #[arg(long)]
+    batch_windows: Option<usize>,
     /// The two readings of "halved after 10 epochs": once (the default) or every-epoch.
     #[arg(long, value_parser = parse_halving)]
     lr_halving: Option<LrHalving>,
@@ -81,6 +103,10 @@ pub(crate) struct Args {
     /// refused; its stored steps are kept and reused where they match).
     #[arg(long)]
     force: bool,
+    /// The folder of stored steps (default OUT/steps); several runs may share one, so that a
+    /// step they have in common (the inversion model, say) is trained once.
+    #[arg(long)]
+    steps: Option<PathBuf>,
     /// Ignore stored steps in OUT/steps (train everything again).
     #[arg(long)]
     fresh: bool,
@@ -133,13 +159,14 @@ pub(crate) fn parse_systems(s: &str) -> Result<Vec<System>> {
 
 /// The configuration the flags ask for.
 fn config(args: &Args, has_ema: bool) -> Result<SystemConfig> {
-    let mut cfg = if args.quick {
-        SystemConfig::quick()
-    } else {
-        SystemConfig::paper()
+    let mut cfg = match (args.quick, args.recipe.as_str()) {
+        (true, _) => SystemConfig::quick(),
+        (false, "paper") => SystemConfig::paper(),
+        (false, "best") => SystemConfig::best(),
+        (false, other) => bail!("--recipe {other:?} is not one of paper, best"),
     };
-    let base = cfg.clone();
     cfg.set_seed(args.seed);
+    let base = cfg.clone();
     if let Some(e) = args.epochs {
         if e == 0 {
             bail!("--epochs 0 trains nothing; the untrained controls are scored in every run (use --epochs 1 or more)");
@@ -152,6 +179,27 @@ fn config(args: &Args, has_ema: bool) -> Result<SystemConfig> {
     if let Some(h) = args.lr_halving {
         cfg.train.schedule.halving = h;
     }
+    match args.optimizer.as_deref() {
+        None => {}
+        Some("sgd") => cfg.train.optimizer = hms_nets::Optimizer::SgdMomentum,
+        Some("adam") => cfg.train.optimizer = hms_nets::Optimizer::adam(),
+        Some(o) => bail!("--optimizer {o:?} is not one of sgd, adam"),
+    }
+    if let Some(lr) = args.lr {
+        cfg.train.schedule.lr = lr;
+    }
+    if args.clip_norm.is_some() {
+        cfg.train.clip_norm = args.clip_norm;
+    }
+    if args.forget_bias.is_some() {
+        cfg.forget_bias = args.forget_bias;
+    }
+    if let Some(p) = args.patience {
+        cfg.train.patience = Some(p);
+    }
+    if let Some(b) = args.batch_windows {
+        cfg.train.batch_windows = b;
+    }
     cfg.ema = match args.ema.as_deref() {
         None if has_ema => EmaInput::Inversion,
         None | Some("none") => EmaInput::None,
@@ -162,7 +210,7 @@ fn config(args: &Args, has_ema: bool) -> Result<SystemConfig> {
         }
         Some(other) => bail!("--ema {other:?} is not one of inversion, truth, none"),
     };
-    if cfg.train.schedule != base.train.schedule || cfg.cells != base.cells {
+    if cfg.train != base.train || cfg.cells != base.cells || cfg.forget_bias != base.forget_bias {
         cfg.recipe = hms_system::Recipe::Custom;
     }
     cfg.check()?;
@@ -251,10 +299,11 @@ pub(crate) fn run(args: &Args) -> Result<()> {
     });
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     let mode = Mode::detect(args.quiet);
+    let steps = args.steps.clone().unwrap_or_else(|| steps_dir(&out));
     if args.fresh {
-        let _ = std::fs::remove_dir_all(steps_dir(&out));
+        let _ = std::fs::remove_dir_all(&steps);
     }
-    let mut hooks = RunHooks::new(mode, Some(steps_dir(&out)));
+    let mut hooks = RunHooks::new(mode, Some(steps.clone()));
     if let Ok(text) = std::fs::read(out.join("results.json")) {
         let differs = match Results::from_json(&text) {
             Ok(old) => {
@@ -370,7 +419,7 @@ pub(crate) fn run(args: &Args) -> Result<()> {
             hooks.clear();
             eprintln!(
                 "interrupted during {stage}. The steps completed so far are stored in {}; run the same command again to continue after them.",
-                steps_dir(&out).display()
+                steps.display()
             );
             std::process::exit(130);
         }

@@ -47,6 +47,24 @@ fn err<E: std::fmt::Display>(e: E) -> anyhow::Error {
     anyhow!("drawing: {e}")
 }
 
+/// Draws the series labels of `chart` in its upper right corner.
+fn legend<'a, DB: DrawingBackend + 'a, CT: CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    size: u32,
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", size))
+        .draw()
+        .map_err(err)
+}
+
 fn range(vals: impl Iterator<Item = f64>) -> (f64, f64) {
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
     for v in vals.filter(|v| v.is_finite()) {
@@ -133,14 +151,7 @@ fn motion_plot(
             .legend(|(x, y)| {
                 PathElement::new(vec![(x, y), (x + 20, y)], colour(1).stroke_width(2))
             });
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 14))
-            .draw()
-            .map_err(err)?;
+        legend(&mut chart, 14)?;
     }
     root.present().map_err(err)?;
     Ok(())
@@ -203,14 +214,7 @@ fn local_cca_plot(path: &Path, r: &Results, recording: &str) -> Result<()> {
             .label(name.clone())
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 14))
-        .draw()
-        .map_err(err)?;
+    legend(&mut chart, 14)?;
     root.present().map_err(err)?;
     Ok(())
 }
@@ -293,14 +297,7 @@ fn bars_plot(path: &Path, r: &Results) -> Result<()> {
                 .label(e.name.clone())
                 .legend(move |(x, y)| Rectangle::new([(x, y - 6), (x + 14, y + 6)], fill));
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 12))
-            .draw()
-            .map_err(err)?;
+        legend(&mut chart, 12)?;
     }
     root.present().map_err(err)?;
     Ok(())
@@ -378,14 +375,7 @@ fn loss_plot(path: &Path, r: &Results) -> Result<()> {
                 .label(format!("{spk} valid (best epoch {})", rep.best_epoch))
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], valid));
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 11))
-            .draw()
-            .map_err(err)?;
+        legend(&mut chart, 11)?;
     }
     root.present().map_err(err)?;
     Ok(())
@@ -472,4 +462,33 @@ pub(crate) fn draw_all(out: &Path, r: &Results) -> Result<Vec<Plot>> {
         &|p| loss_plot(p, r),
     )?;
     Ok(plots)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_excerpt_is_20_s_from_the_middle_or_the_whole_of_a_shorter_recording() {
+        assert_eq!(excerpt(24_000), 11_000..13_000);
+        assert_eq!(excerpt(2_000), 0..2_000);
+        assert_eq!(excerpt(350), 0..350);
+    }
+
+    #[test]
+    fn a_motion_plot_of_a_recording_shorter_than_the_excerpt_is_drawn() {
+        font().unwrap();
+        let dir = std::env::temp_dir().join(format!("hms-plots-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let t = Track::new(
+            ndarray::Array2::from_shape_fn((350, 3), |(t, j)| ((t + j) as f64 * 0.05).sin()),
+            100.0,
+            vec!["pitch", "yaw", "roll"],
+        )
+        .unwrap();
+        let p = dir.join("m.png");
+        motion_plot(&p, "dnn", "short", &t, &t).unwrap();
+        assert!(std::fs::metadata(&p).unwrap().len() > 1000);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

@@ -27,8 +27,11 @@ fn f3(v: f64) -> String {
 }
 
 fn scores_table(s: &mut String, entries: &[&Entry]) {
-    let _ = writeln!(s, "| | global CCA | after post | local CCA | after post |");
-    let _ = writeln!(s, "|---|---|---|---|---|");
+    let _ = writeln!(
+        s,
+        "| | global CCA | after post | local CCA | after post | validation: local CCA after post |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|");
     for e in entries {
         let m = &e.mean;
         let name = match e.kind {
@@ -37,11 +40,12 @@ fn scores_table(s: &mut String, entries: &[&Entry]) {
         };
         let _ = writeln!(
             s,
-            "| {name} | {} | {} | {} | {} |",
+            "| {name} | {} | {} | {} | {} | {} |",
             f3(m.global_cca),
             f3(m.global_cca_post),
             f3(m.local_cca),
-            f3(m.local_cca_post)
+            f3(m.local_cca_post),
+            e.valid_mean.map_or("-".into(), |v| f3(v.local_cca_post))
         );
     }
 }
@@ -290,6 +294,41 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
             t.training_seconds / l,
             t.total_seconds / l
         );
+    }
+    // Networks taken from the step store were trained by an earlier run: their time and
+    // FLOPs are not in this run's training total, so they are summed here on their own.
+    let nets: Vec<&hms_system::NetSummary> = r
+        .bottleneck
+        .iter()
+        .chain(
+            r.systems
+                .iter()
+                .flat_map(|e| e.speakers.iter().filter_map(|x| x.net.as_ref())),
+        )
+        .collect();
+    let stored: Vec<_> = nets.iter().filter(|n| n.reused).collect();
+    if !stored.is_empty() {
+        let (secs, flops) = stored
+            .iter()
+            .fold((0.0, 0.0), |(a, b), n| (a + n.seconds, b + n.flops));
+        let _ = writeln!(
+            s,
+            "- {} networks reused from stored steps had been trained in {secs:.1} s for {:.2} TFLOP ({:.1} GFLOP/s) by earlier runs",
+            stored.len(),
+            flops / 1e12,
+            if secs > 0.0 { flops / secs / 1e9 } else { 0.0 }
+        );
+        let (all_s, all_f) = nets
+            .iter()
+            .fold((0.0, 0.0), |(a, b), n| (a + n.seconds, b + n.flops));
+        if let Some(g) = t.sgemm_gflops {
+            let _ = writeln!(
+                s,
+                "- every network of these results together: {all_s:.1} s for {:.2} TFLOP, {:.2}x their FLOP-bound limit at this run's ceiling",
+                all_f / 1e12,
+                all_s / (all_f / (g * 1e9))
+            );
+        }
     }
     for (k, v) in &t.phases {
         let _ = writeln!(s, "- {k}: {v:.1} s");

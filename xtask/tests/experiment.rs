@@ -273,15 +273,29 @@ fn an_interrupted_run_resumes_to_the_same_result() {
         "{:?}\n{stdout}",
         r.environment
     );
+    // Equal to 1e-9: the runs are bit-identical on the development machines (Intel with
+    // OpenBLAS's SkylakeX kernels, and with OPENBLAS_CORETYPE=Zen), but one CI machine once
+    // gave the uninterrupted `all` run a local CCA 2e-10 away from the single-system runs,
+    // cause not found. A resumed run that trained anything differently (another seed, another
+    // split, a stale step) moves the scores by 1e-3 or more.
+    let close = |a: &hms_system::ScoreSummary, b: &hms_system::ScoreSummary| {
+        let d = [
+            a.global_cca - b.global_cca,
+            a.local_cca - b.local_cca,
+            a.global_cca_post - b.global_cca_post,
+            a.local_cca_post - b.local_cca_post,
+        ];
+        assert!(d.iter().all(|d| d.abs() < 1e-9), "{a:?} vs {b:?}");
+    };
     let a = all.system(System::DnnBn).unwrap();
     let b = r.system(System::DnnBn).unwrap();
-    assert_eq!(a.mean, b.mean);
+    close(&a.mean, &b.mean);
     // A third run reuses every step.
     let o = xtask(&args);
     ok(&o, "third run");
     let r3 = read_results(&out);
     assert!(r3.environment["reused_steps"].contains("dnn-bn/spk3"));
-    assert_eq!(r3.system(System::DnnBn).unwrap().mean, a.mean);
+    close(&r3.system(System::DnnBn).unwrap().mean, &a.mean);
 }
 
 #[test]
@@ -336,4 +350,67 @@ fn a_baseline_of_other_settings_fails_before_training_and_a_high_one_after() {
         "{e}"
     );
     assert!(dir.join("y/results.json").exists());
+}
+
+#[test]
+fn synth_killed_at_random_points_leaves_the_old_or_the_new_output() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    quick_all();
+    let model = base().join("all/models/dnn-bn");
+    let wav = root().join("fixtures/speech/arctic_a0007.wav");
+    let dir = base().join("kill");
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("m.npy");
+    let run = |scale: &str| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_xtask"));
+        c.args([
+            "synth",
+            "--quiet",
+            "--speaker",
+            "spk1",
+            "--scale",
+            scale,
+            "--model",
+        ])
+        .arg(&model)
+        .arg("--wav")
+        .arg(&wav)
+        .arg("--out")
+        .arg(&out);
+        c
+    };
+    assert!(run("1").status().unwrap().success());
+    let (old, _) = hms_track::Track::read_npy(&out).unwrap();
+    let mut rng_state = 7u64;
+    for k in 0..12 {
+        let mut child = run("2")
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        rng_state = rng_state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        let ms = 5 + (rng_state >> 33) % 150;
+        std::thread::sleep(std::time::Duration::from_millis(ms));
+        let _ = child.kill();
+        let _ = child.wait();
+        // The pair is whole: the old result or the new one (twice the amplitude).
+        let (t, _) = hms_track::Track::read_npy(&out)
+            .unwrap_or_else(|e| panic!("kill {k} after {ms} ms: {e}"));
+        let same = t.data() == old.data();
+        let spread = |x: &ndarray::Array2<f64>| x.std_axis(ndarray::Axis(0), 0.0).sum();
+        let doubled = (spread(t.data()) / spread(old.data()) - 2.0).abs() < 1e-6;
+        assert!(same || doubled, "kill {k} after {ms} ms: a mixed result");
+    }
+    // A successful run leaves no temporaries behind.
+    assert!(run("1").status().unwrap().success());
+    let names: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(
+        names.iter().all(|n| n == "m.npy" || n == "m.json"),
+        "{names:?}"
+    );
 }
