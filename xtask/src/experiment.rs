@@ -47,7 +47,8 @@ pub(crate) struct Args {
     /// corpus: a smoke run that learns, in about a minute.
     #[arg(long)]
     quick: bool,
-    /// The training recipe: `paper` (the default, for reproduction) or `best` (chosen on
+    /// The training recipe: `paper` (the default, for reproduction) or `best` (Adam, clipping,
+    /// forget-gate bias 1, longer patience: the candidate measured against the paper's on
     /// validation data, docs/RESULTS.md). Ignored with --quick.
     #[arg(long, default_value = "paper")]
     recipe: String,

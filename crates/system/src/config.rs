@@ -18,7 +18,8 @@ pub enum Recipe {
     Paper,
     /// Small layers and a short schedule for smoke runs and CI.
     Quick,
-    /// A recipe beyond the paper's, chosen on validation data (docs/RESULTS.md).
+    /// The candidate recipe beyond the paper's, measured on validation data
+    /// ([`SystemConfig::best`], docs/RESULTS.md).
     Best,
     /// Changed by hand from one of the above.
     Custom,
@@ -279,10 +280,13 @@ impl SystemConfig {
         c
     }
 
-    /// A recipe beyond the paper's, chosen on the validation recordings of the default
-    /// simulated corpus (docs/RESULTS.md has the measurements): the paper's sizes and inputs,
-    /// trained with Adam (lr 0.001, halved once after 10 epochs), gradients clipped to a global
-    /// norm of 5, BLSTM forget-gate biases initialised to 1, at most 40 epochs with patience 8.
+    /// The candidate recipe beyond the paper's that was measured against it on the validation
+    /// recordings of the default simulated corpus: the paper's sizes and inputs, trained with
+    /// Adam (lr 0.001, halved once after 10 epochs), gradients clipped to a global norm of 5,
+    /// BLSTM forget-gate biases initialised to 1, at most 40 epochs with patience 8.
+    /// docs/RESULTS.md has the outcome: it is not better than the paper's recipe on
+    /// validation overall (its lr drives the 768-unit tanh layers into saturation), so treat
+    /// it as a starting point for your own search, not a tuned result.
     pub fn best() -> Self {
         let mut c = Self::paper();
         c.recipe = Recipe::Best;
