@@ -7,6 +7,10 @@ use crate::float::Float;
 use crate::lstm::{ensure_shape, Blstm, BlstmCache, BlstmScratch, BlstmTarget, SeqShape};
 use crate::sink::Sgd;
 use ndarray::{Array2, ArrayView2, Zip};
+
+/// Rows per block when frame-wise layers run without a trace (a multiple of the 16-row
+/// alignment of the split GEMMs, large enough for full-speed products).
+const FORWARD_ROW_BLOCK: usize = 4096;
 use rand::{rngs::StdRng, Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
@@ -548,18 +552,56 @@ impl<F: Float> Network<F> {
             )));
         }
         ws.fit(self.layers.len());
+        let rows = seq.rows();
+        let layers: Vec<usize> = range.collect();
         let mut cur: Option<Array2<F>> = None;
-        for i in range {
+        let mut k = 0;
+        while k < layers.len() {
             let inp = match &cur {
                 Some(c) => c.view(),
                 None => x.view(),
             };
-            let mut y = Array2::<F>::zeros((seq.rows(), self.config.width_after(i)));
-            match &self.layers[i] {
-                Layer::Dense(d) => d.forward_into(inp, y.view_mut()),
-                Layer::Blstm(b) => b.forward_into(inp, seq, y.view_mut(), None, ws.blstm(i)),
+            let i = layers[k];
+            if let Layer::Blstm(b) = &self.layers[i] {
+                let mut y = Array2::<F>::zeros((rows, self.config.width_after(i)));
+                b.forward_into(inp, seq, y.view_mut(), None, ws.blstm(i));
+                cur = Some(y);
+                k += 1;
+                continue;
+            }
+            // A run of frame-wise layers goes through in blocks of rows: only the run's output
+            // is held for every frame, its inner layers' for one block (the memory of a long
+            // recording's forward pass). Each row's arithmetic is that of the whole call.
+            let end = (k..layers.len())
+                .find(|&e| matches!(self.layers[layers[e]], Layer::Blstm(_)))
+                .unwrap_or(layers.len());
+            let run = &layers[k..end];
+            let last = run[run.len() - 1];
+            let mut y = Array2::<F>::zeros((rows, self.config.width_after(last)));
+            let mut r0 = 0;
+            while r0 < rows {
+                let r1 = (r0 + FORWARD_ROW_BLOCK).min(rows);
+                let mut tmp: Option<Array2<F>> = None;
+                for &li in run {
+                    let Layer::Dense(d) = &self.layers[li] else {
+                        continue;
+                    };
+                    let src = match &tmp {
+                        Some(t) => t.view(),
+                        None => inp.slice(ndarray::s![r0..r1, ..]),
+                    };
+                    if li == last {
+                        d.forward_into(src, y.slice_mut(ndarray::s![r0..r1, ..]));
+                    } else {
+                        let mut t = Array2::<F>::zeros((r1 - r0, self.config.width_after(li)));
+                        d.forward_into(src, t.view_mut());
+                        tmp = Some(t);
+                    }
+                }
+                r0 = r1;
             }
             cur = Some(y);
+            k = end;
         }
         cur.ok_or_else(|| NetError::Shape("no layers".into()))
     }

@@ -255,8 +255,24 @@ impl SpeakerModel {
     /// # Errors
     /// As [`SpeakerModel::predict`].
     pub fn predict_as(&self, inputs: &Track, inference: Inference) -> Result<Array2<f64>> {
-        let x = to_f32(self.input_norm.apply(inputs)?.data());
+        let x = self.input_norm.apply_f32(inputs)?;
+        self.predict_normalised(x, inference)
+    }
+
+    /// As [`SpeakerModel::predict`], taking the inputs: they are freed once converted to the
+    /// network's float32, before the forward pass (the peak memory of a synthesis chunk).
+    ///
+    /// # Errors
+    /// As [`SpeakerModel::predict`].
+    pub fn predict_owned(&self, inputs: Track) -> Result<Array2<f64>> {
+        let x = self.input_norm.apply_f32(&inputs)?;
+        drop(inputs);
+        self.predict_normalised(x, self.inference)
+    }
+
+    fn predict_normalised(&self, x: Array2<f32>, inference: Inference) -> Result<Array2<f64>> {
         let y = predict_with(&self.net, x.view(), inference)?;
+        drop(x);
         let pred = self.output_norm.invert_matrix(y.mapv(f64::from).view())?;
         Ok(pred.slice(s![.., ..3]).to_owned())
     }

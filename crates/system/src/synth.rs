@@ -350,8 +350,11 @@ impl Synthesiser<'_> {
             feats.names().to_vec(),
         )?;
         let speech = self.bundle.speech_features(&acoustic)?;
+        drop(acoustic);
         let inputs = self.bundle.pipeline().inputs(&speech)?;
-        let raw = self.model.predict(&inputs)?;
+        drop(speech);
+        // The peak memory of a chunk is its forward pass: nothing else of it stays alive.
+        let raw = self.model.predict_owned(inputs)?;
         let (a, b) = (self.done - first, end - first);
         if b > raw.nrows() {
             return Err(SystemError::Input(format!(

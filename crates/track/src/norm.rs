@@ -212,6 +212,28 @@ impl Normaliser {
         track.with_data(self.apply_matrix(track.view())?)
     }
 
+    /// [`Normaliser::apply`] straight to float32 (the networks' input) in one pass, without
+    /// the float64 intermediate: the same `(x - mean) / std` in float64, rounded once.
+    ///
+    /// # Errors
+    /// Different column names.
+    pub fn apply_f32(&self, track: &Track) -> Result<Array2<f32>> {
+        self.check_names(track)?;
+        let x = track.view();
+        self.check(x.ncols())?;
+        let mut out = Array2::<f32>::zeros(x.dim());
+        for (mut o, r) in out.rows_mut().into_iter().zip(x.rows()) {
+            for ((o, &v), (m, s)) in o
+                .iter_mut()
+                .zip(r.iter())
+                .zip(self.mean.iter().zip(&self.std))
+            {
+                *o = ((v - m) / s) as f32;
+            }
+        }
+        Ok(out)
+    }
+
     /// Undoes [`Normaliser::apply`].
     ///
     /// # Errors

@@ -23,6 +23,16 @@ proptest! {
     }
 
     #[test]
+    fn normalising_to_f32_in_one_pass_equals_normalising_then_rounding(x in (1usize..40, 1usize..6).prop_flat_map(|(r, c)| matrix(r, c))) {
+        let t = Track::with_prefix(x, 100.0, "c").unwrap();
+        let n = Normaliser::fit(&[&t]).unwrap();
+        let two_steps = n.apply(&t).unwrap().data().mapv(|v| v as f32);
+        prop_assert_eq!(n.apply_f32(&t).unwrap(), two_steps);
+        let other = Track::with_prefix(t.data().clone(), 100.0, "d").unwrap();
+        prop_assert!(n.apply_f32(&other).is_err());
+    }
+
+    #[test]
     fn normalised_training_data_has_zero_mean_unit_std(x in (2usize..40, 1usize..5).prop_flat_map(|(r, c)| matrix(r, c))) {
         let t = Track::with_prefix(x, 100.0, "c").unwrap();
         let n = Normaliser::fit(&[&t]).unwrap();
