@@ -56,7 +56,7 @@ enum Command {
     /// untrained controls and linear baselines.
     Experiment(experiment::Args),
     /// Head motion for new speech from a trained system (`experiment` writes them under
-    /// OUT/models/<system>/): CSV, NPY or BVH.
+    /// `OUT/models/<system>/`): CSV, NPY or BVH.
     Synth(synth::Args),
     /// Regenerate OUT/results.md and OUT/plots/ from OUT/results.json.
     Report(report::Args),

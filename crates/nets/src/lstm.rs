@@ -73,6 +73,10 @@ pub(crate) fn ensure_shape<F: Float>(a: &mut Array2<F>, rows: usize, cols: usize
     }
 }
 
+/// Frames per block of a traceless forward pass over one long sequence (the gate buffer of
+/// each direction holds this many rows).
+pub(crate) const TIME_BLOCK: usize = 1024;
+
 /// Shape of a batch of sequences in time-major rows.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct SeqShape {
@@ -272,10 +276,42 @@ impl<F: Float> Lstm<F> {
         general_mat_mul(F::one(), &x, &self.w_ih.t(), F::zero(), gates);
     }
 
+    /// Inference over one sequence (`b = 1`) of `x.nrows()` frames in blocks of
+    /// [`TIME_BLOCK`] frames, in time order or (`reverse`) backwards: each block's input half
+    /// of the gates is projected just before its steps, so the gate buffer holds one block,
+    /// not the recording. Every step's arithmetic is that of [`Lstm::recur`] over the whole.
+    fn forward_blocks(
+        &self,
+        x: ArrayView2<'_, F>,
+        reverse: bool,
+        mut h_out: ArrayViewMut2<'_, F>,
+        gates: &mut Array2<F>,
+        sc: &mut DirScratch<F>,
+    ) {
+        let t_len = x.nrows();
+        let blocks = t_len.div_ceil(TIME_BLOCK);
+        for k in 0..blocks {
+            let kb = if reverse { blocks - 1 - k } else { k };
+            let (t0, t1) = (kb * TIME_BLOCK, ((kb + 1) * TIME_BLOCK).min(t_len));
+            self.project_into(x.slice(s![t0..t1, ..]), gates);
+            let seq = SeqShape { t: t1 - t0, b: 1 };
+            self.recur(
+                gates,
+                seq,
+                reverse,
+                h_out.slice_mut(s![t0..t1, ..]),
+                None,
+                sc,
+                k > 0,
+            );
+        }
+    }
+
     /// The time loop of the forward pass over projected `gates` (rows x 4H, both biases still
     /// to add; overwritten by the gate activations), writing the hidden states into `h_out`
     /// (rows x H, any layout) and, with `cache`, the cell states and their `tanh` (resized to
-    /// rows x H).
+    /// rows x H). With `cont` the sequence continues the one of the previous call: its first
+    /// step starts from the hidden and cell states that call left in `sc`.
     fn recur(
         &self,
         gates: &mut Array2<F>,
@@ -284,6 +320,7 @@ impl<F: Float> Lstm<F> {
         mut h_out: ArrayViewMut2<'_, F>,
         mut cache: Option<(&mut Array2<F>, &mut Array2<F>)>,
         sc: &mut DirScratch<F>,
+        cont: bool,
     ) {
         let h = self.hidden();
         let (t_len, b) = (seq.t, seq.b);
@@ -303,7 +340,7 @@ impl<F: Float> Lstm<F> {
             {
                 let mut g_step = gates.slice_mut(s![r0..r0 + b, ..]);
                 g_step += &bias;
-                if step > 0 {
+                if step > 0 || cont {
                     step_product(sc.h_prev.view(), self.w_hh.t(), w_t, true, g_step);
                 }
             }
@@ -314,7 +351,7 @@ impl<F: Float> Lstm<F> {
                 let g = &mut g_all[r * 4 * h..(r + 1) * 4 * h];
                 let hv = &mut h_prev[bi * h..(bi + 1) * h];
                 let cp = &mut sc.c_prev[bi * h..(bi + 1) * h];
-                let cp_in = (step > 0).then_some(&*cp);
+                let cp_in = (step > 0 || cont).then_some(&*cp);
                 let c_new = match cache.as_mut() {
                     Some((c_all, tc_all)) => {
                         let c = &mut flat_mut(c_all)[r * h..(r + 1) * h];
@@ -347,7 +384,15 @@ impl<F: Float> Lstm<F> {
         let mut cache = LstmCache::empty();
         self.project_into(x, &mut cache.gates);
         let kept = keep.then_some((&mut cache.c, &mut cache.tc));
-        self.recur(&mut cache.gates, seq, reverse, hs.view_mut(), kept, &mut sc);
+        self.recur(
+            &mut cache.gates,
+            seq,
+            reverse,
+            hs.view_mut(),
+            kept,
+            &mut sc,
+            false,
+        );
         (hs, keep.then_some(cache))
     }
 
@@ -685,25 +730,33 @@ impl<F: Float> Blstm<F> {
         };
         let (gf, kf) = bf;
         let (gb, kb) = bb;
-        if parallel && !single_threaded_blas() {
+        let traceless = kf.is_none() && kb.is_none();
+        if traceless && seq.b == 1 && seq.t > TIME_BLOCK && (!parallel || single_threaded_blas()) {
+            // One long sequence without a trace (inference on a recording): in time blocks.
+            both(
+                parallel,
+                || self.fwd.forward_blocks(x, false, of, gf, sf),
+                || self.bwd.forward_blocks(x, true, ob, gb, sb),
+            );
+        } else if parallel && !single_threaded_blas() {
             // BLAS has every thread: project one direction after the other, then run the two
             // time loops (step kernel) at once.
             self.fwd.project_into(x, gf);
             self.bwd.project_into(x, gb);
             rayon::join(
-                || self.fwd.recur(gf, seq, false, of, kf, sf),
-                || self.bwd.recur(gb, seq, true, ob, kb, sb),
+                || self.fwd.recur(gf, seq, false, of, kf, sf, false),
+                || self.bwd.recur(gb, seq, true, ob, kb, sb, false),
             );
         } else {
             both(
                 parallel,
                 || {
                     self.fwd.project_into(x, gf);
-                    self.fwd.recur(gf, seq, false, of, kf, sf)
+                    self.fwd.recur(gf, seq, false, of, kf, sf, false)
                 },
                 || {
                     self.bwd.project_into(x, gb);
-                    self.bwd.recur(gb, seq, true, ob, kb, sb)
+                    self.bwd.recur(gb, seq, true, ob, kb, sb, false)
                 },
             );
         }

@@ -1,6 +1,8 @@
 //! The traceless forward pass runs frame-wise layers in blocks of rows (to bound the memory of
 //! a long recording): on a recording several blocks long it must equal the traced forward pass to rounding,
-//! which runs every layer over all rows at once, for a feed-forward and a recurrent net.
+//! which runs every layer over all rows at once, for a feed-forward and a recurrent net (whose
+//! directions also run in time blocks when hms-nets splits the GEMMs). One test in its own
+//! binary, because that mode is process-wide.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use hms_blas as _;
@@ -30,4 +32,10 @@ fn check(cfg: &NetConfig, rows: usize) {
 fn a_long_recording_through_frame_wise_blocks_equals_the_whole_pass() {
     check(&NetConfig::dnn(7, &[9, 6], 3).unwrap(), 9000);
     check(&NetConfig::dnn_blstm(7, &[9, 6], 4, 3).unwrap(), 9000);
+    // With hms-nets splitting the GEMMs itself (what `xtask` runs), the BLSTM directions of a
+    // long sequence also run in time blocks of 1024 frames, the state carried across them.
+    hms_nets::set_single_threaded_blas(true);
+    check(&NetConfig::dnn_blstm(7, &[9, 6], 4, 3).unwrap(), 9000);
+    check(&NetConfig::dnn_blstm(7, &[9], 5, 2).unwrap(), 2049);
+    hms_nets::set_single_threaded_blas(false);
 }

@@ -135,6 +135,86 @@ pub fn stack_context(track: &Track, before: usize, after: usize) -> Result<Track
     Ok(Track::with_start(data, track.rate(), track.start(), names)?)
 }
 
+/// `[prefix | stack_context(track)]` in one allocation: `prefix`'s columns, then `track`
+/// stacked over `t-before ..= t+after` (the inputs of the bottleneck systems, which put the
+/// speech features beside the stacked bottleneck features). Equal to [`Track::concat`] of
+/// `prefix` and [`stack_context`] of `track`, without holding both.
+///
+/// # Errors
+/// An empty track, a context above [`MAX_CONTEXT`], tracks on different time grids, or an
+/// output too large to allocate.
+pub fn stack_context_beside(
+    prefix: &Track,
+    track: &Track,
+    before: usize,
+    after: usize,
+) -> Result<Track> {
+    if !prefix.same_grid(track) {
+        return Err(StackError::Track(TrackError::GridMismatch {
+            detail: format!(
+                "the prefix has {} frames at {} Hz from {} s, the stacked track {} frames at {} Hz from {} s",
+                prefix.n_frames(),
+                prefix.rate(),
+                prefix.start(),
+                track.n_frames(),
+                track.rate(),
+                track.start()
+            ),
+        }));
+    }
+    let (t_len, dims) = track.view().dim();
+    if t_len == 0 || dims == 0 {
+        return Err(StackError::Empty {
+            frames: t_len,
+            columns: dims,
+        });
+    }
+    if before > MAX_CONTEXT || after > MAX_CONTEXT {
+        return Err(StackError::Window {
+            detail: format!(
+                "context of {before} frames before and {after} after; at most {MAX_CONTEXT} on each side"
+            ),
+        });
+    }
+    let p = prefix.n_dims();
+    let n_off = before + after + 1;
+    let too_large = || StackError::Window {
+        detail: format!(
+            "stacking {t_len} frames x {dims} columns over {n_off} offsets beside {p} columns \
+             needs more memory than can be allocated"
+        ),
+    };
+    let width = dims
+        .checked_mul(n_off)
+        .and_then(|w| w.checked_add(p))
+        .ok_or_else(too_large)?;
+    let len = t_len
+        .checked_mul(width)
+        .filter(|n| n.checked_mul(8).is_some_and(|b| b <= isize::MAX as usize))
+        .ok_or_else(too_large)?;
+    let mut buf: Vec<f64> = Vec::new();
+    buf.try_reserve_exact(len).map_err(|_| too_large())?;
+    buf.resize(len, 0.0);
+    let mut out = Array2::from_shape_vec((t_len, width), buf).map_err(|_| too_large())?;
+    let (x, pre) = (track.view(), prefix.view());
+    let last = t_len as i64 - 1;
+    for t in 0..t_len {
+        let mut row = out.row_mut(t);
+        row.slice_mut(s![..p]).assign(&pre.row(t));
+        for k in 0..n_off {
+            let src = (t as i64 + k as i64 - before as i64).clamp(0, last) as usize;
+            row.slice_mut(s![p + k * dims..p + (k + 1) * dims])
+                .assign(&x.row(src));
+        }
+    }
+    let mut names = prefix.names().to_vec();
+    names.reserve(dims * n_off);
+    for off in -(before as i64)..=(after as i64) {
+        names.extend(track.names().iter().map(|n| context_name(n, off)));
+    }
+    Ok(Track::with_start(out, track.rate(), track.start(), names)?)
+}
+
 /// What [`windows`] does with the frames left over after the last full window.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Remainder {

@@ -1,7 +1,9 @@
 //! Tests of context stacking and windowing.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use hms_stack::{stack_context, stack_matrix, windows, Remainder, StackError};
+use hms_stack::{
+    stack_context, stack_context_beside, stack_matrix, windows, Remainder, StackError,
+};
 use hms_track::Track;
 use ndarray::Array2;
 use proptest::prelude::*;
@@ -104,4 +106,19 @@ fn contexts_that_ask_for_gigabytes_are_refused() {
     assert!(stack_matrix(x.view(), usize::MAX, usize::MAX).is_err());
     let s = stack_matrix(x.view(), hms_stack::MAX_CONTEXT, 0).unwrap();
     assert_eq!(s.ncols(), 52 * 1001);
+}
+
+#[test]
+fn stacking_beside_a_prefix_equals_concatenating_the_stack() {
+    let (speech, bn) = (track(57, 5), track(57, 3));
+    for (before, after) in [(0, 0), (2, 2), (20, 20), (60, 1)] {
+        let joined = stack_context_beside(&speech, &bn, before, after).unwrap();
+        let z = stack_context(&bn, before, after).unwrap();
+        let expected = Track::concat(&[&speech, &z]).unwrap();
+        assert_eq!(joined, expected);
+    }
+    // Other grids and empty tracks are named errors.
+    let e = stack_context_beside(&track(56, 5), &bn, 1, 1).unwrap_err();
+    assert!(e.to_string().contains("56 frames"), "{e}");
+    assert!(stack_context_beside(&speech, &bn, 1001, 0).is_err());
 }

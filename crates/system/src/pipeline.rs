@@ -6,7 +6,7 @@ use crate::error::{Result, SystemError};
 use crate::system::System;
 use hms_nets::{predict_with, Inference, Network, SeqShape};
 use hms_post::VarianceRescaler;
-use hms_stack::stack_context;
+use hms_stack::{stack_context, stack_context_beside};
 use hms_track::{Normaliser, Track};
 use ndarray::{s, Array2};
 
@@ -184,10 +184,12 @@ impl InputPipeline {
             speech.clone()
         };
         match &self.bottleneck {
-            Some(b) => {
-                let z = stack_context(&b.features(speech)?, b.stack, b.stack)?;
-                Ok(Track::concat(&[&base, &z])?)
-            }
+            Some(b) => Ok(stack_context_beside(
+                &base,
+                &b.features(speech)?,
+                b.stack,
+                b.stack,
+            )?),
             None => Ok(base),
         }
     }
