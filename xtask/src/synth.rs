@@ -40,8 +40,9 @@ pub(crate) struct Args {
     /// band-limited interpolation.
     #[arg(long)]
     rate: Option<f64>,
-    /// Seconds of audio per synthesis chunk (bounded memory for long audio).
-    #[arg(long, default_value_t = 120.0)]
+    /// Seconds of audio per synthesis chunk (bounded memory for long audio: an hour through a
+    /// paper-size system peaks below 300 MB with the default).
+    #[arg(long, default_value_t = 60.0)]
     chunk_seconds: f64,
     /// No progress output.
     #[arg(long)]

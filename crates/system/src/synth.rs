@@ -45,10 +45,10 @@ pub struct SynthOptions {
 }
 
 impl Default for SynthOptions {
-    /// Chunks of 2 minutes, a 10 s BLSTM halo, the bundle's post-processing.
+    /// Chunks of 1 minute, a 10 s BLSTM halo, the bundle's post-processing.
     fn default() -> Self {
         Self {
-            chunk_frames: 12_000,
+            chunk_frames: 6_000,
             blstm_halo: BLSTM_WHOLE_HALO,
             scale: 1.0,
             smooth_window: None,
@@ -246,19 +246,32 @@ impl SystemBundle {
         } else {
             0
         };
+        let halo = FRONTEND_HALO
+            + self.pipeline().reach()
+            + recurrent_halo
+            + self
+                .inversion()
+                .map_or(0, |m| m.reach().unwrap_or(opts.blstm_halo));
+        // The sample buffer never holds more than a chunk, its two halos and the piece last
+        // pushed: reserved once at that size (2 s of margin for the piece), instead of growing
+        // by doubling to twice as much.
+        let mut buf = Vec::new();
+        if opts.chunk_frames != usize::MAX {
+            // At most 30 minutes ahead; if even that cannot be had, the buffer grows as needed.
+            let frames = opts
+                .chunk_frames
+                .saturating_add(2 * halo + 200)
+                .min(180_000);
+            let _ = buf.try_reserve_exact(frames * HOP);
+        }
         Ok(Synthesiser {
             bundle: self,
             model,
             frontend: Frontend::new(self.config().frontend)?,
             resampler: StreamResampler::new(rate, RATE)?,
             opts,
-            halo: FRONTEND_HALO
-                + self.pipeline().reach()
-                + recurrent_halo
-                + self
-                    .inversion()
-                    .map_or(0, |m| m.reach().unwrap_or(opts.blstm_halo)),
-            buf: Vec::new(),
+            halo,
+            buf,
             buf_start: 0,
             done: 0,
             raw: Vec::new(),
