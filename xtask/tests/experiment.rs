@@ -296,6 +296,31 @@ fn an_interrupted_run_resumes_to_the_same_result() {
     let r3 = read_results(&out);
     assert!(r3.environment["reused_steps"].contains("dnn-bn/spk3"));
     close(&r3.system(System::DnnBn).unwrap().mean, &a.mean);
+    // A single-system run takes the nets an `all` run stored: `dnn` does not read the
+    // bottleneck, so its nets do not depend on it.
+    let single = base().join("single-dnn");
+    let steps = base().join("all/steps");
+    let o = xtask(&[
+        "experiment",
+        "dnn",
+        "--quick",
+        "--no-comparisons",
+        "--steps",
+        steps.to_str().unwrap(),
+        "--out",
+        single.to_str().unwrap(),
+    ]);
+    ok(&o, "dnn from the all run's steps");
+    let rs = read_results(&single);
+    assert!(
+        rs.environment["reused_steps"].contains("dnn/spk3"),
+        "{:?}",
+        rs.environment
+    );
+    close(
+        &rs.system(System::Dnn).unwrap().mean,
+        &all.system(System::Dnn).unwrap().mean,
+    );
 }
 
 #[test]

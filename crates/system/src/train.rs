@@ -894,7 +894,11 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
         for spk in &speakers {
             let mut kh = KeyHasher::new("speaker");
             kh.json(&(system, cfg, input.diagnose));
-            kh.text(&bn_key_hash);
+            // Only a system that reads the bottleneck depends on it: a `dnn` net trained in
+            // an `all` run is reused by a `dnn` run.
+            if system.uses_bottleneck() {
+                kh.text(&bn_key_hash);
+            }
             let (tri, vai, tei) = (
                 pick(Some(spk), Split::Train),
                 pick(Some(spk), Split::Valid),
