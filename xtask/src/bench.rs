@@ -32,7 +32,7 @@ pub(crate) struct Args {
     #[arg(long, value_delimiter = ',')]
     only: Vec<String>,
     /// PyTorch figures measured side by side on this machine: the JSON lines that
-    /// `shared/refs/perf/bench_torch.py --out FILE` writes (2-thread records; the last of each
+    /// `fixtures/perf/bench_torch.py --out FILE` writes (2-thread records; the last of each
     /// network and batch wins). Without it no PyTorch ratio is printed.
     #[arg(long)]
     torch: Option<std::path::PathBuf>,
@@ -43,7 +43,7 @@ pub(crate) struct Args {
     #[arg(long)]
     quick_ceiling: bool,
     /// pysptk and openSMILE timings measured side by side on this machine: the JSON that
-    /// `shared/refs/speech/bench_speed.py` prints (saved to a file); without it the ratios
+    /// `fixtures/speech/bench_speed.py` prints (saved to a file); without it the ratios
     /// are against the anchors of the Zen 4 machine (pysptk 7.2 s, openSMILE 0.53 s).
     #[arg(long)]
     pysptk: Option<std::path::PathBuf>,
@@ -55,7 +55,8 @@ pub(crate) struct Args {
 }
 
 /// pysptk 1.0.1 `mcep` on the 4-minute tiled fixture and openSMILE 3.0.1 energy + voicing on
-/// it, in seconds, on the Zen 4 machine of `shared/refs/perf` (`refs/speech/README.md`).
+/// it, in seconds, measured by `fixtures/speech/bench_speed.py` on a 2-core AMD Zen 4 machine
+/// when the project was set up (used only without `--pysptk`).
 const PYSPTK_MCEP_S: f64 = 7.2;
 const OPENSMILE_S: f64 = 0.53;
 
