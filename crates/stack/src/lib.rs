@@ -71,6 +71,17 @@ pub const MAX_CONTEXT: usize = 1000;
 /// An input with no frames or columns, `before` or `after` above [`MAX_CONTEXT`], or an
 /// output too large to allocate (reported, not aborted on).
 pub fn stack_matrix(x: ArrayView2<'_, f64>, before: usize, after: usize) -> Result<Array2<f64>> {
+    stack_rows(None, x, before, after)
+}
+
+/// `[prefix | x stacked over t-before ..= t+after]` in one allocation (the prefix, if any, has
+/// as many rows as `x`).
+fn stack_rows(
+    prefix: Option<ArrayView2<'_, f64>>,
+    x: ArrayView2<'_, f64>,
+    before: usize,
+    after: usize,
+) -> Result<Array2<f64>> {
     let (t_len, dims) = x.dim();
     if t_len == 0 || dims == 0 {
         return Err(StackError::Empty {
@@ -85,15 +96,19 @@ pub fn stack_matrix(x: ArrayView2<'_, f64>, before: usize, after: usize) -> Resu
             ),
         });
     }
+    let p = prefix.map_or(0, |v| v.ncols());
     let n_off = before + after + 1;
     let last = t_len as i64 - 1;
     let too_large = || StackError::Window {
         detail: format!(
-            "stacking {t_len} frames x {dims} columns over {n_off} offsets needs more memory than \
-             can be allocated"
+            "stacking {t_len} frames x {dims} columns over {n_off} offsets (beside {p} columns) \
+             needs more memory than can be allocated"
         ),
     };
-    let width = dims.checked_mul(n_off).ok_or_else(too_large)?;
+    let width = dims
+        .checked_mul(n_off)
+        .and_then(|w| w.checked_add(p))
+        .ok_or_else(too_large)?;
     let len = t_len
         .checked_mul(width)
         .filter(|n| n.checked_mul(8).is_some_and(|b| b <= isize::MAX as usize))
@@ -104,13 +119,25 @@ pub fn stack_matrix(x: ArrayView2<'_, f64>, before: usize, after: usize) -> Resu
     let mut out = Array2::from_shape_vec((t_len, width), buf).map_err(|_| too_large())?;
     for t in 0..t_len {
         let mut row = out.row_mut(t);
+        if let Some(pre) = prefix {
+            row.slice_mut(s![..p]).assign(&pre.row(t));
+        }
         for k in 0..n_off {
             let src = (t as i64 + k as i64 - before as i64).clamp(0, last) as usize;
-            row.slice_mut(s![k * dims..(k + 1) * dims])
+            row.slice_mut(s![p + k * dims..p + (k + 1) * dims])
                 .assign(&x.row(src));
         }
     }
     Ok(out)
+}
+
+/// The column names of `track` stacked over `-before..=after`, offset-major.
+fn stacked_names(track: &Track, before: usize, after: usize) -> Vec<String> {
+    let mut names = Vec::with_capacity(track.n_dims() * (before + after + 1));
+    for off in -(before as i64)..=(after as i64) {
+        names.extend(track.names().iter().map(|n| context_name(n, off)));
+    }
+    names
 }
 
 /// The name of column `name` at context `offset`: `name@-2`, `name@0`, `name@+2`.
@@ -128,10 +155,7 @@ pub fn context_name(name: &str, offset: i64) -> String {
 /// An empty track.
 pub fn stack_context(track: &Track, before: usize, after: usize) -> Result<Track> {
     let data = stack_matrix(track.view(), before, after)?;
-    let mut names = Vec::with_capacity(data.ncols());
-    for off in -(before as i64)..=(after as i64) {
-        names.extend(track.names().iter().map(|n| context_name(n, off)));
-    }
+    let names = stacked_names(track, before, after);
     Ok(Track::with_start(data, track.rate(), track.start(), names)?)
 }
 
@@ -162,56 +186,9 @@ pub fn stack_context_beside(
             ),
         }));
     }
-    let (t_len, dims) = track.view().dim();
-    if t_len == 0 || dims == 0 {
-        return Err(StackError::Empty {
-            frames: t_len,
-            columns: dims,
-        });
-    }
-    if before > MAX_CONTEXT || after > MAX_CONTEXT {
-        return Err(StackError::Window {
-            detail: format!(
-                "context of {before} frames before and {after} after; at most {MAX_CONTEXT} on each side"
-            ),
-        });
-    }
-    let p = prefix.n_dims();
-    let n_off = before + after + 1;
-    let too_large = || StackError::Window {
-        detail: format!(
-            "stacking {t_len} frames x {dims} columns over {n_off} offsets beside {p} columns \
-             needs more memory than can be allocated"
-        ),
-    };
-    let width = dims
-        .checked_mul(n_off)
-        .and_then(|w| w.checked_add(p))
-        .ok_or_else(too_large)?;
-    let len = t_len
-        .checked_mul(width)
-        .filter(|n| n.checked_mul(8).is_some_and(|b| b <= isize::MAX as usize))
-        .ok_or_else(too_large)?;
-    let mut buf: Vec<f64> = Vec::new();
-    buf.try_reserve_exact(len).map_err(|_| too_large())?;
-    buf.resize(len, 0.0);
-    let mut out = Array2::from_shape_vec((t_len, width), buf).map_err(|_| too_large())?;
-    let (x, pre) = (track.view(), prefix.view());
-    let last = t_len as i64 - 1;
-    for t in 0..t_len {
-        let mut row = out.row_mut(t);
-        row.slice_mut(s![..p]).assign(&pre.row(t));
-        for k in 0..n_off {
-            let src = (t as i64 + k as i64 - before as i64).clamp(0, last) as usize;
-            row.slice_mut(s![p + k * dims..p + (k + 1) * dims])
-                .assign(&x.row(src));
-        }
-    }
+    let out = stack_rows(Some(prefix.view()), track.view(), before, after)?;
     let mut names = prefix.names().to_vec();
-    names.reserve(dims * n_off);
-    for off in -(before as i64)..=(after as i64) {
-        names.extend(track.names().iter().map(|n| context_name(n, off)));
-    }
+    names.extend(stacked_names(track, before, after));
     Ok(Track::with_start(out, track.rate(), track.start(), names)?)
 }
 

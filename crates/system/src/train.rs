@@ -949,28 +949,15 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
                 rescaler: rescaler.clone(),
             };
             model.check()?;
-            let mut test = Vec::new();
-            for (x, r) in xte.iter().zip(&tei) {
-                test.push(score(
-                    r,
-                    model.predict(x)?,
-                    &rescaler,
-                    cfg,
-                    system.name(),
-                    &mut motion,
-                )?);
-            }
-            let mut valid = Vec::new();
-            for (x, r) in xva.iter().zip(&vai) {
-                valid.push(score(
-                    r,
-                    model.predict(x)?,
-                    &rescaler,
-                    cfg,
-                    system.name(),
-                    &mut Vec::new(),
-                )?);
-            }
+            // Test recordings keep their synthesised motion; validation ones only their scores.
+            let score_all = |xs: &[Track], rs: &[&Rec<'_>], keep: &mut Vec<_>| {
+                xs.iter()
+                    .zip(rs)
+                    .map(|(x, r)| score(r, model.predict(x)?, &rescaler, cfg, system.name(), keep))
+                    .collect::<Result<Vec<_>>>()
+            };
+            let test = score_all(&xte, &tei, &mut motion)?;
+            let valid = score_all(&xva, &vai, &mut Vec::new())?;
             let diagnostics = if input.diagnose {
                 let train_heads: Vec<Array2<f64>> = tri
                     .iter()
