@@ -211,13 +211,22 @@ fn clean_header(layout: &RiffLayout) -> Vec<u8> {
     h
 }
 
-/// The decoder of a WAV file's `fmt ` and `data` chunks, behind the RIFF walk.
-pub(crate) type WavView =
-    hound::WavReader<std::io::Chain<std::io::Cursor<Vec<u8>>, std::io::Take<BufReader<File>>>>;
+/// A WAV file opened for decoding: hound's reading of the `fmt ` chunk (format, bits,
+/// channels, rate), the width of one sample in bytes, the frames of the `data` chunk, and
+/// the file positioned at its first sample byte. The samples themselves are decoded in
+/// blocks by [`crate::WavStream`] (hound's per-sample iterator cost a quarter of `synth`'s
+/// wall time).
+pub(crate) struct WavView {
+    pub(crate) spec: hound::WavSpec,
+    pub(crate) bytes_per_sample: usize,
+    pub(crate) frames: u64,
+    pub(crate) data: std::io::Take<BufReader<File>>,
+}
 
 /// Opens `path` for decoding: walks the RIFF chunks (pad bytes after odd-sized chunks such as
 /// `LIST` honoured, every length checked against the file's size before anything is
-/// allocated), checks the sample rate, and hands hound a clean `fmt ` + `data` view.
+/// allocated), checks the sample rate, lets hound read a clean `fmt ` + `data` header, and
+/// leaves the file at the first sample byte.
 pub(crate) fn open_wav(path: &Path) -> Result<WavView> {
     let wav_err = |detail: String| SpeechError::Wav {
         path: path.to_path_buf(),
@@ -225,7 +234,7 @@ pub(crate) fn open_wav(path: &Path) -> Result<WavView> {
     };
     let file = File::open(path).map_err(|e| wav_err(e.to_string()))?;
     let file_len = file.metadata().map_err(|e| wav_err(e.to_string()))?.len();
-    let mut file = BufReader::new(file);
+    let mut file = BufReader::with_capacity(1 << 16, file);
     let layout = walk_riff(&mut file, file_len).map_err(wav_err)?;
     let f = fmt_fields(&layout.fmt);
     if !(MIN_SAMPLE_RATE..=MAX_SAMPLE_RATE).contains(&f.rate) {
@@ -234,10 +243,20 @@ pub(crate) fn open_wav(path: &Path) -> Result<WavView> {
             f.rate
         )));
     }
+    let header = hound::WavReader::new(std::io::Cursor::new(clean_header(&layout)))
+        .map_err(|e| wav_err(describe(&e)))?;
+    let spec = header.spec();
+    // walk_riff checked that the block is a whole number of samples per channel.
+    let bytes_per_sample = usize::from(f.block_align / f.channels);
+    let frames = u64::from(layout.data_len) / u64::from(f.block_align);
     file.seek(SeekFrom::Start(layout.data_offset))
         .map_err(|e| wav_err(e.to_string()))?;
-    let view = std::io::Cursor::new(clean_header(&layout)).chain(file.take(layout.data_len as u64));
-    hound::WavReader::new(view).map_err(|e| wav_err(describe(&e)))
+    Ok(WavView {
+        spec,
+        bytes_per_sample,
+        frames,
+        data: file.take(u64::from(layout.data_len)),
+    })
 }
 
 /// Reads channel `channel` (0-based) of a WAV file: 8/16/24/32-bit integer or 32-bit float,

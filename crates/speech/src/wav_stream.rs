@@ -2,21 +2,46 @@
 //! memory (an hour at 44.1 kHz is 1.3 GB of f64 samples): the one decoder of WAV samples,
 //! which [`crate::read_wav`] also uses, behind the validated RIFF walk of `audio.rs`.
 
-use crate::audio::{describe, open_wav, WavView};
+use crate::audio::{open_wav, WavView};
 use crate::error::{Result, SpeechError};
+use std::fs::File;
+use std::io::{BufReader, Read, Take};
 use std::path::{Path, PathBuf};
+
+/// Frames decoded per read of the data chunk (the byte buffer is this times the block size).
+const READ_FRAMES: usize = 16_384;
+
+/// The sample encodings decoded, as hound reads them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Encoding {
+    /// Unsigned 8-bit, 128 is zero.
+    U8,
+    /// Signed 16-bit little-endian.
+    I16,
+    /// Signed 24-bit little-endian in 3 bytes.
+    I24,
+    /// Signed 24-bit in the low 3 bytes of a 4-byte container (hound's reading).
+    I24In4,
+    /// Signed 32-bit little-endian.
+    I32,
+    /// IEEE 32-bit float little-endian.
+    F32,
+}
 
 /// An open WAV file delivering one channel's samples in blocks.
 pub struct WavStream {
     path: PathBuf,
-    reader: WavView,
+    data: Take<BufReader<File>>,
     channel: usize,
     channels: usize,
     rate: u32,
     frames: u64,
     read: u64,
-    scale: Option<f64>,
+    encoding: Encoding,
+    bytes_per_sample: usize,
+    scale: f64,
     format: String,
+    buf: Vec<u8>,
 }
 
 impl std::fmt::Debug for WavStream {
@@ -42,8 +67,12 @@ impl WavStream {
             path: path.to_path_buf(),
             detail,
         };
-        let reader = open_wav(path)?;
-        let spec = reader.spec();
+        let WavView {
+            spec,
+            bytes_per_sample,
+            frames,
+            data,
+        } = open_wav(path)?;
         let channels = spec.channels as usize;
         if channel >= channels {
             return Err(SpeechError::Channel {
@@ -52,28 +81,38 @@ impl WavStream {
                 channels,
             });
         }
-        let (scale, format) = match (spec.sample_format, spec.bits_per_sample) {
-            (hound::SampleFormat::Int, bits @ (8 | 16 | 24 | 32)) => {
-                (Some(1.0 / (1u64 << (bits - 1)) as f64), format!("int{bits}"))
-            }
-            (hound::SampleFormat::Float, 32) => (None, "float32".to_string()),
-            (fmt, bits) => {
+        let bits = spec.bits_per_sample;
+        let encoding = match (spec.sample_format, bits, bytes_per_sample) {
+            (hound::SampleFormat::Int, 8, 1) => Encoding::U8,
+            (hound::SampleFormat::Int, 16, 2) => Encoding::I16,
+            (hound::SampleFormat::Int, 24, 3) => Encoding::I24,
+            (hound::SampleFormat::Int, 24, 4) => Encoding::I24In4,
+            (hound::SampleFormat::Int, 32, 4) => Encoding::I32,
+            (hound::SampleFormat::Float, 32, 4) => Encoding::F32,
+            (fmt, bits, bytes) => {
                 return Err(wav_err(format!(
-                    "unsupported sample format {fmt:?} with {bits} bits (supported: 8/16/24/32-bit int, 32-bit float)"
+                    "unsupported sample format {fmt:?} with {bits} bits in {bytes}-byte samples (supported: 8/16/24/32-bit int, 32-bit float)"
                 )))
             }
         };
-        let frames = u64::from(reader.duration());
+        let (scale, format) = if encoding == Encoding::F32 {
+            (1.0, "float32".to_string())
+        } else {
+            (1.0 / (1u64 << (bits - 1)) as f64, format!("int{bits}"))
+        };
         Ok(Self {
             path: path.to_path_buf(),
-            reader,
+            data,
             channel,
             channels,
             rate: spec.sample_rate,
             frames,
             read: 0,
+            encoding,
+            bytes_per_sample,
             scale,
             format,
+            buf: Vec::new(),
         })
     }
 
@@ -111,52 +150,97 @@ impl WavStream {
     pub fn next_block(&mut self, max: usize, out: &mut Vec<f64>) -> Result<()> {
         out.clear();
         let want = (self.frames - self.read).min(max as u64) as usize;
-        let n = want * self.channels;
-        let path = &self.path;
-        let wav_err = |detail: String| SpeechError::Wav {
-            path: path.clone(),
-            detail,
-        };
-        let (ch, chs) = (self.channel, self.channels);
-        match self.scale {
-            Some(scale) => {
-                // `k` is the channel of sample `i` (a counter: a division per sample costs
-                // more than the decoding).
-                let mut k = 0;
-                for (i, s) in self.reader.samples::<i32>().take(n).enumerate() {
-                    let s = s.map_err(|e| wav_err(format!("sample {i}: {}", describe(&e))))?;
-                    if k == ch {
-                        out.push(s as f64 * scale);
-                    }
-                    k += 1;
-                    if k == chs {
-                        k = 0;
-                    }
-                }
+        out.reserve(want);
+        let block = self.bytes_per_sample * self.channels;
+        let offset = self.bytes_per_sample * self.channel;
+        while out.len() < want {
+            let frames = (want - out.len()).min(READ_FRAMES);
+            self.buf.resize(frames * block, 0);
+            let got = fill(&mut self.data, &mut self.buf).map_err(|e| SpeechError::Wav {
+                path: self.path.clone(),
+                detail: format!("reading frame {}: {e}", self.read + out.len() as u64),
+            })?;
+            let whole = got / block;
+            let first = self.read + out.len() as u64;
+            decode(
+                self.encoding,
+                self.scale,
+                &self.buf[..whole * block],
+                block,
+                offset,
+                out,
+            )
+            .map_err(|k| SpeechError::Wav {
+                path: self.path.clone(),
+                detail: format!(
+                    "non-finite sample at frame {} of channel {}",
+                    first + k as u64,
+                    self.channel
+                ),
+            })?;
+            if whole < frames {
+                return Err(SpeechError::Wav {
+                    path: self.path.clone(),
+                    detail: format!(
+                        "truncated: header declares {} frames, data holds {}",
+                        self.frames,
+                        self.read + out.len() as u64
+                    ),
+                });
             }
-            None => {
-                for (i, s) in self.reader.samples::<f32>().take(n).enumerate() {
-                    let s = s.map_err(|e| wav_err(format!("sample {i}: {}", describe(&e))))?;
-                    if i % chs == ch {
-                        if !s.is_finite() {
-                            return Err(wav_err(format!(
-                                "non-finite sample {s} at frame {} of channel {ch}",
-                                self.read + (i / chs) as u64
-                            )));
-                        }
-                        out.push(f64::from(s));
-                    }
-                }
-            }
-        }
-        if out.len() < want {
-            return Err(wav_err(format!(
-                "truncated: header declares {} frames, data holds {}",
-                self.frames,
-                self.read + out.len() as u64
-            )));
         }
         self.read += out.len() as u64;
         Ok(())
     }
+}
+
+/// Reads into `buf` until it is full or the data ends; returns the bytes read.
+fn fill(r: &mut impl Read, buf: &mut [u8]) -> std::io::Result<usize> {
+    let mut got = 0;
+    while got < buf.len() {
+        match r.read(&mut buf[got..]) {
+            Ok(0) => break,
+            Ok(n) => got += n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(got)
+}
+
+/// Appends the sample at byte `offset` of every `block`-byte frame of `bytes` to `out`,
+/// scaled to [-1, 1); `Err(k)` for a non-finite float in frame `k`.
+fn decode(
+    encoding: Encoding,
+    scale: f64,
+    bytes: &[u8],
+    block: usize,
+    offset: usize,
+    out: &mut Vec<f64>,
+) -> std::result::Result<(), usize> {
+    let frames = bytes.chunks_exact(block).map(|f| &f[offset..]);
+    match encoding {
+        Encoding::U8 => out.extend(frames.map(|b| (i32::from(b[0]) - 128) as f64 * scale)),
+        Encoding::I16 => {
+            out.extend(frames.map(|b| f64::from(i16::from_le_bytes([b[0], b[1]])) * scale))
+        }
+        Encoding::I24 | Encoding::I24In4 => out.extend(frames.map(|b| {
+            // The low three bytes, the sign bit of the third extended (hound's reading of a
+            // 24-bit sample in 4 bytes too).
+            (i32::from_le_bytes([0, b[0], b[1], b[2]]) >> 8) as f64 * scale
+        })),
+        Encoding::I32 => out.extend(
+            frames.map(|b| f64::from(i32::from_le_bytes([b[0], b[1], b[2], b[3]])) * scale),
+        ),
+        Encoding::F32 => {
+            for (k, b) in frames.enumerate() {
+                let x = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+                if !x.is_finite() {
+                    return Err(k);
+                }
+                out.push(f64::from(x));
+            }
+        }
+    }
+    Ok(())
 }

@@ -31,8 +31,9 @@
 //! ```
 
 use hms_track::{Track, TrackError};
-use ndarray::{s, Array2, ArrayView2};
+use ndarray::{Array2, ArrayView2};
 use serde::{Deserialize, Serialize};
+use std::borrow::Cow;
 use std::ops::Range;
 
 /// Result alias for this crate.
@@ -113,22 +114,31 @@ fn stack_rows(
         .checked_mul(width)
         .filter(|n| n.checked_mul(8).is_some_and(|b| b <= isize::MAX as usize))
         .ok_or_else(too_large)?;
+    // Rows copied as slices of contiguous buffers (a per-row ndarray slice-and-assign cost a
+    // sixth of `synth`'s time), written once into an uninitialised-then-extended buffer.
+    let xs = contiguous(x);
+    let pre = prefix.map(contiguous);
     let mut buf: Vec<f64> = Vec::new();
     buf.try_reserve_exact(len).map_err(|_| too_large())?;
-    buf.resize(len, 0.0);
-    let mut out = Array2::from_shape_vec((t_len, width), buf).map_err(|_| too_large())?;
     for t in 0..t_len {
-        let mut row = out.row_mut(t);
-        if let Some(pre) = prefix {
-            row.slice_mut(s![..p]).assign(&pre.row(t));
+        if let Some(pre) = &pre {
+            buf.extend_from_slice(&pre[t * p..(t + 1) * p]);
         }
         for k in 0..n_off {
             let src = (t as i64 + k as i64 - before as i64).clamp(0, last) as usize;
-            row.slice_mut(s![p + k * dims..p + (k + 1) * dims])
-                .assign(&x.row(src));
+            buf.extend_from_slice(&xs[src * dims..(src + 1) * dims]);
         }
     }
+    let out = Array2::from_shape_vec((t_len, width), buf).map_err(|_| too_large())?;
     Ok(out)
+}
+
+/// The values of `v` in row-major order, borrowed when they already are.
+fn contiguous<'a>(v: ArrayView2<'a, f64>) -> Cow<'a, [f64]> {
+    match v.to_slice() {
+        Some(s) => Cow::Borrowed(s),
+        None => Cow::Owned(v.iter().copied().collect()),
+    }
 }
 
 /// The column names of `track` stacked over `-before..=after`, offset-major.

@@ -423,6 +423,22 @@ pub(crate) fn validate_names(names: &[String], columns: usize) -> Result<()> {
 }
 
 pub(crate) fn check_finite(data: ArrayView2<'_, f64>, names: &[String]) -> Result<()> {
+    // A branch-free scan first (it vectorises: stacked inputs of an hour of speech are
+    // hundreds of millions of values), the indexed walk only to name a bad value.
+    let finite = |s: &[f64]| {
+        s.chunks(256)
+            .all(|c| c.iter().fold(true, |ok, v| ok & v.is_finite()))
+    };
+    let all_finite = match data.as_slice_memory_order() {
+        Some(s) => finite(s),
+        None => data.rows().into_iter().all(|r| match r.as_slice() {
+            Some(s) => finite(s),
+            None => r.iter().all(|v| v.is_finite()),
+        }),
+    };
+    if all_finite {
+        return Ok(());
+    }
     for ((frame, col), &value) in data.indexed_iter() {
         if !value.is_finite() {
             return Err(TrackError::NonFinite {
