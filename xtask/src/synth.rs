@@ -44,6 +44,10 @@ pub(crate) struct Args {
     /// paper-size system peaks below 300 MB with the default).
     #[arg(long, default_value_t = 60.0)]
     chunk_seconds: f64,
+    /// Seconds of extra context on each side of a chunk for a BLSTM run on whole sequences
+    /// (its recurrent state carried across the seam; the inversion BLSTM gets as much again).
+    #[arg(long, default_value_t = hms_system::BLSTM_WHOLE_HALO as f64 / 100.0)]
+    blstm_halo_seconds: f64,
     /// No progress output.
     #[arg(long)]
     quiet: bool,
@@ -146,6 +150,12 @@ pub(crate) fn run(args: &Args) -> Result<()> {
             args.chunk_seconds
         );
     }
+    if !(args.blstm_halo_seconds.is_finite() && (0.0..=600.0).contains(&args.blstm_halo_seconds)) {
+        bail!(
+            "--blstm-halo-seconds {}: must be within 0..=600",
+            args.blstm_halo_seconds
+        );
+    }
     let bundle = SystemBundle::load(&args.model)?;
     let speaker = match &args.speaker {
         Some(s) => s.clone(),
@@ -163,6 +173,7 @@ pub(crate) fn run(args: &Args) -> Result<()> {
     let rate = wav.rate();
     let opts = SynthOptions {
         chunk_frames: (args.chunk_seconds * 100.0) as usize,
+        blstm_halo: (args.blstm_halo_seconds * 100.0).round() as usize,
         scale: args.scale,
         smooth_window: args.smooth,
         ..SynthOptions::default()

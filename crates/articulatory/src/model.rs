@@ -10,7 +10,7 @@
 
 use crate::config::NetKind;
 use crate::error::{InversionError, Result};
-use hms_nets::{predict_with, Inference, ModelFile, Network};
+use hms_nets::{predict_from, Inference, ModelFile, Network};
 use hms_speech::{Frontend, FrontendConfig, EMA_COLUMNS};
 use hms_stack::stack_matrix;
 use hms_track::{Normaliser, Track};
@@ -216,6 +216,17 @@ impl InversionModel {
     /// # Errors
     /// Other columns, another frame rate, no frames.
     pub fn apply(&self, acoustic: &Track) -> Result<Track> {
+        self.apply_from(acoustic, 0)
+    }
+
+    /// [`InversionModel::apply`] to a piece of a recording that begins at its frame
+    /// `first_frame`: a network run in windows places them on the recording's grid
+    /// (`hms_nets::predict_from`), so a piece with a window of context on each side gives the
+    /// frames the whole recording gives (streamed synthesis).
+    ///
+    /// # Errors
+    /// As [`InversionModel::apply`].
+    pub fn apply_from(&self, acoustic: &Track, first_frame: usize) -> Result<Track> {
         if acoustic.names() != self.stored.input_names.as_slice() {
             return Err(InversionError::Data {
                 detail: format!(
@@ -239,7 +250,7 @@ impl InversionModel {
             });
         }
         let x = self.inputs(acoustic)?;
-        let y = predict_with(&self.net, x.view(), self.stored.inference)?;
+        let y = predict_from(&self.net, x.view(), self.stored.inference, first_frame)?;
         let s = self.stored.target_scale;
         let mean = &self.stored.target_mean;
         let out = Array2::from_shape_fn(y.dim(), |(t, c)| f64::from(y[[t, c]]) * s + mean[c]);
@@ -267,7 +278,22 @@ impl InversionModel {
     /// # Errors
     /// As [`InversionModel::apply_checked`].
     pub fn features(&self, acoustic: &Track, frontend: &FrontendConfig) -> Result<Track> {
-        let ema = self.apply_checked(acoustic, frontend)?;
+        self.features_from(acoustic, frontend, 0)
+    }
+
+    /// [`InversionModel::features`] of a piece of a recording that begins at its frame
+    /// `first_frame` (see [`InversionModel::apply_from`]).
+    ///
+    /// # Errors
+    /// As [`InversionModel::apply_checked`].
+    pub fn features_from(
+        &self,
+        acoustic: &Track,
+        frontend: &FrontendConfig,
+        first_frame: usize,
+    ) -> Result<Track> {
+        self.check_frontend(frontend)?;
+        let ema = self.apply_from(acoustic, first_frame)?;
         Ok(hms_speech::join_ema(acoustic, &ema)?)
     }
 

@@ -72,9 +72,9 @@ pub use net::{mse, Layer, LayerSpec, Loss, NetConfig, Network, Trace};
 pub use par::{set_single_threaded_blas, single_threaded_blas};
 pub use stats::{layer_stats, ActivationStats, SATURATED};
 pub use train::{
-    adam_step, evaluate, predict, predict_with, sgd_step, train, train_monitored, window_starts,
-    BatchProgress, EpochReport, Inference, LrHalving, Monitor, Optimizer, Schedule, Sequence,
-    TrainConfig, TrainReport,
+    adam_step, evaluate, predict, predict_from, predict_with, sgd_step, train, train_monitored,
+    window_starts, window_starts_from, BatchProgress, EpochReport, Inference, LrHalving, Monitor,
+    Optimizer, Schedule, Sequence, TrainConfig, TrainReport,
 };
 
 #[cfg(test)]

@@ -561,14 +561,23 @@ pub fn predict<F: Float>(net: &Network<F>, x: ArrayView2<'_, F>) -> Result<Array
 /// plus one last window ending at the last frame; one window (the whole recording) if it is
 /// no longer than a window.
 pub fn window_starts(n: usize, window: usize, overlap: usize) -> Vec<usize> {
+    window_starts_from(n, window, overlap, 0)
+}
+
+/// [`window_starts`] for a piece of a longer recording whose first frame is frame `first` of
+/// the recording: the windows lie on the recording's grid (every `window - overlap` frames
+/// from its frame 0), plus one window at the piece's start and one ending at its end. A
+/// frame further than a window from the piece's ends then gets exactly the windows (and the
+/// output) it gets in the whole recording, which is what streamed synthesis needs.
+pub fn window_starts_from(n: usize, window: usize, overlap: usize, first: usize) -> Vec<usize> {
     if n <= window {
         return vec![0];
     }
     let hop = (window - overlap.min(window - 1)).max(1);
-    let mut starts: Vec<usize> = (0..)
-        .map(|k| k * hop)
-        .take_while(|&s| s + window < n)
-        .collect();
+    // The first grid start at or after the piece's first frame, in the piece's frames.
+    let s0 = (hop - first % hop) % hop;
+    let mut starts = vec![0];
+    starts.extend((0..).map(|k| s0 + k * hop).take_while(|&s| s + window < n));
     starts.push(n - window);
     starts.dedup();
     starts
@@ -610,6 +619,7 @@ fn predict_windows<F: Float>(
     x: ArrayView2<'_, F>,
     window: usize,
     overlap: usize,
+    first_frame: usize,
 ) -> Result<Array2<F>> {
     let n = x.nrows();
     let layers = net.config().layers();
@@ -618,7 +628,7 @@ fn predict_windows<F: Float>(
     let last = layers.iter().rposition(is_rec).unwrap_or(layers.len() - 1);
     let dout = net.config().output();
     let mid_in = net.config().width_after(first.wrapping_sub(1));
-    let starts = window_starts(n, window, overlap);
+    let starts = window_starts_from(n, window, overlap, first_frame);
     let owner = window_owner(n, window, &starts);
     let mut ws = Workspace::new();
     let mut out = Array2::<F>::zeros((n, dout));
@@ -691,6 +701,22 @@ pub fn predict_with<F: Float>(
     x: ArrayView2<'_, F>,
     inference: Inference,
 ) -> Result<Array2<F>> {
+    predict_from(net, x, inference, 0)
+}
+
+/// [`predict_with`] for a piece of a recording that starts at its frame `first_frame`:
+/// windowed recurrent inference places its windows on the recording's grid (see
+/// [`window_starts_from`]), so pieces computed with enough context on each side give the
+/// frames the whole recording gives. Other nets and [`Inference::Whole`] ignore it.
+///
+/// # Errors
+/// As [`predict_with`].
+pub fn predict_from<F: Float>(
+    net: &Network<F>,
+    x: ArrayView2<'_, F>,
+    inference: Inference,
+    first_frame: usize,
+) -> Result<Array2<F>> {
     inference.check()?;
     let n = x.nrows();
     let dout = net.config().output();
@@ -708,7 +734,7 @@ pub fn predict_with<F: Float>(
         if n <= window {
             return net.forward(x, SeqShape { t: n, b: 1 });
         }
-        return predict_windows(net, x, window, overlap);
+        return predict_windows(net, x, window, overlap, first_frame);
     }
     let mut out = Array2::<F>::zeros((n, dout));
     let mut r = 0;

@@ -645,6 +645,65 @@ fn windowed_inference_equals_running_each_window_alone() {
 }
 
 #[test]
+fn a_piece_windowed_on_the_recording_grid_equals_the_whole_recording() {
+    // Streamed synthesis runs a windowed BLSTM over pieces of a recording with a halo of one
+    // window on each side: with the windows on the recording's grid (predict_from), every
+    // frame of the piece's core equals the whole recording's output; windowed from the
+    // piece's own start (the old behaviour, predict_with), frames differ.
+    use hms_nets::{predict_from, predict_with, window_starts_from};
+    let cfg = NetConfig::new(
+        3,
+        vec![
+            LayerSpec::Dense {
+                units: 5,
+                act: Activation::Tanh,
+            },
+            LayerSpec::Blstm { cells: 4 },
+            LayerSpec::Dense {
+                units: 2,
+                act: Activation::Linear,
+            },
+        ],
+    )
+    .unwrap();
+    let net = Network::<f64>::new(&cfg, 5).unwrap();
+    let mut rng = StdRng::seed_from_u64(17);
+    let n = 2000;
+    let x = Array2::from_shape_fn((n, 3), |_| rng.gen_range(-1.0..1.0));
+    let (window, overlap) = (60, 20);
+    let inf = Inference::Windows { window, overlap };
+    let whole = predict_with(&net, x.view(), inf).unwrap();
+    assert_eq!(
+        window_starts_from(500, 60, 20, 0),
+        hms_nets::window_starts(500, 60, 20)
+    );
+    let mut moved = 0.0f64;
+    for (lo, hi) in [(0usize, 700usize), (333, 1111), (901, 2000), (1, 1940)] {
+        let piece = x.slice(ndarray::s![lo..hi, ..]);
+        let y = predict_from(&net, piece, inf, lo).unwrap();
+        let old = predict_with(&net, piece, inf).unwrap();
+        let core_lo = if lo == 0 { 0 } else { window };
+        let core_hi = if hi == n { hi - lo } else { hi - lo - window };
+        for t in core_lo..core_hi {
+            for j in 0..2 {
+                assert!(
+                    (y[[t, j]] - whole[[lo + t, j]]).abs() < 1e-12,
+                    "piece {lo}..{hi}, frame {}: {} vs {}",
+                    lo + t,
+                    y[[t, j]],
+                    whole[[lo + t, j]]
+                );
+                moved = moved.max((old[[t, j]] - whole[[lo + t, j]]).abs());
+            }
+        }
+    }
+    assert!(
+        moved > 1e-6,
+        "the test must see the piece-relative windows differ: {moved}"
+    );
+}
+
+#[test]
 fn parameter_tensors_always_fit_the_configuration_and_huge_ones_fail_cleanly() {
     // Every way to build a network gives tensors of exactly the configured sizes (the
     // tensors are slices of arrays the network owns in standard layout).

@@ -72,17 +72,43 @@ pub const MAX_CONTEXT: usize = 1000;
 /// An input with no frames or columns, `before` or `after` above [`MAX_CONTEXT`], or an
 /// output too large to allocate (reported, not aborted on).
 pub fn stack_matrix(x: ArrayView2<'_, f64>, before: usize, after: usize) -> Result<Array2<f64>> {
-    stack_rows(None, x, before, after)
+    stack_rows(None, x, before, after, 0..x.nrows())
 }
 
-/// `[prefix | x stacked over t-before ..= t+after]` in one allocation (the prefix, if any, has
-/// as many rows as `x`).
-fn stack_rows(
-    prefix: Option<ArrayView2<'_, f64>>,
-    x: ArrayView2<'_, f64>,
+/// Rows `rows` of [`stack_matrix`] of `x`, for any copyable element type (the networks stack
+/// their float32 inputs block by block with it, never holding the whole stacked matrix): row
+/// `k` of the result is output row `rows.start + k`, its edge replication at `x`'s ends.
+///
+/// # Errors
+/// As [`stack_matrix`], and an empty or out-of-range `rows`.
+pub fn stack_block<T: Copy>(
+    x: ArrayView2<'_, T>,
     before: usize,
     after: usize,
-) -> Result<Array2<f64>> {
+    rows: Range<usize>,
+) -> Result<Array2<T>> {
+    if rows.is_empty() || rows.end > x.nrows() {
+        return Err(StackError::Window {
+            detail: format!(
+                "rows {}..{} of a {}-frame input",
+                rows.start,
+                rows.end,
+                x.nrows()
+            ),
+        });
+    }
+    stack_rows(None, x, before, after, rows)
+}
+
+/// Rows `rows` of `[prefix | x stacked over t-before ..= t+after]` in one allocation (the
+/// prefix, if any, has as many rows as `x`; `rows` lies within them).
+fn stack_rows<T: Copy>(
+    prefix: Option<ArrayView2<'_, T>>,
+    x: ArrayView2<'_, T>,
+    before: usize,
+    after: usize,
+    rows: Range<usize>,
+) -> Result<Array2<T>> {
     let (t_len, dims) = x.dim();
     if t_len == 0 || dims == 0 {
         return Err(StackError::Empty {
@@ -100,9 +126,10 @@ fn stack_rows(
     let p = prefix.map_or(0, |v| v.ncols());
     let n_off = before + after + 1;
     let last = t_len as i64 - 1;
+    let n_rows = rows.len();
     let too_large = || StackError::Window {
         detail: format!(
-            "stacking {t_len} frames x {dims} columns over {n_off} offsets (beside {p} columns) \
+            "stacking {n_rows} frames x {dims} columns over {n_off} offsets (beside {p} columns) \
              needs more memory than can be allocated"
         ),
     };
@@ -110,17 +137,20 @@ fn stack_rows(
         .checked_mul(n_off)
         .and_then(|w| w.checked_add(p))
         .ok_or_else(too_large)?;
-    let len = t_len
+    let len = n_rows
         .checked_mul(width)
-        .filter(|n| n.checked_mul(8).is_some_and(|b| b <= isize::MAX as usize))
+        .filter(|n| {
+            n.checked_mul(size_of::<T>())
+                .is_some_and(|b| b <= isize::MAX as usize)
+        })
         .ok_or_else(too_large)?;
     // Rows copied as slices of contiguous buffers (a per-row ndarray slice-and-assign cost a
-    // sixth of `synth`'s time), written once into an uninitialised-then-extended buffer.
+    // sixth of `synth`'s time), written once into a reserved buffer.
     let xs = contiguous(x);
     let pre = prefix.map(contiguous);
-    let mut buf: Vec<f64> = Vec::new();
+    let mut buf: Vec<T> = Vec::new();
     buf.try_reserve_exact(len).map_err(|_| too_large())?;
-    for t in 0..t_len {
+    for t in rows {
         if let Some(pre) = &pre {
             buf.extend_from_slice(&pre[t * p..(t + 1) * p]);
         }
@@ -129,12 +159,12 @@ fn stack_rows(
             buf.extend_from_slice(&xs[src * dims..(src + 1) * dims]);
         }
     }
-    let out = Array2::from_shape_vec((t_len, width), buf).map_err(|_| too_large())?;
+    let out = Array2::from_shape_vec((n_rows, width), buf).map_err(|_| too_large())?;
     Ok(out)
 }
 
 /// The values of `v` in row-major order, borrowed when they already are.
-fn contiguous<'a>(v: ArrayView2<'a, f64>) -> Cow<'a, [f64]> {
+fn contiguous<'a, T: Copy>(v: ArrayView2<'a, T>) -> Cow<'a, [T]> {
     match v.to_slice() {
         Some(s) => Cow::Borrowed(s),
         None => Cow::Owned(v.iter().copied().collect()),
@@ -196,7 +226,13 @@ pub fn stack_context_beside(
             ),
         }));
     }
-    let out = stack_rows(Some(prefix.view()), track.view(), before, after)?;
+    let out = stack_rows(
+        Some(prefix.view()),
+        track.view(),
+        before,
+        after,
+        0..track.n_frames(),
+    )?;
     let mut names = prefix.names().to_vec();
     names.extend(stacked_names(track, before, after));
     Ok(Track::with_start(out, track.rate(), track.start(), names)?)

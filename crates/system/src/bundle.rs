@@ -219,9 +219,20 @@ impl SystemBundle {
     /// A system trained on measured EMA (which only a corpus has), or acoustic features of
     /// other columns.
     pub fn speech_features(&self, acoustic: &Track) -> Result<Track> {
+        self.speech_features_from(acoustic, 0)
+    }
+
+    /// [`SystemBundle::speech_features`] of a piece of a recording that begins at its frame
+    /// `first_frame` (an inversion net run in windows places them on the recording's grid).
+    ///
+    /// # Errors
+    /// As [`SystemBundle::speech_features`].
+    pub fn speech_features_from(&self, acoustic: &Track, first_frame: usize) -> Result<Track> {
         match (self.config.ema, &self.inversion) {
             (EmaInput::None, _) => Ok(acoustic.clone()),
-            (EmaInput::Inversion, Some(m)) => Ok(m.features(acoustic, &self.config.frontend)?),
+            (EmaInput::Inversion, Some(m)) => {
+                Ok(m.features_from(acoustic, &self.config.frontend, first_frame)?)
+            }
             _ => Err(SystemError::Input(format!(
                 "this {} system was trained with the corpus's measured EMA ({} speech columns), which new speech does not have; train it with 28 acoustic inputs or with EMA from inversion",
                 self.system(),

@@ -4,9 +4,9 @@
 
 use crate::error::{Result, SystemError};
 use crate::system::System;
-use hms_nets::{predict_with, Inference, Network, SeqShape};
+use hms_nets::{predict_from, Inference, Network, SeqShape};
 use hms_post::VarianceRescaler;
-use hms_stack::{stack_context, stack_context_beside};
+use hms_stack::{stack_block, stack_context, stack_context_beside};
 use hms_track::{Normaliser, Track};
 use ndarray::{s, Array2};
 
@@ -80,12 +80,15 @@ impl Bottleneck {
     /// # Errors
     /// Speech columns that differ from training.
     pub fn features(&self, speech: &Track) -> Result<Track> {
-        let x = stack_context(&self.input_norm.apply(speech)?, self.context, self.context)?;
-        let n = x.n_frames();
+        // Normalised once to f32, then stacked and run block by block: the stacked inputs
+        // never exist whole (the same values as stacking the normalised track first, as
+        // normalisation is per column and stacking only copies rows).
+        let x = self.input_norm.apply_f32(speech)?;
+        let n = x.nrows();
         let mut z = Array2::<f64>::zeros((n, self.units()));
         for start in (0..n).step_by(BN_CHUNK) {
             let end = (start + BN_CHUNK).min(n);
-            let xs = to_f32(&x.data().slice(s![start..end, ..]).to_owned());
+            let xs = stack_block(x.view(), self.context, self.context, start..end)?;
             let b =
                 self.net
                     .forward_to(xs.view(), SeqShape::frames(end - start), Some(self.tap))?;
@@ -258,22 +261,29 @@ impl SpeakerModel {
     /// As [`SpeakerModel::predict`].
     pub fn predict_as(&self, inputs: &Track, inference: Inference) -> Result<Array2<f64>> {
         let x = self.input_norm.apply_f32(inputs)?;
-        self.predict_normalised(x, inference)
+        self.predict_normalised(x, inference, 0)
     }
 
-    /// As [`SpeakerModel::predict`], taking the inputs: they are freed once converted to the
-    /// network's float32, before the forward pass (the peak memory of a synthesis chunk).
+    /// As [`SpeakerModel::predict`], taking the inputs (freed once converted to the
+    /// network's f32), for a piece of a recording that begins at its frame `first_frame`: a
+    /// BLSTM run in windows places them on the recording's grid, so the piece's frames far
+    /// enough from its ends are the whole recording's (streamed synthesis).
     ///
     /// # Errors
     /// As [`SpeakerModel::predict`].
-    pub fn predict_owned(&self, inputs: Track) -> Result<Array2<f64>> {
+    pub fn predict_owned(&self, inputs: Track, first_frame: usize) -> Result<Array2<f64>> {
         let x = self.input_norm.apply_f32(&inputs)?;
         drop(inputs);
-        self.predict_normalised(x, self.inference)
+        self.predict_normalised(x, self.inference, first_frame)
     }
 
-    fn predict_normalised(&self, x: Array2<f32>, inference: Inference) -> Result<Array2<f64>> {
-        let y = predict_with(&self.net, x.view(), inference)?;
+    fn predict_normalised(
+        &self,
+        x: Array2<f32>,
+        inference: Inference,
+        first_frame: usize,
+    ) -> Result<Array2<f64>> {
+        let y = predict_from(&self.net, x.view(), inference, first_frame)?;
         drop(x);
         let pred = self.output_norm.invert_matrix(y.mapv(f64::from).view())?;
         Ok(pred.slice(s![.., ..3]).to_owned())

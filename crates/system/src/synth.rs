@@ -8,8 +8,10 @@
 //! recurrent context), then the halo is dropped. Only the raw angles (3 numbers per 10 ms)
 //! are kept until the end, when the variance rescaling (which needs the statistics of the whole
 //! output) and the smoothing run. Feed-forward systems give the same frames as a whole-file run
-//! up to float rounding; BLSTM systems differ by the little that context beyond the halo
-//! changes (measured in the crate's tests).
+//! up to float rounding, and so do BLSTM systems run in windows (the windows lie on the
+//! recording's grid, `hms_nets::predict_from`); BLSTM systems run on whole sequences differ
+//! by the little that context beyond the halo changes (measured in the crate's tests and in
+//! docs/RESULTS.md).
 
 use crate::bundle::SystemBundle;
 use crate::config::PostConfig;
@@ -25,8 +27,11 @@ use ndarray::{s, Array2, Axis};
 /// whole-recording result: the 400-sample window reaches 2 frames, the 11-frame smoother 5 and
 /// the deltas 1 more; one frame of margin.
 const FRONTEND_HALO: usize = 9;
-/// Default extra context of a BLSTM net run as one sequence per chunk (10 s).
-pub const BLSTM_WHOLE_HALO: usize = 1000;
+/// Default extra context of a BLSTM net run as one sequence per chunk (2 s). Measured on the
+/// paper-size and `best` nets over 4 minutes in 1-minute chunks: with 0.5 to 10 s of halo the
+/// streamed output stays within 1e-5 degrees of the whole-file output (the recurrent state
+/// forgets within a fraction of a second), so 2 s leaves a fourfold margin.
+pub const BLSTM_WHOLE_HALO: usize = 200;
 
 /// Options of a synthesis run.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -45,7 +50,7 @@ pub struct SynthOptions {
 }
 
 impl Default for SynthOptions {
-    /// Chunks of 1 minute, a 10 s BLSTM halo, the bundle's post-processing.
+    /// Chunks of 1 minute, a 2 s BLSTM halo, the bundle's post-processing.
     fn default() -> Self {
         Self {
             chunk_frames: 6_000,
@@ -362,12 +367,12 @@ impl Synthesiser<'_> {
             first as f64 / 100.0,
             feats.names().to_vec(),
         )?;
-        let speech = self.bundle.speech_features(&acoustic)?;
+        let speech = self.bundle.speech_features_from(&acoustic, first)?;
         drop(acoustic);
         let inputs = self.bundle.pipeline().inputs(&speech)?;
         drop(speech);
         // The peak memory of a chunk is its forward pass: nothing else of it stays alive.
-        let raw = self.model.predict_owned(inputs)?;
+        let raw = self.model.predict_owned(inputs, first)?;
         let (a, b) = (self.done - first, end - first);
         if b > raw.nrows() {
             return Err(SystemError::Input(format!(

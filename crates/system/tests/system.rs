@@ -216,10 +216,9 @@ fn synthesis_from_audio_matches_the_scored_path_and_streams_without_seams() {
         let n16 = (x.len() as f64 * 16_000.0 / rate as f64).round() as usize;
         assert_eq!(whole.n_frames(), n16.div_ceil(160));
         assert_eq!(whole.names(), ["pitch", "yaw", "roll"]);
-        // Chunks of 1 s, pushed in pieces of 0.3 s.
+        // Chunks of 1 s, pushed in pieces of 0.3 s, the default halo.
         let opts = SynthOptions {
             chunk_frames: 100,
-            blstm_halo: 300,
             ..SynthOptions::default()
         };
         let mut st = b.synthesiser(rate, "spk1", opts).unwrap();
@@ -231,11 +230,56 @@ fn synthesis_from_audio_matches_the_scored_path_and_streams_without_seams() {
             .iter()
             .fold(0.0f64, |e, v| e.max(v.abs()));
         let scale = whole.data().iter().fold(0.0f64, |e, v| e.max(v.abs()));
-        // Feed-forward systems: float rounding only. BLSTM systems: the context beyond the
-        // 3 s halo changes the recurrent state very little.
-        let tol = if s.is_recurrent() { 1e-3 } else { 1e-9 };
+        // Feed-forward systems: float rounding only. BLSTM systems: windows on the
+        // recording's grid give the whole recording's frames; a net run on whole sequences
+        // forgets the context beyond the 2-s halo (its effect measured at <= 1e-5 degrees
+        // on the paper-size nets, docs/RESULTS.md).
+        let tol = if s.is_recurrent() { 1e-6 } else { 1e-9 };
         assert!(err <= tol * scale.max(1.0), "{s}: {err} of {scale}");
     }
+    // A BLSTM run in windows streams as exactly as f32 batches allow: its windows lie on the
+    // recording's grid (7e-7 degrees measured; with windows placed from each chunk's start,
+    // as before, 2.7e-2).
+    let b = bundle(System::DnnBlstm);
+    let speakers = b
+        .speakers()
+        .into_iter()
+        .map(|id| {
+            let mut m = b.speaker(id).unwrap().clone();
+            m.inference = hms_nets::Inference::Windows {
+                window: 60,
+                overlap: 20,
+            };
+            (id.to_string(), m)
+        })
+        .collect();
+    let windowed = SystemBundle::new(
+        b.config().clone(),
+        b.speech_columns().to_vec(),
+        b.inversion().cloned(),
+        b.pipeline().clone(),
+        speakers,
+        b.provenance().clone(),
+    )
+    .unwrap();
+    let whole = windowed
+        .synthesise_with(&x, rate, "spk1", &SynthOptions::whole())
+        .unwrap();
+    let chunked = windowed
+        .synthesise_with(
+            &x,
+            rate,
+            "spk1",
+            &SynthOptions {
+                chunk_frames: 100,
+                ..SynthOptions::default()
+            },
+        )
+        .unwrap();
+    let err = (whole.data() - chunked.data())
+        .iter()
+        .fold(0.0f64, |e, v| e.max(v.abs()));
+    assert!(err <= 1e-5, "windowed dnn-blstm streamed: {err}");
     // The synthesis path is the scored path: features from the audio equal the corpus's,
     // so predictions agree with the scoring pipeline's.
     let r = w.corpus.iter().find(|r| r.id == "spk1_rec3").unwrap();
