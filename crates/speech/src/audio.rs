@@ -28,6 +28,10 @@ pub const MIN_SAMPLE_RATE: u32 = 4_000;
 /// Highest sample rate [`read_wav`] accepts, in Hz (the highest common studio rate).
 pub const MAX_SAMPLE_RATE: u32 = 768_000;
 
+/// The data length a writer leaves when it cannot seek back to fill it in (ffmpeg or sox
+/// writing to a pipe): the samples run to the end of the file.
+const STREAMED_LEN: u32 = u32::MAX;
+
 /// Longest `fmt ` chunk accepted, in bytes (`WAVE_FORMAT_EXTENSIBLE` needs 40).
 const MAX_FMT_LEN: u32 = 1024;
 
@@ -38,8 +42,9 @@ struct RiffLayout {
     fmt: Vec<u8>,
     /// Offset of the first data byte.
     data_offset: u64,
-    /// Bytes of sample data, cut to whole frames.
-    data_len: u32,
+    /// Bytes of sample data, cut to whole frames (more than `u32::MAX` for a streamed file
+    /// whose data runs to its end).
+    data_len: u64,
 }
 
 /// The fields of a `fmt ` chunk that are checked before decoding.
@@ -104,7 +109,7 @@ fn walk_riff<R: Read + Seek>(r: &mut R, file_len: u64) -> std::result::Result<Ri
     }
     let mut pos: u64 = 12;
     let mut fmt: Option<Vec<u8>> = None;
-    let mut data: Option<(u64, u32)> = None;
+    let mut data: Option<(u64, u64)> = None;
     let mut prev_odd = false;
     while pos + 8 <= file_len && !(fmt.is_some() && data.is_some()) {
         let mut h = chunk_header_at(r, pos)?;
@@ -148,13 +153,19 @@ fn walk_riff<R: Read + Seek>(r: &mut R, file_len: u64) -> std::result::Result<Ri
                         "not a valid WAV file: a second data chunk at byte {pos}"
                     ));
                 }
+                if len == STREAMED_LEN {
+                    // Written to a pipe (ffmpeg, sox): the length was never filled in, and
+                    // the samples run to the end of the file.
+                    data = Some((body, file_len - body));
+                    break;
+                }
                 if end > file_len {
                     return Err(format!(
                         "truncated: the data chunk declares {len} bytes, the file holds {} after its header",
                         file_len - body
                     ));
                 }
-                data = Some((body, len));
+                data = Some((body, u64::from(len)));
             }
             _ => {
                 if end > file_len {
@@ -184,7 +195,7 @@ fn walk_riff<R: Read + Seek>(r: &mut R, file_len: u64) -> std::result::Result<Ri
         ));
     }
     // A partial frame at the end (an odd stray byte, a cut file) is dropped, as other readers do.
-    let data_len = data_len - data_len % u32::from(f.block_align);
+    let data_len = data_len - data_len % u64::from(f.block_align);
     Ok(RiffLayout {
         fmt,
         data_offset,
@@ -196,7 +207,10 @@ fn walk_riff<R: Read + Seek>(r: &mut R, file_len: u64) -> std::result::Result<Ri
 fn clean_header(layout: &RiffLayout) -> Vec<u8> {
     let fmt_len = layout.fmt.len() as u32;
     let pad = fmt_len % 2;
-    let riff_len = 4 + 8 + fmt_len + pad + 8 + layout.data_len;
+    // hound reads only this header; a data length beyond 32 bits is written as the most a
+    // RIFF field holds (the samples are decoded by WavStream, which knows the true length).
+    let data_len = u32::try_from(layout.data_len).unwrap_or(u32::MAX - 1);
+    let riff_len = (4 + 8 + fmt_len + pad + 8).saturating_add(data_len);
     let mut h = Vec::with_capacity(44 + layout.fmt.len());
     h.extend_from_slice(b"RIFF");
     h.extend_from_slice(&riff_len.to_le_bytes());
@@ -207,7 +221,7 @@ fn clean_header(layout: &RiffLayout) -> Vec<u8> {
         h.push(0);
     }
     h.extend_from_slice(b"data");
-    h.extend_from_slice(&layout.data_len.to_le_bytes());
+    h.extend_from_slice(&data_len.to_le_bytes());
     h
 }
 
@@ -248,14 +262,14 @@ pub(crate) fn open_wav(path: &Path) -> Result<WavView> {
     let spec = header.spec();
     // walk_riff checked that the block is a whole number of samples per channel.
     let bytes_per_sample = usize::from(f.block_align / f.channels);
-    let frames = u64::from(layout.data_len) / u64::from(f.block_align);
+    let frames = layout.data_len / u64::from(f.block_align);
     file.seek(SeekFrom::Start(layout.data_offset))
         .map_err(|e| wav_err(e.to_string()))?;
     Ok(WavView {
         spec,
         bytes_per_sample,
         frames,
-        data: file.take(u64::from(layout.data_len)),
+        data: file.take(layout.data_len),
     })
 }
 
@@ -265,7 +279,9 @@ pub(crate) fn open_wav(path: &Path) -> Result<WavView> {
 ///
 /// The RIFF chunks are walked here (pad bytes after odd-sized chunks such as `LIST` are
 /// honoured, and every length is checked against the file's size before anything is
-/// allocated); hound then decodes the `fmt ` and `data` chunks. Memory use is bounded by the
+/// allocated; a data length of 0xFFFFFFFF, left by ffmpeg or sox writing to a pipe, means the
+/// samples run to the end of the file); hound reads the `fmt ` chunk and the samples are
+/// decoded in blocks. Memory use is bounded by the
 /// file's size.
 ///
 /// # Errors

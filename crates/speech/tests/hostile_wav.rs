@@ -7,7 +7,7 @@
 
 use hms_blas as _;
 
-use hms_speech::{read_wav, Frontend, FrontendConfig, SpeechError, EMA_COLUMNS};
+use hms_speech::{read_wav, Frontend, FrontendConfig, SpeechError, WavStream, EMA_COLUMNS};
 use hms_track::Track;
 use ndarray::Array2;
 use proptest::prelude::*;
@@ -112,6 +112,31 @@ fn odd_chunks_are_padded_as_riff_says() {
         chunk(b"data", &bytes(&s), None, true),
     ]);
     assert_eq!(read_bytes("fact.wav", &w).unwrap().samples, want);
+}
+
+#[test]
+fn a_wav_written_to_a_pipe_reads_to_its_end() {
+    // `ffmpeg -i in.mp3 -f wav - > out.wav` cannot seek back to fill in the lengths: RIFF and
+    // data say 0xFFFFFFFF, and the samples run to the end of the file (an odd stray byte,
+    // half a frame, is dropped as for any file).
+    let s = pcm(1001);
+    let want: Vec<f64> = s.iter().map(|&v| v as f64 / 32768.0).collect();
+    let list = chunk(b"LIST", b"INFOISFT\x05\0\0\0Lavf\0", None, true);
+    let mut data = bytes(&s);
+    data.push(7);
+    let mut w = riff(&[
+        fmt(1, 16_000, 16),
+        list,
+        chunk(b"data", &data, Some(u32::MAX), false),
+    ]);
+    w[4..8].copy_from_slice(&u32::MAX.to_le_bytes());
+    let a = read_bytes("piped.wav", &w).unwrap();
+    assert_eq!(a.samples, want);
+    let mut st = WavStream::open(&tmp("piped.wav"), 0).unwrap();
+    assert_eq!(st.frames(), 1001);
+    let mut block = Vec::new();
+    st.next_block(600, &mut block).unwrap();
+    assert_eq!(block.len(), 600);
 }
 
 #[test]
