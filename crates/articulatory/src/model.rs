@@ -167,7 +167,9 @@ impl InversionModel {
     pub fn reach(&self) -> Option<usize> {
         match (self.net.config().is_recurrent(), self.stored.inference) {
             (false, _) => Some(self.stored.context),
-            (true, Inference::Windows { window, .. }) => Some(self.stored.context + window),
+            (true, Inference::Windows { window, .. }) => {
+                Some(self.stored.context.saturating_add(window))
+            }
             (true, Inference::Whole) => None,
         }
     }

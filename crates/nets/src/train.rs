@@ -161,19 +161,23 @@ impl Inference {
     /// Checks the window and overlap.
     ///
     /// # Errors
-    /// A zero window or an overlap not below it.
+    /// A zero window, one above [`Inference::MAX_WINDOW`], or an overlap not below it.
     pub fn check(&self) -> Result<()> {
         if let Inference::Windows { window, overlap } = *self {
-            if window == 0 || overlap >= window {
+            if window == 0 || window > Self::MAX_WINDOW || overlap >= window {
                 return Err(NetError::Training {
                     name: "inference window",
                     value: format!("{window} frames, overlap {overlap}"),
-                    why: "needs window >= 1 and overlap < window",
+                    why: "needs 1 <= window <= 360000 (an hour at 100 Hz) and overlap < window",
                 });
             }
         }
         Ok(())
     }
+
+    /// The longest inference window accepted: an hour at 100 Hz (a model file claiming more
+    /// is refused rather than asking synthesis for an overflowing halo).
+    pub const MAX_WINDOW: usize = 360_000;
 }
 
 /// Training settings.
@@ -570,7 +574,8 @@ pub fn window_starts(n: usize, window: usize, overlap: usize) -> Vec<usize> {
 /// frame further than a window from the piece's ends then gets exactly the windows (and the
 /// output) it gets in the whole recording, which is what streamed synthesis needs.
 pub fn window_starts_from(n: usize, window: usize, overlap: usize, first: usize) -> Vec<usize> {
-    if n <= window {
+    // (A zero window is refused by `Inference::check` before any caller gets here.)
+    if n <= window || window == 0 {
         return vec![0];
     }
     let hop = (window - overlap.min(window - 1)).max(1);

@@ -1,4 +1,5 @@
-//! Audio in: WAV decoding (a RIFF chunk walk of our own, then hound) with an explicit channel,
+//! Audio in: WAV decoding (a RIFF chunk walk of our own, hound for the `fmt ` chunk, samples
+//! decoded in blocks by `WavStream`) with an explicit channel,
 //! and resampling to 16 kHz with rubato's FFT resampler (anti-aliased; delay compensated).
 
 use crate::error::{Result, SpeechError};
@@ -153,9 +154,16 @@ fn walk_riff<R: Read + Seek>(r: &mut R, file_len: u64) -> std::result::Result<Ri
                         "not a valid WAV file: a second data chunk at byte {pos}"
                     ));
                 }
-                if len == STREAMED_LEN {
+                if len == STREAMED_LEN && end != file_len && end + 1 != file_len {
                     // Written to a pipe (ffmpeg, sox): the length was never filled in, and
-                    // the samples run to the end of the file.
+                    // the samples run to the end of the file, shorter or longer than 4 GiB
+                    // (nothing after them could be told apart from samples). A chunk of
+                    // exactly 0xFFFFFFFF bytes that ends the file is read as declared.
+                    if fmt.is_none() {
+                        return Err(format!(
+                            "not a valid WAV file: the data chunk at byte {pos} has no length (0xFFFFFFFF, as written to a pipe) and no fmt chunk precedes it"
+                        ));
+                    }
                     data = Some((body, file_len - body));
                     break;
                 }
@@ -203,14 +211,14 @@ fn walk_riff<R: Read + Seek>(r: &mut R, file_len: u64) -> std::result::Result<Ri
     })
 }
 
-/// A minimal RIFF header of just `fmt ` and `data`, which hound reads correctly.
+/// A minimal RIFF header of just `fmt ` and an empty `data`, from which hound reads the format.
 fn clean_header(layout: &RiffLayout) -> Vec<u8> {
     let fmt_len = layout.fmt.len() as u32;
     let pad = fmt_len % 2;
-    // hound reads only this header; a data length beyond 32 bits is written as the most a
-    // RIFF field holds (the samples are decoded by WavStream, which knows the true length).
-    let data_len = u32::try_from(layout.data_len).unwrap_or(u32::MAX - 1);
-    let riff_len = (4 + 8 + fmt_len + pad + 8).saturating_add(data_len);
+    // hound reads only this header for the format, so its data chunk is empty (the samples
+    // are decoded by WavStream, which knows the true length, also beyond 32 bits).
+    let data_len = 0u32;
+    let riff_len = 4 + 8 + fmt_len + pad + 8;
     let mut h = Vec::with_capacity(44 + layout.fmt.len());
     h.extend_from_slice(b"RIFF");
     h.extend_from_slice(&riff_len.to_le_bytes());

@@ -131,7 +131,8 @@ impl WavStream {
         self.channels
     }
 
-    /// Sample frames the header declares.
+    /// Sample frames of the data chunk (as its header declares, or to the end of the file for
+    /// one written to a pipe).
     pub fn frames(&self) -> u64 {
         self.frames
     }
@@ -150,7 +151,13 @@ impl WavStream {
     pub fn next_block(&mut self, max: usize, out: &mut Vec<f64>) -> Result<()> {
         out.clear();
         let want = (self.frames - self.read).min(max as u64) as usize;
-        out.reserve(want);
+        out.try_reserve(want).map_err(|_| SpeechError::Wav {
+            path: self.path.clone(),
+            detail: format!(
+                "{want} samples of channel {} do not fit in memory",
+                self.channel
+            ),
+        })?;
         let block = self.bytes_per_sample * self.channels;
         let offset = self.bytes_per_sample * self.channel;
         while out.len() < want {
@@ -170,21 +177,23 @@ impl WavStream {
                 offset,
                 out,
             )
-            .map_err(|k| SpeechError::Wav {
+            .map_err(|(k, x)| SpeechError::Wav {
                 path: self.path.clone(),
                 detail: format!(
-                    "non-finite sample at frame {} of channel {}",
+                    "non-finite sample {x} at frame {} of channel {}",
                     first + k as u64,
                     self.channel
                 ),
             })?;
             if whole < frames {
+                let held = self.read + out.len() as u64;
+                let declared = std::mem::replace(&mut self.frames, held);
+                // The stream ends here: later calls see the end, not the same error again.
+                self.read = held;
                 return Err(SpeechError::Wav {
                     path: self.path.clone(),
                     detail: format!(
-                        "truncated: header declares {} frames, data holds {}",
-                        self.frames,
-                        self.read + out.len() as u64
+                        "truncated: header declares {declared} frames, data holds {held}"
                     ),
                 });
             }
@@ -209,7 +218,7 @@ fn fill(r: &mut impl Read, buf: &mut [u8]) -> std::io::Result<usize> {
 }
 
 /// Appends the sample at byte `offset` of every `block`-byte frame of `bytes` to `out`,
-/// scaled to [-1, 1); `Err(k)` for a non-finite float in frame `k`.
+/// scaled to [-1, 1); `Err((k, x))` for a non-finite float `x` in frame `k`.
 fn decode(
     encoding: Encoding,
     scale: f64,
@@ -217,7 +226,7 @@ fn decode(
     block: usize,
     offset: usize,
     out: &mut Vec<f64>,
-) -> std::result::Result<(), usize> {
+) -> std::result::Result<(), (usize, f32)> {
     let frames = bytes.chunks_exact(block).map(|f| &f[offset..]);
     match encoding {
         Encoding::U8 => out.extend(frames.map(|b| (i32::from(b[0]) - 128) as f64 * scale)),
@@ -236,7 +245,7 @@ fn decode(
             for (k, b) in frames.enumerate() {
                 let x = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
                 if !x.is_finite() {
-                    return Err(k);
+                    return Err((k, x));
                 }
                 out.push(f64::from(x));
             }

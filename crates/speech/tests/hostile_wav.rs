@@ -140,6 +140,36 @@ fn a_wav_written_to_a_pipe_reads_to_its_end() {
 }
 
 #[test]
+fn a_piped_wav_beyond_4_gib_opens_with_all_its_frames() {
+    // A sparse file (no disk space used): a 16-bit stereo header with the pipe's 0xFFFFFFFF
+    // data length, then 5 GiB of zero samples.
+    let mut w = riff(&[
+        fmt(2, 16_000, 16),
+        chunk(b"data", &[], Some(u32::MAX), false),
+    ]);
+    w[4..8].copy_from_slice(&u32::MAX.to_le_bytes());
+    let p = tmp("piped5g.wav");
+    std::fs::write(&p, &w).unwrap();
+    let len = 5u64 << 30;
+    std::fs::OpenOptions::new()
+        .write(true)
+        .open(&p)
+        .unwrap()
+        .set_len(len)
+        .unwrap();
+    let mut st = WavStream::open(&p, 1).unwrap();
+    assert_eq!(st.frames(), (len - w.len() as u64) / 4);
+    let mut block = Vec::new();
+    st.next_block(1000, &mut block).unwrap();
+    assert_eq!(block, vec![0.0; 1000]);
+    std::fs::remove_file(&p).ok();
+    // A data chunk of unknown length before any fmt chunk is refused, saying so.
+    let w = riff(&[chunk(b"data", &bytes(&pcm(10)), Some(u32::MAX), false)]);
+    let msg = read_bytes("piped-nofmt.wav", &w).unwrap_err().to_string();
+    assert!(msg.contains("no fmt chunk precedes it"), "{msg}");
+}
+
+#[test]
 fn lying_lengths_and_absurd_rates_are_clear_errors() {
     let s = bytes(&pcm(400));
     // The case: a 1 KB file whose data chunk claims 4 GiB.
