@@ -77,7 +77,9 @@ pub fn stack_matrix(x: ArrayView2<'_, f64>, before: usize, after: usize) -> Resu
 
 /// Rows `rows` of [`stack_matrix`] of `x`, for any copyable element type (the networks stack
 /// their float32 inputs block by block with it, never holding the whole stacked matrix): row
-/// `k` of the result is output row `rows.start + k`, its edge replication at `x`'s ends.
+/// `k` of the result is output row `rows.start + k`, its edge replication at `x`'s ends. A
+/// view of `x` that is not contiguous in row-major order is copied whole on every call: pass
+/// a standard-layout array when calling block by block.
 ///
 /// # Errors
 /// As [`stack_matrix`], and an empty or out-of-range `rows`.
@@ -87,17 +89,32 @@ pub fn stack_block<T: Copy>(
     after: usize,
     rows: Range<usize>,
 ) -> Result<Array2<T>> {
-    if rows.is_empty() || rows.end > x.nrows() {
+    stack_rows(None, x, before, after, rows)
+}
+
+/// Rows `rows` of `[prefix | x stacked over t-before ..= t+after]` (the matrix form of
+/// [`stack_context_beside`]), for any copyable element type: the networks' inputs are built
+/// block by block with it.
+///
+/// # Errors
+/// As [`stack_block`], and a `prefix` with another number of rows than `x`.
+pub fn stack_beside_block<T: Copy>(
+    prefix: ArrayView2<'_, T>,
+    x: ArrayView2<'_, T>,
+    before: usize,
+    after: usize,
+    rows: Range<usize>,
+) -> Result<Array2<T>> {
+    if prefix.nrows() != x.nrows() {
         return Err(StackError::Window {
             detail: format!(
-                "rows {}..{} of a {}-frame input",
-                rows.start,
-                rows.end,
+                "the columns to keep have {} frames, those to stack {}",
+                prefix.nrows(),
                 x.nrows()
             ),
         });
     }
-    stack_rows(None, x, before, after, rows)
+    stack_rows(Some(prefix), x, before, after, rows)
 }
 
 /// Rows `rows` of `[prefix | x stacked over t-before ..= t+after]` in one allocation (the
@@ -121,6 +138,11 @@ fn stack_rows<T: Copy>(
             detail: format!(
                 "context of {before} frames before and {after} after; at most {MAX_CONTEXT} on each side"
             ),
+        });
+    }
+    if rows.is_empty() || rows.end > t_len {
+        return Err(StackError::Window {
+            detail: format!("rows {}..{} of a {t_len}-frame input", rows.start, rows.end),
         });
     }
     let p = prefix.map_or(0, |v| v.ncols());

@@ -6,7 +6,7 @@ use crate::error::{Result, SystemError};
 use crate::system::System;
 use hms_nets::{predict_from, Inference, Network, SeqShape};
 use hms_post::VarianceRescaler;
-use hms_stack::{stack_block, stack_context, stack_context_beside};
+use hms_stack::{stack_beside_block, stack_block, stack_context, stack_context_beside};
 use hms_track::{Normaliser, Track};
 use ndarray::{s, Array2};
 
@@ -196,6 +196,49 @@ impl InputPipeline {
             None => Ok(base),
         }
     }
+
+    /// [`InputPipeline::inputs`] normalised with `norm` straight to the network's float32,
+    /// built 4096 rows at a time: the same values as `norm.apply_f32(&self.inputs(speech)?)`
+    /// without ever holding the inputs in float64 (for a 2-minute synthesis chunk of a
+    /// bottleneck system, 85 MB less at the peak).
+    ///
+    /// # Errors
+    /// As [`InputPipeline::inputs`], and a normaliser fitted on other columns.
+    pub fn inputs_f32(&self, speech: &Track, norm: &Normaliser) -> Result<Array2<f32>> {
+        // The column names (and their check against the normaliser's) from one frame.
+        let probe = self.inputs(&speech.slice_frames(0..1)?)?;
+        norm.apply_f32(&probe)?;
+        let bn = self
+            .bottleneck
+            .as_ref()
+            .map(|b| b.features(speech))
+            .transpose()?;
+        let n = speech.n_frames();
+        let mut out = Array2::<f32>::zeros((n, probe.n_dims()));
+        for start in (0..n).step_by(BN_CHUNK) {
+            let rows = start..(start + BN_CHUNK).min(n);
+            let block = match (&self.bottleneck, &bn, self.system) {
+                (Some(b), Some(z), System::DnnBn | System::DnnBlstmBn) => {
+                    stack_beside_block(speech.view(), z.view(), b.stack, b.stack, rows.clone())?
+                }
+                (None, None, System::Dnn) => {
+                    stack_block(speech.view(), self.context, self.context, rows.clone())?
+                }
+                (None, None, System::DnnBlstm) => {
+                    speech.view().slice(s![rows.clone(), ..]).to_owned()
+                }
+                _ => {
+                    return Err(SystemError::Input(format!(
+                        "{} with{} a bottleneck net",
+                        self.system,
+                        if self.bottleneck.is_some() { "" } else { "out" }
+                    )))
+                }
+            };
+            norm.apply_f32_into(block.view(), out.slice_mut(s![rows, ..]))?;
+        }
+        Ok(out)
+    }
 }
 
 /// One speaker's trained network with its normalisers, BLSTM inference and the training
@@ -264,16 +307,21 @@ impl SpeakerModel {
         self.predict_normalised(x, inference, 0)
     }
 
-    /// As [`SpeakerModel::predict`], taking the inputs (freed once converted to the
-    /// network's f32), for a piece of a recording that begins at its frame `first_frame`: a
-    /// BLSTM run in windows places them on the recording's grid, so the piece's frames far
-    /// enough from its ends are the whole recording's (streamed synthesis).
+    /// As [`SpeakerModel::predict`] from the speech features through `pipeline`
+    /// ([`InputPipeline::inputs_f32`]: the inputs exist only in the network's float32), for a
+    /// piece of a recording that begins at its frame `first_frame`: a BLSTM run in windows
+    /// places them on the recording's grid, so the piece's frames far enough from its ends are
+    /// the whole recording's (streamed synthesis).
     ///
     /// # Errors
-    /// As [`SpeakerModel::predict`].
-    pub fn predict_owned(&self, inputs: Track, first_frame: usize) -> Result<Array2<f64>> {
-        let x = self.input_norm.apply_f32(&inputs)?;
-        drop(inputs);
+    /// As [`SpeakerModel::predict`] and [`InputPipeline::inputs_f32`].
+    pub fn predict_speech(
+        &self,
+        pipeline: &InputPipeline,
+        speech: &Track,
+        first_frame: usize,
+    ) -> Result<Array2<f64>> {
+        let x = pipeline.inputs_f32(speech, &self.input_norm)?;
         self.predict_normalised(x, self.inference, first_frame)
     }
 

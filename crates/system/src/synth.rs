@@ -251,12 +251,14 @@ impl SystemBundle {
         } else {
             0
         };
+        // Saturating: the parts are validated when loaded, but a sum must not wrap.
         let halo = FRONTEND_HALO
-            + self.pipeline().reach()
-            + recurrent_halo
-            + self
-                .inversion()
-                .map_or(0, |m| m.reach().unwrap_or(opts.blstm_halo));
+            .saturating_add(self.pipeline().reach())
+            .saturating_add(recurrent_halo)
+            .saturating_add(
+                self.inversion()
+                    .map_or(0, |m| m.reach().unwrap_or(opts.blstm_halo)),
+            );
         // The sample buffer never holds more than a chunk, its two halos and the piece last
         // pushed: reserved once at that size (2 s of margin for the piece), instead of growing
         // by doubling to twice as much.
@@ -369,10 +371,11 @@ impl Synthesiser<'_> {
         )?;
         let speech = self.bundle.speech_features_from(&acoustic, first)?;
         drop(acoustic);
-        let inputs = self.bundle.pipeline().inputs(&speech)?;
+        // The peak memory of a chunk is its forward pass: its inputs exist only in f32.
+        let raw = self
+            .model
+            .predict_speech(self.bundle.pipeline(), &speech, first)?;
         drop(speech);
-        // The peak memory of a chunk is its forward pass: nothing else of it stays alive.
-        let raw = self.model.predict_owned(inputs, first)?;
         let (a, b) = (self.done - first, end - first);
         if b > raw.nrows() {
             return Err(SystemError::Input(format!(

@@ -295,6 +295,48 @@ fn synthesis_from_audio_matches_the_scored_path_and_streams_without_seams() {
 }
 
 #[test]
+fn float32_inputs_built_in_blocks_equal_the_normalised_inputs() {
+    // Synthesis builds the speaker net's inputs block by block straight in f32; they must be
+    // the scored path's inputs normalised, bit for bit, for every system (over 4096 rows, so
+    // across blocks).
+    let w = world();
+    let r = w.corpus.iter().find(|r| r.id == "spk1_rec3").unwrap();
+    // The recording repeated to more than two blocks.
+    let reps = 9000 / r.speech.n_frames() + 1;
+    let views: Vec<_> = (0..reps).map(|_| r.speech.view()).collect();
+    let long = hms_track::Track::new(
+        ndarray::concatenate(ndarray::Axis(0), &views).unwrap(),
+        100.0,
+        r.speech.names().to_vec(),
+    )
+    .unwrap();
+    assert!(long.n_frames() > 2 * 4096);
+    for s in System::ALL {
+        let b = bundle(s);
+        let m = b.speaker("spk1").unwrap();
+        let speech = b.speech_features(&long).unwrap();
+        let want = m
+            .input_norm
+            .apply_f32(&b.pipeline().inputs(&speech).unwrap())
+            .unwrap();
+        let got = b.pipeline().inputs_f32(&speech, &m.input_norm).unwrap();
+        assert_eq!(got, want, "{s}");
+        // A normaliser of another system's inputs is refused, naming the mismatch.
+        let other = bundle(if s == System::Dnn {
+            System::DnnBn
+        } else {
+            System::Dnn
+        });
+        let e = b
+            .pipeline()
+            .inputs_f32(&speech, &other.speaker("spk1").unwrap().input_norm)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("columns"), "{s}: {e}");
+    }
+}
+
+#[test]
 fn synthesis_refuses_bad_input_clearly() {
     let b = bundle(System::Dnn);
     let e = b

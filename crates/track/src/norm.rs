@@ -2,7 +2,7 @@
 
 use crate::error::{Result, TrackError};
 use crate::track::{check_finite, names_differ, validate_names, Track};
-use ndarray::{Array1, Array2, ArrayView2, Axis};
+use ndarray::{Array1, Array2, ArrayView2, ArrayViewMut2, Axis};
 use serde::{Deserialize, Serialize};
 
 /// Columns whose standard deviation is at most this are treated as constant (std set to 1).
@@ -220,8 +220,32 @@ impl Normaliser {
     pub fn apply_f32(&self, track: &Track) -> Result<Array2<f32>> {
         self.check_names(track)?;
         let x = track.view();
-        self.check(x.ncols())?;
         let mut out = Array2::<f32>::zeros(x.dim());
+        self.apply_f32_into(x, out.view_mut())?;
+        Ok(out)
+    }
+
+    /// [`Normaliser::apply_f32`] of a bare matrix (frames x the fitted columns) into `out`, a
+    /// block of a larger float32 matrix (callers that build the networks' inputs block by
+    /// block never hold them in float64).
+    ///
+    /// # Errors
+    /// A column count that differs from the fitted one, or an `out` of another shape.
+    pub fn apply_f32_into(
+        &self,
+        x: ArrayView2<'_, f64>,
+        mut out: ArrayViewMut2<'_, f32>,
+    ) -> Result<()> {
+        self.check(x.ncols())?;
+        if out.dim() != x.dim() {
+            return Err(TrackError::Normaliser {
+                detail: format!(
+                    "output block is {:?}, the input {:?} (frames, columns)",
+                    out.dim(),
+                    x.dim()
+                ),
+            });
+        }
         for (mut o, r) in out.rows_mut().into_iter().zip(x.rows()) {
             for ((o, &v), (m, s)) in o
                 .iter_mut()
@@ -231,7 +255,7 @@ impl Normaliser {
                 *o = ((v - m) / s) as f32;
             }
         }
-        Ok(out)
+        Ok(())
     }
 
     /// Undoes [`Normaliser::apply`].
