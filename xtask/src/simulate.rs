@@ -130,6 +130,22 @@ pub(crate) fn run_stats(a: &StatsArgs) -> Result<()> {
         second,
         cache.display()
     );
+    let reports: Vec<_> = corpus
+        .iter()
+        .filter_map(|r| r.ema_report.as_ref().map(|e| (r, e)))
+        .collect();
+    if !reports.is_empty() {
+        let filled: usize = reports.iter().map(|(_, e)| e.filled_samples()).sum();
+        let breaks: usize = reports.iter().map(|(_, e)| e.break_frames).sum();
+        let (worst, longest) = reports
+            .iter()
+            .map(|(r, e)| (r.id.as_str(), e.longest_gap()))
+            .fold(("-", 0.0f64), |a, b| if b.1 > a.1 { b } else { a });
+        println!(
+            "measured EMA: {} recordings, {breaks} break frames in the sources, {filled} samples filled over all channels, longest filled gap {longest:.3} s ({worst})",
+            reports.len()
+        );
+    }
     println!("| speaker | frame-wise linear: local CCA (global) | +-1 s context linear: local CCA (global) |");
     println!("|---|---|---|");
     for spk in m.speakers() {

@@ -60,6 +60,9 @@ pub struct LoadedRecording {
     /// The measured articulator track (the 12 EMA coordinates, mm, 100 Hz) if the manifest
     /// gives one, aligned; join it with `hms_speech::join_ema` for the paper's 52 columns.
     pub ema: Option<Track>,
+    /// What reading the measured EMA did (source rate, channels, the gaps it filled), if the
+    /// manifest gives an EMA file.
+    pub ema_report: Option<hms_speech::EmaReport>,
     /// Head motion (9 columns), aligned.
     pub head: Track,
     /// Frames cut from the (start, end) of the speech track by the alignment.
@@ -146,7 +149,7 @@ fn speech_track(r: &Recording, fe: &Frontend) -> Result<Track> {
 /// EST track (ASCII or binary, MNGU0's format) or a `.npy` matrix with its sidecar, channels
 /// found by name, short gaps filled, resampled to 100 Hz (`hms_speech::read_ema`). It must
 /// cover the audio to within `hms_speech::EMA_COVERAGE_TOLERANCE_S` (0.05 s) at each end.
-fn ema_track(r: &Recording) -> Result<Option<Track>> {
+fn ema_track(r: &Recording) -> Result<Option<(Track, hms_speech::EmaReport)>> {
     let Some(p) = &r.ema else {
         return Ok(None);
     };
@@ -154,16 +157,17 @@ fn ema_track(r: &Recording) -> Result<Option<Track>> {
         id: r.id.clone(),
         detail: format!("EMA {}: {d}", p.display()),
     };
-    let (t, _report) = hms_speech::read_ema(p, &hms_speech::EmaConfig::default())
+    let (t, report) = hms_speech::read_ema(p, &hms_speech::EmaConfig::default())
         .map_err(|e| err(e.to_string()))?;
-    let wav = hound::WavReader::open(&r.audio).map_err(|e| CorpusError::Recording {
-        id: r.id.clone(),
-        detail: format!("audio {}: {e}", r.audio.display()),
-    })?;
-    let audio_seconds = f64::from(wav.duration()) / f64::from(wav.spec().sample_rate);
+    let wav =
+        hms_speech::WavStream::open(&r.audio, r.channel).map_err(|e| CorpusError::Recording {
+            id: r.id.clone(),
+            detail: format!("audio: {e}"),
+        })?;
+    let audio_seconds = wav.frames() as f64 / f64::from(wav.rate());
     hms_speech::check_ema_covers(&t, audio_seconds)
         .map_err(|e| err(format!("{e} (audio {})", r.audio.display())))?;
-    Ok(Some(t))
+    Ok(Some((t, report)))
 }
 
 fn head_track(r: &Recording, rate: f64) -> Result<Track> {
@@ -207,7 +211,10 @@ pub fn load_recording(r: &Recording, cfg: &LoadConfig) -> Result<LoadedRecording
     );
     let (speech, ss) = s_res?;
     let (head, hsrc) = h_res?;
-    let ema = ema_track(r)?;
+    let (ema, ema_report) = match ema_track(r)? {
+        Some((t, rep)) => (Some(t), Some(rep)),
+        None => (None, None),
+    };
     // The mocap clock starts `offset` seconds into the audio.
     let head = Track::with_start(
         head.data().clone(),
@@ -239,6 +246,7 @@ pub fn load_recording(r: &Recording, cfg: &LoadConfig) -> Result<LoadedRecording
         split: r.split,
         speech: speech_a,
         ema: ema_a,
+        ema_report,
         head: head_a,
         trimmed_speech: al.trimmed[0],
         trimmed_head: al.trimmed[1],

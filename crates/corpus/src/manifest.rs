@@ -575,9 +575,10 @@ fn read_recording(
     let ema = ema_s.as_ref().map(|e| base.join(e));
     if let Some(audio) = &audio {
         let l = f.item_line("audio");
-        match hound::WavReader::open(audio) {
+        // The reader synthesis and loading use (RIFF walk, piped files), not hound's own.
+        match hms_speech::WavStream::open(audio, 0) {
             Ok(w) => {
-                let ch = w.spec().channels as usize;
+                let ch = w.channels();
                 let want = channel.flatten().unwrap_or(0);
                 if want >= ch {
                     let l = f.item_line("channel");
@@ -590,7 +591,7 @@ fn read_recording(
                     );
                 }
             }
-            Err(e) => f.problem(l, format!("audio {}: {e}", audio.display())),
+            Err(e) => f.problem(l, format!("audio: {e}")),
         }
     }
     if let Some(mocap) = &mocap {

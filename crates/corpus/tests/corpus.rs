@@ -112,6 +112,10 @@ fn head_track_from_markers_matches_ground_truth() {
         assert_eq!(rec.speech.n_dims(), 28, "acoustic columns");
         let ema = rec.ema.as_ref().expect("EMA loaded");
         assert_eq!((ema.n_dims(), ema.n_frames()), (12, rec.head.n_frames()));
+        // What reading it did travels with it: the simulated EMA is gap-free at 100 Hz.
+        let rep = rec.ema_report.as_ref().expect("EMA report");
+        assert_eq!((rep.channels.len(), rep.filled_samples()), (12, 0));
+        assert_eq!(rep.source_rate, 100.0);
         assert_eq!(rec.speech.n_frames(), rec.head.n_frames());
     }
 }
