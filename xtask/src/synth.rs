@@ -156,7 +156,12 @@ pub(crate) fn run(args: &Args) -> Result<()> {
             args.blstm_halo_seconds
         );
     }
-    let bundle = SystemBundle::load(&args.model)?;
+    // Only the chosen speaker's network is read (the others' are 13 MB each at paper size).
+    let bundle = match &args.speaker {
+        Some(s) => SystemBundle::load_speaker(&args.model, s)
+            .with_context(|| format!("{}", args.model.display()))?,
+        None => SystemBundle::load(&args.model)?,
+    };
     let speaker = match &args.speaker {
         Some(s) => s.clone(),
         None => match bundle.speakers().as_slice() {

@@ -388,6 +388,20 @@ impl SystemBundle {
     /// # Errors
     /// [`SystemError::Bundle`] naming the file and what is wrong.
     pub fn load(dir: &Path) -> Result<Self> {
+        Self::load_only(dir, None)
+    }
+
+    /// [`SystemBundle::load`] keeping one speaker's network: the others' files are neither
+    /// read nor checked (a paper-size speaker net is 13 MB, and synthesis uses one).
+    ///
+    /// # Errors
+    /// As [`SystemBundle::load`], and [`SystemError::UnknownSpeaker`] (listing the bundle's
+    /// speakers) for a speaker it does not have.
+    pub fn load_speaker(dir: &Path, speaker: &str) -> Result<Self> {
+        Self::load_only(dir, Some(speaker))
+    }
+
+    fn load_only(dir: &Path, only: Option<&str>) -> Result<Self> {
         let mpath = dir.join(MANIFEST);
         if !dir.is_dir() {
             return Err(bundle_err(
@@ -537,8 +551,25 @@ impl SystemBundle {
         let pipeline = InputPipeline::new(system, m.config.context, bottleneck)
             .map_err(|e| bundle_err(&mpath, e.to_string()))?;
         let width = pipeline.width(speech);
+        if let Some(want) = only {
+            if !m.speakers.contains_key(want) {
+                return Err(SystemError::UnknownSpeaker {
+                    speaker: want.to_string(),
+                    available: m
+                        .speakers
+                        .keys()
+                        .map(String::as_str)
+                        .collect::<Vec<_>>()
+                        .join(", "),
+                });
+            }
+        }
         let mut speakers = BTreeMap::new();
-        for (id, e) in &m.speakers {
+        for (id, e) in m
+            .speakers
+            .iter()
+            .filter(|(id, _)| only.is_none_or(|w| w == id.as_str()))
+        {
             let p = dir.join(&e.model.file);
             let mf = read_model(&e.model)?;
             let want = m.config.speaker_net(system, width)?;

@@ -282,6 +282,7 @@ impl SystemBundle {
             buf_start: 0,
             done: 0,
             raw: Vec::new(),
+            pending: None,
             speaker: speaker.to_string(),
         })
     }
@@ -302,7 +303,52 @@ pub struct Synthesiser<'a> {
     done: usize,
     /// Raw angles of the frames computed so far, flat frames x 3.
     raw: Vec<f64>,
+    /// The last chunk's speech features, waiting for the networks: they run while the next
+    /// chunk's front-end does (see `compute`).
+    pending: Option<Pending>,
     speaker: String,
+}
+
+/// A chunk's speech features and the frames of it to keep.
+#[derive(Debug)]
+struct Pending {
+    speech: Track,
+    first: usize,
+    keep: std::ops::Range<usize>,
+}
+
+/// The front-end and inversion of the 16 kHz samples `samples`, whose first frame is global
+/// frame `first`.
+fn chunk_features(
+    bundle: &SystemBundle,
+    frontend: &Frontend,
+    samples: &[f64],
+    first: usize,
+) -> Result<Track> {
+    let feats = frontend.extract(samples, RATE)?;
+    // Sub-buffer frame k is global frame first + k.
+    let acoustic = Track::with_start(
+        feats.data().clone(),
+        100.0,
+        first as f64 / 100.0,
+        feats.names().to_vec(),
+    )?;
+    drop(feats);
+    bundle.speech_features_from(&acoustic, first)
+}
+
+/// The raw angles of the frames `p.keep` of a chunk (the peak memory of a chunk is this
+/// forward pass: its inputs exist only in f32).
+fn chunk_angles(bundle: &SystemBundle, model: &SpeakerModel, p: &Pending) -> Result<Vec<f64>> {
+    let raw = model.predict_speech(bundle.pipeline(), &p.speech, p.first)?;
+    if p.keep.end > raw.nrows() {
+        return Err(SystemError::Input(format!(
+            "internal framing: {} frames computed, {} needed",
+            raw.nrows(),
+            p.keep.end
+        )));
+    }
+    Ok(raw.slice(s![p.keep.clone(), ..]).iter().copied().collect())
 }
 
 impl std::fmt::Debug for Synthesiser<'_> {
@@ -348,8 +394,10 @@ impl Synthesiser<'_> {
         Ok(())
     }
 
-    /// Computes frames `self.done..end` from the buffered samples; `last` when the buffer
-    /// ends where the recording does.
+    /// Computes the speech features of frames `self.done..end` from the buffered samples
+    /// (`last` when the buffer ends where the recording does) while the networks run on the
+    /// previous chunk's: the two halves share the cores, so that the serial parts of one
+    /// (stacking, normalising, the recurrent steps' tail) leave the other core to the other.
     fn compute(&mut self, end: usize, last: bool) -> Result<()> {
         let first = self.done.saturating_sub(self.halo);
         let s0 = first * HOP;
@@ -359,36 +407,39 @@ impl Synthesiser<'_> {
         } else {
             ((end + self.halo) * HOP + 200).min(buf_end)
         };
-        let lo = s0 - self.buf_start;
-        let hi = s1 - self.buf_start;
-        let feats = self.frontend.extract(&self.buf[lo..hi], RATE)?;
-        // Sub-buffer frame k is global frame first + k.
-        let acoustic = Track::with_start(
-            feats.data().clone(),
-            100.0,
-            first as f64 / 100.0,
-            feats.names().to_vec(),
-        )?;
-        let speech = self.bundle.speech_features_from(&acoustic, first)?;
-        drop(acoustic);
-        // The peak memory of a chunk is its forward pass: its inputs exist only in f32.
-        let raw = self
-            .model
-            .predict_speech(self.bundle.pipeline(), &speech, first)?;
-        drop(speech);
-        let (a, b) = (self.done - first, end - first);
-        if b > raw.nrows() {
-            return Err(SystemError::Input(format!(
-                "internal framing: {} frames computed, {b} needed",
-                raw.nrows()
-            )));
+        let samples = &self.buf[s0 - self.buf_start..s1 - self.buf_start];
+        let (bundle, model, frontend) = (self.bundle, self.model, &self.frontend);
+        let prev = self.pending.take();
+        let (angles, speech) = rayon::join(
+            || {
+                prev.as_ref()
+                    .map(|p| chunk_angles(bundle, model, p))
+                    .transpose()
+            },
+            || chunk_features(bundle, frontend, samples, first),
+        );
+        if let Some(a) = angles? {
+            self.raw.extend(a);
         }
-        self.raw.extend(raw.slice(s![a..b, ..]).iter().copied());
+        self.pending = Some(Pending {
+            speech: speech?,
+            first,
+            keep: self.done - first..end - first,
+        });
         self.done = end;
         // Keep only the samples the next chunk's halo needs.
         let keep_from = (self.done.saturating_sub(self.halo) * HOP).max(self.buf_start);
         self.buf.drain(..keep_from - self.buf_start);
         self.buf_start = keep_from;
+        Ok(())
+    }
+
+    /// Runs the networks on the chunk still waiting for them.
+    fn flush(&mut self) -> Result<()> {
+        if let Some(p) = self.pending.take() {
+            let a = chunk_angles(self.bundle, self.model, &p)?;
+            self.raw.extend(a);
+        }
         Ok(())
     }
 
@@ -415,6 +466,7 @@ impl Synthesiser<'_> {
         if self.done < frames {
             self.compute(frames, true)?;
         }
+        self.flush()?;
         let raw = Array2::from_shape_vec((frames, 3), std::mem::take(&mut self.raw))
             .map_err(|e| SystemError::Input(format!("internal: {e}")))?;
         let y = self.bundle.post_process(&raw, &self.speaker, &self.opts)?;

@@ -171,6 +171,22 @@ fn bundles_round_trip_and_refuse_damage() {
         std::fs::write(&f, &bytes).unwrap();
     });
     assert!(e.contains("SHA-256"), "{e}");
+    // One speaker's net alone: the damaged spk2 file is not read for spk1, but is for spk2.
+    let q = dir.join("flipped");
+    let one = SystemBundle::load_speaker(&q, "spk1").unwrap();
+    assert_eq!(one.speakers(), ["spk1"]);
+    assert_eq!(one.speaker("spk1").unwrap(), b.speaker("spk1").unwrap());
+    let e = SystemBundle::load_speaker(&q, "spk2")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("speaker-spk2.hmsnet") && e.contains("SHA-256"),
+        "{e}"
+    );
+    let e = SystemBundle::load_speaker(&q, "nobody")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("nobody") && e.contains("spk1, spk2"), "{e}");
     let edit = |q: &Path, from: &str, to: &str| {
         let m = q.join("manifest.json");
         let t = std::fs::read_to_string(&m).unwrap();
