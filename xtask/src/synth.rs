@@ -42,7 +42,7 @@ pub(crate) struct Args {
     rate: Option<f64>,
     /// Seconds of audio per synthesis chunk (bounded memory for long audio: an hour through a
     /// paper-size system peaks below 300 MB with the default).
-    #[arg(long, default_value_t = 60.0)]
+    #[arg(long, default_value_t = 50.0)]
     chunk_seconds: f64,
     /// Seconds of extra context on each side of a chunk for a BLSTM run on whole sequences
     /// (its recurrent state carried across the seam; the inversion BLSTM gets as much again).

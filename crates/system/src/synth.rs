@@ -50,10 +50,10 @@ pub struct SynthOptions {
 }
 
 impl Default for SynthOptions {
-    /// Chunks of 1 minute, a 2 s BLSTM halo, the bundle's post-processing.
+    /// Chunks of 50 s, a 2 s BLSTM halo, the bundle's post-processing.
     fn default() -> Self {
         Self {
-            chunk_frames: 6_000,
+            chunk_frames: 5_000,
             blstm_halo: BLSTM_WHOLE_HALO,
             scale: 1.0,
             smooth_window: None,
