@@ -299,9 +299,10 @@ pub struct Synthesiser<'a> {
     /// 16 kHz samples from global sample `buf_start` on.
     buf: Vec<f64>,
     buf_start: usize,
-    /// Frames computed so far.
+    /// Frames whose speech features are computed (the last such chunk may still wait for its
+    /// networks, in `pending`).
     done: usize,
-    /// Raw angles of the frames computed so far, flat frames x 3.
+    /// Raw angles of the frames the networks have run on, flat frames x 3.
     raw: Vec<f64>,
     /// The last chunk's speech features, waiting for the networks: they run while the next
     /// chunk's front-end does (see `compute`).
@@ -362,7 +363,9 @@ impl std::fmt::Debug for Synthesiser<'_> {
 }
 
 impl Synthesiser<'_> {
-    /// Frames computed so far.
+    /// Frames taken in so far: their speech features are computed, and the networks have run
+    /// on all but the last chunk of them (which runs with the next chunk, or in
+    /// [`Synthesiser::finish`]).
     pub fn frames_done(&self) -> usize {
         self.done
     }
