@@ -569,12 +569,9 @@ fn sgd_folded_into_the_backward_pass_equals_a_separate_sgd_step() {
     }
 }
 
-#[test]
-fn windowed_inference_equals_running_each_window_alone() {
-    // The frame-wise layers before and after the BLSTM run once per frame over each group of
-    // 32 windows; every frame must still equal the output of its most central window run on
-    // its own. 50 windows make two groups.
-    use hms_nets::{predict_with, window_starts, SeqShape};
+/// 3 inputs -> 5 tanh -> BLSTM of 4 cells -> 6 tanh -> 2 linear: frame-wise layers on both
+/// sides of the recurrent one, as in the paper's nets (for the windowed-inference tests).
+fn dense_blstm_dense(seed: u64) -> Network<f64> {
     let cfg = NetConfig::new(
         3,
         vec![
@@ -594,7 +591,16 @@ fn windowed_inference_equals_running_each_window_alone() {
         ],
     )
     .unwrap();
-    let net = Network::<f64>::new(&cfg, 12).unwrap();
+    Network::<f64>::new(&cfg, seed).unwrap()
+}
+
+#[test]
+fn windowed_inference_equals_running_each_window_alone() {
+    // The frame-wise layers before and after the BLSTM run once per frame over each group of
+    // 32 windows; every frame must still equal the output of its most central window run on
+    // its own. 50 windows make two groups.
+    use hms_nets::{predict_with, window_starts, SeqShape};
+    let net = dense_blstm_dense(12);
     let mut rng = StdRng::seed_from_u64(13);
     let n = 1500;
     let x = Array2::from_shape_fn((n, 3), |_| rng.gen_range(-1.0..1.0));
@@ -651,22 +657,7 @@ fn a_piece_windowed_on_the_recording_grid_equals_the_whole_recording() {
     // frame of the piece's core equals the whole recording's output; windowed from the
     // piece's own start (the old behaviour, predict_with), frames differ.
     use hms_nets::{predict_from, predict_with, window_starts_from};
-    let cfg = NetConfig::new(
-        3,
-        vec![
-            LayerSpec::Dense {
-                units: 5,
-                act: Activation::Tanh,
-            },
-            LayerSpec::Blstm { cells: 4 },
-            LayerSpec::Dense {
-                units: 2,
-                act: Activation::Linear,
-            },
-        ],
-    )
-    .unwrap();
-    let net = Network::<f64>::new(&cfg, 5).unwrap();
+    let net = dense_blstm_dense(5);
     let mut rng = StdRng::seed_from_u64(17);
     let n = 2000;
     let x = Array2::from_shape_fn((n, 3), |_| rng.gen_range(-1.0..1.0));

@@ -18,10 +18,9 @@ enum Encoding {
     U8,
     /// Signed 16-bit little-endian.
     I16,
-    /// Signed 24-bit little-endian in 3 bytes.
+    /// Signed 24-bit little-endian: 3 bytes, or the low 3 of a 4-byte container (hound's
+    /// reading; the sample stride is the block's business).
     I24,
-    /// Signed 24-bit in the low 3 bytes of a 4-byte container (hound's reading).
-    I24In4,
     /// Signed 32-bit little-endian.
     I32,
     /// IEEE 32-bit float little-endian.
@@ -85,8 +84,7 @@ impl WavStream {
         let encoding = match (spec.sample_format, bits, bytes_per_sample) {
             (hound::SampleFormat::Int, 8, 1) => Encoding::U8,
             (hound::SampleFormat::Int, 16, 2) => Encoding::I16,
-            (hound::SampleFormat::Int, 24, 3) => Encoding::I24,
-            (hound::SampleFormat::Int, 24, 4) => Encoding::I24In4,
+            (hound::SampleFormat::Int, 24, 3 | 4) => Encoding::I24,
             (hound::SampleFormat::Int, 32, 4) => Encoding::I32,
             (hound::SampleFormat::Float, 32, 4) => Encoding::F32,
             (fmt, bits, bytes) => {
@@ -233,9 +231,8 @@ fn decode(
         Encoding::I16 => {
             out.extend(frames.map(|b| f64::from(i16::from_le_bytes([b[0], b[1]])) * scale))
         }
-        Encoding::I24 | Encoding::I24In4 => out.extend(frames.map(|b| {
-            // The low three bytes, the sign bit of the third extended (hound's reading of a
-            // 24-bit sample in 4 bytes too).
+        Encoding::I24 => out.extend(frames.map(|b| {
+            // The low three bytes, the sign bit of the third extended.
             (i32::from_le_bytes([0, b[0], b[1], b[2]]) >> 8) as f64 * scale
         })),
         Encoding::I32 => out.extend(

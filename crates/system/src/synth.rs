@@ -327,14 +327,9 @@ fn chunk_features(
     first: usize,
 ) -> Result<Track> {
     let feats = frontend.extract(samples, RATE)?;
+    let names = feats.names().to_vec();
     // Sub-buffer frame k is global frame first + k.
-    let acoustic = Track::with_start(
-        feats.data().clone(),
-        100.0,
-        first as f64 / 100.0,
-        feats.names().to_vec(),
-    )?;
-    drop(feats);
+    let acoustic = Track::with_start(feats.into_data(), 100.0, first as f64 / 100.0, names)?;
     bundle.speech_features_from(&acoustic, first)
 }
 
