@@ -70,6 +70,10 @@ pub(crate) struct Args {
     /// BLSTM windows per update (the paper: 1).
     #[arg(long)]
     batch_windows: Option<usize>,
+    /// Frames between the stacked bottleneck taps (the paper: 1, 41 contiguous frames; 5
+    /// spreads the same 41 taps over +-100 frames).
+    #[arg(long)]
+    bn_stack_step: Option<usize>,
     /// The two readings of "halved after 10 epochs": once (the default) or every-epoch.
     #[arg(long, value_parser = parse_halving)]
     lr_halving: Option<LrHalving>,
@@ -201,6 +205,9 @@ fn config(args: &Args, has_ema: bool) -> Result<SystemConfig> {
     if let Some(b) = args.batch_windows {
         cfg.train.batch_windows = b;
     }
+    if let Some(st) = args.bn_stack_step {
+        cfg.bottleneck.stack_step = st;
+    }
     cfg.ema = match args.ema.as_deref() {
         None if has_ema => EmaInput::Inversion,
         None | Some("none") => EmaInput::None,
@@ -211,7 +218,11 @@ fn config(args: &Args, has_ema: bool) -> Result<SystemConfig> {
         }
         Some(other) => bail!("--ema {other:?} is not one of inversion, truth, none"),
     };
-    if cfg.train != base.train || cfg.cells != base.cells || cfg.forget_bias != base.forget_bias {
+    if cfg.train != base.train
+        || cfg.cells != base.cells
+        || cfg.forget_bias != base.forget_bias
+        || cfg.bottleneck != base.bottleneck
+    {
         cfg.recipe = hms_system::Recipe::Custom;
     }
     cfg.check()?;

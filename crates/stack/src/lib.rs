@@ -72,7 +72,7 @@ pub const MAX_CONTEXT: usize = 1000;
 /// An input with no frames or columns, `before` or `after` above [`MAX_CONTEXT`], or an
 /// output too large to allocate (reported, not aborted on).
 pub fn stack_matrix(x: ArrayView2<'_, f64>, before: usize, after: usize) -> Result<Array2<f64>> {
-    stack_rows(None, x, before, after, 0..x.nrows())
+    stack_rows(None, x, before, after, 1, 0..x.nrows())
 }
 
 /// Rows `rows` of [`stack_matrix`] of `x`, for any copyable element type (the networks stack
@@ -89,7 +89,7 @@ pub fn stack_block<T: Copy>(
     after: usize,
     rows: Range<usize>,
 ) -> Result<Array2<T>> {
-    stack_rows(None, x, before, after, rows)
+    stack_rows(None, x, before, after, 1, rows)
 }
 
 /// Rows `rows` of `[prefix | x stacked over t-before ..= t+after]` (the matrix form of
@@ -105,6 +105,23 @@ pub fn stack_beside_block<T: Copy>(
     after: usize,
     rows: Range<usize>,
 ) -> Result<Array2<T>> {
+    stack_beside_block_strided(prefix, x, before, after, 1, rows)
+}
+
+/// [`stack_beside_block`] with taps every `step` frames: `x` is stacked at the offsets
+/// `-before * step, ..., -step, 0, step, ..., after * step` (`before + after + 1` taps reaching
+/// `before * step` frames back), the matrix form of [`stack_context_beside_strided`].
+///
+/// # Errors
+/// As [`stack_beside_block`], and a `step` of 0 or a reach above [`MAX_CONTEXT`].
+pub fn stack_beside_block_strided<T: Copy>(
+    prefix: ArrayView2<'_, T>,
+    x: ArrayView2<'_, T>,
+    before: usize,
+    after: usize,
+    step: usize,
+    rows: Range<usize>,
+) -> Result<Array2<T>> {
     if prefix.nrows() != x.nrows() {
         return Err(StackError::Window {
             detail: format!(
@@ -114,16 +131,17 @@ pub fn stack_beside_block<T: Copy>(
             ),
         });
     }
-    stack_rows(Some(prefix), x, before, after, rows)
+    stack_rows(Some(prefix), x, before, after, step, rows)
 }
 
-/// Rows `rows` of `[prefix | x stacked over t-before ..= t+after]` in one allocation (the
-/// prefix, if any, has as many rows as `x`; `rows` lies within them).
+/// Rows `rows` of `[prefix | x stacked over t-before*step ..= t+after*step every step frames]`
+/// in one allocation (the prefix, if any, has as many rows as `x`; `rows` lies within them).
 fn stack_rows<T: Copy>(
     prefix: Option<ArrayView2<'_, T>>,
     x: ArrayView2<'_, T>,
     before: usize,
     after: usize,
+    step: usize,
     rows: Range<usize>,
 ) -> Result<Array2<T>> {
     let (t_len, dims) = x.dim();
@@ -133,13 +151,19 @@ fn stack_rows<T: Copy>(
             columns: dims,
         });
     }
-    if before > MAX_CONTEXT || after > MAX_CONTEXT {
+    if step == 0 {
         return Err(StackError::Window {
-            detail: format!(
-                "context of {before} frames before and {after} after; at most {MAX_CONTEXT} on each side"
-            ),
+            detail: "a step of 0 frames between context taps; it must be >= 1".into(),
         });
     }
+    let reach = |taps: usize| taps.checked_mul(step).filter(|&r| r <= MAX_CONTEXT);
+    let (Some(reach_before), Some(_)) = (reach(before), reach(after)) else {
+        return Err(StackError::Window {
+            detail: format!(
+                "context of {before} taps before and {after} after, every {step} frames; at most {MAX_CONTEXT} frames on each side"
+            ),
+        });
+    };
     if rows.is_empty() || rows.end > t_len {
         return Err(StackError::Window {
             detail: format!("rows {}..{} of a {t_len}-frame input", rows.start, rows.end),
@@ -177,7 +201,7 @@ fn stack_rows<T: Copy>(
             buf.extend_from_slice(&pre[t * p..(t + 1) * p]);
         }
         for k in 0..n_off {
-            let src = (t as i64 + k as i64 - before as i64).clamp(0, last) as usize;
+            let src = (t as i64 + (k * step) as i64 - reach_before as i64).clamp(0, last) as usize;
             buf.extend_from_slice(&xs[src * dims..(src + 1) * dims]);
         }
     }
@@ -193,10 +217,12 @@ fn contiguous<'a, T: Copy>(v: ArrayView2<'a, T>) -> Cow<'a, [T]> {
     }
 }
 
-/// The column names of `track` stacked over `-before..=after`, offset-major.
-fn stacked_names(track: &Track, before: usize, after: usize) -> Vec<String> {
+/// The column names of `track` stacked over taps `-before..=after` every `step` frames,
+/// offset-major.
+fn stacked_names(track: &Track, before: usize, after: usize, step: usize) -> Vec<String> {
     let mut names = Vec::with_capacity(track.n_dims() * (before + after + 1));
-    for off in -(before as i64)..=(after as i64) {
+    for k in -(before as i64)..=(after as i64) {
+        let off = k * step as i64;
         names.extend(track.names().iter().map(|n| context_name(n, off)));
     }
     names
@@ -217,7 +243,7 @@ pub fn context_name(name: &str, offset: i64) -> String {
 /// An empty track.
 pub fn stack_context(track: &Track, before: usize, after: usize) -> Result<Track> {
     let data = stack_matrix(track.view(), before, after)?;
-    let names = stacked_names(track, before, after);
+    let names = stacked_names(track, before, after, 1);
     Ok(Track::with_start(data, track.rate(), track.start(), names)?)
 }
 
@@ -234,6 +260,23 @@ pub fn stack_context_beside(
     track: &Track,
     before: usize,
     after: usize,
+) -> Result<Track> {
+    stack_context_beside_strided(prefix, track, before, after, 1)
+}
+
+/// [`stack_context_beside`] with taps every `step` frames: `track` is stacked at the offsets
+/// `-before * step ..= after * step` in steps of `step` (`before + after + 1` taps; columns
+/// named `{name}@{offset}` in frames, `z3@-10`, `z3@-5`, `z3@0`, ...). A wider reach for
+/// the same number of columns: `step = 1` is [`stack_context_beside`].
+///
+/// # Errors
+/// As [`stack_context_beside`], and a `step` of 0 or a reach above [`MAX_CONTEXT`] frames.
+pub fn stack_context_beside_strided(
+    prefix: &Track,
+    track: &Track,
+    before: usize,
+    after: usize,
+    step: usize,
 ) -> Result<Track> {
     if !prefix.same_grid(track) {
         return Err(StackError::Track(TrackError::GridMismatch {
@@ -253,10 +296,11 @@ pub fn stack_context_beside(
         track.view(),
         before,
         after,
+        step,
         0..track.n_frames(),
     )?;
     let mut names = prefix.names().to_vec();
-    names.extend(stacked_names(track, before, after));
+    names.extend(stacked_names(track, before, after, step));
     Ok(Track::with_start(out, track.rate(), track.start(), names)?)
 }
 

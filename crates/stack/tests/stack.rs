@@ -122,3 +122,54 @@ fn stacking_beside_a_prefix_equals_concatenating_the_stack() {
     assert!(e.to_string().contains("56 frames"), "{e}");
     assert!(stack_context_beside(&speech, &bn, 1001, 0).is_err());
 }
+
+#[test]
+fn strided_taps_reach_further_with_the_same_columns() {
+    let (speech, bn) = (track(57, 5), track(57, 3));
+    // Step 1 is the contiguous stacking.
+    assert_eq!(
+        hms_stack::stack_context_beside_strided(&speech, &bn, 4, 4, 1).unwrap(),
+        stack_context_beside(&speech, &bn, 4, 4).unwrap()
+    );
+    for (before, after, step) in [(2, 2, 5), (3, 1, 4), (20, 20, 5), (0, 2, 7)] {
+        let s = hms_stack::stack_context_beside_strided(&speech, &bn, before, after, step).unwrap();
+        assert_eq!(s.n_dims(), 5 + 3 * (before + after + 1));
+        // Tap k holds frame t + (k - before) * step, clamped to the ends; named in frames.
+        for k in 0..before + after + 1 {
+            let off = (k as i64 - before as i64) * step as i64;
+            assert_eq!(s.names()[5 + 3 * k + 1], hms_stack::context_name("f1", off));
+            for t in 0..57 {
+                let src = (t as i64 + off).clamp(0, 56) as usize;
+                for j in 0..3 {
+                    assert_eq!(s.data()[[t, 5 + 3 * k + j]], bn.data()[[src, j]]);
+                }
+            }
+        }
+        // The block form gives the same rows.
+        let block = hms_stack::stack_beside_block_strided(
+            speech.view(),
+            bn.view(),
+            before,
+            after,
+            step,
+            10..30,
+        )
+        .unwrap();
+        assert_eq!(block, s.data().slice(ndarray::s![10..30, ..]));
+    }
+    assert_eq!(
+        hms_stack::stack_context_beside_strided(&speech, &bn, 2, 2, 5)
+            .unwrap()
+            .names()[5],
+        "f0@-10"
+    );
+    // A step of 0 and a reach beyond MAX_CONTEXT frames are named errors.
+    let e = hms_stack::stack_context_beside_strided(&speech, &bn, 2, 2, 0).unwrap_err();
+    assert!(e.to_string().contains("step of 0"), "{e}");
+    let e = hms_stack::stack_context_beside_strided(&speech, &bn, 201, 0, 5).unwrap_err();
+    assert!(e.to_string().contains("at most 1000 frames"), "{e}");
+    assert!(hms_stack::stack_context_beside_strided(&speech, &bn, 200, 200, 5).is_ok());
+    assert!(
+        hms_stack::stack_context_beside_strided(&speech, &bn, usize::MAX, 0, usize::MAX).is_err()
+    );
+}

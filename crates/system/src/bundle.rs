@@ -59,6 +59,18 @@ struct BottleneckEntry {
     context: usize,
     tap: usize,
     stack: usize,
+    /// Absent (1) in bundles written before strided stacking existed, and when 1.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    stack_step: usize,
+}
+
+fn one() -> usize {
+    1
+}
+
+#[allow(clippy::trivially_copy_pass_by_ref)] // serde's skip_serializing_if passes a reference
+fn is_one(v: &usize) -> bool {
+    *v == 1
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -175,6 +187,15 @@ impl SystemBundle {
             speech_columns.clone(),
         )?;
         if let Some(b) = pipeline.bottleneck() {
+            let c = &config.bottleneck;
+            if (b.context, b.tap, b.stack, b.stack_step)
+                != (config.context, c.position, c.stack, c.stack_step)
+            {
+                return Err(SystemError::Input(format!(
+                    "the bottleneck stage's context {} / tap {} / stack {} / stack step {} differ from the configuration's {} / {} / {} / {}",
+                    b.context, b.tap, b.stack, b.stack_step, config.context, c.position, c.stack, c.stack_step
+                )));
+            }
             if b.input_norm.names() != speech_columns.as_slice() {
                 return Err(SystemError::Input(format!(
                     "the bottleneck net was trained on {} speech columns, the system declares {}",
@@ -188,8 +209,17 @@ impl SystemBundle {
             s.check()
                 .map_err(|e| SystemError::Input(format!("speaker {id}: {e}")))?;
             if s.input_norm.names() != inputs.names() {
+                let first = s
+                    .input_norm
+                    .names()
+                    .iter()
+                    .zip(inputs.names())
+                    .find(|(a, b)| a != b)
+                    .map_or(String::new(), |(a, b)| {
+                        format!(" (column {a:?} where the pipeline has {b:?})")
+                    });
                 return Err(SystemError::Input(format!(
-                    "speaker {id}: the network was trained on {} input columns, the {} pipeline gives {}",
+                    "speaker {id}: the network was trained on {} input columns, the {} pipeline gives {}{first}",
                     s.input_norm.names().len(),
                     pipeline.system(),
                     inputs.n_dims()
@@ -320,6 +350,7 @@ impl SystemBundle {
                         context: b.context,
                         tap: b.tap,
                         stack: b.stack,
+                        stack_step: b.stack_step,
                     })
                 }
                 None => None,
@@ -516,12 +547,13 @@ impl SystemBundle {
                 if b.context != m.config.context
                     || b.tap != m.config.bottleneck.position
                     || b.stack != m.config.bottleneck.stack
+                    || b.stack_step != m.config.bottleneck.stack_step
                 {
                     return Err(bundle_err(
                         &mpath,
                         format!(
-                            "bottleneck context {} / tap {} / stack {} differ from the configuration's {} / {} / {}",
-                            b.context, b.tap, b.stack, m.config.context, m.config.bottleneck.position, m.config.bottleneck.stack
+                            "bottleneck context {} / tap {} / stack {} / stack step {} differ from the configuration's {} / {} / {} / {}",
+                            b.context, b.tap, b.stack, b.stack_step, m.config.context, m.config.bottleneck.position, m.config.bottleneck.stack, m.config.bottleneck.stack_step
                         ),
                     ));
                 }
@@ -532,6 +564,7 @@ impl SystemBundle {
                     context: b.context,
                     tap: b.tap,
                     stack: b.stack,
+                    stack_step: b.stack_step,
                 })
             }
             (None, false) => None,

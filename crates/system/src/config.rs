@@ -46,8 +46,32 @@ pub struct BottleneckConfig {
     pub hidden_layers: usize,
     /// Which hidden layer is the bottleneck, 0-based (2: the third); its output is tapped.
     pub position: usize,
-    /// Bottleneck features are stacked over `t-stack..t+stack` (20: 41 frames).
+    /// Bottleneck features are stacked over `stack` taps on either side of `t` (20: 41
+    /// frames).
     pub stack: usize,
+    /// Frames between two stacked taps (1, the paper's: contiguous frames). With a step of
+    /// `s` the taps are `t - stack * s, ..., t - s, t, t + s, ..., t + stack * s`: a reach of
+    /// `stack * s` frames for the same `2 * stack + 1` taps and input columns. Left out of
+    /// the serialised form when 1, so configurations and bundles written before it existed
+    /// read unchanged.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub stack_step: usize,
+}
+
+fn one() -> usize {
+    1
+}
+
+#[allow(clippy::trivially_copy_pass_by_ref)] // serde's skip_serializing_if passes a reference
+fn is_one(v: &usize) -> bool {
+    *v == 1
+}
+
+impl BottleneckConfig {
+    /// Frames the stacked bottleneck features reach on either side (`stack * stack_step`).
+    pub fn reach(&self) -> usize {
+        self.stack.saturating_mul(self.stack_step)
+    }
 }
 
 /// How a BLSTM system runs over a whole recording.
@@ -238,6 +262,7 @@ impl SystemConfig {
                 hidden_layers: 4,
                 position: 2,
                 stack: 20,
+                stack_step: 1,
             },
             train: TrainConfig {
                 seed: 2016,
@@ -334,6 +359,20 @@ impl SystemConfig {
         size("bottleneck.units", self.bottleneck.units, 1)?;
         size("bottleneck.hidden_layers", self.bottleneck.hidden_layers, 1)?;
         size("bottleneck.stack", self.bottleneck.stack, 0)?;
+        size("bottleneck.stack_step", self.bottleneck.stack_step, 1)?;
+        if self.bottleneck.reach() > hms_stack::MAX_CONTEXT {
+            return Err(SystemError::config(
+                "bottleneck.stack_step",
+                self.bottleneck.stack_step,
+                format!(
+                    "{} taps every {} frames reach {} frames; at most {} on each side",
+                    self.bottleneck.stack,
+                    self.bottleneck.stack_step,
+                    self.bottleneck.reach(),
+                    hms_stack::MAX_CONTEXT
+                ),
+            ));
+        }
         if self.bottleneck.position >= self.bottleneck.hidden_layers {
             return Err(SystemError::config(
                 "bottleneck.position",

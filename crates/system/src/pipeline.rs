@@ -6,7 +6,10 @@ use crate::error::{Result, SystemError};
 use crate::system::System;
 use hms_nets::{predict_from, Inference, Network, SeqShape};
 use hms_post::VarianceRescaler;
-use hms_stack::{stack_beside_block, stack_block, stack_context, stack_context_beside};
+use hms_stack::{
+    stack_beside_block_strided, stack_block, stack_context, stack_context_beside_strided,
+    MAX_CONTEXT,
+};
 use hms_track::{Normaliser, Track};
 use ndarray::{s, Array2};
 
@@ -19,7 +22,8 @@ pub(crate) fn to_f32(x: &Array2<f64>) -> Array2<f32> {
 }
 
 /// The bottleneck stage: a net trained on all speakers, whose tapped layer's activations
-/// are stacked over `t-stack..t+stack` and joined to the speech features.
+/// are stacked over `stack` taps either side of `t`, `stack_step` frames apart, and joined to
+/// the speech features.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Bottleneck {
     /// The bottleneck net (input: z-normalised speech stacked over `t-context..t+context`).
@@ -32,8 +36,10 @@ pub struct Bottleneck {
     pub context: usize,
     /// The layer whose output is the bottleneck feature (0-based).
     pub tap: usize,
-    /// Context of the stacked bottleneck features.
+    /// Taps of the stacked bottleneck features on either side of the frame.
     pub stack: usize,
+    /// Frames between two taps (1: contiguous frames, the paper's).
+    pub stack_step: usize,
 }
 
 impl Bottleneck {
@@ -51,6 +57,12 @@ impl Bottleneck {
                 "the bottleneck net takes {} inputs, its normaliser has {speech} speech columns x {frames} context frames = {}",
                 cfg.input(),
                 speech * frames
+            )));
+        }
+        if self.stack_step == 0 || self.stack.saturating_mul(self.stack_step) > MAX_CONTEXT {
+            return Err(SystemError::Input(format!(
+                "bottleneck features stacked over {} taps every {} frames: the step must be >= 1 and the reach at most {MAX_CONTEXT} frames",
+                self.stack, self.stack_step
             )));
         }
         if self.tap + 1 >= cfg.layers().len() {
@@ -168,7 +180,7 @@ impl InputPipeline {
     /// How many frames of speech features on each side an input frame depends on.
     pub fn reach(&self) -> usize {
         match (&self.bottleneck, self.system) {
-            (Some(b), _) => b.context + b.stack,
+            (Some(b), _) => b.context + b.stack * b.stack_step,
             (None, System::Dnn) => self.context,
             (None, _) => 0,
         }
@@ -187,11 +199,12 @@ impl InputPipeline {
             speech.clone()
         };
         match &self.bottleneck {
-            Some(b) => Ok(stack_context_beside(
+            Some(b) => Ok(stack_context_beside_strided(
                 &base,
                 &b.features(speech)?,
                 b.stack,
                 b.stack,
+                b.stack_step,
             )?),
             None => Ok(base),
         }
@@ -219,7 +232,14 @@ impl InputPipeline {
             let rows = start..(start + BN_CHUNK).min(n);
             let block = match (&self.bottleneck, &bn, self.system) {
                 (Some(b), Some(z), System::DnnBn | System::DnnBlstmBn) => {
-                    stack_beside_block(speech.view(), z.view(), b.stack, b.stack, rows.clone())?
+                    stack_beside_block_strided(
+                        speech.view(),
+                        z.view(),
+                        b.stack,
+                        b.stack,
+                        b.stack_step,
+                        rows.clone(),
+                    )?
                 }
                 (None, None, System::Dnn) => {
                     stack_block(speech.view(), self.context, self.context, rows.clone())?

@@ -178,6 +178,29 @@ struct StoredNet {
     inference: Option<InferenceChoice>,
 }
 
+/// The part of the bottleneck configuration the bottleneck net's training step is keyed on:
+/// its fields as they were before `stack_step` existed (which only changes how its features
+/// are stacked afterwards), serialised the same way, so that a run with another step reuses
+/// the stored bottleneck net.
+#[derive(Serialize)]
+struct BottleneckNetKey {
+    units: usize,
+    hidden_layers: usize,
+    position: usize,
+    stack: usize,
+}
+
+impl BottleneckNetKey {
+    fn of(b: &crate::config::BottleneckConfig) -> Self {
+        BottleneckNetKey {
+            units: b.units,
+            hidden_layers: b.hidden_layers,
+            position: b.position,
+            stack: b.stack,
+        }
+    }
+}
+
 /// Version of the stored-step encoding (part of every key).
 const STEP_VERSION: &str = "hmsynth-step-1";
 
@@ -808,7 +831,7 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
         kh.json(&(
             cfg.hidden,
             cfg.context,
-            cfg.bottleneck,
+            BottleneckNetKey::of(&cfg.bottleneck),
             cfg.train,
             cfg.ema,
             &speech_columns,
@@ -866,6 +889,7 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
             context: cfg.context,
             tap: cfg.bottleneck.position,
             stack: cfg.bottleneck.stack,
+            stack_step: cfg.bottleneck.stack_step,
         };
         b.check()?;
         (Some(b), Some(summary))

@@ -246,12 +246,14 @@ fn synthesis_from_audio_matches_the_scored_path_and_streams_without_seams() {
             .iter()
             .fold(0.0f64, |e, v| e.max(v.abs()));
         let scale = whole.data().iter().fold(0.0f64, |e, v| e.max(v.abs()));
-        // Feed-forward systems: float rounding only. BLSTM systems: windows on the
-        // recording's grid give the whole recording's frames; a net run on whole sequences
-        // forgets the context beyond the 2-s halo (its effect measured at <= 1e-5 degrees
-        // on the paper-size nets, docs/RESULTS.md).
-        let tol = if s.is_recurrent() { 1e-6 } else { 1e-9 };
-        assert!(err <= tol * scale.max(1.0), "{s}: {err} of {scale}");
+        // Float32 rounding only, for every system: a chunk's matrix products have other
+        // row counts than the whole file's, and some BLAS kernels (OpenBLAS's for AMD Zen)
+        // then sum in another order (measured 1-3e-7 of the scale on a Zen 3, 0 for the
+        // feed-forward systems on an AVX-512 Xeon). BLSTM systems: windows on the
+        // recording's grid give the whole recording's frames, and a net run on whole
+        // sequences forgets the context beyond the 2-s halo (its effect measured at <= 1e-5
+        // degrees on the paper-size nets, docs/RESULTS.md). Seams would show at ~1e-2.
+        assert!(err <= 2e-6 * scale.max(1.0), "{s}: {err} of {scale}");
     }
     // A BLSTM run in windows streams as exactly as f32 batches allow: its windows lie on the
     // recording's grid (7e-7 degrees measured; with windows placed from each chunk's start,
@@ -582,4 +584,109 @@ fn inverted_ema_travels_with_the_bundle_to_new_speech() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("measured EMA"), "{e}");
+}
+
+#[test]
+fn bottleneck_taps_spread_over_more_frames_train_save_and_stream() {
+    // dnn-bn with its 41 bottleneck taps 3 frames apart: the same input width as contiguous
+    // taps, a reach three times as far.
+    let w = world();
+    let mut cfg = tiny_config();
+    cfg.bottleneck.stack_step = 3;
+    let m = Manifest::load(&w.dir.join("corpus/manifest.toml")).unwrap();
+    let exp = run_experiment(
+        &ExperimentInput {
+            corpus: &w.corpus,
+            corpus_name: &m.name,
+            manifest_sha256: None,
+            systems: &[System::DnnBn],
+            config: &cfg,
+            comparisons: false,
+            diagnose: false,
+        },
+        &mut NoHooks,
+    )
+    .unwrap();
+    let b = &exp.bundles[0];
+    let contiguous = bundle(System::DnnBn);
+    let stack = cfg.bottleneck.stack;
+    assert_eq!(
+        b.pipeline().width(b.speech_columns().len()),
+        contiguous.pipeline().width(b.speech_columns().len())
+    );
+    assert_eq!(
+        b.pipeline().reach(),
+        cfg.context + 3 * stack,
+        "the halo of streamed synthesis follows the reach"
+    );
+    // The speaker net's inputs name their taps in frames.
+    let names = b.speaker("spk1").unwrap().input_norm.names().to_vec();
+    assert!(names.contains(&format!("bn0@-{}", 3 * stack)), "{names:?}");
+    assert!(!names.contains(&"bn0@-1".to_string()));
+    // Saved and loaded as it was; a contiguous bundle's manifest does not name the step
+    // (bundles written before it existed read unchanged), this one's does.
+    let dir = tmp("strided");
+    b.save(&dir.join("s3")).unwrap();
+    contiguous.save(&dir.join("s1")).unwrap();
+    assert_eq!(&SystemBundle::load(&dir.join("s3")).unwrap(), b);
+    let manifest = |d: &str| std::fs::read_to_string(dir.join(d).join("manifest.json")).unwrap();
+    assert!(manifest("s3").contains("\"stack_step\": 3"));
+    assert!(!manifest("s1").contains("stack_step"));
+    // A manifest whose bottleneck entry disagrees with the configuration is refused.
+    let q = dir.join("s3");
+    let t = manifest("s3");
+    let edited = t.replacen("\"stack_step\": 3", "\"stack_step\": 2", 1);
+    assert_ne!(t, edited);
+    std::fs::write(q.join("manifest.json"), edited).unwrap();
+    let e = SystemBundle::load(&q).unwrap_err().to_string();
+    assert!(e.contains("stack step"), "{e}");
+    // A speaker net of contiguous taps does not fit the strided pipeline, and says where.
+    let e = SystemBundle::new(
+        b.config().clone(),
+        b.speech_columns().to_vec(),
+        None,
+        b.pipeline().clone(),
+        [(
+            "spk1".to_string(),
+            contiguous.speaker("spk1").unwrap().clone(),
+        )]
+        .into(),
+        b.provenance().clone(),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("bn0@-") && e.contains("where the pipeline has"),
+        "{e}"
+    );
+    // Streamed synthesis equals the whole-file run: the halo covers the wider reach.
+    let (x, rate) = speech_of(w, "spk1_rec3");
+    let whole = b
+        .synthesise_with(&x, rate, "spk1", &SynthOptions::whole())
+        .unwrap();
+    let chunked = b
+        .synthesise_with(
+            &x,
+            rate,
+            "spk1",
+            &SynthOptions {
+                chunk_frames: 40,
+                ..SynthOptions::default()
+            },
+        )
+        .unwrap();
+    let err = (whole.data() - chunked.data())
+        .iter()
+        .fold(0.0f64, |e, v| e.max(v.abs()));
+    let scale = whole.data().iter().fold(0.0f64, |e, v| e.max(v.abs()));
+    assert!(err <= 2e-6 * scale.max(1.0), "{err} of {scale}");
+    // The float32 inputs built in blocks are the scored inputs normalised.
+    let r = w.corpus.iter().find(|r| r.id == "spk1_rec3").unwrap();
+    let m1 = b.speaker("spk1").unwrap();
+    assert_eq!(
+        b.pipeline().inputs_f32(&r.speech, &m1.input_norm).unwrap(),
+        m1.input_norm
+            .apply_f32(&b.pipeline().inputs(&r.speech).unwrap())
+            .unwrap()
+    );
 }
