@@ -6,7 +6,9 @@
 //!   `mcep3@+2`). The paper's `dnn` input is 11 x 52 = 572 columns (`before = after = 5`), the
 //!   bottleneck stream 41 x 16 = 656 (`before = after = 20`).
 //! - Streams on one grid are joined with [`hms_track::Track::concat`] (52 + 656 = 708 for the
-//!   `*-bn` systems).
+//!   `*-bn` systems), or stacked beside the columns they join in one allocation
+//!   ([`stack_context_beside`]); [`stack_context_beside_strided`] spaces the taps a step of
+//!   frames apart (a wider reach for as many columns).
 //! - [`windows`]: cuts a sequence of `T` frames into windows of `w` frames for BLSTM training,
 //!   with an explicit rule for the remainder ([`Remainder`]).
 //!
