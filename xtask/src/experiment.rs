@@ -47,9 +47,11 @@ pub(crate) struct Args {
     /// corpus: a smoke run that learns, in about a minute.
     #[arg(long)]
     quick: bool,
-    /// The training recipe: `paper` (the default, for reproduction) or `best` (Adam, clipping,
-    /// forget-gate bias 1, longer patience: the candidate measured against the paper's on
-    /// validation data, docs/RESULTS.md). Ignored with --quick.
+    /// The training recipe: `paper` (the default, for reproduction) or `best` (the
+    /// bottleneck taps 5 frames apart; frame-wise nets with the paper's SGD, BLSTM nets with
+    /// Adam at lr 0.0003, clipping, forget-gate bias 1, longer patience: chosen on the
+    /// validation recordings, docs/RESULTS.md). Ignored with --quick. The recipe flags below
+    /// change every network's recipe.
     #[arg(long, default_value = "paper")]
     recipe: String,
     /// Optimiser: `sgd` (SGD with the schedule's momentum, the paper's) or `adam`.
@@ -172,38 +174,45 @@ fn config(args: &Args, has_ema: bool) -> Result<SystemConfig> {
     };
     cfg.set_seed(args.seed);
     let base = cfg.clone();
-    if let Some(e) = args.epochs {
-        if e == 0 {
-            bail!("--epochs 0 trains nothing; the untrained controls are scored in every run (use --epochs 1 or more)");
-        }
-        cfg.train.schedule.max_epochs = e;
+    if args.epochs == Some(0) {
+        bail!("--epochs 0 trains nothing; the untrained controls are scored in every run (use --epochs 1 or more)");
     }
     if let Some(c) = args.cells {
         cfg.cells = c;
     }
-    if let Some(h) = args.lr_halving {
-        cfg.train.schedule.halving = h;
-    }
-    match args.optimizer.as_deref() {
-        None => {}
-        Some("sgd") => cfg.train.optimizer = hms_nets::Optimizer::SgdMomentum,
-        Some("adam") => cfg.train.optimizer = hms_nets::Optimizer::adam(),
+    let optimizer = match args.optimizer.as_deref() {
+        None => None,
+        Some("sgd") => Some(hms_nets::Optimizer::SgdMomentum),
+        Some("adam") => Some(hms_nets::Optimizer::adam()),
         Some(o) => bail!("--optimizer {o:?} is not one of sgd, adam"),
-    }
-    if let Some(lr) = args.lr {
-        cfg.train.schedule.lr = lr;
-    }
-    if args.clip_norm.is_some() {
-        cfg.train.clip_norm = args.clip_norm;
+    };
+    // A recipe flag changes the recipe of every network (the frame-wise and, where it has
+    // its own, the recurrent one).
+    for t in cfg.trains_mut() {
+        if let Some(e) = args.epochs {
+            t.schedule.max_epochs = e;
+        }
+        if let Some(h) = args.lr_halving {
+            t.schedule.halving = h;
+        }
+        if let Some(o) = optimizer {
+            t.optimizer = o;
+        }
+        if let Some(lr) = args.lr {
+            t.schedule.lr = lr;
+        }
+        if args.clip_norm.is_some() {
+            t.clip_norm = args.clip_norm;
+        }
+        if let Some(p) = args.patience {
+            t.patience = Some(p);
+        }
+        if let Some(b) = args.batch_windows {
+            t.batch_windows = b;
+        }
     }
     if args.forget_bias.is_some() {
         cfg.forget_bias = args.forget_bias;
-    }
-    if let Some(p) = args.patience {
-        cfg.train.patience = Some(p);
-    }
-    if let Some(b) = args.batch_windows {
-        cfg.train.batch_windows = b;
     }
     if let Some(st) = args.bn_stack_step {
         cfg.bottleneck.stack_step = st;
@@ -219,6 +228,7 @@ fn config(args: &Args, has_ema: bool) -> Result<SystemConfig> {
         Some(other) => bail!("--ema {other:?} is not one of inversion, truth, none"),
     };
     if cfg.train != base.train
+        || cfg.recurrent_train != base.recurrent_train
         || cfg.cells != base.cells
         || cfg.forget_bias != base.forget_bias
         || cfg.bottleneck != base.bottleneck

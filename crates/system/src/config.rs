@@ -149,8 +149,14 @@ pub struct SystemConfig {
     pub context: usize,
     /// The bottleneck net.
     pub bottleneck: BottleneckConfig,
-    /// The training recipe of every network (the seed is the run's seed).
+    /// The training recipe of every network (the seed is the run's seed), or of the
+    /// frame-wise ones when [`SystemConfig::recurrent_train`] is set.
     pub train: TrainConfig,
+    /// The training recipe of the BLSTM speaker networks, when it is not `train` (the `best`
+    /// recipe trains them with Adam and the frame-wise networks with the paper's SGD). Its
+    /// window and loss must be `train`'s. Left out of the serialised form when `None`, so
+    /// configurations written before it existed read unchanged.
+    pub recurrent_train: Option<TrainConfig>,
     /// Initial forget-gate bias of BLSTM layers (`None`: PyTorch's default initialisation).
     pub forget_bias: Option<f64>,
     /// How BLSTM systems run over whole recordings.
@@ -179,6 +185,8 @@ struct RawSystemConfig {
     context: usize,
     bottleneck: BottleneckConfig,
     train: TrainConfig,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    recurrent_train: Option<TrainConfig>,
     forget_bias: Option<f64>,
     blstm_inference: BlstmInference,
     post: PostConfig,
@@ -200,6 +208,7 @@ impl TryFrom<RawSystemConfig> for SystemConfig {
             context: r.context,
             bottleneck: r.bottleneck,
             train: r.train,
+            recurrent_train: r.recurrent_train,
             forget_bias: r.forget_bias,
             blstm_inference: r.blstm_inference,
             post: r.post,
@@ -224,6 +233,7 @@ impl From<SystemConfig> for RawSystemConfig {
             context: c.context,
             bottleneck: c.bottleneck,
             train: c.train,
+            recurrent_train: c.recurrent_train,
             forget_bias: c.forget_bias,
             blstm_inference: c.blstm_inference,
             post: c.post,
@@ -268,6 +278,7 @@ impl SystemConfig {
                 seed: 2016,
                 ..TrainConfig::default()
             },
+            recurrent_train: None,
             forget_bias: None,
             blstm_inference: BlstmInference::Auto { overlap: 150 },
             post: PostConfig {
@@ -305,21 +316,30 @@ impl SystemConfig {
         c
     }
 
-    /// The candidate recipe beyond the paper's that was measured against it on the validation
-    /// recordings of the default simulated corpus: the paper's sizes and inputs, trained with
-    /// Adam (lr 0.001, halved once after 10 epochs), gradients clipped to a global norm of 5,
-    /// BLSTM forget-gate biases initialised to 1, at most 40 epochs with patience 8.
-    /// docs/RESULTS.md has the outcome: it is not better than the paper's recipe on
-    /// validation overall (its lr drives the 768-unit tanh layers into saturation), so treat
-    /// it as a starting point for your own search, not a tuned result.
+    /// The recipe beyond the paper's chosen on the validation recordings of the default
+    /// simulated corpus (docs/RESULTS.md), the paper's sizes and inputs otherwise:
+    /// - the 41 stacked bottleneck taps 5 frames apart (a reach of +-100 frames, as far as
+    ///   the +-1 s linear baseline sees, for the same 708 inputs);
+    /// - the frame-wise networks (`dnn`, `dnn-bn`, the bottleneck net) trained with the
+    ///   paper's SGD recipe, which Adam over-fitted within one to three epochs;
+    /// - the BLSTM speaker networks trained with Adam (lr 0.0003, halved once after 10
+    ///   epochs), gradients clipped to a global norm of 5, forget-gate biases initialised
+    ///   to 1, at most 40 epochs with patience 8: with the paper's SGD their gates stay at
+    ///   initialisation and early stopping ends them before they fit their training data.
+    ///
+    /// One validation recording per speaker is a noisy judge; treat it as a measured starting
+    /// point for your own search.
     pub fn best() -> Self {
         let mut c = Self::paper();
         c.recipe = Recipe::Best;
-        c.train.optimizer = hms_nets::Optimizer::adam();
-        c.train.schedule.lr = 0.001;
-        c.train.schedule.max_epochs = 40;
-        c.train.clip_norm = Some(5.0);
-        c.train.patience = Some(8);
+        c.bottleneck.stack_step = 5;
+        let mut r = c.train;
+        r.optimizer = hms_nets::Optimizer::adam();
+        r.schedule.lr = 0.0003;
+        r.schedule.max_epochs = 40;
+        r.clip_norm = Some(5.0);
+        r.patience = Some(8);
+        c.recurrent_train = Some(r);
         c.forget_bias = Some(1.0);
         c
     }
@@ -328,7 +348,25 @@ impl SystemConfig {
     /// the inversion's included.
     pub fn set_seed(&mut self, seed: u64) {
         self.train.seed = seed;
+        if let Some(r) = &mut self.recurrent_train {
+            r.seed = seed;
+        }
         self.inversion.seed = seed;
+    }
+
+    /// The training recipe of a network: [`SystemConfig::recurrent_train`] for a recurrent
+    /// one if it is set, else [`SystemConfig::train`].
+    pub fn train_for(&self, recurrent: bool) -> &TrainConfig {
+        match (&self.recurrent_train, recurrent) {
+            (Some(r), true) => r,
+            _ => &self.train,
+        }
+    }
+
+    /// Every training recipe of the configuration (`train`, then `recurrent_train` if set),
+    /// to change a setting in all of them.
+    pub fn trains_mut(&mut self) -> impl Iterator<Item = &mut TrainConfig> {
+        std::iter::once(&mut self.train).chain(self.recurrent_train.as_mut())
     }
 
     /// The run's seed (initialisation, shuffling).
@@ -384,6 +422,22 @@ impl SystemConfig {
             ));
         }
         self.train.check()?;
+        if let Some(r) = &self.recurrent_train {
+            r.check()?;
+            if r.window != self.train.window
+                || r.loss != self.train.loss
+                || r.seed != self.train.seed
+            {
+                return Err(SystemError::config(
+                    "recurrent_train",
+                    format!("window {}, loss {:?}, seed {}", r.window, r.loss, r.seed),
+                    format!(
+                        "must have train's window ({}), loss ({:?}) and seed ({})",
+                        self.train.window, self.train.loss, self.train.seed
+                    ),
+                ));
+            }
+        }
         if let Some(b) = self.forget_bias {
             if !(b.is_finite() && b.abs() <= 10.0) {
                 return Err(SystemError::config(

@@ -383,7 +383,7 @@ fn fit_net(
     }
     let tr = seqs(train);
     let va = seqs(valid);
-    let mut tc = cfg.train;
+    let mut tc = *cfg.train_for(layout.is_recurrent());
     tc.grad_norms = tc.grad_norms || diagnose;
     // Early stopping watches what synthesis will do: the first inference candidate.
     tc.inference = cfg

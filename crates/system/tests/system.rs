@@ -461,6 +461,40 @@ fn configurations_are_validated_also_when_read() {
             .to_string();
         assert!(!e.is_empty());
     }
+    // The paper's configuration names neither a stack step nor a recurrent recipe (files
+    // written before they existed read as they were); `best` has both, and they round-trip.
+    assert!(!json.contains("stack_step") && !json.contains("recurrent_train"));
+    let best = SystemConfig::best();
+    let bjson = serde_json::to_string(&best).unwrap();
+    assert!(bjson.contains("\"stack_step\":5") && bjson.contains("recurrent_train"));
+    assert_eq!(serde_json::from_str::<SystemConfig>(&bjson).unwrap(), best);
+    assert!(best.train_for(true).optimizer != best.train_for(false).optimizer);
+    // A recurrent recipe with another window, loss or seed than the frame-wise one, a step
+    // of 0 and a reach beyond 1000 frames are refused, naming the field.
+    let mut bad = best.clone();
+    bad.recurrent_train.as_mut().unwrap().window = 200;
+    assert!(bad
+        .check()
+        .unwrap_err()
+        .to_string()
+        .contains("recurrent_train"));
+    let mut bad = best.clone();
+    bad.recurrent_train.as_mut().unwrap().seed = 1;
+    assert!(bad
+        .check()
+        .unwrap_err()
+        .to_string()
+        .contains("recurrent_train"));
+    let mut seeded = best.clone();
+    seeded.set_seed(7);
+    assert!(seeded.check().is_ok());
+    assert_eq!(seeded.train_for(true).seed, 7);
+    for step in [0, 51] {
+        let mut bad = best.clone();
+        bad.bottleneck.stack_step = step;
+        let e = bad.check().unwrap_err().to_string();
+        assert!(e.contains("stack_step"), "{e}");
+    }
     assert_eq!(
         "dnn-blstm-bn".parse::<System>().unwrap(),
         System::DnnBlstmBn
@@ -689,4 +723,59 @@ fn bottleneck_taps_spread_over_more_frames_train_save_and_stream() {
             .apply_f32(&b.pipeline().inputs(&r.speech).unwrap())
             .unwrap()
     );
+}
+
+#[test]
+fn blstm_nets_train_with_their_own_recipe_when_one_is_given() {
+    let w = world();
+    let mut cfg = tiny_config();
+    let mut r = cfg.train;
+    r.optimizer = hms_nets::Optimizer::adam();
+    r.schedule.lr = 0.00123;
+    r.schedule.max_epochs = 2;
+    r.patience = None;
+    cfg.recurrent_train = Some(r);
+    cfg.check().unwrap();
+    let m = Manifest::load(&w.dir.join("corpus/manifest.toml")).unwrap();
+    let exp = run_experiment(
+        &ExperimentInput {
+            corpus: &w.corpus,
+            corpus_name: &m.name,
+            manifest_sha256: None,
+            systems: &[System::Dnn, System::DnnBlstm],
+            config: &cfg,
+            comparisons: false,
+            diagnose: false,
+        },
+        &mut NoHooks,
+    )
+    .unwrap();
+    let nets: Vec<_> = exp
+        .results
+        .systems
+        .iter()
+        .flat_map(|e| &e.speakers)
+        .filter_map(|s| s.net.as_ref())
+        .collect();
+    let blstm: Vec<_> = nets.iter().filter(|n| n.layout.is_recurrent()).collect();
+    let frame: Vec<_> = nets.iter().filter(|n| !n.layout.is_recurrent()).collect();
+    assert!(!blstm.is_empty() && !frame.is_empty());
+    for n in blstm {
+        assert_eq!(n.report.epochs.len(), 2, "{}", n.name);
+        assert!(
+            n.report.epochs.iter().all(|e| e.lr == 0.00123),
+            "{}",
+            n.name
+        );
+    }
+    for n in frame {
+        assert!(
+            n.report
+                .epochs
+                .iter()
+                .all(|e| e.lr == cfg.train.schedule.lr),
+            "{}",
+            n.name
+        );
+    }
 }
