@@ -520,6 +520,26 @@ fn run_nets(args: &Args) -> Result<()> {
     }
     let after = hms_nets::ceiling::measure(&copts, blas_threads())?;
     print_ceiling(&after, "after");
+    // The ceiling moves between measurements (one taken right after another heavy process
+    // reads 10-20% low), so each share is also given against the larger of the two.
+    let larger = peak.max(after.peak());
+    let shares: Vec<String> = records
+        .iter_mut()
+        .filter_map(|r| {
+            let g = r["train"]["gflops"].as_f64()?;
+            r["train"]["share_of_larger_ceiling"] = serde_json::json!(g / larger);
+            Some(format!(
+                "{} {:.1}%",
+                r["net"].as_str().unwrap_or("?"),
+                100.0 * g / larger
+            ))
+        })
+        .collect();
+    println!(
+        "training shares of the larger ceiling ({larger:.1} GFLOP/s; before {peak:.1}, after {:.1}): {}",
+        after.peak(),
+        shares.join(", ")
+    );
     if let Some(p) = &args.out {
         use std::io::Write;
         let mut f = std::fs::OpenOptions::new()
