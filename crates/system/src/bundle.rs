@@ -60,17 +60,11 @@ struct BottleneckEntry {
     tap: usize,
     stack: usize,
     /// Absent (1) in bundles written before strided stacking existed, and when 1.
-    #[serde(default = "one", skip_serializing_if = "is_one")]
+    #[serde(
+        default = "crate::config::one",
+        skip_serializing_if = "crate::config::is_one"
+    )]
     stack_step: usize,
-}
-
-fn one() -> usize {
-    1
-}
-
-#[allow(clippy::trivially_copy_pass_by_ref)] // serde's skip_serializing_if passes a reference
-fn is_one(v: &usize) -> bool {
-    *v == 1
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -544,19 +538,8 @@ impl SystemBundle {
                 else {
                     return Err(bundle_err(&p, "the bottleneck net lacks its normalisers"));
                 };
-                if b.context != m.config.context
-                    || b.tap != m.config.bottleneck.position
-                    || b.stack != m.config.bottleneck.stack
-                    || b.stack_step != m.config.bottleneck.stack_step
-                {
-                    return Err(bundle_err(
-                        &mpath,
-                        format!(
-                            "bottleneck context {} / tap {} / stack {} / stack step {} differ from the configuration's {} / {} / {} / {}",
-                            b.context, b.tap, b.stack, b.stack_step, m.config.context, m.config.bottleneck.position, m.config.bottleneck.stack, m.config.bottleneck.stack_step
-                        ),
-                    ));
-                }
+                // Its context, tap and stack against the configuration's: checked by
+                // `SystemBundle::new` below, as for a bundle built in code.
                 Some(Bottleneck {
                     net: mf.network()?,
                     input_norm,

@@ -58,12 +58,14 @@ pub struct BottleneckConfig {
     pub stack_step: usize,
 }
 
-fn one() -> usize {
+/// Serde default of a field that was absent before it existed (a stack step of 1).
+pub(crate) fn one() -> usize {
     1
 }
 
+/// Serde's `skip_serializing_if` for such a field at that default.
 #[allow(clippy::trivially_copy_pass_by_ref)] // serde's skip_serializing_if passes a reference
-fn is_one(v: &usize) -> bool {
+pub(crate) fn is_one(v: &usize) -> bool {
     *v == 1
 }
 

@@ -49,23 +49,25 @@ impl Bottleneck {
     /// # Errors
     /// [`SystemError::Input`] naming the mismatch.
     pub fn check(&self) -> Result<()> {
+        // Every field may come from a damaged manifest: no arithmetic here may overflow.
         let cfg = self.net.config();
-        let frames = 2 * self.context + 1;
         let speech = self.input_norm.names().len();
-        if cfg.input() != speech * frames {
+        let frames = self.context.checked_mul(2).and_then(|f| f.checked_add(1));
+        let width = frames.and_then(|f| f.checked_mul(speech));
+        if width != Some(cfg.input()) {
             return Err(SystemError::Input(format!(
-                "the bottleneck net takes {} inputs, its normaliser has {speech} speech columns x {frames} context frames = {}",
+                "the bottleneck net takes {} inputs, its normaliser has {speech} speech columns and its context is +-{} frames",
                 cfg.input(),
-                speech * frames
+                self.context
             )));
         }
-        if self.stack_step == 0 || self.stack.saturating_mul(self.stack_step) > MAX_CONTEXT {
+        if self.stack_step == 0 || self.reach() > MAX_CONTEXT {
             return Err(SystemError::Input(format!(
                 "bottleneck features stacked over {} taps every {} frames: the step must be >= 1 and the reach at most {MAX_CONTEXT} frames",
                 self.stack, self.stack_step
             )));
         }
-        if self.tap + 1 >= cfg.layers().len() {
+        if self.tap >= cfg.layers().len().saturating_sub(1) {
             return Err(SystemError::Input(format!(
                 "bottleneck tap layer {} is not a hidden layer of a {}-layer net",
                 self.tap,
@@ -80,6 +82,11 @@ impl Bottleneck {
             )));
         }
         Ok(())
+    }
+
+    /// Frames the stacked bottleneck features reach on either side (`stack * stack_step`).
+    pub fn reach(&self) -> usize {
+        self.stack.saturating_mul(self.stack_step)
     }
 
     /// Units of the bottleneck layer.
@@ -180,7 +187,7 @@ impl InputPipeline {
     /// How many frames of speech features on each side an input frame depends on.
     pub fn reach(&self) -> usize {
         match (&self.bottleneck, self.system) {
-            (Some(b), _) => b.context + b.stack * b.stack_step,
+            (Some(b), _) => b.context + b.reach(),
             (None, System::Dnn) => self.context,
             (None, _) => 0,
         }

@@ -212,6 +212,48 @@ fn bundles_round_trip_and_refuse_damage() {
     assert_eq!(std::fs::read(other.join("cat.jpg")).unwrap(), b"meow");
 }
 
+/// `systems` trained on the tiny world's corpus with `cfg`, without controls, baselines or
+/// diagnostics.
+fn train_on_world(cfg: &SystemConfig, systems: &[System]) -> Experiment {
+    run_experiment(
+        &ExperimentInput {
+            corpus: &world().corpus,
+            corpus_name: "tiny",
+            manifest_sha256: None,
+            systems,
+            config: cfg,
+            comparisons: false,
+            diagnose: false,
+        },
+        &mut NoHooks,
+    )
+    .unwrap()
+}
+
+/// The largest difference between `b`'s synthesis of `x` streamed in chunks of
+/// `chunk_frames` and its whole-file synthesis, and the whole-file output's largest value.
+fn streamed_error(b: &SystemBundle, x: &[f64], rate: u32, chunk_frames: usize) -> (f64, f64) {
+    let whole = b
+        .synthesise_with(x, rate, "spk1", &SynthOptions::whole())
+        .unwrap();
+    let chunked = b
+        .synthesise_with(
+            x,
+            rate,
+            "spk1",
+            &SynthOptions {
+                chunk_frames,
+                ..SynthOptions::default()
+            },
+        )
+        .unwrap();
+    let err = (whole.data() - chunked.data())
+        .iter()
+        .fold(0.0f64, |e, v| e.max(v.abs()));
+    let scale = whole.data().iter().fold(0.0f64, |e, v| e.max(v.abs()));
+    (err, scale)
+}
+
 fn speech_of(w: &World, id: &str) -> (Vec<f64>, u32) {
     let m = Manifest::load(&w.dir.join("corpus/manifest.toml")).unwrap();
     let r = m.recordings.iter().find(|r| r.id == id).unwrap();
@@ -280,23 +322,7 @@ fn synthesis_from_audio_matches_the_scored_path_and_streams_without_seams() {
         b.provenance().clone(),
     )
     .unwrap();
-    let whole = windowed
-        .synthesise_with(&x, rate, "spk1", &SynthOptions::whole())
-        .unwrap();
-    let chunked = windowed
-        .synthesise_with(
-            &x,
-            rate,
-            "spk1",
-            &SynthOptions {
-                chunk_frames: 100,
-                ..SynthOptions::default()
-            },
-        )
-        .unwrap();
-    let err = (whole.data() - chunked.data())
-        .iter()
-        .fold(0.0f64, |e, v| e.max(v.abs()));
+    let (err, _) = streamed_error(&windowed, &x, rate, 100);
     assert!(err <= 1e-5, "windowed dnn-blstm streamed: {err}");
     // The synthesis path is the scored path: features from the audio equal the corpus's,
     // so predictions agree with the scoring pipeline's.
@@ -559,19 +585,7 @@ fn inverted_ema_travels_with_the_bundle_to_new_speech() {
         seed: 3,
         ..hms_articulatory::InversionConfig::tiny()
     };
-    let exp = run_experiment(
-        &ExperimentInput {
-            corpus: &w.corpus,
-            corpus_name: "tiny",
-            manifest_sha256: None,
-            systems: &[System::DnnBn],
-            config: &cfg,
-            comparisons: false,
-            diagnose: false,
-        },
-        &mut NoHooks,
-    )
-    .unwrap();
+    let exp = train_on_world(&cfg, &[System::DnnBn]);
     let inv = exp.results.inversion.as_ref().expect("inversion scored");
     assert!(inv.test.rmse.is_finite() && inv.test.rmse > 0.0);
     assert_eq!(inv.test.channels.len(), 12);
@@ -600,19 +614,7 @@ fn inverted_ema_travels_with_the_bundle_to_new_speech() {
     // A system trained on measured EMA cannot take new speech, and says why.
     let mut truth = tiny_config();
     truth.ema = EmaInput::Truth;
-    let exp = run_experiment(
-        &ExperimentInput {
-            corpus: &w.corpus,
-            corpus_name: "tiny",
-            manifest_sha256: None,
-            systems: &[System::Dnn],
-            config: &truth,
-            comparisons: false,
-            diagnose: false,
-        },
-        &mut NoHooks,
-    )
-    .unwrap();
+    let exp = train_on_world(&truth, &[System::Dnn]);
     let e = exp.bundles[0]
         .synthesise(&x, rate, "spk1")
         .unwrap_err()
@@ -627,20 +629,7 @@ fn bottleneck_taps_spread_over_more_frames_train_save_and_stream() {
     let w = world();
     let mut cfg = tiny_config();
     cfg.bottleneck.stack_step = 3;
-    let m = Manifest::load(&w.dir.join("corpus/manifest.toml")).unwrap();
-    let exp = run_experiment(
-        &ExperimentInput {
-            corpus: &w.corpus,
-            corpus_name: &m.name,
-            manifest_sha256: None,
-            systems: &[System::DnnBn],
-            config: &cfg,
-            comparisons: false,
-            diagnose: false,
-        },
-        &mut NoHooks,
-    )
-    .unwrap();
+    let exp = train_on_world(&cfg, &[System::DnnBn]);
     let b = &exp.bundles[0];
     let contiguous = bundle(System::DnnBn);
     let stack = cfg.bottleneck.stack;
@@ -695,24 +684,7 @@ fn bottleneck_taps_spread_over_more_frames_train_save_and_stream() {
     );
     // Streamed synthesis equals the whole-file run: the halo covers the wider reach.
     let (x, rate) = speech_of(w, "spk1_rec3");
-    let whole = b
-        .synthesise_with(&x, rate, "spk1", &SynthOptions::whole())
-        .unwrap();
-    let chunked = b
-        .synthesise_with(
-            &x,
-            rate,
-            "spk1",
-            &SynthOptions {
-                chunk_frames: 40,
-                ..SynthOptions::default()
-            },
-        )
-        .unwrap();
-    let err = (whole.data() - chunked.data())
-        .iter()
-        .fold(0.0f64, |e, v| e.max(v.abs()));
-    let scale = whole.data().iter().fold(0.0f64, |e, v| e.max(v.abs()));
+    let (err, scale) = streamed_error(b, &x, rate, 40);
     assert!(err <= 2e-6 * scale.max(1.0), "{err} of {scale}");
     // The float32 inputs built in blocks are the scored inputs normalised.
     let r = w.corpus.iter().find(|r| r.id == "spk1_rec3").unwrap();
@@ -727,7 +699,6 @@ fn bottleneck_taps_spread_over_more_frames_train_save_and_stream() {
 
 #[test]
 fn blstm_nets_train_with_their_own_recipe_when_one_is_given() {
-    let w = world();
     let mut cfg = tiny_config();
     let mut r = cfg.train;
     r.optimizer = hms_nets::Optimizer::adam();
@@ -736,20 +707,7 @@ fn blstm_nets_train_with_their_own_recipe_when_one_is_given() {
     r.patience = None;
     cfg.recurrent_train = Some(r);
     cfg.check().unwrap();
-    let m = Manifest::load(&w.dir.join("corpus/manifest.toml")).unwrap();
-    let exp = run_experiment(
-        &ExperimentInput {
-            corpus: &w.corpus,
-            corpus_name: &m.name,
-            manifest_sha256: None,
-            systems: &[System::Dnn, System::DnnBlstm],
-            config: &cfg,
-            comparisons: false,
-            diagnose: false,
-        },
-        &mut NoHooks,
-    )
-    .unwrap();
+    let exp = train_on_world(&cfg, &[System::Dnn, System::DnnBlstm]);
     let nets: Vec<_> = exp
         .results
         .systems
