@@ -70,7 +70,7 @@ pub use lstm::{Blstm, BlstmCache, Lstm, LstmCache, SeqShape, BLAS_STEP_MIN_BATCH
 pub use model::{ModelFile, FORMAT_VERSION, MAGIC};
 pub use net::{mse, Layer, LayerSpec, Loss, NetConfig, Network, Trace};
 pub use par::{set_single_threaded_blas, single_threaded_blas};
-pub use stats::{layer_stats, ActivationStats, SATURATED};
+pub use stats::{input_reach, layer_stats, ActivationStats, InputReach, SATURATED};
 pub use train::{
     adam_step, evaluate, predict, predict_from, predict_with, sgd_step, train, train_monitored,
     window_starts, window_starts_from, BatchProgress, EpochReport, Inference, LrHalving, Monitor,

@@ -1,12 +1,14 @@
 //! Activation statistics of a trained network, for diagnosing how it learns: per layer the
 //! mean absolute activation, the fraction of saturated tanh units, and for BLSTM layers the
-//! mean forget-gate activation of each direction.
+//! mean forget-gate activation of each direction; and the temporal reach of a network's
+//! outputs, measured by perturbing single input frames ([`input_reach`]).
 
-use crate::error::Result;
+use crate::error::{NetError, Result};
 use crate::float::Float;
 use crate::lstm::SeqShape;
 use crate::net::{Layer, LayerSpec, Network};
-use ndarray::{s, ArrayView2};
+use ndarray::{s, Array2, ArrayView2};
+use rand::{rngs::StdRng, Rng, SeedableRng};
 
 /// |a| above this counts as a saturated tanh unit (its derivative is below 0.02).
 pub const SATURATED: f64 = 0.99;
@@ -55,7 +57,7 @@ pub fn layer_stats<F: Float>(
                 ) {
                     (Layer::Blstm(_), Some(c)) => {
                         let h = *cells;
-                        let mean_f = |g: &ndarray::Array2<F>| {
+                        let mean_f = |g: &Array2<F>| {
                             let f = g.slice(s![.., h..2 * h]);
                             f.iter().map(|v| v.f64()).sum::<f64>() / f.len().max(1) as f64
                         };
@@ -74,4 +76,126 @@ pub fn layer_stats<F: Float>(
         });
     }
     Ok(out)
+}
+
+/// How far in time a network's outputs depend on one input frame (see [`input_reach`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct InputReach {
+    /// `profile[k]`: the share of the outputs' response to a perturbed input frame that lies
+    /// `k` frames away from it (both sides together); sums to 1 over `0..=max_offset`.
+    pub profile: Vec<f64>,
+    /// The smallest `k` such that offsets `0..=k` hold at least half of the response.
+    pub half: usize,
+    /// The same for 90% of the response.
+    pub most: usize,
+    /// Perturbed frames the profile is the mean of.
+    pub probes: usize,
+}
+
+/// The temporal reach of `net` on the recording `x` (frames x inputs; a recurrent net sees
+/// one sequence): `probes` frames spread over `x` are each perturbed in a random direction
+/// (+-`eps` in every input column, central differences), and the L2 norm of the change of
+/// every output frame within `max_offset` frames of the perturbed one is accumulated by its
+/// distance. A frame-wise net answers only at offset 0; a BLSTM as far as its memory
+/// carries the perturbation. Each probe runs the net on the `2 max_offset + 1` frames around
+/// the perturbed one, so a BLSTM's state is built from that segment alone (the same for
+/// both signs of the perturbation). Seeded: the same `seed` gives the same directions.
+///
+/// # Errors
+/// [`NetError::Training`] if `probes` or `eps` is not positive or `x` is shorter than
+/// `2 max_offset + 1` frames; the network's errors for inputs of the wrong width.
+pub fn input_reach<F: Float>(
+    net: &Network<F>,
+    x: ArrayView2<'_, F>,
+    (probes, max_offset): (usize, usize),
+    eps: f64,
+    seed: u64,
+) -> Result<InputReach> {
+    let bad = |name, value: String, why| Err(NetError::Training { name, value, why });
+    if probes == 0 {
+        return bad("probes", probes.to_string(), "at least one perturbed frame");
+    }
+    if !(eps.is_finite() && eps > 0.0) {
+        return bad("eps", eps.to_string(), "a positive, finite perturbation");
+    }
+    let span = max_offset
+        .checked_mul(2)
+        .and_then(|v| v.checked_add(1))
+        .unwrap_or(usize::MAX);
+    if x.nrows() < span {
+        return bad(
+            "frames",
+            x.nrows().to_string(),
+            "at least 2 max_offset + 1 frames to perturb one in the middle",
+        );
+    }
+    let recurrent = net.config().is_recurrent();
+    let seq = |t: usize| {
+        if recurrent {
+            SeqShape { t, b: 1 }
+        } else {
+            SeqShape::frames(t)
+        }
+    };
+    let mut rng = StdRng::seed_from_u64(seed);
+    let mut acc = vec![0.0f64; max_offset + 1];
+    let free = x.nrows() - span;
+    for p in 0..probes {
+        // Segment starts spread evenly over the recording.
+        let a = if probes == 1 {
+            free / 2
+        } else {
+            free * p / (probes - 1)
+        };
+        let seg = x.slice(s![a..a + span, ..]);
+        let dir: Vec<f64> = (0..x.ncols())
+            .map(|_| if rng.gen::<bool>() { eps } else { -eps })
+            .collect();
+        let shifted = |sign: f64| -> Array2<F> {
+            let mut v = seg.to_owned();
+            for (c, d) in v.row_mut(max_offset).iter_mut().zip(&dir) {
+                *c = F::of(c.f64() + sign * d);
+            }
+            v
+        };
+        let up = net.forward(shifted(1.0).view(), seq(span))?;
+        let down = net.forward(shifted(-1.0).view(), seq(span))?;
+        for (t, (ru, rd)) in up.rows().into_iter().zip(down.rows()).enumerate() {
+            let norm = ru
+                .iter()
+                .zip(rd.iter())
+                .map(|(u, d)| {
+                    let e = (u.f64() - d.f64()) / 2.0;
+                    e * e
+                })
+                .sum::<f64>()
+                .sqrt();
+            acc[t.abs_diff(max_offset)] += norm;
+        }
+    }
+    let total: f64 = acc.iter().sum();
+    let profile: Vec<f64> = if total > 0.0 && total.is_finite() {
+        acc.iter().map(|v| v / total).collect()
+    } else {
+        // No response at all (a constant net): nothing reaches anywhere.
+        let mut z = vec![0.0; max_offset + 1];
+        z[0] = 1.0;
+        z
+    };
+    let within = |share: f64| {
+        let mut cum = 0.0;
+        for (k, v) in profile.iter().enumerate() {
+            cum += v;
+            if cum >= share - 1e-12 {
+                return k;
+            }
+        }
+        max_offset
+    };
+    Ok(InputReach {
+        half: within(0.5),
+        most: within(0.9),
+        profile,
+        probes,
+    })
 }

@@ -4,7 +4,7 @@
 
 use hms_blas as _;
 use hms_nets::{
-    evaluate, predict, train, Activation, Inference, LayerSpec, ModelFile, NetConfig, NetError,
+    evaluate, input_reach, predict, train, Activation, Inference, LayerSpec, ModelFile, NetConfig, NetError,
     Network, Schedule, Sequence, TrainConfig,
 };
 use ndarray::Array2;
@@ -719,4 +719,79 @@ fn parameter_tensors_always_fit_the_configuration_and_huge_ones_fail_cleanly() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("tensors given"), "{e}");
+}
+
+/// y[t] = the mean of x over t-15..=t+15 (scaled to unit variance): a target that needs a
+/// memory of 15 frames in both directions.
+fn moving_mean(seed: u64, n: usize) -> (Array2<f32>, Array2<f32>) {
+    let half = 15usize;
+    let mut rng = StdRng::seed_from_u64(seed);
+    let x = Array2::from_shape_fn((n, 1), |_| rng.gen_range(-1.0f32..1.0));
+    let y = Array2::from_shape_fn((n, 1), |(t, _)| {
+        let (a, b) = (t.saturating_sub(half), (t + half).min(n - 1));
+        let s: f32 = (a..=b).map(|i| x[[i, 0]]).sum();
+        s / (b - a + 1) as f32 * (3.0 * (2 * half + 1) as f32).sqrt()
+    });
+    (x, y)
+}
+
+#[test]
+fn the_reach_measure_sees_a_learnt_memory_and_none_in_a_frame_net() {
+    let data: Vec<_> = (0..8).map(|s| moving_mean(s, 600)).collect();
+    let (vx, vy) = moving_mean(99, 600);
+    let tr: Vec<Sequence<'_, f32>> = data
+        .iter()
+        .map(|(x, y)| Sequence {
+            x: x.view(),
+            y: y.view(),
+        })
+        .collect();
+    let va = [Sequence {
+        x: vx.view(),
+        y: vy.view(),
+    }];
+    let blstm_cfg = NetConfig::new(
+        1,
+        vec![
+            LayerSpec::Blstm { cells: 16 },
+            LayerSpec::Dense {
+                units: 1,
+                act: Activation::Linear,
+            },
+        ],
+    )
+    .unwrap();
+    let mut blstm = Network::<f32>::new(&blstm_cfg, 1).unwrap();
+    let untrained = input_reach(&blstm, vx.view(), (8, 60), 1e-2, 5).unwrap();
+    let mut c = cfg(0.003, 20);
+    c.optimizer = hms_nets::Optimizer::adam();
+    c.batch_windows = 1;
+    c.window = 100;
+    let rep = train(&mut blstm, &tr, &va, &c, |_| {}).unwrap();
+    let var = vy.iter().map(|v| f64::from(v * v)).sum::<f64>() / vy.len() as f64;
+    assert!(rep.best_valid_loss < 0.3 * var, "{} vs {var}", rep.best_valid_loss);
+    let trained = input_reach(&blstm, vx.view(), (8, 60), 1e-2, 5).unwrap();
+    // A uniform kernel over +-15 puts half its mass within 7-8 frames and 90% within 13-14.
+    assert!(
+        trained.half >= 5 && trained.most >= 10 && trained.most <= 25,
+        "trained {trained:?}"
+    );
+    assert!(untrained.most < trained.most, "untrained {untrained:?}");
+    assert!((trained.profile.iter().sum::<f64>() - 1.0).abs() < 1e-9);
+    // The same seed gives the same measure.
+    assert_eq!(
+        input_reach(&blstm, vx.view(), (8, 60), 1e-2, 5).unwrap(),
+        trained
+    );
+    // A frame-wise net answers at offset 0 only.
+    let dnn_cfg = NetConfig::dnn(1, &[8], 1).unwrap();
+    let dnn = Network::<f32>::new(&dnn_cfg, 1).unwrap();
+    let r = input_reach(&dnn, vx.view(), (4, 30), 1e-2, 5).unwrap();
+    assert_eq!((r.half, r.most), (0, 0));
+    assert!((r.profile[0] - 1.0).abs() < 1e-12);
+    // Bad settings are named.
+    for (probes, max_offset, eps) in [(0, 30, 1e-2), (4, 300, 1e-2), (4, 30, 0.0)] {
+        let e = input_reach(&dnn, vx.view(), (probes, max_offset), eps, 5).unwrap_err();
+        assert!(matches!(e, NetError::Training { .. }), "{e}");
+    }
 }

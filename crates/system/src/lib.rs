@@ -64,8 +64,8 @@ pub use pipeline::{Bottleneck, InputPipeline, SpeakerModel};
 pub use results::{
     check_baseline, check_baseline_settings, Baseline, CorpusSummary, Entry, EntryKind,
     InferenceChoice, InversionSummary, LayerStats, LinearLoss, NetDiagnostics, NetSummary,
-    OriginalMotion, RecordingScores, Results, ScoreCheck, SpeakerResult, Timings, RESULTS_FORMAT,
-    RESULTS_VERSION,
+    OriginalMotion, ReachStats, RecordingScores, Results, ScoreCheck, SpeakerResult, Timings,
+    RESULTS_FORMAT, RESULTS_VERSION,
 };
 pub use synth::{post_process, SynthOptions, Synthesiser, BLSTM_WHOLE_HALO};
 pub use system::System;

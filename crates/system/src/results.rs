@@ -108,6 +108,26 @@ pub struct NetDiagnostics {
     pub linear: Vec<LinearLoss>,
     /// Per layer, on the first validation recording.
     pub layers: Vec<LayerStats>,
+    /// Recurrent nets: how far along the time axis the outputs respond to one input frame
+    /// (`None` for frame-wise nets, whose outputs see only their own input row, and in
+    /// results written before it was measured).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reach: Option<ReachStats>,
+}
+
+/// How far a recurrent speaker net carries one input frame along the time axis, from
+/// [`hms_nets::input_reach`] on the first validation recording: the context stacked into
+/// its input rows (`dnn-blstm-bn`'s bottleneck taps) comes on top of it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ReachStats {
+    /// Frames on either side within which half of the outputs' response lies.
+    pub half: usize,
+    /// The same for 90%.
+    pub most: usize,
+    /// The largest offset measured (frames).
+    pub max_offset: usize,
+    /// Perturbed frames averaged.
+    pub probes: usize,
 }
 
 /// The scores of one test recording.

@@ -13,7 +13,7 @@ use crate::results::{
     CorpusSummary, Entry, EntryKind, InferenceChoice, InversionSummary, NetSummary, OriginalMotion,
     RecordingScores, Results, SpeakerResult, Timings, RESULTS_FORMAT, RESULTS_VERSION,
 };
-use crate::results::{LayerStats, LinearLoss, NetDiagnostics};
+use crate::results::{LayerStats, LinearLoss, NetDiagnostics, ReachStats};
 use crate::synth::post_process;
 use crate::system::System;
 use hms_articulatory::{
@@ -513,6 +513,12 @@ fn entry(name: String, kind: EntryKind, speakers: Vec<SpeakerResult>) -> Result<
 /// A network's (inputs, targets) per recording, frames x columns.
 type NetData = [(Array2<f32>, Array2<f32>)];
 
+/// Frames perturbed, farthest offset measured and the size of the perturbation (inputs are
+/// z-scored, so 1% of a standard deviation) of the reach diagnostic.
+const REACH_PROBES: usize = 16;
+const REACH_MAX_OFFSET: usize = 300;
+const REACH_EPS: f64 = 1e-2;
+
 /// The diagnostics of a trained speaker model (see [`NetDiagnostics`]).
 fn diagnose(
     model: &SpeakerModel,
@@ -567,11 +573,32 @@ fn diagnose(
             .collect(),
         None => Vec::new(),
     };
+    let reach = match va.first() {
+        Some((x, _)) if model.net.config().is_recurrent() => {
+            // +-3 s, or as much as the recording allows.
+            let max_offset = REACH_MAX_OFFSET.min(x.nrows().saturating_sub(1) / 2);
+            let r = hms_nets::input_reach(
+                &model.net,
+                x.view(),
+                (REACH_PROBES, max_offset),
+                REACH_EPS,
+                cfg.train.seed,
+            )?;
+            Some(ReachStats {
+                half: r.half,
+                most: r.most,
+                max_offset,
+                probes: r.probes,
+            })
+        }
+        _ => None,
+    };
     Ok(NetDiagnostics {
         train_loss,
         valid_loss,
         linear,
         layers,
+        reach,
     })
 }
 

@@ -122,6 +122,12 @@ fn four_systems_train_and_score_with_controls_and_baselines() {
     let (f, b) = diag.layers[2].forget_gate.unwrap();
     assert!((0.0..1.0).contains(&f) && (0.0..1.0).contains(&b));
     assert!(diag.layers[0].saturated >= 0.0 && diag.layers[0].saturated <= 1.0);
+    // The BLSTM's reach is measured; a frame-wise net's outputs see only their own row.
+    let reach = diag.reach.unwrap();
+    assert!(reach.half <= reach.most && reach.most <= reach.max_offset && reach.max_offset > 0);
+    assert_eq!(reach.probes, 16);
+    let dnn = r.system(System::Dnn).unwrap().speakers[0].clone();
+    assert_eq!(dnn.diagnostics.unwrap().reach, None);
     let json = serde_json::to_vec(r).unwrap();
     assert_eq!(&hms_system::Results::from_json(&json).unwrap(), r);
 }
