@@ -92,6 +92,39 @@ pub struct InputReach {
     pub probes: usize,
 }
 
+impl InputReach {
+    /// The reach of a response accumulated by distance: `response[k]` is the summed size of
+    /// the outputs' response `k` frames from the perturbed input frames (for any model, e.g.
+    /// a linear map with its coefficients per offset), over `probes` perturbations. A
+    /// response that is zero everywhere (or not finite) counts as reaching nowhere.
+    pub fn from_response(response: &[f64], probes: usize) -> Self {
+        let total: f64 = response.iter().sum();
+        let profile: Vec<f64> = if total > 0.0 && total.is_finite() {
+            response.iter().map(|v| v / total).collect()
+        } else {
+            let mut z = vec![0.0; response.len().max(1)];
+            z[0] = 1.0;
+            z
+        };
+        let within = |share: f64| {
+            let mut cum = 0.0;
+            for (k, v) in profile.iter().enumerate() {
+                cum += v;
+                if cum >= share - 1e-12 {
+                    return k;
+                }
+            }
+            profile.len() - 1
+        };
+        Self {
+            half: within(0.5),
+            most: within(0.9),
+            profile,
+            probes,
+        }
+    }
+}
+
 /// The temporal reach of `net` on the recording `x` (frames x inputs; a recurrent net sees
 /// one sequence): `probes` frames spread over `x` are each perturbed in a random direction
 /// (+-`eps` in every input column, central differences), and the L2 norm of the change of
@@ -173,29 +206,5 @@ pub fn input_reach<F: Float>(
             acc[t.abs_diff(max_offset)] += norm;
         }
     }
-    let total: f64 = acc.iter().sum();
-    let profile: Vec<f64> = if total > 0.0 && total.is_finite() {
-        acc.iter().map(|v| v / total).collect()
-    } else {
-        // No response at all (a constant net): nothing reaches anywhere.
-        let mut z = vec![0.0; max_offset + 1];
-        z[0] = 1.0;
-        z
-    };
-    let within = |share: f64| {
-        let mut cum = 0.0;
-        for (k, v) in profile.iter().enumerate() {
-            cum += v;
-            if cum >= share - 1e-12 {
-                return k;
-            }
-        }
-        max_offset
-    };
-    Ok(InputReach {
-        half: within(0.5),
-        most: within(0.9),
-        profile,
-        probes,
-    })
+    Ok(InputReach::from_response(&acc, probes))
 }

@@ -4,8 +4,8 @@
 
 use hms_blas as _;
 use hms_nets::{
-    evaluate, input_reach, predict, train, Activation, Inference, LayerSpec, ModelFile, NetConfig, NetError,
-    Network, Schedule, Sequence, TrainConfig,
+    evaluate, input_reach, predict, train, Activation, Inference, LayerSpec, ModelFile, NetConfig,
+    NetError, Network, Schedule, Sequence, TrainConfig,
 };
 use ndarray::Array2;
 use rand::{rngs::StdRng, Rng, SeedableRng};
@@ -769,7 +769,11 @@ fn the_reach_measure_sees_a_learnt_memory_and_none_in_a_frame_net() {
     c.window = 100;
     let rep = train(&mut blstm, &tr, &va, &c, |_| {}).unwrap();
     let var = vy.iter().map(|v| f64::from(v * v)).sum::<f64>() / vy.len() as f64;
-    assert!(rep.best_valid_loss < 0.3 * var, "{} vs {var}", rep.best_valid_loss);
+    assert!(
+        rep.best_valid_loss < 0.3 * var,
+        "{} vs {var}",
+        rep.best_valid_loss
+    );
     let trained = input_reach(&blstm, vx.view(), (8, 60), 1e-2, 5).unwrap();
     // A uniform kernel over +-15 puts half its mass within 7-8 frames and 90% within 13-14.
     assert!(

@@ -199,6 +199,39 @@ impl LinearMap {
         Ok(map)
     }
 
+    /// How far along the time axis the map's outputs respond to one input frame, in the
+    /// terms of [`hms_nets::input_reach`] (a perturbation of one frame's z-scored features in
+    /// a random +-1 direction; `probes` directions, seeded): the response `o` frames away is
+    /// the direction times the coefficients of offset `o`, exactly, since the map is linear.
+    pub fn reach(&self, probes: usize, seed: u64) -> hms_nets::InputReach {
+        use rand::{rngs::StdRng, Rng, SeedableRng};
+        let features = self.w.nrows().saturating_sub(1) / self.offsets.len().max(1);
+        let far = self
+            .offsets
+            .iter()
+            .map(|o| o.unsigned_abs())
+            .max()
+            .unwrap_or(0) as usize;
+        let mut acc = vec![0.0; far + 1];
+        let mut rng = StdRng::seed_from_u64(seed);
+        for _ in 0..probes.max(1) {
+            let dir: Vec<f64> = (0..features)
+                .map(|_| if rng.gen::<bool>() { 1.0 } else { -1.0 })
+                .collect();
+            for (k, o) in self.offsets.iter().enumerate() {
+                let block = self.w.slice(s![k * features..(k + 1) * features, ..]);
+                let r: f64 = block
+                    .columns()
+                    .into_iter()
+                    .map(|c| c.iter().zip(&dir).map(|(w, d)| w * d).sum::<f64>().powi(2))
+                    .sum::<f64>()
+                    .sqrt();
+                acc[o.unsigned_abs() as usize] += r;
+            }
+        }
+        hms_nets::InputReach::from_response(&acc, probes.max(1))
+    }
+
     /// Predictions (frames x targets) for speech features.
     ///
     /// # Errors
@@ -327,5 +360,21 @@ mod tests {
             "{e}"
         );
         assert!(solve_spd(&a, &b.slice(s![..3, ..]).to_owned()).is_err());
+    }
+
+    #[test]
+    fn a_ridge_map_of_a_delayed_copy_reaches_exactly_the_delay() {
+        use rand::{rngs::StdRng, Rng, SeedableRng};
+        let mut rng = StdRng::seed_from_u64(4);
+        let x = Array2::from_shape_fn((3000, 3), |_| rng.gen_range(-1.0..1.0));
+        // y[t] = x[t + 30]: the input 30 frames later (the last frames clamp, like the map).
+        let y = Array2::from_shape_fn((3000, 3), |(t, j)| x[[(t + 30).min(2999), j]]);
+        let speech = Track::new(x, 100.0, vec!["a", "b", "c"]).unwrap();
+        let map = LinearMap::fit_targets(&[(&speech, y.view())], 50, 10).unwrap();
+        let r = map.reach(8, 1);
+        assert_eq!((r.half, r.most, r.probes), (30, 30, 8), "{:?}", r.profile);
+        assert!(r.profile[30] > 0.99, "{:?}", r.profile);
+        let frame = LinearMap::fit_targets(&[(&speech, y.view())], 0, 10).unwrap();
+        assert_eq!((frame.reach(8, 1).half, frame.reach(8, 1).most), (0, 0));
     }
 }

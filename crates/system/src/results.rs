@@ -81,6 +81,10 @@ pub struct LinearLoss {
     pub train_loss: f64,
     /// Loss on the validation recordings.
     pub valid_loss: f64,
+    /// How far its outputs respond to one input frame, in the terms of a BLSTM's
+    /// [`NetDiagnostics::reach`] (`None` in results written before it was measured).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub response_reach: Option<ReachStats>,
 }
 
 /// Activation statistics of one layer on the validation recordings.

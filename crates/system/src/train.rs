@@ -555,10 +555,17 @@ fn diagnose(
             }
             Ok(s / n.max(1) as f64)
         };
+        let r = map.reach(REACH_PROBES, cfg.train.seed);
         linear.push(LinearLoss {
             reach,
             train_loss: pooled(tri, yt)?,
             valid_loss: pooled(vai, yv)?,
+            response_reach: Some(ReachStats {
+                half: r.half,
+                most: r.most,
+                max_offset: reach,
+                probes: r.probes,
+            }),
         });
     }
     let layers = match va.first() {
@@ -574,7 +581,7 @@ fn diagnose(
         None => Vec::new(),
     };
     let reach = match va.first() {
-        Some((x, _)) if model.net.config().is_recurrent() => {
+        Some((x, _)) if model.net.config().is_recurrent() && x.nrows() > 0 => {
             // +-3 s, or as much as the recording allows.
             let max_offset = REACH_MAX_OFFSET.min(x.nrows().saturating_sub(1) / 2);
             let r = hms_nets::input_reach(

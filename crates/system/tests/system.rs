@@ -128,6 +128,14 @@ fn four_systems_train_and_score_with_controls_and_baselines() {
     assert_eq!(reach.probes, 16);
     let dnn = r.system(System::Dnn).unwrap().speakers[0].clone();
     assert_eq!(dnn.diagnostics.unwrap().reach, None);
+    // The ridge maps' reach: none frame-wise; within +-1 s (offsets 10 frames apart) else.
+    let ridge = |k: usize| diag.linear[k].response_reach.clone().unwrap();
+    assert_eq!((ridge(0).half, ridge(0).most), (0, 0));
+    let wide = ridge(1);
+    assert!(
+        wide.most <= 100 && wide.half % 10 == 0 && wide.most % 10 == 0,
+        "{wide:?}"
+    );
     let json = serde_json::to_vec(r).unwrap();
     assert_eq!(&hms_system::Results::from_json(&json).unwrap(), r);
 }
