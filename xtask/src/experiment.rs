@@ -69,6 +69,11 @@ pub(crate) struct Args {
     /// Early-stopping patience in epochs.
     #[arg(long)]
     patience: Option<usize>,
+    /// Standard deviation of Gaussian noise added to the BLSTM speaker nets' training inputs
+    /// (z-normalised, so in standard deviations; a regulariser). Only the recurrent recipe
+    /// gets it: the frame-wise nets keep none.
+    #[arg(long)]
+    input_noise: Option<f64>,
     /// BLSTM windows per update (the paper: 1).
     #[arg(long)]
     batch_windows: Option<usize>,
@@ -210,6 +215,11 @@ fn config(args: &Args, has_ema: bool) -> Result<SystemConfig> {
         if let Some(b) = args.batch_windows {
             t.batch_windows = b;
         }
+    }
+    if let Some(sd) = args.input_noise {
+        let mut r = cfg.recurrent_train.unwrap_or(cfg.train);
+        r.input_noise = sd;
+        cfg.recurrent_train = Some(r);
     }
     if args.forget_bias.is_some() {
         cfg.forget_bias = args.forget_bias;

@@ -10,7 +10,7 @@ use crate::lstm::ensure_shape;
 use crate::lstm::SeqShape;
 use crate::net::{Loss, Network, Trace, Workspace};
 use ndarray::{s, Array2, ArrayView2};
-use rand::{rngs::StdRng, seq::SliceRandom, SeedableRng};
+use rand::{rngs::StdRng, seq::SliceRandom, Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
 
@@ -180,6 +180,9 @@ impl Inference {
     pub const MAX_WINDOW: usize = 360_000;
 }
 
+/// Mixed into the seed of the input-noise stream.
+const NOISE_SALT: u64 = 0x6e6f_6973_655f_7631;
+
 /// Training settings.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct TrainConfig {
@@ -208,6 +211,11 @@ pub struct TrainConfig {
     /// Record each layer's mean gradient norm per epoch in [`EpochReport::grad_norms`].
     #[serde(default)]
     pub grad_norms: bool,
+    /// Standard deviation of Gaussian noise added to every training input value, drawn
+    /// afresh for each update (a regulariser; the inputs are z-normalised, so in standard
+    /// deviations). 0, the paper's, adds none and leaves the configuration's JSON as before.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub input_noise: f64,
     /// Seed of the shuffling.
     pub seed: u64,
 }
@@ -225,8 +233,33 @@ impl Default for TrainConfig {
             patience: Some(5),
             inference: Inference::Whole,
             grad_norms: false,
+            input_noise: 0.0,
             seed: 1,
         }
+    }
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
+}
+
+/// Adds `sd` times standard normal noise (Box-Muller) to every value of `x`.
+fn add_noise<F: Float>(x: &mut Array2<F>, sd: f64, rng: &mut StdRng) {
+    let mut spare: Option<f64> = None;
+    for v in x.iter_mut() {
+        let z = match spare.take() {
+            Some(z) => z,
+            None => {
+                // u1 in (0, 1]: the logarithm stays finite.
+                let u1: f64 = 1.0 - rng.gen::<f64>();
+                let u2: f64 = rng.gen();
+                let r = (-2.0 * u1.ln()).sqrt();
+                let (sn, cs) = (std::f64::consts::TAU * u2).sin_cos();
+                spare = Some(r * sn);
+                r * cs
+            }
+        };
+        *v = F::of(v.f64() + sd * z);
     }
 }
 
@@ -281,6 +314,13 @@ impl TrainConfig {
         }
         if self.patience == Some(0) {
             return bad("patience", "0".into(), "must be >= 1 (or none)");
+        }
+        if !(self.input_noise.is_finite() && (0.0..=10.0).contains(&self.input_noise)) {
+            return bad(
+                "input_noise",
+                self.input_noise.to_string(),
+                "must be in [0, 10] (standard deviations of the z-normalised inputs)",
+            );
         }
         self.inference.check()
     }
@@ -846,6 +886,8 @@ pub fn train_monitored<'a, F: Float>(
     check_seqs(valid, net, "validation")?;
     let validation = if valid.is_empty() { train } else { valid };
     let mut rng = StdRng::seed_from_u64(cfg.seed);
+    // The input noise has its own stream, so that the shuffling is the same with and without.
+    let mut noise_rng = StdRng::seed_from_u64(cfg.seed ^ NOISE_SALT);
     let recurrent = net.config().is_recurrent();
     let mut units = units(train, recurrent, cfg.window);
     let zeros = || Network::<F>::zeros(net.config());
@@ -918,6 +960,9 @@ pub fn train_monitored<'a, F: Float>(
             ensure_shape(&mut xb, t * b, din);
             ensure_shape(&mut yb, t * b, dout);
             gather(train, batch, &mut xb, &mut yb);
+            if cfg.input_noise > 0.0 {
+                add_noise(&mut xb, cfg.input_noise, &mut noise_rng);
+            }
             // The step runs on one of rayon's threads, so that each pair of parallel blocks
             // runs one half in place instead of handing both to the pool and waiting.
             let (xv, yv, loss_kind) = (xb.view(), yb.view(), cfg.loss);
@@ -1015,4 +1060,24 @@ pub fn train_monitored<'a, F: Float>(
         best_valid_loss: best_loss,
         updates_per_epoch,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_input_noise_is_standard_normal_times_its_deviation() {
+        let mut x = Array2::<f64>::from_elem((400, 250), 1.0);
+        add_noise(&mut x, 0.5, &mut StdRng::seed_from_u64(3));
+        let n = x.len() as f64;
+        let mean = x.iter().sum::<f64>() / n;
+        let var = x.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
+        // 100,000 draws: the mean within 5 standard errors, the deviation within 1%.
+        assert!((mean - 1.0).abs() < 5.0 * 0.5 / n.sqrt(), "{mean}");
+        assert!((var.sqrt() - 0.5).abs() < 0.005, "{}", var.sqrt());
+        let beyond = x.iter().filter(|v| (*v - 1.0).abs() > 1.0).count() as f64 / n;
+        // P(|z| > 2) = 4.55%.
+        assert!((beyond - 0.0455).abs() < 0.003, "{beyond}");
+    }
 }

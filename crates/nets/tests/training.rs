@@ -799,3 +799,51 @@ fn the_reach_measure_sees_a_learnt_memory_and_none_in_a_frame_net() {
         assert!(matches!(e, NetError::Training { .. }), "{e}");
     }
 }
+
+#[test]
+fn input_noise_is_seeded_changes_the_fit_and_is_checked() {
+    let (x, y) = future_copy(5, 300);
+    let d = [Sequence {
+        x: x.view(),
+        y: y.view(),
+    }];
+    let c = NetConfig::new(
+        1,
+        vec![
+            LayerSpec::Blstm { cells: 4 },
+            LayerSpec::Dense {
+                units: 1,
+                act: Activation::Linear,
+            },
+        ],
+    )
+    .unwrap();
+    let run = |noise: f64| {
+        let mut n = Network::<f32>::new(&c, 42).unwrap();
+        let mut t = cfg(0.01, 3);
+        t.input_noise = noise;
+        train(&mut n, &d, &d, &t, |_| {}).unwrap();
+        n
+    };
+    // Seeded: the same noise twice; a different fit from no noise.
+    assert_eq!(run(0.3), run(0.3));
+    assert_ne!(run(0.3), run(0.0));
+    // Without noise the configuration's JSON is what it was before the setting existed.
+    let plain = serde_json::to_string(&TrainConfig::default()).unwrap();
+    assert!(!plain.contains("input_noise"), "{plain}");
+    let noisy = TrainConfig {
+        input_noise: 0.2,
+        ..TrainConfig::default()
+    };
+    let json = serde_json::to_string(&noisy).unwrap();
+    assert!(json.contains("\"input_noise\":0.2"), "{json}");
+    assert_eq!(serde_json::from_str::<TrainConfig>(&json).unwrap(), noisy);
+    for bad in [-0.1, f64::NAN, 11.0] {
+        let t = TrainConfig {
+            input_noise: bad,
+            ..TrainConfig::default()
+        };
+        let e = t.check().unwrap_err().to_string();
+        assert!(e.contains("input_noise"), "{e}");
+    }
+}
