@@ -4,8 +4,8 @@
 
 use hms_blas as _;
 use hms_nets::{
-    evaluate, input_reach, predict, train, Activation, Inference, LayerSpec, ModelFile, NetConfig,
-    NetError, Network, Schedule, Sequence, TrainConfig,
+    evaluate, input_reach, layer_stats, predict, train, Activation, Inference, LayerSpec,
+    ModelFile, NetConfig, NetError, Network, Schedule, Sequence, TrainConfig,
 };
 use ndarray::Array2;
 use rand::{rngs::StdRng, Rng, SeedableRng};
@@ -721,10 +721,9 @@ fn parameter_tensors_always_fit_the_configuration_and_huge_ones_fail_cleanly() {
     assert!(e.contains("tensors given"), "{e}");
 }
 
-/// y[t] = the mean of x over t-15..=t+15 (scaled to unit variance): a target that needs a
-/// memory of 15 frames in both directions.
-fn moving_mean(seed: u64, n: usize) -> (Array2<f32>, Array2<f32>) {
-    let half = 15usize;
+/// y[t] = the mean of x over t-half..=t+half (scaled to unit variance): a target that needs
+/// a memory of `half` frames in both directions.
+fn moving_mean_of(seed: u64, n: usize, half: usize) -> (Array2<f32>, Array2<f32>) {
     let mut rng = StdRng::seed_from_u64(seed);
     let x = Array2::from_shape_fn((n, 1), |_| rng.gen_range(-1.0f32..1.0));
     let y = Array2::from_shape_fn((n, 1), |(t, _)| {
@@ -733,6 +732,10 @@ fn moving_mean(seed: u64, n: usize) -> (Array2<f32>, Array2<f32>) {
         s / (b - a + 1) as f32 * (3.0 * (2 * half + 1) as f32).sqrt()
     });
     (x, y)
+}
+
+fn moving_mean(seed: u64, n: usize) -> (Array2<f32>, Array2<f32>) {
+    moving_mean_of(seed, n, 15)
 }
 
 #[test]
@@ -846,4 +849,59 @@ fn input_noise_is_seeded_changes_the_fit_and_is_checked() {
         let e = t.check().unwrap_err().to_string();
         assert!(e.contains("input_noise"), "{e}");
     }
+}
+
+/// The mean forget gate says little about memory: a BLSTM learns an 81-frame moving mean
+/// while its mean forget-gate activation stays near where a bias of 1 puts it.
+#[test]
+fn a_long_memory_is_learnt_without_the_mean_forget_gate_moving() {
+    let data: Vec<_> = (0..4).map(|s| moving_mean_of(s, 3000, 40)).collect();
+    let (vx, vy) = moving_mean_of(99, 3000, 40);
+    let tr: Vec<Sequence<'_, f32>> = data
+        .iter()
+        .map(|(x, y)| Sequence {
+            x: x.view(),
+            y: y.view(),
+        })
+        .collect();
+    let va = [Sequence {
+        x: vx.view(),
+        y: vy.view(),
+    }];
+    let c = NetConfig::new(
+        1,
+        vec![
+            LayerSpec::Blstm { cells: 32 },
+            LayerSpec::Dense {
+                units: 1,
+                act: Activation::Linear,
+            },
+        ],
+    )
+    .unwrap();
+    let mut net = Network::<f32>::new(&c, 1).unwrap();
+    net.set_forget_bias(1.0);
+    let gate = |n: &Network<f32>| layer_stats(n, vx.view()).unwrap()[0].forget_gate.unwrap();
+    let before = gate(&net);
+    let mut t = cfg(0.003, 12);
+    t.optimizer = hms_nets::Optimizer::adam();
+    t.clip_norm = Some(5.0);
+    t.window = 300;
+    t.batch_windows = 1;
+    let rep = train(&mut net, &tr, &va, &t, |_| {}).unwrap();
+    let var = vy.iter().map(|v| f64::from(v * v)).sum::<f64>() / vy.len() as f64;
+    assert!(
+        rep.best_valid_loss < 0.15 * var,
+        "{} vs {var}",
+        rep.best_valid_loss
+    );
+    let after = gate(&net);
+    // Both directions' mean gate moves by less than 0.05 from sigmoid(1) = 0.73 ...
+    assert!(
+        (after.0 - before.0).abs() < 0.05 && (after.1 - before.1).abs() < 0.05,
+        "{before:?} -> {after:?}"
+    );
+    // ... while the reach grows to the kernel's (a uniform +-40 kernel: 20 / 36).
+    let r = input_reach(&net, vx.view(), (16, 150), 1e-2, 5).unwrap();
+    assert!(r.half >= 12 && r.most >= 30 && r.most <= 70, "{r:?}");
 }
