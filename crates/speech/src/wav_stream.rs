@@ -18,9 +18,12 @@ enum Encoding {
     U8,
     /// Signed 16-bit little-endian.
     I16,
-    /// Signed 24-bit little-endian: 3 bytes, or the low 3 of a 4-byte container (hound's
-    /// reading; the sample stride is the block's business).
+    /// Signed 24-bit little-endian in 3 bytes.
     I24,
+    /// 24 valid bits in a 4-byte container, in its most significant three bytes (the RIFF
+    /// layout, as scipy and libsndfile read it: the container as a signed 32-bit integer;
+    /// hound reads the low three bytes instead, which garbles such files).
+    I24In32,
     /// Signed 32-bit little-endian.
     I32,
     /// IEEE 32-bit float little-endian.
@@ -84,7 +87,8 @@ impl WavStream {
         let encoding = match (spec.sample_format, bits, bytes_per_sample) {
             (hound::SampleFormat::Int, 8, 1) => Encoding::U8,
             (hound::SampleFormat::Int, 16, 2) => Encoding::I16,
-            (hound::SampleFormat::Int, 24, 3 | 4) => Encoding::I24,
+            (hound::SampleFormat::Int, 24, 3) => Encoding::I24,
+            (hound::SampleFormat::Int, 24, 4) => Encoding::I24In32,
             (hound::SampleFormat::Int, 32, 4) => Encoding::I32,
             (hound::SampleFormat::Float, 32, 4) => Encoding::F32,
             (fmt, bits, bytes) => {
@@ -95,6 +99,12 @@ impl WavStream {
         };
         let (scale, format) = if encoding == Encoding::F32 {
             (1.0, "float32".to_string())
+        } else if encoding == Encoding::I24In32 {
+            // The full 32-bit container is read; its lowest byte is padding (zero).
+            (
+                1.0 / (1u64 << 31) as f64,
+                "int24 in 32-bit containers".to_string(),
+            )
         } else {
             (1.0 / (1u64 << (bits - 1)) as f64, format!("int{bits}"))
         };
@@ -235,7 +245,7 @@ fn decode(
             // The low three bytes, the sign bit of the third extended.
             (i32::from_le_bytes([0, b[0], b[1], b[2]]) >> 8) as f64 * scale
         })),
-        Encoding::I32 => out.extend(
+        Encoding::I32 | Encoding::I24In32 => out.extend(
             frames.map(|b| f64::from(i32::from_le_bytes([b[0], b[1], b[2], b[3]])) * scale),
         ),
         Encoding::F32 => {

@@ -1,6 +1,7 @@
 //! The block decoder of `WavStream` / `read_wav` gives, for every supported encoding and
 //! channel, exactly the samples hound's own per-sample reader gives (hound 3.5.1, the crate
-//! that also writes these files), across read-buffer boundaries and in blocks of any size.
+//! that also writes these files), across read-buffer boundaries and in blocks of any size;
+//! 24-bit samples in 32-bit containers as scipy reads them (the RIFF layout).
 #![allow(clippy::unwrap_used)]
 
 use hms_blas as _;
@@ -126,4 +127,32 @@ fn a_sample_width_hound_cannot_decode_is_refused_when_opened() {
         "{e}"
     );
     std::fs::remove_dir_all(&dir).ok();
+}
+
+/// 24 valid bits in 32-bit containers (`WAVE_FORMAT_EXTENSIBLE`): the RIFF specification puts
+/// the valid bits in the most significant bytes, and scipy 1.17.1's `scipy.io.wavfile.read`
+/// reads the container as int32, so sample `v` is `v / 2^23` of full scale
+/// (`fixtures/speech/make_ext24in32.py` wrote the file and checked scipy's reading).
+#[test]
+fn samples_of_24_bits_in_32_bit_containers_read_as_scipy_reads_them() {
+    let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../fixtures/speech/ext24in32.wav");
+    let vals: [i32; 8] = [-(1 << 23), (1 << 23) - 1, 0, 1, -1, 12345, -54321, 4194304];
+    let left: Vec<f64> = vals
+        .iter()
+        .map(|&v| f64::from(v) / f64::from(1 << 23))
+        .collect();
+    let right: Vec<f64> = vals
+        .iter()
+        .map(|&v| if v == -(1 << 23) { (1 << 23) - 1 } else { -v })
+        .map(|v| f64::from(v) / f64::from(1 << 23))
+        .collect();
+    let l = read_wav(&p, 0).unwrap();
+    assert_eq!(l.rate, 16_000);
+    assert_eq!(l.samples, left);
+    assert_eq!(read_wav(&p, 1).unwrap().samples, right);
+    let mut s = WavStream::open(&p, 1).unwrap();
+    let mut block = Vec::new();
+    s.next_block(3, &mut block).unwrap();
+    assert_eq!(block, right[..3]);
 }
