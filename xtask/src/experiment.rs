@@ -216,10 +216,18 @@ fn config(args: &Args, has_ema: bool) -> Result<SystemConfig> {
             t.batch_windows = b;
         }
     }
+    // Noise 0 on a recipe without a recurrent one of its own changes nothing (and so leaves
+    // the recipe and its stored steps as they are).
     if let Some(sd) = args.input_noise {
-        let mut r = cfg.recurrent_train.unwrap_or(cfg.train);
-        r.input_noise = sd;
-        cfg.recurrent_train = Some(r);
+        match &mut cfg.recurrent_train {
+            Some(r) => r.input_noise = sd,
+            None if sd == 0.0 => {}
+            None => {
+                let mut r = cfg.train;
+                r.input_noise = sd;
+                cfg.recurrent_train = Some(r);
+            }
+        }
     }
     if args.forget_bias.is_some() {
         cfg.forget_bias = args.forget_bias;

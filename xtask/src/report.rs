@@ -238,7 +238,7 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
         .collect();
     if !diag.is_empty() {
         let _ = writeln!(s, "\n## Diagnostics\n");
-        let _ = writeln!(s, "Losses of the kept network over whole recordings, beside ridge maps from the same speech features to the same z-normalised targets (the same criterion); saturation: the share of tanh outputs with |a| > 0.99 per hidden layer; forget gate: the mean forget-gate activation of the BLSTM's forward / backward direction (on the first validation recording); reach: the offsets (frames, either side) within which half / 90% of a BLSTM's response to one perturbed input frame lies (16 frames of the first validation recording, measured to +-300; the context stacked into its inputs comes on top), beside the same measure of the +-1 s ridge map; gradient norm: the L2 norm of each layer's parameter gradient, mean over the updates of the first and the last epoch.\n");
+        let _ = writeln!(s, "Losses of the kept network over whole recordings, beside ridge maps from the same speech features to the same z-normalised targets (the same criterion); saturation: the share of tanh outputs with |a| > 0.99 per hidden layer; forget gate: the mean forget-gate activation of the BLSTM's forward / backward direction (on the first validation recording); reach: the offsets (frames, either side) within which half / 90% of a BLSTM's response to one perturbed input frame lies (16 frames of the first validation recording, measured to +-300 unless said; the context stacked into its inputs comes on top), beside the same measure of the +-1 s ridge map; gradient norm: the L2 norm of each layer's parameter gradient, mean over the updates of the first and the last epoch.\n");
         let _ = writeln!(s, "| network | train loss | valid loss | linear frame-wise (train / valid) | linear +-1 s (train / valid) | saturation per layer | forget gate | reach 50% / 90% | gradient norms, first -> last epoch |");
         let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|");
         for (name, x) in diag {
@@ -266,10 +266,23 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
                 .map_or(String::new(), |r| {
                     format!(" (ridge +-1 s: {} / {})", r.half, r.most)
                 });
-            let reach = d
-                .reach
-                .as_ref()
-                .map_or("-".into(), |r| format!("{} / {}{ridge}", r.half, r.most));
+            // A reach at the largest offset measured may go further; a shorter measurement
+            // (a short validation recording) is named.
+            let reach = d.reach.as_ref().map_or("-".into(), |r| {
+                let at = |k: usize| {
+                    if k >= r.max_offset {
+                        format!(">= {k}")
+                    } else {
+                        k.to_string()
+                    }
+                };
+                let range = if r.max_offset == hms_system::REACH_MAX_OFFSET {
+                    String::new()
+                } else {
+                    format!(" (to +-{})", r.max_offset)
+                };
+                format!("{} / {}{range}{ridge}", at(r.half), at(r.most))
+            });
             let grads = x.net.as_ref().map_or("-".to_string(), |n| {
                 let e = &n.report.epochs;
                 match (e.first(), e.last()) {

@@ -12,7 +12,7 @@ use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
 
 /// Bumped whenever the cached representation or the extraction changes meaning.
-const CACHE_VERSION: &str = "hmsynth-corpus-cache-2";
+const CACHE_VERSION: &str = "hmsynth-corpus-cache-3";
 
 /// How to load a corpus.
 #[derive(Debug, Clone)]

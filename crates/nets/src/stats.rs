@@ -136,7 +136,8 @@ impl InputReach {
 ///
 /// # Errors
 /// [`NetError::Training`] if `probes` or `eps` is not positive or `x` is shorter than
-/// `2 max_offset + 1` frames; the network's errors for inputs of the wrong width.
+/// `2 max_offset + 1` frames, or outputs that are not finite; the network's errors for
+/// inputs of the wrong width.
 pub fn input_reach<F: Float>(
     net: &Network<F>,
     x: ArrayView2<'_, F>,
@@ -174,11 +175,12 @@ pub fn input_reach<F: Float>(
     let mut acc = vec![0.0f64; max_offset + 1];
     let free = x.nrows() - span;
     for p in 0..probes {
-        // Segment starts spread evenly over the recording.
+        // Segment starts spread evenly over the recording (in u128: no overflow for any
+        // probe count).
         let a = if probes == 1 {
             free / 2
         } else {
-            free * p / (probes - 1)
+            (free as u128 * p as u128 / (probes as u128 - 1)) as usize
         };
         let seg = x.slice(s![a..a + span, ..]);
         let dir: Vec<f64> = (0..x.ncols())
@@ -205,6 +207,13 @@ pub fn input_reach<F: Float>(
                 .sqrt();
             acc[t.abs_diff(max_offset)] += norm;
         }
+    }
+    if acc.iter().any(|v| !v.is_finite()) {
+        return Err(NetError::Training {
+            name: "reach",
+            value: "a non-finite response".into(),
+            why: "the network's outputs are not finite near the perturbed frames",
+        });
     }
     Ok(InputReach::from_response(&acc, probes))
 }

@@ -778,7 +778,7 @@ fn the_reach_measure_sees_a_learnt_memory_and_none_in_a_frame_net() {
         rep.best_valid_loss
     );
     let trained = input_reach(&blstm, vx.view(), (8, 60), 1e-2, 5).unwrap();
-    // A uniform kernel over +-15 puts half its mass within 7-8 frames and 90% within 13-14.
+    // A uniform kernel over +-15 puts half its mass within 8 frames and 90% within 14.
     assert!(
         trained.half >= 5 && trained.most >= 10 && trained.most <= 25,
         "trained {trained:?}"
@@ -796,6 +796,11 @@ fn the_reach_measure_sees_a_learnt_memory_and_none_in_a_frame_net() {
     let r = input_reach(&dnn, vx.view(), (4, 30), 1e-2, 5).unwrap();
     assert_eq!((r.half, r.most), (0, 0));
     assert!((r.profile[0] - 1.0).abs() < 1e-12);
+    // A net with non-finite outputs has no reach to report.
+    let mut broken = dnn.clone();
+    broken.tensors_mut()[0][0] = f32::NAN;
+    let e = input_reach(&broken, vx.view(), (4, 30), 1e-2, 5).unwrap_err();
+    assert!(e.to_string().contains("not finite"), "{e}");
     // Bad settings are named.
     for (probes, max_offset, eps) in [(0, 30, 1e-2), (4, 300, 1e-2), (4, 30, 0.0)] {
         let e = input_reach(&dnn, vx.view(), (probes, max_offset), eps, 5).unwrap_err();

@@ -51,15 +51,21 @@ struct RiffLayout {
 /// The fields of a `fmt ` chunk that are checked before decoding.
 #[derive(Debug, Clone, Copy)]
 struct FmtFields {
+    /// The format tag: 1 PCM, 3 IEEE float, 0xFFFE `WAVE_FORMAT_EXTENSIBLE`.
+    tag: u16,
     channels: u16,
     rate: u32,
     block_align: u16,
     bits: u16,
 }
 
+/// The format tag of `WAVE_FORMAT_EXTENSIBLE`.
+const WAVE_FORMAT_EXTENSIBLE: u16 = 0xFFFE;
+
 fn fmt_fields(fmt: &[u8]) -> FmtFields {
     let u16_at = |i: usize| u16::from_le_bytes([fmt[i], fmt[i + 1]]);
     FmtFields {
+        tag: u16_at(0),
         channels: u16_at(2),
         rate: u32::from_le_bytes([fmt[4], fmt[5], fmt[6], fmt[7]]),
         block_align: u16_at(12),
@@ -241,6 +247,9 @@ fn clean_header(layout: &RiffLayout) -> Vec<u8> {
 pub(crate) struct WavView {
     pub(crate) spec: hound::WavSpec,
     pub(crate) bytes_per_sample: usize,
+    /// The `fmt ` chunk is `WAVE_FORMAT_EXTENSIBLE` (where samples narrower than their
+    /// container sit in its most significant bits).
+    pub(crate) extensible: bool,
     pub(crate) frames: u64,
     pub(crate) data: std::io::Take<BufReader<File>>,
 }
@@ -276,6 +285,7 @@ pub(crate) fn open_wav(path: &Path) -> Result<WavView> {
     Ok(WavView {
         spec,
         bytes_per_sample,
+        extensible: f.tag == WAVE_FORMAT_EXTENSIBLE,
         frames,
         data: file.take(layout.data_len),
     })

@@ -18,11 +18,13 @@ enum Encoding {
     U8,
     /// Signed 16-bit little-endian.
     I16,
-    /// Signed 24-bit little-endian in 3 bytes.
+    /// Signed 24-bit little-endian: 3 bytes, or the low 3 of a 4-byte container in a plain
+    /// PCM `fmt ` chunk (how hound and ALSA's `arecord -f S24_LE` write it; the sample stride
+    /// is the block's business).
     I24,
-    /// 24 valid bits in a 4-byte container, in its most significant three bytes (the RIFF
-    /// layout, as scipy and libsndfile read it: the container as a signed 32-bit integer;
-    /// hound reads the low three bytes instead, which garbles such files).
+    /// 24 valid bits in a 4-byte container of a `WAVE_FORMAT_EXTENSIBLE` file, in its most
+    /// significant three bytes (that format's layout, as scipy reads it: the container as a
+    /// signed 32-bit integer; hound reads the low three bytes, which garbles such files).
     I24In32,
     /// Signed 32-bit little-endian.
     I32,
@@ -72,6 +74,7 @@ impl WavStream {
         let WavView {
             spec,
             bytes_per_sample,
+            extensible,
             frames,
             data,
         } = open_wav(path)?;
@@ -87,8 +90,8 @@ impl WavStream {
         let encoding = match (spec.sample_format, bits, bytes_per_sample) {
             (hound::SampleFormat::Int, 8, 1) => Encoding::U8,
             (hound::SampleFormat::Int, 16, 2) => Encoding::I16,
-            (hound::SampleFormat::Int, 24, 3) => Encoding::I24,
-            (hound::SampleFormat::Int, 24, 4) => Encoding::I24In32,
+            (hound::SampleFormat::Int, 24, 4) if extensible => Encoding::I24In32,
+            (hound::SampleFormat::Int, 24, 3 | 4) => Encoding::I24,
             (hound::SampleFormat::Int, 32, 4) => Encoding::I32,
             (hound::SampleFormat::Float, 32, 4) => Encoding::F32,
             (fmt, bits, bytes) => {
@@ -100,7 +103,8 @@ impl WavStream {
         let (scale, format) = if encoding == Encoding::F32 {
             (1.0, "float32".to_string())
         } else if encoding == Encoding::I24In32 {
-            // The full 32-bit container is read; its lowest byte is padding (zero).
+            // The full 32-bit container is read; its lowest byte is padding (zero in a
+            // conforming file, and below the 24-bit resolution in any case).
             (
                 1.0 / (1u64 << 31) as f64,
                 "int24 in 32-bit containers".to_string(),

@@ -1,7 +1,8 @@
 //! The block decoder of `WavStream` / `read_wav` gives, for every supported encoding and
 //! channel, exactly the samples hound's own per-sample reader gives (hound 3.5.1, the crate
 //! that also writes these files), across read-buffer boundaries and in blocks of any size;
-//! 24-bit samples in 32-bit containers as scipy reads them (the RIFF layout).
+//! 24-bit samples in the 4-byte containers of `WAVE_FORMAT_EXTENSIBLE` as scipy reads them
+//! (in the container's top three bytes), in those of plain PCM from the low three bytes.
 #![allow(clippy::unwrap_used)]
 
 use hms_blas as _;
@@ -129,8 +130,8 @@ fn a_sample_width_hound_cannot_decode_is_refused_when_opened() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
-/// 24 valid bits in 32-bit containers (`WAVE_FORMAT_EXTENSIBLE`): the RIFF specification puts
-/// the valid bits in the most significant bytes, and scipy 1.17.1's `scipy.io.wavfile.read`
+/// 24 valid bits in 32-bit containers (`WAVE_FORMAT_EXTENSIBLE`): that format puts the valid
+/// bits in the most significant bytes, and scipy 1.17.1's `scipy.io.wavfile.read`
 /// reads the container as int32, so sample `v` is `v / 2^23` of full scale
 /// (`fixtures/speech/make_ext24in32.py` wrote the file and checked scipy's reading).
 #[test]
@@ -155,4 +156,43 @@ fn samples_of_24_bits_in_32_bit_containers_read_as_scipy_reads_them() {
     let mut block = Vec::new();
     s.next_block(3, &mut block).unwrap();
     assert_eq!(block, right[..3]);
+}
+
+/// A plain PCM `fmt ` chunk with 24-bit samples in 4-byte blocks: the low three bytes hold
+/// the sample (hound's writer, `x & 0x00ffffff`, and ALSA's `arecord -f S24_LE`), the top
+/// byte whatever the writer left there.
+#[test]
+fn pcm_24_bits_in_4_bytes_read_from_the_low_three_bytes() {
+    let dir = std::env::temp_dir().join(format!("hms-decode-24-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = dir.join("pcm24in4.wav");
+    let vals: [i32; 6] = [-96, 96, -(1 << 23), (1 << 23) - 1, 0, -1];
+    let mut data = Vec::new();
+    for (k, v) in vals.iter().enumerate() {
+        let mut b = v.to_le_bytes();
+        // hound clears the top byte; another writer may sign-extend: both read the same.
+        b[3] = if k % 2 == 0 { 0 } else { b[3] };
+        data.extend_from_slice(&b);
+    }
+    let mut b = Vec::new();
+    b.extend_from_slice(b"RIFF");
+    b.extend_from_slice(&(4u32 + 24 + 8 + data.len() as u32).to_le_bytes());
+    b.extend_from_slice(b"WAVEfmt ");
+    b.extend_from_slice(&16u32.to_le_bytes());
+    b.extend_from_slice(&1u16.to_le_bytes()); // PCM
+    b.extend_from_slice(&1u16.to_le_bytes()); // channels
+    b.extend_from_slice(&48_000u32.to_le_bytes());
+    b.extend_from_slice(&192_000u32.to_le_bytes());
+    b.extend_from_slice(&4u16.to_le_bytes()); // block align
+    b.extend_from_slice(&24u16.to_le_bytes()); // bits
+    b.extend_from_slice(b"data");
+    b.extend_from_slice(&(data.len() as u32).to_le_bytes());
+    b.extend_from_slice(&data);
+    std::fs::write(&p, &b).unwrap();
+    let want: Vec<f64> = vals
+        .iter()
+        .map(|&v| f64::from(v) / f64::from(1 << 23))
+        .collect();
+    assert_eq!(read_wav(&p, 0).unwrap().samples, want);
+    std::fs::remove_dir_all(&dir).ok();
 }

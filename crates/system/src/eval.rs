@@ -203,6 +203,7 @@ impl LinearMap {
     /// terms of [`hms_nets::input_reach`] (a perturbation of one frame's z-scored features in
     /// a random +-1 direction; `probes` directions, seeded): the response `o` frames away is
     /// the direction times the coefficients of offset `o`, exactly, since the map is linear.
+    /// At least one direction is drawn (`probes` 0 counts as 1).
     pub fn reach(&self, probes: usize, seed: u64) -> hms_nets::InputReach {
         use rand::{rngs::StdRng, Rng, SeedableRng};
         let features = self.w.nrows().saturating_sub(1) / self.offsets.len().max(1);

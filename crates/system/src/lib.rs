@@ -71,7 +71,7 @@ pub use synth::{post_process, SynthOptions, Synthesiser, BLSTM_WHOLE_HALO};
 pub use system::System;
 pub use train::{
     linear_name, run_experiment, train_system, Event, Experiment, ExperimentInput, Hooks, NoHooks,
-    StepKey, TestMotion,
+    StepKey, TestMotion, REACH_MAX_OFFSET,
 };
 
 #[cfg(test)]

@@ -513,10 +513,12 @@ fn entry(name: String, kind: EntryKind, speakers: Vec<SpeakerResult>) -> Result<
 /// A network's (inputs, targets) per recording, frames x columns.
 type NetData = [(Array2<f32>, Array2<f32>)];
 
-/// Frames perturbed, farthest offset measured and the size of the perturbation (inputs are
-/// z-scored, so 1% of a standard deviation) of the reach diagnostic.
+/// Frames perturbed by the reach diagnostic ([`NetDiagnostics::reach`]).
 const REACH_PROBES: usize = 16;
-const REACH_MAX_OFFSET: usize = 300;
+/// The farthest offset the reach diagnostic measures (frames; less on a validation recording
+/// shorter than `2 x 300 + 1` frames).
+pub const REACH_MAX_OFFSET: usize = 300;
+/// The reach diagnostic's perturbation (inputs are z-scored: 1% of a standard deviation).
 const REACH_EPS: f64 = 1e-2;
 
 /// The diagnostics of a trained speaker model (see [`NetDiagnostics`]).

@@ -126,16 +126,17 @@ fn four_systems_train_and_score_with_controls_and_baselines() {
     let reach = diag.reach.unwrap();
     assert!(reach.half <= reach.most && reach.most <= reach.max_offset && reach.max_offset > 0);
     assert_eq!(reach.probes, 16);
+    // A BLSTM carries a perturbation past its own frame, even after a short training.
+    assert!(reach.most > 0, "{reach:?}");
     let dnn = r.system(System::Dnn).unwrap().speakers[0].clone();
     assert_eq!(dnn.diagnostics.unwrap().reach, None);
-    // The ridge maps' reach: none frame-wise; within +-1 s (offsets 10 frames apart) else.
+    // The ridge maps' reach: none frame-wise.
     let ridge = |k: usize| diag.linear[k].response_reach.clone().unwrap();
     assert_eq!((ridge(0).half, ridge(0).most), (0, 0));
+    // With +-1 s the simulated head motion, which follows accents and phrases over
+    // hundreds of milliseconds, is fitted with weight away from the current frame.
     let wide = ridge(1);
-    assert!(
-        wide.most <= 100 && wide.half % 10 == 0 && wide.most % 10 == 0,
-        "{wide:?}"
-    );
+    assert!(wide.most >= 20 && wide.half > 0, "{wide:?}");
     let json = serde_json::to_vec(r).unwrap();
     assert_eq!(&hms_system::Results::from_json(&json).unwrap(), r);
 }
