@@ -723,6 +723,35 @@ fn parameter_tensors_always_fit_the_configuration_and_huge_ones_fail_cleanly() {
 
 /// y[t] = the mean of x over t-half..=t+half (scaled to unit variance): a target that needs
 /// a memory of `half` frames in both directions.
+/// Recordings as training sequences.
+fn seqs(data: &[(Array2<f32>, Array2<f32>)]) -> Vec<Sequence<'_, f32>> {
+    data.iter()
+        .map(|(x, y)| Sequence {
+            x: x.view(),
+            y: y.view(),
+        })
+        .collect()
+}
+
+/// One input, a BLSTM of `cells` per direction, one linear output.
+fn blstm_1d(cells: usize) -> NetConfig {
+    NetConfig::new(
+        1,
+        vec![
+            LayerSpec::Blstm { cells },
+            LayerSpec::Dense {
+                units: 1,
+                act: Activation::Linear,
+            },
+        ],
+    )
+    .unwrap()
+}
+
+fn mean_square(y: &Array2<f32>) -> f64 {
+    y.iter().map(|v| f64::from(v * v)).sum::<f64>() / y.len() as f64
+}
+
 fn moving_mean_of(seed: u64, n: usize, half: usize) -> (Array2<f32>, Array2<f32>) {
     let mut rng = StdRng::seed_from_u64(seed);
     let x = Array2::from_shape_fn((n, 1), |_| rng.gen_range(-1.0f32..1.0));
@@ -741,29 +770,11 @@ fn moving_mean(seed: u64, n: usize) -> (Array2<f32>, Array2<f32>) {
 #[test]
 fn the_reach_measure_sees_a_learnt_memory_and_none_in_a_frame_net() {
     let data: Vec<_> = (0..8).map(|s| moving_mean(s, 600)).collect();
-    let (vx, vy) = moving_mean(99, 600);
-    let tr: Vec<Sequence<'_, f32>> = data
-        .iter()
-        .map(|(x, y)| Sequence {
-            x: x.view(),
-            y: y.view(),
-        })
-        .collect();
-    let va = [Sequence {
-        x: vx.view(),
-        y: vy.view(),
-    }];
-    let blstm_cfg = NetConfig::new(
-        1,
-        vec![
-            LayerSpec::Blstm { cells: 16 },
-            LayerSpec::Dense {
-                units: 1,
-                act: Activation::Linear,
-            },
-        ],
-    )
-    .unwrap();
+    let valid = [moving_mean(99, 600)];
+    let (vx, vy) = (&valid[0].0, &valid[0].1);
+    let tr = seqs(&data);
+    let va = seqs(&valid);
+    let blstm_cfg = blstm_1d(16);
     let mut blstm = Network::<f32>::new(&blstm_cfg, 1).unwrap();
     let untrained = input_reach(&blstm, vx.view(), (8, 60), 1e-2, 5).unwrap();
     let mut c = cfg(0.003, 20);
@@ -771,7 +782,7 @@ fn the_reach_measure_sees_a_learnt_memory_and_none_in_a_frame_net() {
     c.batch_windows = 1;
     c.window = 100;
     let rep = train(&mut blstm, &tr, &va, &c, |_| {}).unwrap();
-    let var = vy.iter().map(|v| f64::from(v * v)).sum::<f64>() / vy.len() as f64;
+    let var = mean_square(vy);
     assert!(
         rep.best_valid_loss < 0.3 * var,
         "{} vs {var}",
@@ -815,17 +826,7 @@ fn input_noise_is_seeded_changes_the_fit_and_is_checked() {
         x: x.view(),
         y: y.view(),
     }];
-    let c = NetConfig::new(
-        1,
-        vec![
-            LayerSpec::Blstm { cells: 4 },
-            LayerSpec::Dense {
-                units: 1,
-                act: Activation::Linear,
-            },
-        ],
-    )
-    .unwrap();
+    let c = blstm_1d(4);
     let run = |noise: f64| {
         let mut n = Network::<f32>::new(&c, 42).unwrap();
         let mut t = cfg(0.01, 3);
@@ -861,29 +862,11 @@ fn input_noise_is_seeded_changes_the_fit_and_is_checked() {
 #[test]
 fn a_long_memory_is_learnt_without_the_mean_forget_gate_moving() {
     let data: Vec<_> = (0..4).map(|s| moving_mean_of(s, 3000, 40)).collect();
-    let (vx, vy) = moving_mean_of(99, 3000, 40);
-    let tr: Vec<Sequence<'_, f32>> = data
-        .iter()
-        .map(|(x, y)| Sequence {
-            x: x.view(),
-            y: y.view(),
-        })
-        .collect();
-    let va = [Sequence {
-        x: vx.view(),
-        y: vy.view(),
-    }];
-    let c = NetConfig::new(
-        1,
-        vec![
-            LayerSpec::Blstm { cells: 32 },
-            LayerSpec::Dense {
-                units: 1,
-                act: Activation::Linear,
-            },
-        ],
-    )
-    .unwrap();
+    let valid = [moving_mean_of(99, 3000, 40)];
+    let (vx, vy) = (&valid[0].0, &valid[0].1);
+    let tr = seqs(&data);
+    let va = seqs(&valid);
+    let c = blstm_1d(32);
     let mut net = Network::<f32>::new(&c, 1).unwrap();
     net.set_forget_bias(1.0);
     let gate = |n: &Network<f32>| layer_stats(n, vx.view()).unwrap()[0].forget_gate.unwrap();
@@ -894,7 +877,7 @@ fn a_long_memory_is_learnt_without_the_mean_forget_gate_moving() {
     t.window = 300;
     t.batch_windows = 1;
     let rep = train(&mut net, &tr, &va, &t, |_| {}).unwrap();
-    let var = vy.iter().map(|v| f64::from(v * v)).sum::<f64>() / vy.len() as f64;
+    let var = mean_square(vy);
     assert!(
         rep.best_valid_loss < 0.15 * var,
         "{} vs {var}",

@@ -101,26 +101,33 @@ fn every_encoding_decodes_as_hound_does() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// A mono WAV file with a plain PCM `fmt ` chunk (format tag 1) of the given block size and
+/// bits per sample, and `data` as its samples.
+fn mono_pcm(rate: u32, block_align: u16, bits: u16, data: &[u8]) -> Vec<u8> {
+    let mut b = Vec::new();
+    b.extend_from_slice(b"RIFF");
+    b.extend_from_slice(&(4u32 + 24 + 8 + data.len() as u32).to_le_bytes());
+    b.extend_from_slice(b"WAVEfmt ");
+    b.extend_from_slice(&16u32.to_le_bytes());
+    b.extend_from_slice(&1u16.to_le_bytes()); // PCM
+    b.extend_from_slice(&1u16.to_le_bytes()); // channels
+    b.extend_from_slice(&rate.to_le_bytes());
+    b.extend_from_slice(&(rate * u32::from(block_align)).to_le_bytes());
+    b.extend_from_slice(&block_align.to_le_bytes());
+    b.extend_from_slice(&bits.to_le_bytes());
+    b.extend_from_slice(b"data");
+    b.extend_from_slice(&(data.len() as u32).to_le_bytes());
+    b.extend_from_slice(data);
+    b
+}
+
 #[test]
 fn a_sample_width_hound_cannot_decode_is_refused_when_opened() {
     let dir = std::env::temp_dir().join(format!("hms-decode-w-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let p = dir.join("int16in4.wav");
     // A PCM fmt chunk declaring 16-bit samples in 4-byte blocks per channel.
-    let mut b = Vec::new();
-    b.extend_from_slice(b"RIFF");
-    b.extend_from_slice(&(4u32 + 24 + 8 + 16).to_le_bytes());
-    b.extend_from_slice(b"WAVEfmt ");
-    b.extend_from_slice(&16u32.to_le_bytes());
-    b.extend_from_slice(&1u16.to_le_bytes()); // PCM
-    b.extend_from_slice(&1u16.to_le_bytes()); // channels
-    b.extend_from_slice(&16_000u32.to_le_bytes());
-    b.extend_from_slice(&64_000u32.to_le_bytes());
-    b.extend_from_slice(&4u16.to_le_bytes()); // block align
-    b.extend_from_slice(&16u16.to_le_bytes()); // bits
-    b.extend_from_slice(b"data");
-    b.extend_from_slice(&16u32.to_le_bytes());
-    b.extend_from_slice(&[0u8; 16]);
+    let b = mono_pcm(16_000, 4, 16, &[0u8; 16]);
     std::fs::write(&p, &b).unwrap();
     let e = WavStream::open(&p, 0).unwrap_err().to_string();
     assert!(
@@ -174,20 +181,7 @@ fn pcm_24_bits_in_4_bytes_read_from_the_low_three_bytes() {
         b[3] = if k % 2 == 0 { 0 } else { b[3] };
         data.extend_from_slice(&b);
     }
-    let mut b = Vec::new();
-    b.extend_from_slice(b"RIFF");
-    b.extend_from_slice(&(4u32 + 24 + 8 + data.len() as u32).to_le_bytes());
-    b.extend_from_slice(b"WAVEfmt ");
-    b.extend_from_slice(&16u32.to_le_bytes());
-    b.extend_from_slice(&1u16.to_le_bytes()); // PCM
-    b.extend_from_slice(&1u16.to_le_bytes()); // channels
-    b.extend_from_slice(&48_000u32.to_le_bytes());
-    b.extend_from_slice(&192_000u32.to_le_bytes());
-    b.extend_from_slice(&4u16.to_le_bytes()); // block align
-    b.extend_from_slice(&24u16.to_le_bytes()); // bits
-    b.extend_from_slice(b"data");
-    b.extend_from_slice(&(data.len() as u32).to_le_bytes());
-    b.extend_from_slice(&data);
+    let b = mono_pcm(48_000, 4, 24, &data);
     std::fs::write(&p, &b).unwrap();
     let want: Vec<f64> = vals
         .iter()
