@@ -93,10 +93,10 @@ fn check_writable(out: &Path) -> Result<()> {
             dir.display()
         );
     }
-    let probe = dir.join(format!(".hmsynth-write-test-{}", std::process::id()));
-    std::fs::write(&probe, b"")
+    // A temporary named like the output's own: one left by a kill here is swept by the
+    // next run that writes the output.
+    hms_track::check_writable(out)
         .with_context(|| format!("--out {}: cannot write in {}", out.display(), dir.display()))?;
-    let _ = std::fs::remove_file(probe);
     if out.is_dir() {
         bail!("--out {} is a folder", out.display());
     }

@@ -229,16 +229,7 @@ impl OutputSet {
             }
         };
         sweep_stale(dest);
-        let name = dest
-            .file_name()
-            .ok_or_else(|| out_err(dest, "has no file name"))?
-            .to_string_lossy()
-            .into_owned();
-        let tmp = parent_of(dest).join(format!(
-            ".{name}.{}-{}{TMP_SUFFIX}",
-            std::process::id(),
-            NEXT.fetch_add(1, Ordering::Relaxed)
-        ));
+        let tmp = temporary_for(dest)?;
         let written = (|| {
             let file = File::create(&tmp)?;
             let mut w = BufWriter::new(file);
@@ -331,6 +322,38 @@ impl Drop for OutputSet {
             }
         }
     }
+}
+
+/// A new temporary's path for `dest`: `.{name}.{pid}-{n}.hms-tmp` beside it, the form
+/// [`sweep_stale`] recognises.
+fn temporary_for(dest: &Path) -> Result<PathBuf> {
+    let name = dest
+        .file_name()
+        .ok_or_else(|| out_err(dest, "has no file name"))?
+        .to_string_lossy()
+        .into_owned();
+    Ok(parent_of(dest).join(format!(
+        ".{name}.{}-{}{TMP_SUFFIX}",
+        std::process::id(),
+        NEXT.fetch_add(1, Ordering::Relaxed)
+    )))
+}
+
+/// Checks that a file can be created beside `dest` (so that staging it can work) by creating
+/// and removing an empty temporary of `dest`, named as [`OutputSet::stage`] names its own:
+/// if the process is killed in between, the next [`OutputSet`] that writes `dest` removes it
+/// like any other temporary left behind. `dest` itself is not touched.
+///
+/// # Errors
+/// `dest` without a file name, or the temporary cannot be created.
+pub fn check_writable(dest: &Path) -> Result<()> {
+    let tmp = temporary_for(dest)?;
+    File::create(&tmp).map_err(|source| TrackError::Io {
+        path: dest.to_path_buf(),
+        source,
+    })?;
+    let _ = std::fs::remove_file(&tmp);
+    Ok(())
 }
 
 /// Removes temporaries of `dest` left by processes that no longer run (Linux only: elsewhere

@@ -50,7 +50,7 @@ mod npy;
 mod smooth;
 mod track;
 
-pub use commit::{temporaries_of, OutputSet};
+pub use commit::{check_writable, temporaries_of, OutputSet};
 pub use delta::{delta, DeltaWindow, MAX_HALF_WINDOW};
 pub use error::{Result, TrackError};
 pub use est::{

@@ -5,8 +5,8 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use hms_track::{
-    read_matrix_npy, sidecar_path, temporaries_of, write_matrix_npy, Normaliser, OutputSet, Track,
-    TrackError,
+    check_writable, read_matrix_npy, sidecar_path, temporaries_of, write_matrix_npy, Normaliser,
+    OutputSet, Track, TrackError,
 };
 use ndarray::{array, Array2};
 use proptest::prelude::*;
@@ -297,6 +297,21 @@ fn a_failing_part_leaves_every_earlier_file_whole_and_no_temporaries() {
     set.commit().unwrap();
     assert_eq!(std::fs::read(&p2).unwrap(), b"new two");
     assert_eq!(std::fs::read_dir(&d).unwrap().count(), 2);
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
+fn the_writability_check_leaves_nothing_and_names_the_target() {
+    let d = dir("probe");
+    let p = d.join("motion.csv");
+    std::fs::write(&p, b"earlier result").unwrap();
+    check_writable(&p).unwrap();
+    // The target is untouched and no temporary stays.
+    assert_eq!(std::fs::read(&p).unwrap(), b"earlier result");
+    assert_eq!(std::fs::read_dir(&d).unwrap().count(), 1);
+    let missing = d.join("no-such-folder/motion.csv");
+    let e = check_writable(&missing).unwrap_err().to_string();
+    assert!(e.contains("no-such-folder/motion.csv"), "{e}");
     std::fs::remove_dir_all(&d).unwrap();
 }
 
