@@ -69,6 +69,11 @@ pub(crate) struct Args {
     /// Early-stopping patience in epochs.
     #[arg(long)]
     patience: Option<usize>,
+    /// Speaker networks learn the residual of the +-1 s linear map (the baseline's ridge map,
+    /// fitted per speaker on the training recordings), which is added to their outputs and
+    /// saved with the model: `on` or `off` (the recipe's; the paper's is off).
+    #[arg(long, value_parser = ["on", "off"])]
+    linear_base: Option<String>,
     /// Standard deviation of Gaussian noise added to the BLSTM speaker nets' training inputs
     /// (z-normalised, so in standard deviations; a regulariser). Only the recurrent recipe
     /// gets it: the frame-wise nets keep none.
@@ -232,6 +237,9 @@ fn config(args: &Args, has_ema: bool) -> Result<SystemConfig> {
     if args.forget_bias.is_some() {
         cfg.forget_bias = args.forget_bias;
     }
+    if let Some(l) = args.linear_base.as_deref() {
+        cfg.linear_base = l == "on";
+    }
     if let Some(st) = args.bn_stack_step {
         cfg.bottleneck.stack_step = st;
     }
@@ -249,6 +257,7 @@ fn config(args: &Args, has_ema: bool) -> Result<SystemConfig> {
         || cfg.recurrent_train != base.recurrent_train
         || cfg.cells != base.cells
         || cfg.forget_bias != base.forget_bias
+        || cfg.linear_base != base.linear_base
         || cfg.bottleneck != base.bottleneck
     {
         cfg.recipe = hms_system::Recipe::Custom;

@@ -1,13 +1,15 @@
 //! Trained systems as files: a [`SystemBundle`] directory holds a human-readable
 //! `manifest.json` (format and version, system, configuration, speech columns, speakers,
 //! post-processing, provenance, and the size and SHA-256 of every model file) beside the
-//! model files (`bottleneck.hmsnet`, `speaker-<id>.hmsnet`, `inversion.hmsinv`). It is
+//! model files (`bottleneck.hmsnet`, `speaker-<id>.hmsnet`, `inversion.hmsinv`, and
+//! `linear-<id>.hmslin` for a system whose networks learn over a linear map). It is
 //! written atomically (into
 //! a temporary sibling folder that replaces the old one only when complete) and validated
 //! field by field when loaded.
 
 use crate::config::{EmaInput, PostConfig, SystemConfig};
 use crate::error::{Result, SystemError};
+use crate::eval::LinearMap;
 use crate::pipeline::{Bottleneck, InputPipeline, SpeakerModel};
 use crate::system::System;
 use hms_articulatory::InversionModel;
@@ -74,6 +76,10 @@ struct SpeakerEntry {
     inference: Inference,
     /// Training standard deviations of pitch, yaw, roll in degrees.
     rescaler_std: Vec<f64>,
+    /// The linear map under the network (`linear-<id>.hmslin`), when the configuration's
+    /// `linear_base` is set; absent otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    linear: Option<FileEntry>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -202,6 +208,23 @@ impl SystemBundle {
         for (id, s) in &speakers {
             s.check()
                 .map_err(|e| SystemError::Input(format!("speaker {id}: {e}")))?;
+            match (&s.linear, config.linear_base) {
+                (Some(l), true) if l.input_names() != speech_columns.as_slice() => {
+                    return Err(SystemError::Input(format!(
+                        "speaker {id}: the linear map under the network reads {} speech columns, the system declares {}",
+                        l.input_names().len(),
+                        speech_columns.len()
+                    )))
+                }
+                (Some(_), true) | (None, false) => {}
+                (l, _) => {
+                    return Err(SystemError::Input(format!(
+                        "speaker {id}: {} linear map under the network, but the configuration's linear_base is {}",
+                        if l.is_some() { "a" } else { "no" },
+                        config.linear_base
+                    )))
+                }
+            }
             if s.input_norm.names() != inputs.names() {
                 let first = s
                     .input_norm
@@ -321,6 +344,14 @@ impl SystemBundle {
     /// I/O errors, or a non-bundle folder at `dir`.
     pub fn save(&self, dir: &Path) -> Result<()> {
         write_dir_atomic(dir, |tmp| {
+            let save_bytes = |name: &str, bytes: &[u8]| -> Result<FileEntry> {
+                hms_track::write_atomic(&tmp.join(name), |w| std::io::Write::write_all(w, bytes))?;
+                Ok(FileEntry {
+                    file: name.to_string(),
+                    bytes: bytes.len() as u64,
+                    sha256: hex(&Sha256::digest(bytes)),
+                })
+            };
             let save_model = |name: &str, m: &ModelFile| -> Result<FileEntry> {
                 let bytes = m.to_bytes()?;
                 let path = tmp.join(name);
@@ -385,6 +416,11 @@ impl SystemBundle {
                         model: save_model(&format!("speaker-{stem}.hmsnet"), &m)?,
                         inference: s.inference,
                         rescaler_std: s.rescaler.train_std().to_vec(),
+                        linear: s
+                            .linear
+                            .as_ref()
+                            .map(|l| save_bytes(&format!("linear-{stem}.hmslin"), &l.to_bytes()?))
+                            .transpose()?,
                     },
                 );
             }
@@ -608,6 +644,36 @@ impl SystemBundle {
             };
             let rescaler = VarianceRescaler::from_std(e.rescaler_std.clone().into())
                 .map_err(|err| bundle_err(&mpath, format!("speaker {id}: rescaler_std: {err}")))?;
+            let linear = match (&e.linear, m.config.linear_base) {
+                (Some(le), true) => {
+                    let (lp, bytes) = read_bytes(le)?;
+                    let l = LinearMap::from_bytes(&bytes, &lp)?;
+                    if l.input_names() != m.speech_columns.as_slice() {
+                        return Err(bundle_err(
+                            &lp,
+                            format!(
+                                "speaker {id}: the linear map reads the columns {:?}, the bundle's speech columns are {:?}",
+                                l.input_names(),
+                                m.speech_columns
+                            ),
+                        ));
+                    }
+                    Some(l)
+                }
+                (None, false) => None,
+                (Some(_), false) => {
+                    return Err(bundle_err(
+                        &mpath,
+                        format!("speaker {id}: field `linear` names a linear map, but the configuration's `linear_base` is false"),
+                    ))
+                }
+                (None, true) => {
+                    return Err(bundle_err(
+                        &mpath,
+                        format!("speaker {id}: the configuration's `linear_base` is true, but field `linear` names no linear map"),
+                    ))
+                }
+            };
             speakers.insert(
                 id.clone(),
                 SpeakerModel {
@@ -616,6 +682,7 @@ impl SystemBundle {
                     output_norm,
                     inference: e.inference,
                     rescaler,
+                    linear,
                 },
             );
         }

@@ -58,6 +58,18 @@ pub struct BottleneckConfig {
     pub stack_step: usize,
 }
 
+/// Reach (frames) of the linear map under the networks ([`SystemConfig::linear_base`]):
+/// +-1 s, as the +-1 s baseline.
+pub const LINEAR_BASE_REACH: usize = 100;
+/// Frames between the linear map's offsets (10: every 100 ms, as the baseline).
+pub const LINEAR_BASE_STEP: usize = 10;
+
+/// Serde's `skip_serializing_if` for a flag that was absent (false) before it existed.
+#[allow(clippy::trivially_copy_pass_by_ref)] // serde's skip_serializing_if passes a reference
+pub(crate) fn is_false(v: &bool) -> bool {
+    !*v
+}
+
 /// Serde default of a field that was absent before it existed (a stack step of 1).
 pub(crate) fn one() -> usize {
     1
@@ -163,6 +175,14 @@ pub struct SystemConfig {
     pub forget_bias: Option<f64>,
     /// How BLSTM systems run over whole recordings.
     pub blstm_inference: BlstmInference,
+    /// Whether each speaker network learns the residual of a linear map: the +-1 s ridge map
+    /// of the baselines (speech features every 100 ms within +-1 s, [`LINEAR_BASE_REACH`]),
+    /// fitted on the speaker's training recordings to the network's z-normalised targets,
+    /// is added to the network's output, and the network is trained on what the map leaves.
+    /// `false` (the paper's): the network predicts the targets alone. Left out of the
+    /// serialised form when `false`, so configurations written before it existed read
+    /// unchanged.
+    pub linear_base: bool,
     /// Post-processing.
     pub post: PostConfig,
     /// The speech front-end.
@@ -191,6 +211,8 @@ struct RawSystemConfig {
     recurrent_train: Option<TrainConfig>,
     forget_bias: Option<f64>,
     blstm_inference: BlstmInference,
+    #[serde(default, skip_serializing_if = "is_false")]
+    linear_base: bool,
     post: PostConfig,
     frontend: FrontendConfig,
     ema: EmaInput,
@@ -213,6 +235,7 @@ impl TryFrom<RawSystemConfig> for SystemConfig {
             recurrent_train: r.recurrent_train,
             forget_bias: r.forget_bias,
             blstm_inference: r.blstm_inference,
+            linear_base: r.linear_base,
             post: r.post,
             frontend: r.frontend,
             ema: r.ema,
@@ -238,6 +261,7 @@ impl From<SystemConfig> for RawSystemConfig {
             recurrent_train: c.recurrent_train,
             forget_bias: c.forget_bias,
             blstm_inference: c.blstm_inference,
+            linear_base: c.linear_base,
             post: c.post,
             frontend: c.frontend,
             ema: c.ema,
@@ -283,6 +307,7 @@ impl SystemConfig {
             recurrent_train: None,
             forget_bias: None,
             blstm_inference: BlstmInference::Auto { overlap: 150 },
+            linear_base: false,
             post: PostConfig {
                 rescale: true,
                 smooth_window: 11,

@@ -233,13 +233,168 @@ impl LinearMap {
         hms_nets::InputReach::from_response(&acc, probes.max(1))
     }
 
-    /// Predictions (frames x targets) for speech features.
+    /// Predictions (frames x targets) for speech features. Frames beyond either end of
+    /// `speech` repeat its first or last frame (as in fitting), so a piece of a longer
+    /// recording gives the whole recording's values at its frames at least
+    /// [`LinearMap::reach_frames`] from its ends.
     ///
     /// # Errors
     /// Features with other columns.
     pub fn predict(&self, speech: &Track) -> Result<Array2<f64>> {
-        Ok(self.design(self.norm.apply(speech)?.data()).dot(&self.w))
+        let z = self.norm.apply(speech)?;
+        let x = z.data();
+        let (n, f, d) = (x.nrows(), x.ncols(), self.w.ncols());
+        let k = self.offsets.len();
+        // One product per offset, added shifted: the same sum as the design matrix's product
+        // without holding that matrix (n x 1,093 for +-1 s of 52 columns).
+        let bias = self.w.row(k * f);
+        let mut out = Array2::<f64>::zeros((n, d));
+        out.rows_mut().into_iter().for_each(|mut r| r.assign(&bias));
+        if n == 0 {
+            return Ok(out);
+        }
+        for (j, &o) in self.offsets.iter().enumerate() {
+            let p = x.dot(&self.w.slice(s![j * f..(j + 1) * f, ..]));
+            for t in 0..n {
+                let src = (t as i64 + o).clamp(0, n as i64 - 1) as usize;
+                let mut row = out.row_mut(t);
+                row += &p.row(src);
+            }
+        }
+        Ok(out)
     }
+
+    /// The farthest offset in frames (100 for the +-1 s map, 0 for the frame-wise one).
+    pub fn reach_frames(&self) -> usize {
+        self.offsets
+            .iter()
+            .map(|o| o.unsigned_abs())
+            .max()
+            .unwrap_or(0) as usize
+    }
+
+    /// Coefficients (features x offsets + 1 bias row, times targets).
+    pub fn coefficients(&self) -> usize {
+        self.w.len()
+    }
+
+    /// Target columns it predicts.
+    pub fn outputs(&self) -> usize {
+        self.w.ncols()
+    }
+
+    /// The speech columns it reads.
+    pub fn input_names(&self) -> &[String] {
+        self.norm.names()
+    }
+
+    /// Encodes the map: 8 magic bytes, the format version (u32 little-endian), then the
+    /// bincode (1.x) encoding of the offsets, the speech normaliser and the coefficients.
+    ///
+    /// # Errors
+    /// An encoding failure.
+    pub fn to_bytes(&self) -> Result<Vec<u8>> {
+        let stored = StoredLinearMap {
+            offsets: self.offsets.clone(),
+            norm: self.norm.clone(),
+            rows: self.w.nrows(),
+            cols: self.w.ncols(),
+            w: self.w.iter().copied().collect(),
+        };
+        let mut out = LINEAR_MAGIC.to_vec();
+        out.extend_from_slice(&LINEAR_VERSION.to_le_bytes());
+        out.extend(
+            bincode::serialize(&stored)
+                .map_err(|e| SystemError::Input(format!("encoding a linear map: {e}")))?,
+        );
+        Ok(out)
+    }
+
+    /// Decodes [`LinearMap::to_bytes`]; `path` names the file in errors.
+    ///
+    /// # Errors
+    /// [`SystemError::Bundle`]: a short or foreign file, another version, a truncated or
+    /// corrupt payload, or parts that do not fit (offsets not strictly increasing or beyond
+    /// +-[`LINEAR_MAX_OFFSET`], coefficients not features x offsets + 1 rows, not finite).
+    pub fn from_bytes(bytes: &[u8], path: &std::path::Path) -> Result<Self> {
+        use bincode::Options;
+        let err = |detail: String| SystemError::Bundle {
+            path: path.to_path_buf(),
+            detail,
+        };
+        if bytes.len() < 12 || bytes[..8] != LINEAR_MAGIC {
+            return Err(err(format!(
+                "not an hmsynth linear map file ({} bytes; it starts with {:02X?})",
+                bytes.len(),
+                LINEAR_MAGIC
+            )));
+        }
+        let version = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]);
+        if version != LINEAR_VERSION {
+            return Err(err(format!(
+                "linear map format version {version}; this build reads version {LINEAR_VERSION}"
+            )));
+        }
+        let s: StoredLinearMap = bincode::DefaultOptions::new()
+            .with_fixint_encoding()
+            .with_limit(bytes.len() as u64)
+            .deserialize(&bytes[12..])
+            .map_err(|e| err(format!("truncated or corrupt linear map: {e}")))?;
+        if s.offsets.is_empty()
+            || s.offsets.windows(2).any(|w| w[0] >= w[1])
+            || s.offsets
+                .iter()
+                .any(|o| o.unsigned_abs() > LINEAR_MAX_OFFSET as u64)
+        {
+            return Err(err(format!(
+                "field `offsets` {:?} must be strictly increasing, within +-{LINEAR_MAX_OFFSET}",
+                s.offsets
+            )));
+        }
+        let want = s
+            .norm
+            .names()
+            .len()
+            .checked_mul(s.offsets.len())
+            .and_then(|r| r.checked_add(1));
+        if want != Some(s.rows) || s.rows.checked_mul(s.cols) != Some(s.w.len()) || s.cols == 0 {
+            return Err(err(format!(
+                "coefficients of {} x {} ({} values) for {} speech columns at {} offsets (want {} rows)",
+                s.rows,
+                s.cols,
+                s.w.len(),
+                s.norm.names().len(),
+                s.offsets.len(),
+                want.map_or_else(|| "too many".to_string(), |r| r.to_string())
+            )));
+        }
+        if let Some(i) = s.w.iter().position(|v| !v.is_finite()) {
+            return Err(err(format!("coefficient {i} is {}, not finite", s.w[i])));
+        }
+        let w = Array2::from_shape_vec((s.rows, s.cols), s.w)
+            .map_err(|e| err(format!("coefficients: {e}")))?;
+        Ok(LinearMap {
+            offsets: s.offsets,
+            norm: s.norm,
+            w,
+        })
+    }
+}
+
+/// Magic bytes of a [`LinearMap`] file.
+pub const LINEAR_MAGIC: [u8; 8] = *b"HMSLINR\0";
+/// The [`LinearMap`] file format version this build writes and reads.
+pub const LINEAR_VERSION: u32 = 1;
+/// The farthest offset a stored [`LinearMap`] may have (1 minute at 100 Hz).
+pub const LINEAR_MAX_OFFSET: usize = 6_000;
+
+#[derive(Serialize, Deserialize)]
+struct StoredLinearMap {
+    offsets: Vec<i64>,
+    norm: Normaliser,
+    rows: usize,
+    cols: usize,
+    w: Vec<f64>,
 }
 
 /// The means over speakers (or recordings) of the four scores of the paper's tables.
@@ -377,5 +532,89 @@ mod tests {
         assert!(r.profile[30] > 0.99, "{:?}", r.profile);
         let frame = LinearMap::fit_targets(&[(&speech, y.view())], 0, 10).unwrap();
         assert_eq!((frame.reach(8, 1).half, frame.reach(8, 1).most), (0, 0));
+    }
+
+    fn random_map(seed: u64) -> (LinearMap, Track) {
+        use rand::{rngs::StdRng, Rng, SeedableRng};
+        let mut rng = StdRng::seed_from_u64(seed);
+        let x = Array2::from_shape_fn((700, 4), |_| rng.gen_range(-1.0..1.0));
+        let y = Array2::from_shape_fn((700, 2), |_| rng.gen_range(-1.0..1.0));
+        let speech = Track::new(x, 100.0, vec!["a", "b", "c", "d"]).unwrap();
+        let map = LinearMap::fit_targets(&[(&speech, y.view())], 40, 10).unwrap();
+        (map, speech)
+    }
+
+    #[test]
+    fn predictions_are_the_design_matrix_product_and_pieces_agree_inside() {
+        let (map, speech) = random_map(5);
+        let want = map
+            .design(map.norm.apply(&speech).unwrap().data())
+            .dot(&map.w);
+        let got = map.predict(&speech).unwrap();
+        let err = (&got - &want).iter().fold(0.0f64, |e, v| e.max(v.abs()));
+        assert!(err < 1e-12, "{err}");
+        assert_eq!((map.reach_frames(), map.outputs()), (40, 2));
+        assert_eq!(map.coefficients(), (4 * 9 + 1) * 2);
+        // A piece of the recording gives the whole recording's values at least the reach
+        // from its ends (streamed synthesis relies on it), and others near them.
+        let piece = map
+            .predict(&speech.slice_frames(200..500).unwrap())
+            .unwrap();
+        let inner = (&piece.slice(s![40..260, ..]) - &got.slice(s![240..460, ..]))
+            .iter()
+            .fold(0.0f64, |e, v| e.max(v.abs()));
+        assert!(inner < 1e-12, "{inner}");
+        let edge = (&piece.slice(s![..5, ..]) - &got.slice(s![200..205, ..]))
+            .iter()
+            .fold(0.0f64, |e, v| e.max(v.abs()));
+        assert!(edge > 1e-6, "the clamped edge should differ: {edge}");
+    }
+
+    #[test]
+    fn linear_map_files_round_trip_and_refuse_damage() {
+        let (map, _) = random_map(6);
+        let bytes = map.to_bytes().unwrap();
+        let p = std::path::Path::new("/some/linear-spk1.hmslin");
+        assert_eq!(LinearMap::from_bytes(&bytes, p).unwrap(), map);
+        let fails = |b: &[u8]| LinearMap::from_bytes(b, p).unwrap_err().to_string();
+        // Truncated, foreign, another version: named with the file.
+        for e in [
+            fails(&bytes[..bytes.len() - 3]),
+            fails(&bytes[..10]),
+            fails(b"HMSNET\0\0 and then some"),
+        ] {
+            assert!(e.starts_with("/some/linear-spk1.hmslin: "), "{e}");
+        }
+        assert!(fails(&bytes[..bytes.len() - 3]).contains("truncated"));
+        let mut v2 = bytes.clone();
+        v2[8] = 2;
+        assert!(fails(&v2).contains("version 2"), "{}", fails(&v2));
+        // Parts that do not fit: coefficients of the wrong count, offsets out of order, a
+        // coefficient that is not finite.
+        let stored = |f: &dyn Fn(&mut StoredLinearMap)| {
+            let mut s = StoredLinearMap {
+                offsets: map.offsets.clone(),
+                norm: map.norm.clone(),
+                rows: map.w.nrows(),
+                cols: map.w.ncols(),
+                w: map.w.iter().copied().collect(),
+            };
+            f(&mut s);
+            let mut out = LINEAR_MAGIC.to_vec();
+            out.extend_from_slice(&LINEAR_VERSION.to_le_bytes());
+            out.extend(bincode::serialize(&s).unwrap());
+            fails(&out)
+        };
+        let e = stored(&|s| {
+            s.rows -= 1;
+            s.w.truncate(s.rows * s.cols);
+        });
+        assert!(e.contains("want 37 rows"), "{e}");
+        let e = stored(&|s| s.offsets.swap(0, 1));
+        assert!(e.contains("field `offsets`"), "{e}");
+        let e = stored(&|s| s.offsets[0] = -7000);
+        assert!(e.contains("field `offsets`"), "{e}");
+        let e = stored(&|s| s.w[3] = f64::NAN);
+        assert!(e.contains("coefficient 3 is NaN"), "{e}");
     }
 }

@@ -54,11 +54,13 @@ mod train;
 
 pub use bundle::{Provenance, SystemBundle, BUNDLE_FORMAT, BUNDLE_VERSION, MANIFEST};
 pub use config::{
-    BlstmInference, BottleneckConfig, EmaInput, PostConfig, Recipe, SystemConfig, OUTPUTS,
+    BlstmInference, BottleneckConfig, EmaInput, PostConfig, Recipe, SystemConfig,
+    LINEAR_BASE_REACH, LINEAR_BASE_STEP, OUTPUTS,
 };
 pub use error::{Result, SystemError};
 pub use eval::{
-    cca_scores, motion_scores, CcaScores, LinearMap, MotionScores, ScoreSummary, LOCAL_CCA_STRIDE,
+    cca_scores, motion_scores, CcaScores, LinearMap, MotionScores, ScoreSummary, LINEAR_MAGIC,
+    LINEAR_MAX_OFFSET, LINEAR_VERSION, LOCAL_CCA_STRIDE,
 };
 pub use pipeline::{Bottleneck, InputPipeline, SpeakerModel};
 pub use results::{

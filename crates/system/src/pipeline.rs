@@ -1,8 +1,10 @@
 //! The one input pipeline of every system, shared by training, scoring and synthesis:
 //! speech features -> (z-normalise -> stack -> bottleneck net -> stack) -> the speaker
-//! network's inputs -> z-normalise -> network -> de-normalise -> pitch, yaw, roll.
+//! network's inputs -> z-normalise -> network (+ the linear map under it, if any) ->
+//! de-normalise -> pitch, yaw, roll.
 
 use crate::error::{Result, SystemError};
+use crate::eval::LinearMap;
 use crate::system::System;
 use hms_nets::{predict_from, Inference, Network, SeqShape};
 use hms_post::VarianceRescaler;
@@ -282,6 +284,10 @@ pub struct SpeakerModel {
     pub inference: Inference,
     /// Training standard deviations of pitch, yaw, roll (degrees) for variance rescaling.
     pub rescaler: VarianceRescaler,
+    /// The linear map under the network ([`crate::SystemConfig::linear_base`]): from the
+    /// speech features to the z-normalised outputs, added to the network's; the network was
+    /// trained on what it leaves. `None`: the network's outputs alone.
+    pub linear: Option<LinearMap>,
 }
 
 impl SpeakerModel {
@@ -312,26 +318,41 @@ impl SpeakerModel {
                 self.rescaler.train_std().len()
             )));
         }
+        if let Some(l) = &self.linear {
+            if l.outputs() != cfg.output() {
+                return Err(SystemError::Input(format!(
+                    "the linear map under the network predicts {} columns, the network {}",
+                    l.outputs(),
+                    cfg.output()
+                )));
+            }
+        }
         self.inference.check()?;
         Ok(())
     }
 
     /// The raw (not post-processed) pitch, yaw and roll in degrees, frames x 3, for
-    /// `inputs` from [`InputPipeline::inputs`].
+    /// `inputs` from [`InputPipeline::inputs`] of the speech features `speech` (which the
+    /// linear map under the network, if any, reads).
     ///
     /// # Errors
-    /// Input columns that differ from training.
-    pub fn predict(&self, inputs: &Track) -> Result<Array2<f64>> {
-        self.predict_as(inputs, self.inference)
+    /// Input columns that differ from training, or inputs and speech of different lengths.
+    pub fn predict(&self, inputs: &Track, speech: &Track) -> Result<Array2<f64>> {
+        self.predict_as(inputs, speech, self.inference)
     }
 
     /// As [`SpeakerModel::predict`] with another BLSTM inference.
     ///
     /// # Errors
     /// As [`SpeakerModel::predict`].
-    pub fn predict_as(&self, inputs: &Track, inference: Inference) -> Result<Array2<f64>> {
+    pub fn predict_as(
+        &self,
+        inputs: &Track,
+        speech: &Track,
+        inference: Inference,
+    ) -> Result<Array2<f64>> {
         let x = self.input_norm.apply_f32(inputs)?;
-        self.predict_normalised(x, inference, 0)
+        self.predict_normalised(x, speech, inference, 0)
     }
 
     /// As [`SpeakerModel::predict`] from the speech features through `pipeline`
@@ -349,18 +370,36 @@ impl SpeakerModel {
         first_frame: usize,
     ) -> Result<Array2<f64>> {
         let x = pipeline.inputs_f32(speech, &self.input_norm)?;
-        self.predict_normalised(x, self.inference, first_frame)
+        self.predict_normalised(x, speech, self.inference, first_frame)
+    }
+
+    /// Frames on either side of a frame that its prediction depends on beyond the network's
+    /// inputs: the linear map's reach (0 without one).
+    pub fn linear_reach(&self) -> usize {
+        self.linear.as_ref().map_or(0, LinearMap::reach_frames)
     }
 
     fn predict_normalised(
         &self,
         x: Array2<f32>,
+        speech: &Track,
         inference: Inference,
         first_frame: usize,
     ) -> Result<Array2<f64>> {
+        if x.nrows() != speech.n_frames() {
+            return Err(SystemError::Input(format!(
+                "{} frames of network inputs for {} frames of speech",
+                x.nrows(),
+                speech.n_frames()
+            )));
+        }
         let y = predict_from(&self.net, x.view(), inference, first_frame)?;
         drop(x);
-        let pred = self.output_norm.invert_matrix(y.mapv(f64::from).view())?;
+        let mut y = y.mapv(f64::from);
+        if let Some(l) = &self.linear {
+            y += &l.predict(speech)?;
+        }
+        let pred = self.output_norm.invert_matrix(y.view())?;
         Ok(pred.slice(s![.., ..3]).to_owned())
     }
 }

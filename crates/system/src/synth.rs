@@ -151,11 +151,12 @@ impl SystemBundle {
     pub fn predict_raw(&self, speech: &Track, speaker: &str) -> Result<Array2<f64>> {
         // `speech` holds the system's speech columns (with EMA if it uses any).
         let s = self.speaker(speaker)?;
-        s.predict(&self.pipeline().inputs(speech)?)
+        s.predict(&self.pipeline().inputs(speech)?, speech)
     }
 
     /// FLOPs of the matrix products per 10 ms frame of synthesis for `speaker`: the inversion
-    /// model, the bottleneck net and the speaker's network, each run once per frame (windowed
+    /// model, the bottleneck net and the speaker's network (with its linear map), each run
+    /// once per frame (windowed
     /// BLSTM inference computes overlapping frames more than once on top of this).
     ///
     /// # Errors
@@ -163,6 +164,9 @@ impl SystemBundle {
     pub fn flops_per_frame(&self, speaker: &str) -> Result<f64> {
         let s = self.speaker(speaker)?;
         Ok(s.net.config().infer_flops_per_frame()
+            + s.linear
+                .as_ref()
+                .map_or(0.0, |l| 2.0 * l.coefficients() as f64)
             + self
                 .pipeline()
                 .bottleneck()
@@ -252,9 +256,15 @@ impl SystemBundle {
             0
         };
         // Saturating: the parts are validated when loaded, but a sum must not wrap.
+        // The linear map under the network reads the speech features directly, beside the
+        // network's inputs: the larger of the two reaches counts.
         let halo = FRONTEND_HALO
-            .saturating_add(self.pipeline().reach())
-            .saturating_add(recurrent_halo)
+            .saturating_add(
+                self.pipeline()
+                    .reach()
+                    .saturating_add(recurrent_halo)
+                    .max(model.linear_reach()),
+            )
             .saturating_add(
                 self.inversion()
                     .map_or(0, |m| m.reach().unwrap_or(opts.blstm_halo)),

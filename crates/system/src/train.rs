@@ -5,7 +5,7 @@
 //! so this crate neither prints nor knows where anything is stored.
 
 use crate::bundle::{Provenance, SystemBundle};
-use crate::config::{EmaInput, SystemConfig};
+use crate::config::{EmaInput, SystemConfig, LINEAR_BASE_REACH, LINEAR_BASE_STEP};
 use crate::error::{Result, SystemError};
 use crate::eval::{cca_scores, motion_scores, LinearMap, ScoreSummary};
 use crate::pipeline::{to_f32, Bottleneck, InputPipeline, SpeakerModel};
@@ -334,6 +334,28 @@ fn seqs(v: &[(Array2<f32>, Array2<f32>)]) -> Vec<Sequence<'_, f32>> {
 
 /// Trains one net (or takes it from the step store), reporting through the hooks.
 #[allow(clippy::too_many_arguments)]
+/// A network as its training starts: seeded initialisation, the configured forget-gate
+/// bias, and for a speaker net over a linear map ([`SystemConfig::linear_base`]) an output
+/// layer of zeros, so that the system starts as the linear map itself and early stopping
+/// (which also weighs the untrained network) keeps the map wherever training does not
+/// improve on it on validation data. The hidden layers keep their random initialisation: the
+/// output weights' gradient is not zero, and theirs follows after the first update.
+fn initial_net(layout: &NetConfig, cfg: &SystemConfig, speaker: bool) -> Result<Network<f32>> {
+    let mut net = Network::<f32>::new(layout, cfg.seed())?;
+    if let Some(b) = cfg.forget_bias {
+        net.set_forget_bias(b as f32);
+    }
+    if speaker && cfg.linear_base {
+        let mut t = net.tensors_mut();
+        let k = t.len();
+        // The last layer is the dense output layer: its weights, then its bias.
+        for v in t.iter_mut().skip(k.saturating_sub(2)) {
+            v.fill(0.0);
+        }
+    }
+    Ok(net)
+}
+
 fn fit_net(
     hooks: &mut dyn Hooks,
     key: &StepKey,
@@ -377,10 +399,7 @@ fn fit_net(
         }
     }
     let t0 = Instant::now();
-    let mut net = Network::<f32>::new(layout, cfg.seed())?;
-    if let Some(b) = cfg.forget_bias {
-        net.set_forget_bias(b as f32);
-    }
+    let mut net = initial_net(layout, cfg, choose_inference)?;
     let tr = seqs(train);
     let va = seqs(valid);
     let mut tc = *cfg.train_for(layout.is_recurrent());
@@ -975,10 +994,36 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
             let (xtr, xva, xte) = (inputs(&tri)?, inputs(&vai)?, inputs(&tei)?);
             let xnorm = Normaliser::fit(&xtr.iter().collect::<Vec<_>>())?;
             let ynorm = Normaliser::fit(&tri.iter().map(|r| &r.r.head).collect::<Vec<_>>())?;
+            // The linear map under the network, if any: fitted on this speaker's training
+            // recordings to the network's z-normalised targets; the network learns the rest.
+            let linear = if cfg.linear_base {
+                let heads = tri
+                    .iter()
+                    .map(|r| Ok(ynorm.apply(&r.r.head)?.into_data()))
+                    .collect::<Result<Vec<_>>>()?;
+                let pairs: Vec<(&Track, ndarray::ArrayView2<'_, f64>)> = tri
+                    .iter()
+                    .zip(&heads)
+                    .map(|(r, y)| (&r.speech, y.view()))
+                    .collect();
+                Some(LinearMap::fit_targets(
+                    &pairs,
+                    LINEAR_BASE_REACH,
+                    LINEAR_BASE_STEP,
+                )?)
+            } else {
+                None
+            };
             let prep = |x: &[Track], rs: &[&Rec<'_>]| -> Result<Vec<(Array2<f32>, Array2<f32>)>> {
                 x.iter()
                     .zip(rs)
-                    .map(|(x, r)| Ok(f32_pair(&xnorm.apply(x)?, &ynorm.apply(&r.r.head)?)))
+                    .map(|(x, r)| {
+                        let mut y = ynorm.apply(&r.r.head)?.into_data();
+                        if let Some(l) = &linear {
+                            y -= &l.predict(&r.speech)?;
+                        }
+                        Ok((to_f32(xnorm.apply(x)?.data()), to_f32(&y)))
+                    })
                     .collect()
             };
             let (tr, va) = (prep(&xtr, &tri)?, prep(&xva, &vai)?);
@@ -1007,13 +1052,23 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
                 output_norm: ynorm.clone(),
                 inference: choice.as_ref().map_or(Inference::Whole, |c| c.chosen),
                 rescaler: rescaler.clone(),
+                linear,
             };
             model.check()?;
             // Test recordings keep their synthesised motion; validation ones only their scores.
             let score_all = |xs: &[Track], rs: &[&Rec<'_>], keep: &mut Vec<_>| {
                 xs.iter()
                     .zip(rs)
-                    .map(|(x, r)| score(r, model.predict(x)?, &rescaler, cfg, system.name(), keep))
+                    .map(|(x, r)| {
+                        score(
+                            r,
+                            model.predict(x, &r.speech)?,
+                            &rescaler,
+                            cfg,
+                            system.name(),
+                            keep,
+                        )
+                    })
                     .collect::<Result<Vec<_>>>()
             };
             let test = score_all(&xte, &tei, &mut motion)?;
@@ -1048,7 +1103,7 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
             });
             if input.comparisons {
                 let control = SpeakerModel {
-                    net: Network::<f32>::new(&layout, cfg.seed())?,
+                    net: initial_net(&layout, cfg, true)?,
                     inference: Inference::Whole,
                     ..model.clone()
                 };
@@ -1057,7 +1112,7 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
                 for (x, r) in xte.iter().zip(&tei) {
                     test.push(score(
                         r,
-                        control.predict(x)?,
+                        control.predict(x, &r.speech)?,
                         &rescaler,
                         cfg,
                         &name,

@@ -7,7 +7,7 @@ use hms_blas as _;
 use hms_corpus::{load_corpus, simulate, LoadConfig, LoadedRecording, Manifest, SimConfig};
 use hms_system::{
     check_baseline, run_experiment, Baseline, EmaInput, Experiment, ExperimentInput, NoHooks,
-    SynthOptions, System, SystemBundle, SystemConfig, SystemError,
+    SpeakerModel, SynthOptions, System, SystemBundle, SystemConfig, SystemError,
 };
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
@@ -141,6 +141,21 @@ fn four_systems_train_and_score_with_controls_and_baselines() {
     assert_eq!(&hms_system::Results::from_json(&json).unwrap(), r);
 }
 
+/// The error of loading `b` saved to `q` and then damaged by `f`.
+fn damaged_load(b: &SystemBundle, q: &Path, f: &dyn Fn(&Path)) -> String {
+    b.save(q).unwrap();
+    f(q);
+    SystemBundle::load(q).unwrap_err().to_string()
+}
+
+/// Replaces the first `from` in bundle `q`'s manifest by `to` (which must be there).
+fn edit_manifest(q: &Path, from: &str, to: &str) {
+    let m = q.join("manifest.json");
+    let t = std::fs::read_to_string(&m).unwrap();
+    assert!(t.contains(from), "{from}");
+    std::fs::write(&m, t.replacen(from, to, 1)).unwrap();
+}
+
 #[test]
 fn bundles_round_trip_and_refuse_damage() {
     let b = bundle(System::DnnBlstmBn);
@@ -156,12 +171,7 @@ fn bundles_round_trip_and_refuse_damage() {
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
         .collect();
     assert_eq!(names, vec!["dnn-blstm-bn".to_string()]);
-    let damaged = |name: &str, f: &dyn Fn(&Path)| -> String {
-        let q = dir.join(name);
-        b.save(&q).unwrap();
-        f(&q);
-        SystemBundle::load(&q).unwrap_err().to_string()
-    };
+    let damaged = |name: &str, f: &dyn Fn(&Path)| damaged_load(b, &dir.join(name), f);
     let e = damaged("truncated", &|q| {
         let f = q.join("speaker-spk1.hmsnet");
         let bytes = std::fs::read(&f).unwrap();
@@ -202,20 +212,20 @@ fn bundles_round_trip_and_refuse_damage() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("nobody") && e.contains("spk1, spk2"), "{e}");
-    let edit = |q: &Path, from: &str, to: &str| {
-        let m = q.join("manifest.json");
-        let t = std::fs::read_to_string(&m).unwrap();
-        assert!(t.contains(from), "{from}");
-        std::fs::write(&m, t.replacen(from, to, 1)).unwrap();
-    };
-    let e = damaged("version", &|q| edit(q, "\"version\": 1", "\"version\": 2"));
+    let e = damaged("version", &|q| {
+        edit_manifest(q, "\"version\": 1", "\"version\": 2")
+    });
     assert!(
         e.contains("version 2") && e.contains("manifest.json"),
         "{e}"
     );
-    let e = damaged("layout", &|q| edit(q, "\"cells\": 8", "\"cells\": 9"));
+    let e = damaged("layout", &|q| {
+        edit_manifest(q, "\"cells\": 8", "\"cells\": 9")
+    });
     assert!(e.contains("layout"), "{e}");
-    let e = damaged("config", &|q| edit(q, "\"hidden\": 24", "\"hidden\": 0"));
+    let e = damaged("config", &|q| {
+        edit_manifest(q, "\"hidden\": 24", "\"hidden\": 0")
+    });
     assert!(e.contains("hidden"), "{e}");
     assert!(SystemBundle::load(&dir.join("nowhere")).is_err());
     // A folder that is not a bundle is never replaced.
@@ -751,4 +761,151 @@ fn blstm_nets_train_with_their_own_recipe_when_one_is_given() {
             n.name
         );
     }
+}
+
+#[test]
+fn networks_over_a_linear_map_train_on_its_residual_save_it_and_stream() {
+    let w = world();
+    let mut cfg = tiny_config();
+    cfg.linear_base = true;
+    // The paper's configuration does not name the option (configurations and bundles
+    // written before it existed read unchanged); this one does.
+    assert!(!serde_json::to_string(&tiny_config())
+        .unwrap()
+        .contains("linear_base"));
+    assert!(serde_json::to_string(&cfg)
+        .unwrap()
+        .contains("\"linear_base\":true"));
+    let exp = run_experiment(
+        &ExperimentInput {
+            corpus: &w.corpus,
+            corpus_name: "tiny",
+            manifest_sha256: None,
+            systems: &[System::Dnn, System::DnnBlstm],
+            config: &cfg,
+            comparisons: true,
+            diagnose: false,
+        },
+        &mut NoHooks,
+    )
+    .unwrap();
+    // The networks start with an output layer of zeros, so the untrained controls are the
+    // map alone, and the map is the +-1 s ridge baseline (fitted to z-scored targets, which
+    // a ridge map with an unpenalised bias follows exactly): the same scores.
+    let ridge = exp
+        .results
+        .baselines
+        .iter()
+        .find(|b| b.name == hms_system::linear_name(100))
+        .unwrap();
+    for c in &exp.results.controls {
+        for (a, b) in c.mean.named().iter().zip(ridge.mean.named()) {
+            assert!((a.1 - b.1).abs() < 1e-6, "{}: {a:?} against {b:?}", c.name);
+        }
+    }
+    // The networks are trained on the map's residual: the same network (same seed, same
+    // order of updates) has a lower training loss in its first epoch than on the targets
+    // themselves, as the map explains part of them. (Not the validation loss: on this tiny
+    // corpus the map's 1,000-odd coefficients per column over-fit 2,400 training frames and
+    // the residual is larger on the validation recording than the targets.)
+    for e in &exp.results.systems {
+        let plain = w
+            .exp
+            .results
+            .systems
+            .iter()
+            .find(|p| p.name == e.name)
+            .unwrap();
+        for (s, p) in e.speakers.iter().zip(&plain.speakers) {
+            let (s, p) = (
+                &s.net.as_ref().unwrap().report,
+                &p.net.as_ref().unwrap().report,
+            );
+            let (a, b) = (s.epochs[0].train_loss, p.epochs[0].train_loss);
+            assert!(a < 0.9 * b, "{}: {a} over the map, {b} alone", e.name);
+        }
+    }
+    let r = w.corpus.iter().find(|r| r.id == "spk1_rec3").unwrap();
+    for b in &exp.bundles {
+        let m = b.speaker("spk1").unwrap();
+        let l = m.linear.as_ref().unwrap();
+        assert_eq!(l.reach_frames(), hms_system::LINEAR_BASE_REACH);
+        assert_eq!(l.input_names(), b.speech_columns());
+        // The prediction is the network's plus the map's, de-normalised: without the map,
+        // the difference is the map's z-scored prediction times the targets' deviations.
+        let with = b.predict_raw(&r.speech, "spk1").unwrap();
+        let alone = SpeakerModel {
+            linear: None,
+            ..m.clone()
+        }
+        .predict(&b.pipeline().inputs(&r.speech).unwrap(), &r.speech)
+        .unwrap();
+        let lin = l.predict(&r.speech).unwrap();
+        let std = m.output_norm.std();
+        let mut err = 0.0f64;
+        for t in 0..with.nrows() {
+            for j in 0..3 {
+                err = err.max((with[[t, j]] - alone[[t, j]] - lin[[t, j]] * std[j]).abs());
+            }
+        }
+        assert!(err < 1e-9, "{}: {err}", b.system());
+        // The network alone is a residual: far from the whole prediction (the map carries
+        // most of it), not a copy of it.
+        let gap = (&with - &alone).iter().fold(0.0f64, |e, v| e.max(v.abs()));
+        assert!(gap > 1e-3, "{}: {gap}", b.system());
+        // Saved beside the network and loaded as it was.
+        let dir = tmp(&format!("linear-{}", b.system()));
+        let q = dir.join("b");
+        b.save(&q).unwrap();
+        assert!(q.join("linear-spk1.hmslin").is_file());
+        assert_eq!(&SystemBundle::load(&q).unwrap(), b);
+        // Streamed synthesis equals the whole-file run: the halo covers the map's +-1 s.
+        let (x, rate) = speech_of(w, "spk1_rec3");
+        let (err, scale) = streamed_error(b, &x, rate, 40);
+        assert!(
+            err <= 2e-6 * scale.max(1.0),
+            "{}: {err} of {scale}",
+            b.system()
+        );
+    }
+    // Damage is named: a truncated map file, a manifest whose configuration no longer asks
+    // for the maps, and one that has lost a speaker's map.
+    let b = &exp.bundles[1];
+    let dir = tmp("linear-damage");
+    let damaged = |name: &str, f: &dyn Fn(&Path)| damaged_load(b, &dir.join(name), f);
+    let e = damaged("truncated", &|q| {
+        let f = q.join("linear-spk2.hmslin");
+        let bytes = std::fs::read(&f).unwrap();
+        std::fs::write(&f, &bytes[..bytes.len() - 8]).unwrap();
+    });
+    assert!(
+        e.contains("linear-spk2.hmslin") && e.contains("truncated"),
+        "{e}"
+    );
+    let e = damaged("flag", &|q| {
+        edit_manifest(q, "\"linear_base\": true", "\"linear_base\": false")
+    });
+    assert!(e.contains("field `linear`") && e.contains("spk1"), "{e}");
+    let e = damaged("lost", &|q| {
+        let m = q.join("manifest.json");
+        let mut v: serde_json::Value = serde_json::from_slice(&std::fs::read(&m).unwrap()).unwrap();
+        v["speakers"]["spk2"]
+            .as_object_mut()
+            .unwrap()
+            .remove("linear");
+        std::fs::write(&m, serde_json::to_vec_pretty(&v).unwrap()).unwrap();
+    });
+    assert!(e.contains("spk2") && e.contains("no linear map"), "{e}");
+    // A bundle built in code must agree with its configuration too.
+    let e = SystemBundle::new(
+        tiny_config(),
+        b.speech_columns().to_vec(),
+        None,
+        b.pipeline().clone(),
+        [("spk1".to_string(), b.speaker("spk1").unwrap().clone())].into(),
+        b.provenance().clone(),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("linear_base is false"), "{e}");
 }
