@@ -648,6 +648,16 @@ impl SystemBundle {
                 (Some(le), true) => {
                     let (lp, bytes) = read_bytes(le)?;
                     let l = LinearMap::from_bytes(&bytes, &lp)?;
+                    if l.outputs() != want.output() {
+                        return Err(bundle_err(
+                            &lp,
+                            format!(
+                                "speaker {id}: the linear map predicts {} columns, the network {}",
+                                l.outputs(),
+                                want.output()
+                            ),
+                        ));
+                    }
                     if l.input_names() != m.speech_columns.as_slice() {
                         return Err(bundle_err(
                             &lp,

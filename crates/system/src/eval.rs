@@ -116,7 +116,7 @@ pub struct LinearMap {
 
 /// Ridge penalty per training frame on z-normalised features (tiny: it only keeps the
 /// normal equations well conditioned).
-const RIDGE: f64 = 1e-4;
+pub(crate) const RIDGE: f64 = 1e-4;
 
 impl LinearMap {
     /// Offsets `-reach, -reach + step, ..., reach` frames (`reach = 0`: frame-wise).
@@ -167,6 +167,12 @@ impl LinearMap {
         step: usize,
     ) -> Result<Self> {
         let speech: Vec<&Track> = train.iter().map(|(s, _)| *s).collect();
+        if let Some(s) = speech.iter().find(|s| s.n_frames() == 0) {
+            return Err(SystemError::Input(format!(
+                "linear map: a training track without frames ({} columns)",
+                s.n_dims()
+            )));
+        }
         let norm = Normaliser::fit(&speech)?;
         let d = train.first().map_or(0, |(_, y)| y.ncols());
         let mut map = LinearMap {
@@ -324,8 +330,9 @@ impl LinearMap {
         };
         if bytes.len() < 12 || bytes[..8] != LINEAR_MAGIC {
             return Err(err(format!(
-                "not an hmsynth linear map file ({} bytes; it starts with {:02X?})",
+                "not an hmsynth linear map file ({} bytes, starting {:02X?}; a linear map file starts {:02X?} and has at least 12)",
                 bytes.len(),
+                &bytes[..bytes.len().min(8)],
                 LINEAR_MAGIC
             )));
         }
@@ -335,11 +342,16 @@ impl LinearMap {
                 "linear map format version {version}; this build reads version {LINEAR_VERSION}"
             )));
         }
+        // Trailing bytes are refused (bincode's default); serde caps what a length prefix
+        // can make it reserve ahead, so a forged length fails as truncated.
         let s: StoredLinearMap = bincode::DefaultOptions::new()
             .with_fixint_encoding()
-            .with_limit(bytes.len() as u64)
             .deserialize(&bytes[12..])
-            .map_err(|e| err(format!("truncated or corrupt linear map: {e}")))?;
+            .map_err(|e| {
+                err(format!(
+                    "truncated or corrupt linear map (or its normaliser): {e}"
+                ))
+            })?;
         if s.offsets.is_empty()
             || s.offsets.windows(2).any(|w| w[0] >= w[1])
             || s.offsets
@@ -586,6 +598,14 @@ mod tests {
             assert!(e.starts_with("/some/linear-spk1.hmslin: "), "{e}");
         }
         assert!(fails(&bytes[..bytes.len() - 3]).contains("truncated"));
+        let e = fails(b"HMSNET\0\0 and then some");
+        assert!(
+            e.contains("starting [48, 4D, 53, 4E, 45, 54, 00, 00]"),
+            "the file's own first bytes: {e}"
+        );
+        let mut trailing = bytes.clone();
+        trailing.push(0);
+        assert!(fails(&trailing).contains("corrupt"), "{}", fails(&trailing));
         let mut v2 = bytes.clone();
         v2[8] = 2;
         assert!(fails(&v2).contains("version 2"), "{}", fails(&v2));
@@ -614,6 +634,11 @@ mod tests {
         assert!(e.contains("field `offsets`"), "{e}");
         let e = stored(&|s| s.offsets[0] = -7000);
         assert!(e.contains("field `offsets`"), "{e}");
+        let e = stored(&|s| {
+            s.cols = 0;
+            s.w.clear();
+        });
+        assert!(e.contains("coefficients of 37 x 0"), "{e}");
         let e = stored(&|s| s.w[3] = f64::NAN);
         assert!(e.contains("coefficient 3 is NaN"), "{e}");
     }

@@ -8,7 +8,8 @@
 //!   [`SystemConfig::quick`].
 //! - [`InputPipeline`]: speech features -> (z-normalise -> stack over `t-5..t+5` -> bottleneck
 //!   net -> stack its 16 activations over `t-20..t+20`) -> the speaker network's inputs;
-//!   [`SpeakerModel`]: z-normalise -> network -> de-normalise -> pitch, yaw, roll.
+//!   [`SpeakerModel`]: z-normalise -> network (+ a ridge map of the speech features, with
+//!   [`SystemConfig::linear_base`]) -> de-normalise -> pitch, yaw, roll.
 //! - [`run_experiment`] (several systems) and [`train_system`] (one): the inversion model and
 //!   the bottleneck net on every speaker's training data, one network per
 //!   speaker and system (2 recordings train, 1 validates, 1 tests), the BLSTM inference chosen

@@ -4,8 +4,9 @@
 //! Streaming: the audio is resampled to 16 kHz as it arrives (exactly as for the whole
 //! recording), and every `chunk_frames` frames are computed from the samples of the chunk plus
 //! a halo on each side that covers every context the system uses (framing, smoothing and
-//! deltas of the front-end, the speech and bottleneck stacking, and for BLSTM systems the
-//! recurrent context), then the halo is dropped. Only the raw angles (3 numbers per 10 ms)
+//! deltas of the front-end, the speech and bottleneck stacking, for BLSTM systems the
+//! recurrent context, and the reach of a linear map under the network), then the halo is
+//! dropped. Only the raw angles (3 numbers per 10 ms)
 //! are kept until the end, when the variance rescaling (which needs the statistics of the whole
 //! output) and the smoothing run. Feed-forward systems give the same frames as a whole-file run
 //! up to float rounding, and so do BLSTM systems run in windows (the windows lie on the

@@ -332,8 +332,6 @@ fn seqs(v: &[(Array2<f32>, Array2<f32>)]) -> Vec<Sequence<'_, f32>> {
         .collect()
 }
 
-/// Trains one net (or takes it from the step store), reporting through the hooks.
-#[allow(clippy::too_many_arguments)]
 /// A network as its training starts: seeded initialisation, the configured forget-gate
 /// bias, and for a speaker net over a linear map ([`SystemConfig::linear_base`]) an output
 /// layer of zeros, so that the system starts as the linear map itself and early stopping
@@ -356,6 +354,10 @@ fn initial_net(layout: &NetConfig, cfg: &SystemConfig, speaker: bool) -> Result<
     Ok(net)
 }
 
+/// Trains one net (or takes it from the step store), reporting through the hooks. `speaker`:
+/// a speaker net (its BLSTM inference is chosen on the validation data, and it starts over
+/// the linear map when the configuration asks for one); otherwise the bottleneck net.
+#[allow(clippy::too_many_arguments)]
 fn fit_net(
     hooks: &mut dyn Hooks,
     key: &StepKey,
@@ -364,7 +366,7 @@ fn fit_net(
     cfg: &SystemConfig,
     train: &[(Array2<f32>, Array2<f32>)],
     valid: &[(Array2<f32>, Array2<f32>)],
-    choose_inference: bool,
+    speaker: bool,
     diagnose: bool,
 ) -> Result<(Network<f32>, NetSummary, Option<InferenceChoice>)> {
     let train_frames: usize = train.iter().map(|(x, _)| x.nrows()).sum();
@@ -399,7 +401,7 @@ fn fit_net(
         }
     }
     let t0 = Instant::now();
-    let mut net = initial_net(layout, cfg, choose_inference)?;
+    let mut net = initial_net(layout, cfg, speaker)?;
     let tr = seqs(train);
     let va = seqs(valid);
     let mut tc = *cfg.train_for(layout.is_recurrent());
@@ -423,7 +425,7 @@ fn fit_net(
             other => other.into(),
         })?
     };
-    let inference = if choose_inference && layout.is_recurrent() {
+    let inference = if speaker && layout.is_recurrent() {
         let mut candidates = Vec::new();
         for inf in cfg.inference_candidates() {
             candidates.push((inf, evaluate(&net, &va, tc.loss, inf)?));
@@ -985,6 +987,16 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
             );
             for r in tri.iter().chain(&vai) {
                 kh.text(&r.hash);
+            }
+            // The map under the network is fitted by code whose settings the configuration
+            // does not hold: they go into the key with it.
+            if cfg.linear_base {
+                kh.json(&(
+                    "linear-base",
+                    LINEAR_BASE_REACH,
+                    LINEAR_BASE_STEP,
+                    crate::eval::RIDGE,
+                ));
             }
             let key = kh.finish(&format!("{system}/{spk}"));
             let (stored, t0) = steps.begin(hooks, &key.name, Some(&key));

@@ -873,13 +873,41 @@ fn networks_over_a_linear_map_train_on_its_residual_save_it_and_stream() {
     let b = &exp.bundles[1];
     let dir = tmp("linear-damage");
     let damaged = |name: &str, f: &dyn Fn(&Path)| damaged_load(b, &dir.join(name), f);
-    let e = damaged("truncated", &|q| {
-        let f = q.join("linear-spk2.hmslin");
-        let bytes = std::fs::read(&f).unwrap();
-        std::fs::write(&f, &bytes[..bytes.len() - 8]).unwrap();
-    });
+    // A map file replaced by other bytes, with the manifest's size and SHA-256 updated to
+    // match (so that the map's own decoder has to refuse it).
+    let replace = |q: &Path, bytes: &[u8]| {
+        use sha2::Digest;
+        std::fs::write(q.join("linear-spk2.hmslin"), bytes).unwrap();
+        let m = q.join("manifest.json");
+        let mut v: serde_json::Value = serde_json::from_slice(&std::fs::read(&m).unwrap()).unwrap();
+        let entry = &mut v["speakers"]["spk2"]["linear"];
+        entry["bytes"] = bytes.len().into();
+        entry["sha256"] = sha2::Sha256::digest(bytes)
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect::<String>()
+            .into();
+        std::fs::write(&m, serde_json::to_vec_pretty(&v).unwrap()).unwrap();
+    };
+    let map = b.speaker("spk2").unwrap().linear.as_ref().unwrap();
+    let bytes = map.to_bytes().unwrap();
+    let e = damaged("truncated", &|q| replace(q, &bytes[..bytes.len() - 8]));
     assert!(
-        e.contains("linear-spk2.hmslin") && e.contains("truncated"),
+        e.contains("linear-spk2.hmslin") && e.contains("truncated or corrupt"),
+        "{e}"
+    );
+    // A valid map of 2 columns where the network has 9.
+    let r = w.corpus.iter().find(|r| r.id == "spk2_rec1").unwrap();
+    let y = ndarray::Array2::<f64>::from_shape_fn((r.speech.n_frames(), 2), |(t, j)| {
+        ((t * (j + 1)) as f64 * 0.01).sin()
+    });
+    let two = hms_system::LinearMap::fit_targets(&[(&r.speech, y.view())], 100, 10)
+        .unwrap()
+        .to_bytes()
+        .unwrap();
+    let e = damaged("two-columns", &|q| replace(q, &two));
+    assert!(
+        e.contains("linear-spk2.hmslin") && e.contains("predicts 2 columns, the network 9"),
         "{e}"
     );
     let e = damaged("flag", &|q| {
