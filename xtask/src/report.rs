@@ -238,9 +238,9 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
         .collect();
     if !diag.is_empty() {
         let _ = writeln!(s, "\n## Diagnostics\n");
-        let _ = writeln!(s, "Losses of the kept network over whole recordings, beside ridge maps from the same speech features to the same z-normalised targets (the same criterion); saturation: the share of tanh outputs with |a| > 0.99 per hidden layer; forget gate: the mean forget-gate activation of the BLSTM's forward / backward direction (on the first validation recording); reach: the offsets (frames, either side) within which half / 90% of a BLSTM's response to one perturbed input frame lies (16 frames of the first validation recording, measured to +-300 unless said; the context stacked into its inputs comes on top), beside the same measure of the +-1 s ridge map; gradient norm: the L2 norm of each layer's parameter gradient, mean over the updates of the first and the last epoch.\n");
-        let _ = writeln!(s, "| network | train loss | valid loss | linear frame-wise (train / valid) | linear +-1 s (train / valid) | saturation per layer | forget gate | reach 50% / 90% | gradient norms, first -> last epoch |");
-        let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|");
+        let _ = writeln!(s, "Losses of the kept network over whole recordings, beside ridge maps from the same speech features to the same z-normalised targets (the same criterion); saturation: the share of tanh outputs with |a| > 0.99 per hidden layer; forget gate: the mean forget-gate activation of the BLSTM's forward / backward direction (on the first validation recording); reach: the offsets (frames, either side) within which half / 90% of a BLSTM's response to one perturbed input frame lies (16 frames of the first validation recording, measured to +-300 unless said; the context stacked into its inputs comes on top), beside the same measure of the +-1 s ridge map; valid loss angles / deltas: the validation loss split into its pitch, yaw and roll columns and their 6 delta columns (the scores measure the angles only), beside the +-1 s ridge map's; gradient norm: the L2 norm of each layer's parameter gradient, mean over the updates of the first and the last epoch.\n");
+        let _ = writeln!(s, "| network | train loss | valid loss | linear frame-wise (train / valid) | linear +-1 s (train / valid) | saturation per layer | forget gate | reach 50% / 90% | valid loss: angles / deltas | gradient norms, first -> last epoch |");
+        let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|");
         for (name, x) in diag {
             let Some(d) = &x.diagnostics else { continue };
             let lin = |k: usize| {
@@ -283,6 +283,24 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
                 };
                 format!("{} / {}{range}{ridge}", at(r.half), at(r.most))
             });
+            // The first 3 columns are the angles, the rest their deltas.
+            let split = |c: &[f64]| {
+                let a: f64 = c.iter().take(3).sum();
+                let d: f64 = c.iter().skip(3).sum();
+                format!("{a:.3} / {d:.3}")
+            };
+            let columns = if d.valid_column_loss.is_empty() {
+                "-".to_string()
+            } else {
+                let ridge = d
+                    .linear
+                    .get(1)
+                    .filter(|l| !l.valid_column_loss.is_empty())
+                    .map_or(String::new(), |l| {
+                        format!(" (ridge +-1 s: {})", split(&l.valid_column_loss))
+                    });
+                format!("{}{ridge}", split(&d.valid_column_loss))
+            };
             let grads = x.net.as_ref().map_or("-".to_string(), |n| {
                 let e = &n.report.epochs;
                 match (e.first(), e.last()) {
@@ -298,7 +316,7 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
             });
             let _ = writeln!(
                 s,
-                "| {name}/{} | {:.3} | {:.3} | {} | {} | {} | {fg} | {reach} | {grads} |",
+                "| {name}/{} | {:.3} | {:.3} | {} | {} | {} | {fg} | {reach} | {columns} | {grads} |",
                 x.speaker,
                 d.train_loss,
                 d.valid_loss,

@@ -85,6 +85,11 @@ pub struct LinearLoss {
     /// [`NetDiagnostics::reach`] (`None` in results written before it was measured).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub response_reach: Option<ReachStats>,
+    /// Its validation loss per target column (squared error per frame; pitch, yaw, roll,
+    /// then their deltas; they sum to the loss of [`hms_nets::Loss::FrameSum`]). Empty in
+    /// results written before it was measured.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub valid_column_loss: Vec<f64>,
 }
 
 /// Activation statistics of one layer on the validation recordings.
@@ -117,6 +122,12 @@ pub struct NetDiagnostics {
     /// results written before it was measured).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub reach: Option<ReachStats>,
+    /// Validation loss per target column of the network (with the linear map under it, if
+    /// any), as [`LinearLoss::valid_column_loss`]: where the loss the network is trained on
+    /// comes from (the angles the scores measure, or their deltas). Empty in results written
+    /// before it was measured.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub valid_column_loss: Vec<f64>,
 }
 
 /// How far a recurrent speaker net carries one input frame along the time axis, from

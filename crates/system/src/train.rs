@@ -561,6 +561,35 @@ fn diagnose(
         };
         (per_frame, y.nrows())
     };
+    // Squared error per frame, per target column, pooled over the validation recordings.
+    let column_loss = |preds: &[Array2<f64>]| -> Vec<f64> {
+        let d = yv.first().map_or(0, Array2::ncols);
+        let mut acc = vec![0.0; d];
+        let mut frames = 0usize;
+        for (p, y) in preds.iter().zip(yv) {
+            for (pr, yr) in p.rows().into_iter().zip(y.rows()) {
+                for ((a, pv), yv) in acc.iter_mut().zip(pr).zip(yr) {
+                    *a += (pv - yv).powi(2);
+                }
+            }
+            frames += y.nrows();
+        }
+        acc.iter().map(|a| a / frames.max(1) as f64).collect()
+    };
+    let net_preds = va
+        .iter()
+        .zip(vai)
+        .map(|((x, _), r)| {
+            let mut p =
+                hms_nets::predict_from(&model.net, x.view(), model.inference, 0)?.mapv(f64::from);
+            if let Some(l) = &model.linear {
+                p += &l.predict(&r.speech)?;
+            }
+            Ok(p)
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let valid_column_loss = column_loss(&net_preds);
+    drop(net_preds);
     let mut linear = Vec::new();
     for reach in [0usize, 100] {
         let pairs: Vec<(&Track, ndarray::ArrayView2<'_, f64>)> = tri
@@ -579,7 +608,12 @@ fn diagnose(
             Ok(s / n.max(1) as f64)
         };
         let r = map.reach(REACH_PROBES, cfg.train.seed);
+        let preds = vai
+            .iter()
+            .map(|rec| map.predict(&rec.speech))
+            .collect::<Result<Vec<_>>>()?;
         linear.push(LinearLoss {
+            valid_column_loss: column_loss(&preds),
             reach,
             train_loss: pooled(tri, yt)?,
             valid_loss: pooled(vai, yv)?,
@@ -629,6 +663,7 @@ fn diagnose(
         linear,
         layers,
         reach,
+        valid_column_loss,
     })
 }
 

@@ -118,6 +118,18 @@ fn four_systems_train_and_score_with_controls_and_baselines() {
         .all(|l| l.train_loss > 0.0 && l.valid_loss > 0.0));
     // With +-1 s of context the linear map fits its training data better.
     assert!(diag.linear[1].train_loss < diag.linear[0].train_loss);
+    // The validation loss per target column (3 angles, 6 deltas) adds up to the whole, for
+    // the network (the frame-summed loss) and the ridge maps alike.
+    assert_eq!(tiny_config().train.loss, hms_nets::Loss::FrameSum);
+    for (cols, whole) in std::iter::once((&diag.valid_column_loss, diag.valid_loss)).chain(
+        diag.linear
+            .iter()
+            .map(|l| (&l.valid_column_loss, l.valid_loss)),
+    ) {
+        assert_eq!(cols.len(), 9);
+        let sum: f64 = cols.iter().sum();
+        assert!((sum - whole).abs() < 1e-4 * whole, "{cols:?} {whole}");
+    }
     assert_eq!(diag.layers.len(), 4);
     let (f, b) = diag.layers[2].forget_gate.unwrap();
     assert!((0.0..1.0).contains(&f) && (0.0..1.0).contains(&b));
