@@ -74,6 +74,10 @@ pub(crate) struct Args {
     /// saved with the model: `on` or `off` (the recipe's; the paper's is off).
     #[arg(long, value_parser = ["on", "off"])]
     linear_base: Option<String>,
+    /// What the speaker networks are trained to predict: `all` (the paper's 9 columns,
+    /// pitch, yaw, roll and their first and second deltas) or `angles` (pitch, yaw, roll).
+    #[arg(long, value_parser = ["all", "angles"])]
+    targets: Option<String>,
     /// Standard deviation of Gaussian noise added to the BLSTM speaker nets' training inputs
     /// (z-normalised, so in standard deviations; a regulariser). Only the recurrent recipe
     /// gets it: the frame-wise nets keep none.
@@ -240,6 +244,9 @@ fn config(args: &Args, has_ema: bool) -> Result<SystemConfig> {
     if let Some(l) = args.linear_base.as_deref() {
         cfg.linear_base = l == "on";
     }
+    if let Some(t) = args.targets.as_deref() {
+        cfg.angle_targets = t == "angles";
+    }
     if let Some(st) = args.bn_stack_step {
         cfg.bottleneck.stack_step = st;
     }
@@ -258,6 +265,7 @@ fn config(args: &Args, has_ema: bool) -> Result<SystemConfig> {
         || cfg.cells != base.cells
         || cfg.forget_bias != base.forget_bias
         || cfg.linear_base != base.linear_base
+        || cfg.angle_targets != base.angle_targets
         || cfg.bottleneck != base.bottleneck
     {
         cfg.recipe = hms_system::Recipe::Custom;

@@ -54,7 +54,7 @@ enum Command {
     CorpusStats(simulate::StatsArgs),
     /// Run the paper's systems (one, or `all`) end to end and score them with CCA, beside
     /// untrained controls and linear baselines.
-    Experiment(experiment::Args),
+    Experiment(Box<experiment::Args>),
     /// Head motion for new speech from a trained system (`experiment` writes them under
     /// `OUT/models/<system>/`): CSV, NPY or BVH.
     Synth(synth::Args),

@@ -378,7 +378,20 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
     let _ = writeln!(s, "\n## Settings\n");
     let tr = &c.train;
     let _ = writeln!(s, "- layers: hidden {} ({} dense layers for dnn / dnn-bn, {} below the BLSTM of {} cells per direction); speech context +-{} frames; bottleneck {} units as hidden layer {} of {}, stacked over +-{} taps {} frames apart (+-{} frames)", c.hidden, c.dnn_layers, c.blstm_dense_layers, c.cells, c.context, c.bottleneck.units, c.bottleneck.position + 1, c.bottleneck.hidden_layers, c.bottleneck.stack, c.bottleneck.stack_step, c.bottleneck.reach());
-    let _ = writeln!(s, "- training: {:?}, loss {:?}, lr {} halved after epoch {} ({}), momentum {} then {} after epoch {}, at most {} epochs, patience {:?}, minibatches of {} frames, BLSTM windows of {} frames x {} per update, gradient clipping {:?}, forget-gate bias {:?}{}", tr.optimizer, tr.loss, tr.schedule.lr, tr.schedule.halve_after, tr.schedule.halving, tr.schedule.momentum_early, tr.schedule.momentum_late, tr.schedule.momentum_switch, tr.schedule.max_epochs, tr.patience, tr.batch_frames, tr.window, tr.batch_windows, tr.clip_norm, c.forget_bias, if c.linear_base { ", speaker nets learn the residual of the +-1 s linear map" } else { "" });
+    let extras = format!(
+        "{}{}",
+        if c.linear_base {
+            ", speaker nets learn the residual of the +-1 s linear map"
+        } else {
+            ""
+        },
+        if c.angle_targets {
+            ", speaker nets trained on pitch, yaw and roll alone"
+        } else {
+            ""
+        }
+    );
+    let _ = writeln!(s, "- training: {:?}, loss {:?}, lr {} halved after epoch {} ({}), momentum {} then {} after epoch {}, at most {} epochs, patience {:?}, minibatches of {} frames, BLSTM windows of {} frames x {} per update, gradient clipping {:?}, forget-gate bias {:?}{}", tr.optimizer, tr.loss, tr.schedule.lr, tr.schedule.halve_after, tr.schedule.halving, tr.schedule.momentum_early, tr.schedule.momentum_late, tr.schedule.momentum_switch, tr.schedule.max_epochs, tr.patience, tr.batch_frames, tr.window, tr.batch_windows, tr.clip_norm, c.forget_bias, extras);
     if let Some(r) = &c.recurrent_train {
         let _ = writeln!(s, "- training of the BLSTM speaker networks: {:?}, lr {} halved after epoch {} ({}), momentum {} then {} after epoch {}, at most {} epochs, patience {:?}, windows of {} frames x {} per update, gradient clipping {:?}, input noise {}", r.optimizer, r.schedule.lr, r.schedule.halve_after, r.schedule.halving, r.schedule.momentum_early, r.schedule.momentum_late, r.schedule.momentum_switch, r.schedule.max_epochs, r.patience, r.window, r.batch_windows, r.clip_norm, r.input_noise);
     }

@@ -183,6 +183,12 @@ pub struct SystemConfig {
     /// serialised form when `false`, so configurations written before it existed read
     /// unchanged.
     pub linear_base: bool,
+    /// Whether the speaker networks are trained on pitch, yaw and roll alone (3 outputs)
+    /// rather than the paper's 9 columns with their first and second deltas. Synthesis uses
+    /// the 3 angles either way; the deltas are in the paper's loss only. `false` (the
+    /// paper's). The bottleneck net keeps the 9 columns. Left out of the serialised form when
+    /// `false`.
+    pub angle_targets: bool,
     /// Post-processing.
     pub post: PostConfig,
     /// The speech front-end.
@@ -213,6 +219,8 @@ struct RawSystemConfig {
     blstm_inference: BlstmInference,
     #[serde(default, skip_serializing_if = "is_false")]
     linear_base: bool,
+    #[serde(default, skip_serializing_if = "is_false")]
+    angle_targets: bool,
     post: PostConfig,
     frontend: FrontendConfig,
     ema: EmaInput,
@@ -236,6 +244,7 @@ impl TryFrom<RawSystemConfig> for SystemConfig {
             forget_bias: r.forget_bias,
             blstm_inference: r.blstm_inference,
             linear_base: r.linear_base,
+            angle_targets: r.angle_targets,
             post: r.post,
             frontend: r.frontend,
             ema: r.ema,
@@ -262,6 +271,7 @@ impl From<SystemConfig> for RawSystemConfig {
             forget_bias: c.forget_bias,
             blstm_inference: c.blstm_inference,
             linear_base: c.linear_base,
+            angle_targets: c.angle_targets,
             post: c.post,
             frontend: c.frontend,
             ema: c.ema,
@@ -308,6 +318,7 @@ impl SystemConfig {
             forget_bias: None,
             blstm_inference: BlstmInference::Auto { overlap: 150 },
             linear_base: false,
+            angle_targets: false,
             post: PostConfig {
                 rescale: true,
                 smooth_window: 11,
@@ -528,16 +539,27 @@ impl SystemConfig {
     /// # Errors
     /// Sizes no network can have.
     pub fn speaker_net(&self, system: System, input: usize) -> Result<NetConfig> {
+        let outputs = self.speaker_outputs();
         Ok(if system.is_recurrent() {
             NetConfig::dnn_blstm(
                 input,
                 &vec![self.hidden; self.blstm_dense_layers],
                 self.cells,
-                OUTPUTS,
+                outputs,
             )?
         } else {
-            NetConfig::dnn(input, &vec![self.hidden; self.dnn_layers], OUTPUTS)?
+            NetConfig::dnn(input, &vec![self.hidden; self.dnn_layers], outputs)?
         })
+    }
+
+    /// Outputs of the speaker networks: [`OUTPUTS`] (9), or 3 with
+    /// [`SystemConfig::angle_targets`].
+    pub fn speaker_outputs(&self) -> usize {
+        if self.angle_targets {
+            3
+        } else {
+            OUTPUTS
+        }
     }
 
     /// The candidates for running a BLSTM net over whole recordings.

@@ -1040,13 +1040,26 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
             };
             let (xtr, xva, xte) = (inputs(&tri)?, inputs(&vai)?, inputs(&tei)?);
             let xnorm = Normaliser::fit(&xtr.iter().collect::<Vec<_>>())?;
-            let ynorm = Normaliser::fit(&tri.iter().map(|r| &r.r.head).collect::<Vec<_>>())?;
+            // The speaker nets' targets: the 9 head-motion columns, or with `angle_targets`
+            // pitch, yaw and roll alone.
+            let target = |r: &Rec<'_>| -> Result<Track> {
+                Ok(if cfg.angle_targets {
+                    r.r.head.select_indices(&[0, 1, 2])?
+                } else {
+                    r.r.head.clone()
+                })
+            };
+            let (ttr, tva) = (
+                tri.iter().map(|r| target(r)).collect::<Result<Vec<_>>>()?,
+                vai.iter().map(|r| target(r)).collect::<Result<Vec<_>>>()?,
+            );
+            let ynorm = Normaliser::fit(&ttr.iter().collect::<Vec<_>>())?;
             // The linear map under the network, if any: fitted on this speaker's training
             // recordings to the network's z-normalised targets; the network learns the rest.
             let linear = if cfg.linear_base {
-                let heads = tri
+                let heads = ttr
                     .iter()
-                    .map(|r| Ok(ynorm.apply(&r.r.head)?.into_data()))
+                    .map(|h| Ok(ynorm.apply(h)?.into_data()))
                     .collect::<Result<Vec<_>>>()?;
                 let pairs: Vec<(&Track, ndarray::ArrayView2<'_, f64>)> = tri
                     .iter()
@@ -1061,11 +1074,15 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
             } else {
                 None
             };
-            let prep = |x: &[Track], rs: &[&Rec<'_>]| -> Result<Vec<(Array2<f32>, Array2<f32>)>> {
+            let prep = |x: &[Track],
+                        rs: &[&Rec<'_>],
+                        ts: &[Track]|
+             -> Result<Vec<(Array2<f32>, Array2<f32>)>> {
                 x.iter()
                     .zip(rs)
-                    .map(|(x, r)| {
-                        let mut y = ynorm.apply(&r.r.head)?.into_data();
+                    .zip(ts)
+                    .map(|((x, r), t)| {
+                        let mut y = ynorm.apply(t)?.into_data();
                         if let Some(l) = &linear {
                             y -= &l.predict(&r.speech)?;
                         }
@@ -1073,7 +1090,7 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
                     })
                     .collect()
             };
-            let (tr, va) = (prep(&xtr, &tri)?, prep(&xva, &vai)?);
+            let (tr, va) = (prep(&xtr, &tri, &ttr)?, prep(&xva, &vai, &tva)?);
             let layout = cfg.speaker_net(system, pipeline.width(speech_columns.len()))?;
             let (net, summary, choice) = fit_net(
                 hooks,
@@ -1121,13 +1138,13 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
             let test = score_all(&xte, &tei, &mut motion)?;
             let valid = score_all(&xva, &vai, &mut Vec::new())?;
             let diagnostics = if input.diagnose {
-                let train_heads: Vec<Array2<f64>> = tri
+                let train_heads: Vec<Array2<f64>> = ttr
                     .iter()
-                    .map(|r| Ok(ynorm.apply(&r.r.head)?.into_data()))
+                    .map(|h| Ok(ynorm.apply(h)?.into_data()))
                     .collect::<Result<_>>()?;
-                let valid_heads: Vec<Array2<f64>> = vai
+                let valid_heads: Vec<Array2<f64>> = tva
                     .iter()
-                    .map(|r| Ok(ynorm.apply(&r.r.head)?.into_data()))
+                    .map(|h| Ok(ynorm.apply(h)?.into_data()))
                     .collect::<Result<_>>()?;
                 Some(diagnose(
                     &model,

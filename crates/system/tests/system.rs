@@ -949,3 +949,43 @@ fn networks_over_a_linear_map_train_on_its_residual_save_it_and_stream() {
     .to_string();
     assert!(e.contains("linear_base is false"), "{e}");
 }
+
+#[test]
+fn networks_trained_on_the_angles_alone_have_three_outputs_and_synthesise() {
+    let w = world();
+    let mut cfg = tiny_config();
+    cfg.angle_targets = true;
+    assert!(serde_json::to_string(&cfg)
+        .unwrap()
+        .contains("\"angle_targets\":true"));
+    let exp = train_on_world(&cfg, &[System::DnnBlstm]);
+    let b = &exp.bundles[0];
+    let m = b.speaker("spk1").unwrap();
+    assert_eq!(m.net.config().output(), 3);
+    assert_eq!(m.output_norm.names(), ["pitch", "yaw", "roll"]);
+    // The loss is over the angles only: below the 9-column loss of the same net and seed
+    // (the 6 delta columns add about 1 each at the start).
+    let plain = w.exp.results.system(System::DnnBlstm).unwrap();
+    let ours = exp.results.system(System::DnnBlstm).unwrap();
+    for (a, p) in ours.speakers.iter().zip(&plain.speakers) {
+        let (a, p) = (
+            a.net.as_ref().unwrap().report.initial_valid_loss,
+            p.net.as_ref().unwrap().report.initial_valid_loss,
+        );
+        assert!(a < p - 3.0, "{a} against {p}");
+    }
+    let dir = tmp("angles");
+    b.save(&dir.join("b")).unwrap();
+    assert_eq!(&SystemBundle::load(&dir.join("b")).unwrap(), b);
+    let (x, rate) = speech_of(w, "spk1_rec3");
+    let (err, scale) = streamed_error(b, &x, rate, 100);
+    assert!(
+        err <= 2e-6 * scale.max(1.0) && scale > 0.0,
+        "{err} of {scale}"
+    );
+    // A bundle whose configuration no longer says so does not fit its networks.
+    let q = dir.join("b");
+    edit_manifest(&q, "\"angle_targets\": true", "\"angle_targets\": false");
+    let e = SystemBundle::load(&q).unwrap_err().to_string();
+    assert!(e.contains("layout"), "{e}");
+}
