@@ -353,14 +353,7 @@ impl SystemBundle {
                 })
             };
             let save_model = |name: &str, m: &ModelFile| -> Result<FileEntry> {
-                let bytes = m.to_bytes()?;
-                let path = tmp.join(name);
-                hms_track::write_atomic(&path, |w| std::io::Write::write_all(w, &bytes))?;
-                Ok(FileEntry {
-                    file: name.to_string(),
-                    bytes: bytes.len() as u64,
-                    sha256: hex(&Sha256::digest(&bytes)),
-                })
+                save_bytes(name, &m.to_bytes()?)
             };
             let bottleneck = match self.pipeline.bottleneck() {
                 Some(b) => {
@@ -380,21 +373,11 @@ impl SystemBundle {
                 }
                 None => None,
             };
-            let inversion = match &self.inversion {
-                Some(m) => {
-                    let bytes = m.to_bytes()?;
-                    let name = "inversion.hmsinv";
-                    hms_track::write_atomic(&tmp.join(name), |w| {
-                        std::io::Write::write_all(w, &bytes)
-                    })?;
-                    Some(FileEntry {
-                        file: name.into(),
-                        bytes: bytes.len() as u64,
-                        sha256: hex(&Sha256::digest(&bytes)),
-                    })
-                }
-                None => None,
-            };
+            let inversion = self
+                .inversion
+                .as_ref()
+                .map(|m| save_bytes("inversion.hmsinv", &m.to_bytes()?))
+                .transpose()?;
             let mut speakers = BTreeMap::new();
             let mut used = std::collections::HashSet::new();
             for (id, s) in &self.speakers {
