@@ -641,6 +641,9 @@ pub(crate) struct BlstmScratch<F: Float> {
     /// Gate buffers of the two directions when no cache is kept, rows x 4H.
     gates_f: Array2<F>,
     gates_b: Array2<F>,
+    /// The input projections of a span of frames for windowed inference, frames x 4H.
+    proj_f: Array2<F>,
+    proj_b: Array2<F>,
 }
 
 impl<F: Float> Default for BlstmScratch<F> {
@@ -650,6 +653,8 @@ impl<F: Float> Default for BlstmScratch<F> {
             bwd: DirScratch::default(),
             gates_f: Array2::zeros((0, 0)),
             gates_b: Array2::zeros((0, 0)),
+            proj_f: Array2::zeros((0, 0)),
+            proj_b: Array2::zeros((0, 0)),
         }
     }
 }
@@ -694,6 +699,58 @@ impl<F: Float> Blstm<F> {
         (out, keep.then_some(cache))
     }
 
+    /// Inference over overlapping windows of one span of frames: `x` holds the span (frames
+    /// x I), `starts` the first frame of each window in it, every window `window` frames long.
+    /// Writes the windows' hidden states into `out` (`window * starts.len()` rows x 2H,
+    /// time-major: row `k b + i` is frame `k` of window `i`). The input half of the gates is
+    /// a function of the frame alone, so it is projected once per frame of the span and
+    /// gathered into each window's rows, instead of once per frame of every window that
+    /// holds it; each window's time loop is [`Blstm::forward`]'s.
+    pub(crate) fn forward_windows(
+        &self,
+        x: ArrayView2<'_, F>,
+        starts: &[usize],
+        window: usize,
+        out: ArrayViewMut2<'_, F>,
+        sc: &mut BlstmScratch<F>,
+    ) {
+        let h = self.fwd.hidden();
+        let b = starts.len();
+        let seq = SeqShape { t: window, b };
+        let (of, ob) = out.split_at(Axis(1), h);
+        let BlstmScratch {
+            fwd: sf,
+            bwd: sb,
+            gates_f,
+            gates_b,
+            proj_f,
+            proj_b,
+        } = sc;
+        let run = |dir: &Lstm<F>,
+                   reverse: bool,
+                   h_out: ArrayViewMut2<'_, F>,
+                   gates: &mut Array2<F>,
+                   proj: &mut Array2<F>,
+                   dsc: &mut DirScratch<F>| {
+            dir.project_into(x, proj);
+            ensure_shape(gates, seq.rows(), 4 * h);
+            let (src, dst) = (flat_mut(proj), flat_mut(gates));
+            let g = 4 * h;
+            for (bi, &st) in starts.iter().enumerate() {
+                for k in 0..window {
+                    let r = k * b + bi;
+                    dst[r * g..(r + 1) * g].copy_from_slice(&src[(st + k) * g..(st + k + 1) * g]);
+                }
+            }
+            dir.recur(gates, seq, reverse, h_out, None, dsc, false);
+        };
+        both(
+            directions_in_parallel(b),
+            || run(&self.fwd, false, of, gates_f, proj_f, sf),
+            || run(&self.bwd, true, ob, gates_b, proj_b, sb),
+        );
+    }
+
     /// Forward pass into `out` (rows x 2H, any layout), keeping the cache in `cache` if given
     /// (its buffers re-used when their shapes fit).
     pub(crate) fn forward_into(
@@ -712,6 +769,7 @@ impl<F: Float> Blstm<F> {
             bwd: sb,
             gates_f,
             gates_b,
+            ..
         } = sc;
         // Per direction: the gate buffer and, when kept, the cell-state buffers.
         type Bufs<'b, F> = (

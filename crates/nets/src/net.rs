@@ -252,7 +252,14 @@ impl NetConfig {
     /// frame: dense `2 in out`; a BLSTM direction `2 in 4H` (input projection) plus `2 H 4H`
     /// (recurrent product). Element-wise work is not counted.
     pub fn infer_flops_per_frame(&self) -> f64 {
-        self.flops(false)
+        self.flops(false, self.layers.len())
+    }
+
+    /// [`NetConfig::infer_flops_per_frame`] of the layers `0..=last` alone (a forward pass
+    /// that stops at layer `last`, as a bottleneck feature extractor does at its tap; every
+    /// layer for a `last` past the end).
+    pub fn infer_flops_per_frame_to(&self, last: usize) -> f64 {
+        self.flops(false, last.saturating_add(1))
     }
 
     /// FLOPs of the matrix products of one training step per frame: the forward pass, the
@@ -260,13 +267,14 @@ impl NetConfig {
     /// [`NetConfig::infer_flops_per_frame`] counts them. This is how the performance anchors
     /// of the project count training FLOPs.
     pub fn train_flops_per_frame(&self) -> f64 {
-        self.flops(true)
+        self.flops(true, self.layers.len())
     }
 
-    fn flops(&self, training: bool) -> f64 {
+    /// FLOPs of the first `layers` layers.
+    fn flops(&self, training: bool, layers: usize) -> f64 {
         let mut f = 0.0;
         let mut inp = self.input as f64;
-        for (i, l) in self.layers.iter().enumerate() {
+        for (i, l) in self.layers.iter().take(layers).enumerate() {
             // Forward only; or forward + weight gradient (+ input gradient after the first).
             let passes = match (training, i == 0) {
                 (false, _) => 1.0,
@@ -519,6 +527,25 @@ impl<F: Float> Network<F> {
     ) -> Result<Array2<F>> {
         let last = upto.unwrap_or(self.layers.len() - 1);
         self.forward_range(x, seq, 0..last + 1, &mut Workspace::new())
+    }
+
+    /// The output of BLSTM layer `i` for windows of a span of its inputs (see
+    /// [`Blstm::forward_windows`]); `None` if layer `i` is not a BLSTM.
+    pub(crate) fn blstm_windows(
+        &self,
+        i: usize,
+        x: ArrayView2<'_, F>,
+        starts: &[usize],
+        window: usize,
+        ws: &mut Workspace<F>,
+    ) -> Option<Array2<F>> {
+        let Some(Layer::Blstm(b)) = self.layers.get(i) else {
+            return None;
+        };
+        ws.fit(self.layers.len());
+        let mut y = Array2::<F>::zeros((window * starts.len(), self.config.width_after(i)));
+        b.forward_windows(x, starts, window, y.view_mut(), ws.blstm(i));
+        Some(y)
     }
 
     /// Runs layers `range` (from `range.start`, whose input `x` is) without keeping a trace;

@@ -688,18 +688,25 @@ fn predict_windows<F: Float>(
             None
         };
         let pre_v = pre.as_ref().map_or(span, |p| p.view());
-        let mut xb = Array2::<F>::zeros((window * b, mid_in));
-        for (bi, &st) in group.iter().enumerate() {
-            for k in 0..window {
-                xb.row_mut(k * b + bi).assign(&pre_v.row(st - lo + k));
+        let yb = if first == last {
+            // One BLSTM layer: its input projection once per frame of the span.
+            let rel: Vec<usize> = group.iter().map(|&st| st - lo).collect();
+            net.blstm_windows(first, pre_v, &rel, window, &mut ws)
+                .ok_or_else(|| NetError::Shape(format!("layer {first} is not a BLSTM")))?
+        } else {
+            let mut xb = Array2::<F>::zeros((window * b, mid_in));
+            for (bi, &st) in group.iter().enumerate() {
+                for k in 0..window {
+                    xb.row_mut(k * b + bi).assign(&pre_v.row(st - lo + k));
+                }
             }
-        }
-        let yb = net.forward_range(
-            xb.view(),
-            SeqShape { t: window, b },
-            first..last + 1,
-            &mut ws,
-        )?;
+            net.forward_range(
+                xb.view(),
+                SeqShape { t: window, b },
+                first..last + 1,
+                &mut ws,
+            )?
+        };
         // The frames this group's windows own, and the recurrent output for each.
         let mut frames = Vec::new();
         let mut rows = Vec::new();

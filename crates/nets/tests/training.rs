@@ -501,6 +501,14 @@ fn configs_are_validated_when_deserialised_and_count_their_work() {
     // The anchors of the performance notes: 16.31 MFLOP per training frame, 5.46 forward.
     assert!((b.train_flops_per_frame() / 1e6 - 16.31).abs() < 0.01);
     assert!((b.infer_flops_per_frame() / 1e6 - 5.46).abs() < 0.01);
+    // A forward pass that stops early (a bottleneck tap) counts only the layers it runs.
+    assert_eq!(b.infer_flops_per_frame_to(0), 2.0 * 52.0 * 768.0);
+    assert_eq!(
+        b.infer_flops_per_frame_to(1),
+        2.0 * 52.0 * 768.0 + 2.0 * 768.0 * 768.0
+    );
+    assert_eq!(b.infer_flops_per_frame_to(3), b.infer_flops_per_frame());
+    assert_eq!(b.infer_flops_per_frame_to(99), b.infer_flops_per_frame());
     assert!(
         (NetConfig::dnn(572, &[768; 3], 9)
             .unwrap()
