@@ -2,20 +2,23 @@
 //! or streamed in chunks (bounded memory for long audio), both through the same pipeline.
 //!
 //! Streaming: the audio is resampled to 16 kHz as it arrives (exactly as for the whole
-//! recording), and every `chunk_frames` frames are computed from the samples of the chunk plus
-//! a halo on each side that covers every context the system uses (framing, smoothing and
-//! deltas of the front-end, the speech and bottleneck stacking, for BLSTM systems the
-//! recurrent context, and the reach of a linear map under the network), then the halo is
-//! dropped. Only the raw angles (3 numbers per 10 ms)
-//! are kept until the end, when the variance rescaling (which needs the statistics of the whole
-//! output) and the smoothing run. Feed-forward systems give the same frames as a whole-file run
-//! up to float rounding, and so do BLSTM systems run in windows (the windows lie on the
+//! recording), and every `chunk_frames` frames are computed in three stages, each from the
+//! stage before it with its own halo: the front-end (framing, smoothing and deltas), the
+//! inversion net if the system estimates EMA (its window or context), and the networks (the
+//! speech and bottleneck stacking, for BLSTM systems the recurrent context, and the reach of
+//! a linear map under the network). The acoustic and speech features of a frame are computed
+//! once and kept as long as a later chunk's halo reads them, so only the inversion net's and
+//! the networks' own halos are computed twice (before, every stage recomputed the sum of all
+//! halos: a third more wall time for the paper-size systems in 50-s chunks). Only the raw
+//! angles (3 numbers per 10 ms) are kept until the end, when the variance rescaling (which
+//! needs the statistics of the whole output) and the smoothing run. Feed-forward systems give
+//! the same frames as a whole-file run up to float rounding, and so do BLSTM systems run in windows (the windows lie on the
 //! recording's grid, `hms_nets::predict_from`); BLSTM systems run on whole sequences differ
 //! by the little that context beyond the halo changes (measured in the crate's tests and in
 //! docs/RESULTS.md).
 
 use crate::bundle::SystemBundle;
-use crate::config::PostConfig;
+use crate::config::{EmaInput, PostConfig};
 use crate::error::{Result, SystemError};
 use crate::pipeline::SpeakerModel;
 use hms_nets::Inference;
@@ -156,8 +159,8 @@ impl SystemBundle {
     }
 
     /// FLOPs of the matrix products per 10 ms frame of synthesis for `speaker`: the inversion
-    /// model, the bottleneck net and the speaker's network (with its linear map), each run
-    /// once per frame (windowed
+    /// model, the bottleneck net up to its tap (the layers after it are not run) and the
+    /// speaker's network (with its linear map), each run once per frame (windowed
     /// BLSTM inference computes overlapping frames more than once on top of this).
     ///
     /// # Errors
@@ -171,7 +174,7 @@ impl SystemBundle {
             + self
                 .pipeline()
                 .bottleneck()
-                .map_or(0.0, |b| b.net.config().infer_flops_per_frame())
+                .map_or(0.0, |b| b.net.config().infer_flops_per_frame_to(b.tap))
             + self
                 .inversion()
                 .map_or(0.0, |m| m.network().config().infer_flops_per_frame()))
@@ -256,21 +259,24 @@ impl SystemBundle {
         } else {
             0
         };
-        // Saturating: the parts are validated when loaded, but a sum must not wrap.
-        // The linear map under the network reads the speech features directly, beside the
-        // network's inputs: the larger of the two reaches counts.
+        // Each stage has its own halo (saturating: the parts are validated when loaded, but a
+        // sum must not wrap). The networks read the speech features this far on each side of
+        // a frame; the linear map under the network reads them directly, beside the network's
+        // inputs, so the larger of the two reaches counts.
+        let net_halo = self
+            .pipeline()
+            .reach()
+            .saturating_add(recurrent_halo)
+            .max(model.linear_reach());
+        // The inversion net reads the acoustic features this far.
+        let inversion_halo = self
+            .inversion()
+            .filter(|_| self.config().ema == EmaInput::Inversion)
+            .map_or(0, |m| m.reach().unwrap_or(opts.blstm_halo));
         let halo = FRONTEND_HALO
-            .saturating_add(
-                self.pipeline()
-                    .reach()
-                    .saturating_add(recurrent_halo)
-                    .max(model.linear_reach()),
-            )
-            .saturating_add(
-                self.inversion()
-                    .map_or(0, |m| m.reach().unwrap_or(opts.blstm_halo)),
-            );
-        // The sample buffer never holds more than a chunk, its two halos and the piece last
+            .saturating_add(net_halo)
+            .saturating_add(inversion_halo);
+        // The sample buffer never holds more than a chunk, its lookahead and the piece last
         // pushed: reserved once at that size (2 s of margin for the piece), instead of growing
         // by doubling to twice as much.
         let mut buf = Vec::new();
@@ -289,8 +295,11 @@ impl SystemBundle {
             resampler: StreamResampler::new(rate, RATE)?,
             opts,
             halo,
+            net_halo,
+            inversion_halo,
             buf,
             buf_start: 0,
+            features: Features::default(),
             done: 0,
             raw: Vec::new(),
             pending: None,
@@ -306,12 +315,18 @@ pub struct Synthesiser<'a> {
     frontend: Frontend,
     resampler: StreamResampler,
     opts: SynthOptions,
+    /// Frames of audio beyond a chunk's end needed before it is computed (all halos).
     halo: usize,
+    /// Frames of speech features the networks read on each side of a frame.
+    net_halo: usize,
+    /// Frames of acoustic features the inversion net reads on each side of a frame.
+    inversion_halo: usize,
     /// 16 kHz samples from global sample `buf_start` on.
     buf: Vec<f64>,
     buf_start: usize,
-    /// Frames whose speech features are computed (the last such chunk may still wait for its
-    /// networks, in `pending`).
+    /// The acoustic and speech features computed so far that later chunks still read.
+    features: Features,
+    /// Frames whose networks have run or wait in `pending`.
     done: usize,
     /// Raw angles of the frames the networks have run on, flat frames x 3.
     raw: Vec<f64>,
@@ -329,19 +344,156 @@ struct Pending {
     keep: std::ops::Range<usize>,
 }
 
-/// The front-end and inversion of the 16 kHz samples `samples`, whose first frame is global
-/// frame `first`.
-fn chunk_features(
-    bundle: &SystemBundle,
-    frontend: &Frontend,
-    samples: &[f64],
-    first: usize,
-) -> Result<Track> {
-    let feats = frontend.extract(samples, RATE)?;
-    let names = feats.names().to_vec();
-    // Sub-buffer frame k is global frame first + k.
-    let acoustic = Track::with_start(feats.into_data(), 100.0, first as f64 / 100.0, names)?;
-    bundle.speech_features_from(&acoustic, first)
+/// Rows of global frames `start..start + rows`, flat (frames x `cols`).
+#[derive(Debug, Default)]
+struct Frames {
+    start: usize,
+    cols: usize,
+    data: Vec<f64>,
+    names: Vec<String>,
+}
+
+impl Frames {
+    fn end(&self) -> usize {
+        self.start + self.data.len() / self.cols.max(1)
+    }
+
+    /// Appends the rows `keep` of `t`, whose row 0 is global frame `first`; they must
+    /// continue the frames held.
+    fn append(&mut self, t: &Track, first: usize, keep: std::ops::Range<usize>) -> Result<()> {
+        if self.cols == 0 {
+            // The first rows.
+            self.start = first + keep.start;
+            self.cols = t.n_dims();
+            self.names = t.names().to_vec();
+        }
+        if first + keep.start != self.end() || keep.end > t.n_frames() || t.n_dims() != self.cols {
+            return Err(internal(format!(
+                "frames {}..{} of {} do not continue {}..{}",
+                first + keep.start,
+                first + keep.end,
+                t.n_frames(),
+                self.start,
+                self.end()
+            )));
+        }
+        let d = t.data().slice(s![keep, ..]);
+        self.data.extend(d.iter().copied());
+        Ok(())
+    }
+
+    /// The global frames `range` as a track whose row 0 is frame `range.start`.
+    fn track(&self, range: std::ops::Range<usize>) -> Result<Track> {
+        if range.start < self.start || range.end > self.end() || range.is_empty() {
+            return Err(internal(format!(
+                "frames {}..{} asked of {}..{}",
+                range.start,
+                range.end,
+                self.start,
+                self.end()
+            )));
+        }
+        let (a, b) = (range.start - self.start, range.end - self.start);
+        let data = Array2::from_shape_vec(
+            (b - a, self.cols),
+            self.data[a * self.cols..b * self.cols].to_vec(),
+        )
+        .map_err(|e| internal(e.to_string()))?;
+        Ok(Track::with_start(
+            data,
+            100.0,
+            range.start as f64 / 100.0,
+            self.names.clone(),
+        )?)
+    }
+
+    /// Forgets the frames before global frame `frame`.
+    fn drop_before(&mut self, frame: usize) {
+        let n = frame.clamp(self.start, self.end()) - self.start;
+        self.data.drain(..n * self.cols);
+        self.start += n;
+    }
+}
+
+fn internal(what: String) -> SystemError {
+    SystemError::Input(format!("internal framing: {what}"))
+}
+
+/// The acoustic features (front-end) and the speech features (acoustic, with the inversion
+/// net's EMA if the system uses it) computed so far, each computed once per frame: a chunk
+/// computes only the frames past the previous chunk's, from the halo of the stage before.
+#[derive(Debug, Default)]
+struct Features {
+    acoustic: Frames,
+    speech: Frames,
+}
+
+/// What [`Features::advance`] reads: the bundle, the front-end, the sample buffer and the
+/// halos.
+struct FeatureInputs<'b> {
+    bundle: &'b SystemBundle,
+    frontend: &'b Frontend,
+    samples: &'b [f64],
+    samples_start: usize,
+    /// Frames of the recording if the buffer ends where it does.
+    total: Option<usize>,
+    inversion_halo: usize,
+}
+
+impl Features {
+    /// Computes the speech features up to global frame `target` (the acoustic ones as far as
+    /// the inversion net needs past it).
+    fn advance(&mut self, inp: &FeatureInputs<'_>, target: usize) -> Result<()> {
+        let clamp = |f: usize| inp.total.map_or(f, |t| f.min(t));
+        let target = clamp(target);
+        let from = self.speech.end();
+        if target <= from {
+            return Ok(());
+        }
+        let inverting = inp.bundle.config().ema == EmaInput::Inversion;
+        let ih = if inverting { inp.inversion_halo } else { 0 };
+        // The front-end, for the frames not computed yet.
+        let ac_target = clamp(target.saturating_add(ih));
+        let ac_from = self.acoustic.end();
+        if ac_target > ac_from {
+            let first = ac_from.saturating_sub(FRONTEND_HALO);
+            let s0 = first * HOP;
+            let buf_end = inp.samples_start + inp.samples.len();
+            let s1 = if inp.total == Some(ac_target) {
+                buf_end
+            } else {
+                ((ac_target + FRONTEND_HALO) * HOP + 200).min(buf_end)
+            };
+            if s0 < inp.samples_start || s1 <= s0 {
+                return Err(internal(format!(
+                    "samples {s0}..{s1} asked of {}..{buf_end}",
+                    inp.samples_start
+                )));
+            }
+            let piece = &inp.samples[s0 - inp.samples_start..s1 - inp.samples_start];
+            let feats = inp.frontend.extract(piece, RATE)?;
+            let names = feats.names().to_vec();
+            let t = Track::with_start(feats.into_data(), 100.0, first as f64 / 100.0, names)?;
+            if t.n_frames() < ac_target - first {
+                return Err(internal(format!(
+                    "{} acoustic frames from frame {first}, {} needed",
+                    t.n_frames(),
+                    ac_target - first
+                )));
+            }
+            self.acoustic
+                .append(&t, first, ac_from - first..ac_target - first)?;
+        }
+        // The speech features of frames from..target.
+        let lo = from.saturating_sub(ih).max(self.acoustic.start);
+        let hi = ac_target;
+        let acoustic = self.acoustic.track(lo..hi)?;
+        let speech = inp.bundle.speech_features_from(&acoustic, lo)?;
+        self.speech.append(&speech, lo, from - lo..target - lo)?;
+        // The next call reads the acoustic frames from target - ih on.
+        self.acoustic.drop_before(target.saturating_sub(ih));
+        Ok(())
+    }
 }
 
 /// The raw angles of the frames `p.keep` of a chunk (the peak memory of a chunk is this
@@ -349,8 +501,8 @@ fn chunk_features(
 fn chunk_angles(bundle: &SystemBundle, model: &SpeakerModel, p: &Pending) -> Result<Vec<f64>> {
     let raw = model.predict_speech(bundle.pipeline(), &p.speech, p.first)?;
     if p.keep.end > raw.nrows() {
-        return Err(SystemError::Input(format!(
-            "internal framing: {} frames computed, {} needed",
+        return Err(internal(format!(
+            "{} frames computed, {} needed",
             raw.nrows(),
             p.keep.end
         )));
@@ -376,7 +528,8 @@ impl Synthesiser<'_> {
         self.done
     }
 
-    /// Frames of context on each side of a chunk.
+    /// Frames of audio past a chunk's end that must have arrived before the chunk is
+    /// computed: the halos of the front-end, the inversion net and the networks together.
     pub fn halo(&self) -> usize {
         self.halo
     }
@@ -398,46 +551,55 @@ impl Synthesiser<'_> {
         let c = self.opts.chunk_frames;
         while c != usize::MAX && self.done + c + self.halo <= complete {
             let end = self.done + c;
-            self.compute(end, false)?;
+            self.compute(end, None)?;
         }
         Ok(())
     }
 
-    /// Computes the speech features of frames `self.done..end` from the buffered samples
-    /// (`last` when the buffer ends where the recording does) while the networks run on the
-    /// previous chunk's: the two halves share the cores, so that the serial parts of one
-    /// (stacking, normalising, the recurrent steps' tail) leave the other core to the other.
-    fn compute(&mut self, end: usize, last: bool) -> Result<()> {
-        let first = self.done.saturating_sub(self.halo);
-        let s0 = first * HOP;
-        let buf_end = self.buf_start + self.buf.len();
-        let s1 = if last {
-            buf_end
-        } else {
-            ((end + self.halo) * HOP + 200).min(buf_end)
+    /// Brings the speech features to `end` plus the networks' halo (the front-end and the
+    /// inversion net computing only frames no earlier chunk computed) while the networks run
+    /// on the previous chunk's: the two halves share the cores, so that the serial parts of
+    /// one (stacking, normalising, the recurrent steps' tail) leave the other core to the
+    /// other. `total`: the recording's frames, when the buffer ends where it does.
+    fn compute(&mut self, end: usize, total: Option<usize>) -> Result<()> {
+        let nh = self.net_halo;
+        let target = end.saturating_add(nh);
+        let inp = FeatureInputs {
+            bundle: self.bundle,
+            frontend: &self.frontend,
+            samples: &self.buf,
+            samples_start: self.buf_start,
+            total,
+            inversion_halo: self.inversion_halo,
         };
-        let samples = &self.buf[s0 - self.buf_start..s1 - self.buf_start];
-        let (bundle, model, frontend) = (self.bundle, self.model, &self.frontend);
+        let (bundle, model, features) = (self.bundle, self.model, &mut self.features);
         let prev = self.pending.take();
-        let (angles, speech) = rayon::join(
+        let (angles, advanced) = rayon::join(
             || {
                 prev.as_ref()
                     .map(|p| chunk_angles(bundle, model, p))
                     .transpose()
             },
-            || chunk_features(bundle, frontend, samples, first),
+            || features.advance(&inp, target),
         );
         if let Some(a) = angles? {
             self.raw.extend(a);
         }
+        advanced?;
+        let sp = &self.features.speech;
+        let first = self.done.saturating_sub(nh).max(sp.start);
+        let last = sp.end().min(target);
         self.pending = Some(Pending {
-            speech: speech?,
+            speech: sp.track(first..last)?,
             first,
             keep: self.done - first..end - first,
         });
         self.done = end;
-        // Keep only the samples the next chunk's halo needs.
-        let keep_from = (self.done.saturating_sub(self.halo) * HOP).max(self.buf_start);
+        // Keep the speech features the next chunk's networks read, and the samples of the
+        // acoustic frames the front-end computes next (with its own halo).
+        self.features.speech.drop_before(end.saturating_sub(nh));
+        let keep_from = (self.features.acoustic.end().saturating_sub(FRONTEND_HALO) * HOP)
+            .clamp(self.buf_start, self.buf_start + self.buf.len());
         self.buf.drain(..keep_from - self.buf_start);
         self.buf_start = keep_from;
         Ok(())
@@ -473,7 +635,7 @@ impl Synthesiser<'_> {
         }
         let frames = total_samples.div_ceil(HOP);
         if self.done < frames {
-            self.compute(frames, true)?;
+            self.compute(frames, Some(frames))?;
         }
         self.flush()?;
         let raw = Array2::from_shape_vec((frames, 3), std::mem::take(&mut self.raw))

@@ -642,6 +642,39 @@ fn inverted_ema_travels_with_the_bundle_to_new_speech() {
         .predict_raw(&back.speech_features(&r.speech).unwrap(), "spk2")
         .unwrap();
     assert!(m.n_frames() >= raw.nrows());
+    // Streamed in chunks of 3 s, each stage (front-end, inversion, networks) with its own
+    // halo and every frame's features computed once, the output is the whole file's. The
+    // recording is repeated to 40 s, so that chunks complete before the end even with the
+    // inversion net's 12-s reach (1200-frame windows).
+    let reach = back.inversion().unwrap().reach().unwrap_or(0);
+    let mut long = Vec::new();
+    while long.len() < 40 * rate as usize {
+        long.extend_from_slice(&x);
+    }
+    let whole = back
+        .synthesise_with(&long, rate, "spk2", &SynthOptions::whole())
+        .unwrap();
+    let opts = SynthOptions {
+        chunk_frames: 300,
+        ..SynthOptions::default()
+    };
+    let mut st = back.synthesiser(rate, "spk2", opts).unwrap();
+    assert!(st.halo() >= reach);
+    let mut computed_early = false;
+    for piece in long.chunks(rate as usize) {
+        st.push(piece).unwrap();
+        computed_early |= st.frames_done() > 0;
+    }
+    assert!(computed_early, "no chunk was computed before the end");
+    let chunked = st.finish().unwrap();
+    assert_eq!(whole.n_frames(), chunked.n_frames());
+    let err = (whole.data() - chunked.data())
+        .iter()
+        .fold(0.0f64, |e, v| e.max(v.abs()));
+    let scale = whole.data().iter().fold(0.0f64, |e, v| e.max(v.abs()));
+    // Float32 rounding only (measured 1.7e-6 of 7.1 degrees on a Zen 3); with a twentieth
+    // of the inversion net's halo, 1.7e-5.
+    assert!(err <= 1e-6 * scale.max(1.0), "{err} of {scale}");
     // A bundle whose inversion model is damaged is refused by name.
     let f = dir.join("b/inversion.hmsinv");
     let bytes = std::fs::read(&f).unwrap();
