@@ -390,6 +390,19 @@ pub trait Monitor {
     fn cancelled(&self) -> bool {
         false
     }
+    /// Whether the monitor scores the validation predictions ([`Monitor::score`]).
+    fn scores(&self) -> bool {
+        false
+    }
+    /// A score of the network's predictions for the validation sequences (one array per
+    /// sequence, in order, frames x outputs), higher is better; asked for the initial
+    /// parameters and after every epoch when [`Monitor::scores`] says so. When it gives
+    /// scores, the parameters kept are those of the best score (the validation loss is still
+    /// reported; the scores are the monitor's to keep), and the patience counts epochs without
+    /// a better score. A non-finite score never counts as better.
+    fn score(&mut self, _predictions: &[Array2<f64>]) -> Option<f64> {
+        None
+    }
 }
 
 /// A [`Monitor`] that hears only the epoch reports.
@@ -408,7 +421,8 @@ pub struct TrainReport {
     pub epochs: Vec<EpochReport>,
     /// Validation loss of the initial parameters (before any update).
     pub initial_valid_loss: f64,
-    /// The epoch whose parameters were kept (lowest validation loss).
+    /// The epoch whose parameters were kept (lowest validation loss, or best score when the
+    /// monitor scores).
     pub best_epoch: usize,
     /// Its validation loss.
     pub best_valid_loss: f64,
@@ -905,8 +919,9 @@ pub fn train_monitored<'a, F: Float>(
     };
     let mut grads = zeros()?;
     let mut best = net.clone();
-    let initial_valid_loss = evaluate(net, validation, cfg.loss, cfg.inference)?;
+    let (initial_valid_loss, initial_valid_score) = validate(net, validation, cfg, monitor)?;
     let mut best_loss = initial_valid_loss;
+    let mut best_score = initial_valid_score;
     let mut best_epoch = 0;
     let mut reports = Vec::new();
     let mut step: u64 = 0;
@@ -1026,7 +1041,7 @@ pub fn train_monitored<'a, F: Float>(
         }
         let train_seconds = start.elapsed().as_secs_f64();
         let train_loss = loss_sum / frames.max(1) as f64;
-        let valid_loss = evaluate(net, validation, cfg.loss, cfg.inference)?;
+        let (valid_loss, valid_score) = validate(net, validation, cfg, monitor)?;
         if !valid_loss.is_finite() {
             return Err(NetError::Diverged {
                 epoch,
@@ -1049,8 +1064,14 @@ pub fn train_monitored<'a, F: Float>(
         };
         monitor.on_epoch(&rep);
         reports.push(rep);
-        if valid_loss < best_loss {
+        let better = match (valid_score, best_score) {
+            (Some(s), Some(b)) => s > b || (s.is_finite() && !b.is_finite()),
+            (Some(s), None) => s.is_finite(),
+            _ => valid_loss < best_loss,
+        };
+        if better {
             best_loss = valid_loss;
+            best_score = valid_score;
             best_epoch = epoch;
             best = net.clone();
         } else if let Some(p) = cfg.patience {
@@ -1067,6 +1088,29 @@ pub fn train_monitored<'a, F: Float>(
         best_valid_loss: best_loss,
         updates_per_epoch,
     })
+}
+
+/// The validation loss of `net` and, if the monitor scores, its score of the predictions.
+fn validate<F: Float>(
+    net: &Network<F>,
+    seqs: &[Sequence<'_, F>],
+    cfg: &TrainConfig,
+    monitor: &mut dyn Monitor,
+) -> Result<(f64, Option<f64>)> {
+    if !monitor.scores() {
+        return Ok((evaluate(net, seqs, cfg.loss, cfg.inference)?, None));
+    }
+    let mut sum = 0.0;
+    let mut n = 0usize;
+    let mut preds = Vec::with_capacity(seqs.len());
+    for s in seqs {
+        let y = predict_with(net, s.x, cfg.inference)?;
+        sum += cfg.loss.value(y.view(), s.y) * y.nrows() as f64;
+        n += y.nrows();
+        preds.push(y.mapv(F::f64));
+    }
+    let loss = if n == 0 { f64::NAN } else { sum / n as f64 };
+    Ok((loss, monitor.score(&preds)))
 }
 
 #[cfg(test)]

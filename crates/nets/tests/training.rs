@@ -901,3 +901,74 @@ fn a_long_memory_is_learnt_without_the_mean_forget_gate_moving() {
     let r = input_reach(&net, vx.view(), (16, 150), 1e-2, 5).unwrap();
     assert!(r.half >= 12 && r.most >= 30 && r.most <= 70, "{r:?}");
 }
+
+#[test]
+fn a_scoring_monitor_chooses_the_epoch_kept_and_the_patience() {
+    // The monitor scores the validation predictions; the kept parameters are those of the
+    // best score, even where the validation loss prefers another epoch.
+    use hms_nets::{train_monitored, Monitor};
+    struct Scripted {
+        scores: Vec<f64>,
+        calls: usize,
+        widths: Vec<(usize, usize)>,
+        losses: Vec<f64>,
+    }
+    impl Monitor for Scripted {
+        fn scores(&self) -> bool {
+            true
+        }
+        fn score(&mut self, p: &[Array2<f64>]) -> Option<f64> {
+            self.widths = p.iter().map(|a| a.dim()).collect();
+            let s = self.scores.get(self.calls).copied();
+            self.calls += 1;
+            s
+        }
+        fn on_epoch(&mut self, r: &hms_nets::EpochReport) {
+            self.losses.push(r.valid_loss);
+        }
+    }
+    let (x, y) = future_copy(8, 200);
+    let (vx, vy) = future_copy(9, 120);
+    let d = [Sequence {
+        x: x.view(),
+        y: y.view(),
+    }];
+    let v = [Sequence {
+        x: vx.view(),
+        y: vy.view(),
+    }];
+    let c = NetConfig::dnn(1, &[4], 1).unwrap();
+    // Initial 0.1, then the best at epoch 2 (a NaN never counts as better); patience 3 ends
+    // the run 3 epochs later.
+    let mut m = Scripted {
+        scores: vec![0.1, 0.2, 0.5, f64::NAN, 0.3, 0.5, 0.9],
+        calls: 0,
+        widths: vec![],
+        losses: vec![],
+    };
+    let mut tc = cfg(0.01, 10);
+    tc.patience = Some(3);
+    let mut n = Network::<f32>::new(&c, 2).unwrap();
+    let r = train_monitored(&mut n, &d, &v, &tc, &mut m).unwrap();
+    assert_eq!(m.widths, [(120, 1)]);
+    assert_eq!(r.best_epoch, 2);
+    assert_eq!(r.epochs.len(), 5);
+    assert_eq!(m.calls, 6);
+    assert_eq!(r.best_valid_loss, r.epochs[1].valid_loss);
+    assert_eq!(m.losses.len(), 5);
+    // The kept network is the one after epoch 2: the same as a run of 2 epochs.
+    let mut two = Network::<f32>::new(&c, 2).unwrap();
+    train(&mut two, &d, &v, &cfg(0.01, 2), |_| {}).unwrap();
+    assert_eq!(n, two);
+    // A score that never improves keeps the initial parameters.
+    let mut m = Scripted {
+        scores: vec![1.0, 0.5, 0.4, 0.3, 0.2],
+        calls: 0,
+        widths: vec![],
+        losses: vec![],
+    };
+    let mut n = Network::<f32>::new(&c, 2).unwrap();
+    let r = train_monitored(&mut n, &d, &v, &tc, &mut m).unwrap();
+    assert_eq!((r.best_epoch, r.epochs.len()), (0, 3));
+    assert_eq!(n, Network::<f32>::new(&c, 2).unwrap());
+}
