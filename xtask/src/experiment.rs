@@ -78,6 +78,11 @@ pub(crate) struct Args {
     /// pitch, yaw, roll and their first and second deltas) or `angles` (pitch, yaw, roll).
     #[arg(long, value_parser = ["all", "angles"])]
     targets: Option<String>,
+    /// What the speaker networks' early stopping watches on the validation recordings:
+    /// `loss` (the paper's) or `local-cca` (their local CCA after post-processing, the score
+    /// the systems are compared by).
+    #[arg(long, value_parser = ["loss", "local-cca"])]
+    select: Option<String>,
     /// Standard deviation of Gaussian noise added to the BLSTM speaker nets' training inputs
     /// (z-normalised, so in standard deviations; a regulariser). Only the recurrent recipe
     /// gets it: the frame-wise nets keep none.
@@ -247,6 +252,9 @@ fn config(args: &Args, has_ema: bool) -> Result<SystemConfig> {
     if let Some(t) = args.targets.as_deref() {
         cfg.angle_targets = t == "angles";
     }
+    if let Some(t) = args.select.as_deref() {
+        cfg.select_on_local_cca = t == "local-cca";
+    }
     if let Some(st) = args.bn_stack_step {
         cfg.bottleneck.stack_step = st;
     }
@@ -266,6 +274,7 @@ fn config(args: &Args, has_ema: bool) -> Result<SystemConfig> {
         || cfg.forget_bias != base.forget_bias
         || cfg.linear_base != base.linear_base
         || cfg.angle_targets != base.angle_targets
+        || cfg.select_on_local_cca != base.select_on_local_cca
         || cfg.bottleneck != base.bottleneck
     {
         cfg.recipe = hms_system::Recipe::Custom;

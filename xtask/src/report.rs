@@ -379,7 +379,7 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
     let tr = &c.train;
     let _ = writeln!(s, "- layers: hidden {} ({} dense layers for dnn / dnn-bn, {} below the BLSTM of {} cells per direction); speech context +-{} frames; bottleneck {} units as hidden layer {} of {}, stacked over +-{} taps {} frames apart (+-{} frames)", c.hidden, c.dnn_layers, c.blstm_dense_layers, c.cells, c.context, c.bottleneck.units, c.bottleneck.position + 1, c.bottleneck.hidden_layers, c.bottleneck.stack, c.bottleneck.stack_step, c.bottleneck.reach());
     let extras = format!(
-        "{}{}",
+        "{}{}{}",
         if c.linear_base {
             ", speaker nets learn the residual of the +-1 s linear map"
         } else {
@@ -387,6 +387,11 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
         },
         if c.angle_targets {
             ", speaker nets trained on pitch, yaw and roll alone"
+        } else {
+            ""
+        },
+        if c.select_on_local_cca {
+            ", speaker nets' early stopping on the validation local CCA"
         } else {
             ""
         }

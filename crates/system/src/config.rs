@@ -189,6 +189,13 @@ pub struct SystemConfig {
     /// paper's). The bottleneck net keeps the 9 columns. Left out of the serialised form when
     /// `false`.
     pub angle_targets: bool,
+    /// Whether the speaker networks' early stopping watches their validation recordings'
+    /// local CCA after post-processing (the score the systems are compared by: mean over the
+    /// speaker's validation recordings, computed after every epoch as the report computes it)
+    /// instead of the validation loss. The epoch kept is the best-scoring one, the patience
+    /// counts epochs without a better score. `false` (the paper's): the validation loss. The
+    /// bottleneck net always watches its loss. Left out of the serialised form when `false`.
+    pub select_on_local_cca: bool,
     /// Post-processing.
     pub post: PostConfig,
     /// The speech front-end.
@@ -221,6 +228,8 @@ struct RawSystemConfig {
     linear_base: bool,
     #[serde(default, skip_serializing_if = "is_false")]
     angle_targets: bool,
+    #[serde(default, skip_serializing_if = "is_false")]
+    select_on_local_cca: bool,
     post: PostConfig,
     frontend: FrontendConfig,
     ema: EmaInput,
@@ -245,6 +254,7 @@ impl TryFrom<RawSystemConfig> for SystemConfig {
             blstm_inference: r.blstm_inference,
             linear_base: r.linear_base,
             angle_targets: r.angle_targets,
+            select_on_local_cca: r.select_on_local_cca,
             post: r.post,
             frontend: r.frontend,
             ema: r.ema,
@@ -272,6 +282,7 @@ impl From<SystemConfig> for RawSystemConfig {
             blstm_inference: c.blstm_inference,
             linear_base: c.linear_base,
             angle_targets: c.angle_targets,
+            select_on_local_cca: c.select_on_local_cca,
             post: c.post,
             frontend: c.frontend,
             ema: c.ema,
@@ -319,6 +330,7 @@ impl SystemConfig {
             blstm_inference: BlstmInference::Auto { overlap: 150 },
             linear_base: false,
             angle_targets: false,
+            select_on_local_cca: false,
             post: PostConfig {
                 rescale: true,
                 smooth_window: 11,

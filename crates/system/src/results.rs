@@ -35,6 +35,11 @@ pub struct NetSummary {
     pub flops: f64,
     /// Whether it was reused from a stored step instead of trained in this run.
     pub reused: bool,
+    /// With early stopping on the validation local CCA
+    /// ([`crate::SystemConfig::select_on_local_cca`]): the score of the initial parameters,
+    /// then of every epoch (empty otherwise, and for a reused step).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub valid_scores: Vec<f64>,
 }
 
 impl NetSummary {

@@ -292,14 +292,23 @@ fn train_rescaler(train: &[&Rec<'_>]) -> Result<VarianceRescaler> {
     Ok(VarianceRescaler::fit(all.view())?)
 }
 
-/// Hands a network's progress to the hooks.
-struct NetMonitor<'h> {
+/// A score of a network's validation predictions (one array per validation recording, in
+/// the network's normalised output space), higher is better.
+type Scorer<'s> = &'s dyn Fn(&[Array2<f64>]) -> Result<f64>;
+
+/// Hands a network's progress to the hooks, and scores its validation predictions when a
+/// scorer is given (the first scoring error is kept and ends the step after training).
+struct NetMonitor<'h, 's> {
     hooks: &'h mut dyn Hooks,
     step: String,
     max_epochs: usize,
+    scorer: Option<Scorer<'s>>,
+    error: Option<SystemError>,
+    /// The scores given, in order (initial parameters first).
+    scores: Vec<f64>,
 }
 
-impl Monitor for NetMonitor<'_> {
+impl Monitor for NetMonitor<'_, '_> {
     fn on_epoch(&mut self, report: &EpochReport) {
         self.hooks.event(Event::Epoch {
             step: &self.step,
@@ -315,7 +324,23 @@ impl Monitor for NetMonitor<'_> {
         });
     }
     fn cancelled(&self) -> bool {
-        self.hooks.cancelled()
+        self.hooks.cancelled() || self.error.is_some()
+    }
+    fn scores(&self) -> bool {
+        self.scorer.is_some()
+    }
+    fn score(&mut self, predictions: &[Array2<f64>]) -> Option<f64> {
+        let f = self.scorer?;
+        match f(predictions) {
+            Ok(v) => {
+                self.scores.push(v);
+                Some(v)
+            }
+            Err(e) => {
+                self.error.get_or_insert(e);
+                Some(f64::NAN)
+            }
+        }
     }
 }
 
@@ -357,6 +382,8 @@ fn initial_net(layout: &NetConfig, cfg: &SystemConfig, speaker: bool) -> Result<
 /// Trains one net (or takes it from the step store), reporting through the hooks. `speaker`:
 /// a speaker net (its BLSTM inference is chosen on the validation data, and it starts over
 /// the linear map when the configuration asks for one); otherwise the bottleneck net.
+/// `scorer`: early stopping watches this score of the validation predictions instead of the
+/// validation loss.
 #[allow(clippy::too_many_arguments)]
 fn fit_net(
     hooks: &mut dyn Hooks,
@@ -368,6 +395,7 @@ fn fit_net(
     valid: &[(Array2<f32>, Array2<f32>)],
     speaker: bool,
     diagnose: bool,
+    scorer: Option<Scorer<'_>>,
 ) -> Result<(Network<f32>, NetSummary, Option<InferenceChoice>)> {
     let train_frames: usize = train.iter().map(|(x, _)| x.nrows()).sum();
     let valid_frames: usize = valid.iter().map(|(x, _)| x.nrows()).sum();
@@ -390,6 +418,7 @@ fn fit_net(
                     seconds: s.seconds,
                     flops: s.flops,
                     reused: true,
+                    valid_scores: Vec::new(),
                 };
                 return Ok((net, summary, s.inference));
             }
@@ -412,13 +441,25 @@ fn fit_net(
         .first()
         .copied()
         .unwrap_or(Inference::Whole);
+    let valid_scores: Vec<f64>;
     let report = {
         let mut mon = NetMonitor {
             hooks: &mut *hooks,
             step: key.name.clone(),
             max_epochs: tc.schedule.max_epochs,
+            scorer,
+            error: None,
+            scores: Vec::new(),
         };
-        train_monitored(&mut net, &tr, &va, &tc, &mut mon).map_err(|e| match e {
+        let r = train_monitored(&mut net, &tr, &va, &tc, &mut mon);
+        if let Some(e) = mon.error {
+            return Err(SystemError::Input(format!(
+                "scoring {} on its validation recordings: {e}",
+                key.name
+            )));
+        }
+        valid_scores = mon.scores;
+        r.map_err(|e| match e {
             NetError::Cancelled { epoch, update } => SystemError::Cancelled {
                 stage: format!("{} (epoch {epoch}, update {update})", key.name),
             },
@@ -465,6 +506,7 @@ fn fit_net(
             seconds,
             flops,
             reused: false,
+            valid_scores,
         },
         inference,
     ))
@@ -723,6 +765,9 @@ fn fit_inversion(
                 hooks: &mut *hooks,
                 step: key.name.clone(),
                 max_epochs: cfg.inversion.dnn.train.schedule.max_epochs,
+                scorer: None,
+                error: None,
+                scores: Vec::new(),
             };
             let (m, report) =
                 train_inversion(&train, &valid, &cfg.inversion, &mut mon).map_err(|e| match e {
@@ -964,6 +1009,7 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
             &va,
             false,
             input.diagnose,
+            None,
         )?;
         updates_per_epoch.insert("bottleneck".to_string(), summary.report.updates_per_epoch);
         if !summary.reused {
@@ -1092,6 +1138,32 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
             };
             let (tr, va) = (prep(&xtr, &tri, &ttr)?, prep(&xva, &vai, &tva)?);
             let layout = cfg.speaker_net(system, pipeline.width(speech_columns.len()))?;
+            let rescaler = train_rescaler(&tri)?;
+            // Early stopping on the validation recordings' local CCA after post-processing,
+            // computed as the report computes it (map added back, de-normalised, rescaled and
+            // smoothed), when the configuration asks for it.
+            let valid_linear = match &linear {
+                Some(l) => vai
+                    .iter()
+                    .map(|r| l.predict(&r.speech))
+                    .collect::<Result<Vec<_>>>()?,
+                None => Vec::new(),
+            };
+            let valid_orig: Vec<Array2<f64>> = vai.iter().map(|r| angles(&r.r.head)).collect();
+            let local_cca = |preds: &[Array2<f64>]| -> Result<f64> {
+                let mut sum = 0.0;
+                for (k, p) in preds.iter().enumerate() {
+                    let y = match valid_linear.get(k) {
+                        Some(l) => p + l,
+                        None => p.clone(),
+                    };
+                    let raw = ynorm.invert_matrix(y.view())?.slice(s![.., ..3]).to_owned();
+                    let post = post_process(&raw, &rescaler, &cfg.post, 1.0)?;
+                    sum += cca_scores(valid_orig[k].view(), post.view(), &cfg.local_cca)?.local;
+                }
+                Ok(sum / preds.len().max(1) as f64)
+            };
+            let scorer: Option<Scorer<'_>> = cfg.select_on_local_cca.then_some(&local_cca);
             let (net, summary, choice) = fit_net(
                 hooks,
                 &key,
@@ -1102,6 +1174,7 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
                 &va,
                 true,
                 input.diagnose,
+                scorer,
             )?;
             updates_per_epoch.insert(key.name.clone(), summary.report.updates_per_epoch);
             if !summary.reused {
@@ -1109,7 +1182,6 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
                 training_flops += summary.flops;
             }
             best_epochs.insert(spk.clone(), summary.report.best_epoch);
-            let rescaler = train_rescaler(&tri)?;
             let model = SpeakerModel {
                 net,
                 input_norm: xnorm.clone(),

@@ -1022,3 +1022,36 @@ fn networks_trained_on_the_angles_alone_have_three_outputs_and_synthesise() {
     let e = SystemBundle::load(&q).unwrap_err().to_string();
     assert!(e.contains("layout"), "{e}");
 }
+
+#[test]
+fn early_stopping_on_the_validation_local_cca_keeps_the_best_scoring_epoch() {
+    // With `select_on_local_cca` the speaker nets' kept epoch is the one whose validation
+    // recordings score best, and the score watched is the one the report gives: the kept
+    // epoch's score equals the reported validation local CCA after post-processing.
+    let mut cfg = tiny_config();
+    cfg.select_on_local_cca = true;
+    cfg.train.schedule.max_epochs = 4;
+    cfg.train.patience = Some(2);
+    cfg.blstm_inference = hms_system::BlstmInference::Whole;
+    let exp = train_on_world(&cfg, &[System::Dnn, System::DnnBlstm]);
+    for s in [System::Dnn, System::DnnBlstm] {
+        for spk in &exp.results.system(s).unwrap().speakers {
+            let net = spk.net.as_ref().unwrap();
+            let scores = &net.valid_scores;
+            assert_eq!(scores.len(), net.report.epochs.len() + 1, "{s}");
+            let kept = scores[net.report.best_epoch];
+            assert!(scores.iter().all(|&v| v <= kept), "{s}: {scores:?}");
+            let reported = spk.valid_mean.as_ref().unwrap().local_cca_post;
+            assert!((kept - reported).abs() < 1e-9, "{s}: {kept} vs {reported}");
+        }
+    }
+    // The loss-watching run records no scores; the setting survives a round trip and is left
+    // out of the serialised form when off.
+    let plain = world();
+    let spk = &plain.exp.results.system(System::Dnn).unwrap().speakers[0];
+    assert!(spk.net.as_ref().unwrap().valid_scores.is_empty());
+    let back: SystemConfig = serde_json::from_str(&serde_json::to_string(&cfg).unwrap()).unwrap();
+    assert!(back.select_on_local_cca);
+    let json = serde_json::to_string(&tiny_config()).unwrap();
+    assert!(!json.contains("select_on_local_cca"), "{json}");
+}
