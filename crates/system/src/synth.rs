@@ -7,15 +7,15 @@
 //! inversion net if the system estimates EMA (its window or context), and the networks (the
 //! speech and bottleneck stacking, for BLSTM systems the recurrent context, and the reach of
 //! a linear map under the network). The acoustic and speech features of a frame are computed
-//! once and kept as long as a later chunk's halo reads them, so only the inversion net's and
-//! the networks' own halos are computed twice (before, every stage recomputed the sum of all
-//! halos: a third more wall time for the paper-size systems in 50-s chunks). Only the raw
-//! angles (3 numbers per 10 ms) are kept until the end, when the variance rescaling (which
-//! needs the statistics of the whole output) and the smoothing run. Feed-forward systems give
-//! the same frames as a whole-file run up to float rounding, and so do BLSTM systems run in windows (the windows lie on the
-//! recording's grid, `hms_nets::predict_from`); BLSTM systems run on whole sequences differ
-//! by the little that context beyond the halo changes (measured in the crate's tests and in
-//! docs/RESULTS.md).
+//! once and kept as long as a later chunk's halo reads them, so only each stage's own halo is
+//! computed twice (the front-end's 9 frames, the inversion net's reach, the networks'); before,
+//! every stage recomputed the sum of all halos (a third more wall time for the paper-size
+//! systems in 50-s chunks). Only the raw angles (3 numbers per 10 ms) are kept until the end,
+//! when the variance rescaling (which needs the statistics of the whole output) and the
+//! smoothing run. Feed-forward systems give the same frames as a whole-file run up to float
+//! rounding, and so do BLSTM systems run in windows (the windows lie on the recording's grid,
+//! `hms_nets::predict_from`); BLSTM systems run on whole sequences differ by the little that
+//! context beyond the halo changes (measured in the crate's tests and in docs/RESULTS.md).
 
 use crate::bundle::SystemBundle;
 use crate::config::{EmaInput, PostConfig};
@@ -31,6 +31,9 @@ use ndarray::{s, Array2, Axis};
 /// whole-recording result: the 400-sample window reaches 2 frames, the 11-frame smoother 5 and
 /// the deltas 1 more; one frame of margin.
 const FRONTEND_HALO: usize = 9;
+/// Frames the deltas of the estimated EMA (`hms_speech::join_ema`, SPTK's `-0.5 0 0.5`) read
+/// on each side, beyond the inversion net's own reach.
+const EMA_DELTA_HALO: usize = 1;
 /// Default extra context of a BLSTM net run as one sequence per chunk (2 s). Measured on the
 /// paper-size and `best` nets over 4 minutes in 1-minute chunks: with 0.5 to 10 s of halo the
 /// streamed output stays within 1e-5 degrees of the whole-file output (the recurrent state
@@ -268,11 +271,16 @@ impl SystemBundle {
             .reach()
             .saturating_add(recurrent_halo)
             .max(model.linear_reach());
-        // The inversion net reads the acoustic features this far.
+        // A speech frame's EMA columns read the inversion net's output this far, and the
+        // delta of the EMA one frame further on each side.
         let inversion_halo = self
             .inversion()
             .filter(|_| self.config().ema == EmaInput::Inversion)
-            .map_or(0, |m| m.reach().unwrap_or(opts.blstm_halo));
+            .map_or(0, |m| {
+                m.reach()
+                    .unwrap_or(opts.blstm_halo)
+                    .saturating_add(EMA_DELTA_HALO)
+            });
         let halo = FRONTEND_HALO
             .saturating_add(net_halo)
             .saturating_add(inversion_halo);

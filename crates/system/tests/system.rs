@@ -613,6 +613,37 @@ fn a_corpus_that_cannot_run_the_experiment_is_named() {
     assert!(e.contains(&no_ema[1].id) && e.contains("no EMA"), "{e}");
 }
 
+/// The largest difference between `b`'s whole-file synthesis of `x` repeated to 40 s (so
+/// that chunks complete before the end even with an inversion net's 12-s reach) and its
+/// synthesis streamed in 3-s chunks fed 1 s at a time, and the whole output's largest value.
+fn streamed_long(b: &SystemBundle, speaker: &str, x: &[f64], rate: u32) -> (f64, f64) {
+    let mut long = Vec::new();
+    while long.len() < 40 * rate as usize {
+        long.extend_from_slice(x);
+    }
+    let whole = b
+        .synthesise_with(&long, rate, speaker, &SynthOptions::whole())
+        .unwrap();
+    let opts = SynthOptions {
+        chunk_frames: 300,
+        ..SynthOptions::default()
+    };
+    let mut st = b.synthesiser(rate, speaker, opts).unwrap();
+    let mut computed_early = false;
+    for piece in long.chunks(rate as usize) {
+        st.push(piece).unwrap();
+        computed_early |= st.frames_done() > 0;
+    }
+    assert!(computed_early, "no chunk was computed before the end");
+    let chunked = st.finish().unwrap();
+    assert_eq!(whole.n_frames(), chunked.n_frames());
+    let err = (whole.data() - chunked.data())
+        .iter()
+        .fold(0.0f64, |e, v| e.max(v.abs()));
+    let scale = whole.data().iter().fold(0.0f64, |e, v| e.max(v.abs()));
+    (err, scale)
+}
+
 #[test]
 fn inverted_ema_travels_with_the_bundle_to_new_speech() {
     let w = world();
@@ -643,38 +674,24 @@ fn inverted_ema_travels_with_the_bundle_to_new_speech() {
         .unwrap();
     assert!(m.n_frames() >= raw.nrows());
     // Streamed in chunks of 3 s, each stage (front-end, inversion, networks) with its own
-    // halo and every frame's features computed once, the output is the whole file's. The
-    // recording is repeated to 40 s, so that chunks complete before the end even with the
-    // inversion net's 12-s reach (1200-frame windows).
-    let reach = back.inversion().unwrap().reach().unwrap_or(0);
-    let mut long = Vec::new();
-    while long.len() < 40 * rate as usize {
-        long.extend_from_slice(&x);
-    }
-    let whole = back
-        .synthesise_with(&long, rate, "spk2", &SynthOptions::whole())
-        .unwrap();
-    let opts = SynthOptions {
-        chunk_frames: 300,
-        ..SynthOptions::default()
-    };
-    let mut st = back.synthesiser(rate, "spk2", opts).unwrap();
-    assert!(st.halo() >= reach);
-    let mut computed_early = false;
-    for piece in long.chunks(rate as usize) {
-        st.push(piece).unwrap();
-        computed_early |= st.frames_done() > 0;
-    }
-    assert!(computed_early, "no chunk was computed before the end");
-    let chunked = st.finish().unwrap();
-    assert_eq!(whole.n_frames(), chunked.n_frames());
-    let err = (whole.data() - chunked.data())
-        .iter()
-        .fold(0.0f64, |e, v| e.max(v.abs()));
-    let scale = whole.data().iter().fold(0.0f64, |e, v| e.max(v.abs()));
-    // Float32 rounding only (measured 1.7e-6 of 7.1 degrees on a Zen 3); with a twentieth
-    // of the inversion net's halo, 1.7e-5.
+    // halo and every frame's features computed once, the output is the whole file's: float32
+    // rounding only (measured 1.7e-6 of 7.1 degrees on a Zen 3; with a twentieth of the
+    // inversion net's halo, 1.7e-5).
+    let (err, scale) = streamed_long(&back, "spk2", &x, rate);
     assert!(err <= 1e-6 * scale.max(1.0), "{err} of {scale}");
+    // The same through a feed-forward inversion net, whose reach is its context: the EMA's
+    // deltas read one frame further (without that frame in the halo, the frames at every
+    // seam differ).
+    let mut ff = cfg.clone();
+    ff.inversion.choice = hms_articulatory::NetChoice::Dnn;
+    let exp_ff = train_on_world(&ff, &[System::Dnn]);
+    let b_ff = &exp_ff.bundles[0];
+    assert_eq!(
+        b_ff.inversion().unwrap().reach(),
+        Some(ff.inversion.dnn.context)
+    );
+    let (err, scale) = streamed_long(b_ff, "spk2", &x, rate);
+    assert!(err <= 1e-6 * scale.max(1.0), "feed-forward inversion: {err} of {scale}");
     // A bundle whose inversion model is damaged is refused by name.
     let f = dir.join("b/inversion.hmsinv");
     let bytes = std::fs::read(&f).unwrap();
@@ -1043,6 +1060,22 @@ fn early_stopping_on_the_validation_local_cca_keeps_the_best_scoring_epoch() {
             assert!(scores.iter().all(|&v| v <= kept), "{s}: {scores:?}");
             let reported = spk.valid_mean.as_ref().unwrap().local_cca_post;
             assert!((kept - reported).abs() < 1e-9, "{s}: {kept} vs {reported}");
+        }
+    }
+    // With the inference chosen on validation too (whole recording or windows), it is chosen
+    // by the same score: the reported score is the best candidate's, at least the kept
+    // epoch's (scored with the first candidate).
+    cfg.blstm_inference = hms_system::BlstmInference::Auto { overlap: 10 };
+    let exp = train_on_world(&cfg, &[System::DnnBlstm]);
+    for spk in &exp.results.system(System::DnnBlstm).unwrap().speakers {
+        let net = spk.net.as_ref().unwrap();
+        let kept = net.valid_scores[net.report.best_epoch];
+        let reported = spk.valid_mean.as_ref().unwrap().local_cca_post;
+        let choice = spk.inference.as_ref().unwrap();
+        assert_eq!(choice.candidates.len(), 2);
+        assert!(reported >= kept - 1e-9, "{kept} vs {reported}");
+        if choice.chosen == choice.candidates[0].0 {
+            assert!((kept - reported).abs() < 1e-9, "{kept} vs {reported}");
         }
     }
     // The loss-watching run records no scores; the setting survives a round trip and is left
