@@ -1064,10 +1064,13 @@ pub fn train_monitored<'a, F: Float>(
         };
         monitor.on_epoch(&rep);
         reports.push(rep);
-        let better = match (valid_score, best_score) {
-            (Some(s), Some(b)) => s > b || (s.is_finite() && !b.is_finite()),
-            (Some(s), None) => s.is_finite(),
-            _ => valid_loss < best_loss,
+        // A scoring monitor decides alone (a missing or non-finite score is never better).
+        let better = if monitor.scores() {
+            let s = valid_score.unwrap_or(f64::NAN);
+            let b = best_score.unwrap_or(f64::NAN);
+            s.is_finite() && (!b.is_finite() || s > b)
+        } else {
+            valid_loss < best_loss
         };
         if better {
             best_loss = valid_loss;

@@ -938,10 +938,10 @@ fn a_scoring_monitor_chooses_the_epoch_kept_and_the_patience() {
         y: vy.view(),
     }];
     let c = NetConfig::dnn(1, &[4], 1).unwrap();
-    // Initial 0.1, then the best at epoch 2 (a NaN never counts as better); patience 3 ends
-    // the run 3 epochs later.
+    // Initial 0.1, then the best at epoch 2 (a NaN or an infinity never counts as better, nor
+    // does a tie); patience 3 ends the run 3 epochs later.
     let mut m = Scripted {
-        scores: vec![0.1, 0.2, 0.5, f64::NAN, 0.3, 0.5, 0.9],
+        scores: vec![0.1, 0.2, 0.5, f64::NAN, f64::INFINITY, 0.5, 0.9],
         calls: 0,
         widths: vec![],
         losses: vec![],

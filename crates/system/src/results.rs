@@ -67,7 +67,9 @@ pub struct InversionSummary {
     pub reused: bool,
 }
 
-/// How a BLSTM speaker net runs over whole recordings, and the validation losses that chose it.
+/// How a BLSTM speaker net runs over whole recordings, and the validation losses that chose it
+/// (with [`crate::SystemConfig::select_on_local_cca`], the validation local CCA chose it: the
+/// losses are recorded all the same).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct InferenceChoice {
     /// The inference kept.

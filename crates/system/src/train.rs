@@ -22,8 +22,8 @@ use hms_articulatory::{
 };
 use hms_corpus::{LoadedRecording, Split};
 use hms_nets::{
-    evaluate, train_monitored, BatchProgress, EpochReport, Inference, ModelFile, Monitor,
-    NetConfig, NetError, Network, Sequence, TrainReport,
+    evaluate, predict_with, train_monitored, BatchProgress, EpochReport, Inference, ModelFile,
+    Monitor, NetConfig, NetError, Network, Sequence, TrainReport,
 };
 use hms_post::VarianceRescaler;
 use hms_track::{Normaliser, Track};
@@ -471,11 +471,29 @@ fn fit_net(
         for inf in cfg.inference_candidates() {
             candidates.push((inf, evaluate(&net, &va, tc.loss, inf)?));
         }
-        let chosen = candidates
+        let by_loss = candidates
             .iter()
             .min_by(|a, b| a.1.total_cmp(&b.1))
-            .map(|c| c.0)
-            .unwrap_or(Inference::Whole);
+            .map(|c| c.0);
+        // With a scorer, the inference is chosen by the same score as the epoch.
+        let chosen = match scorer {
+            Some(f) => {
+                let mut best: Option<(Inference, f64)> = None;
+                for &(inf, _) in &candidates {
+                    let preds = va
+                        .iter()
+                        .map(|s| Ok(predict_with(&net, s.x, inf)?.mapv(f64::from)))
+                        .collect::<Result<Vec<_>>>()?;
+                    let v = f(&preds)?;
+                    if v.is_finite() && best.is_none_or(|b| v > b.1) {
+                        best = Some((inf, v));
+                    }
+                }
+                best.map(|b| b.0).or(by_loss)
+            }
+            None => by_loss,
+        }
+        .unwrap_or(Inference::Whole);
         Some(InferenceChoice { chosen, candidates })
     } else {
         None
@@ -1079,6 +1097,10 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
                     crate::eval::RIDGE,
                 ));
             }
+            // The score that chooses the epoch and the inference is computed by this code.
+            if cfg.select_on_local_cca {
+                kh.text("select-on-local-cca: epoch and inference by the post-processed score");
+            }
             let key = kh.finish(&format!("{system}/{spk}"));
             let (stored, t0) = steps.begin(hooks, &key.name, Some(&key));
             let inputs = |rs: &[&Rec<'_>]| -> Result<Vec<Track>> {
@@ -1151,15 +1173,22 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
             };
             let valid_orig: Vec<Array2<f64>> = vai.iter().map(|r| angles(&r.r.head)).collect();
             let local_cca = |preds: &[Array2<f64>]| -> Result<f64> {
+                if preds.len() != valid_orig.len() {
+                    return Err(SystemError::Input(format!(
+                        "{} predictions for {} validation recordings",
+                        preds.len(),
+                        valid_orig.len()
+                    )));
+                }
                 let mut sum = 0.0;
-                for (k, p) in preds.iter().enumerate() {
+                for (k, (p, orig)) in preds.iter().zip(&valid_orig).enumerate() {
                     let y = match valid_linear.get(k) {
                         Some(l) => p + l,
                         None => p.clone(),
                     };
                     let raw = ynorm.invert_matrix(y.view())?.slice(s![.., ..3]).to_owned();
                     let post = post_process(&raw, &rescaler, &cfg.post, 1.0)?;
-                    sum += cca_scores(valid_orig[k].view(), post.view(), &cfg.local_cca)?.local;
+                    sum += cca_scores(orig.view(), post.view(), &cfg.local_cca)?.local;
                 }
                 Ok(sum / preds.len().max(1) as f64)
             };
