@@ -28,9 +28,16 @@ use hms_track::Track;
 use ndarray::{s, Array2, Axis};
 
 /// Frames of context the front-end needs on each side of a frame for it to equal the
-/// whole-recording result: the 400-sample window reaches 2 frames, the 11-frame smoother 5 and
-/// the deltas 1 more; one frame of margin.
-const FRONTEND_HALO: usize = 9;
+/// whole-recording result: the 400-sample window reaches 2 frames, the voicing and energy
+/// smoother half its window (5 for the default 11 frames) and the deltas 1 more; one frame of
+/// margin (9 frames with the default front-end).
+fn frontend_halo(cfg: &hms_speech::FrontendConfig) -> usize {
+    2usize
+        .saturating_add(cfg.smooth_window.div_ceil(2))
+        .saturating_add(2)
+}
+/// Largest BLSTM halo accepted (an hour of frames).
+const MAX_BLSTM_HALO: usize = 360_000;
 /// Frames the deltas of the estimated EMA (`hms_speech::join_ema`, SPTK's `-0.5 0 0.5`) read
 /// on each side, beyond the inversion net's own reach.
 const EMA_DELTA_HALO: usize = 1;
@@ -81,6 +88,13 @@ impl SynthOptions {
     fn check(&self) -> Result<()> {
         if self.chunk_frames == 0 {
             return Err(SystemError::config("chunk_frames", 0, "must be >= 1"));
+        }
+        if self.blstm_halo > MAX_BLSTM_HALO {
+            return Err(SystemError::config(
+                "blstm_halo",
+                self.blstm_halo,
+                "must be at most 360000 frames (an hour)",
+            ));
         }
         if !(self.scale.is_finite() && self.scale >= 0.0 && self.scale <= 100.0) {
             return Err(SystemError::config(
@@ -281,7 +295,8 @@ impl SystemBundle {
                     .unwrap_or(opts.blstm_halo)
                     .saturating_add(EMA_DELTA_HALO)
             });
-        let halo = FRONTEND_HALO
+        let frontend_halo = frontend_halo(&self.config().frontend);
+        let halo = frontend_halo
             .saturating_add(net_halo)
             .saturating_add(inversion_halo);
         // The sample buffer never holds more than a chunk, its lookahead and the piece last
@@ -292,7 +307,8 @@ impl SystemBundle {
             // At most 30 minutes ahead; if even that cannot be had, the buffer grows as needed.
             let frames = opts
                 .chunk_frames
-                .saturating_add(2 * halo + 200)
+                .saturating_add(halo.saturating_mul(2))
+                .saturating_add(200)
                 .min(180_000);
             let _ = buf.try_reserve_exact(frames * HOP);
         }
@@ -303,6 +319,7 @@ impl SystemBundle {
             resampler: StreamResampler::new(rate, RATE)?,
             opts,
             halo,
+            frontend_halo,
             net_halo,
             inversion_halo,
             buf,
@@ -325,6 +342,8 @@ pub struct Synthesiser<'a> {
     opts: SynthOptions,
     /// Frames of audio beyond a chunk's end needed before it is computed (all halos).
     halo: usize,
+    /// Frames of samples the front-end reads on each side of a frame.
+    frontend_halo: usize,
     /// Frames of speech features the networks read on each side of a frame.
     net_halo: usize,
     /// Frames of acoustic features the inversion net reads on each side of a frame.
@@ -445,6 +464,7 @@ struct FeatureInputs<'b> {
     samples_start: usize,
     /// Frames of the recording if the buffer ends where it does.
     total: Option<usize>,
+    frontend_halo: usize,
     inversion_halo: usize,
 }
 
@@ -464,13 +484,16 @@ impl Features {
         let ac_target = clamp(target.saturating_add(ih));
         let ac_from = self.acoustic.end();
         if ac_target > ac_from {
-            let first = ac_from.saturating_sub(FRONTEND_HALO);
+            let first = ac_from.saturating_sub(inp.frontend_halo);
             let s0 = first * HOP;
             let buf_end = inp.samples_start + inp.samples.len();
             let s1 = if inp.total == Some(ac_target) {
                 buf_end
             } else {
-                ((ac_target + FRONTEND_HALO) * HOP + 200).min(buf_end)
+                (ac_target.saturating_add(inp.frontend_halo))
+                    .saturating_mul(HOP)
+                    .saturating_add(200)
+                    .min(buf_end)
             };
             if s0 < inp.samples_start || s1 <= s0 {
                 return Err(internal(format!(
@@ -557,7 +580,7 @@ impl Synthesiser<'_> {
         // A frame t is complete when samples up to 160 t + 200 have arrived.
         let complete = (self.buf_start + self.buf.len()).saturating_sub(200) / HOP;
         let c = self.opts.chunk_frames;
-        while c != usize::MAX && self.done + c + self.halo <= complete {
+        while c != usize::MAX && self.done.saturating_add(c).saturating_add(self.halo) <= complete {
             let end = self.done + c;
             self.compute(end, None)?;
         }
@@ -578,6 +601,7 @@ impl Synthesiser<'_> {
             samples: &self.buf,
             samples_start: self.buf_start,
             total,
+            frontend_halo: self.frontend_halo,
             inversion_halo: self.inversion_halo,
         };
         let (bundle, model, features) = (self.bundle, self.model, &mut self.features);
@@ -606,7 +630,12 @@ impl Synthesiser<'_> {
         // Keep the speech features the next chunk's networks read, and the samples of the
         // acoustic frames the front-end computes next (with its own halo).
         self.features.speech.drop_before(end.saturating_sub(nh));
-        let keep_from = (self.features.acoustic.end().saturating_sub(FRONTEND_HALO) * HOP)
+        let keep_from = (self
+            .features
+            .acoustic
+            .end()
+            .saturating_sub(self.frontend_halo)
+            * HOP)
             .clamp(self.buf_start, self.buf_start + self.buf.len());
         self.buf.drain(..keep_from - self.buf_start);
         self.buf_start = keep_from;

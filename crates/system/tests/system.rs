@@ -444,6 +444,28 @@ fn synthesis_refuses_bad_input_clearly() {
     // Digital silence gives still motion, not an error.
     let still = b.synthesise(&[0.0; 32_000], 16_000, "spk1").unwrap();
     assert_eq!(still.n_frames(), 200);
+    // Options out of range are named, whatever their size (no overflow on the way).
+    for opts in [
+        SynthOptions {
+            blstm_halo: usize::MAX,
+            ..SynthOptions::default()
+        },
+        SynthOptions {
+            chunk_frames: 0,
+            ..SynthOptions::default()
+        },
+    ] {
+        let e = b.synthesiser(16_000, "spk1", opts).unwrap_err().to_string();
+        assert!(e.contains("blstm_halo") || e.contains("chunk_frames"), "{e}");
+    }
+    let huge = SynthOptions {
+        chunk_frames: usize::MAX - 1,
+        ..SynthOptions::default()
+    };
+    let y = b
+        .synthesise_with(&[0.0; 32_000], 16_000, "spk1", &huge)
+        .unwrap();
+    assert_eq!(y.n_frames(), 200);
 }
 
 fn baseline_of(r: &hms_system::Results, tolerance: f64) -> Baseline {
@@ -691,7 +713,10 @@ fn inverted_ema_travels_with_the_bundle_to_new_speech() {
         Some(ff.inversion.dnn.context)
     );
     let (err, scale) = streamed_long(b_ff, "spk2", &x, rate);
-    assert!(err <= 1e-6 * scale.max(1.0), "feed-forward inversion: {err} of {scale}");
+    assert!(
+        err <= 1e-6 * scale.max(1.0),
+        "feed-forward inversion: {err} of {scale}"
+    );
     // A bundle whose inversion model is damaged is refused by name.
     let f = dir.join("b/inversion.hmsinv");
     let bytes = std::fs::read(&f).unwrap();
