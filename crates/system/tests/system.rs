@@ -456,7 +456,10 @@ fn synthesis_refuses_bad_input_clearly() {
         },
     ] {
         let e = b.synthesiser(16_000, "spk1", opts).unwrap_err().to_string();
-        assert!(e.contains("blstm_halo") || e.contains("chunk_frames"), "{e}");
+        assert!(
+            e.contains("blstm_halo") || e.contains("chunk_frames"),
+            "{e}"
+        );
     }
     let huge = SynthOptions {
         chunk_frames: usize::MAX - 1,
