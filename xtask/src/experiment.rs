@@ -88,6 +88,11 @@ pub(crate) struct Args {
     /// gets it: the frame-wise nets keep none.
     #[arg(long)]
     input_noise: Option<f64>,
+    /// Polyak averaging of the BLSTM speaker nets' parameters: the decay per update of the
+    /// moving average that is validated and kept (for example 0.998, a time constant of 500
+    /// updates; ramped in over the first updates). Only the recurrent recipe gets it.
+    #[arg(long)]
+    weight_average: Option<f64>,
     /// BLSTM windows per update (the paper: 1).
     #[arg(long)]
     batch_windows: Option<usize>,
@@ -239,6 +244,16 @@ fn config(args: &Args, has_ema: bool) -> Result<SystemConfig> {
             None => {
                 let mut r = cfg.train;
                 r.input_noise = sd;
+                cfg.recurrent_train = Some(r);
+            }
+        }
+    }
+    if let Some(d) = args.weight_average {
+        match &mut cfg.recurrent_train {
+            Some(r) => r.weight_average = Some(d),
+            None => {
+                let mut r = cfg.train;
+                r.weight_average = Some(d);
                 cfg.recurrent_train = Some(r);
             }
         }

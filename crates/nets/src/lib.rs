@@ -72,9 +72,10 @@ pub use net::{mse, Layer, LayerSpec, Loss, NetConfig, Network, Trace};
 pub use par::{set_single_threaded_blas, single_threaded_blas};
 pub use stats::{input_reach, layer_stats, ActivationStats, InputReach, SATURATED};
 pub use train::{
-    adam_step, evaluate, predict, predict_from, predict_with, sgd_step, train, train_monitored,
-    window_starts, window_starts_from, BatchProgress, EpochReport, Inference, LrHalving, Monitor,
-    Optimizer, Schedule, Sequence, TrainConfig, TrainReport,
+    adam_step, average_decay, evaluate, evaluate_predictions, predict, predict_from, predict_with,
+    sgd_step, train, train_monitored, window_starts, window_starts_from, BatchProgress,
+    EpochReport, Inference, LrHalving, Monitor, Optimizer, Schedule, Sequence, TrainConfig,
+    TrainReport,
 };
 
 #[cfg(test)]

@@ -216,6 +216,14 @@ pub struct TrainConfig {
     /// deviations). 0, the paper's, adds none and leaves the configuration's JSON as before.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub input_noise: f64,
+    /// Polyak averaging: keep an exponential moving average of the parameters over the
+    /// updates, with this decay per update, and validate and keep the average rather than
+    /// the parameters the optimiser is at. The decay is ramped in as TensorFlow's
+    /// `ExponentialMovingAverage(decay, num_updates)` does it: update `n` (1-based) uses
+    /// `min(decay, (1 + n) / (10 + n))`, so early averages do not cling to the initial
+    /// weights. `None`, the paper's, keeps no average and leaves the JSON as before.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub weight_average: Option<f64>,
     /// Seed of the shuffling.
     pub seed: u64,
 }
@@ -234,6 +242,7 @@ impl Default for TrainConfig {
             inference: Inference::Whole,
             grad_norms: false,
             input_noise: 0.0,
+            weight_average: None,
             seed: 1,
         }
     }
@@ -314,6 +323,15 @@ impl TrainConfig {
         }
         if self.patience == Some(0) {
             return bad("patience", "0".into(), "must be >= 1 (or none)");
+        }
+        if let Some(d) = self.weight_average {
+            if !(d > 0.0 && d < 1.0) {
+                return bad(
+                    "weight_average",
+                    d.to_string(),
+                    "must be in (0, 1) (a decay per update)",
+                );
+            }
         }
         if !(self.input_noise.is_finite() && (0.0..=10.0).contains(&self.input_noise)) {
             return bad(
@@ -544,6 +562,27 @@ fn scale_grads<F: Float>(grads: &mut Network<F>, k: f64) {
     }
 }
 
+/// The decay of Polyak averaging at update `n` (1-based): `min(decay, (1 + n) / (10 + n))`.
+pub fn average_decay(decay: f64, n: u64) -> f64 {
+    let n = n as f64;
+    decay.min((1.0 + n) / (10.0 + n))
+}
+
+/// `avg <- d avg + (1 - d) net`, in parallel over parameter chunks.
+fn average_into<F: Float>(avg: &mut Network<F>, net: &Network<F>, d: f64) {
+    use rayon::prelude::*;
+    let (d, one_d) = (F::of(d), F::of(1.0 - d));
+    for (a, p) in avg.tensors_mut().into_iter().zip(net.tensors()) {
+        a.par_chunks_mut(crate::float::PAR_CHUNK)
+            .zip(p.par_chunks(crate::float::PAR_CHUNK))
+            .for_each(|(a, p)| {
+                for (ai, &pi) in a.iter_mut().zip(p) {
+                    *ai = d * *ai + one_d * pi;
+                }
+            });
+    }
+}
+
 fn check_seqs<F: Float>(
     seqs: &[Sequence<'_, F>],
     net: &Network<F>,
@@ -591,14 +630,43 @@ pub fn evaluate<F: Float>(
     loss: Loss,
     inference: Inference,
 ) -> Result<f64> {
+    Ok(loss_and_predictions(net, seqs, loss, inference, false)?.0)
+}
+
+/// [`evaluate`] that also returns the predictions, one per sequence (frames x outputs), for
+/// a caller that scores them too: each recording is run once.
+///
+/// # Errors
+/// Shapes that do not fit.
+pub fn evaluate_predictions<F: Float>(
+    net: &Network<F>,
+    seqs: &[Sequence<'_, F>],
+    loss: Loss,
+    inference: Inference,
+) -> Result<(f64, Vec<Array2<F>>)> {
+    loss_and_predictions(net, seqs, loss, inference, true)
+}
+
+/// The pooled loss of `net` on `seqs` and, if `keep`, its predictions.
+fn loss_and_predictions<F: Float>(
+    net: &Network<F>,
+    seqs: &[Sequence<'_, F>],
+    loss: Loss,
+    inference: Inference,
+    keep: bool,
+) -> Result<(f64, Vec<Array2<F>>)> {
     let mut sum = 0.0;
     let mut n = 0usize;
+    let mut preds = Vec::with_capacity(if keep { seqs.len() } else { 0 });
     for s in seqs {
         let y = predict_with(net, s.x, inference)?;
         sum += loss.value(y.view(), s.y) * y.nrows() as f64;
         n += y.nrows();
+        if keep {
+            preds.push(y);
+        }
     }
-    Ok(if n == 0 { f64::NAN } else { sum / n as f64 })
+    Ok((if n == 0 { f64::NAN } else { sum / n as f64 }, preds))
 }
 
 /// Rows per chunk when a feed-forward net runs over a long recording (bounds memory).
@@ -875,7 +943,8 @@ fn gather<F: Float>(
 }
 
 /// Trains `net` in place on `train`, validating on `valid` after every epoch (on `train` if
-/// `valid` is empty); keeps the parameters of the epoch with the lowest validation loss.
+/// `valid` is empty); keeps the parameters of the epoch with the lowest validation loss (with
+/// [`TrainConfig::weight_average`], the averaged parameters are validated and kept).
 /// `monitor` hears every update and epoch and may stop the run between updates.
 ///
 /// Feed-forward nets: the frames of all training sequences are shuffled every epoch and cut
@@ -919,6 +988,8 @@ pub fn train_monitored<'a, F: Float>(
     };
     let mut grads = zeros()?;
     let mut best = net.clone();
+    // Polyak averaging: the average is what is validated and kept.
+    let mut average = cfg.weight_average.map(|_| net.clone());
     let (initial_valid_loss, initial_valid_score) = validate(net, validation, cfg, monitor)?;
     let mut best_loss = initial_valid_loss;
     let mut best_score = initial_valid_score;
@@ -1032,6 +1103,9 @@ pub fn train_monitored<'a, F: Float>(
                     _ => sgd_step(net, &grads, &mut velocity, F::of(lr), F::of(mu)),
                 }
             }
+            if let (Some(d), Some(avg)) = (cfg.weight_average, average.as_mut()) {
+                average_into(avg, net, average_decay(d, step));
+            }
             monitor.on_batch(&BatchProgress {
                 epoch,
                 done: bi_batch + 1,
@@ -1041,7 +1115,8 @@ pub fn train_monitored<'a, F: Float>(
         }
         let train_seconds = start.elapsed().as_secs_f64();
         let train_loss = loss_sum / frames.max(1) as f64;
-        let (valid_loss, valid_score) = validate(net, validation, cfg, monitor)?;
+        let kept = average.as_ref().unwrap_or(&*net);
+        let (valid_loss, valid_score) = validate(kept, validation, cfg, monitor)?;
         if !valid_loss.is_finite() {
             return Err(NetError::Diverged {
                 epoch,
@@ -1076,7 +1151,7 @@ pub fn train_monitored<'a, F: Float>(
             best_loss = valid_loss;
             best_score = valid_score;
             best_epoch = epoch;
-            best = net.clone();
+            best = average.as_ref().unwrap_or(&*net).clone();
         } else if let Some(p) = cfg.patience {
             if epoch - best_epoch >= p {
                 break;
@@ -1100,19 +1175,12 @@ fn validate<F: Float>(
     cfg: &TrainConfig,
     monitor: &mut dyn Monitor,
 ) -> Result<(f64, Option<f64>)> {
-    if !monitor.scores() {
-        return Ok((evaluate(net, seqs, cfg.loss, cfg.inference)?, None));
+    let scores = monitor.scores();
+    let (loss, preds) = loss_and_predictions(net, seqs, cfg.loss, cfg.inference, scores)?;
+    if !scores {
+        return Ok((loss, None));
     }
-    let mut sum = 0.0;
-    let mut n = 0usize;
-    let mut preds = Vec::with_capacity(seqs.len());
-    for s in seqs {
-        let y = predict_with(net, s.x, cfg.inference)?;
-        sum += cfg.loss.value(y.view(), s.y) * y.nrows() as f64;
-        n += y.nrows();
-        preds.push(y.mapv(F::f64));
-    }
-    let loss = if n == 0 { f64::NAN } else { sum / n as f64 };
+    let preds: Vec<Array2<f64>> = preds.iter().map(|y| y.mapv(F::f64)).collect();
     Ok((loss, monitor.score(&preds)))
 }
 

@@ -972,3 +972,96 @@ fn a_scoring_monitor_chooses_the_epoch_kept_and_the_patience() {
     assert_eq!((r.best_epoch, r.epochs.len()), (0, 3));
     assert_eq!(n, Network::<f32>::new(&c, 2).unwrap());
 }
+
+/// Polyak averaging keeps `avg_n = d_n avg_(n-1) + (1 - d_n) w_n` over the updates, with
+/// `d_n = min(decay, (1 + n) / (10 + n))`, and validates and keeps the average. With one
+/// update per epoch (one minibatch holds every frame) `w_n` is the net a plain run of `n`
+/// epochs ends at, so the averaged run must equal the average of those nets.
+#[test]
+fn polyak_averaging_keeps_the_ramped_moving_average_of_the_updates() {
+    let mut rng = StdRng::seed_from_u64(21);
+    let x = Array2::from_shape_fn((120, 3), |_| rng.gen_range(-1.0f64..1.0));
+    let y = Array2::from_shape_fn((120, 2), |(t, j)| {
+        (x[[t, 0]] - 0.5 * x[[t, 1 + j]]).tanh() + 0.1 * x[[t, 2]]
+    });
+    let d = [Sequence {
+        x: x.view(),
+        y: y.view(),
+    }];
+    let c = NetConfig::new(
+        3,
+        vec![
+            LayerSpec::Dense {
+                units: 6,
+                act: Activation::Tanh,
+            },
+            LayerSpec::Dense {
+                units: 2,
+                act: Activation::Linear,
+            },
+        ],
+    )
+    .unwrap();
+    let init = Network::<f64>::new(&c, 4).unwrap();
+    let decay = 0.3;
+    for optimizer in [
+        hms_nets::Optimizer::SgdMomentum,
+        hms_nets::Optimizer::adam(),
+    ] {
+        let run = |epochs: usize, average: Option<f64>| {
+            let mut t = cfg(0.02, epochs);
+            t.batch_frames = 1000;
+            t.optimizer = optimizer;
+            t.weight_average = average;
+            let mut n = init.clone();
+            let rep = train(&mut n, &d, &d, &t, |_| {}).unwrap();
+            // Every epoch improves, so the last one is kept.
+            assert_eq!(rep.best_epoch, epochs, "{optimizer:?} {average:?}");
+            assert_eq!(rep.updates_per_epoch, 1);
+            n
+        };
+        let epochs = 6;
+        let mut expected: Vec<Vec<f64>> = init.tensors().iter().map(|t| t.to_vec()).collect();
+        for k in 1..=epochs {
+            let w = run(k, None);
+            let dk = hms_nets::average_decay(decay, k as u64);
+            for (a, p) in expected.iter_mut().zip(w.tensors()) {
+                for (ai, pi) in a.iter_mut().zip(p) {
+                    *ai = dk * *ai + (1.0 - dk) * pi;
+                }
+            }
+        }
+        let averaged = run(epochs, Some(decay));
+        let plain = run(epochs, None);
+        let mut worst = 0.0f64;
+        for (a, e) in averaged.tensors().iter().zip(&expected) {
+            for (ai, ei) in a.iter().zip(e) {
+                worst = worst.max((ai - ei).abs());
+            }
+        }
+        assert!(worst < 1e-12, "{optimizer:?}: {worst}");
+        // The average is not the optimiser's point.
+        let apart = averaged
+            .tensors()
+            .iter()
+            .zip(plain.tensors())
+            .flat_map(|(a, p)| a.iter().zip(p.iter()).map(|(x, y)| (x - y).abs()))
+            .fold(0.0f64, f64::max);
+        assert!(apart > 1e-3, "{optimizer:?}: {apart}");
+        // Seeded: the same run twice gives the same net.
+        assert_eq!(averaged, run(epochs, Some(decay)));
+    }
+    assert_eq!(hms_nets::average_decay(0.999, 1), 2.0 / 11.0);
+    assert_eq!(hms_nets::average_decay(0.5, 100), 0.5);
+    // Off by default, and then absent from the configuration's JSON.
+    let plain = serde_json::to_string(&TrainConfig::default()).unwrap();
+    assert!(!plain.contains("weight_average"), "{plain}");
+    for bad in [0.0, 1.0, -0.5, f64::NAN] {
+        let t = TrainConfig {
+            weight_average: Some(bad),
+            ..TrainConfig::default()
+        };
+        let e = t.check().unwrap_err().to_string();
+        assert!(e.contains("weight_average"), "{e}");
+    }
+}

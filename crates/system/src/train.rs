@@ -22,8 +22,8 @@ use hms_articulatory::{
 };
 use hms_corpus::{LoadedRecording, Split};
 use hms_nets::{
-    evaluate, predict_with, train_monitored, BatchProgress, EpochReport, Inference, ModelFile,
-    Monitor, NetConfig, NetError, Network, Sequence, TrainReport,
+    evaluate, evaluate_predictions, train_monitored, BatchProgress, EpochReport, Inference,
+    ModelFile, Monitor, NetConfig, NetError, Network, Sequence, TrainReport,
 };
 use hms_post::VarianceRescaler;
 use hms_track::{Normaliser, Track};
@@ -467,33 +467,33 @@ fn fit_net(
         })?
     };
     let inference = if speaker && layout.is_recurrent() {
+        // Each candidate runs over the validation recordings once: its loss, and with a
+        // scorer its score, which then chooses (as it chose the epoch).
         let mut candidates = Vec::new();
+        let mut by_score: Option<(Inference, f64)> = None;
         for inf in cfg.inference_candidates() {
-            candidates.push((inf, evaluate(&net, &va, tc.loss, inf)?));
+            let loss = match scorer {
+                Some(f) => {
+                    let (loss, preds) = evaluate_predictions(&net, &va, tc.loss, inf)?;
+                    let preds: Vec<_> = preds.iter().map(|y| y.mapv(f64::from)).collect();
+                    let v = f(&preds)?;
+                    if v.is_finite() && by_score.is_none_or(|b| v > b.1) {
+                        by_score = Some((inf, v));
+                    }
+                    loss
+                }
+                None => evaluate(&net, &va, tc.loss, inf)?,
+            };
+            candidates.push((inf, loss));
         }
         let by_loss = candidates
             .iter()
             .min_by(|a, b| a.1.total_cmp(&b.1))
             .map(|c| c.0);
-        // With a scorer, the inference is chosen by the same score as the epoch.
-        let chosen = match scorer {
-            Some(f) => {
-                let mut best: Option<(Inference, f64)> = None;
-                for &(inf, _) in &candidates {
-                    let preds = va
-                        .iter()
-                        .map(|s| Ok(predict_with(&net, s.x, inf)?.mapv(f64::from)))
-                        .collect::<Result<Vec<_>>>()?;
-                    let v = f(&preds)?;
-                    if v.is_finite() && best.is_none_or(|b| v > b.1) {
-                        best = Some((inf, v));
-                    }
-                }
-                best.map(|b| b.0).or(by_loss)
-            }
-            None => by_loss,
-        }
-        .unwrap_or(Inference::Whole);
+        let chosen = by_score
+            .map(|b| b.0)
+            .or(by_loss)
+            .unwrap_or(Inference::Whole);
         Some(InferenceChoice { chosen, candidates })
     } else {
         None
