@@ -89,8 +89,10 @@ pub(crate) struct Args {
     #[arg(long)]
     input_noise: Option<f64>,
     /// Polyak averaging of the BLSTM speaker nets' parameters: the decay per update of the
-    /// moving average that is validated and kept (for example 0.998, a time constant of 500
-    /// updates; ramped in over the first updates). Only the recurrent recipe gets it.
+    /// moving average that is validated and kept (for example 0.99). The decay is ramped in
+    /// as `min(D, (1 + n) / (10 + n))` at update n, so it reaches D only after
+    /// (10 D - 1) / (1 - D) updates (890 for 0.99); until then the average is held mostly by
+    /// about the last tenth of the updates. Only the recurrent recipe gets it.
     #[arg(long)]
     weight_average: Option<f64>,
     /// BLSTM windows per update (the paper: 1).

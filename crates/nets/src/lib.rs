@@ -12,7 +12,8 @@
 //!   every epoch: [`LrHalving`]), momentum 0.3 then 0.9, at most 25 epochs, one update per
 //!   300-frame window for BLSTM nets, early stopping on validation loss keeping the best
 //!   epoch, seeded initialisation and shuffling; Adam, gradient clipping, input noise and
-//!   Polyak averaging of the parameters ([`TrainConfig::weight_average`]) for other recipes; a [`Monitor`] hears every update and can stop the run between updates.
+//!   Polyak averaging of the parameters ([`TrainConfig::weight_average`]) for other
+//!   recipes; a [`Monitor`] hears every update and can stop the run between updates.
 //! - [`predict_with`]: a whole recording through a net; BLSTM nets as one sequence or as
 //!   overlapping batched windows ([`Inference`]).
 //! - [`ModelFile`]: configuration + weights + normalisation, with a magic tag and version.

@@ -221,7 +221,10 @@ pub struct TrainConfig {
     /// the parameters the optimiser is at. The decay is ramped in as TensorFlow's
     /// `ExponentialMovingAverage(decay, num_updates)` does it: update `n` (1-based) uses
     /// `min(decay, (1 + n) / (10 + n))`, so early averages do not cling to the initial
-    /// weights. `None`, the paper's, keeps no average and leaves the JSON as before.
+    /// weights. The ramp reaches `decay` only after `(10 decay - 1) / (1 - decay)` updates
+    /// (890 for 0.99, 4,490 for 0.998); until then the average is held mostly by about the
+    /// last tenth of the updates, whatever `decay` is. `None`, the paper's, keeps no average
+    /// and leaves the JSON as before.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub weight_average: Option<f64>,
     /// Seed of the shuffling.
@@ -360,7 +363,9 @@ pub struct EpochReport {
     pub epoch: usize,
     /// Mean training loss over the epoch's minibatches (weighted by frames).
     pub train_loss: f64,
-    /// Validation loss (whole recordings, run as [`TrainConfig::inference`] says).
+    /// Validation loss (whole recordings, run as [`TrainConfig::inference`] says; with
+    /// [`TrainConfig::weight_average`], of the averaged parameters, while `train_loss` is the
+    /// optimiser's own).
     pub valid_loss: f64,
     /// Learning rate used.
     pub lr: f64,
@@ -414,7 +419,8 @@ pub trait Monitor {
     }
     /// A score of the network's predictions for the validation sequences (one array per
     /// sequence, in order, frames x outputs), higher is better; asked for the initial
-    /// parameters and after every epoch when [`Monitor::scores`] says so. When it gives
+    /// parameters and after every epoch when [`Monitor::scores`] says so (for the averaged
+    /// parameters with [`TrainConfig::weight_average`]). When it gives
     /// scores, the parameters kept are those of the best score (the validation loss is still
     /// reported; the scores are the monitor's to keep), and the patience counts epochs without
     /// a better score. A non-finite score never counts as better.
@@ -440,7 +446,8 @@ pub struct TrainReport {
     /// Validation loss of the initial parameters (before any update).
     pub initial_valid_loss: f64,
     /// The epoch whose parameters were kept (lowest validation loss, or best score when the
-    /// monitor scores).
+    /// monitor scores; with [`TrainConfig::weight_average`], the averaged parameters are the
+    /// ones validated and kept).
     pub best_epoch: usize,
     /// Its validation loss.
     pub best_valid_loss: f64,

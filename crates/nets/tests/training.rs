@@ -974,11 +974,38 @@ fn a_scoring_monitor_chooses_the_epoch_kept_and_the_patience() {
 }
 
 /// Polyak averaging keeps `avg_n = d_n avg_(n-1) + (1 - d_n) w_n` over the updates, with
-/// `d_n = min(decay, (1 + n) / (10 + n))`, and validates and keeps the average. With one
-/// update per epoch (one minibatch holds every frame) `w_n` is the net a plain run of `n`
-/// epochs ends at, so the averaged run must equal the average of those nets.
+/// `d_n = min(decay, (1 + n) / (10 + n))`, validates the average after every epoch and keeps
+/// the best epoch's average. `w_n`, the optimiser's parameters after update `n`, is what a
+/// run cancelled before update `n + 1` leaves in the network.
 #[test]
 fn polyak_averaging_keeps_the_ramped_moving_average_of_the_updates() {
+    use hms_nets::{train_monitored, Monitor};
+    /// Cancels before update `at + 1`.
+    struct StopAfter {
+        at: usize,
+        asked: std::cell::Cell<usize>,
+    }
+    impl Monitor for StopAfter {
+        fn cancelled(&self) -> bool {
+            let k = self.asked.get();
+            self.asked.set(k + 1);
+            k == self.at
+        }
+    }
+    /// Scores from a script; keeps the predictions and losses it is shown.
+    struct Scripted {
+        scores: Vec<f64>,
+        seen: Vec<Vec<Array2<f64>>>,
+    }
+    impl Monitor for Scripted {
+        fn scores(&self) -> bool {
+            true
+        }
+        fn score(&mut self, p: &[Array2<f64>]) -> Option<f64> {
+            self.seen.push(p.to_vec());
+            self.scores.get(self.seen.len() - 1).copied()
+        }
+    }
     let mut rng = StdRng::seed_from_u64(21);
     let x = Array2::from_shape_fn((120, 3), |_| rng.gen_range(-1.0f64..1.0));
     let y = Array2::from_shape_fn((120, 2), |(t, j)| {
@@ -1004,58 +1031,114 @@ fn polyak_averaging_keeps_the_ramped_moving_average_of_the_updates() {
     .unwrap();
     let init = Network::<f64>::new(&c, 4).unwrap();
     let decay = 0.3;
+    let (epochs, per_epoch) = (4, 2);
+    let flat = |n: &Network<f64>| -> Vec<f64> { n.tensors().concat() };
+    let worst = |a: &[f64], b: &[f64]| {
+        a.iter()
+            .zip(b)
+            .map(|(p, q)| (p - q).abs())
+            .fold(0.0, f64::max)
+    };
     for optimizer in [
         hms_nets::Optimizer::SgdMomentum,
         hms_nets::Optimizer::adam(),
     ] {
-        let run = |epochs: usize, average: Option<f64>| {
+        let tc = |average: Option<f64>| {
             let mut t = cfg(0.02, epochs);
-            t.batch_frames = 1000;
+            t.batch_frames = 60; // two updates an epoch
             t.optimizer = optimizer;
             t.weight_average = average;
-            let mut n = init.clone();
-            let rep = train(&mut n, &d, &d, &t, |_| {}).unwrap();
-            // Every epoch improves, so the last one is kept.
-            assert_eq!(rep.best_epoch, epochs, "{optimizer:?} {average:?}");
-            assert_eq!(rep.updates_per_epoch, 1);
-            n
+            t
         };
-        let epochs = 6;
-        let mut expected: Vec<Vec<f64>> = init.tensors().iter().map(|t| t.to_vec()).collect();
-        for k in 1..=epochs {
-            let w = run(k, None);
-            let dk = hms_nets::average_decay(decay, k as u64);
-            for (a, p) in expected.iter_mut().zip(w.tensors()) {
-                for (ai, pi) in a.iter_mut().zip(p) {
-                    *ai = dk * *ai + (1.0 - dk) * pi;
-                }
+        // The optimiser's parameters after each update, and their ramped average.
+        let mut avg = vec![flat(&init)];
+        for u in 1..=epochs * per_epoch {
+            let mut n = init.clone();
+            let mut stop = StopAfter {
+                at: u,
+                asked: 0.into(),
+            };
+            match train_monitored(&mut n, &d, &d, &tc(None), &mut stop) {
+                Err(e) => assert!(matches!(e, NetError::Cancelled { .. }), "{e}"),
+                // After the last update there is none to cancel: the run ends, and keeps
+                // its last epoch (every epoch improves here).
+                Ok(r) => assert_eq!((u, r.best_epoch), (epochs * per_epoch, epochs)),
+            }
+            let du = hms_nets::average_decay(decay, u as u64);
+            let prev = avg.last().unwrap();
+            avg.push(
+                prev.iter()
+                    .zip(flat(&n))
+                    .map(|(a, w)| du * a + (1.0 - du) * w)
+                    .collect(),
+            );
+        }
+        // Epoch 2 scores best: its average (after update 4) is kept, not the last one.
+        let mut m = Scripted {
+            scores: vec![0.0, 0.1, 0.5, 0.2, 0.3],
+            seen: vec![],
+        };
+        let mut kept = init.clone();
+        let rep = train_monitored(&mut kept, &d, &d, &tc(Some(decay)), &mut m).unwrap();
+        assert_eq!(
+            (rep.best_epoch, rep.epochs.len()),
+            (2, epochs),
+            "{optimizer:?}"
+        );
+        assert_eq!(rep.updates_per_epoch, per_epoch);
+        let w = worst(&flat(&kept), &avg[2 * per_epoch]);
+        assert!(
+            w < 1e-12,
+            "{optimizer:?}: kept vs the average after update 4: {w}"
+        );
+        // What was validated after epoch k is the average after update 2 k.
+        for (k, seen) in m.seen.iter().enumerate() {
+            let mut a = init.clone();
+            for (t, v) in a
+                .tensors_mut()
+                .into_iter()
+                .zip(c_split(&init, &avg[k * per_epoch]))
+            {
+                t.copy_from_slice(&v);
+            }
+            let p = predict(&a, x.view()).unwrap();
+            let w = worst(p.as_slice().unwrap(), seen[0].as_slice().unwrap());
+            assert!(
+                w < 1e-12,
+                "{optimizer:?}: predictions validated after epoch {k}: {w}"
+            );
+            if k > 0 {
+                let l = evaluate(&a, &d, tc_loss(), Inference::Whole).unwrap();
+                assert!((l - rep.epochs[k - 1].valid_loss).abs() < 1e-12);
             }
         }
-        let averaged = run(epochs, Some(decay));
-        let plain = run(epochs, None);
-        let mut worst = 0.0f64;
-        for (a, e) in averaged.tensors().iter().zip(&expected) {
-            for (ai, ei) in a.iter().zip(e) {
-                worst = worst.max((ai - ei).abs());
-            }
-        }
-        assert!(worst < 1e-12, "{optimizer:?}: {worst}");
-        // The average is not the optimiser's point.
-        let apart = averaged
-            .tensors()
-            .iter()
-            .zip(plain.tensors())
-            .flat_map(|(a, p)| a.iter().zip(p.iter()).map(|(x, y)| (x - y).abs()))
-            .fold(0.0f64, f64::max);
-        assert!(apart > 1e-3, "{optimizer:?}: {apart}");
-        // Seeded: the same run twice gives the same net.
-        assert_eq!(averaged, run(epochs, Some(decay)));
+        // The average is not the optimiser's point, and a run is seeded.
+        let mut plain = init.clone();
+        train(&mut plain, &d, &d, &tc(None), |_| {}).unwrap();
+        assert!(
+            worst(&flat(&plain), &avg[epochs * per_epoch]) > 1e-3,
+            "{optimizer:?}"
+        );
+        let mut again = init.clone();
+        let mut m2 = Scripted {
+            scores: vec![0.0, 0.1, 0.5, 0.2, 0.3],
+            seen: vec![],
+        };
+        train_monitored(&mut again, &d, &d, &tc(Some(decay)), &mut m2).unwrap();
+        assert_eq!(kept, again);
     }
     assert_eq!(hms_nets::average_decay(0.999, 1), 2.0 / 11.0);
     assert_eq!(hms_nets::average_decay(0.5, 100), 0.5);
-    // Off by default, and then absent from the configuration's JSON.
+    // Off by default, and then absent from the configuration's JSON; on, it round-trips.
     let plain = serde_json::to_string(&TrainConfig::default()).unwrap();
     assert!(!plain.contains("weight_average"), "{plain}");
+    let on = TrainConfig {
+        weight_average: Some(0.998),
+        ..TrainConfig::default()
+    };
+    let json = serde_json::to_string(&on).unwrap();
+    assert!(json.contains("\"weight_average\":0.998"), "{json}");
+    assert_eq!(serde_json::from_str::<TrainConfig>(&json).unwrap(), on);
     for bad in [0.0, 1.0, -0.5, f64::NAN] {
         let t = TrainConfig {
             weight_average: Some(bad),
@@ -1064,4 +1147,17 @@ fn polyak_averaging_keeps_the_ramped_moving_average_of_the_updates() {
         let e = t.check().unwrap_err().to_string();
         assert!(e.contains("weight_average"), "{e}");
     }
+}
+
+/// `flat` (every tensor of a net like `like`, concatenated) cut back into its tensors.
+fn c_split(like: &Network<f64>, flat: &[f64]) -> Vec<Vec<f64>> {
+    let mut at = 0;
+    like.tensors()
+        .iter()
+        .map(|t| {
+            let v = flat[at..at + t.len()].to_vec();
+            at += t.len();
+            v
+        })
+        .collect()
 }
