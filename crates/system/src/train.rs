@@ -612,7 +612,10 @@ fn diagnose(
 ) -> Result<NetDiagnostics> {
     let loss = cfg.train.loss;
     let train_loss = evaluate(&model.net, &seqs(tr), loss, model.inference)?;
-    let valid_loss = evaluate(&model.net, &seqs(va), loss, model.inference)?;
+    // One pass over the validation recordings gives their loss and the predictions the
+    // per-column losses are taken of.
+    let (valid_loss, valid_preds) =
+        evaluate_predictions(&model.net, &seqs(va), loss, model.inference)?;
     let frame_loss = |pred: &Array2<f64>, y: &Array2<f64>| -> (f64, usize) {
         let sum: f64 = (pred - y).iter().map(|e| e * e).sum();
         let per_frame = match loss {
@@ -636,12 +639,11 @@ fn diagnose(
         }
         acc.iter().map(|a| a / frames.max(1) as f64).collect()
     };
-    let net_preds = va
-        .iter()
+    let net_preds = valid_preds
+        .into_iter()
         .zip(vai)
-        .map(|((x, _), r)| {
-            let mut p =
-                hms_nets::predict_from(&model.net, x.view(), model.inference, 0)?.mapv(f64::from);
+        .map(|(p, r)| {
+            let mut p = p.mapv(f64::from);
             if let Some(l) = &model.linear {
                 p += &l.predict(&r.speech)?;
             }
