@@ -659,7 +659,15 @@ fn diagnose(
             .zip(yt)
             .map(|(r, y)| (&r.speech, y.view()))
             .collect();
-        let map = LinearMap::fit_targets(&pairs, reach, 10)?;
+        // The map under the network, if any, is this +-1 s map fitted to these targets.
+        let fitted;
+        let map = match &model.linear {
+            Some(l) if reach == LINEAR_BASE_REACH && LINEAR_BASE_STEP == 10 => l,
+            _ => {
+                fitted = LinearMap::fit_targets(&pairs, reach, 10)?;
+                &fitted
+            }
+        };
         let pooled = |rs: &[&Rec<'_>], ys: &[Array2<f64>]| -> Result<f64> {
             let (mut s, mut n) = (0.0, 0usize);
             for (r, y) in rs.iter().zip(ys) {

@@ -874,11 +874,21 @@ fn networks_over_a_linear_map_train_on_its_residual_save_it_and_stream() {
             systems: &[System::Dnn, System::DnnBlstm],
             config: &cfg,
             comparisons: true,
-            diagnose: false,
+            diagnose: true,
         },
         &mut NoHooks,
     )
     .unwrap();
+    // The diagnostics run with a map under the network (they take it as their +-1 s
+    // reference rather than fitting it again).
+    let d = exp.results.system(System::DnnBlstm).unwrap().speakers[0]
+        .diagnostics
+        .clone()
+        .unwrap();
+    assert_eq!(d.linear.len(), 2);
+    assert_eq!(d.linear[1].reach, 100);
+    let sum: f64 = d.linear[1].valid_column_loss.iter().sum();
+    assert!((sum - d.linear[1].valid_loss).abs() < 1e-9 * sum);
     // The networks start with an output layer of zeros, so the untrained controls are the
     // map alone, and the map is the +-1 s ridge baseline (fitted to z-scored targets, which
     // a ridge map with an unpenalised bias follows exactly): the same scores.
