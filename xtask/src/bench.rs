@@ -478,6 +478,17 @@ fn run_nets(args: &Args) -> Result<()> {
             "foreign_load_cores": load,
             "torch": t.map(|t| serde_json::json!({"train": t.train, "infer": t_inf})),
         });
+        if case.windows == 0 {
+            // The same step's matrix products alone, as training cuts them: what the step
+            // would reach if everything else cost nothing (a bound through this BLAS).
+            let alone = hms_nets::ceiling::train_gemm_rate(cfg, tc.batch_frames, &copts)?;
+            println!(
+                "|   its products alone (no element-wise work) | | | {alone:.1} | {:.0}% | | | | | | |",
+                100.0 * alone / peak
+            );
+            rec["train"]["products_alone_gflops"] = serde_json::json!(alone);
+            rec["train"]["share_of_products_alone"] = serde_json::json!(gflops / alone);
+        }
         if case.windows > 0 {
             // Windowed inference over the same recording: 300-frame windows without overlap
             // (PyTorch's 16 x 300 windows), and with 100 frames of overlap.
@@ -528,10 +539,16 @@ fn run_nets(args: &Args) -> Result<()> {
         .filter_map(|r| {
             let g = r["train"]["gflops"].as_f64()?;
             r["train"]["share_of_larger_ceiling"] = serde_json::json!(g / larger);
+            let alone = r["train"]["products_alone_gflops"].as_f64();
             Some(format!(
-                "{} {:.1}%",
+                "{} {:.1}%{}",
                 r["net"].as_str().unwrap_or("?"),
-                100.0 * g / larger
+                100.0 * g / larger,
+                alone.map_or(String::new(), |a| format!(
+                    " (its products alone {:.1}%; the step at {:.0}% of them)",
+                    100.0 * a / larger,
+                    100.0 * g / a
+                ))
             ))
         })
         .collect();

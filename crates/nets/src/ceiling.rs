@@ -335,3 +335,116 @@ pub fn measure(opts: &CeilingOptions, blas: BlasThreads) -> Result<Ceiling> {
         seconds: t0.elapsed().as_secs_f64(),
     })
 }
+
+/// The rate of the matrix products of one training step of a feed-forward net, run alone
+/// as its training runs them: for each dense layer the forward product from the bias rows
+/// (`beta = 1`), the weight gradient cut by output rows as the update cuts it, and the input
+/// gradient (not for the first layer), each cut over rayon's threads by hms-nets' own rule
+/// (so call it with BLAS single-threaded and [`crate::set_single_threaded_blas`] on, as
+/// training runs). Nothing element-wise runs: no activation, derivative or update.
+///
+/// The result, [`NetConfig::train_flops_per_frame`] x `batch` over the median time of
+/// `opts.reps` timed batches of steps (calibrated to `opts.min_seconds`), in GFLOP/s, bounds
+/// what the whole training step can reach through this BLAS: as a share of
+/// [`Ceiling::peak`], it is the share the step would have if everything but the products
+/// cost nothing.
+///
+/// # Errors
+/// A net with a BLSTM layer (its recurrent steps are not products of this kind), or a batch
+/// of 0.
+pub fn train_gemm_rate(
+    config: &crate::NetConfig,
+    batch: usize,
+    opts: &CeilingOptions,
+) -> Result<f64> {
+    use crate::dense::{product_init_in_parts, product_with_epilogue};
+    use crate::sink::{weight_and_bias_grads, WeightSink};
+    use crate::LayerSpec;
+    if batch == 0 {
+        return Err(NetError::Training {
+            name: "batch",
+            value: "0".into(),
+            why: "must be >= 1",
+        });
+    }
+    let mut widths = vec![config.input()];
+    for l in config.layers() {
+        match l {
+            LayerSpec::Dense { units, .. } => widths.push(*units),
+            LayerSpec::Blstm { .. } => {
+                return Err(NetError::Config(
+                    "train_gemm_rate: feed-forward nets only (this one has a BLSTM layer)".into(),
+                ))
+            }
+        }
+    }
+    // Per layer: its input, weights (out x in), bias, pre-activation gradient, output,
+    // weight gradient and input gradient.
+    struct L {
+        x: Array2<f32>,
+        w: Array2<f32>,
+        b: ndarray::Array1<f32>,
+        dz: Array2<f32>,
+        y: Array2<f32>,
+        dw: Array2<f32>,
+        dx: Array2<f32>,
+    }
+    let mut layers: Vec<L> = widths
+        .windows(2)
+        .enumerate()
+        .map(|(i, io)| L {
+            x: operand(batch, io[0], 4 * i),
+            w: operand(io[1], io[0], 4 * i + 1),
+            b: ndarray::Array1::zeros(io[1]),
+            dz: operand(batch, io[1], 4 * i + 2),
+            y: Array2::zeros((batch, io[1])),
+            dw: Array2::zeros((io[1], io[0])),
+            dx: Array2::zeros((batch, io[0])),
+        })
+        .collect();
+    let noop = |_: std::ops::Range<usize>,
+                _: std::ops::Range<usize>,
+                _: ndarray::ArrayViewMut2<'_, f32>| {};
+    let mut step = || {
+        for l in layers.iter_mut() {
+            let work = batch * l.w.ncols() * l.w.nrows();
+            let parts = crate::par::parts_for(work);
+            product_init_in_parts(
+                parts,
+                Some(l.b.view()),
+                &[(l.x.view(), l.w.t())],
+                l.y.view_mut(),
+                &noop,
+            );
+        }
+        for (i, l) in layers.iter_mut().enumerate().rev() {
+            let work = batch * l.w.ncols() * l.w.nrows();
+            weight_and_bias_grads(
+                crate::par::parts_for(work),
+                l.dz.view(),
+                l.x.view(),
+                WeightSink::Grad(l.dw.view_mut()),
+                None,
+                None,
+            );
+            if i > 0 {
+                product_with_epilogue(&[(l.dz.view(), l.w.view())], l.dx.view_mut(), &noop);
+            }
+        }
+    };
+    // Run on one of rayon's threads, as a training step does.
+    let flops = config.train_flops_per_frame() * batch as f64;
+    let rates = rayon::scope(|_| {
+        let calls = calibrate(&mut step, opts.min_seconds);
+        (0..opts.reps.max(1))
+            .map(|_| {
+                let t0 = Instant::now();
+                for _ in 0..calls {
+                    step();
+                }
+                flops * calls as f64 / t0.elapsed().as_secs_f64() / 1e9
+            })
+            .collect::<Vec<f64>>()
+    });
+    Ok(median(rates))
+}

@@ -1,0 +1,71 @@
+//! The ceiling measurement and the products-alone bound of a training step: finite rates,
+//! the ceiling's arithmetic, and clear errors for what they cannot measure.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use hms_nets::ceiling::{measure, train_gemm_rate, BlasThreads, CeilingOptions, GemmShape};
+use hms_nets::NetConfig;
+
+fn tiny() -> CeilingOptions {
+    CeilingOptions {
+        shapes: vec![GemmShape {
+            name: "small",
+            m: 64,
+            k: 96,
+            n: 128,
+        }],
+        min_seconds: 0.005,
+        reps: 1,
+        threads: None,
+    }
+}
+
+#[test]
+fn the_ceiling_is_the_best_single_thread_rate_times_the_threads() {
+    let blas = BlasThreads {
+        get: hms_blas::num_threads,
+        set: |n| {
+            hms_blas::set_num_threads(n);
+        },
+    };
+    let before = hms_blas::num_threads();
+    let c = measure(&tiny(), blas).unwrap();
+    assert_eq!(
+        hms_blas::num_threads(),
+        before,
+        "the BLAS thread count is restored"
+    );
+    assert_eq!(c.shapes.len(), 1);
+    let r = c.shapes[0];
+    for v in [r.single, r.concurrent, r.blas_threaded] {
+        assert!(v.is_finite() && v > 0.0, "{r:?}");
+    }
+    assert_eq!(c.peak(), r.single * c.threads as f64);
+    assert!((c.share(c.peak()) - 1.0).abs() < 1e-12);
+    // What it cannot measure is named.
+    let mut bad = tiny();
+    bad.shapes[0].k = 0;
+    assert!(measure(&bad, blas)
+        .unwrap_err()
+        .to_string()
+        .contains("zero"));
+    let mut bad = tiny();
+    bad.min_seconds = f64::NAN;
+    assert!(measure(&bad, blas)
+        .unwrap_err()
+        .to_string()
+        .contains("min_seconds"));
+}
+
+#[test]
+fn the_products_of_a_training_step_are_timed_for_feed_forward_nets_only() {
+    let dnn = NetConfig::dnn(40, &[64, 64], 9).unwrap();
+    let g = train_gemm_rate(&dnn, 128, &tiny()).unwrap();
+    assert!(g.is_finite() && g > 0.0, "{g}");
+    let e = train_gemm_rate(&dnn, 0, &tiny()).unwrap_err().to_string();
+    assert!(e.contains("batch"), "{e}");
+    let blstm = NetConfig::dnn_blstm(4, &[8], 4, 2).unwrap();
+    let e = train_gemm_rate(&blstm, 16, &tiny())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("BLSTM"), "{e}");
+}
