@@ -375,7 +375,10 @@ impl SystemConfig {
     /// - the BLSTM speaker networks trained with Adam (lr 0.0003, halved once after 10
     ///   epochs), gradients clipped to a global norm of 5, forget-gate biases initialised
     ///   to 1, at most 40 epochs with patience 8: with the paper's SGD their gates stay at
-    ///   initialisation and early stopping ends them before they fit their training data.
+    ///   initialisation and early stopping ends them before they fit their training data;
+    ///   and Polyak averaging of their parameters (decay 0.99 per update, ramped in:
+    ///   [`hms_nets::TrainConfig::weight_average`]), which raised the mean validation score of
+    ///   both BLSTM systems over three simulated corpora.
     ///
     /// One validation recording per speaker is a noisy judge; treat it as a measured starting
     /// point for your own search.
@@ -389,6 +392,7 @@ impl SystemConfig {
         r.schedule.max_epochs = 40;
         r.clip_norm = Some(5.0);
         r.patience = Some(8);
+        r.weight_average = Some(0.99);
         c.recurrent_train = Some(r);
         c.forget_bias = Some(1.0);
         c

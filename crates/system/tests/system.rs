@@ -557,6 +557,10 @@ fn configurations_are_validated_also_when_read() {
     assert!(bjson.contains("\"stack_step\":5") && bjson.contains("recurrent_train"));
     assert_eq!(serde_json::from_str::<SystemConfig>(&bjson).unwrap(), best);
     assert!(best.train_for(true).optimizer != best.train_for(false).optimizer);
+    // The BLSTM nets keep a Polyak average of their parameters; the frame-wise nets do not.
+    assert_eq!(best.train_for(true).weight_average, Some(0.99));
+    assert_eq!(best.train_for(false).weight_average, None);
+    assert!(bjson.contains("\"weight_average\":0.99"));
     // A recurrent recipe with another window, loss or seed than the frame-wise one, a step
     // of 0 and a reach beyond 1000 frames are refused, naming the field.
     let mut bad = best.clone();
