@@ -343,7 +343,7 @@ pub fn measure(opts: &CeilingOptions, blas: BlasThreads) -> Result<Ceiling> {
 /// (so call it with BLAS single-threaded and [`crate::set_single_threaded_blas`] on, as
 /// training runs). Nothing element-wise runs: no activation, derivative or update.
 ///
-/// The result, [`NetConfig::train_flops_per_frame`] x `batch` over the median time of
+/// The result, [`crate::NetConfig::train_flops_per_frame`] x `batch` over the median time of
 /// `opts.reps` timed batches of steps (calibrated to `opts.min_seconds`), in GFLOP/s, bounds
 /// what the whole training step can reach through this BLAS: as a share of
 /// [`Ceiling::peak`], it is the share the step would have if everything but the products
