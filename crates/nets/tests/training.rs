@@ -1015,20 +1015,8 @@ fn polyak_averaging_keeps_the_ramped_moving_average_of_the_updates() {
         x: x.view(),
         y: y.view(),
     }];
-    let c = NetConfig::new(
-        3,
-        vec![
-            LayerSpec::Dense {
-                units: 6,
-                act: Activation::Tanh,
-            },
-            LayerSpec::Dense {
-                units: 2,
-                act: Activation::Linear,
-            },
-        ],
-    )
-    .unwrap();
+    // A tanh hidden layer and a linear output.
+    let c = NetConfig::dnn(3, &[6], 2).unwrap();
     let init = Network::<f64>::new(&c, 4).unwrap();
     let decay = 0.3;
     let (epochs, per_epoch) = (4, 2);
@@ -1093,14 +1081,14 @@ fn polyak_averaging_keeps_the_ramped_moving_average_of_the_updates() {
         );
         // What was validated after epoch k is the average after update 2 k.
         for (k, seen) in m.seen.iter().enumerate() {
-            let mut a = init.clone();
-            for (t, v) in a
-                .tensors_mut()
-                .into_iter()
-                .zip(c_split(&init, &avg[k * per_epoch]))
-            {
-                t.copy_from_slice(&v);
+            let mut parts: Vec<&[f64]> = Vec::new();
+            let mut rest = avg[k * per_epoch].as_slice();
+            for n in c.tensor_sizes().unwrap() {
+                let (t, r) = rest.split_at(n);
+                parts.push(t);
+                rest = r;
             }
+            let a = Network::<f64>::from_tensors(&c, &parts).unwrap();
             let p = predict(&a, x.view()).unwrap();
             let w = worst(p.as_slice().unwrap(), seen[0].as_slice().unwrap());
             assert!(
@@ -1147,17 +1135,4 @@ fn polyak_averaging_keeps_the_ramped_moving_average_of_the_updates() {
         let e = t.check().unwrap_err().to_string();
         assert!(e.contains("weight_average"), "{e}");
     }
-}
-
-/// `flat` (every tensor of a net like `like`, concatenated) cut back into its tensors.
-fn c_split(like: &Network<f64>, flat: &[f64]) -> Vec<Vec<f64>> {
-    let mut at = 0;
-    like.tensors()
-        .iter()
-        .map(|t| {
-            let v = flat[at..at + t.len()].to_vec();
-            at += t.len();
-            v
-        })
-        .collect()
 }
