@@ -237,28 +237,17 @@ fn config(args: &Args, has_ema: bool) -> Result<SystemConfig> {
             t.batch_windows = b;
         }
     }
-    // Noise 0 on a recipe without a recurrent one of its own changes nothing (and so leaves
-    // the recipe and its stored steps as they are).
+    // The BLSTM-only settings go into the recurrent recipe, made from the frame-wise one if
+    // the recipe has none. Noise 0 on such a recipe changes nothing (and so leaves the recipe
+    // and its stored steps as they are).
+    let train = cfg.train;
     if let Some(sd) = args.input_noise {
-        match &mut cfg.recurrent_train {
-            Some(r) => r.input_noise = sd,
-            None if sd == 0.0 => {}
-            None => {
-                let mut r = cfg.train;
-                r.input_noise = sd;
-                cfg.recurrent_train = Some(r);
-            }
+        if sd != 0.0 || cfg.recurrent_train.is_some() {
+            cfg.recurrent_train.get_or_insert(train).input_noise = sd;
         }
     }
     if let Some(d) = args.weight_average {
-        match &mut cfg.recurrent_train {
-            Some(r) => r.weight_average = Some(d),
-            None => {
-                let mut r = cfg.train;
-                r.weight_average = Some(d);
-                cfg.recurrent_train = Some(r);
-            }
-        }
+        cfg.recurrent_train.get_or_insert(train).weight_average = Some(d);
     }
     if args.forget_bias.is_some() {
         cfg.forget_bias = args.forget_bias;
