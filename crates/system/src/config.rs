@@ -417,6 +417,39 @@ impl SystemConfig {
         }
     }
 
+    /// The configuration as `system`'s speaker networks see it: the settings they never read
+    /// are set to the paper's, so that the key of a stored speaker step changes only with what
+    /// the step depends on. A `dnn` net is then reused across runs that differ in a BLSTM-only
+    /// setting (`recurrent_train`, `forget_bias`, `cells`, ...), a system without the
+    /// bottleneck across bottleneck settings, and every system across the recipe's name
+    /// (`--recipe best` and the same settings given by hand). For a BLSTM system with its own
+    /// recipe, `train` keeps only what it still reads there: the seed (initialisation), the
+    /// window and the loss (which [`SystemConfig::check`] makes `recurrent_train`'s).
+    pub(crate) fn speaker_step_view(&self, system: System) -> SystemConfig {
+        let paper = SystemConfig::paper();
+        let mut v = self.clone();
+        v.recipe = Recipe::Custom;
+        if !system.uses_bottleneck() {
+            v.bottleneck = paper.bottleneck;
+        }
+        if system.is_recurrent() {
+            v.dnn_layers = paper.dnn_layers;
+            if let Some(r) = v.recurrent_train {
+                v.train = TrainConfig {
+                    seed: self.train.seed,
+                    ..r
+                };
+            }
+        } else {
+            v.blstm_dense_layers = paper.blstm_dense_layers;
+            v.cells = paper.cells;
+            v.recurrent_train = None;
+            v.forget_bias = None;
+            v.blstm_inference = paper.blstm_inference;
+        }
+        v
+    }
+
     /// Every training recipe of the configuration (`train`, then `recurrent_train` if set),
     /// to change a setting in all of them.
     pub fn trains_mut(&mut self) -> impl Iterator<Item = &mut TrainConfig> {

@@ -1083,7 +1083,7 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
         let mut best_epochs = BTreeMap::new();
         for spk in &speakers {
             let mut kh = KeyHasher::new("speaker");
-            kh.json(&(system, cfg, input.diagnose));
+            kh.json(&(system, cfg.speaker_step_view(system), input.diagnose));
             // Only a system that reads the bottleneck depends on it: a `dnn` net trained in
             // an `all` run is reused by a `dnn` run.
             if system.uses_bottleneck() {

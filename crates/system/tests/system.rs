@@ -1130,3 +1130,105 @@ fn early_stopping_on_the_validation_local_cca_keeps_the_best_scoring_epoch() {
     let json = serde_json::to_string(&tiny_config()).unwrap();
     assert!(!json.contains("select_on_local_cca"), "{json}");
 }
+
+/// A step store in memory that records which steps each run found stored.
+#[derive(Default)]
+struct MemoryStore {
+    steps: std::collections::HashMap<hms_system::StepKey, Vec<u8>>,
+    reused: Vec<(String, bool)>,
+}
+
+impl hms_system::Hooks for MemoryStore {
+    fn event(&mut self, event: hms_system::Event<'_>) {
+        if let hms_system::Event::StepStarted { step, reused, .. } = event {
+            self.reused.push((step.to_string(), reused));
+        }
+    }
+    fn load_step(&mut self, key: &hms_system::StepKey) -> Option<Vec<u8>> {
+        self.steps.get(key).cloned()
+    }
+    fn save_step(&mut self, key: &hms_system::StepKey, bytes: &[u8]) -> hms_system::Result<()> {
+        self.steps.insert(key.clone(), bytes.to_vec());
+        Ok(())
+    }
+}
+
+/// Runs `dnn` and `dnn-blstm` with `cfg` over `store` and returns, per step name prefix
+/// (`dnn/`, `dnn-blstm/`), whether every one of its steps was reused, and the run.
+fn run_stored(cfg: &SystemConfig, store: &mut MemoryStore) -> (bool, bool, Experiment) {
+    store.reused.clear();
+    let exp = run_experiment(
+        &ExperimentInput {
+            corpus: &world().corpus,
+            corpus_name: "tiny",
+            manifest_sha256: None,
+            systems: &[System::Dnn, System::DnnBlstm],
+            config: cfg,
+            comparisons: false,
+            diagnose: false,
+        },
+        store,
+    )
+    .unwrap();
+    let all = |prefix: &str| {
+        let of: Vec<bool> = store
+            .reused
+            .iter()
+            .filter(|(n, _)| n.starts_with(prefix))
+            .map(|&(_, r)| r)
+            .collect();
+        assert!(!of.is_empty(), "no {prefix} steps in {:?}", store.reused);
+        assert!(
+            of.iter().all(|&r| r == of[0]),
+            "{prefix}: {:?}",
+            store.reused
+        );
+        of[0]
+    };
+    (all("dnn/"), all("dnn-blstm/"), exp)
+}
+
+#[test]
+fn stored_speaker_steps_are_reused_across_settings_they_do_not_read() {
+    let mut store = MemoryStore::default();
+    let a = tiny_config();
+    let (dnn, blstm, _) = run_stored(&a, &mut store);
+    assert!(!dnn && !blstm);
+    let dnn_scores = |e: &Experiment| {
+        e.results.system(System::Dnn).unwrap().speakers[0]
+            .mean
+            .local_cca_post
+    };
+    // BLSTM-only settings, a bottleneck setting and the recipe's name: the dnn nets come
+    // from the store (with the same scores), the BLSTM nets are trained afresh.
+    let mut b = a.clone();
+    let mut r = b.train;
+    r.optimizer = hms_nets::Optimizer::adam();
+    r.schedule.lr = 0.00123;
+    b.recurrent_train = Some(r);
+    b.forget_bias = Some(1.0);
+    b.cells = 6;
+    b.bottleneck.stack_step = 3;
+    b.recipe = hms_system::Recipe::Best;
+    b.check().unwrap();
+    let (dnn, blstm, exp_b) = run_stored(&b, &mut store);
+    assert!(dnn && !blstm, "dnn reused {dnn}, dnn-blstm reused {blstm}");
+    let (_, _, exp_a) = run_stored(&a, &mut store);
+    assert_eq!(dnn_scores(&exp_a), dnn_scores(&exp_b));
+    // The frame-wise recipe is read by the dnn nets, and by the BLSTM nets only when they
+    // have no recipe of their own.
+    let mut c = a.clone();
+    c.train.schedule.lr *= 2.0;
+    let (dnn, blstm, _) = run_stored(&c, &mut store);
+    assert!(!dnn && !blstm, "dnn reused {dnn}, dnn-blstm reused {blstm}");
+    // (Another lr than `c`'s, whose dnn nets would be reused.)
+    let mut d = b.clone();
+    d.train.schedule.lr *= 3.0;
+    let (dnn, blstm, _) = run_stored(&d, &mut store);
+    assert!(!dnn && blstm, "dnn reused {dnn}, dnn-blstm reused {blstm}");
+    // The seed is read by both.
+    let mut e = b.clone();
+    e.set_seed(99);
+    let (dnn, blstm, _) = run_stored(&e, &mut store);
+    assert!(!dnn && !blstm, "dnn reused {dnn}, dnn-blstm reused {blstm}");
+}
