@@ -79,9 +79,10 @@ pub(crate) struct Args {
     #[arg(long, value_parser = ["all", "angles"])]
     targets: Option<String>,
     /// What the speaker networks' early stopping watches on the validation recordings:
-    /// `loss` (the paper's) or `local-cca` (their local CCA after post-processing, the score
-    /// the systems are compared by).
-    #[arg(long, value_parser = ["loss", "local-cca"])]
+    /// `loss` (the paper's), `angle-loss` (the loss of the pitch, yaw and roll columns alone)
+    /// or `local-cca` (their local CCA after post-processing, the score the systems are
+    /// compared by).
+    #[arg(long, value_parser = ["loss", "angle-loss", "local-cca"])]
     select: Option<String>,
     /// Standard deviation of Gaussian noise added to the BLSTM speaker nets' training inputs
     /// (z-normalised, so in standard deviations; a regulariser). Only the recurrent recipe
@@ -260,6 +261,7 @@ fn config(args: &Args, has_ema: bool) -> Result<SystemConfig> {
     }
     if let Some(t) = args.select.as_deref() {
         cfg.select_on_local_cca = t == "local-cca";
+        cfg.select_on_angle_loss = t == "angle-loss";
     }
     if let Some(st) = args.bn_stack_step {
         cfg.bottleneck.stack_step = st;
@@ -281,6 +283,7 @@ fn config(args: &Args, has_ema: bool) -> Result<SystemConfig> {
         || cfg.linear_base != base.linear_base
         || cfg.angle_targets != base.angle_targets
         || cfg.select_on_local_cca != base.select_on_local_cca
+        || cfg.select_on_angle_loss != base.select_on_angle_loss
         || cfg.bottleneck != base.bottleneck
     {
         cfg.recipe = hms_system::Recipe::Custom;

@@ -392,6 +392,8 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
         },
         if c.select_on_local_cca {
             ", speaker nets' early stopping on the validation local CCA"
+        } else if c.select_on_angle_loss {
+            ", speaker nets' early stopping on the validation loss of the angles"
         } else {
             ""
         }

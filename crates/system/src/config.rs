@@ -196,6 +196,13 @@ pub struct SystemConfig {
     /// counts epochs without a better score. `false` (the paper's): the validation loss. The
     /// bottleneck net always watches its loss. Left out of the serialised form when `false`.
     pub select_on_local_cca: bool,
+    /// Whether the speaker networks' early stopping watches the validation loss of the three
+    /// angle columns alone (pitch, yaw, roll: the per-frame squared error summed over them,
+    /// averaged over the validation frames, in the networks' normalised output space) instead
+    /// of the loss over all outputs. The delta columns are in the training loss either way.
+    /// The BLSTM inference is chosen by the same figure. `false` (the paper's). Not with
+    /// [`SystemConfig::select_on_local_cca`]. Left out of the serialised form when `false`.
+    pub select_on_angle_loss: bool,
     /// Post-processing.
     pub post: PostConfig,
     /// The speech front-end.
@@ -230,6 +237,8 @@ struct RawSystemConfig {
     angle_targets: bool,
     #[serde(default, skip_serializing_if = "is_false")]
     select_on_local_cca: bool,
+    #[serde(default, skip_serializing_if = "is_false")]
+    select_on_angle_loss: bool,
     post: PostConfig,
     frontend: FrontendConfig,
     ema: EmaInput,
@@ -255,6 +264,7 @@ impl TryFrom<RawSystemConfig> for SystemConfig {
             linear_base: r.linear_base,
             angle_targets: r.angle_targets,
             select_on_local_cca: r.select_on_local_cca,
+            select_on_angle_loss: r.select_on_angle_loss,
             post: r.post,
             frontend: r.frontend,
             ema: r.ema,
@@ -283,6 +293,7 @@ impl From<SystemConfig> for RawSystemConfig {
             linear_base: c.linear_base,
             angle_targets: c.angle_targets,
             select_on_local_cca: c.select_on_local_cca,
+            select_on_angle_loss: c.select_on_angle_loss,
             post: c.post,
             frontend: c.frontend,
             ema: c.ema,
@@ -331,6 +342,7 @@ impl SystemConfig {
             linear_base: false,
             angle_targets: false,
             select_on_local_cca: false,
+            select_on_angle_loss: false,
             post: PostConfig {
                 rescale: true,
                 smooth_window: 11,
@@ -524,6 +536,13 @@ impl SystemConfig {
                     ),
                 ));
             }
+        }
+        if self.select_on_angle_loss && self.select_on_local_cca {
+            return Err(SystemError::config(
+                "select_on_angle_loss",
+                true,
+                "early stopping watches one figure: select_on_local_cca is set too",
+            ));
         }
         if let Some(b) = self.forget_bias {
             if !(b.is_finite() && b.abs() <= 10.0) {

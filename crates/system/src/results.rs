@@ -36,8 +36,10 @@ pub struct NetSummary {
     /// Whether it was reused from a stored step instead of trained in this run.
     pub reused: bool,
     /// With early stopping on the validation local CCA
-    /// ([`crate::SystemConfig::select_on_local_cca`]): the score of the initial parameters,
-    /// then of every epoch (empty otherwise, and for a reused step).
+    /// ([`crate::SystemConfig::select_on_local_cca`]) or on the angle columns' validation loss
+    /// ([`crate::SystemConfig::select_on_angle_loss`], recorded as minus the loss): the score
+    /// of the initial parameters, then of every epoch (empty otherwise, and for a reused
+    /// step).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub valid_scores: Vec<f64>,
 }
@@ -68,8 +70,9 @@ pub struct InversionSummary {
 }
 
 /// How a BLSTM speaker net runs over whole recordings, and the validation losses that chose it
-/// (with [`crate::SystemConfig::select_on_local_cca`], the validation local CCA chose it: the
-/// losses are recorded all the same).
+/// (with [`crate::SystemConfig::select_on_local_cca`] the validation local CCA chose it, with
+/// [`crate::SystemConfig::select_on_angle_loss`] the angle columns' loss: the losses are
+/// recorded all the same).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct InferenceChoice {
     /// The inference kept.

@@ -344,6 +344,43 @@ impl Monitor for NetMonitor<'_, '_> {
     }
 }
 
+/// Minus the validation loss of the three angle columns (pitch, yaw, roll): the per-frame
+/// squared error summed over them, averaged over all validation frames, between the
+/// predictions and the targets of `valid` (one pair per recording, normalised output space).
+fn angle_score(preds: &[Array2<f64>], valid: &[(Array2<f32>, Array2<f32>)]) -> Result<f64> {
+    if preds.len() != valid.len() {
+        return Err(SystemError::Input(format!(
+            "{} predictions for {} validation recordings",
+            preds.len(),
+            valid.len()
+        )));
+    }
+    let (mut sum, mut frames) = (0.0, 0usize);
+    for (k, (p, (_, y))) in preds.iter().zip(valid).enumerate() {
+        let cols = 3.min(y.ncols());
+        if p.dim() != y.dim() {
+            return Err(SystemError::Input(format!(
+                "validation recording {k}: predictions of {:?} for targets of {:?}",
+                p.dim(),
+                y.dim()
+            )));
+        }
+        for (pr, yr) in p.rows().into_iter().zip(y.rows()) {
+            for c in 0..cols {
+                let d = pr[c] - f64::from(yr[c]);
+                sum += d * d;
+            }
+        }
+        frames += y.nrows();
+    }
+    if frames == 0 {
+        return Err(SystemError::Input(
+            "no validation frames to score the angle loss on".into(),
+        ));
+    }
+    Ok(-sum / frames as f64)
+}
+
 fn f32_pair(x: &Track, y: &Track) -> (Array2<f32>, Array2<f32>) {
     (to_f32(x.data()), to_f32(y.data()))
 }
@@ -1111,6 +1148,9 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
             if cfg.select_on_local_cca {
                 kh.text("select-on-local-cca: epoch and inference by the post-processed score");
             }
+            if cfg.select_on_angle_loss {
+                kh.text("select-on-angle-loss: epoch and inference by the angle columns' loss");
+            }
             let key = kh.finish(&format!("{system}/{spk}"));
             let (stored, t0) = steps.begin(hooks, &key.name, Some(&key));
             let inputs = |rs: &[&Rec<'_>]| -> Result<Vec<Track>> {
@@ -1202,7 +1242,17 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
                 }
                 Ok(sum / preds.len().max(1) as f64)
             };
-            let scorer: Option<Scorer<'_>> = cfg.select_on_local_cca.then_some(&local_cca);
+            // Early stopping on the angle columns' validation loss, when asked for: minus the
+            // per-frame squared error summed over pitch, yaw and roll, averaged over the
+            // validation frames (the training loss's convention, on three of its columns).
+            let angle_loss = |preds: &[Array2<f64>]| -> Result<f64> { angle_score(preds, &va) };
+            let scorer: Option<Scorer<'_>> = if cfg.select_on_local_cca {
+                Some(&local_cca)
+            } else if cfg.select_on_angle_loss {
+                Some(&angle_loss)
+            } else {
+                None
+            };
             let (net, summary, choice) = fit_net(
                 hooks,
                 &key,

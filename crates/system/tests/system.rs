@@ -1232,3 +1232,57 @@ fn stored_speaker_steps_are_reused_across_settings_they_do_not_read() {
     let (dnn, blstm, _) = run_stored(&e, &mut store);
     assert!(!dnn && !blstm, "dnn reused {dnn}, dnn-blstm reused {blstm}");
 }
+
+#[test]
+fn early_stopping_on_the_angle_loss_keeps_the_epoch_with_the_best_angles() {
+    // With `select_on_angle_loss` the kept epoch is the one whose validation loss over the
+    // three angle columns is lowest, and that loss is the one the diagnostics measure per
+    // column on the kept net.
+    let mut cfg = tiny_config();
+    cfg.select_on_angle_loss = true;
+    cfg.train.schedule.max_epochs = 4;
+    cfg.train.patience = Some(2);
+    cfg.blstm_inference = hms_system::BlstmInference::Whole;
+    cfg.check().unwrap();
+    let exp = run_experiment(
+        &ExperimentInput {
+            corpus: &world().corpus,
+            corpus_name: "tiny",
+            manifest_sha256: None,
+            systems: &[System::Dnn, System::DnnBlstm],
+            config: &cfg,
+            comparisons: false,
+            diagnose: true,
+        },
+        &mut NoHooks,
+    )
+    .unwrap();
+    for s in [System::Dnn, System::DnnBlstm] {
+        for spk in &exp.results.system(s).unwrap().speakers {
+            let net = spk.net.as_ref().unwrap();
+            let scores = &net.valid_scores;
+            assert_eq!(scores.len(), net.report.epochs.len() + 1, "{s}");
+            let kept = scores[net.report.best_epoch];
+            assert!(scores.iter().all(|&v| v <= kept), "{s}: {scores:?}");
+            let columns = &spk.diagnostics.as_ref().unwrap().valid_column_loss;
+            assert_eq!(columns.len(), 9, "{s}");
+            let angles: f64 = columns[..3].iter().sum();
+            assert!(
+                (kept + angles).abs() < 1e-6 * angles,
+                "{s}: kept score {kept}, angle loss {angles}"
+            );
+            // The loss over all columns is the larger figure (the deltas add to it).
+            let total: f64 = columns.iter().sum();
+            assert!(total > angles + 1e-3, "{s}: {total} vs {angles}");
+        }
+    }
+    // One figure at a time; the setting is left out of the serialised form when off.
+    let mut both = cfg.clone();
+    both.select_on_local_cca = true;
+    let e = both.check().unwrap_err().to_string();
+    assert!(e.contains("select_on_angle_loss"), "{e}");
+    let back: SystemConfig = serde_json::from_str(&serde_json::to_string(&cfg).unwrap()).unwrap();
+    assert!(back.select_on_angle_loss);
+    let json = serde_json::to_string(&tiny_config()).unwrap();
+    assert!(!json.contains("select_on_angle_loss"), "{json}");
+}
