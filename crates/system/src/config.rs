@@ -198,8 +198,10 @@ pub struct SystemConfig {
     pub select_on_local_cca: bool,
     /// Whether the speaker networks' early stopping watches the validation loss of the three
     /// angle columns alone (pitch, yaw, roll: the per-frame squared error summed over them,
-    /// averaged over the validation frames, in the networks' normalised output space) instead
-    /// of the loss over all outputs. The delta columns are in the training loss either way.
+    /// averaged over the validation frames, in the networks' normalised output space; the
+    /// paper's loss convention whatever `train.loss` is) instead of the loss over all
+    /// outputs. The delta columns stay in the training loss (unless
+    /// [`SystemConfig::angle_targets`], with which the two figures are the same).
     /// The BLSTM inference is chosen by the same figure. `false` (the paper's). Not with
     /// [`SystemConfig::select_on_local_cca`]. Left out of the serialised form when `false`.
     pub select_on_angle_loss: bool,
@@ -434,9 +436,10 @@ impl SystemConfig {
     /// the step depends on. A `dnn` net is then reused across runs that differ in a BLSTM-only
     /// setting (`recurrent_train`, `forget_bias`, `cells`, ...), a system without the
     /// bottleneck across bottleneck settings, and every system across the recipe's name
-    /// (`--recipe best` and the same settings given by hand). For a BLSTM system with its own
-    /// recipe, `train` keeps only what it still reads there: the seed (initialisation), the
-    /// window and the loss (which [`SystemConfig::check`] makes `recurrent_train`'s).
+    /// (`--recipe best` and the same settings given by hand). For a BLSTM system its own
+    /// recipe takes the place of `train`, of which it still reads only the seed
+    /// (initialisation), the window and the loss, all three made `recurrent_train`'s by
+    /// [`SystemConfig::check`]; so `recurrent_train: Some(train)` and `None` give one key.
     pub(crate) fn speaker_step_view(&self, system: System) -> SystemConfig {
         let paper = SystemConfig::paper();
         let mut v = self.clone();
@@ -446,7 +449,8 @@ impl SystemConfig {
         }
         if system.is_recurrent() {
             v.dnn_layers = paper.dnn_layers;
-            if let Some(r) = v.recurrent_train {
+            // `recurrent_train: Some(train)` trains as `None` does: one key for both.
+            if let Some(r) = v.recurrent_train.take() {
                 v.train = TrainConfig {
                     seed: self.train.seed,
                     ..r

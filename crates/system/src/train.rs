@@ -357,8 +357,8 @@ fn angle_score(preds: &[Array2<f64>], valid: &[(Array2<f32>, Array2<f32>)]) -> R
     }
     let (mut sum, mut frames) = (0.0, 0usize);
     for (k, (p, (_, y))) in preds.iter().zip(valid).enumerate() {
-        let cols = 3.min(y.ncols());
-        if p.dim() != y.dim() {
+        let cols = 3;
+        if p.dim() != y.dim() || y.ncols() < cols {
             return Err(SystemError::Input(format!(
                 "validation recording {k}: predictions of {:?} for targets of {:?}",
                 p.dim(),
@@ -1244,7 +1244,7 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
             };
             // Early stopping on the angle columns' validation loss, when asked for: minus the
             // per-frame squared error summed over pitch, yaw and roll, averaged over the
-            // validation frames (the training loss's convention, on three of its columns).
+            // validation frames (the paper's loss convention, on three of its columns).
             let angle_loss = |preds: &[Array2<f64>]| -> Result<f64> { angle_score(preds, &va) };
             let scorer: Option<Scorer<'_>> = if cfg.select_on_local_cca {
                 Some(&local_cca)

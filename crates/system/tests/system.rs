@@ -1226,6 +1226,11 @@ fn stored_speaker_steps_are_reused_across_settings_they_do_not_read() {
     d.train.schedule.lr *= 3.0;
     let (dnn, blstm, _) = run_stored(&d, &mut store);
     assert!(!dnn && blstm, "dnn reused {dnn}, dnn-blstm reused {blstm}");
+    // A BLSTM recipe equal to the frame-wise one trains as no BLSTM recipe does.
+    let mut same = c.clone();
+    same.recurrent_train = Some(same.train);
+    let (dnn, blstm, _) = run_stored(&same, &mut store);
+    assert!(dnn && blstm, "dnn reused {dnn}, dnn-blstm reused {blstm}");
     // The seed is read by both.
     let mut e = b.clone();
     e.set_seed(99);
