@@ -69,6 +69,11 @@ pub(crate) struct Args {
     /// Early-stopping patience in epochs.
     #[arg(long)]
     patience: Option<usize>,
+    /// What every network keeps: `best` (its best-validated epoch, with early stopping; the
+    /// paper's) or `last` (the last of its --epochs epochs: a fixed schedule, no early
+    /// stopping, validation still measured and reported).
+    #[arg(long, value_parser = ["best", "last"])]
+    keep: Option<String>,
     /// Speaker networks learn the residual of the +-1 s linear map (the baseline's ridge map,
     /// fitted per speaker on the training recordings), which is added to their outputs and
     /// saved with the model: `on` or `off` (the recipe's; the paper's is off).
@@ -201,6 +206,9 @@ fn config(args: &Args, has_ema: bool) -> Result<SystemConfig> {
     };
     cfg.set_seed(args.seed);
     let base = cfg.clone();
+    if let (Some("last"), Some(p)) = (args.keep.as_deref(), args.patience) {
+        bail!("--keep last runs every epoch of --epochs: it takes no --patience (got {p})");
+    }
     if args.epochs == Some(0) {
         bail!("--epochs 0 trains nothing; the untrained controls are scored in every run (use --epochs 1 or more)");
     }
@@ -236,6 +244,10 @@ fn config(args: &Args, has_ema: bool) -> Result<SystemConfig> {
         }
         if let Some(b) = args.batch_windows {
             t.batch_windows = b;
+        }
+        if args.keep.as_deref() == Some("last") {
+            t.keep_last = true;
+            t.patience = None;
         }
     }
     // The BLSTM-only settings go into the recurrent recipe, made from the frame-wise one if

@@ -227,6 +227,13 @@ pub struct TrainConfig {
     /// and leaves the JSON as before.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub weight_average: Option<f64>,
+    /// Keep the parameters of the last epoch (the average, with [`TrainConfig::weight_average`])
+    /// instead of the best-validated ones: training for a fixed number of epochs, as when the
+    /// number was chosen beforehand. Needs `patience: None`. The validation loss (and score)
+    /// is still measured and reported after every epoch. `false`, the paper's, keeps the best
+    /// epoch and leaves the JSON as before.
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub keep_last: bool,
     /// Seed of the shuffling.
     pub seed: u64,
 }
@@ -246,6 +253,7 @@ impl Default for TrainConfig {
             grad_norms: false,
             input_noise: 0.0,
             weight_average: None,
+            keep_last: false,
             seed: 1,
         }
     }
@@ -253,6 +261,10 @@ impl Default for TrainConfig {
 
 fn is_zero(v: &f64) -> bool {
     *v == 0.0
+}
+
+fn is_false(v: &bool) -> bool {
+    !*v
 }
 
 /// Adds `sd` times standard normal noise (Box-Muller) to every value of `x`.
@@ -326,6 +338,13 @@ impl TrainConfig {
         }
         if self.patience == Some(0) {
             return bad("patience", "0".into(), "must be >= 1 (or none)");
+        }
+        if let (true, Some(p)) = (self.keep_last, self.patience) {
+            return bad(
+                "patience",
+                p.to_string(),
+                "must be none with keep_last (a fixed number of epochs, the last one kept)",
+            );
         }
         if let Some(d) = self.weight_average {
             if !(d > 0.0 && d < 1.0) {
@@ -1146,8 +1165,11 @@ pub fn train_monitored<'a, F: Float>(
         };
         monitor.on_epoch(&rep);
         reports.push(rep);
-        // A scoring monitor decides alone (a missing or non-finite score is never better).
-        let better = if monitor.scores() {
+        // A scoring monitor decides alone (a missing or non-finite score is never better);
+        // with `keep_last` every epoch replaces the one before.
+        let better = if cfg.keep_last {
+            true
+        } else if monitor.scores() {
             let s = valid_score.unwrap_or(f64::NAN);
             let b = best_score.unwrap_or(f64::NAN);
             s.is_finite() && (!b.is_finite() || s > b)
