@@ -230,6 +230,26 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
             n.gflops()
         );
     }
+    // One training length for all speakers of a system, chosen on their validation
+    // recordings pooled (docs/RESULTS.md, "A common epoch").
+    let common: Vec<String> = r
+        .systems
+        .iter()
+        .filter_map(|e| {
+            let (epoch, loss) = e.common_epoch()?;
+            Some(format!(
+                "{} epoch {epoch} (mean validation loss {loss:.4})",
+                e.name
+            ))
+        })
+        .collect();
+    if !common.is_empty() {
+        let _ = writeln!(
+            s,
+            "\nThe epoch with the lowest validation loss averaged over the speakers (among the epochs all of them ran): {}. `--epochs E --keep last` keeps every speaker's network there.",
+            common.join("; ")
+        );
+    }
     let diag: Vec<(&str, &hms_system::SpeakerResult)> = r
         .systems
         .iter()

@@ -223,6 +223,38 @@ pub struct Entry {
     pub valid_mean: Option<ScoreSummary>,
 }
 
+impl Entry {
+    /// The epoch that gives the lowest validation loss averaged over the speakers' networks
+    /// (epoch 0: the initial parameters), among the epochs every one of them ran, and that
+    /// mean loss: one training length for all speakers, chosen on their validation
+    /// recordings pooled rather than one recording each. Rerunning with that many epochs and
+    /// `keep_last` ([`hms_nets::TrainConfig::keep_last`], `--keep last`) keeps every
+    /// speaker's network at it (training is deterministic). `None` for an entry without
+    /// networks.
+    pub fn common_epoch(&self) -> Option<(usize, f64)> {
+        let curves: Vec<Vec<f64>> = self
+            .speakers
+            .iter()
+            .map(|s| {
+                let r = &s.net.as_ref()?.report;
+                Some(
+                    std::iter::once(r.initial_valid_loss)
+                        .chain(r.epochs.iter().map(|e| e.valid_loss))
+                        .collect(),
+                )
+            })
+            .collect::<Option<_>>()?;
+        let n = curves.iter().map(Vec::len).min()?;
+        (0..n)
+            .map(|e| {
+                let mean = curves.iter().map(|c| c[e]).sum::<f64>() / curves.len() as f64;
+                (e, mean)
+            })
+            .filter(|(_, m)| m.is_finite())
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+    }
+}
+
 /// The original motion of a test recording, for comparison with the synthesised metrics.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct OriginalMotion {

@@ -1291,3 +1291,74 @@ fn early_stopping_on_the_angle_loss_keeps_the_epoch_with_the_best_angles() {
     let json = serde_json::to_string(&tiny_config()).unwrap();
     assert!(!json.contains("select_on_angle_loss"), "{json}");
 }
+
+#[test]
+fn the_common_epoch_pools_the_speakers_validation_and_a_rerun_keeps_it() {
+    // Hand-made curves: the epochs all speakers ran are 0..=2, their mean losses
+    // 10, 9.25, 8.8, so epoch 2 (the longer curve's epoch 3 is not shared).
+    let exp = &world().exp;
+    let mut e = exp.results.system(System::Dnn).unwrap().clone();
+    assert!(e.speakers.len() >= 2);
+    let curve = |r: &mut hms_nets::TrainReport, losses: &[f64]| {
+        let template = r.epochs[0].clone();
+        r.initial_valid_loss = losses[0];
+        r.epochs = losses[1..]
+            .iter()
+            .enumerate()
+            .map(|(k, &v)| hms_nets::EpochReport {
+                epoch: k + 1,
+                valid_loss: v,
+                ..template.clone()
+            })
+            .collect();
+    };
+    for (k, s) in e.speakers.iter_mut().enumerate() {
+        let r = &mut s.net.as_mut().unwrap().report;
+        match k {
+            0 => curve(r, &[10.0, 9.0, 8.0, 7.0]),
+            _ => curve(r, &[10.0, 9.5, 9.6]),
+        }
+    }
+    let (epoch, mean) = e.common_epoch().unwrap();
+    assert_eq!(epoch, 2);
+    let expect = (8.0 + 9.6 * (e.speakers.len() - 1) as f64) / e.speakers.len() as f64;
+    assert!((mean - expect).abs() < 1e-12, "{mean} vs {expect}");
+    // A baseline has no networks.
+    assert_eq!(exp.results.baselines[0].common_epoch(), None);
+
+    // A run of the common epoch's length that keeps its last epoch retraces every speaker's
+    // curve up to it: the same validation losses, epoch by epoch.
+    let mut cfg = tiny_config();
+    cfg.train.schedule.max_epochs = 4;
+    cfg.train.patience = Some(1);
+    let first = train_on_world(&cfg, &[System::DnnBlstm]);
+    let entry = first.results.system(System::DnnBlstm).unwrap();
+    let (epoch, _) = entry.common_epoch().unwrap();
+    assert!(epoch >= 1, "the tiny nets learn: {epoch}");
+    cfg.train.schedule.max_epochs = epoch;
+    cfg.train.patience = None;
+    cfg.train.keep_last = true;
+    let again = train_on_world(&cfg, &[System::DnnBlstm]);
+    for (a, b) in entry
+        .speakers
+        .iter()
+        .zip(&again.results.system(System::DnnBlstm).unwrap().speakers)
+    {
+        let (ra, rb) = (
+            &a.net.as_ref().unwrap().report,
+            &b.net.as_ref().unwrap().report,
+        );
+        assert_eq!(rb.best_epoch, epoch);
+        for k in 0..epoch {
+            assert_eq!(
+                ra.epochs[k].valid_loss,
+                rb.epochs[k].valid_loss,
+                "epoch {}",
+                k + 1
+            );
+        }
+        if ra.best_epoch == epoch {
+            assert_eq!(a.mean, b.mean);
+        }
+    }
+}
