@@ -69,6 +69,10 @@ pub(crate) struct Args {
     /// Early-stopping patience in epochs.
     #[arg(long)]
     patience: Option<usize>,
+    /// The BLSTM nets alone train for exactly N epochs and keep the last (no early stopping);
+    /// the frame-wise nets and the bottleneck net keep their schedule (and stored steps).
+    #[arg(long)]
+    blstm_fixed_epochs: Option<usize>,
     /// What every network keeps: `best` (its best-validated epoch, with early stopping; the
     /// paper's) or `last` (the last of its --epochs epochs: a fixed schedule, no early
     /// stopping, validation still measured and reported).
@@ -261,6 +265,15 @@ fn config(args: &Args, has_ema: bool) -> Result<SystemConfig> {
     }
     if let Some(d) = args.weight_average {
         cfg.recurrent_train.get_or_insert(train).weight_average = Some(d);
+    }
+    if let Some(n) = args.blstm_fixed_epochs {
+        if n == 0 {
+            bail!("--blstm-fixed-epochs 0 trains nothing (use 1 or more)");
+        }
+        let r = cfg.recurrent_train.get_or_insert(train);
+        r.schedule.max_epochs = n;
+        r.keep_last = true;
+        r.patience = None;
     }
     if args.forget_bias.is_some() {
         cfg.forget_bias = args.forget_bias;
@@ -674,5 +687,50 @@ mod tests {
         );
         let e = parse_systems("lstm").unwrap_err().to_string();
         assert!(e.contains("lstm") && e.contains("dnn-bn"), "{e}");
+    }
+
+    /// `experiment` flags as the command line gives them.
+    fn args(flags: &[&str]) -> Args {
+        use clap::{Args as _, FromArgMatches};
+        let cmd = Args::augment_args(clap::Command::new("experiment"));
+        let m = cmd
+            .try_get_matches_from(std::iter::once("experiment").chain(flags.iter().copied()))
+            .unwrap();
+        Args::from_arg_matches(&m).unwrap()
+    }
+
+    #[test]
+    fn recipe_flags_reach_the_networks_they_name() {
+        let best = config(&args(&["all", "--recipe", "best"]), true).unwrap();
+        // The BLSTM nets alone get the fixed schedule; the frame-wise recipe (and so the
+        // bottleneck net) is untouched.
+        let fixed = config(
+            &args(&["all", "--recipe", "best", "--blstm-fixed-epochs", "4"]),
+            true,
+        )
+        .unwrap();
+        assert_eq!(fixed.train, best.train);
+        let r = fixed.recurrent_train.unwrap();
+        assert_eq!(
+            (r.schedule.max_epochs, r.keep_last, r.patience),
+            (4, true, None)
+        );
+        assert_eq!(
+            r.weight_average,
+            best.recurrent_train.unwrap().weight_average
+        );
+        // `--keep last` is every network's, and refuses a patience.
+        let last = config(&args(&["all", "--epochs", "6", "--keep", "last"]), true).unwrap();
+        assert!(std::iter::once(&last.train)
+            .chain(last.recurrent_train.as_ref())
+            .all(|t| t.keep_last && t.patience.is_none()));
+        let e = config(&args(&["all", "--keep", "last", "--patience", "3"]), true)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("--patience") && e.contains("3"), "{e}");
+        let e = config(&args(&["all", "--blstm-fixed-epochs", "0"]), true)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("--blstm-fixed-epochs 0"), "{e}");
     }
 }
