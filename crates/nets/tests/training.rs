@@ -1143,16 +1143,18 @@ fn keep_last_keeps_the_last_epoch_whatever_validation_says() {
     // the last of 4 epochs is kept, the same as a plain 4-epoch run whose every epoch
     // improves, and the report names the last epoch and its loss.
     use hms_nets::{train_monitored, Monitor};
-    struct Falling(usize);
-    impl Monitor for Falling {
+    /// Scores the k-th validation (0: the initial parameters) as `f(k)`.
+    struct ScoreBy(fn(usize) -> f64, usize);
+    impl Monitor for ScoreBy {
         fn scores(&self) -> bool {
             true
         }
         fn score(&mut self, _p: &[Array2<f64>]) -> Option<f64> {
-            self.0 += 1;
-            Some(if self.0 == 2 { 1.0 } else { 0.0 })
+            self.1 += 1;
+            Some((self.0)(self.1 - 1))
         }
     }
+    let falling = || ScoreBy(|k| if k == 1 { 1.0 } else { 0.0 }, 0);
     let (x, y) = future_copy(8, 200);
     let d = [Sequence {
         x: x.view(),
@@ -1163,31 +1165,21 @@ fn keep_last_keeps_the_last_epoch_whatever_validation_says() {
         let mut tc = cfg(0.01, 4);
         tc.weight_average = average;
         let mut best = Network::<f32>::new(&c, 2).unwrap();
-        let r = train_monitored(&mut best, &d, &d, &tc, &mut Falling(0)).unwrap();
+        let r = train_monitored(&mut best, &d, &d, &tc, &mut falling()).unwrap();
         assert_eq!(r.best_epoch, 1, "{average:?}");
         tc.keep_last = true;
         tc.check().unwrap();
         let mut last = Network::<f32>::new(&c, 2).unwrap();
-        let r = train_monitored(&mut last, &d, &d, &tc, &mut Falling(0)).unwrap();
+        let r = train_monitored(&mut last, &d, &d, &tc, &mut falling()).unwrap();
         assert_eq!((r.best_epoch, r.epochs.len()), (4, 4), "{average:?}");
         assert_eq!(r.best_valid_loss, r.epochs[3].valid_loss);
         let mut plain = Network::<f32>::new(&c, 2).unwrap();
         let mut ptc = tc;
         ptc.keep_last = false;
-        let rp = train_monitored(&mut plain, &d, &d, &ptc, &mut Rising(0)).unwrap();
+        let rp = train_monitored(&mut plain, &d, &d, &ptc, &mut ScoreBy(|k| k as f64, 0)).unwrap();
         assert_eq!(rp.best_epoch, 4);
         assert_eq!(last, plain, "{average:?}");
         assert_ne!(last, best, "{average:?}");
-    }
-    struct Rising(usize);
-    impl Monitor for Rising {
-        fn scores(&self) -> bool {
-            true
-        }
-        fn score(&mut self, _p: &[Array2<f64>]) -> Option<f64> {
-            self.0 += 1;
-            Some(self.0 as f64)
-        }
     }
     // With a patience the setting is refused, naming the field; off, it is not in the JSON.
     let mut bad = cfg(0.01, 4);

@@ -252,6 +252,16 @@ fn bundles_round_trip_and_refuse_damage() {
 /// `systems` trained on the tiny world's corpus with `cfg`, without controls, baselines or
 /// diagnostics.
 fn train_on_world(cfg: &SystemConfig, systems: &[System]) -> Experiment {
+    run_on_world(cfg, systems, false, &mut NoHooks)
+}
+
+/// `train_on_world` with the diagnostics switch and the hooks given.
+fn run_on_world(
+    cfg: &SystemConfig,
+    systems: &[System],
+    diagnose: bool,
+    hooks: &mut dyn hms_system::Hooks,
+) -> Experiment {
     run_experiment(
         &ExperimentInput {
             corpus: &world().corpus,
@@ -260,9 +270,9 @@ fn train_on_world(cfg: &SystemConfig, systems: &[System]) -> Experiment {
             systems,
             config: cfg,
             comparisons: false,
-            diagnose: false,
+            diagnose,
         },
-        &mut NoHooks,
+        hooks,
     )
     .unwrap()
 }
@@ -1157,19 +1167,7 @@ impl hms_system::Hooks for MemoryStore {
 /// (`dnn/`, `dnn-blstm/`), whether every one of its steps was reused, and the run.
 fn run_stored(cfg: &SystemConfig, store: &mut MemoryStore) -> (bool, bool, Experiment) {
     store.reused.clear();
-    let exp = run_experiment(
-        &ExperimentInput {
-            corpus: &world().corpus,
-            corpus_name: "tiny",
-            manifest_sha256: None,
-            systems: &[System::Dnn, System::DnnBlstm],
-            config: cfg,
-            comparisons: false,
-            diagnose: false,
-        },
-        store,
-    )
-    .unwrap();
+    let exp = run_on_world(cfg, &[System::Dnn, System::DnnBlstm], false, store);
     let all = |prefix: &str| {
         let of: Vec<bool> = store
             .reused
@@ -1249,19 +1247,7 @@ fn early_stopping_on_the_angle_loss_keeps_the_epoch_with_the_best_angles() {
     cfg.train.patience = Some(2);
     cfg.blstm_inference = hms_system::BlstmInference::Whole;
     cfg.check().unwrap();
-    let exp = run_experiment(
-        &ExperimentInput {
-            corpus: &world().corpus,
-            corpus_name: "tiny",
-            manifest_sha256: None,
-            systems: &[System::Dnn, System::DnnBlstm],
-            config: &cfg,
-            comparisons: false,
-            diagnose: true,
-        },
-        &mut NoHooks,
-    )
-    .unwrap();
+    let exp = run_on_world(&cfg, &[System::Dnn, System::DnnBlstm], true, &mut NoHooks);
     for s in [System::Dnn, System::DnnBlstm] {
         for spk in &exp.results.system(s).unwrap().speakers {
             let net = spk.net.as_ref().unwrap();
