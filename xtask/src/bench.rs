@@ -26,9 +26,10 @@ pub(crate) struct Args {
     /// `nets`: timed training epochs per network (the median is reported, and the best).
     #[arg(long, default_value_t = 3)]
     repeats: usize,
-    /// Only these networks (dnn, bndnn, dnnbn2, blstm, blstm-w1); all by default. `blstm`
-    /// trains on 16 windows of 300 frames per update (as `bench_torch.py` does by default),
-    /// `blstm-w1` on one window per update (the paper's recipe).
+    /// Only these networks (dnn, bndnn, dnnbn2, blstm, blstm-w1, blstm-best); all by default.
+    /// `blstm` trains on 16 windows of 300 frames per update (as `bench_torch.py` does by
+    /// default), `blstm-w1` on one window per update (the paper's recipe), `blstm-best` on one
+    /// window per update with `--recipe best`'s BLSTM recipe (Adam, clipping, averaging).
     #[arg(long, value_delimiter = ',')]
     only: Vec<String>,
     /// PyTorch figures measured side by side on this machine: the JSON lines that
@@ -325,6 +326,9 @@ struct NetCase {
     cfg: NetConfig,
     /// Windows per update (recurrent nets), 0 for frame nets.
     windows: usize,
+    /// Trained with `--recipe best`'s BLSTM recipe (Adam, gradient clipping, Polyak
+    /// averaging) instead of the paper's SGD with momentum.
+    best: bool,
 }
 
 /// `bench nets`.
@@ -335,31 +339,44 @@ fn run_nets(args: &Args) -> Result<()> {
             name: "dnn",
             cfg: NetConfig::dnn(572, &[768; 3], 9)?,
             windows: 0,
+            best: false,
         },
         NetCase {
             name: "bndnn",
             cfg: NetConfig::bottleneck(572, 768, 4, 16, 2, 9)?,
             windows: 0,
+            best: false,
         },
         NetCase {
             name: "dnnbn2",
             cfg: NetConfig::dnn(708, &[768; 3], 9)?,
             windows: 0,
+            best: false,
         },
         NetCase {
             name: "blstm",
             cfg: NetConfig::dnn_blstm(52, &[768; 2], 256, 9)?,
             windows: 16,
+            best: false,
         },
         NetCase {
             name: "blstm-w1",
             cfg: NetConfig::dnn_blstm(52, &[768; 2], 256, 9)?,
             windows: 1,
+            best: false,
+        },
+        NetCase {
+            name: "blstm-best",
+            cfg: NetConfig::dnn_blstm(52, &[768; 2], 256, 9)?,
+            windows: 1,
+            best: true,
         },
     ];
     for o in &args.only {
         if !cases.iter().any(|c| c.name == o) {
-            bail!("unknown network {o:?}; available: dnn, bndnn, dnnbn2, blstm, blstm-w1");
+            bail!(
+                "unknown network {o:?}; available: dnn, bndnn, dnnbn2, blstm, blstm-w1, blstm-best"
+            );
         }
     }
     println!(
@@ -423,14 +440,21 @@ fn run_nets(args: &Args) -> Result<()> {
             y: y1.slice(ndarray::s![..600, ..]),
         }];
         let mut net = Network::<f32>::new(cfg, 1)?;
+        let base = if case.best {
+            hms_system::SystemConfig::best()
+                .recurrent_train
+                .unwrap_or_default()
+        } else {
+            TrainConfig::default()
+        };
         let tc = TrainConfig {
             schedule: Schedule {
                 max_epochs: args.repeats.max(1) + 1,
-                ..Schedule::default()
+                ..base.schedule
             },
             batch_windows: case.windows.max(1),
             patience: None,
-            ..TrainConfig::default()
+            ..base
         };
         let mut secs = Vec::new();
         let (res, load) =
@@ -442,8 +466,11 @@ fn run_nets(args: &Args) -> Result<()> {
         let best = 48_000.0 / timed.iter().copied().fold(f64::INFINITY, f64::min);
         let gflops = cfg.train_flops_per_frame() * fps / 1e9;
         let t = torch.as_ref().and_then(|list| {
-            list.iter()
-                .find(|t| t.net == case.name.trim_end_matches("-w1") && t.windows == case.windows)
+            list.iter().find(|t| {
+                !case.best
+                    && t.net == case.name.trim_end_matches("-w1")
+                    && t.windows == case.windows
+            })
         });
         // Inference: frame nets over 48,000 frames (chunks of 4,096, as PyTorch's batch 4096);
         // BLSTM nets over one 24,000-frame recording as one sequence.

@@ -483,23 +483,7 @@ pub fn sgd_step<F: Float>(
     lr: F,
     mu: F,
 ) {
-    use rayon::prelude::*;
-    for ((p, g), v) in net
-        .tensors_mut()
-        .into_iter()
-        .zip(grads.tensors())
-        .zip(velocity.tensors_mut())
-    {
-        p.par_chunks_mut(crate::float::PAR_CHUNK)
-            .zip(g.par_chunks(crate::float::PAR_CHUNK))
-            .zip(v.par_chunks_mut(crate::float::PAR_CHUNK))
-            .for_each(|((p, g), v)| {
-                for ((pi, &gi), vi) in p.iter_mut().zip(g).zip(v.iter_mut()) {
-                    *vi = mu * *vi + gi;
-                    *pi -= lr * *vi;
-                }
-            });
-    }
+    update(net, grads, Rule::sgd(velocity, lr, mu), None, None);
 }
 
 /// One Adam step (bias corrected; `step` is 1-based), in parallel over parameter chunks:
@@ -514,35 +498,173 @@ pub fn adam_step<F: Float>(
     (beta1, beta2, eps): (f64, f64, f64),
     step: u64,
 ) {
+    update(
+        net,
+        grads,
+        Rule::adam(m1, m2, lr, (beta1, beta2, eps), step),
+        None,
+        None,
+    );
+}
+
+/// The optimiser's rule for [`update`]: its state (SGD's velocity; Adam's two moments) and
+/// its constants.
+struct Rule<'a, F: Float> {
+    s1: &'a mut Network<F>,
+    s2: Option<&'a mut Network<F>>,
+    consts: Consts<F>,
+}
+
+/// The constants of a [`Rule`].
+#[derive(Clone, Copy)]
+enum Consts<F> {
+    /// `v <- mu v + g; p <- p - lr v`.
+    Sgd { lr: F, mu: F },
+    /// Adam with its bias corrections folded into `step_size` and `inv_c2`.
+    Adam {
+        b1: F,
+        b2: F,
+        one_b1: F,
+        one_b2: F,
+        step_size: F,
+        inv_c2: F,
+        eps: F,
+    },
+}
+
+impl<'a, F: Float> Rule<'a, F> {
+    fn sgd(velocity: &'a mut Network<F>, lr: F, mu: F) -> Self {
+        Rule {
+            s1: velocity,
+            s2: None,
+            consts: Consts::Sgd { lr, mu },
+        }
+    }
+
+    fn adam(
+        m1: &'a mut Network<F>,
+        m2: &'a mut Network<F>,
+        lr: f64,
+        (beta1, beta2, eps): (f64, f64, f64),
+        step: u64,
+    ) -> Self {
+        let t = step.min(1 << 30) as i32;
+        let c1 = 1.0 - beta1.powi(t);
+        let c2 = 1.0 - beta2.powi(t);
+        Rule {
+            s1: m1,
+            s2: Some(m2),
+            consts: Consts::Adam {
+                b1: F::of(beta1),
+                b2: F::of(beta2),
+                one_b1: F::of(1.0 - beta1),
+                one_b2: F::of(1.0 - beta2),
+                step_size: F::of(lr / c1),
+                inv_c2: F::of(1.0 / c2),
+                eps: F::of(eps),
+            },
+        }
+    }
+}
+
+/// One block of every array an update touches, at the same offsets.
+struct Block<'a, F> {
+    p: &'a mut [F],
+    g: &'a [F],
+    s1: &'a mut [F],
+    /// Adam's second moment; empty for SGD.
+    s2: &'a mut [F],
+    avg: Option<&'a mut [F]>,
+}
+
+/// One optimiser update in a single pass over the parameters, in parallel over blocks of
+/// [`crate::float::PAR_CHUNK`]: each gradient element is first multiplied by `scale` (the
+/// clipping factor, if any), the rule moves the parameter, and the Polyak average
+/// `avg <- d avg + (1 - d) p` takes the block's new parameters while they are in cache. The
+/// same arithmetic, in the same order, as scaling the gradients, stepping and averaging in
+/// three passes, so the weights are identical to the bit; but the optimiser's state, the
+/// parameters and their average are each read and written once per update instead of up to
+/// three times (with Adam, clipping and averaging the update streams 9 arrays, not 13).
+fn update<F: Float>(
+    net: &mut Network<F>,
+    grads: &Network<F>,
+    rule: Rule<'_, F>,
+    scale: Option<F>,
+    average: Option<(&mut Network<F>, f64)>,
+) {
     use rayon::prelude::*;
-    let t = step.min(1 << 30) as i32;
-    let c1 = 1.0 - beta1.powi(t);
-    let c2 = 1.0 - beta2.powi(t);
-    let (b1, b2) = (F::of(beta1), F::of(beta2));
-    let (one_b1, one_b2) = (F::of(1.0 - beta1), F::of(1.0 - beta2));
-    let step_size = F::of(lr / c1);
-    let inv_c2 = F::of(1.0 / c2);
-    let eps = F::of(eps);
     const C: usize = crate::float::PAR_CHUNK;
-    for (((p, g), a), b) in net
+    let (d, one_d) = average.as_ref().map_or((F::zero(), F::zero()), |(_, d)| {
+        (F::of(*d), F::of(1.0 - *d))
+    });
+    // Per tensor, the optional arrays as options, taken one by one below.
+    fn opt<F: Float>(n: Option<&mut Network<F>>) -> Vec<Option<&mut [F]>> {
+        n.map_or_else(Vec::new, |n| {
+            n.tensors_mut().into_iter().map(Some).collect()
+        })
+    }
+    let mut avg = opt(average.map(|(a, _)| a));
+    let mut s2 = opt(rule.s2);
+    let consts = rule.consts;
+    let mut blocks: Vec<Block<'_, F>> = Vec::new();
+    for (i, ((p, g), s1)) in net
         .tensors_mut()
         .into_iter()
         .zip(grads.tensors())
-        .zip(m1.tensors_mut())
-        .zip(m2.tensors_mut())
+        .zip(rule.s1.tensors_mut())
+        .enumerate()
     {
-        p.par_chunks_mut(C)
-            .zip(g.par_chunks(C))
-            .zip(a.par_chunks_mut(C))
-            .zip(b.par_chunks_mut(C))
-            .for_each(|(((p, g), a), b)| {
-                for (((pi, &gi), ai), bi) in p.iter_mut().zip(g).zip(a.iter_mut()).zip(b) {
+        let mut s2c = s2
+            .get_mut(i)
+            .and_then(Option::take)
+            .map(|t| t.chunks_mut(C));
+        let mut avgc = avg
+            .get_mut(i)
+            .and_then(Option::take)
+            .map(|t| t.chunks_mut(C));
+        for ((p, g), s1) in p.chunks_mut(C).zip(g.chunks(C)).zip(s1.chunks_mut(C)) {
+            blocks.push(Block {
+                p,
+                g,
+                s1,
+                s2: s2c.as_mut().and_then(Iterator::next).unwrap_or(&mut []),
+                avg: avgc.as_mut().and_then(Iterator::next),
+            });
+        }
+    }
+    blocks.into_par_iter().for_each(|b| {
+        let Block { p, g, s1, s2, avg } = b;
+        let grad = |gi: F| scale.map_or(gi, |k| gi * k);
+        match consts {
+            Consts::Adam {
+                b1,
+                b2,
+                one_b1,
+                one_b2,
+                step_size,
+                inv_c2,
+                eps,
+            } => {
+                for (((pi, &gi), ai), bi) in p.iter_mut().zip(g).zip(s1.iter_mut()).zip(s2) {
+                    let gi = grad(gi);
                     *ai = b1 * *ai + one_b1 * gi;
                     *bi = b2 * *bi + one_b2 * gi * gi;
                     *pi -= step_size * *ai / ((*bi * inv_c2).sqrt() + eps);
                 }
-            });
-    }
+            }
+            Consts::Sgd { lr, mu } => {
+                for ((pi, &gi), vi) in p.iter_mut().zip(g).zip(s1.iter_mut()) {
+                    *vi = mu * *vi + grad(gi);
+                    *pi -= lr * *vi;
+                }
+            }
+        }
+        if let Some(a) = avg {
+            for (ai, &pi) in a.iter_mut().zip(p.iter()) {
+                *ai = d * *ai + one_d * pi;
+            }
+        }
+    });
 }
 
 /// The L2 norm of every gradient tensor together.
@@ -580,7 +702,8 @@ fn layer_norms<F: Float>(grads: &Network<F>) -> Vec<f64> {
         .collect()
 }
 
-/// Multiplies every gradient by `k`.
+/// Multiplies every gradient by `k` (the reference the one-pass update is checked against).
+#[cfg(test)]
 fn scale_grads<F: Float>(grads: &mut Network<F>, k: f64) {
     let k = F::of(k);
     for t in grads.tensors_mut() {
@@ -1109,27 +1232,27 @@ pub fn train_monitored<'a, F: Float>(
                         *s += v;
                     }
                 }
+                // Clipping, the optimiser's step and the Polyak average in one pass.
+                let mut scale = None;
                 if let Some(c) = cfg.clip_norm {
                     let g = global_norm(&grads);
                     if g > c {
-                        scale_grads(&mut grads, c / g);
+                        scale = Some(F::of(c / g));
                         clipped += 1;
                     }
                 }
-                match (cfg.optimizer, second.as_mut()) {
-                    (Optimizer::Adam { beta1, beta2, eps }, Some(m2)) => adam_step(
-                        net,
-                        &grads,
-                        &mut velocity,
-                        m2,
-                        lr,
-                        (beta1, beta2, eps),
-                        step,
-                    ),
-                    _ => sgd_step(net, &grads, &mut velocity, F::of(lr), F::of(mu)),
-                }
-            }
-            if let (Some(d), Some(avg)) = (cfg.weight_average, average.as_mut()) {
+                let rule = match (cfg.optimizer, second.as_mut()) {
+                    (Optimizer::Adam { beta1, beta2, eps }, Some(m2)) => {
+                        Rule::adam(&mut velocity, m2, lr, (beta1, beta2, eps), step)
+                    }
+                    _ => Rule::sgd(&mut velocity, F::of(lr), F::of(mu)),
+                };
+                let avg = match (cfg.weight_average, average.as_mut()) {
+                    (Some(d), Some(avg)) => Some((avg, average_decay(d, step))),
+                    _ => None,
+                };
+                update(net, &grads, rule, scale, avg);
+            } else if let (Some(d), Some(avg)) = (cfg.weight_average, average.as_mut()) {
                 average_into(avg, net, average_decay(d, step));
             }
             monitor.on_batch(&BatchProgress {
@@ -1216,6 +1339,116 @@ fn validate<F: Float>(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::NetConfig;
+
+    /// The three passes the one-pass update replaced, written out element by element:
+    /// clipping's scaling, the optimiser's step, the Polyak average.
+    #[allow(clippy::too_many_arguments)]
+    fn three_passes(
+        net: &mut Network<f32>,
+        grads: &mut Network<f32>,
+        s1: &mut Network<f32>,
+        s2: &mut Network<f32>,
+        avg: &mut Network<f32>,
+        adam: bool,
+        scale: Option<f64>,
+        d: Option<f64>,
+        step: u64,
+    ) {
+        if let Some(k) = scale {
+            scale_grads(grads, k);
+        }
+        let (lr, mu, (beta1, beta2, eps)) = (0.01f64, 0.9f32, (0.9f64, 0.999f64, 1e-8f64));
+        let t = step as i32;
+        let (c1, c2) = (1.0 - beta1.powi(t), 1.0 - beta2.powi(t));
+        for (((p, g), a), b) in net
+            .tensors_mut()
+            .into_iter()
+            .zip(grads.tensors())
+            .zip(s1.tensors_mut())
+            .zip(s2.tensors_mut())
+        {
+            for (((pi, &gi), ai), bi) in p.iter_mut().zip(g).zip(a.iter_mut()).zip(b) {
+                if adam {
+                    *ai = beta1 as f32 * *ai + (1.0 - beta1) as f32 * gi;
+                    *bi = beta2 as f32 * *bi + (1.0 - beta2) as f32 * gi * gi;
+                    *pi -= (lr / c1) as f32 * *ai / ((*bi * (1.0 / c2) as f32).sqrt() + eps as f32);
+                } else {
+                    *ai = mu * *ai + gi;
+                    *pi -= lr as f32 * *ai;
+                }
+            }
+        }
+        if let Some(d) = d {
+            for (a, p) in avg.tensors_mut().into_iter().zip(net.tensors()) {
+                for (ai, &pi) in a.iter_mut().zip(p) {
+                    *ai = d as f32 * *ai + (1.0 - d) as f32 * pi;
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_one_pass_update_equals_scaling_stepping_and_averaging_in_turn_to_the_bit() {
+        // A BLSTM net has tensors longer and shorter than one parallel block, so blocks of
+        // several tensors and partial blocks are both exercised.
+        let cfg = NetConfig::dnn_blstm(7, &[40], 64, 3).unwrap();
+        assert!(cfg.n_params() > 2 * crate::float::PAR_CHUNK);
+        let fill = |seed: u64, sd: f32| {
+            let mut n = Network::<f32>::new(&cfg, seed).unwrap();
+            let mut rng = StdRng::seed_from_u64(seed);
+            for t in n.tensors_mut() {
+                for v in t.iter_mut() {
+                    *v = sd * (rng.gen::<f32>() - 0.5);
+                }
+            }
+            n
+        };
+        for adam in [false, true] {
+            for scale in [None, Some(0.37)] {
+                for d in [None, Some(0.99)] {
+                    let (mut p1, mut s1a, mut s2a, mut av1) =
+                        (fill(1, 1.0), fill(2, 0.1), fill(3, 0.1), fill(4, 1.0));
+                    for v in s2a.tensors_mut() {
+                        v.iter_mut().for_each(|x| *x = x.abs());
+                    }
+                    let (mut p2, mut s1b, mut s2b, mut av2) =
+                        (p1.clone(), s1a.clone(), s2a.clone(), av1.clone());
+                    for step in 1..=3u64 {
+                        let g = fill(10 + step, 2.0);
+                        let mut g_ref = g.clone();
+                        three_passes(
+                            &mut p1, &mut g_ref, &mut s1a, &mut s2a, &mut av1, adam, scale, d, step,
+                        );
+                        let rule = if adam {
+                            Rule::adam(&mut s1b, &mut s2b, 0.01, (0.9, 0.999, 1e-8), step)
+                        } else {
+                            Rule::sgd(&mut s1b, 0.01, 0.9)
+                        };
+                        let k = scale.map(|k| k as f32);
+                        update(&mut p2, &g, rule, k, d.map(|d| (&mut av2, d)));
+                    }
+                    let bits = |n: &Network<f32>| -> Vec<u32> {
+                        n.tensors()
+                            .iter()
+                            .flat_map(|t| t.iter().map(|v| v.to_bits()))
+                            .collect()
+                    };
+                    let what = format!("adam {adam}, scale {scale:?}, average {d:?}");
+                    assert!(bits(&p1) == bits(&p2), "parameters differ: {what}");
+                    assert!(bits(&s1a) == bits(&s1b), "first state differs: {what}");
+                    if adam {
+                        assert!(bits(&s2a) == bits(&s2b), "second moment differs: {what}");
+                    }
+                    if d.is_some() {
+                        assert!(bits(&av1) == bits(&av2), "average differs: {what}");
+                    }
+                    // The update did move the parameters.
+                    assert!(bits(&p2) != bits(&fill(1, 1.0)), "{what}");
+                }
+            }
+        }
+    }
 
     #[test]
     fn the_input_noise_is_standard_normal_times_its_deviation() {
