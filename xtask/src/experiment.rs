@@ -74,9 +74,12 @@ pub(crate) struct Args {
     #[arg(long)]
     blstm_fixed_epochs: Option<usize>,
     /// What every network keeps: `best` (its best-validated epoch, with early stopping; the
-    /// paper's) or `last` (the last of its --epochs epochs: a fixed schedule, no early
-    /// stopping, validation still measured and reported).
-    #[arg(long, value_parser = ["best", "last"])]
+    /// paper's), `last` (the last of its --epochs epochs: a fixed schedule, no early
+    /// stopping, validation still measured and reported) or `common` (the speaker networks
+    /// of each system all at one epoch: the one with the lowest validation loss averaged
+    /// over the speakers in a first, early-stopped pass, then trained again for that many
+    /// epochs; the bottleneck net keeps its best).
+    #[arg(long, value_parser = ["best", "last", "common"])]
     keep: Option<String>,
     /// Speaker networks learn the residual of the +-1 s linear map (the baseline's ridge map,
     /// fitted per speaker on the training recordings), which is added to their outputs and
@@ -288,6 +291,9 @@ fn config(args: &Args, has_ema: bool) -> Result<SystemConfig> {
         cfg.select_on_local_cca = t == "local-cca";
         cfg.select_on_angle_loss = t == "angle-loss";
     }
+    if let Some(k) = args.keep.as_deref() {
+        cfg.common_epoch = k == "common";
+    }
     if let Some(st) = args.bn_stack_step {
         cfg.bottleneck.stack_step = st;
     }
@@ -309,6 +315,7 @@ fn config(args: &Args, has_ema: bool) -> Result<SystemConfig> {
         || cfg.angle_targets != base.angle_targets
         || cfg.select_on_local_cca != base.select_on_local_cca
         || cfg.select_on_angle_loss != base.select_on_angle_loss
+        || cfg.common_epoch != base.common_epoch
         || cfg.bottleneck != base.bottleneck
     {
         cfg.recipe = hms_system::Recipe::Custom;
@@ -732,5 +739,25 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("--blstm-fixed-epochs 0"), "{e}");
+        // `--keep common` leaves every recipe as it is and sets the two-pass choice; it
+        // refuses a fixed schedule and a second way of choosing the epoch.
+        let common = config(
+            &args(&["all", "--recipe", "best", "--keep", "common"]),
+            true,
+        )
+        .unwrap();
+        assert!(common.common_epoch && !best.common_epoch);
+        assert_eq!(
+            (common.train, common.recurrent_train),
+            (best.train, best.recurrent_train)
+        );
+        assert_eq!(common.recipe, hms_system::Recipe::Custom);
+        for bad in [
+            &["all", "--keep", "common", "--blstm-fixed-epochs", "4"][..],
+            &["all", "--keep", "common", "--select", "local-cca"][..],
+        ] {
+            let e = config(&args(bad), true).unwrap_err().to_string();
+            assert!(e.contains("common_epoch"), "{bad:?}: {e}");
+        }
     }
 }

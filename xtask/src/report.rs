@@ -232,9 +232,28 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
     }
     // One training length for all speakers of a system, chosen on their validation
     // recordings pooled (docs/RESULTS.md, "A common epoch").
+    let kept: Vec<String> = r
+        .systems
+        .iter()
+        .filter_map(|e| {
+            let (epoch, loss) = e.common_epoch_kept?;
+            Some(format!(
+                "{} epoch {epoch} (first-pass mean validation loss {loss:.4})",
+                e.name
+            ))
+        })
+        .collect();
+    if !kept.is_empty() {
+        let _ = writeln!(
+            s,
+            "\nEvery speaker's network trained for and kept at one epoch per system (`--keep common`: the lowest validation loss averaged over the speakers in a first, early-stopped pass): {}.",
+            kept.join("; ")
+        );
+    }
     let common: Vec<String> = r
         .systems
         .iter()
+        .filter(|e| e.common_epoch_kept.is_none())
         .filter_map(|e| {
             let (epoch, loss) = e.common_epoch()?;
             Some(format!(
@@ -246,7 +265,7 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
     if !common.is_empty() {
         let _ = writeln!(
             s,
-            "\nThe epoch with the lowest validation loss averaged over the speakers (among the epochs all of them ran): {}. `--epochs E --keep last` keeps every speaker's network there.",
+            "\nThe epoch with the lowest validation loss averaged over the speakers (among the epochs all of them ran): {}. `--keep common` trains every speaker's network for that many epochs and keeps it there in one run (as `--epochs E --keep last` does).",
             common.join("; ")
         );
     }
@@ -414,6 +433,8 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
             ", speaker nets' early stopping on the validation local CCA"
         } else if c.select_on_angle_loss {
             ", speaker nets' early stopping on the validation loss of the angles"
+        } else if c.common_epoch {
+            ", speaker nets of each system kept at one common epoch (two passes)"
         } else {
             ""
         }

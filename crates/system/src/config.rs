@@ -205,6 +205,17 @@ pub struct SystemConfig {
     /// The BLSTM inference is chosen by the same figure. `false` (the paper's). Not with
     /// [`SystemConfig::select_on_local_cca`]. Left out of the serialised form when `false`.
     pub select_on_angle_loss: bool,
+    /// Whether every speaker network of a system is kept at one common epoch: a first pass
+    /// trains each as configured (early stopping included) and records its validation
+    /// curve; the epoch (1 or more) with the lowest validation loss averaged over the
+    /// speakers, among the epochs all of them ran, is then trained again for every speaker
+    /// with that many epochs, keeping the last ([`SystemConfig::at_common_epoch`]). One
+    /// training length chosen on the speakers' validation recordings pooled instead of one
+    /// recording each. Costs a second training of every speaker network (the first pass's
+    /// steps are a plain run's and are stored as such). `false` (the paper's). Not with
+    /// [`SystemConfig::select_on_local_cca`], [`SystemConfig::select_on_angle_loss`] or a
+    /// recipe that keeps its last epoch. Left out of the serialised form when `false`.
+    pub common_epoch: bool,
     /// Post-processing.
     pub post: PostConfig,
     /// The speech front-end.
@@ -241,6 +252,8 @@ struct RawSystemConfig {
     select_on_local_cca: bool,
     #[serde(default, skip_serializing_if = "is_false")]
     select_on_angle_loss: bool,
+    #[serde(default, skip_serializing_if = "is_false")]
+    common_epoch: bool,
     post: PostConfig,
     frontend: FrontendConfig,
     ema: EmaInput,
@@ -267,6 +280,7 @@ impl TryFrom<RawSystemConfig> for SystemConfig {
             angle_targets: r.angle_targets,
             select_on_local_cca: r.select_on_local_cca,
             select_on_angle_loss: r.select_on_angle_loss,
+            common_epoch: r.common_epoch,
             post: r.post,
             frontend: r.frontend,
             ema: r.ema,
@@ -296,6 +310,7 @@ impl From<SystemConfig> for RawSystemConfig {
             angle_targets: c.angle_targets,
             select_on_local_cca: c.select_on_local_cca,
             select_on_angle_loss: c.select_on_angle_loss,
+            common_epoch: c.common_epoch,
             post: c.post,
             frontend: c.frontend,
             ema: c.ema,
@@ -345,6 +360,7 @@ impl SystemConfig {
             angle_targets: false,
             select_on_local_cca: false,
             select_on_angle_loss: false,
+            common_epoch: false,
             post: PostConfig {
                 rescale: true,
                 smooth_window: 11,
@@ -444,6 +460,8 @@ impl SystemConfig {
         let paper = SystemConfig::paper();
         let mut v = self.clone();
         v.recipe = Recipe::Custom;
+        // A common-epoch run's passes train as a plain run and as a fixed-length one do.
+        v.common_epoch = false;
         if !system.uses_bottleneck() {
             v.bottleneck = paper.bottleneck;
         }
@@ -464,6 +482,31 @@ impl SystemConfig {
             v.blstm_inference = paper.blstm_inference;
         }
         v
+    }
+
+    /// The configuration that trains `system`'s speaker networks for exactly `epochs` epochs,
+    /// keeping the last, without early stopping: the second pass of
+    /// [`SystemConfig::common_epoch`] (which it clears). Only the recipe the system's speaker
+    /// nets read changes (`recurrent_train` for a BLSTM system, made from `train` if unset;
+    /// `train` otherwise), so its stored steps are those of a run given that schedule by hand.
+    pub fn at_common_epoch(&self, system: System, epochs: usize) -> SystemConfig {
+        let mut c = self.clone();
+        c.common_epoch = false;
+        let t = if system.is_recurrent() {
+            let train = c.train;
+            c.recurrent_train.get_or_insert(train)
+        } else {
+            &mut c.train
+        };
+        t.schedule.max_epochs = epochs;
+        t.keep_last = true;
+        t.patience = None;
+        c
+    }
+
+    /// Every training recipe of the configuration (`train`, then `recurrent_train` if set).
+    pub fn trains(&self) -> impl Iterator<Item = &TrainConfig> {
+        std::iter::once(&self.train).chain(self.recurrent_train.as_ref())
     }
 
     /// Every training recipe of the configuration (`train`, then `recurrent_train` if set),
@@ -538,6 +581,24 @@ impl SystemConfig {
                         "must have train's window ({}), loss ({:?}) and seed ({})",
                         self.train.window, self.train.loss, self.train.seed
                     ),
+                ));
+            }
+        }
+        if self.common_epoch {
+            let other = if self.select_on_local_cca {
+                Some("select_on_local_cca")
+            } else if self.select_on_angle_loss {
+                Some("select_on_angle_loss")
+            } else if self.trains().any(|t| t.keep_last) {
+                Some("keep_last (a fixed number of epochs)")
+            } else {
+                None
+            };
+            if let Some(o) = other {
+                return Err(SystemError::config(
+                    "common_epoch",
+                    true,
+                    format!("the common epoch is chosen on the validation loss of a first pass trained with early stopping: {o} is set too"),
                 ));
             }
         }

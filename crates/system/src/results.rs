@@ -221,6 +221,33 @@ pub struct Entry {
     /// Means over the speakers of the validation scores, where every speaker has them.
     #[serde(default)]
     pub valid_mean: Option<ScoreSummary>,
+    /// With [`crate::SystemConfig::common_epoch`]: the epoch every speaker's network was
+    /// trained for and kept at, and the first pass's validation loss averaged over the
+    /// speakers there (the networks' own curves then stop at that epoch).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub common_epoch_kept: Option<(usize, f64)>,
+}
+
+/// The epoch, from `first` on, with the lowest validation loss averaged over `reports`
+/// (epoch 0: the initial parameters), among the epochs every one of them ran, and that mean
+/// loss. `None` without reports or a finite mean.
+pub(crate) fn pooled_epoch(reports: &[&TrainReport], first: usize) -> Option<(usize, f64)> {
+    let curves: Vec<Vec<f64>> = reports
+        .iter()
+        .map(|r| {
+            std::iter::once(r.initial_valid_loss)
+                .chain(r.epochs.iter().map(|e| e.valid_loss))
+                .collect()
+        })
+        .collect();
+    let n = curves.iter().map(Vec::len).min()?;
+    (first..n)
+        .map(|e| {
+            let mean = curves.iter().map(|c| c[e]).sum::<f64>() / curves.len() as f64;
+            (e, mean)
+        })
+        .filter(|(_, m)| m.is_finite())
+        .min_by(|a, b| a.1.total_cmp(&b.1))
 }
 
 impl Entry {
@@ -232,26 +259,12 @@ impl Entry {
     /// speaker's network at it (training is deterministic). `None` for an entry without
     /// networks.
     pub fn common_epoch(&self) -> Option<(usize, f64)> {
-        let curves: Vec<Vec<f64>> = self
+        let reports: Vec<&TrainReport> = self
             .speakers
             .iter()
-            .map(|s| {
-                let r = &s.net.as_ref()?.report;
-                Some(
-                    std::iter::once(r.initial_valid_loss)
-                        .chain(r.epochs.iter().map(|e| e.valid_loss))
-                        .collect(),
-                )
-            })
+            .map(|s| s.net.as_ref().map(|n| &n.report))
             .collect::<Option<_>>()?;
-        let n = curves.iter().map(Vec::len).min()?;
-        (0..n)
-            .map(|e| {
-                let mean = curves.iter().map(|c| c[e]).sum::<f64>() / curves.len() as f64;
-                (e, mean)
-            })
-            .filter(|(_, m)| m.is_finite())
-            .min_by(|a, b| a.1.total_cmp(&b.1))
+        pooled_epoch(&reports, 0)
     }
 }
 

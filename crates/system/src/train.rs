@@ -9,11 +9,11 @@ use crate::config::{EmaInput, SystemConfig, LINEAR_BASE_REACH, LINEAR_BASE_STEP}
 use crate::error::{Result, SystemError};
 use crate::eval::{cca_scores, motion_scores, LinearMap, ScoreSummary};
 use crate::pipeline::{to_f32, Bottleneck, InputPipeline, SpeakerModel};
+use crate::results::{pooled_epoch, LayerStats, LinearLoss, NetDiagnostics, ReachStats};
 use crate::results::{
     CorpusSummary, Entry, EntryKind, InferenceChoice, InversionSummary, NetSummary, OriginalMotion,
     RecordingScores, Results, SpeakerResult, Timings, RESULTS_FORMAT, RESULTS_VERSION,
 };
-use crate::results::{LayerStats, LinearLoss, NetDiagnostics, ReachStats};
 use crate::synth::post_process;
 use crate::system::System;
 use hms_articulatory::{
@@ -625,6 +625,7 @@ fn entry(name: String, kind: EntryKind, speakers: Vec<SpeakerResult>) -> Result<
         mean: ScoreSummary::mean(&means)?,
         valid_mean: valid.map(|v| ScoreSummary::mean(&v)).transpose()?,
         speakers,
+        common_epoch_kept: None,
     })
 }
 
@@ -963,7 +964,7 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
         index: 0,
         of: usize::from(uses_inv)
             + usize::from(uses_bn)
-            + input.systems.len() * speakers.len()
+            + input.systems.len() * speakers.len() * if cfg.common_epoch { 2 } else { 1 }
             + if input.comparisons { speakers.len() } else { 0 },
     };
     let mut training_seconds = 0.0;
@@ -1118,253 +1119,280 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
         let mut untrained = Vec::new();
         let mut models = BTreeMap::new();
         let mut best_epochs = BTreeMap::new();
-        for spk in &speakers {
-            let mut kh = KeyHasher::new("speaker");
-            kh.json(&(system, cfg.speaker_step_view(system), input.diagnose));
-            // Only a system that reads the bottleneck depends on it: a `dnn` net trained in
-            // an `all` run is reused by a `dnn` run.
-            if system.uses_bottleneck() {
-                kh.text(&bn_key_hash);
+        // With `common_epoch` a first pass trains every speaker's net as configured and keeps
+        // only its validation curve; the second trains them all for the epoch those curves
+        // choose together (`SystemConfig::at_common_epoch`). One pass otherwise.
+        let passes = if cfg.common_epoch { 2 } else { 1 };
+        let mut pass_cfg = cfg.clone();
+        let mut first_reports: Vec<TrainReport> = Vec::new();
+        let mut common_kept = None;
+        for pass in 0..passes {
+            if pass == 1 {
+                let reports: Vec<&TrainReport> = first_reports.iter().collect();
+                let (e, loss) = pooled_epoch(&reports, 1).ok_or_else(|| {
+                SystemError::Input(format!(
+                    "{system}: no epoch of the first pass has a finite validation loss averaged over the speakers"
+                ))
+            })?;
+                common_kept = Some((e, loss));
+                pass_cfg = cfg.at_common_epoch(system, e);
             }
-            let (tri, vai, tei) = (
-                pick(Some(spk), Split::Train),
-                pick(Some(spk), Split::Valid),
-                pick(Some(spk), Split::Test),
-            );
-            for r in tri.iter().chain(&vai) {
-                kh.text(&r.hash);
-            }
-            // The map under the network is fitted by code whose settings the configuration
-            // does not hold: they go into the key with it.
-            if cfg.linear_base {
-                kh.json(&(
-                    "linear-base",
-                    LINEAR_BASE_REACH,
-                    LINEAR_BASE_STEP,
-                    crate::eval::RIDGE,
-                ));
-            }
-            // The score that chooses the epoch and the inference is computed by this code.
-            if cfg.select_on_local_cca {
-                kh.text("select-on-local-cca: epoch and inference by the post-processed score");
-            }
-            if cfg.select_on_angle_loss {
-                kh.text("select-on-angle-loss: epoch and inference by the angle columns' loss");
-            }
-            let key = kh.finish(&format!("{system}/{spk}"));
-            let (stored, t0) = steps.begin(hooks, &key.name, Some(&key));
-            let inputs = |rs: &[&Rec<'_>]| -> Result<Vec<Track>> {
-                rs.iter().map(|r| pipeline.inputs(&r.speech)).collect()
-            };
-            let (xtr, xva, xte) = (inputs(&tri)?, inputs(&vai)?, inputs(&tei)?);
-            let xnorm = Normaliser::fit(&xtr.iter().collect::<Vec<_>>())?;
-            // The speaker nets' targets: the 9 head-motion columns, or with `angle_targets`
-            // pitch, yaw and roll alone.
-            let target = |r: &Rec<'_>| -> Result<Track> {
-                Ok(if cfg.angle_targets {
-                    r.r.head.select_indices(&[0, 1, 2])?
-                } else {
-                    r.r.head.clone()
-                })
-            };
-            let (ttr, tva) = (
-                tri.iter().map(|r| target(r)).collect::<Result<Vec<_>>>()?,
-                vai.iter().map(|r| target(r)).collect::<Result<Vec<_>>>()?,
-            );
-            let ynorm = Normaliser::fit(&ttr.iter().collect::<Vec<_>>())?;
-            // The linear map under the network, if any: fitted on this speaker's training
-            // recordings to the network's z-normalised targets; the network learns the rest.
-            let linear = if cfg.linear_base {
-                let heads = ttr
-                    .iter()
-                    .map(|h| Ok(ynorm.apply(h)?.into_data()))
-                    .collect::<Result<Vec<_>>>()?;
-                let pairs: Vec<(&Track, ndarray::ArrayView2<'_, f64>)> = tri
-                    .iter()
-                    .zip(&heads)
-                    .map(|(r, y)| (&r.speech, y.view()))
-                    .collect();
-                Some(LinearMap::fit_targets(
-                    &pairs,
-                    LINEAR_BASE_REACH,
-                    LINEAR_BASE_STEP,
-                )?)
-            } else {
-                None
-            };
-            let prep = |x: &[Track],
-                        rs: &[&Rec<'_>],
-                        ts: &[Track]|
-             -> Result<Vec<(Array2<f32>, Array2<f32>)>> {
-                x.iter()
-                    .zip(rs)
-                    .zip(ts)
-                    .map(|((x, r), t)| {
-                        let mut y = ynorm.apply(t)?.into_data();
-                        if let Some(l) = &linear {
-                            y -= &l.predict(&r.speech)?;
-                        }
-                        Ok((to_f32(xnorm.apply(x)?.data()), to_f32(&y)))
-                    })
-                    .collect()
-            };
-            let (tr, va) = (prep(&xtr, &tri, &ttr)?, prep(&xva, &vai, &tva)?);
-            let layout = cfg.speaker_net(system, pipeline.width(speech_columns.len()))?;
-            let rescaler = train_rescaler(&tri)?;
-            // Early stopping on the validation recordings' local CCA after post-processing,
-            // computed as the report computes it (map added back, de-normalised, rescaled and
-            // smoothed), when the configuration asks for it.
-            let valid_linear = match &linear {
-                Some(l) => vai
-                    .iter()
-                    .map(|r| l.predict(&r.speech))
-                    .collect::<Result<Vec<_>>>()?,
-                None => Vec::new(),
-            };
-            let valid_orig: Vec<Array2<f64>> = vai.iter().map(|r| angles(&r.r.head)).collect();
-            let local_cca = |preds: &[Array2<f64>]| -> Result<f64> {
-                if preds.len() != valid_orig.len() {
-                    return Err(SystemError::Input(format!(
-                        "{} predictions for {} validation recordings",
-                        preds.len(),
-                        valid_orig.len()
-                    )));
+            let cfg = &pass_cfg;
+            for spk in &speakers {
+                let mut kh = KeyHasher::new("speaker");
+                kh.json(&(system, cfg.speaker_step_view(system), input.diagnose));
+                // Only a system that reads the bottleneck depends on it: a `dnn` net trained in
+                // an `all` run is reused by a `dnn` run.
+                if system.uses_bottleneck() {
+                    kh.text(&bn_key_hash);
                 }
-                let mut sum = 0.0;
-                for (k, (p, orig)) in preds.iter().zip(&valid_orig).enumerate() {
-                    let y = match valid_linear.get(k) {
-                        Some(l) => p + l,
-                        None => p.clone(),
-                    };
-                    let raw = ynorm.invert_matrix(y.view())?.slice(s![.., ..3]).to_owned();
-                    let post = post_process(&raw, &rescaler, &cfg.post, 1.0)?;
-                    sum += cca_scores(orig.view(), post.view(), &cfg.local_cca)?.local;
+                let (tri, vai, tei) = (
+                    pick(Some(spk), Split::Train),
+                    pick(Some(spk), Split::Valid),
+                    pick(Some(spk), Split::Test),
+                );
+                for r in tri.iter().chain(&vai) {
+                    kh.text(&r.hash);
                 }
-                Ok(sum / preds.len().max(1) as f64)
-            };
-            // Early stopping on the angle columns' validation loss, when asked for: minus the
-            // per-frame squared error summed over pitch, yaw and roll, averaged over the
-            // validation frames (the paper's loss convention, on three of its columns).
-            let angle_loss = |preds: &[Array2<f64>]| -> Result<f64> { angle_score(preds, &va) };
-            let scorer: Option<Scorer<'_>> = if cfg.select_on_local_cca {
-                Some(&local_cca)
-            } else if cfg.select_on_angle_loss {
-                Some(&angle_loss)
-            } else {
-                None
-            };
-            let (net, summary, choice) = fit_net(
-                hooks,
-                &key,
-                stored,
-                &layout,
-                cfg,
-                &tr,
-                &va,
-                true,
-                input.diagnose,
-                scorer,
-            )?;
-            updates_per_epoch.insert(key.name.clone(), summary.report.updates_per_epoch);
-            if !summary.reused {
-                training_seconds += summary.seconds;
-                training_flops += summary.flops;
-            }
-            best_epochs.insert(spk.clone(), summary.report.best_epoch);
-            let model = SpeakerModel {
-                net,
-                input_norm: xnorm.clone(),
-                output_norm: ynorm.clone(),
-                inference: choice.as_ref().map_or(Inference::Whole, |c| c.chosen),
-                rescaler: rescaler.clone(),
-                linear,
-            };
-            model.check()?;
-            // Test recordings keep their synthesised motion; validation ones only their scores.
-            let score_all = |xs: &[Track], rs: &[&Rec<'_>], keep: &mut Vec<_>| {
-                xs.iter()
-                    .zip(rs)
-                    .map(|(x, r)| {
-                        score(
-                            r,
-                            model.predict(x, &r.speech)?,
-                            &rescaler,
-                            cfg,
-                            system.name(),
-                            keep,
-                        )
-                    })
-                    .collect::<Result<Vec<_>>>()
-            };
-            let test = score_all(&xte, &tei, &mut motion)?;
-            let valid = score_all(&xva, &vai, &mut Vec::new())?;
-            let diagnostics = if input.diagnose {
-                let train_heads: Vec<Array2<f64>> = ttr
-                    .iter()
-                    .map(|h| Ok(ynorm.apply(h)?.into_data()))
-                    .collect::<Result<_>>()?;
-                let valid_heads: Vec<Array2<f64>> = tva
-                    .iter()
-                    .map(|h| Ok(ynorm.apply(h)?.into_data()))
-                    .collect::<Result<_>>()?;
-                Some(diagnose(
-                    &model,
-                    cfg,
-                    (&tr, &va),
-                    (&tri, &vai),
-                    (&train_heads, &valid_heads),
-                )?)
-            } else {
-                None
-            };
-            trained.push(SpeakerResult {
-                speaker: spk.clone(),
-                valid_mean: Some(mean_scores(&valid)?),
-                mean: mean_scores(&test)?,
-                net: Some(summary),
-                inference: choice,
-                diagnostics,
-                test,
-            });
-            if input.comparisons {
-                let control = SpeakerModel {
-                    net: initial_net(&layout, cfg, true)?,
-                    inference: Inference::Whole,
-                    ..model.clone()
+                // The map under the network is fitted by code whose settings the configuration
+                // does not hold: they go into the key with it.
+                if cfg.linear_base {
+                    kh.json(&(
+                        "linear-base",
+                        LINEAR_BASE_REACH,
+                        LINEAR_BASE_STEP,
+                        crate::eval::RIDGE,
+                    ));
+                }
+                // The score that chooses the epoch and the inference is computed by this code.
+                if cfg.select_on_local_cca {
+                    kh.text("select-on-local-cca: epoch and inference by the post-processed score");
+                }
+                if cfg.select_on_angle_loss {
+                    kh.text("select-on-angle-loss: epoch and inference by the angle columns' loss");
+                }
+                let key = kh.finish(&format!("{system}/{spk}"));
+                let (stored, t0) = steps.begin(hooks, &key.name, Some(&key));
+                let inputs = |rs: &[&Rec<'_>]| -> Result<Vec<Track>> {
+                    rs.iter().map(|r| pipeline.inputs(&r.speech)).collect()
                 };
-                let name = format!("{system} (untrained)");
-                let mut test = Vec::new();
-                for (x, r) in xte.iter().zip(&tei) {
-                    test.push(score(
-                        r,
-                        control.predict(x, &r.speech)?,
-                        &rescaler,
-                        cfg,
-                        &name,
-                        &mut motion,
-                    )?);
+                let (xtr, xva, xte) = (inputs(&tri)?, inputs(&vai)?, inputs(&tei)?);
+                let xnorm = Normaliser::fit(&xtr.iter().collect::<Vec<_>>())?;
+                // The speaker nets' targets: the 9 head-motion columns, or with `angle_targets`
+                // pitch, yaw and roll alone.
+                let target = |r: &Rec<'_>| -> Result<Track> {
+                    Ok(if cfg.angle_targets {
+                        r.r.head.select_indices(&[0, 1, 2])?
+                    } else {
+                        r.r.head.clone()
+                    })
+                };
+                let (ttr, tva) = (
+                    tri.iter().map(|r| target(r)).collect::<Result<Vec<_>>>()?,
+                    vai.iter().map(|r| target(r)).collect::<Result<Vec<_>>>()?,
+                );
+                let ynorm = Normaliser::fit(&ttr.iter().collect::<Vec<_>>())?;
+                // The linear map under the network, if any: fitted on this speaker's training
+                // recordings to the network's z-normalised targets; the network learns the rest.
+                let linear = if cfg.linear_base {
+                    let heads = ttr
+                        .iter()
+                        .map(|h| Ok(ynorm.apply(h)?.into_data()))
+                        .collect::<Result<Vec<_>>>()?;
+                    let pairs: Vec<(&Track, ndarray::ArrayView2<'_, f64>)> = tri
+                        .iter()
+                        .zip(&heads)
+                        .map(|(r, y)| (&r.speech, y.view()))
+                        .collect();
+                    Some(LinearMap::fit_targets(
+                        &pairs,
+                        LINEAR_BASE_REACH,
+                        LINEAR_BASE_STEP,
+                    )?)
+                } else {
+                    None
+                };
+                let prep = |x: &[Track],
+                            rs: &[&Rec<'_>],
+                            ts: &[Track]|
+                 -> Result<Vec<(Array2<f32>, Array2<f32>)>> {
+                    x.iter()
+                        .zip(rs)
+                        .zip(ts)
+                        .map(|((x, r), t)| {
+                            let mut y = ynorm.apply(t)?.into_data();
+                            if let Some(l) = &linear {
+                                y -= &l.predict(&r.speech)?;
+                            }
+                            Ok((to_f32(xnorm.apply(x)?.data()), to_f32(&y)))
+                        })
+                        .collect()
+                };
+                let (tr, va) = (prep(&xtr, &tri, &ttr)?, prep(&xva, &vai, &tva)?);
+                let layout = cfg.speaker_net(system, pipeline.width(speech_columns.len()))?;
+                let rescaler = train_rescaler(&tri)?;
+                // Early stopping on the validation recordings' local CCA after post-processing,
+                // computed as the report computes it (map added back, de-normalised, rescaled and
+                // smoothed), when the configuration asks for it.
+                let valid_linear = match &linear {
+                    Some(l) => vai
+                        .iter()
+                        .map(|r| l.predict(&r.speech))
+                        .collect::<Result<Vec<_>>>()?,
+                    None => Vec::new(),
+                };
+                let valid_orig: Vec<Array2<f64>> = vai.iter().map(|r| angles(&r.r.head)).collect();
+                let local_cca = |preds: &[Array2<f64>]| -> Result<f64> {
+                    if preds.len() != valid_orig.len() {
+                        return Err(SystemError::Input(format!(
+                            "{} predictions for {} validation recordings",
+                            preds.len(),
+                            valid_orig.len()
+                        )));
+                    }
+                    let mut sum = 0.0;
+                    for (k, (p, orig)) in preds.iter().zip(&valid_orig).enumerate() {
+                        let y = match valid_linear.get(k) {
+                            Some(l) => p + l,
+                            None => p.clone(),
+                        };
+                        let raw = ynorm.invert_matrix(y.view())?.slice(s![.., ..3]).to_owned();
+                        let post = post_process(&raw, &rescaler, &cfg.post, 1.0)?;
+                        sum += cca_scores(orig.view(), post.view(), &cfg.local_cca)?.local;
+                    }
+                    Ok(sum / preds.len().max(1) as f64)
+                };
+                // Early stopping on the angle columns' validation loss, when asked for: minus the
+                // per-frame squared error summed over pitch, yaw and roll, averaged over the
+                // validation frames (the paper's loss convention, on three of its columns).
+                let angle_loss = |preds: &[Array2<f64>]| -> Result<f64> { angle_score(preds, &va) };
+                let scorer: Option<Scorer<'_>> = if cfg.select_on_local_cca {
+                    Some(&local_cca)
+                } else if cfg.select_on_angle_loss {
+                    Some(&angle_loss)
+                } else {
+                    None
+                };
+                let (net, summary, choice) = fit_net(
+                    hooks,
+                    &key,
+                    stored,
+                    &layout,
+                    cfg,
+                    &tr,
+                    &va,
+                    true,
+                    input.diagnose,
+                    scorer,
+                )?;
+                updates_per_epoch.insert(key.name.clone(), summary.report.updates_per_epoch);
+                if !summary.reused {
+                    training_seconds += summary.seconds;
+                    training_flops += summary.flops;
                 }
-                untrained.push(SpeakerResult {
+                // The first pass of a common-epoch run: only the validation curve is kept.
+                if pass + 1 < passes {
+                    first_reports.push(summary.report);
+                    hooks.event(Event::StepDone {
+                        step: &key.name,
+                        seconds: t0.elapsed().as_secs_f64(),
+                    });
+                    continue;
+                }
+                best_epochs.insert(spk.clone(), summary.report.best_epoch);
+                let model = SpeakerModel {
+                    net,
+                    input_norm: xnorm.clone(),
+                    output_norm: ynorm.clone(),
+                    inference: choice.as_ref().map_or(Inference::Whole, |c| c.chosen),
+                    rescaler: rescaler.clone(),
+                    linear,
+                };
+                model.check()?;
+                // Test recordings keep their synthesised motion; validation ones only their scores.
+                let score_all = |xs: &[Track], rs: &[&Rec<'_>], keep: &mut Vec<_>| {
+                    xs.iter()
+                        .zip(rs)
+                        .map(|(x, r)| {
+                            score(
+                                r,
+                                model.predict(x, &r.speech)?,
+                                &rescaler,
+                                cfg,
+                                system.name(),
+                                keep,
+                            )
+                        })
+                        .collect::<Result<Vec<_>>>()
+                };
+                let test = score_all(&xte, &tei, &mut motion)?;
+                let valid = score_all(&xva, &vai, &mut Vec::new())?;
+                let diagnostics = if input.diagnose {
+                    let train_heads: Vec<Array2<f64>> = ttr
+                        .iter()
+                        .map(|h| Ok(ynorm.apply(h)?.into_data()))
+                        .collect::<Result<_>>()?;
+                    let valid_heads: Vec<Array2<f64>> = tva
+                        .iter()
+                        .map(|h| Ok(ynorm.apply(h)?.into_data()))
+                        .collect::<Result<_>>()?;
+                    Some(diagnose(
+                        &model,
+                        cfg,
+                        (&tr, &va),
+                        (&tri, &vai),
+                        (&train_heads, &valid_heads),
+                    )?)
+                } else {
+                    None
+                };
+                trained.push(SpeakerResult {
                     speaker: spk.clone(),
-                    net: None,
-                    inference: None,
-                    diagnostics: None,
+                    valid_mean: Some(mean_scores(&valid)?),
                     mean: mean_scores(&test)?,
-                    valid_mean: None,
+                    net: Some(summary),
+                    inference: choice,
+                    diagnostics,
                     test,
                 });
+                if input.comparisons {
+                    let control = SpeakerModel {
+                        net: initial_net(&layout, cfg, true)?,
+                        inference: Inference::Whole,
+                        ..model.clone()
+                    };
+                    let name = format!("{system} (untrained)");
+                    let mut test = Vec::new();
+                    for (x, r) in xte.iter().zip(&tei) {
+                        test.push(score(
+                            r,
+                            control.predict(x, &r.speech)?,
+                            &rescaler,
+                            cfg,
+                            &name,
+                            &mut motion,
+                        )?);
+                    }
+                    untrained.push(SpeakerResult {
+                        speaker: spk.clone(),
+                        net: None,
+                        inference: None,
+                        diagnostics: None,
+                        mean: mean_scores(&test)?,
+                        valid_mean: None,
+                        test,
+                    });
+                }
+                models.insert(spk.clone(), model);
+                hooks.event(Event::StepDone {
+                    step: &key.name,
+                    seconds: t0.elapsed().as_secs_f64(),
+                });
             }
-            models.insert(spk.clone(), model);
-            hooks.event(Event::StepDone {
-                step: &key.name,
-                seconds: t0.elapsed().as_secs_f64(),
-            });
         }
-        systems.push(entry(
-            system.name().into(),
-            EntryKind::System(system),
-            trained,
-        )?);
+        let mut e = entry(system.name().into(), EntryKind::System(system), trained)?;
+        e.common_epoch_kept = common_kept;
+        systems.push(e);
         if input.comparisons {
             controls.push(entry(
                 format!("{system} (untrained)"),
@@ -1383,7 +1411,15 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
                 corpus: input.corpus_name.into(),
                 corpus_manifest_sha256: input.manifest_sha256.map(str::to_string),
                 best_epochs,
-                notes: BTreeMap::new(),
+                notes: common_kept
+                    .map(|(e, loss)| {
+                        (
+                            "common_epoch".to_string(),
+                            format!("every speaker's network trained for and kept at epoch {e} (first-pass validation loss averaged over the speakers {loss:.4})"),
+                        )
+                    })
+                    .into_iter()
+                    .collect(),
             },
         )?);
     }

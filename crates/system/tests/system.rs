@@ -1348,3 +1348,85 @@ fn the_common_epoch_pools_the_speakers_validation_and_a_rerun_keeps_it() {
         }
     }
 }
+
+#[test]
+fn keep_common_trains_every_speaker_for_the_pooled_epoch_of_a_plain_first_pass() {
+    // A plain run, then a common-epoch run over the same store: its first pass is the plain
+    // run's steps (all reused), its second trains every speaker for the epoch the plain
+    // curves choose together, exactly as a run given that schedule by hand does (whose
+    // steps it shares).
+    let mut cfg = tiny_config();
+    cfg.train.schedule.max_epochs = 4;
+    cfg.train.patience = Some(1);
+    let systems = [System::Dnn, System::DnnBlstm];
+    let mut store = MemoryStore::default();
+    let plain = run_on_world(&cfg, &systems, false, &mut store);
+    let mut common_cfg = cfg.clone();
+    common_cfg.common_epoch = true;
+    store.reused.clear();
+    let common = run_on_world(&common_cfg, &systems, false, &mut store);
+    let common_reused = store.reused.clone();
+    for (k, &system) in systems.iter().enumerate() {
+        let p = plain.results.system(system).unwrap();
+        let c = common.results.system(system).unwrap();
+        let (epoch, loss) = p.common_epoch().unwrap();
+        assert!(epoch >= 1, "{system}: the tiny nets learn ({epoch})");
+        assert_eq!(c.common_epoch_kept, Some((epoch, loss)), "{system}");
+        // Passes in order: every speaker's first-pass step was stored, none of the second.
+        let passes: Vec<bool> = common_reused
+            .iter()
+            .filter(|(n, _)| n.starts_with(&format!("{system}/")))
+            .map(|&(_, r)| r)
+            .collect();
+        let n = p.speakers.len();
+        assert_eq!(passes.len(), 2 * n, "{system}: {common_reused:?}");
+        assert!(passes[..n].iter().all(|&r| r), "{system}: {passes:?}");
+        assert!(passes[n..].iter().all(|&r| !r), "{system}: {passes:?}");
+        for (a, b) in p.speakers.iter().zip(&c.speakers) {
+            let (ra, rb) = (
+                &a.net.as_ref().unwrap().report,
+                &b.net.as_ref().unwrap().report,
+            );
+            assert_eq!((rb.best_epoch, rb.epochs.len()), (epoch, epoch), "{system}");
+            for j in 0..epoch {
+                assert_eq!(ra.epochs[j].valid_loss, rb.epochs[j].valid_loss, "{system}");
+            }
+        }
+        let b = &common.bundles[k];
+        assert!(b.provenance().best_epochs.values().all(|&e| e == epoch));
+        assert!(b.provenance().notes["common_epoch"].contains(&format!("epoch {epoch}")));
+        // By hand: the same nets, from the same stored steps.
+        store.reused.clear();
+        let manual = run_on_world(
+            &cfg.at_common_epoch(system, epoch),
+            &[system],
+            false,
+            &mut store,
+        );
+        assert!(store.reused.iter().all(|&(_, r)| r), "{:?}", store.reused);
+        let m = manual.results.system(system).unwrap();
+        for (a, b) in m.speakers.iter().zip(&c.speakers) {
+            assert_eq!(a.mean, b.mean, "{system}");
+        }
+    }
+    // The mode is recorded, refused with a second way of choosing the epoch, and left out
+    // of the serialised form when off.
+    let back: SystemConfig =
+        serde_json::from_str(&serde_json::to_string(&common_cfg).unwrap()).unwrap();
+    assert!(back.common_epoch);
+    let mut both = common_cfg.clone();
+    both.select_on_angle_loss = true;
+    let e = both.check().unwrap_err().to_string();
+    assert!(
+        e.contains("common_epoch") && e.contains("select_on_angle_loss"),
+        "{e}"
+    );
+    let mut fixed = common_cfg;
+    fixed.train.keep_last = true;
+    fixed.train.patience = None;
+    let e = fixed.check().unwrap_err().to_string();
+    assert!(e.contains("keep_last"), "{e}");
+    assert!(!serde_json::to_string(&cfg)
+        .unwrap()
+        .contains("common_epoch"));
+}
