@@ -752,6 +752,23 @@ mod tests {
             (best.train, best.recurrent_train)
         );
         assert_eq!(common.recipe, hms_system::Recipe::Custom);
+        // Its second pass trains the speaker nets as the by-hand flags do.
+        let blstm = config(
+            &args(&["all", "--recipe", "best", "--blstm-fixed-epochs", "8"]),
+            true,
+        )
+        .unwrap();
+        let second = best.at_common_epoch(hms_system::System::DnnBlstm, 8);
+        assert_eq!(
+            (second.train, second.recurrent_train),
+            (blstm.train, blstm.recurrent_train)
+        );
+        let frame = config(&args(&["all", "--epochs", "8", "--keep", "last"]), true).unwrap();
+        let paper = config(&args(&["all"]), true).unwrap();
+        assert_eq!(
+            paper.at_common_epoch(hms_system::System::Dnn, 8).train,
+            frame.train
+        );
         for bad in [
             &["all", "--keep", "common", "--blstm-fixed-epochs", "4"][..],
             &["all", "--keep", "common", "--select", "local-cca"][..],

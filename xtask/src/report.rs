@@ -265,7 +265,7 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
     if !common.is_empty() {
         let _ = writeln!(
             s,
-            "\nThe epoch with the lowest validation loss averaged over the speakers (among the epochs all of them ran): {}. `--keep common` trains every speaker's network for that many epochs and keeps it there in one run (as `--epochs E --keep last` does).",
+            "\nThe epoch with the lowest validation loss averaged over the speakers (among the epochs all of them ran): {}. `--keep common` trains every speaker's network for that many epochs (1 or more) and keeps it there.",
             common.join("; ")
         );
     }

@@ -584,7 +584,8 @@ struct Block<'a, F> {
 /// same arithmetic, in the same order, as scaling the gradients, stepping and averaging in
 /// three passes, so the weights are identical to the bit; but the optimiser's state, the
 /// parameters and their average are each read and written once per update instead of up to
-/// three times (with Adam, clipping and averaging the update streams 9 arrays, not 13).
+/// three times (with Adam, clipping and averaging, the gradient norm's read included, an
+/// update sweeps parameter-sized arrays 10 times instead of 13).
 fn update<F: Float>(
     net: &mut Network<F>,
     grads: &Network<F>,
@@ -614,14 +615,16 @@ fn update<F: Float>(
         .zip(rule.s1.tensors_mut())
         .enumerate()
     {
-        let mut s2c = s2
-            .get_mut(i)
-            .and_then(Option::take)
-            .map(|t| t.chunks_mut(C));
-        let mut avgc = avg
-            .get_mut(i)
-            .and_then(Option::take)
-            .map(|t| t.chunks_mut(C));
+        let (s2t, avgt) = (
+            s2.get_mut(i).and_then(Option::take),
+            avg.get_mut(i).and_then(Option::take),
+        );
+        // Every state network is made from the trained one's configuration.
+        debug_assert!(p.len() == g.len() && p.len() == s1.len());
+        debug_assert!(s2t.as_ref().map_or(true, |t| t.len() == p.len()));
+        debug_assert!(avgt.as_ref().map_or(true, |t| t.len() == p.len()));
+        let mut s2c = s2t.map(|t| t.chunks_mut(C));
+        let mut avgc = avgt.map(|t| t.chunks_mut(C));
         for ((p, g), s1) in p.chunks_mut(C).zip(g.chunks(C)).zip(s1.chunks_mut(C)) {
             blocks.push(Block {
                 p,
@@ -1390,10 +1393,13 @@ mod tests {
 
     #[test]
     fn the_one_pass_update_equals_scaling_stepping_and_averaging_in_turn_to_the_bit() {
-        // A BLSTM net has tensors longer and shorter than one parallel block, so blocks of
-        // several tensors and partial blocks are both exercised.
-        let cfg = NetConfig::dnn_blstm(7, &[40], 64, 3).unwrap();
-        assert!(cfg.n_params() > 2 * crate::float::PAR_CHUNK);
+        // The recurrent weights (4 x 80 x 80) span one full parallel block and a partial
+        // one; the other tensors are shorter than a block.
+        let cfg = NetConfig::dnn_blstm(7, &[40], 80, 3).unwrap();
+        let n = Network::<f32>::new(&cfg, 1).unwrap();
+        let c = crate::float::PAR_CHUNK;
+        assert!(n.tensors().iter().any(|t| t.len() > c && t.len() % c != 0));
+        assert!(n.tensors().iter().any(|t| t.len() < c));
         let fill = |seed: u64, sd: f32| {
             let mut n = Network::<f32>::new(&cfg, seed).unwrap();
             let mut rng = StdRng::seed_from_u64(seed);

@@ -488,7 +488,9 @@ impl SystemConfig {
     /// keeping the last, without early stopping: the second pass of
     /// [`SystemConfig::common_epoch`] (which it clears). Only the recipe the system's speaker
     /// nets read changes (`recurrent_train` for a BLSTM system, made from `train` if unset;
-    /// `train` otherwise), so its stored steps are those of a run given that schedule by hand.
+    /// `train` otherwise). Its stored steps are those of a run given that schedule by hand
+    /// (`--epochs E --keep last` for `dnn`, `--blstm-fixed-epochs E` for the BLSTM systems);
+    /// `dnn-bn` has no such run, since changing `train` by hand retrains the bottleneck net.
     pub fn at_common_epoch(&self, system: System, epochs: usize) -> SystemConfig {
         let mut c = self.clone();
         c.common_epoch = false;

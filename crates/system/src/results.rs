@@ -258,7 +258,13 @@ impl Entry {
     /// `keep_last` ([`hms_nets::TrainConfig::keep_last`], `--keep last`) keeps every
     /// speaker's network at it (training is deterministic). `None` for an entry without
     /// networks.
+    ///
+    /// For an entry of a `--keep common` run ([`Entry::common_epoch_kept`]) it is the epoch
+    /// kept, with its first-pass loss: the networks' own curves stop there.
     pub fn common_epoch(&self) -> Option<(usize, f64)> {
+        if self.common_epoch_kept.is_some() {
+            return self.common_epoch_kept;
+        }
         let reports: Vec<&TrainReport> = self
             .speakers
             .iter()

@@ -1176,7 +1176,7 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
                 let inputs = |rs: &[&Rec<'_>]| -> Result<Vec<Track>> {
                     rs.iter().map(|r| pipeline.inputs(&r.speech)).collect()
                 };
-                let (xtr, xva, xte) = (inputs(&tri)?, inputs(&vai)?, inputs(&tei)?);
+                let (xtr, xva) = (inputs(&tri)?, inputs(&vai)?);
                 let xnorm = Normaliser::fit(&xtr.iter().collect::<Vec<_>>())?;
                 // The speaker nets' targets: the 9 head-motion columns, or with `angle_targets`
                 // pitch, yaw and roll alone.
@@ -1299,6 +1299,8 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
                     });
                     continue;
                 }
+                // The test inputs only once the first pass is past.
+                let xte = inputs(&tei)?;
                 best_epochs.insert(spk.clone(), summary.report.best_epoch);
                 let model = SpeakerModel {
                     net,
