@@ -758,17 +758,14 @@ mod tests {
             true,
         )
         .unwrap();
-        let second = best.at_common_epoch(hms_system::System::DnnBlstm, 8);
+        let second = best.at_common_epoch(System::DnnBlstm, 8);
         assert_eq!(
             (second.train, second.recurrent_train),
             (blstm.train, blstm.recurrent_train)
         );
         let frame = config(&args(&["all", "--epochs", "8", "--keep", "last"]), true).unwrap();
         let paper = config(&args(&["all"]), true).unwrap();
-        assert_eq!(
-            paper.at_common_epoch(hms_system::System::Dnn, 8).train,
-            frame.train
-        );
+        assert_eq!(paper.at_common_epoch(System::Dnn, 8).train, frame.train);
         for bad in [
             &["all", "--keep", "common", "--blstm-fixed-epochs", "4"][..],
             &["all", "--keep", "common", "--select", "local-cca"][..],
