@@ -232,17 +232,19 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
     }
     // One training length for all speakers of a system, chosen on their validation
     // recordings pooled (docs/RESULTS.md, "A common epoch").
-    let kept: Vec<String> = r
-        .systems
-        .iter()
-        .filter_map(|e| {
-            let (epoch, loss) = e.common_epoch_kept?;
-            Some(format!(
-                "{} epoch {epoch} (first-pass mean validation loss {loss:.4})",
-                e.name
-            ))
-        })
-        .collect();
+    // The systems whose run kept that epoch (`--keep common`), or else the epoch their
+    // curves point to (`Entry::common_epoch` gives either).
+    let epochs = |kept: bool, loss_name: &str| -> Vec<String> {
+        r.systems
+            .iter()
+            .filter(|e| e.common_epoch_kept.is_some() == kept)
+            .filter_map(|e| {
+                let (epoch, loss) = e.common_epoch()?;
+                Some(format!("{} epoch {epoch} ({loss_name} {loss:.4})", e.name))
+            })
+            .collect()
+    };
+    let kept = epochs(true, "first-pass mean validation loss");
     if !kept.is_empty() {
         let _ = writeln!(
             s,
@@ -250,18 +252,7 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
             kept.join("; ")
         );
     }
-    let common: Vec<String> = r
-        .systems
-        .iter()
-        .filter(|e| e.common_epoch_kept.is_none())
-        .filter_map(|e| {
-            let (epoch, loss) = e.common_epoch()?;
-            Some(format!(
-                "{} epoch {epoch} (mean validation loss {loss:.4})",
-                e.name
-            ))
-        })
-        .collect();
+    let common = epochs(false, "mean validation loss");
     if !common.is_empty() {
         let _ = writeln!(
             s,
