@@ -86,6 +86,12 @@ pub(crate) struct Args {
     /// saved with the model: `on` or `off` (the recipe's; the paper's is off).
     #[arg(long, value_parser = ["on", "off"])]
     linear_base: Option<String>,
+    /// Speaker networks start from a pooled network, trained first with the same recipe on
+    /// all speakers' training recordings (each normalised as its own speaker net sees it) and
+    /// early-stopped on all their validation recordings: `on` or `off` (the recipe's; the
+    /// paper's is off: each speaker net from a random start).
+    #[arg(long, value_parser = ["on", "off"])]
+    pooled_init: Option<String>,
     /// What the speaker networks are trained to predict: `all` (the paper's 9 columns,
     /// pitch, yaw, roll and their first and second deltas) or `angles` (pitch, yaw, roll).
     #[arg(long, value_parser = ["all", "angles"])]
@@ -284,6 +290,9 @@ fn config(args: &Args, has_ema: bool) -> Result<SystemConfig> {
     if let Some(l) = args.linear_base.as_deref() {
         cfg.linear_base = l == "on";
     }
+    if let Some(p) = args.pooled_init.as_deref() {
+        cfg.pooled_init = p == "on";
+    }
     if let Some(t) = args.targets.as_deref() {
         cfg.angle_targets = t == "angles";
     }
@@ -316,6 +325,7 @@ fn config(args: &Args, has_ema: bool) -> Result<SystemConfig> {
         || cfg.select_on_local_cca != base.select_on_local_cca
         || cfg.select_on_angle_loss != base.select_on_angle_loss
         || cfg.common_epoch != base.common_epoch
+        || cfg.pooled_init != base.pooled_init
         || cfg.bottleneck != base.bottleneck
     {
         cfg.recipe = hms_system::Recipe::Custom;
@@ -772,6 +782,26 @@ mod tests {
         ] {
             let e = config(&args(bad), true).unwrap_err().to_string();
             assert!(e.contains("common_epoch"), "{bad:?}: {e}");
+        }
+        // `--pooled-init on` sets the pooled start and nothing else; it refuses a per-speaker
+        // map under the nets and a common epoch.
+        let pooled = config(
+            &args(&["all", "--recipe", "best", "--pooled-init", "on"]),
+            true,
+        )
+        .unwrap();
+        assert!(pooled.pooled_init && !best.pooled_init);
+        assert_eq!(
+            (pooled.train, pooled.recurrent_train),
+            (best.train, best.recurrent_train)
+        );
+        assert_eq!(pooled.recipe, hms_system::Recipe::Custom);
+        for bad in [
+            &["all", "--pooled-init", "on", "--linear-base", "on"][..],
+            &["all", "--pooled-init", "on", "--keep", "common"][..],
+        ] {
+            let e = config(&args(bad), true).unwrap_err().to_string();
+            assert!(e.contains("pooled_init"), "{bad:?}: {e}");
         }
     }
 }

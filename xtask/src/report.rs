@@ -195,6 +195,9 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
         nets.push((b, "-".into()));
     }
     for e in &r.systems {
+        if let Some(p) = &e.pooled {
+            nets.push((p, "-".into()));
+        }
         for x in &e.speakers {
             if let Some(n) = &x.net {
                 let inf = x.inference.as_ref().map_or("-".to_string(), |i| {
@@ -372,11 +375,11 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
     let nets: Vec<&hms_system::NetSummary> = r
         .bottleneck
         .iter()
-        .chain(
-            r.systems
+        .chain(r.systems.iter().flat_map(|e| {
+            e.pooled
                 .iter()
-                .flat_map(|e| e.speakers.iter().filter_map(|x| x.net.as_ref())),
-        )
+                .chain(e.speakers.iter().filter_map(|x| x.net.as_ref()))
+        }))
         .collect();
     let stored: Vec<_> = nets.iter().filter(|n| n.reused).collect();
     if !stored.is_empty() {
@@ -409,7 +412,12 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
     let tr = &c.train;
     let _ = writeln!(s, "- layers: hidden {} ({} dense layers for dnn / dnn-bn, {} below the BLSTM of {} cells per direction); speech context +-{} frames; bottleneck {} units as hidden layer {} of {}, stacked over +-{} taps {} frames apart (+-{} frames)", c.hidden, c.dnn_layers, c.blstm_dense_layers, c.cells, c.context, c.bottleneck.units, c.bottleneck.position + 1, c.bottleneck.hidden_layers, c.bottleneck.stack, c.bottleneck.stack_step, c.bottleneck.reach());
     let extras = format!(
-        "{}{}{}",
+        "{}{}{}{}",
+        if c.pooled_init {
+            ", speaker nets start from a net trained on all speakers' recordings"
+        } else {
+            ""
+        },
         if c.linear_base {
             ", speaker nets learn the residual of the +-1 s linear map"
         } else {

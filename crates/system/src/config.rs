@@ -216,6 +216,18 @@ pub struct SystemConfig {
     /// [`SystemConfig::select_on_local_cca`], [`SystemConfig::select_on_angle_loss`] or a
     /// recipe that keeps its last epoch. Left out of the serialised form when `false`.
     pub common_epoch: bool,
+    /// Whether every speaker network of a system starts from a pooled network: one net of
+    /// the speaker-net layout trained first with the system's recipe on the training
+    /// recordings of all speakers together (each speaker's recordings normalised with that
+    /// speaker's own normalisers, as its speaker net sees them) and early-stopped on all
+    /// their validation recordings. Each speaker net then starts from it instead of the seeded
+    /// random initialisation and is trained as configured; its early stopping may keep epoch
+    /// 0, the pooled net itself. Speaker adaptation of a speaker-independent net: three times
+    /// the data for the first net. Costs one more training over all speakers' recordings.
+    /// `false` (the paper's: speaker-dependent nets from a random start). Not with
+    /// [`SystemConfig::linear_base`] or [`SystemConfig::common_epoch`]. Left out of the
+    /// serialised form when `false`.
+    pub pooled_init: bool,
     /// Post-processing.
     pub post: PostConfig,
     /// The speech front-end.
@@ -254,6 +266,8 @@ struct RawSystemConfig {
     select_on_angle_loss: bool,
     #[serde(default, skip_serializing_if = "is_false")]
     common_epoch: bool,
+    #[serde(default, skip_serializing_if = "is_false")]
+    pooled_init: bool,
     post: PostConfig,
     frontend: FrontendConfig,
     ema: EmaInput,
@@ -281,6 +295,7 @@ impl TryFrom<RawSystemConfig> for SystemConfig {
             select_on_local_cca: r.select_on_local_cca,
             select_on_angle_loss: r.select_on_angle_loss,
             common_epoch: r.common_epoch,
+            pooled_init: r.pooled_init,
             post: r.post,
             frontend: r.frontend,
             ema: r.ema,
@@ -311,6 +326,7 @@ impl From<SystemConfig> for RawSystemConfig {
             select_on_local_cca: c.select_on_local_cca,
             select_on_angle_loss: c.select_on_angle_loss,
             common_epoch: c.common_epoch,
+            pooled_init: c.pooled_init,
             post: c.post,
             frontend: c.frontend,
             ema: c.ema,
@@ -361,6 +377,7 @@ impl SystemConfig {
             select_on_local_cca: false,
             select_on_angle_loss: false,
             common_epoch: false,
+            pooled_init: false,
             post: PostConfig {
                 rescale: true,
                 smooth_window: 11,
@@ -601,6 +618,22 @@ impl SystemConfig {
                     "common_epoch",
                     true,
                     format!("the common epoch is chosen on the validation loss of a first pass trained with early stopping: {o} is set too"),
+                ));
+            }
+        }
+        if self.pooled_init {
+            let other = if self.linear_base {
+                Some("linear_base (each speaker's targets are the residual of its own map)")
+            } else if self.common_epoch {
+                Some("common_epoch")
+            } else {
+                None
+            };
+            if let Some(o) = other {
+                return Err(SystemError::config(
+                    "pooled_init",
+                    true,
+                    format!("the pooled network is trained once on all speakers' targets: {o} is set too"),
                 ));
             }
         }

@@ -226,6 +226,10 @@ pub struct Entry {
     /// speakers there (the networks' own curves then stop at that epoch).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub common_epoch_kept: Option<(usize, f64)>,
+    /// With [`crate::SystemConfig::pooled_init`]: the pooled network every speaker network
+    /// started from (trained on all speakers' training recordings).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pooled: Option<NetSummary>,
 }
 
 /// The epoch, from `first` on, with the lowest validation loss averaged over `reports`

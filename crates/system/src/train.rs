@@ -420,7 +420,8 @@ fn initial_net(layout: &NetConfig, cfg: &SystemConfig, speaker: bool) -> Result<
 /// a speaker net (its BLSTM inference is chosen on the validation data, and it starts over
 /// the linear map when the configuration asks for one); otherwise the bottleneck net.
 /// `scorer`: early stopping watches this score of the validation predictions instead of the
-/// validation loss.
+/// validation loss. `init`: the network training starts from instead of the seeded one
+/// ([`SystemConfig::pooled_init`]).
 #[allow(clippy::too_many_arguments)]
 fn fit_net(
     hooks: &mut dyn Hooks,
@@ -433,6 +434,7 @@ fn fit_net(
     speaker: bool,
     diagnose: bool,
     scorer: Option<Scorer<'_>>,
+    init: Option<&Network<f32>>,
 ) -> Result<(Network<f32>, NetSummary, Option<InferenceChoice>)> {
     let train_frames: usize = train.iter().map(|(x, _)| x.nrows()).sum();
     let valid_frames: usize = valid.iter().map(|(x, _)| x.nrows()).sum();
@@ -467,7 +469,10 @@ fn fit_net(
         }
     }
     let t0 = Instant::now();
-    let mut net = initial_net(layout, cfg, speaker)?;
+    let mut net = match init {
+        Some(n) => n.clone(),
+        None => initial_net(layout, cfg, speaker)?,
+    };
     let tr = seqs(train);
     let va = seqs(valid);
     let mut tc = *cfg.train_for(layout.is_recurrent());
@@ -626,6 +631,7 @@ fn entry(name: String, kind: EntryKind, speakers: Vec<SpeakerResult>) -> Result<
         valid_mean: valid.map(|v| ScoreSummary::mean(&v)).transpose()?,
         speakers,
         common_epoch_kept: None,
+        pooled: None,
     })
 }
 
@@ -965,6 +971,11 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
         of: usize::from(uses_inv)
             + usize::from(uses_bn)
             + input.systems.len() * speakers.len() * if cfg.common_epoch { 2 } else { 1 }
+            + if cfg.pooled_init {
+                input.systems.len()
+            } else {
+                0
+            }
             + if input.comparisons { speakers.len() } else { 0 },
     };
     let mut training_seconds = 0.0;
@@ -1076,6 +1087,7 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
             false,
             input.diagnose,
             None,
+            None,
         )?;
         updates_per_epoch.insert("bottleneck".to_string(), summary.report.updates_per_epoch);
         if !summary.reused {
@@ -1122,12 +1134,63 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
         // With `common_epoch` a first pass trains every speaker's net as configured and keeps
         // only its validation curve; the second trains them all for the epoch those curves
         // choose together (`SystemConfig::at_common_epoch`). One pass otherwise.
-        let passes = if cfg.common_epoch { 2 } else { 1 };
+        //
+        // With `pooled_init` a collecting pass (pass 0) prepares every speaker's training and
+        // validation data, normalised as its speaker net sees them, without training; the
+        // pooled net is trained on them all, and the training passes start from it.
+        let first = usize::from(cfg.pooled_init);
+        let passes = first + if cfg.common_epoch { 2 } else { 1 };
         let mut pass_cfg = cfg.clone();
         let mut first_reports: Vec<TrainReport> = Vec::new();
         let mut common_kept = None;
+        let (mut pooled_tr, mut pooled_va) = (Vec::new(), Vec::new());
+        // The pooled net and its step key's hash (part of every speaker net's key).
+        let mut pooled: Option<(Network<f32>, String)> = None;
+        let mut pooled_summary = None;
         for pass in 0..passes {
-            if pass == 1 {
+            if cfg.pooled_init && pass == first {
+                let layout = cfg.speaker_net(system, pipeline.width(speech_columns.len()))?;
+                let mut kh = KeyHasher::new("pooled");
+                kh.json(&(system, cfg.speaker_step_view(system), input.diagnose));
+                if system.uses_bottleneck() {
+                    kh.text(&bn_key_hash);
+                }
+                for spk in &speakers {
+                    for r in pick(Some(spk), Split::Train)
+                        .iter()
+                        .chain(&pick(Some(spk), Split::Valid))
+                    {
+                        kh.text(&r.hash);
+                    }
+                }
+                let key = kh.finish(&format!("{system}/pooled"));
+                let (stored, t0) = steps.begin(hooks, &key.name, Some(&key));
+                let (net, summary, _) = fit_net(
+                    hooks,
+                    &key,
+                    stored,
+                    &layout,
+                    cfg,
+                    &std::mem::take(&mut pooled_tr),
+                    &std::mem::take(&mut pooled_va),
+                    false,
+                    input.diagnose,
+                    None,
+                    None,
+                )?;
+                updates_per_epoch.insert(key.name.clone(), summary.report.updates_per_epoch);
+                if !summary.reused {
+                    training_seconds += summary.seconds;
+                    training_flops += summary.flops;
+                }
+                hooks.event(Event::StepDone {
+                    step: &key.name,
+                    seconds: t0.elapsed().as_secs_f64(),
+                });
+                pooled = Some((net, key.hash.clone()));
+                pooled_summary = Some(summary);
+            }
+            if pass == first + 1 {
                 let reports: Vec<&TrainReport> = first_reports.iter().collect();
                 let (e, loss) = pooled_epoch(&reports, 1).ok_or_else(|| {
                 SystemError::Input(format!(
@@ -1146,6 +1209,10 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
                 if system.uses_bottleneck() {
                     kh.text(&bn_key_hash);
                 }
+                if let Some((_, h)) = &pooled {
+                    kh.text(h);
+                }
+                let collecting = pass < first;
                 let (tri, vai, tei) = (
                     pick(Some(spk), Split::Train),
                     pick(Some(spk), Split::Valid),
@@ -1172,7 +1239,11 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
                     kh.text("select-on-angle-loss: epoch and inference by the angle columns' loss");
                 }
                 let key = kh.finish(&format!("{system}/{spk}"));
-                let (stored, t0) = steps.begin(hooks, &key.name, Some(&key));
+                let (stored, t0) = if collecting {
+                    (None, Instant::now())
+                } else {
+                    steps.begin(hooks, &key.name, Some(&key))
+                };
                 let inputs = |rs: &[&Rec<'_>]| -> Result<Vec<Track>> {
                     rs.iter().map(|r| pipeline.inputs(&r.speech)).collect()
                 };
@@ -1229,6 +1300,11 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
                         .collect()
                 };
                 let (tr, va) = (prep(&xtr, &tri, &ttr)?, prep(&xva, &vai, &tva)?);
+                if collecting {
+                    pooled_tr.extend(tr);
+                    pooled_va.extend(va);
+                    continue;
+                }
                 let layout = cfg.speaker_net(system, pipeline.width(speech_columns.len()))?;
                 let rescaler = train_rescaler(&tri)?;
                 // Early stopping on the validation recordings' local CCA after post-processing,
@@ -1284,6 +1360,7 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
                     true,
                     input.diagnose,
                     scorer,
+                    pooled.as_ref().map(|p| &p.0),
                 )?;
                 updates_per_epoch.insert(key.name.clone(), summary.report.updates_per_epoch);
                 if !summary.reused {
@@ -1394,6 +1471,7 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
         }
         let mut e = entry(system.name().into(), EntryKind::System(system), trained)?;
         e.common_epoch_kept = common_kept;
+        e.pooled = pooled_summary;
         systems.push(e);
         if input.comparisons {
             controls.push(entry(

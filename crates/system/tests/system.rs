@@ -1430,3 +1430,90 @@ fn keep_common_trains_every_speaker_for_the_pooled_epoch_of_a_plain_first_pass()
         .unwrap()
         .contains("common_epoch"));
 }
+
+#[test]
+fn pooled_init_starts_every_speaker_net_from_one_net_trained_on_all_speakers() {
+    // The pooled net is trained on every speaker's training recordings and validated on all
+    // their validation recordings; each speaker net starts from it, so its epoch-0 validation
+    // loss is the pooled net's loss on that speaker's recordings, and those losses, weighted
+    // by the speakers' validation frames, make up the pooled net's own kept validation loss.
+    let mut cfg = tiny_config();
+    cfg.train.schedule.max_epochs = 3;
+    let systems = [System::Dnn, System::DnnBlstm];
+    let mut store = MemoryStore::default();
+    let plain = run_on_world(&cfg, &systems, false, &mut store);
+    let mut pooled_cfg = cfg.clone();
+    pooled_cfg.pooled_init = true;
+    store.reused.clear();
+    let pooled = run_on_world(&pooled_cfg, &systems, false, &mut store);
+    // No step of the plain run serves the pooled one: its speaker nets start elsewhere.
+    assert!(store.reused.iter().all(|&(_, r)| !r), "{:?}", store.reused);
+    let corpus = &world().corpus;
+    let frames = |spk: &str, split: hms_corpus::Split| -> usize {
+        corpus
+            .iter()
+            .filter(|r| r.speaker == spk && r.split == split)
+            .map(|r| r.head.n_frames())
+            .sum()
+    };
+    for &system in &systems {
+        let p = plain.results.system(system).unwrap();
+        let e = pooled.results.system(system).unwrap();
+        assert!(p.pooled.is_none(), "{system}");
+        let net = e.pooled.as_ref().expect("the pooled net is reported");
+        assert_eq!(net.name, format!("{system}/pooled"));
+        let train: usize = e
+            .speakers
+            .iter()
+            .map(|s| s.net.as_ref().unwrap().train_frames)
+            .sum();
+        assert_eq!(net.train_frames, train, "{system}: all speakers' frames");
+        let (mut sum, mut n) = (0.0, 0usize);
+        for (a, b) in p.speakers.iter().zip(&e.speakers) {
+            let (ra, rb) = (
+                &a.net.as_ref().unwrap().report,
+                &b.net.as_ref().unwrap().report,
+            );
+            // Not the seeded initialisation the plain run starts from.
+            assert_ne!(ra.initial_valid_loss, rb.initial_valid_loss, "{system}");
+            let v = frames(&b.speaker, hms_corpus::Split::Valid);
+            sum += rb.initial_valid_loss * v as f64;
+            n += v;
+        }
+        let kept = net.report.best_valid_loss;
+        let weighted = sum / n as f64;
+        assert!(
+            (weighted - kept).abs() <= 1e-9 * kept.abs(),
+            "{system}: speaker nets start at {weighted}, the pooled net was kept at {kept}"
+        );
+    }
+    // A second run takes the pooled nets and the speaker nets from the store.
+    store.reused.clear();
+    let again = run_on_world(&pooled_cfg, &systems, false, &mut store);
+    assert!(
+        store.reused.iter().any(|(n, _)| n == "dnn-blstm/pooled")
+            && store.reused.iter().all(|&(_, r)| r),
+        "{:?}",
+        store.reused
+    );
+    for &system in &systems {
+        assert_eq!(
+            again.results.system(system).unwrap().mean,
+            pooled.results.system(system).unwrap().mean
+        );
+    }
+    // Recorded, refused with a per-speaker map or a common epoch, left out when off.
+    let back: SystemConfig =
+        serde_json::from_str(&serde_json::to_string(&pooled_cfg).unwrap()).unwrap();
+    assert!(back.pooled_init);
+    assert!(!serde_json::to_string(&cfg).unwrap().contains("pooled_init"));
+    for other in ["linear_base", "common_epoch"] {
+        let mut both = pooled_cfg.clone();
+        match other {
+            "linear_base" => both.linear_base = true,
+            _ => both.common_epoch = true,
+        }
+        let e = both.check().unwrap_err().to_string();
+        assert!(e.contains("pooled_init") && e.contains(other), "{e}");
+    }
+}
