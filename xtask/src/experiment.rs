@@ -783,8 +783,7 @@ mod tests {
             let e = config(&args(bad), true).unwrap_err().to_string();
             assert!(e.contains("common_epoch"), "{bad:?}: {e}");
         }
-        // `--pooled-init on` sets the pooled start and nothing else; it refuses a per-speaker
-        // map under the nets and a common epoch.
+        // `--pooled-init on` sets the pooled start and nothing else.
         let pooled = config(
             &args(&["all", "--recipe", "best", "--pooled-init", "on"]),
             true,
@@ -796,12 +795,5 @@ mod tests {
             (best.train, best.recurrent_train)
         );
         assert_eq!(pooled.recipe, hms_system::Recipe::Custom);
-        for bad in [
-            &["all", "--pooled-init", "on", "--linear-base", "on"][..],
-            &["all", "--pooled-init", "on", "--keep", "common"][..],
-        ] {
-            let e = config(&args(bad), true).unwrap_err().to_string();
-            assert!(e.contains("pooled_init"), "{bad:?}: {e}");
-        }
     }
 }

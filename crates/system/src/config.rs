@@ -224,9 +224,11 @@ pub struct SystemConfig {
     /// random initialisation and is trained as configured; its early stopping may keep epoch
     /// 0, the pooled net itself. Speaker adaptation of a speaker-independent net: three times
     /// the data for the first net. Costs one more training over all speakers' recordings.
-    /// `false` (the paper's: speaker-dependent nets from a random start). Not with
-    /// [`SystemConfig::linear_base`] or [`SystemConfig::common_epoch`]. Left out of the
-    /// serialised form when `false`.
+    /// With [`SystemConfig::linear_base`] the pooled net learns every speaker's residual of
+    /// that speaker's map (its output layer starts at zero, as a speaker net's does); with
+    /// [`SystemConfig::common_epoch`] both passes start from the one pooled net. `false` (the
+    /// paper's: speaker-dependent nets from a random start). Left out of the serialised form
+    /// when `false`.
     pub pooled_init: bool,
     /// Post-processing.
     pub post: PostConfig,
@@ -618,22 +620,6 @@ impl SystemConfig {
                     "common_epoch",
                     true,
                     format!("the common epoch is chosen on the validation loss of a first pass trained with early stopping: {o} is set too"),
-                ));
-            }
-        }
-        if self.pooled_init {
-            let other = if self.linear_base {
-                Some("linear_base (each speaker's targets are the residual of its own map)")
-            } else if self.common_epoch {
-                Some("common_epoch")
-            } else {
-                None
-            };
-            if let Some(o) = other {
-                return Err(SystemError::config(
-                    "pooled_init",
-                    true,
-                    format!("the pooled network is trained once on all speakers' targets: {o} is set too"),
                 ));
             }
         }

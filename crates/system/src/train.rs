@@ -1151,9 +1151,21 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
             if cfg.pooled_init && pass == first {
                 let layout = cfg.speaker_net(system, pipeline.width(speech_columns.len()))?;
                 let mut kh = KeyHasher::new("pooled");
-                kh.json(&(system, cfg.speaker_step_view(system), input.diagnose));
+                // It watches its validation loss whatever the speaker nets watch.
+                let mut view = cfg.speaker_step_view(system);
+                view.select_on_local_cca = false;
+                view.select_on_angle_loss = false;
+                kh.json(&(system, view, input.diagnose));
                 if system.uses_bottleneck() {
                     kh.text(&bn_key_hash);
+                }
+                if cfg.linear_base {
+                    kh.json(&(
+                        "linear-base",
+                        LINEAR_BASE_REACH,
+                        LINEAR_BASE_STEP,
+                        crate::eval::RIDGE,
+                    ));
                 }
                 for spk in &speakers {
                     for r in pick(Some(spk), Split::Train)
@@ -1165,6 +1177,12 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
                 }
                 let key = kh.finish(&format!("{system}/pooled"));
                 let (stored, t0) = steps.begin(hooks, &key.name, Some(&key));
+                // Over linear maps it starts as the speaker nets do: at the maps themselves.
+                let start = if cfg.linear_base {
+                    Some(initial_net(&layout, cfg, true)?)
+                } else {
+                    None
+                };
                 let (net, summary, _) = fit_net(
                     hooks,
                     &key,
@@ -1176,7 +1194,7 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
                     false,
                     input.diagnose,
                     None,
-                    None,
+                    start.as_ref(),
                 )?;
                 updates_per_epoch.insert(key.name.clone(), summary.report.updates_per_epoch);
                 if !summary.reused {

@@ -1502,18 +1502,60 @@ fn pooled_init_starts_every_speaker_net_from_one_net_trained_on_all_speakers() {
             pooled.results.system(system).unwrap().mean
         );
     }
-    // Recorded, refused with a per-speaker map or a common epoch, left out when off.
+    // With a common epoch both passes start from the stored pooled net, and every speaker
+    // is kept at the epoch of the pooled-start curves.
+    let mut common_cfg = pooled_cfg.clone();
+    common_cfg.common_epoch = true;
+    store.reused.clear();
+    let common = run_on_world(&common_cfg, &[System::DnnBlstm], false, &mut store);
+    assert_eq!(
+        store.reused.first(),
+        Some(&("dnn-blstm/pooled".to_string(), true)),
+        "{:?}",
+        store.reused
+    );
+    let (epoch, _) = pooled
+        .results
+        .system(System::DnnBlstm)
+        .unwrap()
+        .common_epoch()
+        .unwrap();
+    let c = common.results.system(System::DnnBlstm).unwrap();
+    assert_eq!(c.common_epoch_kept.map(|k| k.0), Some(epoch));
+    assert!(c
+        .speakers
+        .iter()
+        .all(|s| s.net.as_ref().unwrap().report.best_epoch == epoch));
+    // Over linear maps the pooled net starts at the maps, as the speaker nets of a plain
+    // run over the maps do: its untrained loss is theirs, weighted by validation frames.
+    let mut lin_cfg = cfg.clone();
+    lin_cfg.linear_base = true;
+    let lin = run_on_world(&lin_cfg, &[System::DnnBlstm], false, &mut store);
+    lin_cfg.pooled_init = true;
+    let lin_pooled = run_on_world(&lin_cfg, &[System::DnnBlstm], false, &mut store);
+    let (mut sum, mut n) = (0.0, 0usize);
+    for s in &lin.results.system(System::DnnBlstm).unwrap().speakers {
+        let v = frames(&s.speaker, hms_corpus::Split::Valid);
+        sum += s.net.as_ref().unwrap().report.initial_valid_loss * v as f64;
+        n += v;
+    }
+    let start = lin_pooled
+        .results
+        .system(System::DnnBlstm)
+        .unwrap()
+        .pooled
+        .as_ref()
+        .unwrap()
+        .report
+        .initial_valid_loss;
+    assert!(
+        (sum / n as f64 - start).abs() <= 1e-9 * start.abs(),
+        "the maps {} against the pooled start {start}",
+        sum / n as f64
+    );
+    // Recorded, and left out of the serialised form when off.
     let back: SystemConfig =
         serde_json::from_str(&serde_json::to_string(&pooled_cfg).unwrap()).unwrap();
     assert!(back.pooled_init);
     assert!(!serde_json::to_string(&cfg).unwrap().contains("pooled_init"));
-    for other in ["linear_base", "common_epoch"] {
-        let mut both = pooled_cfg.clone();
-        match other {
-            "linear_base" => both.linear_base = true,
-            _ => both.common_epoch = true,
-        }
-        let e = both.check().unwrap_err().to_string();
-        assert!(e.contains("pooled_init") && e.contains(other), "{e}");
-    }
 }
