@@ -783,17 +783,21 @@ mod tests {
             let e = config(&args(bad), true).unwrap_err().to_string();
             assert!(e.contains("common_epoch"), "{bad:?}: {e}");
         }
-        // `--pooled-init on` sets the pooled start and nothing else.
-        let pooled = config(
-            &args(&["all", "--recipe", "best", "--pooled-init", "on"]),
+        // `best` starts its speaker nets from a pooled net; `--pooled-init off` takes that
+        // and nothing else away, `on` gives it to the paper's recipe.
+        let own = config(
+            &args(&["all", "--recipe", "best", "--pooled-init", "off"]),
             true,
         )
         .unwrap();
-        assert!(pooled.pooled_init && !best.pooled_init);
+        assert!(best.pooled_init && !own.pooled_init);
         assert_eq!(
-            (pooled.train, pooled.recurrent_train),
+            (own.train, own.recurrent_train),
             (best.train, best.recurrent_train)
         );
-        assert_eq!(pooled.recipe, hms_system::Recipe::Custom);
+        assert_eq!(own.recipe, hms_system::Recipe::Custom);
+        let paper_pooled = config(&args(&["all", "--pooled-init", "on"]), true).unwrap();
+        assert!(paper_pooled.pooled_init && !paper.pooled_init);
+        assert_eq!(paper_pooled.train, paper.train);
     }
 }

@@ -427,7 +427,10 @@ impl SystemConfig {
     ///   initialisation and early stopping ends them before they fit their training data;
     ///   and Polyak averaging of their parameters (decay 0.99 per update, ramped in:
     ///   [`hms_nets::TrainConfig::weight_average`]), which raised the mean validation score of
-    ///   both BLSTM systems over three simulated corpora.
+    ///   both BLSTM systems over three simulated corpora;
+    /// - every speaker network started from a pooled network trained on all speakers'
+    ///   recordings ([`SystemConfig::pooled_init`]), which raised the mean validation score
+    ///   of all three systems with context over the same three corpora.
     ///
     /// One validation recording per speaker is a noisy judge; treat it as a measured starting
     /// point for your own search.
@@ -444,6 +447,7 @@ impl SystemConfig {
         r.weight_average = Some(0.99);
         c.recurrent_train = Some(r);
         c.forget_bias = Some(1.0);
+        c.pooled_init = true;
         c
     }
 

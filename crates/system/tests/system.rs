@@ -571,6 +571,8 @@ fn configurations_are_validated_also_when_read() {
     assert_eq!(best.train_for(true).weight_average, Some(0.99));
     assert_eq!(best.train_for(false).weight_average, None);
     assert!(bjson.contains("\"weight_average\":0.99"));
+    // Its speaker nets start from a net trained on all speakers.
+    assert!(best.pooled_init && bjson.contains("\"pooled_init\":true"));
     // A recurrent recipe with another window, loss or seed than the frame-wise one, a step
     // of 0 and a reach beyond 1000 frames are refused, naming the field.
     let mut bad = best.clone();
