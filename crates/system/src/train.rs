@@ -207,6 +207,17 @@ const STEP_VERSION: &str = "hmsynth-step-1";
 struct KeyHasher(Sha256);
 
 impl KeyHasher {
+    /// The settings of the linear map under the speaker nets ([`SystemConfig::linear_base`]),
+    /// fixed by code rather than held by the configuration.
+    fn linear_base(&mut self) {
+        self.json(&(
+            "linear-base",
+            LINEAR_BASE_REACH,
+            LINEAR_BASE_STEP,
+            crate::eval::RIDGE,
+        ));
+    }
+
     fn new(kind: &str) -> Self {
         let mut h = Sha256::new();
         h.update(STEP_VERSION);
@@ -1160,20 +1171,13 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
                     kh.text(&bn_key_hash);
                 }
                 if cfg.linear_base {
-                    kh.json(&(
-                        "linear-base",
-                        LINEAR_BASE_REACH,
-                        LINEAR_BASE_STEP,
-                        crate::eval::RIDGE,
-                    ));
+                    kh.linear_base();
                 }
-                for spk in &speakers {
-                    for r in pick(Some(spk), Split::Train)
-                        .iter()
-                        .chain(&pick(Some(spk), Split::Valid))
-                    {
-                        kh.text(&r.hash);
-                    }
+                for r in pick(None, Split::Train)
+                    .iter()
+                    .chain(&pick(None, Split::Valid))
+                {
+                    kh.text(&r.hash);
                 }
                 let key = kh.finish(&format!("{system}/pooled"));
                 let (stored, t0) = steps.begin(hooks, &key.name, Some(&key));
@@ -1242,12 +1246,7 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
                 // The map under the network is fitted by code whose settings the configuration
                 // does not hold: they go into the key with it.
                 if cfg.linear_base {
-                    kh.json(&(
-                        "linear-base",
-                        LINEAR_BASE_REACH,
-                        LINEAR_BASE_STEP,
-                        crate::eval::RIDGE,
-                    ));
+                    kh.linear_base();
                 }
                 // The score that chooses the epoch and the inference is computed by this code.
                 if cfg.select_on_local_cca {
