@@ -528,7 +528,15 @@ pub(crate) fn run(args: &Args) -> Result<()> {
             crate::bench::blas_threads(),
         )
     };
+    // The rate of the BLSTM's one-row time steps, measured beside the ceiling.
+    let steps_rate = || {
+        hms_nets::ceiling::step_rate(
+            input.config.cells,
+            &hms_nets::ceiling::CeilingOptions::quick(),
+        )
+    };
     let before = ceiling()?;
+    let step_before = steps_rate()?;
     crate::configure_blas(args.blas_threads);
     let exp = match run_experiment(&input, &mut hooks) {
         Ok(e) => e,
@@ -544,11 +552,20 @@ pub(crate) fn run(args: &Args) -> Result<()> {
     };
     hooks.clear();
     let after = ceiling()?;
+    let step_after = steps_rate()?;
     crate::configure_blas(args.blas_threads);
     let mut results = exp.results;
     let peak = before.peak().max(after.peak());
+    let step = step_before.gflops().max(step_after.gflops());
     results.timings.sgemm_gflops = Some(peak);
     results.timings.flop_limit_seconds = Some(results.timings.training_flops / (peak * 1e9));
+    results.timings.step_gflops = Some(step);
+    results.timings.step_bound_seconds = Some(hms_system::Timings::step_bound(
+        results.timings.training_flops,
+        results.step_flops(),
+        peak,
+        step,
+    ));
     results.environment.insert(
         "sgemm_ceiling".into(),
         format!(
@@ -560,6 +577,20 @@ pub(crate) fn run(args: &Args) -> Result<()> {
             rayon::current_num_threads(),
             before.blas_threaded(),
             after.blas_threaded()
+        ),
+    );
+    results.environment.insert(
+        "step_rate".into(),
+        format!(
+            "{:.1} / {:.1} GFLOP/s before / after the run: the BLSTM's one-row step products of {} cells alone on {} threads at once ({:.1} / {:.1} us per forward step, {:.1} / {:.1} GB/s of weights per thread)",
+            step_before.gflops(),
+            step_after.gflops(),
+            step_before.cells,
+            step_before.threads,
+            step_before.forward_seconds * 1e6,
+            step_after.forward_seconds * 1e6,
+            step_before.weight_gbytes_per_second(),
+            step_after.weight_gbytes_per_second()
         ),
     );
     results

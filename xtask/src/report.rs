@@ -370,6 +370,15 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
             t.total_seconds / l
         );
     }
+    if let (Some(g), Some(b), Some(l)) = (t.step_gflops, t.step_bound_seconds, t.flop_limit_seconds)
+    {
+        let _ = writeln!(
+            s,
+            "- with the BLSTM's one-row time-step products at their own measured rate ({g:.1} GFLOP/s over the threads, the packed step kernel alone) and every other FLOP at the ceiling: limit {b:.1} s ({:.2}x the FLOP-bound limit); the training took {:.2}x it",
+            b / l,
+            t.training_seconds / b
+        );
+    }
     // Networks taken from the step store were trained by an earlier run: their time and
     // FLOPs are not in this run's training total, so they are summed here on their own.
     let nets: Vec<&hms_system::NetSummary> = r

@@ -448,3 +448,142 @@ pub fn train_gemm_rate(
     });
     Ok(median(rates))
 }
+
+/// The measured rate of the BLSTM's one-row time steps (see [`step_rate`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct StepRate {
+    /// Cells per direction `H`.
+    pub cells: usize,
+    /// Threads that ran their own steps at once (the directions of a BLSTM layer).
+    pub threads: usize,
+    /// Median seconds of one forward step product, `1 x H @ H x 4H`, on each thread.
+    pub forward_seconds: f64,
+    /// Median seconds of one backward step product, `1 x 4H @ 4H x H`, on each thread.
+    pub backward_seconds: f64,
+}
+
+impl StepRate {
+    /// FLOPs of one step product (either direction of the pass): `2 x H x 4H`.
+    pub fn flops_per_step(&self) -> f64 {
+        8.0 * (self.cells * self.cells) as f64
+    }
+
+    /// The rate of the step products over every thread, GFLOP/s: one forward and one
+    /// backward step per thread in `forward_seconds + backward_seconds`.
+    pub fn gflops(&self) -> f64 {
+        let t = self.forward_seconds + self.backward_seconds;
+        if t > 0.0 {
+            2.0 * self.flops_per_step() * self.threads as f64 / t / 1e9
+        } else {
+            0.0
+        }
+    }
+
+    /// The recurrent weights each thread reads per second, GB/s (`4H x H` values of 4 bytes
+    /// per step).
+    pub fn weight_gbytes_per_second(&self) -> f64 {
+        let t = self.forward_seconds + self.backward_seconds;
+        if t > 0.0 {
+            2.0 * 16.0 * (self.cells * self.cells) as f64 / t / 1e9
+        } else {
+            0.0
+        }
+    }
+}
+
+/// Times the per-time-step products of a BLSTM layer of `cells` cells per direction at one
+/// sequence per step (one window per update, one recording at inference): the packed kernel
+/// of the time loops (`Packed`), `1 x H @ H x 4H` (forward) and `1 x 4H @ 4H x H`
+/// (backward, the hidden-state gradient), each of `threads` threads running its own at once
+/// with its own weights, as the two directions run. Nothing else runs: no gate
+/// nonlinearity, no cell update.
+///
+/// One such step streams the `4H x H` recurrent weights (1 MiB at 256 cells in f32) and
+/// does little arithmetic with each value, so its rate is set by the cache the weights come
+/// from, not by the FMA units: this is the rate that bounds the latency-bound part of a
+/// one-window BLSTM update, which the sgemm ceiling does not.
+///
+/// # Errors
+/// `cells` of 0, a `min_seconds` that is not finite and positive, or a thread pool that
+/// cannot start.
+pub fn step_rate(cells: usize, opts: &CeilingOptions) -> Result<StepRate> {
+    use crate::Float;
+    use std::sync::Barrier;
+    if cells == 0 {
+        return Err(NetError::Training {
+            name: "step_rate cells",
+            value: "0".into(),
+            why: "must be >= 1",
+        });
+    }
+    if !(opts.min_seconds.is_finite() && opts.min_seconds > 0.0) {
+        return Err(NetError::Training {
+            name: "ceiling min_seconds",
+            value: opts.min_seconds.to_string(),
+            why: "must be finite and > 0",
+        });
+    }
+    let threads = opts
+        .threads
+        .unwrap_or_else(rayon::current_num_threads)
+        .max(1);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| NetError::Config(format!("cannot start {threads} threads: {e}")))?;
+    let (h, g) = (cells, 4 * cells);
+    // The operands of one thread: a row and packed weights of each direction of the pass.
+    let setup = |salt: usize| {
+        let wf = crate::Packed::new(operand(h, g, 4 * salt).view());
+        let wb = crate::Packed::new(operand(g, h, 4 * salt + 1).view());
+        let xf = operand(1, h, 4 * salt + 2).into_raw_vec_and_offset().0;
+        let xb = operand(1, g, 4 * salt + 3).into_raw_vec_and_offset().0;
+        (wf, wb, xf, xb, vec![0f32; g], vec![0f32; h])
+    };
+    let calls = |fwd: bool| {
+        let (wf, wb, xf, xb, mut yf, mut yb) = setup(0);
+        calibrate(
+            || {
+                if fwd {
+                    f32::packed_gemm(1, &xf, &wf, true, &mut yf)
+                } else {
+                    f32::packed_gemm(1, &xb, &wb, false, &mut yb)
+                }
+            },
+            opts.min_seconds,
+        )
+    };
+    let (calls_f, calls_b) = (calls(true), calls(false));
+    let barrier = Barrier::new(threads);
+    let mut fwd = Vec::with_capacity(opts.reps.max(1));
+    let mut bwd = Vec::with_capacity(opts.reps.max(1));
+    for _ in 0..opts.reps.max(1) {
+        let per_thread: Vec<(f64, f64)> = pool.broadcast(|ctx| {
+            let (wf, wb, xf, xb, mut yf, mut yb) = setup(ctx.index() + 1);
+            f32::packed_gemm(1, &xf, &wf, true, &mut yf);
+            barrier.wait();
+            let t0 = Instant::now();
+            for _ in 0..calls_f {
+                f32::packed_gemm(1, &xf, &wf, true, &mut yf);
+            }
+            let tf = t0.elapsed().as_secs_f64() / calls_f as f64;
+            barrier.wait();
+            let t0 = Instant::now();
+            for _ in 0..calls_b {
+                f32::packed_gemm(1, &xb, &wb, false, &mut yb);
+            }
+            let tb = t0.elapsed().as_secs_f64() / calls_b as f64;
+            std::hint::black_box((&yf, &yb));
+            (tf, tb)
+        });
+        // The slowest thread sets the pace, as the slower direction sets a layer's.
+        fwd.push(per_thread.iter().map(|t| t.0).fold(0.0, f64::max));
+        bwd.push(per_thread.iter().map(|t| t.1).fold(0.0, f64::max));
+    }
+    Ok(StepRate {
+        cells,
+        threads,
+        forward_seconds: median(fwd),
+        backward_seconds: median(bwd),
+    })
+}

@@ -270,6 +270,28 @@ impl NetConfig {
         self.flops(true, self.layers.len())
     }
 
+    /// The part of [`NetConfig::train_flops_per_frame`] (`training`) or
+    /// [`NetConfig::infer_flops_per_frame`] made in the BLSTM layers' time loops, one time
+    /// step at a time: per frame and direction the forward step product `h W_hh^T`
+    /// (`2 x H x 4H`) and, in training, the backward one `dg W_hh`. The recurrent weight
+    /// gradient is one product over the whole window and is not in it. 0 for a net without
+    /// a BLSTM layer. At fewer than [`crate::BLAS_STEP_MIN_BATCH`] sequences per step these
+    /// products run on the packed step kernel, at the rate [`crate::ceiling::step_rate`]
+    /// measures.
+    pub fn step_flops_per_frame(&self, training: bool) -> f64 {
+        let passes = if training { 2.0 } else { 1.0 };
+        self.layers
+            .iter()
+            .map(|l| match l {
+                LayerSpec::Blstm { cells } => {
+                    let h = *cells as f64;
+                    2.0 * 2.0 * h * 4.0 * h * passes
+                }
+                LayerSpec::Dense { .. } => 0.0,
+            })
+            .sum()
+    }
+
     /// FLOPs of the first `layers` layers.
     fn flops(&self, training: bool, layers: usize) -> f64 {
         let mut f = 0.0;

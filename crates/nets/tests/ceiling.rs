@@ -2,7 +2,9 @@
 //! the ceiling's arithmetic, and clear errors for what they cannot measure.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use hms_nets::ceiling::{measure, train_gemm_rate, BlasThreads, CeilingOptions, GemmShape};
+use hms_nets::ceiling::{
+    measure, step_rate, train_gemm_rate, BlasThreads, CeilingOptions, GemmShape,
+};
 use hms_nets::NetConfig;
 
 fn tiny() -> CeilingOptions {
@@ -68,4 +70,27 @@ fn the_products_of_a_training_step_are_timed_for_feed_forward_nets_only() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("BLSTM"), "{e}");
+}
+
+#[test]
+fn the_recurrent_step_rate_counts_one_forward_and_one_backward_step_per_thread() {
+    let r = step_rate(32, &tiny()).unwrap();
+    assert_eq!((r.cells, r.threads), (32, rayon::current_num_threads()));
+    for v in [r.forward_seconds, r.backward_seconds] {
+        assert!(v.is_finite() && v > 0.0, "{r:?}");
+    }
+    // 2 x 32 x 128 FLOPs per step; one step of each kind per thread in their summed time.
+    assert_eq!(r.flops_per_step(), 8192.0);
+    let t = r.forward_seconds + r.backward_seconds;
+    let want = 2.0 * 8192.0 * r.threads as f64 / t / 1e9;
+    assert!((r.gflops() - want).abs() <= 1e-12 * want, "{r:?}");
+    // 32 x 128 weights of 4 bytes, read twice per (forward, backward) pair.
+    let bytes = 2.0 * 4.0 * 32.0 * 128.0 / t / 1e9;
+    assert!((r.weight_gbytes_per_second() - bytes).abs() <= 1e-12 * bytes);
+    let e = step_rate(0, &tiny()).unwrap_err().to_string();
+    assert!(e.contains("cells"), "{e}");
+    let mut bad = tiny();
+    bad.min_seconds = 0.0;
+    let e = step_rate(32, &bad).unwrap_err().to_string();
+    assert!(e.contains("min_seconds"), "{e}");
 }

@@ -509,6 +509,15 @@ fn configs_are_validated_when_deserialised_and_count_their_work() {
     );
     assert_eq!(b.infer_flops_per_frame_to(3), b.infer_flops_per_frame());
     assert_eq!(b.infer_flops_per_frame_to(99), b.infer_flops_per_frame());
+    // Of those, the time loops' one-step products: 2 directions x 2 x 256 x 1024 per frame
+    // forward, twice that in training (the backward step too); none in a feed-forward net.
+    assert_eq!(b.step_flops_per_frame(false), 2.0 * 2.0 * 256.0 * 1024.0);
+    assert_eq!(
+        b.step_flops_per_frame(true),
+        2.0 * b.step_flops_per_frame(false)
+    );
+    assert!(b.step_flops_per_frame(true) < b.train_flops_per_frame());
+    assert_eq!(c.step_flops_per_frame(true), 0.0);
     assert!(
         (NetConfig::dnn(572, &[768; 3], 9)
             .unwrap()

@@ -320,8 +320,28 @@ pub struct Timings {
     pub sgemm_gflops: Option<f64>,
     /// `training_flops / sgemm rate`, seconds: the FLOP-bound limit of the training.
     pub flop_limit_seconds: Option<f64>,
+    /// The rate of the BLSTM's one-row time-step products (`hms_nets::ceiling::step_rate`,
+    /// every thread running its own at once), GFLOP/s, if measured.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub step_gflops: Option<f64>,
+    /// The limit of the training with its one-row time steps ([`Results::step_flops`]) at
+    /// [`Timings::step_gflops`] and every other FLOP at the sgemm rate, seconds
+    /// ([`Timings::step_bound`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub step_bound_seconds: Option<f64>,
     /// Named phases (loading, evaluation, ...) in seconds.
     pub phases: BTreeMap<String, f64>,
+}
+
+impl Timings {
+    /// The time `flops` take when the `step_flops` among them run at `step_gflops` and the
+    /// rest at `peak_gflops`, seconds. With `step_flops = 0` it is the FLOP-bound limit.
+    /// Both rates are measured ones, so this is a limit, not a prediction: every FLOP at
+    /// the better of the two rates it can have.
+    pub fn step_bound(flops: f64, step_flops: f64, peak_gflops: f64, step_gflops: f64) -> f64 {
+        let step_flops = step_flops.clamp(0.0, flops);
+        (flops - step_flops) / (peak_gflops * 1e9) + step_flops / (step_gflops * 1e9)
+    }
 }
 
 /// Everything an experiment reports.
@@ -356,6 +376,32 @@ pub struct Results {
 }
 
 impl Results {
+    /// The FLOPs of [`Timings::training_flops`] made one row at a time in the BLSTM time
+    /// loops (`NetConfig::step_flops_per_frame`): the training passes of every system and
+    /// pooled net trained in this run (not taken from the step store), when the recurrent
+    /// recipe updates on fewer than `hms_nets::BLAS_STEP_MIN_BATCH` windows, so that its
+    /// steps run on the packed kernel. The validation passes and the inversion's
+    /// candidates are left out: a limit built on this count stays a lower limit.
+    pub fn step_flops(&self) -> f64 {
+        if self.config.train_for(true).batch_windows >= hms_nets::BLAS_STEP_MIN_BATCH {
+            return 0.0;
+        }
+        self.systems
+            .iter()
+            .flat_map(|e| {
+                e.pooled
+                    .iter()
+                    .chain(e.speakers.iter().filter_map(|x| x.net.as_ref()))
+            })
+            .filter(|n| !n.reused)
+            .map(|n| {
+                n.layout.step_flops_per_frame(true)
+                    * n.train_frames as f64
+                    * n.report.epochs.len() as f64
+            })
+            .sum()
+    }
+
     /// The trained system's entry.
     pub fn system(&self, s: System) -> Option<&Entry> {
         self.systems.iter().find(|e| e.kind == EntryKind::System(s))

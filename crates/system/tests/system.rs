@@ -98,6 +98,42 @@ fn four_systems_train_and_score_with_controls_and_baselines() {
     assert_eq!(r.updates_per_epoch["dnn-blstm/spk1"], 4);
     // Frame nets: minibatches of 256 frames.
     assert_eq!(r.updates_per_epoch["dnn/spk1"], 1200usize.div_ceil(256));
+    // The one-row time steps of the BLSTM nets' training (one window per update), and none
+    // of the frame nets'; nets taken from the step store are not this run's work.
+    let steps: f64 = [System::DnnBlstm, System::DnnBlstmBn]
+        .iter()
+        .flat_map(|&s| r.system(s).unwrap().speakers.iter())
+        .map(|x| {
+            let n = x.net.as_ref().unwrap();
+            n.layout.step_flops_per_frame(true)
+                * n.train_frames as f64
+                * n.report.epochs.len() as f64
+        })
+        .sum();
+    assert!(steps > 0.0 && steps < r.timings.training_flops);
+    assert_eq!(r.step_flops(), steps);
+    let mut stored = r.clone();
+    for e in &mut stored.systems {
+        for x in &mut e.speakers {
+            if let Some(n) = x.net.as_mut() {
+                n.reused = true;
+            }
+        }
+    }
+    assert_eq!(stored.step_flops(), 0.0);
+    let mut batched = r.clone();
+    let mut rt = *batched.config.train_for(true);
+    rt.batch_windows = hms_nets::BLAS_STEP_MIN_BATCH;
+    batched.config.recurrent_train = Some(rt);
+    assert_eq!(batched.step_flops(), 0.0, "batched steps run through BLAS");
+    // The limit with those steps at their own rate: 1e12 FLOPs of which 1e11 steps, at 100
+    // and 10 GFLOP/s, take 9 + 10 s; without steps it is the FLOP-bound limit.
+    let b = hms_system::Timings::step_bound(1e12, 1e11, 100.0, 10.0);
+    assert!((b - 19.0).abs() < 1e-9, "{b}");
+    assert_eq!(
+        hms_system::Timings::step_bound(1e12, 0.0, 100.0, 10.0),
+        10.0
+    );
     // The systems see 28 acoustic columns; the inputs are what the paper describes.
     assert_eq!(r.corpus.speech_columns, 28);
     assert_eq!(bundle(System::Dnn).pipeline().width(28), 28 * 11);
