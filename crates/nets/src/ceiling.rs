@@ -460,6 +460,9 @@ pub struct StepRate {
     pub forward_seconds: f64,
     /// Median seconds of one backward step product, `1 x 4H @ 4H x H`, on each thread.
     pub backward_seconds: f64,
+    /// Median seconds of one plain read of the same `4H x H` values (their sum) on each
+    /// thread at once: what streaming the weights costs with no arithmetic to speak of.
+    pub read_seconds: f64,
 }
 
 impl StepRate {
@@ -489,6 +492,32 @@ impl StepRate {
             0.0
         }
     }
+
+    /// The plain read's rate per thread, GB/s ([`StepRate::read_seconds`]).
+    pub fn read_gbytes_per_second(&self) -> f64 {
+        if self.read_seconds > 0.0 {
+            16.0 * (self.cells * self.cells) as f64 / self.read_seconds / 1e9
+        } else {
+            0.0
+        }
+    }
+}
+
+/// The sum of `x` in 32 independent lanes (a plain streaming read), compiled for AVX-512
+/// and AVX2 CPUs too.
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512vl+avx512bw+avx512dq+avx2+fma",
+    "x86_64+avx2+fma"
+))]
+fn read_sum(x: &[f32]) -> f32 {
+    let mut acc = [0f32; 32];
+    let mut chunks = x.chunks_exact(32);
+    for c in &mut chunks {
+        for (a, &v) in acc.iter_mut().zip(c) {
+            *a += v;
+        }
+    }
+    acc.iter().sum::<f32>() + chunks.remainder().iter().sum::<f32>()
 }
 
 /// Times the per-time-step products of a BLSTM layer of `cells` cells per direction at one
@@ -496,7 +525,8 @@ impl StepRate {
 /// of the time loops (`Packed`), `1 x H @ H x 4H` (forward) and `1 x 4H @ 4H x H`
 /// (backward, the hidden-state gradient), each of `threads` threads running its own at once
 /// with its own weights, as the two directions run. Nothing else runs: no gate
-/// nonlinearity, no cell update.
+/// nonlinearity, no cell update. Beside them, a plain read of the same number of values
+/// on every thread at once, the streaming rate those weights can come at.
 ///
 /// One such step streams the `4H x H` recurrent weights (1 MiB at 256 cells in f32) and
 /// does little arithmetic with each value, so its rate is set by the cache the weights come
@@ -554,11 +584,21 @@ pub fn step_rate(cells: usize, opts: &CeilingOptions) -> Result<StepRate> {
         )
     };
     let (calls_f, calls_b) = (calls(true), calls(false));
+    let calls_r = {
+        let w = operand(g, h, 0).into_raw_vec_and_offset().0;
+        calibrate(
+            || {
+                std::hint::black_box(read_sum(std::hint::black_box(&w)));
+            },
+            opts.min_seconds,
+        )
+    };
     let barrier = Barrier::new(threads);
     let mut fwd = Vec::with_capacity(opts.reps.max(1));
     let mut bwd = Vec::with_capacity(opts.reps.max(1));
+    let mut read = Vec::with_capacity(opts.reps.max(1));
     for _ in 0..opts.reps.max(1) {
-        let per_thread: Vec<(f64, f64)> = pool.broadcast(|ctx| {
+        let per_thread: Vec<(f64, f64, f64)> = pool.broadcast(|ctx| {
             let (wf, wb, xf, xb, mut yf, mut yb) = setup(ctx.index() + 1);
             f32::packed_gemm(1, &xf, &wf, true, &mut yf);
             barrier.wait();
@@ -574,16 +614,25 @@ pub fn step_rate(cells: usize, opts: &CeilingOptions) -> Result<StepRate> {
             }
             let tb = t0.elapsed().as_secs_f64() / calls_b as f64;
             std::hint::black_box((&yf, &yb));
-            (tf, tb)
+            let w = wf.values();
+            barrier.wait();
+            let t0 = Instant::now();
+            for _ in 0..calls_r {
+                std::hint::black_box(read_sum(std::hint::black_box(w)));
+            }
+            let tr = t0.elapsed().as_secs_f64() / calls_r as f64;
+            (tf, tb, tr)
         });
         // The slowest thread sets the pace, as the slower direction sets a layer's.
         fwd.push(per_thread.iter().map(|t| t.0).fold(0.0, f64::max));
         bwd.push(per_thread.iter().map(|t| t.1).fold(0.0, f64::max));
+        read.push(per_thread.iter().map(|t| t.2).fold(0.0, f64::max));
     }
     Ok(StepRate {
         cells,
         threads,
         forward_seconds: median(fwd),
         backward_seconds: median(bwd),
+        read_seconds: median(read),
     })
 }

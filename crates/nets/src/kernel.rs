@@ -98,6 +98,12 @@ impl<F: Float> Packed<F> {
     pub fn n(&self) -> usize {
         self.n
     }
+
+    /// The packed values in the order the kernel streams them (the last panel's padding
+    /// included).
+    pub fn values(&self) -> &[F] {
+        self.panels.as_flattened()
+    }
 }
 
 /// `C = A B` or `C += A B` (if `accumulate`) for row-major `A` (`m x k`, `a.len() >= m k`),

@@ -76,7 +76,7 @@ fn the_products_of_a_training_step_are_timed_for_feed_forward_nets_only() {
 fn the_recurrent_step_rate_counts_one_forward_and_one_backward_step_per_thread() {
     let r = step_rate(32, &tiny()).unwrap();
     assert_eq!((r.cells, r.threads), (32, rayon::current_num_threads()));
-    for v in [r.forward_seconds, r.backward_seconds] {
+    for v in [r.forward_seconds, r.backward_seconds, r.read_seconds] {
         assert!(v.is_finite() && v > 0.0, "{r:?}");
     }
     // 2 x 32 x 128 FLOPs per step; one step of each kind per thread in their summed time.
@@ -87,6 +87,8 @@ fn the_recurrent_step_rate_counts_one_forward_and_one_backward_step_per_thread()
     // 32 x 128 weights of 4 bytes, read twice per (forward, backward) pair.
     let bytes = 2.0 * 4.0 * 32.0 * 128.0 / t / 1e9;
     assert!((r.weight_gbytes_per_second() - bytes).abs() <= 1e-12 * bytes);
+    let read = 4.0 * 32.0 * 128.0 / r.read_seconds / 1e9;
+    assert!((r.read_gbytes_per_second() - read).abs() <= 1e-12 * read);
     let e = step_rate(0, &tiny()).unwrap_err().to_string();
     assert!(e.contains("cells"), "{e}");
     let mut bad = tiny();
