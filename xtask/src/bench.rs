@@ -519,6 +519,26 @@ fn run_nets(args: &Args) -> Result<()> {
             "foreign_load_cores": load,
             "torch": t.map(|t| serde_json::json!({"train": t.train, "infer": t_inf})),
         });
+        let cells = cfg.layers().iter().find_map(|l| match l {
+            hms_nets::LayerSpec::Blstm { cells } => Some(*cells),
+            hms_nets::LayerSpec::Dense { .. } => None,
+        });
+        if let Some(cells) = cells.filter(|_| case.windows < hms_nets::BLAS_STEP_MIN_BATCH) {
+            // One window per update: the time loops' one-row products run on the packed
+            // kernel at the rate its weights stream in, far below the ceiling. The step's
+            // limit with those at their measured rate and every other FLOP at the ceiling.
+            let r = hms_nets::ceiling::step_rate(cells, &copts)?;
+            let step_share = cfg.step_flops_per_frame(true) / cfg.train_flops_per_frame();
+            let limit = 1.0 / ((1.0 - step_share) / peak + step_share / r.gflops());
+            println!(
+                "|   its limit with the one-row steps ({:.0}% of its FLOPs) at their own rate ({:.1} GFLOP/s) | | | {limit:.1} | {:.0}% | | | | | | |",
+                100.0 * step_share,
+                r.gflops(),
+                100.0 * limit / peak
+            );
+            rec["train"]["step_share_of_flops"] = serde_json::json!(step_share);
+            rec["train"]["step_gflops"] = serde_json::json!(r.gflops());
+        }
         if case.windows == 0 {
             // The same step's matrix products alone, as training cuts them: what the step
             // would reach if everything else cost nothing (a bound through this BLAS).
@@ -581,14 +601,27 @@ fn run_nets(args: &Args) -> Result<()> {
             let g = r["train"]["gflops"].as_f64()?;
             r["train"]["share_of_larger_ceiling"] = serde_json::json!(g / larger);
             let alone = r["train"]["products_alone_gflops"].as_f64();
+            // The step-rate limit at the larger ceiling.
+            let limit = r["train"]["step_share_of_flops"]
+                .as_f64()
+                .zip(r["train"]["step_gflops"].as_f64())
+                .map(|(f, sg)| 1.0 / ((1.0 - f) / larger + f / sg));
+            if let Some(l) = limit {
+                r["train"]["step_limit_gflops_at_larger_ceiling"] = serde_json::json!(l);
+            }
             Some(format!(
-                "{} {:.1}%{}",
+                "{} {:.1}%{}{}",
                 r["net"].as_str().unwrap_or("?"),
                 100.0 * g / larger,
                 alone.map_or(String::new(), |a| format!(
                     " (its products alone {:.1}%; the step at {:.0}% of them)",
                     100.0 * a / larger,
                     100.0 * g / a
+                )),
+                limit.map_or(String::new(), |l| format!(
+                    " (its limit with the one-row steps at their own rate {:.1}%; the step at {:.0}% of it)",
+                    100.0 * l / larger,
+                    100.0 * g / l
                 ))
             ))
         })
