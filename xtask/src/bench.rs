@@ -334,6 +334,13 @@ fn run_ceiling(args: &Args) -> Result<()> {
     Ok(())
 }
 
+/// The training rate, GFLOP/s, of a net whose one-row BLSTM steps are `step_share` of its
+/// FLOPs, with those at `step_gflops` and the rest at `peak_gflops`
+/// (`hms_system::Timings::step_bound` per FLOP).
+fn step_limit_gflops(step_share: f64, peak_gflops: f64, step_gflops: f64) -> f64 {
+    1e-9 / hms_system::Timings::step_bound(1.0, step_share, peak_gflops, step_gflops)
+}
+
 /// One network to benchmark.
 struct NetCase {
     name: &'static str,
@@ -529,7 +536,7 @@ fn run_nets(args: &Args) -> Result<()> {
             // limit with those at their measured rate and every other FLOP at the ceiling.
             let r = hms_nets::ceiling::step_rate(cells, &copts)?;
             let step_share = cfg.step_flops_per_frame(true) / cfg.train_flops_per_frame();
-            let limit = 1.0 / ((1.0 - step_share) / peak + step_share / r.gflops());
+            let limit = step_limit_gflops(step_share, peak, r.gflops());
             println!(
                 "|   its limit with the one-row steps ({:.0}% of its FLOPs) at their own rate ({:.1} GFLOP/s) | | | {limit:.1} | {:.0}% | | | | | | |",
                 100.0 * step_share,
@@ -605,7 +612,7 @@ fn run_nets(args: &Args) -> Result<()> {
             let limit = r["train"]["step_share_of_flops"]
                 .as_f64()
                 .zip(r["train"]["step_gflops"].as_f64())
-                .map(|(f, sg)| 1.0 / ((1.0 - f) / larger + f / sg));
+                .map(|(f, sg)| step_limit_gflops(f, larger, sg));
             if let Some(l) = limit {
                 r["train"]["step_limit_gflops_at_larger_ceiling"] = serde_json::json!(l);
             }
@@ -651,7 +658,14 @@ fn run_nets(args: &Args) -> Result<()> {
 
 #[cfg(test)]
 mod tests {
-    use super::read_pysptk;
+    use super::{read_pysptk, step_limit_gflops};
+
+    #[test]
+    fn the_step_limit_mixes_the_two_rates_by_time() {
+        assert!((step_limit_gflops(0.0, 100.0, 10.0) - 100.0).abs() < 1e-9);
+        // Half the FLOPs at 100 and half at 10 GFLOP/s: 0.005 + 0.05 ns per FLOP.
+        assert!((step_limit_gflops(0.5, 100.0, 10.0) - 1.0 / 0.055).abs() < 1e-9);
+    }
 
     #[test]
     fn reads_bench_speed_json_and_names_bad_fields() {

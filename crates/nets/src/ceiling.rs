@@ -218,6 +218,30 @@ fn median(mut v: Vec<f64>) -> f64 {
     }
 }
 
+/// The threads a measurement uses (`opts.threads`, else rayon's count), once its timing
+/// options are checked.
+fn timed_threads(opts: &CeilingOptions) -> Result<usize> {
+    if !(opts.min_seconds.is_finite() && opts.min_seconds > 0.0) {
+        return Err(NetError::Training {
+            name: "ceiling min_seconds",
+            value: opts.min_seconds.to_string(),
+            why: "must be finite and > 0",
+        });
+    }
+    Ok(opts
+        .threads
+        .unwrap_or_else(rayon::current_num_threads)
+        .max(1))
+}
+
+/// A pool of `threads` threads for the measurements that run on every thread at once.
+fn thread_pool(threads: usize) -> Result<rayon::ThreadPool> {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| NetError::Config(format!("cannot start {threads} threads: {e}")))
+}
+
 /// Median GFLOP/s of `reps` batches of `calls` products of `shape` on the calling thread.
 fn time_one(shape: GemmShape, calls: Option<usize>, opts: &CeilingOptions, salt: usize) -> f64 {
     let a = operand(shape.m, shape.k, salt);
@@ -241,10 +265,7 @@ fn time_one(shape: GemmShape, calls: Option<usize>, opts: &CeilingOptions, salt:
 /// `reps` batches of the total rate (every thread starts each batch together).
 fn time_concurrent(shape: GemmShape, threads: usize, opts: &CeilingOptions) -> Result<f64> {
     use std::sync::Barrier;
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .map_err(|e| NetError::Config(format!("cannot start {threads} threads: {e}")))?;
+    let pool = thread_pool(threads)?;
     // Calibrate on one thread; every thread then makes the same number of calls.
     let calls = {
         let a = operand(shape.m, shape.k, 0);
@@ -289,17 +310,7 @@ pub fn measure(opts: &CeilingOptions, blas: BlasThreads) -> Result<Ceiling> {
             "ceiling: no shapes, or a shape with a zero dimension".into(),
         ));
     }
-    if !(opts.min_seconds.is_finite() && opts.min_seconds > 0.0) {
-        return Err(NetError::Training {
-            name: "ceiling min_seconds",
-            value: opts.min_seconds.to_string(),
-            why: "must be finite and > 0",
-        });
-    }
-    let threads = opts
-        .threads
-        .unwrap_or_else(rayon::current_num_threads)
-        .max(1);
+    let threads = timed_threads(opts)?;
     let before = (blas.get)();
     let t0 = Instant::now();
     let mut out = Vec::with_capacity(opts.shapes.len());
@@ -546,21 +557,8 @@ pub fn step_rate(cells: usize, opts: &CeilingOptions) -> Result<StepRate> {
             why: "must be >= 1",
         });
     }
-    if !(opts.min_seconds.is_finite() && opts.min_seconds > 0.0) {
-        return Err(NetError::Training {
-            name: "ceiling min_seconds",
-            value: opts.min_seconds.to_string(),
-            why: "must be finite and > 0",
-        });
-    }
-    let threads = opts
-        .threads
-        .unwrap_or_else(rayon::current_num_threads)
-        .max(1);
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .map_err(|e| NetError::Config(format!("cannot start {threads} threads: {e}")))?;
+    let threads = timed_threads(opts)?;
+    let pool = thread_pool(threads)?;
     let (h, g) = (cells, 4 * cells);
     // The operands of one thread: a row and packed weights of each direction of the pass.
     let setup = |salt: usize| {
