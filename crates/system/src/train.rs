@@ -965,6 +965,27 @@ fn check_corpus(input: &ExperimentInput<'_>) -> Result<Vec<String>> {
     Ok(speakers)
 }
 
+/// The training a run did: its wall time and FLOPs (of the networks trained in it, not
+/// those taken from the step store) and every network's updates per epoch.
+#[derive(Default)]
+struct Tally {
+    seconds: f64,
+    flops: f64,
+    updates_per_epoch: BTreeMap<String, usize>,
+}
+
+impl Tally {
+    /// Counts the network `name` of `summary`.
+    fn add(&mut self, name: &str, summary: &NetSummary) {
+        self.updates_per_epoch
+            .insert(name.to_string(), summary.report.updates_per_epoch);
+        if !summary.reused {
+            self.seconds += summary.seconds;
+            self.flops += summary.flops;
+        }
+    }
+}
+
 /// Trains and scores `input.systems` on `input.corpus` (see the module docs).
 ///
 /// # Errors
@@ -989,19 +1010,18 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
             }
             + if input.comparisons { speakers.len() } else { 0 },
     };
-    let mut training_seconds = 0.0;
-    let mut training_flops = 0.0;
+    let mut tally = Tally::default();
     // The inversion model, trained on every speaker's training recordings (their measured
     // EMA), early-stopped and chosen on the validation recordings, scored on the test ones.
     let (inversion, inversion_summary) = if uses_inv {
         let (model, summary) = fit_inversion(input, hooks, &mut steps)?;
-        training_seconds += summary.seconds;
+        tally.seconds += summary.seconds;
         if !summary.reused {
             // Matrix-product FLOPs of each candidate's training and validation passes.
             let r = &summary.report;
             for c in &r.candidates {
                 let epochs = c.train.epochs.len() as f64;
-                training_flops += c.net.train_flops_per_frame() * r.train_frames as f64 * epochs
+                tally.flops += c.net.train_flops_per_frame() * r.train_frames as f64 * epochs
                     + c.net.infer_flops_per_frame() * r.valid_frames as f64 * (epochs + 2.0);
             }
         }
@@ -1047,7 +1067,6 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
             .filter(|r| r.r.split == split && spk.is_none_or(|s| r.r.speaker == s))
             .collect()
     };
-    let mut updates_per_epoch = BTreeMap::new();
 
     // The bottleneck net, on every speaker's training data.
     let mut bn_key_hash = String::new();
@@ -1100,11 +1119,7 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
             None,
             None,
         )?;
-        updates_per_epoch.insert("bottleneck".to_string(), summary.report.updates_per_epoch);
-        if !summary.reused {
-            training_seconds += summary.seconds;
-            training_flops += summary.flops;
-        }
+        tally.add("bottleneck", &summary);
         hooks.event(Event::StepDone {
             step: &key.name,
             seconds: t0.elapsed().as_secs_f64(),
@@ -1200,11 +1215,7 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
                     None,
                     start.as_ref(),
                 )?;
-                updates_per_epoch.insert(key.name.clone(), summary.report.updates_per_epoch);
-                if !summary.reused {
-                    training_seconds += summary.seconds;
-                    training_flops += summary.flops;
-                }
+                tally.add(&key.name, &summary);
                 hooks.event(Event::StepDone {
                     step: &key.name,
                     seconds: t0.elapsed().as_secs_f64(),
@@ -1379,11 +1390,7 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
                     scorer,
                     pooled.as_ref().map(|p| &p.0),
                 )?;
-                updates_per_epoch.insert(key.name.clone(), summary.report.updates_per_epoch);
-                if !summary.reused {
-                    training_seconds += summary.seconds;
-                    training_flops += summary.flops;
-                }
+                tally.add(&key.name, &summary);
                 // The first pass of a common-epoch run: only the validation curve is kept.
                 if pass + 1 < passes {
                     first_reports.push(summary.report);
@@ -1606,7 +1613,7 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
             speech_columns: speech_columns.len(),
         },
         config: cfg.clone(),
-        updates_per_epoch,
+        updates_per_epoch: tally.updates_per_epoch,
         bottleneck: bn_summary,
         inversion: inversion_summary,
         systems,
@@ -1615,8 +1622,8 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
         original,
         timings: Timings {
             total_seconds: t_start.elapsed().as_secs_f64(),
-            training_seconds,
-            training_flops,
+            training_seconds: tally.seconds,
+            training_flops: tally.flops,
             ..Timings::default()
         },
         environment: BTreeMap::new(),
