@@ -381,15 +381,7 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
     }
     // Networks taken from the step store were trained by an earlier run: their time and
     // FLOPs are not in this run's training total, so they are summed here on their own.
-    let nets: Vec<&hms_system::NetSummary> = r
-        .bottleneck
-        .iter()
-        .chain(r.systems.iter().flat_map(|e| {
-            e.pooled
-                .iter()
-                .chain(e.speakers.iter().filter_map(|x| x.net.as_ref()))
-        }))
-        .collect();
+    let nets: Vec<&hms_system::NetSummary> = r.networks().collect();
     let stored: Vec<_> = nets.iter().filter(|n| n.reused).collect();
     if !stored.is_empty() {
         let (secs, flops) = stored

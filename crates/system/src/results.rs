@@ -377,8 +377,8 @@ pub struct Results {
 
 impl Results {
     /// The FLOPs of [`Timings::training_flops`] made one row at a time in the BLSTM time
-    /// loops (`NetConfig::step_flops_per_frame`): the training passes of every system and
-    /// pooled net trained in this run (not taken from the step store), when the recurrent
+    /// loops (`NetConfig::step_flops_per_frame`): the training passes of every network
+    /// ([`Results::networks`]) trained in this run (not taken from the step store), when the recurrent
     /// recipe updates on fewer than `hms_nets::BLAS_STEP_MIN_BATCH` windows, so that its
     /// steps run on the packed kernel. The validation passes and the inversion's
     /// candidates are left out: a limit built on this count stays a lower limit.
@@ -386,13 +386,7 @@ impl Results {
         if self.config.train_for(true).batch_windows >= hms_nets::BLAS_STEP_MIN_BATCH {
             return 0.0;
         }
-        self.systems
-            .iter()
-            .flat_map(|e| {
-                e.pooled
-                    .iter()
-                    .chain(e.speakers.iter().filter_map(|x| x.net.as_ref()))
-            })
+        self.networks()
             .filter(|n| !n.reused)
             .map(|n| {
                 n.layout.step_flops_per_frame(true)
@@ -405,6 +399,19 @@ impl Results {
     /// The trained system's entry.
     pub fn system(&self, s: System) -> Option<&Entry> {
         self.systems.iter().find(|e| e.kind == EntryKind::System(s))
+    }
+
+    /// Every network the systems trained or took from the step store: the bottleneck net,
+    /// then per system its pooled net and its speaker nets (not the inversion's candidates,
+    /// which [`InversionSummary`] reports).
+    pub fn networks(&self) -> impl Iterator<Item = &NetSummary> {
+        self.bottleneck
+            .iter()
+            .chain(self.systems.iter().flat_map(|e| {
+                e.pooled
+                    .iter()
+                    .chain(e.speakers.iter().filter_map(|x| x.net.as_ref()))
+            }))
     }
 
     /// Every entry: systems, controls, baselines.
