@@ -261,6 +261,19 @@ pub(crate) fn blas_threads() -> BlasThreads {
     }
 }
 
+/// The FMA units' own rate beside a ceiling of `peak` GFLOP/s.
+fn print_fma(r: &hms_nets::ceiling::FmaRate, peak: f64, when: &str) {
+    println!(
+        "FMA units alone ({when}; register-only loop, no memory traffic): 1 thread {:.1} GFLOP/s, {} at once {:.1} ({:.2}x one thread); the sgemm ceiling {:.1} is {:.0}% of the at-once rate",
+        r.single,
+        r.threads,
+        r.at_once,
+        r.scaling(),
+        peak,
+        100.0 * peak / r.at_once
+    );
+}
+
 fn print_ceiling(c: &Ceiling, when: &str) {
     println!(
         "sgemm ceiling ({when}, {:.1} s): {:.1} GFLOP/s = {} threads x {:.1} (best single-thread median); \
@@ -330,6 +343,12 @@ fn run_ceiling(args: &Args) -> Result<()> {
         r.weight_gbytes_per_second(),
         r.read_seconds * 1e6,
         r.read_gbytes_per_second()
+    );
+    // Whether the cores give twice one core's arithmetic at all when both are busy.
+    print_fma(
+        &hms_nets::ceiling::fma_rate(&CeilingOptions::default())?,
+        c.peak(),
+        "after the ceiling",
     );
     Ok(())
 }
@@ -417,6 +436,8 @@ fn run_nets(args: &Args) -> Result<()> {
     };
     let ceiling = hms_nets::ceiling::measure(&copts, blas_threads())?;
     print_ceiling(&ceiling, "before");
+    let fma_before = hms_nets::ceiling::fma_rate(&copts)?;
+    print_fma(&fma_before, ceiling.peak(), "before");
     let peak = ceiling.peak();
     let torch = match &args.torch {
         Some(p) => Some(read_torch(p)?),
@@ -599,6 +620,8 @@ fn run_nets(args: &Args) -> Result<()> {
     }
     let after = hms_nets::ceiling::measure(&copts, blas_threads())?;
     print_ceiling(&after, "after");
+    let fma_after = hms_nets::ceiling::fma_rate(&copts)?;
+    print_fma(&fma_after, after.peak(), "after");
     // The ceiling moves between measurements (one taken right after another heavy process
     // reads 10-20% low), so each share is also given against the larger of the two.
     let larger = peak.max(after.peak());
@@ -650,7 +673,8 @@ fn run_nets(args: &Args) -> Result<()> {
         writeln!(
             f,
             "{}",
-            serde_json::json!({"bench": "hms_ceiling", "before": ceiling, "after": after})
+            serde_json::json!({"bench": "hms_ceiling", "before": ceiling, "after": after,
+                "fma_before": fma_before, "fma_after": fma_after})
         )?;
     }
     Ok(())

@@ -535,8 +535,11 @@ pub(crate) fn run(args: &Args) -> Result<()> {
             &hms_nets::ceiling::CeilingOptions::quick(),
         )
     };
+    // The FMA units alone, beside them: what the cores give together at all.
+    let fma = || hms_nets::ceiling::fma_rate(&hms_nets::ceiling::CeilingOptions::quick());
     let before = ceiling()?;
     let step_before = steps_rate()?;
+    let fma_before = fma()?;
     crate::configure_blas(args.blas_threads);
     let exp = match run_experiment(&input, &mut hooks) {
         Ok(e) => e,
@@ -553,6 +556,7 @@ pub(crate) fn run(args: &Args) -> Result<()> {
     hooks.clear();
     let after = ceiling()?;
     let step_after = steps_rate()?;
+    let fma_after = fma()?;
     crate::configure_blas(args.blas_threads);
     let mut results = exp.results;
     let peak = before.peak().max(after.peak());
@@ -560,6 +564,7 @@ pub(crate) fn run(args: &Args) -> Result<()> {
     results.timings.sgemm_gflops = Some(peak);
     results.timings.flop_limit_seconds = Some(results.timings.training_flops / (peak * 1e9));
     results.timings.step_gflops = Some(step);
+    results.timings.fma_at_once_gflops = Some(fma_before.at_once.max(fma_after.at_once));
     results.timings.step_bound_seconds = Some(hms_system::Timings::step_bound(
         results.timings.training_flops,
         results.step_flops(),
@@ -577,6 +582,19 @@ pub(crate) fn run(args: &Args) -> Result<()> {
             rayon::current_num_threads(),
             before.blas_threaded(),
             after.blas_threaded()
+        ),
+    );
+    results.environment.insert(
+        "fma_rate".into(),
+        format!(
+            "{:.1} / {:.1} GFLOP/s before / after the run on {} threads at once, {:.1} / {:.1} on one thread ({:.2}x / {:.2}x one thread): the FMA units alone, a register-only loop with no memory traffic",
+            fma_before.at_once,
+            fma_after.at_once,
+            fma_before.threads,
+            fma_before.single,
+            fma_after.single,
+            fma_before.scaling(),
+            fma_after.scaling()
         ),
     );
     results.environment.insert(

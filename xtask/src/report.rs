@@ -379,6 +379,14 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
             t.training_seconds / b
         );
     }
+    if let (Some(f), Some(g)) = (t.fma_at_once_gflops, t.sgemm_gflops) {
+        let _ = writeln!(
+            s,
+            "- the FMA units alone (a register-only loop, no memory) gave {f:.1} GFLOP/s on every thread at once: the sgemm ceiling is {:.0}% of that, and the training ran at {:.0}% of it",
+            100.0 * g / f,
+            if t.training_seconds > 0.0 { 100.0 * t.training_flops / t.training_seconds / 1e9 / f } else { 0.0 }
+        );
+    }
     // Networks taken from the step store were trained by an earlier run: their time and
     // FLOPs are not in this run's training total, so they are summed here on their own.
     let nets: Vec<&hms_system::NetSummary> = r.networks().collect();

@@ -12,6 +12,11 @@
 //! threads: what perfect use of every core would give. Shares of it are what the benchmarks
 //! report.
 //!
+//! Beside it, [`fma_rate`] times the FMA units alone (a register-only loop, one thread and
+//! every thread at once): whether the cores give the ceiling's `threads x` one core's
+//! arithmetic at all when all of them are busy. [`step_rate`] times the BLSTM's one-row time
+//! steps, which are bound by streaming their weights rather than by arithmetic.
+//!
 //! The library never chooses BLAS's thread count on its own: the caller passes
 //! [`BlasThreads`] (e.g. `hms_blas::num_threads` / `hms_blas::set_num_threads`) and [`measure`]
 //! restores the count it found. Run it while no other thread calls BLAS.
@@ -633,4 +638,152 @@ pub fn step_rate(cells: usize, opts: &CeilingOptions) -> Result<StepRate> {
         backward_seconds: median(bwd),
         read_seconds: median(read),
     })
+}
+
+/// The measured rate of the cores' FMA units alone (see [`fma_rate`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct FmaRate {
+    /// Threads that ran the loop at once.
+    pub threads: usize,
+    /// One thread alone, GFLOP/s (median of the timed batches).
+    pub single: f64,
+    /// Every thread at once, total over the threads, GFLOP/s: each batch's rate is set by
+    /// its slowest thread (median of the timed batches).
+    pub at_once: f64,
+}
+
+impl FmaRate {
+    /// [`FmaRate::at_once`] over [`FmaRate::single`]: how many single threads' worth of
+    /// arithmetic the cores gave together (the thread count if nothing is shared).
+    pub fn scaling(&self) -> f64 {
+        if self.single > 0.0 {
+            self.at_once / self.single
+        } else {
+            0.0
+        }
+    }
+}
+
+/// Independent multiply-add chains in [`fma_chains`]: 12 AVX2 registers of 8 lanes (6 of 16
+/// with AVX-512), more chains than the FMA latency times the units needs, fewer than the
+/// registers hold.
+const FMA_LANES: usize = 96;
+/// Iterations of [`fma_chains`] per timed call (about 0.2 ms at 90 GFLOP/s).
+const FMA_ITERS: usize = 100_000;
+/// The chains' multiplier and addend: every lane converges to `c / (1 - b)` = 0.1 and
+/// stays finite, so the loop never meets a denormal or an infinity.
+const FMA_B: f32 = 0.999_999;
+const FMA_C: f32 = 1e-7;
+
+/// `iters` rounds of `a = a * b + c` (one fused multiply-add) on each of [`FMA_LANES`]
+/// independent lanes held in registers: arithmetic with no memory traffic, compiled for
+/// AVX-512 and AVX2 CPUs too. Returns the lanes' sum so the work cannot be dropped.
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512vl+avx512bw+avx512dq+avx2+fma",
+    "x86_64+avx2+fma"
+))]
+fn fma_chains(iters: usize, seed: f32) -> f32 {
+    let mut acc = [0f32; FMA_LANES];
+    for (i, a) in acc.iter_mut().enumerate() {
+        *a = seed + i as f32 / FMA_LANES as f32;
+    }
+    for _ in 0..iters {
+        for a in acc.iter_mut() {
+            *a = a.mul_add(FMA_B, FMA_C);
+        }
+    }
+    acc.iter().sum()
+}
+
+/// Times the FMA units alone: a loop of independent fused multiply-adds in registers
+/// (`2 x 96` FLOPs per round, no load or store), on one thread and then on every one of
+/// `threads` threads at once.
+///
+/// This is the arithmetic peak the cores give right now, with nothing of a GEMM around it
+/// (no packing, no cache, no memory). Its [`FmaRate::scaling`] says whether the cores give
+/// twice one core's arithmetic when both run: on a VM whose virtual cores share a physical
+/// core, or whose clock drops when both are busy, they do not, and no GEMM can then reach
+/// the ceiling of [`measure`] (the best single-thread GEMM rate times the threads). On a
+/// CPU without FMA the loop's `mul_add` is a library call and the rate says so by being low.
+///
+/// # Errors
+/// A `min_seconds` that is not finite and positive, or a thread pool that cannot start.
+pub fn fma_rate(opts: &CeilingOptions) -> Result<FmaRate> {
+    use std::sync::Barrier;
+    let threads = timed_threads(opts)?;
+    let pool = thread_pool(threads)?;
+    let flops = 2.0 * (FMA_LANES * FMA_ITERS) as f64;
+    let call = |seed: f32| std::hint::black_box(fma_chains(std::hint::black_box(FMA_ITERS), seed));
+    let calls = calibrate(
+        || {
+            call(1.0);
+        },
+        opts.min_seconds,
+    );
+    let single = median(
+        (0..opts.reps.max(1))
+            .map(|_| {
+                let t0 = Instant::now();
+                for _ in 0..calls {
+                    call(1.0);
+                }
+                flops * calls as f64 / t0.elapsed().as_secs_f64() / 1e9
+            })
+            .collect(),
+    );
+    let barrier = Barrier::new(threads);
+    let at_once = median(
+        (0..opts.reps.max(1))
+            .map(|_| {
+                let per_thread: Vec<f64> = pool.broadcast(|ctx| {
+                    let seed = 1.0 + ctx.index() as f32;
+                    call(seed);
+                    barrier.wait();
+                    let t0 = Instant::now();
+                    for _ in 0..calls {
+                        call(seed);
+                    }
+                    t0.elapsed().as_secs_f64()
+                });
+                let slowest = per_thread.iter().copied().fold(0.0, f64::max);
+                threads as f64 * flops * calls as f64 / slowest / 1e9
+            })
+            .collect(),
+    );
+    Ok(FmaRate {
+        threads,
+        single,
+        at_once,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The timed loop does the arithmetic it counts: its result is, to the bit, that of
+    /// the same fused multiply-adds written out one lane at a time.
+    #[test]
+    fn the_fma_loop_computes_every_lane_it_counts() {
+        for (iters, seed) in [(0usize, 1.0f32), (1, 2.0), (1000, -3.5)] {
+            let mut want = 0f32;
+            let lanes: Vec<f32> = (0..FMA_LANES)
+                .map(|i| {
+                    let mut a = seed + i as f32 / FMA_LANES as f32;
+                    for _ in 0..iters {
+                        a = a.mul_add(FMA_B, FMA_C);
+                    }
+                    a
+                })
+                .collect();
+            for a in lanes {
+                want += a;
+            }
+            assert_eq!(
+                fma_chains(iters, seed).to_bits(),
+                want.to_bits(),
+                "{iters} {seed}"
+            );
+        }
+    }
 }

@@ -1,9 +1,10 @@
-//! The ceiling measurement and the products-alone bound of a training step: finite rates,
-//! the ceiling's arithmetic, and clear errors for what they cannot measure.
+//! The ceiling measurement, the products-alone bound of a training step, the recurrent step
+//! rate and the FMA units' rate: finite rates, their arithmetic, and clear errors for what
+//! they cannot measure.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use hms_nets::ceiling::{
-    measure, step_rate, train_gemm_rate, BlasThreads, CeilingOptions, GemmShape,
+    fma_rate, measure, step_rate, train_gemm_rate, BlasThreads, CeilingOptions, GemmShape,
 };
 use hms_nets::NetConfig;
 
@@ -94,5 +95,25 @@ fn the_recurrent_step_rate_counts_one_forward_and_one_backward_step_per_thread()
     let mut bad = tiny();
     bad.min_seconds = 0.0;
     let e = step_rate(32, &bad).unwrap_err().to_string();
+    assert!(e.contains("min_seconds"), "{e}");
+}
+
+#[test]
+fn the_fma_rate_is_measured_alone_and_on_every_thread_at_once() {
+    let r = fma_rate(&tiny()).unwrap();
+    assert_eq!(r.threads, rayon::current_num_threads());
+    for v in [r.single, r.at_once] {
+        assert!(v.is_finite() && v > 0.0, "{r:?}");
+    }
+    assert!((r.scaling() - r.at_once / r.single).abs() <= 1e-12 * r.scaling());
+    let one = fma_rate(&CeilingOptions {
+        threads: Some(1),
+        ..tiny()
+    })
+    .unwrap();
+    assert_eq!(one.threads, 1);
+    let mut bad = tiny();
+    bad.min_seconds = -1.0;
+    let e = fma_rate(&bad).unwrap_err().to_string();
     assert!(e.contains("min_seconds"), "{e}");
 }

@@ -329,6 +329,11 @@ pub struct Timings {
     /// ([`Timings::step_bound`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub step_bound_seconds: Option<f64>,
+    /// The rate of the cores' FMA units alone on every thread at once
+    /// (`hms_nets::ceiling::fma_rate`: a register-only loop, no memory), GFLOP/s, the better
+    /// of the measurements around the run, if measured.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fma_at_once_gflops: Option<f64>,
     /// Named phases (loading, evaluation, ...) in seconds.
     pub phases: BTreeMap<String, f64>,
 }
