@@ -537,6 +537,7 @@ pub(crate) fn run(args: &Args) -> Result<()> {
     };
     // The FMA units alone, beside them: what the cores give together at all.
     let fma = || hms_nets::ceiling::fma_rate(&hms_nets::ceiling::CeilingOptions::quick());
+    hooks.probe_fma = true;
     let before = ceiling()?;
     let step_before = steps_rate()?;
     let fma_before = fma()?;
@@ -565,6 +566,7 @@ pub(crate) fn run(args: &Args) -> Result<()> {
     results.timings.flop_limit_seconds = Some(results.timings.training_flops / (peak * 1e9));
     results.timings.step_gflops = Some(step);
     results.timings.fma_at_once_gflops = Some(fma_before.at_once.max(fma_after.at_once));
+    results.timings.fma_at_once_during = std::mem::take(&mut hooks.fma_samples);
     results.timings.step_bound_seconds = Some(hms_system::Timings::step_bound(
         results.timings.training_flops,
         results.step_flops(),

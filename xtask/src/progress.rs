@@ -70,6 +70,11 @@ pub(crate) struct RunHooks {
     started: Instant,
     /// Steps reused from the store.
     pub(crate) reused: Vec<String>,
+    /// Time the FMA units alone before each step trained in the run (see `fma_samples`).
+    pub(crate) probe_fma: bool,
+    /// The FMA units' rate on every thread at once, GFLOP/s, measured right before each
+    /// step that trains (about 0.2 s each): what the cores gave together over the run.
+    pub(crate) fma_samples: Vec<f64>,
 }
 
 impl RunHooks {
@@ -89,6 +94,8 @@ impl RunHooks {
             interrupted: interrupt_flag(),
             started: Instant::now(),
             reused: Vec::new(),
+            probe_fma: false,
+            fma_samples: Vec::new(),
         }
     }
 
@@ -149,6 +156,15 @@ impl Hooks for RunHooks {
                 };
                 if reused {
                     self.reused.push(step.to_string());
+                } else if self.probe_fma {
+                    let opts = hms_nets::ceiling::CeilingOptions {
+                        min_seconds: 0.03,
+                        reps: 3,
+                        ..hms_nets::ceiling::CeilingOptions::quick()
+                    };
+                    if let Ok(r) = hms_nets::ceiling::fma_rate(&opts) {
+                        self.fma_samples.push(r.at_once);
+                    }
                 }
                 match self.mode {
                     Mode::Bars => {

@@ -387,6 +387,24 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
             if t.training_seconds > 0.0 { 100.0 * t.training_flops / t.training_seconds / 1e9 / f } else { 0.0 }
         );
     }
+    if !t.fma_at_once_during.is_empty() {
+        let mut v = t.fma_at_once_during.clone();
+        v.sort_by(f64::total_cmp);
+        let median = if v.len() % 2 == 1 {
+            v[v.len() / 2]
+        } else {
+            0.5 * (v[v.len() / 2 - 1] + v[v.len() / 2])
+        };
+        let limit = t.training_flops / (median * 1e9);
+        let _ = writeln!(
+            s,
+            "- the same, measured right before each of the {} steps trained: {:.1}-{:.1} GFLOP/s (median {median:.1}); the training's FLOPs at the median take {limit:.1} s, and the training took {:.2}x that",
+            v.len(),
+            v[0],
+            v[v.len() - 1],
+            if limit > 0.0 { t.training_seconds / limit } else { 0.0 }
+        );
+    }
     // Networks taken from the step store were trained by an earlier run: their time and
     // FLOPs are not in this run's training total, so they are summed here on their own.
     let nets: Vec<&hms_system::NetSummary> = r.networks().collect();

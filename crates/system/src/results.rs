@@ -334,6 +334,10 @@ pub struct Timings {
     /// of the measurements around the run, if measured.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fma_at_once_gflops: Option<f64>,
+    /// The same rate measured right before each step that trained in the run, GFLOP/s, in
+    /// order: how much arithmetic the cores gave together while the run went on.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub fma_at_once_during: Vec<f64>,
     /// Named phases (loading, evaluation, ...) in seconds.
     pub phases: BTreeMap<String, f64>,
 }
