@@ -241,7 +241,8 @@ fn foreign_load<T>(f: impl FnOnce() -> T) -> (T, Option<f64>) {
     (r, load)
 }
 
-fn median(v: &[f64]) -> f64 {
+/// The median of `v` (NaN when empty).
+pub(crate) fn median(v: &[f64]) -> f64 {
     let mut v = v.to_vec();
     v.sort_by(f64::total_cmp);
     match v.len() {
@@ -264,7 +265,9 @@ pub(crate) fn blas_threads() -> BlasThreads {
 /// The FMA units' own rate beside a ceiling of `peak` GFLOP/s.
 fn print_fma(r: &hms_nets::ceiling::FmaRate, peak: f64, when: &str) {
     println!(
-        "FMA units alone ({when}; register-only loop, no memory traffic): 1 thread {:.1} GFLOP/s, {} at once {:.1} ({:.2}x one thread); the sgemm ceiling {:.1} is {:.0}% of the at-once rate",
+        "FMA units alone ({when}; {} loop of {} lanes in registers, no memory traffic): 1 thread {:.1} GFLOP/s, {} at once {:.1} ({:.2}x one thread); the sgemm ceiling {:.1} is {:.0}% of the at-once rate",
+        r.kernel,
+        r.lanes,
         r.single,
         r.threads,
         r.at_once,
@@ -306,8 +309,9 @@ fn run_ceiling(args: &Args) -> Result<()> {
         foreign_load(|| hms_nets::ceiling::measure(&CeilingOptions::default(), blas_threads()));
     let c = c?;
     println!(
-        "sgemm ceiling, float32, backend {}, rayon threads {}; other processes took {} cores meanwhile",
+        "sgemm ceiling, float32, backend {} (kernels {}), rayon threads {}; other processes took {} cores meanwhile",
         hms_blas::backend_name(),
+        hms_blas::core_name(),
         rayon::current_num_threads(),
         load.map_or("n/a".into(), |l| format!("{l:.2}"))
     );
@@ -420,9 +424,10 @@ fn run_nets(args: &Args) -> Result<()> {
         }
     }
     println!(
-        "hmsynth nets benchmark: float32, 48,000 training frames per epoch (2 x 24,000), backend {}, \
+        "hmsynth nets benchmark: float32, 48,000 training frames per epoch (2 x 24,000), backend {} (kernels {}), \
          OpenBLAS threads {} (OPENBLAS_NUM_THREADS={}, OPENBLAS_CORETYPE={}), rayon threads {}, GEMMs split by hms-nets: {}",
         hms_blas::backend_name(),
+        hms_blas::core_name(),
         hms_blas::num_threads(),
         std::env::var("OPENBLAS_NUM_THREADS").unwrap_or_else(|_| "unset".into()),
         std::env::var("OPENBLAS_CORETYPE").unwrap_or_else(|_| "unset".into()),

@@ -589,14 +589,16 @@ pub(crate) fn run(args: &Args) -> Result<()> {
     results.environment.insert(
         "fma_rate".into(),
         format!(
-            "{:.1} / {:.1} GFLOP/s before / after the run on {} threads at once, {:.1} / {:.1} on one thread ({:.2}x / {:.2}x one thread): the FMA units alone, a register-only loop with no memory traffic",
+            "{:.1} / {:.1} GFLOP/s before / after the run on {} threads at once, {:.1} / {:.1} on one thread ({:.2}x / {:.2}x one thread): the FMA units alone, the {} loop of {} lanes in registers, no memory traffic",
             fma_before.at_once,
             fma_after.at_once,
             fma_before.threads,
             fma_before.single,
             fma_after.single,
             fma_before.scaling(),
-            fma_after.scaling()
+            fma_after.scaling(),
+            fma_before.kernel,
+            fma_before.lanes
         ),
     );
     results.environment.insert(
@@ -628,6 +630,7 @@ pub(crate) fn run(args: &Args) -> Result<()> {
     );
     env.insert("blas_threads".into(), hms_blas::num_threads().to_string());
     env.insert("blas_backend".into(), hms_blas::backend_name().into());
+    env.insert("blas_core".into(), hms_blas::core_name());
     env.insert(
         "gemm_split_by_hms_nets".into(),
         hms_nets::single_threaded_blas().to_string(),

@@ -148,6 +148,7 @@ impl Hooks for RunHooks {
                 index,
                 of,
                 reused,
+                trains,
             } => {
                 let how = if reused {
                     " (stored result reused)"
@@ -156,7 +157,8 @@ impl Hooks for RunHooks {
                 };
                 if reused {
                     self.reused.push(step.to_string());
-                } else if self.probe_fma {
+                }
+                if trains && self.probe_fma {
                     let opts = hms_nets::ceiling::CeilingOptions {
                         min_seconds: 0.03,
                         reps: 3,

@@ -380,29 +380,27 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
         );
     }
     if let (Some(f), Some(g)) = (t.fma_at_once_gflops, t.sgemm_gflops) {
-        let _ = writeln!(
-            s,
-            "- the FMA units alone (a register-only loop, no memory) gave {f:.1} GFLOP/s on every thread at once: the sgemm ceiling is {:.0}% of that, and the training ran at {:.0}% of it",
-            100.0 * g / f,
-            if t.training_seconds > 0.0 { 100.0 * t.training_flops / t.training_seconds / 1e9 / f } else { 0.0 }
-        );
+        if f > 0.0 {
+            let _ = writeln!(
+                s,
+                "- the FMA units alone (a register-only loop, no memory) gave {f:.1} GFLOP/s on every thread at once: the sgemm ceiling is {:.0}% of that, and the training ran at {:.0}% of it",
+                100.0 * g / f,
+                if t.training_seconds > 0.0 { 100.0 * t.training_flops / t.training_seconds / 1e9 / f } else { 0.0 }
+            );
+        }
     }
-    if !t.fma_at_once_during.is_empty() {
-        let mut v = t.fma_at_once_during.clone();
-        v.sort_by(f64::total_cmp);
-        let median = if v.len() % 2 == 1 {
-            v[v.len() / 2]
-        } else {
-            0.5 * (v[v.len() / 2 - 1] + v[v.len() / 2])
-        };
+    let v = &t.fma_at_once_during;
+    let median = crate::bench::median(v);
+    if !v.is_empty() && median > 0.0 && t.training_flops > 0.0 {
+        let (lo, hi) = v
+            .iter()
+            .fold((f64::INFINITY, 0.0f64), |(a, b), &x| (a.min(x), b.max(x)));
         let limit = t.training_flops / (median * 1e9);
         let _ = writeln!(
             s,
-            "- the same, measured right before each of the {} steps trained: {:.1}-{:.1} GFLOP/s (median {median:.1}); the training's FLOPs at the median take {limit:.1} s, and the training took {:.2}x that",
+            "- the same, measured right before each of the {} networks trained: {lo:.1}-{hi:.1} GFLOP/s (median {median:.1}); the training's FLOPs at the median take {limit:.1} s, and the training took {:.2}x that",
             v.len(),
-            v[0],
-            v[v.len() - 1],
-            if limit > 0.0 { t.training_seconds / limit } else { 0.0 }
+            t.training_seconds / limit
         );
     }
     // Networks taken from the step store were trained by an earlier run: their time and

@@ -86,6 +86,31 @@ mod threads {
 }
 pub use threads::{num_threads, pool_size, set_num_threads};
 
+/// The CPU kernel set the linked OpenBLAS chose for this machine at load time (e.g.
+/// `Zen`, `Haswell`, `SkylakeX`), for logs and reports: a distribution's OpenBLAS picks it
+/// from the CPU it finds (or from `OPENBLAS_CORETYPE`), and results computed with different
+/// kernel sets can differ in their last bits.
+#[allow(unsafe_code)]
+pub fn core_name() -> String {
+    use std::ffi::CStr;
+    use std::os::raw::c_char;
+    extern "C" {
+        fn openblas_get_corename() -> *mut c_char;
+    }
+    // SAFETY: a documented OpenBLAS entry point (openblas_config.h) that returns a pointer
+    // to a static NUL-terminated name (never freed, never written after load); a null
+    // pointer is checked.
+    let p = unsafe { openblas_get_corename() };
+    if p.is_null() {
+        return "unknown".into();
+    }
+    // SAFETY: `p` is non-null and points at OpenBLAS's static NUL-terminated string.
+    unsafe { CStr::from_ptr(p) }
+        .to_string_lossy()
+        .trim()
+        .to_string()
+}
+
 /// Does nothing; calling it makes the dependency on the linked backend explicit.
 #[inline]
 pub fn ensure_linked() {}
@@ -110,6 +135,15 @@ mod tests {
         let b = array![9.0_f64, 8.0];
         let x = a.solve_into(b).expect("LAPACK solve");
         assert!((x[0] - 2.0).abs() < 1e-12 && (x[1] - 3.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn openblas_names_the_kernel_set_it_chose() {
+        let name = super::core_name();
+        assert!(
+            !name.is_empty() && name.chars().all(|c| c.is_ascii_graphic()),
+            "{name:?}"
+        );
     }
 
     #[test]

@@ -645,6 +645,11 @@ pub fn step_rate(cells: usize, opts: &CeilingOptions) -> Result<StepRate> {
 pub struct FmaRate {
     /// Threads that ran the loop at once.
     pub threads: usize,
+    /// The loop this CPU ran: `avx512` (12 registers of 16 lanes), `avx2` (12 of 8, with
+    /// FMA) or `portable` (96 lanes of `f32::mul_add`, which is a library call without FMA).
+    pub kernel: &'static str,
+    /// Its independent multiply-add lanes.
+    pub lanes: usize,
     /// One thread alone, GFLOP/s (median of the timed batches).
     pub single: f64,
     /// Every thread at once, total over the threads, GFLOP/s: each batch's rate is set by
@@ -664,47 +669,130 @@ impl FmaRate {
     }
 }
 
-/// Independent multiply-add chains in [`fma_chains`]: 12 AVX2 registers of 8 lanes (6 of 16
-/// with AVX-512), more chains than the FMA latency times the units needs, fewer than the
-/// registers hold.
-const FMA_LANES: usize = 96;
-/// Iterations of [`fma_chains`] per timed call (about 0.2 ms at 90 GFLOP/s).
+/// Registers of independent multiply-add chains in the FMA loop: more chains than the FMA
+/// latency (4-5 cycles) times two FMA units needs, and fewer than the 16 AVX2 registers hold.
+const FMA_REGS: usize = 12;
+/// Lanes of the portable loop (where neither AVX2 + FMA nor AVX-512 is found), as many as
+/// the AVX2 loop's 12 registers of 8.
+const FMA_LANES: usize = 8 * FMA_REGS;
+/// Lanes of the AVX-512 loop: 12 registers of 16.
+const FMA_LANES_512: usize = 16 * FMA_REGS;
+/// Iterations of the FMA loop per timed call (about 0.2 ms at 90 GFLOP/s with AVX2).
 const FMA_ITERS: usize = 100_000;
-/// The chains' multiplier and addend: every lane converges to `c / (1 - b)` = 0.1 and
-/// stays finite, so the loop never meets a denormal or an infinity.
+/// The chains' multiplier and addend: every lane decays towards `c / (1 - b)` (about 0.1)
+/// and stays finite and normal on the way, so the loop never meets a denormal or an
+/// infinity whatever the number of iterations.
 const FMA_B: f32 = 0.999_999;
 const FMA_C: f32 = 1e-7;
 
-/// `iters` rounds of `a = a * b + c` (one fused multiply-add) on each of [`FMA_LANES`]
-/// independent lanes held in registers: arithmetic with no memory traffic, compiled for
-/// AVX-512 and AVX2 CPUs too. Returns the lanes' sum so the work cannot be dropped.
-#[multiversion::multiversion(targets(
-    "x86_64+avx512f+avx512vl+avx512bw+avx512dq+avx2+fma",
-    "x86_64+avx2+fma"
-))]
-fn fma_chains(iters: usize, seed: f32) -> f32 {
-    let mut acc = [0f32; FMA_LANES];
+/// The first value of lane `i` of `lanes`.
+fn fma_start(seed: f32, i: usize, lanes: usize) -> f32 {
+    seed + i as f32 / lanes as f32
+}
+
+/// `iters` rounds of `a = a * b + c` (one fused multiply-add) on each of `N` independent
+/// lanes; returns their sum in lane order so the work cannot be dropped. Portable: the
+/// compiler may keep some lanes on the stack.
+#[inline(always)]
+fn chains<const N: usize>(iters: usize, seed: f32) -> f32 {
+    let mut acc = [0f32; N];
     for (i, a) in acc.iter_mut().enumerate() {
-        *a = seed + i as f32 / FMA_LANES as f32;
+        *a = fma_start(seed, i, N);
     }
     for _ in 0..iters {
         for a in acc.iter_mut() {
             *a = a.mul_add(FMA_B, FMA_C);
         }
     }
-    acc.iter().sum()
+    acc.iter().fold(0.0, |s, &a| s + a)
 }
 
-/// Times the FMA units alone: a loop of independent fused multiply-adds in registers
-/// (`2 x 96` FLOPs per round, no load or store), on one thread and then on every one of
-/// `threads` threads at once.
+/// The FMA loop written with AVX2 intrinsics, so that every chain stays in its own register
+/// (the portable loop compiled for AVX2 keeps some of its 12 registers' worth on the stack).
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+mod fma_x86 {
+    use super::{fma_start, FMA_B, FMA_C, FMA_REGS};
+    use std::arch::x86_64::*;
+
+    /// [`super::chains`] on `FMA_REGS` AVX2 registers of 8 lanes.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2 and FMA.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn avx2(iters: usize, seed: f32) -> f32 {
+        let lanes = 8 * FMA_REGS;
+        let (b, c) = (_mm256_set1_ps(FMA_B), _mm256_set1_ps(FMA_C));
+        let mut acc = [_mm256_setzero_ps(); FMA_REGS];
+        for (j, a) in acc.iter_mut().enumerate() {
+            let mut v = [0f32; 8];
+            for (l, x) in v.iter_mut().enumerate() {
+                *x = fma_start(seed, 8 * j + l, lanes);
+            }
+            // `v` holds 8 f32, the 32 bytes an unaligned 256-bit load reads.
+            *a = _mm256_loadu_ps(v.as_ptr());
+        }
+        for _ in 0..iters {
+            for a in acc.iter_mut() {
+                *a = _mm256_fmadd_ps(*a, b, c);
+            }
+        }
+        let mut sum = 0f32;
+        for a in acc {
+            let mut v = [0f32; 8];
+            // `v` has room for the 8 f32 an unaligned 256-bit store writes.
+            _mm256_storeu_ps(v.as_mut_ptr(), a);
+            sum = v.iter().fold(sum, |s, &x| s + x);
+        }
+        sum
+    }
+}
+
+/// The portable loop on 12 AVX-512 registers of 16 lanes (of the 32 registers, so nothing
+/// goes to the stack), compiled for AVX-512 CPUs and chosen at run time.
+#[multiversion::multiversion(targets("x86_64+avx512f+avx512vl+avx512bw+avx512dq+avx2+fma"))]
+fn chains_avx512(iters: usize, seed: f32) -> f32 {
+    chains::<FMA_LANES_512>(iters, seed)
+}
+
+/// Which FMA loop this CPU runs: its name and lanes.
+fn fma_kernel() -> (&'static str, usize) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            return ("avx512", FMA_LANES_512);
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            return ("avx2", 8 * FMA_REGS);
+        }
+    }
+    ("portable", FMA_LANES)
+}
+
+/// The FMA loop of [`fma_kernel`]: `iters` rounds over its lanes, their sum in lane order.
+#[allow(unsafe_code)]
+fn fma_chains(iters: usize, seed: f32) -> f32 {
+    match fma_kernel().0 {
+        "avx512" => chains_avx512(iters, seed),
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: AVX2 and FMA were detected on this CPU (fma_kernel).
+        "avx2" => unsafe { fma_x86::avx2(iters, seed) },
+        _ => chains::<FMA_LANES>(iters, seed),
+    }
+}
+
+/// Times the FMA units alone: a loop of independent fused multiply-adds held in registers
+/// (12 of them, `2 x 96` FLOPs per round with AVX2, `2 x 192` with AVX-512; no load or store
+/// in the loop), on one thread and then on every one of `threads` threads at once.
 ///
 /// This is the arithmetic peak the cores give right now, with nothing of a GEMM around it
 /// (no packing, no cache, no memory). Its [`FmaRate::scaling`] says whether the cores give
-/// twice one core's arithmetic when both run: on a VM whose virtual cores share a physical
-/// core, or whose clock drops when both are busy, they do not, and no GEMM can then reach
-/// the ceiling of [`measure`] (the best single-thread GEMM rate times the threads). On a
-/// CPU without FMA the loop's `mul_add` is a library call and the rate says so by being low.
+/// `threads` times one core's arithmetic when all of them run: on a VM whose virtual cores
+/// share a physical core, or whose clock drops when all are busy, they do not, and no GEMM
+/// can then reach the ceiling of [`measure`] (the best single-thread GEMM rate times the
+/// threads). On a CPU with neither AVX2 + FMA nor AVX-512 the loop is the portable one
+/// ([`FmaRate::kernel`]), and its rate is that of `f32::mul_add` there.
 ///
 /// # Errors
 /// A `min_seconds` that is not finite and positive, or a thread pool that cannot start.
@@ -712,7 +800,8 @@ pub fn fma_rate(opts: &CeilingOptions) -> Result<FmaRate> {
     use std::sync::Barrier;
     let threads = timed_threads(opts)?;
     let pool = thread_pool(threads)?;
-    let flops = 2.0 * (FMA_LANES * FMA_ITERS) as f64;
+    let (kernel, lanes) = fma_kernel();
+    let flops = 2.0 * (lanes * FMA_ITERS) as f64;
     let call = |seed: f32| std::hint::black_box(fma_chains(std::hint::black_box(FMA_ITERS), seed));
     let calls = calibrate(
         || {
@@ -752,6 +841,8 @@ pub fn fma_rate(opts: &CeilingOptions) -> Result<FmaRate> {
     );
     Ok(FmaRate {
         threads,
+        kernel,
+        lanes,
         single,
         at_once,
     })
@@ -762,26 +853,33 @@ mod tests {
     use super::*;
 
     /// The timed loop does the arithmetic it counts: its result is, to the bit, that of
-    /// the same fused multiply-adds written out one lane at a time.
+    /// the same fused multiply-adds written out one lane at a time, over the lanes it says
+    /// it ran; the portable loop gives the same on its lanes.
     #[test]
     fn the_fma_loop_computes_every_lane_it_counts() {
-        for (iters, seed) in [(0usize, 1.0f32), (1, 2.0), (1000, -3.5)] {
+        let reference = |iters: usize, seed: f32, lanes: usize| {
             let mut want = 0f32;
-            let lanes: Vec<f32> = (0..FMA_LANES)
-                .map(|i| {
-                    let mut a = seed + i as f32 / FMA_LANES as f32;
-                    for _ in 0..iters {
-                        a = a.mul_add(FMA_B, FMA_C);
-                    }
-                    a
-                })
-                .collect();
-            for a in lanes {
+            for i in 0..lanes {
+                let mut a = fma_start(seed, i, lanes);
+                for _ in 0..iters {
+                    a = a.mul_add(FMA_B, FMA_C);
+                }
                 want += a;
             }
+            want
+        };
+        let (_, lanes) = fma_kernel();
+        for (iters, seed) in [(0usize, 1.0f32), (1, 2.0), (1000, -3.5)] {
+            let got = fma_chains(iters, seed);
             assert_eq!(
-                fma_chains(iters, seed).to_bits(),
-                want.to_bits(),
+                got.to_bits(),
+                reference(iters, seed, lanes).to_bits(),
+                "{iters} {seed}"
+            );
+            let portable = chains::<FMA_LANES>(iters, seed);
+            assert_eq!(
+                portable.to_bits(),
+                reference(iters, seed, FMA_LANES).to_bits(),
                 "{iters} {seed}"
             );
         }

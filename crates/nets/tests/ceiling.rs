@@ -102,6 +102,12 @@ fn the_recurrent_step_rate_counts_one_forward_and_one_backward_step_per_thread()
 fn the_fma_rate_is_measured_alone_and_on_every_thread_at_once() {
     let r = fma_rate(&tiny()).unwrap();
     assert_eq!(r.threads, rayon::current_num_threads());
+    let lanes = match r.kernel {
+        "avx512" => 192,
+        "avx2" | "portable" => 96,
+        other => panic!("unknown FMA loop {other}"),
+    };
+    assert_eq!(r.lanes, lanes);
     for v in [r.single, r.at_once] {
         assert!(v.is_finite() && v > 0.0, "{r:?}");
     }

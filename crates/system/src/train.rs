@@ -56,6 +56,9 @@ pub enum Event<'a> {
         of: usize,
         /// Whether its result comes from the step store.
         reused: bool,
+        /// Whether it trains a network in this run (not reused, and not a closed-form fit
+        /// such as the linear baselines).
+        trains: bool,
     },
     /// A network finished an epoch.
     Epoch {
@@ -287,6 +290,7 @@ impl Steps {
             index: self.index,
             of: self.of,
             reused: stored.is_some(),
+            trains: key.is_some() && stored.is_none(),
         });
         self.index += 1;
         (stored, Instant::now())

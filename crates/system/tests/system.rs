@@ -1188,7 +1188,16 @@ struct MemoryStore {
 
 impl hms_system::Hooks for MemoryStore {
     fn event(&mut self, event: hms_system::Event<'_>) {
-        if let hms_system::Event::StepStarted { step, reused, .. } = event {
+        if let hms_system::Event::StepStarted {
+            step,
+            reused,
+            trains,
+            ..
+        } = event
+        {
+            // A step trains a network exactly when its result is not reused, except the
+            // closed-form linear maps.
+            assert_eq!(trains, !reused && !step.starts_with("linear/"), "{step}");
             self.reused.push((step.to_string(), reused));
         }
     }
