@@ -265,7 +265,7 @@ pub(crate) fn blas_threads() -> BlasThreads {
 /// The FMA units' own rate beside a ceiling of `peak` GFLOP/s.
 fn print_fma(r: &hms_nets::ceiling::FmaRate, peak: f64, when: &str) {
     println!(
-        "FMA units alone ({when}; {} loop of {} lanes in registers, no memory traffic): 1 thread {:.1} GFLOP/s, {} at once {:.1} ({:.2}x one thread); the sgemm ceiling {:.1} is {:.0}% of the at-once rate",
+        "FMA units alone ({when}; {} loop of {} lanes, no memory traffic): 1 thread {:.1} GFLOP/s, {} at once {:.1} ({:.2}x one thread); the sgemm ceiling {:.1} is {:.0}% of the at-once rate",
         r.kernel,
         r.lanes,
         r.single,

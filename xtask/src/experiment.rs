@@ -537,7 +537,6 @@ pub(crate) fn run(args: &Args) -> Result<()> {
     };
     // The FMA units alone, beside them: what the cores give together at all.
     let fma = || hms_nets::ceiling::fma_rate(&hms_nets::ceiling::CeilingOptions::quick());
-    hooks.probe_fma = true;
     let before = ceiling()?;
     let step_before = steps_rate()?;
     let fma_before = fma()?;
@@ -589,7 +588,7 @@ pub(crate) fn run(args: &Args) -> Result<()> {
     results.environment.insert(
         "fma_rate".into(),
         format!(
-            "{:.1} / {:.1} GFLOP/s before / after the run on {} threads at once, {:.1} / {:.1} on one thread ({:.2}x / {:.2}x one thread): the FMA units alone, the {} loop of {} lanes in registers, no memory traffic",
+            "{:.1} / {:.1} GFLOP/s before / after the run on {} threads at once, {:.1} / {:.1} on one thread ({:.2}x / {:.2}x one thread): the FMA units alone, the {} loop of {} lanes, no memory traffic",
             fma_before.at_once,
             fma_after.at_once,
             fma_before.threads,

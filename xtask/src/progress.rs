@@ -70,8 +70,6 @@ pub(crate) struct RunHooks {
     started: Instant,
     /// Steps reused from the store.
     pub(crate) reused: Vec<String>,
-    /// Time the FMA units alone before each step trained in the run (see `fma_samples`).
-    pub(crate) probe_fma: bool,
     /// The FMA units' rate on every thread at once, GFLOP/s, measured right before each
     /// step that trains (about 0.2 s each): what the cores gave together over the run.
     pub(crate) fma_samples: Vec<f64>,
@@ -94,7 +92,6 @@ impl RunHooks {
             interrupted: interrupt_flag(),
             started: Instant::now(),
             reused: Vec::new(),
-            probe_fma: false,
             fma_samples: Vec::new(),
         }
     }
@@ -158,7 +155,7 @@ impl Hooks for RunHooks {
                 if reused {
                     self.reused.push(step.to_string());
                 }
-                if trains && self.probe_fma {
+                if trains {
                     let opts = hms_nets::ceiling::CeilingOptions {
                         min_seconds: 0.03,
                         reps: 3,

@@ -755,30 +755,59 @@ fn chains_avx512(iters: usize, seed: f32) -> f32 {
     chains::<FMA_LANES_512>(iters, seed)
 }
 
-/// Which FMA loop this CPU runs: its name and lanes.
-fn fma_kernel() -> (&'static str, usize) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            return ("avx512", FMA_LANES_512);
-        }
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
-            return ("avx2", 8 * FMA_REGS);
-        }
-    }
-    ("portable", FMA_LANES)
+/// The FMA loops, one per kind of CPU.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum FmaLoop {
+    Avx512,
+    Avx2,
+    Portable,
 }
 
-/// The FMA loop of [`fma_kernel`]: `iters` rounds over its lanes, their sum in lane order.
-#[allow(unsafe_code)]
-fn fma_chains(iters: usize, seed: f32) -> f32 {
-    match fma_kernel().0 {
-        "avx512" => chains_avx512(iters, seed),
+impl FmaLoop {
+    /// The loop this CPU runs.
+    fn detect() -> Self {
         #[cfg(target_arch = "x86_64")]
-        // SAFETY: AVX2 and FMA were detected on this CPU (fma_kernel).
-        "avx2" => unsafe { fma_x86::avx2(iters, seed) },
-        _ => chains::<FMA_LANES>(iters, seed),
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                return Self::Avx512;
+            }
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
+                return Self::Avx2;
+            }
+        }
+        Self::Portable
+    }
+
+    /// Its name in [`FmaRate::kernel`].
+    fn name(self) -> &'static str {
+        match self {
+            Self::Avx512 => "avx512",
+            Self::Avx2 => "avx2",
+            Self::Portable => "portable",
+        }
+    }
+
+    /// Its independent multiply-add lanes.
+    fn lanes(self) -> usize {
+        match self {
+            Self::Avx512 => FMA_LANES_512,
+            Self::Avx2 | Self::Portable => FMA_LANES,
+        }
+    }
+
+    /// `iters` rounds over its lanes; their sum in lane order. Call it only with the loop
+    /// [`FmaLoop::detect`] returned on this CPU.
+    #[allow(unsafe_code)]
+    fn run(self, iters: usize, seed: f32) -> f32 {
+        match self {
+            Self::Avx512 => chains_avx512(iters, seed),
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `detect` returns Avx2 only where AVX2 and FMA were found on this CPU.
+            Self::Avx2 => unsafe { fma_x86::avx2(iters, seed) },
+            _ => chains::<FMA_LANES>(iters, seed),
+        }
     }
 }
 
@@ -800,9 +829,9 @@ pub fn fma_rate(opts: &CeilingOptions) -> Result<FmaRate> {
     use std::sync::Barrier;
     let threads = timed_threads(opts)?;
     let pool = thread_pool(threads)?;
-    let (kernel, lanes) = fma_kernel();
-    let flops = 2.0 * (lanes * FMA_ITERS) as f64;
-    let call = |seed: f32| std::hint::black_box(fma_chains(std::hint::black_box(FMA_ITERS), seed));
+    let fma = FmaLoop::detect();
+    let flops = 2.0 * (fma.lanes() * FMA_ITERS) as f64;
+    let call = |seed: f32| std::hint::black_box(fma.run(std::hint::black_box(FMA_ITERS), seed));
     let calls = calibrate(
         || {
             call(1.0);
@@ -841,8 +870,8 @@ pub fn fma_rate(opts: &CeilingOptions) -> Result<FmaRate> {
     );
     Ok(FmaRate {
         threads,
-        kernel,
-        lanes,
+        kernel: fma.name(),
+        lanes: fma.lanes(),
         single,
         at_once,
     })
@@ -868,9 +897,10 @@ mod tests {
             }
             want
         };
-        let (_, lanes) = fma_kernel();
+        let fma = FmaLoop::detect();
+        let lanes = fma.lanes();
         for (iters, seed) in [(0usize, 1.0f32), (1, 2.0), (1000, -3.5)] {
-            let got = fma_chains(iters, seed);
+            let got = fma.run(iters, seed);
             assert_eq!(
                 got.to_bits(),
                 reference(iters, seed, lanes).to_bits(),
