@@ -338,10 +338,12 @@ fn run_ceiling(args: &Args) -> Result<()> {
     // units: their own rate, beside the ceiling.
     let r = hms_nets::ceiling::step_rate(256, &CeilingOptions::default())?;
     println!(
-        "BLSTM one-row step products (256 cells, packed kernel alone, {} threads at once): {:.1} us forward (1x256 @ 256x1024), {:.1} us backward (1x1024 @ 1024x256), {:.1} GFLOP/s over the threads ({:.0}% of the ceiling), {:.1} GB/s of weights per thread; a plain read of the same 1 MiB on every thread at once: {:.1} us, {:.1} GB/s per thread",
+        "BLSTM one-row step products (256 cells, packed kernel alone, {} threads at once, panels swept alternately as the time loops do): {:.1} us forward (1x256 @ 256x1024), {:.1} us backward (1x1024 @ 1024x256) (swept one way every step: {:.1} us, {:.1} us), {:.1} GFLOP/s over the threads ({:.0}% of the ceiling), {:.1} GB/s of weights per thread; a plain read of the same 1 MiB on every thread at once: {:.1} us, {:.1} GB/s per thread",
         r.threads,
         r.forward_seconds * 1e6,
         r.backward_seconds * 1e6,
+        r.forward_one_way_seconds * 1e6,
+        r.backward_one_way_seconds * 1e6,
         r.gflops(),
         100.0 * c.share(r.gflops()),
         r.weight_gbytes_per_second(),

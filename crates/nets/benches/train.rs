@@ -73,7 +73,7 @@ fn bench(c: &mut Criterion) {
 /// The LSTM's per-step recurrent products (one sequence, 256 cells) through the packed
 /// single-threaded step kernel, against BLAS (ndarray `dot`, every BLAS thread).
 fn step_kernel(c: &mut Criterion) {
-    use hms_nets::{Float, Packed};
+    use hms_nets::{Float, Packed, Sweep};
     let (m, k, n) = (1, 256, 1024);
     let a = data(m, k, 5);
     let b = data(k, n, 6);
@@ -89,6 +89,7 @@ fn step_kernel(c: &mut Criterion) {
                 &pb,
                 false,
                 out.as_slice_mut().unwrap(),
+                Sweep::FirstToLast,
             )
         })
     });
@@ -105,6 +106,7 @@ fn step_kernel(c: &mut Criterion) {
                 &pbt,
                 false,
                 o2.as_slice_mut().unwrap(),
+                Sweep::FirstToLast,
             )
         })
     });

@@ -472,10 +472,17 @@ pub struct StepRate {
     pub cells: usize,
     /// Threads that ran their own steps at once (the directions of a BLSTM layer).
     pub threads: usize,
-    /// Median seconds of one forward step product, `1 x H @ H x 4H`, on each thread.
+    /// Median seconds of one forward step product, `1 x H @ H x 4H`, on each thread, the
+    /// panels swept as the time loops sweep them (alternating from step to step).
     pub forward_seconds: f64,
-    /// Median seconds of one backward step product, `1 x 4H @ 4H x H`, on each thread.
+    /// Median seconds of one backward step product, `1 x 4H @ 4H x H`, on each thread,
+    /// swept as the time loops sweep them.
     pub backward_seconds: f64,
+    /// The forward step with every product sweeping the panels first to last (what the
+    /// time loops did before they alternated), timed in the same rounds.
+    pub forward_one_way_seconds: f64,
+    /// The backward step, every product sweeping first to last.
+    pub backward_one_way_seconds: f64,
     /// Median seconds of one plain read of the same `4H x H` values (their sum) on each
     /// thread at once: what streaming the weights costs with no arithmetic to speak of.
     pub read_seconds: f64,
@@ -553,7 +560,7 @@ fn read_sum(x: &[f32]) -> f32 {
 /// `cells` of 0, a `min_seconds` that is not finite and positive, or a thread pool that
 /// cannot start.
 pub fn step_rate(cells: usize, opts: &CeilingOptions) -> Result<StepRate> {
-    use crate::Float;
+    use crate::{Float, Sweep};
     use std::sync::Barrier;
     if cells == 0 {
         return Err(NetError::Training {
@@ -566,22 +573,43 @@ pub fn step_rate(cells: usize, opts: &CeilingOptions) -> Result<StepRate> {
     let pool = thread_pool(threads)?;
     let (h, g) = (cells, 4 * cells);
     // The operands of one thread: a row and packed weights of each direction of the pass.
-    let setup = |salt: usize| {
+    type Operands = (
+        crate::Packed<f32>,
+        crate::Packed<f32>,
+        Vec<f32>,
+        Vec<f32>,
+        Vec<f32>,
+        Vec<f32>,
+    );
+    let setup = |salt: usize| -> Operands {
         let wf = crate::Packed::new(operand(h, g, 4 * salt).view());
         let wb = crate::Packed::new(operand(g, h, 4 * salt + 1).view());
         let xf = operand(1, h, 4 * salt + 2).into_raw_vec_and_offset().0;
         let xb = operand(1, g, 4 * salt + 3).into_raw_vec_and_offset().0;
         (wf, wb, xf, xb, vec![0f32; g], vec![0f32; h])
     };
+    // One product of the forward (`fwd`) or backward shape as step `i` of a time loop runs
+    // it: alternating sweeps, or (`one_way`) every product first to last.
+    let product = |ops: &mut Operands, fwd: bool, one_way: bool, i: usize| {
+        let sweep = if one_way {
+            Sweep::FirstToLast
+        } else {
+            Sweep::alternate(i)
+        };
+        let (wf, wb, xf, xb, yf, yb) = ops;
+        if fwd {
+            f32::packed_gemm(1, xf, wf, true, yf, sweep)
+        } else {
+            f32::packed_gemm(1, xb, wb, false, yb, sweep)
+        }
+    };
     let calls = |fwd: bool| {
-        let (wf, wb, xf, xb, mut yf, mut yb) = setup(0);
+        let mut ops = setup(0);
+        let mut i = 0;
         calibrate(
             || {
-                if fwd {
-                    f32::packed_gemm(1, &xf, &wf, true, &mut yf)
-                } else {
-                    f32::packed_gemm(1, &xb, &wb, false, &mut yb)
-                }
+                product(&mut ops, fwd, false, i);
+                i += 1;
             },
             opts.min_seconds,
         )
@@ -597,45 +625,51 @@ pub fn step_rate(cells: usize, opts: &CeilingOptions) -> Result<StepRate> {
         )
     };
     let barrier = Barrier::new(threads);
-    let mut fwd = Vec::with_capacity(opts.reps.max(1));
-    let mut bwd = Vec::with_capacity(opts.reps.max(1));
-    let mut read = Vec::with_capacity(opts.reps.max(1));
-    for _ in 0..opts.reps.max(1) {
-        let per_thread: Vec<(f64, f64, f64)> = pool.broadcast(|ctx| {
-            let (wf, wb, xf, xb, mut yf, mut yb) = setup(ctx.index() + 1);
-            f32::packed_gemm(1, &xf, &wf, true, &mut yf);
-            barrier.wait();
-            let t0 = Instant::now();
-            for _ in 0..calls_f {
-                f32::packed_gemm(1, &xf, &wf, true, &mut yf);
+    let reps = opts.reps.max(1);
+    // Per round, the slowest thread's seconds: forward and backward alternating, forward and
+    // backward one way, the plain read. The slowest thread sets the pace, as the slower
+    // direction sets a layer's.
+    let mut rounds: [Vec<f64>; 5] = std::array::from_fn(|_| Vec::with_capacity(reps));
+    for _ in 0..reps {
+        let per_thread: Vec<[f64; 5]> = pool.broadcast(|ctx| {
+            let mut ops = setup(ctx.index() + 1);
+            let mut out = [0.0; 5];
+            for (slot, (fwd, one_way)) in
+                [(true, false), (false, false), (true, true), (false, true)]
+                    .into_iter()
+                    .enumerate()
+            {
+                let n = if fwd { calls_f } else { calls_b };
+                product(&mut ops, fwd, one_way, 0);
+                barrier.wait();
+                let t0 = Instant::now();
+                for i in 0..n {
+                    product(&mut ops, fwd, one_way, i);
+                }
+                out[slot] = t0.elapsed().as_secs_f64() / n as f64;
             }
-            let tf = t0.elapsed().as_secs_f64() / calls_f as f64;
-            barrier.wait();
-            let t0 = Instant::now();
-            for _ in 0..calls_b {
-                f32::packed_gemm(1, &xb, &wb, false, &mut yb);
-            }
-            let tb = t0.elapsed().as_secs_f64() / calls_b as f64;
-            std::hint::black_box((&yf, &yb));
-            let w = wf.values();
+            std::hint::black_box(&ops);
+            let w = ops.0.values();
             barrier.wait();
             let t0 = Instant::now();
             for _ in 0..calls_r {
                 std::hint::black_box(read_sum(std::hint::black_box(w)));
             }
-            let tr = t0.elapsed().as_secs_f64() / calls_r as f64;
-            (tf, tb, tr)
+            out[4] = t0.elapsed().as_secs_f64() / calls_r as f64;
+            out
         });
-        // The slowest thread sets the pace, as the slower direction sets a layer's.
-        fwd.push(per_thread.iter().map(|t| t.0).fold(0.0, f64::max));
-        bwd.push(per_thread.iter().map(|t| t.1).fold(0.0, f64::max));
-        read.push(per_thread.iter().map(|t| t.2).fold(0.0, f64::max));
+        for (slot, r) in rounds.iter_mut().enumerate() {
+            r.push(per_thread.iter().map(|t| t[slot]).fold(0.0, f64::max));
+        }
     }
+    let [fwd, bwd, fwd_one, bwd_one, read] = rounds;
     Ok(StepRate {
         cells,
         threads,
         forward_seconds: median(fwd),
         backward_seconds: median(bwd),
+        forward_one_way_seconds: median(fwd_one),
+        backward_one_way_seconds: median(bwd_one),
         read_seconds: median(read),
     })
 }

@@ -1,6 +1,6 @@
 //! The element type of the networks: f32 for speed, f64 for exact checks against PyTorch.
 
-use crate::kernel::Packed;
+use crate::kernel::{Packed, Sweep};
 use ndarray::{LinalgScalar, ScalarOperand};
 use serde::{de::DeserializeOwned, Serialize};
 use std::fmt::Debug;
@@ -44,11 +44,19 @@ pub trait Float:
         c: &mut [Self],
     );
     /// `C = A B` (or `C += A B` if `accumulate`) for row-major `A` (m x k), a packed `B`
-    /// (k x n) and row-major `C` (m x n), on the calling thread (the LSTM's step kernel).
+    /// (k x n) and row-major `C` (m x n), on the calling thread (the LSTM's step kernel),
+    /// reading `B`'s panels in the order of `sweep` (the same values either way).
     ///
     /// # Panics
     /// If `a` holds fewer than `m k` or `c` fewer than `m n` values.
-    fn packed_gemm(m: usize, a: &[Self], b: &Packed<Self>, accumulate: bool, c: &mut [Self]);
+    fn packed_gemm(
+        m: usize,
+        a: &[Self],
+        b: &Packed<Self>,
+        accumulate: bool,
+        c: &mut [Self],
+        sweep: Sweep,
+    );
 }
 
 /// Elements per parallel task of the element-wise parameter updates.
@@ -133,8 +141,15 @@ impl Float for f32 {
     ) {
         small_gemm_via_packing(m, k, n, a, b, accumulate, c);
     }
-    fn packed_gemm(m: usize, a: &[Self], b: &Packed<Self>, accumulate: bool, c: &mut [Self]) {
-        crate::kernel::gemm_packed_f32(m, a, b, accumulate, c);
+    fn packed_gemm(
+        m: usize,
+        a: &[Self],
+        b: &Packed<Self>,
+        accumulate: bool,
+        c: &mut [Self],
+        sweep: Sweep,
+    ) {
+        crate::kernel::gemm_packed_f32(m, a, b, accumulate, c, sweep);
     }
 }
 
@@ -162,8 +177,15 @@ impl Float for f64 {
     ) {
         small_gemm_via_packing(m, k, n, a, b, accumulate, c);
     }
-    fn packed_gemm(m: usize, a: &[Self], b: &Packed<Self>, accumulate: bool, c: &mut [Self]) {
-        crate::kernel::gemm_packed_f64(m, a, b, accumulate, c);
+    fn packed_gemm(
+        m: usize,
+        a: &[Self],
+        b: &Packed<Self>,
+        accumulate: bool,
+        c: &mut [Self],
+        sweep: Sweep,
+    ) {
+        crate::kernel::gemm_packed_f64(m, a, b, accumulate, c, sweep);
     }
 }
 
@@ -177,7 +199,8 @@ fn small_gemm_via_packing<F: Float>(
     accumulate: bool,
     c: &mut [F],
 ) {
-    F::packed_gemm(m, a, &Packed::from_row_major(k, n, b), accumulate, c);
+    let b = Packed::from_row_major(k, n, b);
+    F::packed_gemm(m, a, &b, accumulate, c, Sweep::FirstToLast);
 }
 
 /// Logistic sigmoid, computed without overflow for large |x|.

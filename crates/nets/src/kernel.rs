@@ -16,6 +16,15 @@
 //! AVX-512 and AVX2 versions are chosen at run time (multiversion). Measured on a 2-core
 //! Xeon: 12-14 us for the 1 x 256 @ 256 x 1024 step (about 75 GB/s from L2), against 17-25
 //! us for OpenBLAS's gemv on the unpacked matrix.
+//!
+//! Where the weights are larger than the L2 cache (1 MiB against 512 KiB on AMD Zen 1-3),
+//! reading the panels in one fixed order finds none of them in L2 at the next step: each
+//! step evicts the panels the next one starts with. The time loops therefore alternate the
+//! order ([`Sweep`]), so every step starts on the panels the one before ended on. Each output
+//! column is summed inside its own panel, so the values do not depend on the order (a test
+//! checks the bits). On a 2-vCPU AMD EPYC Zen 3 with both threads stepping at once
+//! (`cargo xtask bench ceiling`, both orders in the same rounds) the forward step took
+//! 13.1-14.9 us against 14.5-16.7 us one way, the backward step 13.9-16.2 against 15.1-16.9.
 
 use crate::float::Float;
 use ndarray::ArrayView2;
@@ -106,6 +115,34 @@ impl<F: Float> Packed<F> {
     }
 }
 
+/// The order in which one product of the step kernel reads the panels of its packed `B`.
+///
+/// Every output column is summed within its own panel, so the order changes no value: it
+/// only decides which panels are still in cache when the next product starts. A time loop
+/// that alternates the two ([`Sweep::alternate`]) begins each step on the panels the step
+/// before ended on, which the core's L2 cache still holds, where one fixed order would
+/// begin each step on the panel read longest ago and, once the weights are larger than the
+/// cache, find none of them there.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Sweep {
+    /// Panel 0 first.
+    FirstToLast,
+    /// The last panel first.
+    LastToFirst,
+}
+
+impl Sweep {
+    /// The sweep of time step `step` in a loop that alternates, starting with
+    /// [`Sweep::FirstToLast`].
+    pub fn alternate(step: usize) -> Self {
+        if step % 2 == 0 {
+            Self::FirstToLast
+        } else {
+            Self::LastToFirst
+        }
+    }
+}
+
 /// `C = A B` or `C += A B` (if `accumulate`) for row-major `A` (`m x k`, `a.len() >= m k`),
 /// packed `B` and row-major `C` (`m x n`, `c.len() >= m n`); overwriting ignores what `C`
 /// held (NaN included).
@@ -113,7 +150,14 @@ impl<F: Float> Packed<F> {
 /// # Panics
 /// If `a` or `c` is shorter than stated (an internal caller's error, never data).
 #[inline(always)]
-fn gemm_generic<F: Float>(m: usize, a: &[F], b: &Packed<F>, accumulate: bool, c: &mut [F]) {
+fn gemm_generic<F: Float>(
+    m: usize,
+    a: &[F],
+    b: &Packed<F>,
+    accumulate: bool,
+    c: &mut [F],
+    sweep: Sweep,
+) {
     let (k, n) = (b.k, b.n);
     let (a, c) = (&a[..m * k], &mut c[..m * n]);
     if k == 0 {
@@ -122,7 +166,13 @@ fn gemm_generic<F: Float>(m: usize, a: &[F], b: &Packed<F>, accumulate: bool, c:
         }
         return;
     }
-    for (j, panel) in b.panels.chunks_exact(k).enumerate() {
+    let np = b.panels.len() / k;
+    for jj in 0..np {
+        let j = match sweep {
+            Sweep::FirstToLast => jj,
+            Sweep::LastToFirst => np - 1 - jj,
+        };
+        let panel = &b.panels[j * k..(j + 1) * k];
         let c0 = j * PW;
         let w = PW.min(n - c0);
         for i in 0..m {
@@ -178,8 +228,9 @@ pub(crate) fn gemm_packed_f32(
     b: &Packed<f32>,
     accumulate: bool,
     c: &mut [f32],
+    sweep: Sweep,
 ) {
-    gemm_generic(m, a, b, accumulate, c);
+    gemm_generic(m, a, b, accumulate, c, sweep);
 }
 
 /// The f64 kernel (exact-check path), compiled for AVX-512 and AVX2 CPUs too.
@@ -193,8 +244,9 @@ pub(crate) fn gemm_packed_f64(
     b: &Packed<f64>,
     accumulate: bool,
     c: &mut [f64],
+    sweep: Sweep,
 ) {
-    gemm_generic(m, a, b, accumulate, c);
+    gemm_generic(m, a, b, accumulate, c, sweep);
 }
 
 #[cfg(test)]
@@ -256,7 +308,7 @@ mod tests {
                 for acc in [false, true] {
                     let want = naive(m, k, n, &a, &b, &c0, acc);
                     let mut c = c0.clone();
-                    gemm_packed_f64(m, &a, &pb, acc, &mut c);
+                    gemm_packed_f64(m, &a, &pb, acc, &mut c, Sweep::FirstToLast);
                     for (x, y) in c.iter().zip(&want) {
                         assert!(
                             (x - y).abs() <= 1e-12 * (1.0 + y.abs()),
@@ -266,7 +318,14 @@ mod tests {
                     let af: Vec<f32> = a.iter().map(|&v| v as f32).collect();
                     let bf = bm.mapv(|v| v as f32);
                     let mut cf: Vec<f32> = c0.iter().map(|&v| v as f32).collect();
-                    gemm_packed_f32(m, &af, &Packed::new(bf.view()), acc, &mut cf);
+                    gemm_packed_f32(
+                        m,
+                        &af,
+                        &Packed::new(bf.view()),
+                        acc,
+                        &mut cf,
+                        Sweep::FirstToLast,
+                    );
                     let scale: f64 = (k as f64).sqrt() * 20.0;
                     for (x, y) in cf.iter().zip(&want) {
                         assert!(
@@ -280,15 +339,39 @@ mod tests {
     }
 
     #[test]
+    fn both_sweeps_give_the_same_bits() {
+        // Every output column is summed inside its own panel, so the order of the panels
+        // cannot change a value; a kernel that carried anything from panel to panel would.
+        for &(m, k, n) in &[(1, 256, 1024), (1, 1024, 256), (3, 9, 130), (2, 5, 64)] {
+            let a: Vec<f32> = (0..m * k)
+                .map(|i| ((i * 29 % 97) as f32 - 48.0) / 11.0)
+                .collect();
+            let b = Array2::from_shape_fn((k, n), |(p, j)| ((p * 31 + j * 7) % 83) as f32 / 9.0);
+            let pb = Packed::new(b.view());
+            for acc in [false, true] {
+                let c0: Vec<f32> = (0..m * n).map(|i| (i % 5) as f32 - 2.0).collect();
+                let (mut c1, mut c2) = (c0.clone(), c0.clone());
+                gemm_packed_f32(m, &a, &pb, acc, &mut c1, Sweep::FirstToLast);
+                gemm_packed_f32(m, &a, &pb, acc, &mut c2, Sweep::LastToFirst);
+                assert!(c1.iter().zip(&c2).all(|(x, y)| x.to_bits() == y.to_bits()));
+                assert_ne!(c1, c0, "{m}x{k}x{n}: the product wrote nothing");
+            }
+        }
+        assert_eq!(Sweep::alternate(0), Sweep::FirstToLast);
+        assert_eq!(Sweep::alternate(1), Sweep::LastToFirst);
+        assert_eq!(Sweep::alternate(6), Sweep::FirstToLast);
+    }
+
+    #[test]
     fn overwrite_ignores_nan_in_the_output_and_repack_reuses_the_buffer() {
         let b = Array2::from_shape_vec((2, 1), vec![3.0f32, 4.0]).unwrap();
         let mut pb = Packed::new(b.view());
         let mut c = [f32::NAN];
-        gemm_packed_f32(1, &[1.0, 2.0], &pb, false, &mut c);
+        gemm_packed_f32(1, &[1.0, 2.0], &pb, false, &mut c, Sweep::FirstToLast);
         assert_eq!(c[0], 11.0);
         let b2 = Array2::from_shape_vec((2, 1), vec![5.0f32, 6.0]).unwrap();
         pb.repack(b2.view());
-        gemm_packed_f32(1, &[1.0, 2.0], &pb, true, &mut c);
+        gemm_packed_f32(1, &[1.0, 2.0], &pb, true, &mut c, Sweep::LastToFirst);
         assert_eq!(c[0], 28.0);
         let b3 = Array2::from_shape_vec((1, 2), vec![1.0f32, 2.0]).unwrap();
         pb.repack(b3.view());

@@ -66,7 +66,7 @@ mod train;
 pub use dense::{Activation, Dense};
 pub use error::{NetError, Result};
 pub use float::{sigmoid, Float};
-pub use kernel::Packed;
+pub use kernel::{Packed, Sweep};
 pub use lstm::{Blstm, BlstmCache, Lstm, LstmCache, SeqShape, BLAS_STEP_MIN_BATCH};
 pub use model::{ModelFile, FORMAT_VERSION, MAGIC};
 pub use net::{mse, Layer, LayerSpec, Loss, NetConfig, Network, Trace};

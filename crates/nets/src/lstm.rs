@@ -15,7 +15,7 @@
 
 use crate::dense::product_with_epilogue;
 use crate::float::Float;
-use crate::kernel::Packed;
+use crate::kernel::{Packed, Sweep};
 use crate::par::single_threaded_blas;
 use crate::sink::{weight_and_bias_grads, BiasSink, Sgd, WeightSink};
 use ndarray::linalg::general_mat_mul;
@@ -186,13 +186,15 @@ fn packed<'a, F: Float>(slot: &'a mut Option<Packed<F>>, m: ArrayView2<'_, F>) -
 }
 
 /// One time step's recurrent product `C += A B` (`A`: B x k rows of `a`, `C`: B x n rows):
-/// through BLAS for [`BLAS_STEP_MIN_BATCH`] or more rows, else the packed kernel.
+/// through BLAS for [`BLAS_STEP_MIN_BATCH`] or more rows, else the packed kernel, its panels
+/// swept in the order `sweep` (alternated from step to step by the time loops).
 fn step_product<F: Float>(
     a: ArrayView2<'_, F>,
     b_blas: ArrayView2<'_, F>,
     b_packed: &Packed<F>,
     accumulate: bool,
     mut c: ArrayViewMut2<'_, F>,
+    sweep: Sweep,
 ) {
     let beta = if accumulate { F::one() } else { F::zero() };
     if a.nrows() >= BLAS_STEP_MIN_BATCH {
@@ -202,10 +204,10 @@ fn step_product<F: Float>(
     let m = a.nrows();
     let a = row_major(a);
     match c.as_slice_mut() {
-        Some(cs) => F::packed_gemm(m, &a, b_packed, accumulate, cs),
+        Some(cs) => F::packed_gemm(m, &a, b_packed, accumulate, cs, sweep),
         None => {
             let mut tmp: Vec<F> = c.iter().copied().collect();
-            F::packed_gemm(m, &a, b_packed, accumulate, &mut tmp);
+            F::packed_gemm(m, &a, b_packed, accumulate, &mut tmp, sweep);
             for (d, v) in c.iter_mut().zip(tmp) {
                 *d = v;
             }
@@ -341,7 +343,8 @@ impl<F: Float> Lstm<F> {
                 let mut g_step = gates.slice_mut(s![r0..r0 + b, ..]);
                 g_step += &bias;
                 if step > 0 || cont {
-                    step_product(sc.h_prev.view(), self.w_hh.t(), w_t, true, g_step);
+                    let sweep = Sweep::alternate(step);
+                    step_product(sc.h_prev.view(), self.w_hh.t(), w_t, true, g_step, sweep);
                 }
             }
             let g_all = flat_mut(gates);
@@ -466,7 +469,9 @@ impl<F: Float> Lstm<F> {
             }
             if step > 0 {
                 let dgs = sc.dg.slice(s![r0..r0 + b, ..]);
-                step_product(dgs, self.w_hh.view(), w, false, sc.dh_next.view_mut());
+                let sweep = Sweep::alternate(step);
+                let dh_next = sc.dh_next.view_mut();
+                step_product(dgs, self.w_hh.view(), w, false, dh_next, sweep);
             }
         }
     }

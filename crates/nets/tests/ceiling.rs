@@ -77,7 +77,13 @@ fn the_products_of_a_training_step_are_timed_for_feed_forward_nets_only() {
 fn the_recurrent_step_rate_counts_one_forward_and_one_backward_step_per_thread() {
     let r = step_rate(32, &tiny()).unwrap();
     assert_eq!((r.cells, r.threads), (32, rayon::current_num_threads()));
-    for v in [r.forward_seconds, r.backward_seconds, r.read_seconds] {
+    for v in [
+        r.forward_seconds,
+        r.backward_seconds,
+        r.forward_one_way_seconds,
+        r.backward_one_way_seconds,
+        r.read_seconds,
+    ] {
         assert!(v.is_finite() && v > 0.0, "{r:?}");
     }
     // 2 x 32 x 128 FLOPs per step; one step of each kind per thread in their summed time.
