@@ -46,18 +46,8 @@ impl<F: Float> Packed<F> {
     /// Packs `b` (any memory layout).
     pub fn new(b: ArrayView2<'_, F>) -> Self {
         let (k, n) = b.dim();
-        let np = n.div_ceil(PW);
-        let mut panels = vec![[F::zero(); PW]; np * k];
-        for j in 0..np {
-            let c0 = j * PW;
-            let w = PW.min(n - c0);
-            for p in 0..k {
-                let row = &mut panels[j * k + p];
-                for (x, v) in row[..w].iter_mut().enumerate() {
-                    *v = b[[p, c0 + x]];
-                }
-            }
-        }
+        let mut panels = vec![[F::zero(); PW]; n.div_ceil(PW) * k];
+        fill(&mut panels, b);
         Self { k, n, panels }
     }
 
@@ -66,17 +56,8 @@ impl<F: Float> Packed<F> {
     /// # Panics
     /// If `b` holds fewer than `k n` values.
     pub fn from_row_major(k: usize, n: usize, b: &[F]) -> Self {
-        let b = &b[..k * n];
-        let np = n.div_ceil(PW);
-        let mut panels = vec![[F::zero(); PW]; np * k];
-        for j in 0..np {
-            let c0 = j * PW;
-            let w = PW.min(n - c0);
-            for p in 0..k {
-                panels[j * k + p][..w].copy_from_slice(&b[p * n + c0..p * n + c0 + w]);
-            }
-        }
-        Self { k, n, panels }
+        let b = ArrayView2::from_shape((k, n), &b[..k * n]).expect("k x n values, checked above");
+        Self::new(b)
     }
 
     /// Re-packs `b` into this buffer (same shape) without allocating; a new buffer otherwise.
@@ -85,17 +66,7 @@ impl<F: Float> Packed<F> {
             *self = Self::new(b);
             return;
         }
-        let (k, n) = (self.k, self.n);
-        for j in 0..n.div_ceil(PW) {
-            let c0 = j * PW;
-            let w = PW.min(n - c0);
-            for p in 0..k {
-                let row = &mut self.panels[j * k + p];
-                for (x, v) in row[..w].iter_mut().enumerate() {
-                    *v = b[[p, c0 + x]];
-                }
-            }
-        }
+        fill(&mut self.panels, b);
     }
 
     /// Rows of `B`.
@@ -112,6 +83,28 @@ impl<F: Float> Packed<F> {
     /// included).
     pub fn values(&self) -> &[F] {
         self.panels.as_flattened()
+    }
+}
+
+/// Writes `b` (`k x n`) into `panels` (`ceil(n / PW) k` rows; the padding of the last panel
+/// is left as it is, zero since the buffer was made), reading `b` in its own memory order:
+/// column by column when its columns are contiguous (the transposed recurrent weights of the
+/// forward step), row by row otherwise.
+fn fill<F: Float>(panels: &mut [[F; PW]], b: ArrayView2<'_, F>) {
+    let k = b.nrows();
+    if k > 1 && b.strides()[0] == 1 {
+        for (c, col) in b.columns().into_iter().enumerate() {
+            let (j, x) = (c / PW, c % PW);
+            for (d, &v) in panels[j * k..(j + 1) * k].iter_mut().zip(col.iter()) {
+                d[x] = v;
+            }
+        }
+    } else {
+        for (p, row) in b.rows().into_iter().enumerate() {
+            for (c, &v) in row.iter().enumerate() {
+                panels[(c / PW) * k + p][c % PW] = v;
+            }
+        }
     }
 }
 
@@ -360,6 +353,40 @@ mod tests {
         assert_eq!(Sweep::alternate(0), Sweep::FirstToLast);
         assert_eq!(Sweep::alternate(1), Sweep::LastToFirst);
         assert_eq!(Sweep::alternate(6), Sweep::FirstToLast);
+    }
+
+    #[test]
+    fn packing_reads_any_layout_into_the_same_panels() {
+        // The recurrent weights are packed from a row-major matrix (backward step) and from
+        // its transpose (forward step): both read orders, and a strided view, must agree.
+        for &(k, n) in &[
+            (256, 1024),
+            (1024, 256),
+            (7, 130),
+            (1, 65),
+            (65, 1),
+            (3, 64),
+        ] {
+            let b = Array2::from_shape_fn((k, n), |(p, j)| (p * 1000 + j) as f32);
+            let want = Packed::new(b.view());
+            let bt = b.t().as_standard_layout().into_owned();
+            assert_eq!(Packed::new(bt.t()), want, "{k}x{n} transposed");
+            let wide = Array2::from_shape_fn((k, 2 * n), |(p, j)| (p * 1000 + j / 2) as f32);
+            let strided = wide.slice(ndarray::s![.., ..;2]);
+            assert_eq!(Packed::new(strided), want, "{k}x{n} strided");
+            let flat: Vec<f32> = b.iter().copied().collect();
+            assert_eq!(Packed::from_row_major(k, n, &flat), want, "{k}x{n} slice");
+            // Re-packing over other values, from either layout, leaves no trace of them.
+            let mut p = Packed::new(b.mapv(|v| -v - 1.0).view());
+            p.repack(bt.t());
+            assert_eq!(p, want, "{k}x{n} repacked");
+            for (j, panel) in want.values().chunks_exact(PW * k).enumerate() {
+                let w = PW.min(n - j * PW);
+                assert!(panel
+                    .chunks_exact(PW)
+                    .all(|r| r[w..].iter().all(|&v| v == 0.0)));
+            }
+        }
     }
 
     #[test]
