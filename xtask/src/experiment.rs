@@ -603,13 +603,15 @@ pub(crate) fn run(args: &Args) -> Result<()> {
     results.environment.insert(
         "step_rate".into(),
         format!(
-            "{:.1} / {:.1} GFLOP/s before / after the run: the BLSTM's one-row step products of {} cells alone on {} threads at once ({:.1} / {:.1} us per forward step, {:.1} / {:.1} GB/s of weights per thread; a plain read of the weights {:.1} / {:.1} GB/s per thread)",
+            "{:.1} / {:.1} GFLOP/s before / after the run: the BLSTM's one-row step products of {} cells alone on {} threads at once ({:.1} / {:.1} us per forward step with the panels swept alternately, {:.1} / {:.1} us swept one way; {:.1} / {:.1} GB/s of weights per thread; a plain read of the weights {:.1} / {:.1} GB/s per thread)",
             step_before.gflops(),
             step_after.gflops(),
             step_before.cells,
             step_before.threads,
             step_before.forward_seconds * 1e6,
             step_after.forward_seconds * 1e6,
+            step_before.forward_one_way_seconds * 1e6,
+            step_after.forward_one_way_seconds * 1e6,
             step_before.weight_gbytes_per_second(),
             step_after.weight_gbytes_per_second(),
             step_before.read_gbytes_per_second(),
