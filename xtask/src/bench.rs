@@ -338,17 +338,27 @@ fn run_ceiling(args: &Args) -> Result<()> {
     // units: their own rate, beside the ceiling.
     let r = hms_nets::ceiling::step_rate(256, &CeilingOptions::default())?;
     println!(
-        "BLSTM one-row step products (256 cells, packed kernel alone, {} threads at once, panels swept alternately as the time loops do): {:.1} us forward (1x256 @ 256x1024), {:.1} us backward (1x1024 @ 1024x256) (swept one way every step: {:.1} us, {:.1} us), {:.1} GFLOP/s over the threads ({:.0}% of the ceiling), {:.1} GB/s of weights per thread; a plain read of the same 1 MiB on every thread at once: {:.1} us, {:.1} GB/s per thread",
+        "BLSTM one-row step products (256 cells, packed kernel alone, {} threads at once, panels swept alternately as the time loops do): {:.1} us forward (1x256 @ 256x1024), {:.1} us backward (1x1024 @ 1024x256) (swept one way every step: {:.1} us, {:.1} us; one way / alternating, median of the rounds: {:.3}), {:.1} GFLOP/s over the threads ({:.0}% of the ceiling), {:.1} GB/s of weights per thread; a plain read of the same 1 MiB on every thread at once: {:.1} us, {:.1} GB/s per thread",
         r.threads,
         r.forward_seconds * 1e6,
         r.backward_seconds * 1e6,
         r.forward_one_way_seconds * 1e6,
         r.backward_one_way_seconds * 1e6,
+        r.one_way_over_alternating,
         r.gflops(),
         100.0 * c.share(r.gflops()),
         r.weight_gbytes_per_second(),
         r.read_seconds * 1e6,
         r.read_gbytes_per_second()
+    );
+    println!(
+        "the same layer step (both directions, forward and backward product) with a direction per thread: {:.1} us; with each direction split over the {} threads (a spinning barrier per step, each thread publishing its cells' share of the next input) and the two directions one after the other: 2 x ({:.1} + {:.1}) = {:.1} us ({:.2}x)",
+        r.layer_step_seconds() * 1e6,
+        r.threads,
+        r.forward_split_seconds * 1e6,
+        r.backward_split_seconds * 1e6,
+        r.layer_step_split_seconds() * 1e6,
+        r.layer_step_split_seconds() / r.layer_step_seconds()
     );
     // Whether the cores give twice one core's arithmetic at all when both are busy.
     print_fma(

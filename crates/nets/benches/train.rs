@@ -81,15 +81,18 @@ fn step_kernel(c: &mut Criterion) {
     let mut g = c.benchmark_group("lstm_step");
     g.throughput(Throughput::Elements((2 * m * k * n) as u64));
     let pb = Packed::new(b.view());
+    // The time loops alternate the order of the panels from step to step (`Sweep`).
+    let mut step = 0usize;
     g.bench_function("kernel_1x256_256x1024", |bch| {
         bch.iter(|| {
+            step += 1;
             f32::packed_gemm(
                 m,
                 a.as_slice().unwrap(),
                 &pb,
                 false,
                 out.as_slice_mut().unwrap(),
-                Sweep::FirstToLast,
+                Sweep::alternate(step),
             )
         })
     });
@@ -100,13 +103,14 @@ fn step_kernel(c: &mut Criterion) {
         let a2 = data(m, n, 8);
         let mut o2 = Array2::<f32>::zeros((m, k));
         bch.iter(|| {
+            step += 1;
             f32::packed_gemm(
                 m,
                 a2.as_slice().unwrap(),
                 &pbt,
                 false,
                 o2.as_slice_mut().unwrap(),
-                Sweep::FirstToLast,
+                Sweep::alternate(step),
             )
         })
     });

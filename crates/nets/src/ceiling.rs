@@ -483,6 +483,19 @@ pub struct StepRate {
     pub forward_one_way_seconds: f64,
     /// The backward step, every product sweeping first to last.
     pub backward_one_way_seconds: f64,
+    /// The median over the rounds of the one-way forward and backward step's seconds over
+    /// the alternating ones of the same round (above 1: alternating is faster).
+    pub one_way_over_alternating: f64,
+    /// Median seconds of one forward step of *one* direction split over every thread: each
+    /// thread holds the gate columns of its share of the cells (1 / threads of the
+    /// direction's weights), and after its product publishes its cells' share of the next
+    /// step's input, waits for the others (a spinning barrier) and reads the whole input
+    /// back. The alternative to a direction per thread, with the two directions then run
+    /// one after the other.
+    pub forward_split_seconds: f64,
+    /// The same for the backward step (`1 x 4H @ 4H x H` split by output columns; each
+    /// thread publishes its cells' four gate gradients).
+    pub backward_split_seconds: f64,
     /// Median seconds of one plain read of the same `4H x H` values (their sum) on each
     /// thread at once: what streaming the weights costs with no arithmetic to speak of.
     pub read_seconds: f64,
@@ -516,6 +529,18 @@ impl StepRate {
         }
     }
 
+    /// One step of a BLSTM layer, forward and backward product, with a direction per thread
+    /// (the two directions at once): `forward_seconds + backward_seconds`.
+    pub fn layer_step_seconds(&self) -> f64 {
+        self.forward_seconds + self.backward_seconds
+    }
+
+    /// The same step with each direction split over every thread and the two directions
+    /// one after the other: `2 (forward_split_seconds + backward_split_seconds)`.
+    pub fn layer_step_split_seconds(&self) -> f64 {
+        2.0 * (self.forward_split_seconds + self.backward_split_seconds)
+    }
+
     /// The plain read's rate per thread, GB/s ([`StepRate::read_seconds`]).
     pub fn read_gbytes_per_second(&self) -> f64 {
         if self.read_seconds > 0.0 {
@@ -543,13 +568,54 @@ fn read_sum(x: &[f32]) -> f32 {
     acc.iter().sum::<f32>() + chunks.remainder().iter().sum::<f32>()
 }
 
+/// A barrier that spins instead of sleeping: a split time step waits for the other threads
+/// every few microseconds, far less than a sleeping barrier takes to wake a thread. Only for
+/// as many threads as there are cores (a thread that spins holds its core).
+struct SpinBarrier {
+    threads: usize,
+    arrived: std::sync::atomic::AtomicUsize,
+    generation: std::sync::atomic::AtomicUsize,
+}
+
+impl SpinBarrier {
+    fn new(threads: usize) -> Self {
+        use std::sync::atomic::AtomicUsize;
+        Self {
+            threads,
+            arrived: AtomicUsize::new(0),
+            generation: AtomicUsize::new(0),
+        }
+    }
+
+    /// Returns once every thread has called it (the `n`-th time for the `n`-th call).
+    fn wait(&self) {
+        use std::sync::atomic::Ordering;
+        let generation = self.generation.load(Ordering::Acquire);
+        if self.arrived.fetch_add(1, Ordering::AcqRel) + 1 == self.threads {
+            self.arrived.store(0, Ordering::Relaxed);
+            self.generation.fetch_add(1, Ordering::Release);
+        } else {
+            while self.generation.load(Ordering::Acquire) == generation {
+                std::hint::spin_loop();
+            }
+        }
+    }
+}
+
+/// The `i`-th of `parts` contiguous shares of `0..n`, as a range.
+fn share_of(i: usize, n: usize, parts: usize) -> std::ops::Range<usize> {
+    i * n / parts..(i + 1) * n / parts
+}
+
 /// Times the per-time-step products of a BLSTM layer of `cells` cells per direction at one
 /// sequence per step (one window per update, one recording at inference): the packed kernel
 /// of the time loops (`Packed`), `1 x H @ H x 4H` (forward) and `1 x 4H @ 4H x H`
 /// (backward, the hidden-state gradient), each of `threads` threads running its own at once
 /// with its own weights, as the two directions run. Nothing else runs: no gate
 /// nonlinearity, no cell update. Beside them, a plain read of the same number of values
-/// on every thread at once, the streaming rate those weights can come at.
+/// on every thread at once, the streaming rate those weights can come at, and the other way
+/// to use the threads: one direction at a time, split over all of them with a barrier per
+/// step ([`StepRate::forward_split_seconds`]).
 ///
 /// One such step streams the `4H x H` recurrent weights (1 MiB at 256 cells in f32) and
 /// does little arithmetic with each value, so its rate is set by the cache the weights come
@@ -561,6 +627,7 @@ fn read_sum(x: &[f32]) -> f32 {
 /// cannot start.
 pub fn step_rate(cells: usize, opts: &CeilingOptions) -> Result<StepRate> {
     use crate::{Float, Sweep};
+    use ndarray::s;
     use std::sync::Barrier;
     if cells == 0 {
         return Err(NetError::Training {
@@ -625,25 +692,42 @@ pub fn step_rate(cells: usize, opts: &CeilingOptions) -> Result<StepRate> {
         )
     };
     let barrier = Barrier::new(threads);
+    let spin = SpinBarrier::new(threads);
+    // Where the threads of a split direction publish the next step's input (its h forwards,
+    // its gate gradients backwards), two buffers by step parity so that a thread that is a
+    // step ahead never overwrites what another is still reading.
+    use std::sync::atomic::{AtomicU32, Ordering::Relaxed};
+    let board = |n: usize| -> [Vec<AtomicU32>; 2] {
+        std::array::from_fn(|_| (0..n).map(|_| AtomicU32::new(0)).collect())
+    };
+    let (board_h, board_g) = (board(h), board(g));
     let reps = opts.reps.max(1);
     // Per round, the slowest thread's seconds: forward and backward alternating, forward and
-    // backward one way, the plain read. The slowest thread sets the pace, as the slower
-    // direction sets a layer's.
-    let mut rounds: [Vec<f64>; 5] = std::array::from_fn(|_| Vec::with_capacity(reps));
-    for _ in 0..reps {
-        let per_thread: Vec<[f64; 5]> = pool.broadcast(|ctx| {
+    // backward one way, the plain read, forward and backward split. The slowest thread sets
+    // the pace, as the slower direction sets a layer's.
+    let mut rounds: [Vec<f64>; 7] = std::array::from_fn(|_| Vec::with_capacity(reps));
+    for round in 0..reps {
+        let per_thread: Vec<[f64; 7]> = pool.broadcast(|ctx| {
             let mut ops = setup(ctx.index() + 1);
-            let mut out = [0.0; 5];
-            for (slot, (fwd, one_way)) in
-                [(true, false), (false, false), (true, true), (false, true)]
-                    .into_iter()
-                    .enumerate()
-            {
+            let mut out = [0.0; 7];
+            // The two orders take turns going first from round to round, so that nothing
+            // that drifts within a round (clock, host) falls on one of them only.
+            let mut slots = [
+                (0, true, false),
+                (1, false, false),
+                (2, true, true),
+                (3, false, true),
+            ];
+            if round % 2 == 1 {
+                slots.rotate_left(2);
+            }
+            for (slot, fwd, one_way) in slots {
                 let n = if fwd { calls_f } else { calls_b };
+                // The warm-up is step 0; the timed steps continue from 1, as a loop would.
                 product(&mut ops, fwd, one_way, 0);
                 barrier.wait();
                 let t0 = Instant::now();
-                for i in 0..n {
+                for i in 1..=n {
                     product(&mut ops, fwd, one_way, i);
                 }
                 out[slot] = t0.elapsed().as_secs_f64() / n as f64;
@@ -656,13 +740,54 @@ pub fn step_rate(cells: usize, opts: &CeilingOptions) -> Result<StepRate> {
                 std::hint::black_box(read_sum(std::hint::black_box(w)));
             }
             out[4] = t0.elapsed().as_secs_f64() / calls_r as f64;
+            // One direction split over the threads: this thread's share of the cells.
+            let i = ctx.index();
+            let (cols_f, cols_b) = (share_of(i, g, threads), share_of(i, h, threads));
+            let wf = crate::Packed::new(operand(h, g, 4 * i + 1).slice(s![.., cols_f]));
+            let wb = crate::Packed::new(operand(g, h, 4 * i + 2).slice(s![.., cols_b]));
+            let (mut xf, mut xb) = (ops.2.clone(), ops.3.clone());
+            let (mut yf, mut yb) = (vec![0f32; wf.n()], vec![0f32; wb.n()]);
+            for (slot, fwd) in [(5, true), (6, false)] {
+                let (n, board, mine) = if fwd {
+                    (calls_f, &board_h, share_of(i, h, threads))
+                } else {
+                    (calls_b, &board_g, share_of(i, g, threads))
+                };
+                spin.wait();
+                let t0 = Instant::now();
+                for step in 0..n {
+                    let (x, y) = if fwd {
+                        f32::packed_gemm(1, &xf, &wf, false, &mut yf, Sweep::alternate(step));
+                        (&mut xf, &yf)
+                    } else {
+                        f32::packed_gemm(1, &xb, &wb, false, &mut yb, Sweep::alternate(step));
+                        (&mut xb, &yb)
+                    };
+                    // Publish this thread's share of the next input (bounded, as h and the
+                    // gate gradients are), wait, read the whole of it.
+                    let buf = &board[step % 2];
+                    for (d, &v) in buf[mine.clone()].iter().zip(y.iter().cycle()) {
+                        d.store(v.clamp(-1.0, 1.0).to_bits(), Relaxed);
+                    }
+                    spin.wait();
+                    for (v, d) in x.iter_mut().zip(buf) {
+                        *v = f32::from_bits(d.load(Relaxed));
+                    }
+                }
+                out[slot] = t0.elapsed().as_secs_f64() / n as f64;
+            }
+            std::hint::black_box((&xf, &xb));
             out
         });
         for (slot, r) in rounds.iter_mut().enumerate() {
             r.push(per_thread.iter().map(|t| t[slot]).fold(0.0, f64::max));
         }
     }
-    let [fwd, bwd, fwd_one, bwd_one, read] = rounds;
+    // The two orders compared round by round, where they ran side by side.
+    let one_way_ratio = (0..reps)
+        .map(|r| (rounds[2][r] + rounds[3][r]) / (rounds[0][r] + rounds[1][r]))
+        .collect();
+    let [fwd, bwd, fwd_one, bwd_one, read, fwd_split, bwd_split] = rounds;
     Ok(StepRate {
         cells,
         threads,
@@ -670,6 +795,9 @@ pub fn step_rate(cells: usize, opts: &CeilingOptions) -> Result<StepRate> {
         backward_seconds: median(bwd),
         forward_one_way_seconds: median(fwd_one),
         backward_one_way_seconds: median(bwd_one),
+        one_way_over_alternating: median(one_way_ratio),
+        forward_split_seconds: median(fwd_split),
+        backward_split_seconds: median(bwd_split),
         read_seconds: median(read),
     })
 }

@@ -5,9 +5,9 @@
 //! Why not BLAS: the two LSTM directions are independent, so the layer runs them on two
 //! threads at once, and each time step is far too small to split again. A one-row product is
 //! bound by streaming the weights (1 MiB for 256 cells in f32), so they are packed once per
-//! pass into contiguous panels of [`PW`] columns that the core's L2 cache holds across the
-//! time steps and its prefetchers stream in order; BLAS would re-read the strided matrix at
-//! every step.
+//! pass into contiguous panels of [`PW`] columns that the core's prefetchers stream in order
+//! (and that its L2 cache holds across the time steps where it is large enough); BLAS would
+//! re-read the strided matrix at every step.
 //!
 //! The panels are arrays (`[F; PW]` per row of `B`), so every block the kernel touches has
 //! its size in its type: there is no bounds-checked conversion that could fail. The kernel
@@ -17,14 +17,15 @@
 //! Xeon: 12-14 us for the 1 x 256 @ 256 x 1024 step (about 75 GB/s from L2), against 17-25
 //! us for OpenBLAS's gemv on the unpacked matrix.
 //!
-//! Where the weights are larger than the L2 cache (1 MiB against 512 KiB on AMD Zen 1-3),
-//! reading the panels in one fixed order finds none of them in L2 at the next step: each
-//! step evicts the panels the next one starts with. The time loops therefore alternate the
-//! order ([`Sweep`]), so every step starts on the panels the one before ended on. Each output
-//! column is summed inside its own panel, so the values do not depend on the order (a test
-//! checks the bits). On a 2-vCPU AMD EPYC Zen 3 with both threads stepping at once
-//! (`cargo xtask bench ceiling`, both orders in the same rounds) the forward step took
-//! 13.1-14.9 us against 14.5-16.7 us one way, the backward step 13.9-16.2 against 15.1-16.9.
+//! Where the weights are larger than the L2 cache but part of them fits (1 MiB against 512
+//! KiB on AMD Zen 1-3), reading the panels in one fixed order starts every step on the panel
+//! read longest ago, which a cache that evicts the least recently used lines no longer
+//! holds. The time loops therefore alternate the order ([`Sweep`]), so each step can start
+//! on the panels the one before ended on. Each output column is summed inside its own panel,
+//! so the values do not depend on the order (a test checks the bits). On a 2-vCPU AMD EPYC
+//! Zen 3 with both threads stepping at once (`cargo xtask bench ceiling`, both orders in
+//! the same rounds) the kernel alone ran about 10% faster alternating: the figures are in
+//! `docs/PERFORMANCE.md`.
 
 use crate::float::Float;
 use ndarray::ArrayView2;
@@ -56,8 +57,16 @@ impl<F: Float> Packed<F> {
     /// # Panics
     /// If `b` holds fewer than `k n` values.
     pub fn from_row_major(k: usize, n: usize, b: &[F]) -> Self {
-        let b = ArrayView2::from_shape((k, n), &b[..k * n]).expect("k x n values, checked above");
-        Self::new(b)
+        let b = &b[..k * n];
+        let mut panels = vec![[F::zero(); PW]; n.div_ceil(PW) * k];
+        if n > 0 {
+            for (p, row) in b.chunks_exact(n).enumerate() {
+                for (j, src) in row.chunks(PW).enumerate() {
+                    panels[j * k + p][..src.len()].copy_from_slice(src);
+                }
+            }
+        }
+        Self { k, n, panels }
     }
 
     /// Re-packs `b` into this buffer (same shape) without allocating; a new buffer otherwise.
@@ -87,12 +96,13 @@ impl<F: Float> Packed<F> {
 }
 
 /// Writes `b` (`k x n`) into `panels` (`ceil(n / PW) k` rows; the padding of the last panel
-/// is left as it is, zero since the buffer was made), reading `b` in its own memory order:
-/// column by column when its columns are contiguous (the transposed recurrent weights of the
-/// forward step), row by row otherwise.
+/// is left as it is, zero since the buffer was made): column by column when `b`'s columns
+/// are contiguous in memory, forwards or backwards (the transposed recurrent weights of the
+/// forward step), row by row otherwise, so that it reads a row- or column-major `b` in its
+/// memory order.
 fn fill<F: Float>(panels: &mut [[F; PW]], b: ArrayView2<'_, F>) {
     let k = b.nrows();
-    if k > 1 && b.strides()[0] == 1 {
+    if k > 1 && b.strides()[0].unsigned_abs() == 1 {
         for (c, col) in b.columns().into_iter().enumerate() {
             let (j, x) = (c / PW, c % PW);
             for (d, &v) in panels[j * k..(j + 1) * k].iter_mut().zip(col.iter()) {
@@ -111,11 +121,11 @@ fn fill<F: Float>(panels: &mut [[F; PW]], b: ArrayView2<'_, F>) {
 /// The order in which one product of the step kernel reads the panels of its packed `B`.
 ///
 /// Every output column is summed within its own panel, so the order changes no value: it
-/// only decides which panels are still in cache when the next product starts. A time loop
-/// that alternates the two ([`Sweep::alternate`]) begins each step on the panels the step
-/// before ended on, which the core's L2 cache still holds, where one fixed order would
-/// begin each step on the panel read longest ago and, once the weights are larger than the
-/// cache, find none of them there.
+/// only decides which panels may still be in cache when the next product starts. A time
+/// loop that alternates the two ([`Sweep::alternate`]) begins each step on the panels the
+/// step before ended on, the most recently read, where one fixed order would begin each
+/// step on the panel read longest ago, the first a least-recently-used cache evicts once
+/// the weights are larger than it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Sweep {
     /// Panel 0 first.
@@ -335,7 +345,14 @@ mod tests {
     fn both_sweeps_give_the_same_bits() {
         // Every output column is summed inside its own panel, so the order of the panels
         // cannot change a value; a kernel that carried anything from panel to panel would.
-        for &(m, k, n) in &[(1, 256, 1024), (1, 1024, 256), (3, 9, 130), (2, 5, 64)] {
+        for &(m, k, n) in &[
+            (1, 256, 1024),
+            (1, 1024, 256),
+            (3, 9, 130),
+            (4, 33, 200),
+            (2, 0, 3),
+            (1, 3, 0),
+        ] {
             let a: Vec<f32> = (0..m * k)
                 .map(|i| ((i * 29 % 97) as f32 - 48.0) / 11.0)
                 .collect();
@@ -346,8 +363,13 @@ mod tests {
                 let (mut c1, mut c2) = (c0.clone(), c0.clone());
                 gemm_packed_f32(m, &a, &pb, acc, &mut c1, Sweep::FirstToLast);
                 gemm_packed_f32(m, &a, &pb, acc, &mut c2, Sweep::LastToFirst);
-                assert!(c1.iter().zip(&c2).all(|(x, y)| x.to_bits() == y.to_bits()));
-                assert_ne!(c1, c0, "{m}x{k}x{n}: the product wrote nothing");
+                assert!(
+                    c1.iter().zip(&c2).all(|(x, y)| x.to_bits() == y.to_bits()),
+                    "{m}x{k}x{n} acc={acc}: the two sweeps differ"
+                );
+                if k > 0 && n > 0 {
+                    assert_ne!(c1, c0, "{m}x{k}x{n}: the product wrote nothing");
+                }
             }
         }
         assert_eq!(Sweep::alternate(0), Sweep::FirstToLast);
@@ -366,6 +388,8 @@ mod tests {
             (1, 65),
             (65, 1),
             (3, 64),
+            (0, 5),
+            (4, 0),
         ] {
             let b = Array2::from_shape_fn((k, n), |(p, j)| (p * 1000 + j) as f32);
             let want = Packed::new(b.view());
@@ -376,11 +400,20 @@ mod tests {
             assert_eq!(Packed::new(strided), want, "{k}x{n} strided");
             let flat: Vec<f32> = b.iter().copied().collect();
             assert_eq!(Packed::from_row_major(k, n, &flat), want, "{k}x{n} slice");
+            // Views that run backwards through memory (negative strides), both layouts.
+            let rev = b.slice(ndarray::s![..;-1, ..;-1]).to_owned();
+            let rev_t = rev.t().as_standard_layout().into_owned();
+            for view in [
+                rev.slice(ndarray::s![..;-1, ..;-1]),
+                rev_t.t().slice_move(ndarray::s![..;-1, ..;-1]),
+            ] {
+                assert_eq!(Packed::new(view), want, "{k}x{n} reversed");
+            }
             // Re-packing over other values, from either layout, leaves no trace of them.
             let mut p = Packed::new(b.mapv(|v| -v - 1.0).view());
             p.repack(bt.t());
             assert_eq!(p, want, "{k}x{n} repacked");
-            for (j, panel) in want.values().chunks_exact(PW * k).enumerate() {
+            for (j, panel) in want.values().chunks_exact((PW * k).max(1)).enumerate() {
                 let w = PW.min(n - j * PW);
                 assert!(panel
                     .chunks_exact(PW)

@@ -82,6 +82,8 @@ fn the_recurrent_step_rate_counts_one_forward_and_one_backward_step_per_thread()
         r.backward_seconds,
         r.forward_one_way_seconds,
         r.backward_one_way_seconds,
+        r.forward_split_seconds,
+        r.backward_split_seconds,
         r.read_seconds,
     ] {
         assert!(v.is_finite() && v > 0.0, "{r:?}");
@@ -96,6 +98,21 @@ fn the_recurrent_step_rate_counts_one_forward_and_one_backward_step_per_thread()
     assert!((r.weight_gbytes_per_second() - bytes).abs() <= 1e-12 * bytes);
     let read = 4.0 * 32.0 * 128.0 / r.read_seconds / 1e9;
     assert!((r.read_gbytes_per_second() - read).abs() <= 1e-12 * read);
+    // The per-round ratio of the two orders (one way over alternating) is a rate ratio.
+    let q = r.one_way_over_alternating;
+    assert!(q.is_finite() && q > 0.0, "{r:?}");
+    // A layer's step: both directions at once, or one after the other, each split.
+    assert_eq!(r.layer_step_seconds(), t);
+    let split = 2.0 * (r.forward_split_seconds + r.backward_split_seconds);
+    assert_eq!(r.layer_step_split_seconds(), split);
+    // One thread alone runs the split steps too (its barrier returns at once).
+    let one = CeilingOptions {
+        threads: Some(1),
+        ..tiny()
+    };
+    let r1 = step_rate(32, &one).unwrap();
+    assert_eq!(r1.threads, 1);
+    assert!(r1.forward_split_seconds > 0.0 && r1.backward_split_seconds > 0.0);
     let e = step_rate(0, &tiny()).unwrap_err().to_string();
     assert!(e.contains("cells"), "{e}");
     let mut bad = tiny();
