@@ -710,6 +710,50 @@ pub fn step_rate(cells: usize, opts: &CeilingOptions) -> Result<StepRate> {
         let per_thread: Vec<[f64; 7]> = pool.broadcast(|ctx| {
             let mut ops = setup(ctx.index() + 1);
             let mut out = [0.0; 7];
+            // One direction split over the threads, timed after the per-thread steps in
+            // even rounds and before them in odd ones.
+            let (xf0, xb0) = (ops.2.clone(), ops.3.clone());
+            let split = |out: &mut [f64; 7]| {
+                let i = ctx.index();
+                let (cols_f, cols_b) = (share_of(i, g, threads), share_of(i, h, threads));
+                let wf = crate::Packed::new(operand(h, g, 4 * i + 1).slice(s![.., cols_f]));
+                let wb = crate::Packed::new(operand(g, h, 4 * i + 2).slice(s![.., cols_b]));
+                let (mut xf, mut xb) = (xf0.clone(), xb0.clone());
+                let (mut yf, mut yb) = (vec![0f32; wf.n()], vec![0f32; wb.n()]);
+                for (slot, fwd) in [(5, true), (6, false)] {
+                    let (n, board, mine) = if fwd {
+                        (calls_f, &board_h, share_of(i, h, threads))
+                    } else {
+                        (calls_b, &board_g, share_of(i, g, threads))
+                    };
+                    spin.wait();
+                    let t0 = Instant::now();
+                    for step in 0..n {
+                        let (x, y) = if fwd {
+                            f32::packed_gemm(1, &xf, &wf, false, &mut yf, Sweep::alternate(step));
+                            (&mut xf, &yf)
+                        } else {
+                            f32::packed_gemm(1, &xb, &wb, false, &mut yb, Sweep::alternate(step));
+                            (&mut xb, &yb)
+                        };
+                        // Publish this thread's share of the next input (bounded, as h and the
+                        // gate gradients are), wait, read the whole of it.
+                        let buf = &board[step % 2];
+                        for (d, &v) in buf[mine.clone()].iter().zip(y.iter().cycle()) {
+                            d.store(v.clamp(-1.0, 1.0).to_bits(), Relaxed);
+                        }
+                        spin.wait();
+                        for (v, d) in x.iter_mut().zip(buf) {
+                            *v = f32::from_bits(d.load(Relaxed));
+                        }
+                    }
+                    out[slot] = t0.elapsed().as_secs_f64() / n as f64;
+                }
+                std::hint::black_box((&xf, &xb));
+            };
+            if round % 2 == 1 {
+                split(&mut out);
+            }
             // The two orders take turns going first from round to round, so that nothing
             // that drifts within a round (clock, host) falls on one of them only.
             let mut slots = [
@@ -740,43 +784,9 @@ pub fn step_rate(cells: usize, opts: &CeilingOptions) -> Result<StepRate> {
                 std::hint::black_box(read_sum(std::hint::black_box(w)));
             }
             out[4] = t0.elapsed().as_secs_f64() / calls_r as f64;
-            // One direction split over the threads: this thread's share of the cells.
-            let i = ctx.index();
-            let (cols_f, cols_b) = (share_of(i, g, threads), share_of(i, h, threads));
-            let wf = crate::Packed::new(operand(h, g, 4 * i + 1).slice(s![.., cols_f]));
-            let wb = crate::Packed::new(operand(g, h, 4 * i + 2).slice(s![.., cols_b]));
-            let (mut xf, mut xb) = (ops.2.clone(), ops.3.clone());
-            let (mut yf, mut yb) = (vec![0f32; wf.n()], vec![0f32; wb.n()]);
-            for (slot, fwd) in [(5, true), (6, false)] {
-                let (n, board, mine) = if fwd {
-                    (calls_f, &board_h, share_of(i, h, threads))
-                } else {
-                    (calls_b, &board_g, share_of(i, g, threads))
-                };
-                spin.wait();
-                let t0 = Instant::now();
-                for step in 0..n {
-                    let (x, y) = if fwd {
-                        f32::packed_gemm(1, &xf, &wf, false, &mut yf, Sweep::alternate(step));
-                        (&mut xf, &yf)
-                    } else {
-                        f32::packed_gemm(1, &xb, &wb, false, &mut yb, Sweep::alternate(step));
-                        (&mut xb, &yb)
-                    };
-                    // Publish this thread's share of the next input (bounded, as h and the
-                    // gate gradients are), wait, read the whole of it.
-                    let buf = &board[step % 2];
-                    for (d, &v) in buf[mine.clone()].iter().zip(y.iter().cycle()) {
-                        d.store(v.clamp(-1.0, 1.0).to_bits(), Relaxed);
-                    }
-                    spin.wait();
-                    for (v, d) in x.iter_mut().zip(buf) {
-                        *v = f32::from_bits(d.load(Relaxed));
-                    }
-                }
-                out[slot] = t0.elapsed().as_secs_f64() / n as f64;
+            if round % 2 == 0 {
+                split(&mut out);
             }
-            std::hint::black_box((&xf, &xb));
             out
         });
         for (slot, r) in rounds.iter_mut().enumerate() {
