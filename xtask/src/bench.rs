@@ -583,11 +583,35 @@ fn run_nets(args: &Args) -> Result<()> {
             );
             rec["train"]["step_share_of_flops"] = serde_json::json!(step_share);
             rec["train"]["step_gflops"] = serde_json::json!(r.gflops());
+            // The rest of the step's products alone, as training runs them (one window of
+            // 300 frames per update): with those at their own rate too, what is left is
+            // the element-wise work and the joins.
+            let seq = hms_nets::SeqShape {
+                t: tc.window,
+                b: case.windows,
+            };
+            let alone = hms_nets::ceiling::train_gemm_rate(cfg, seq, &copts)?;
+            let both = step_limit_gflops(step_share, alone, r.gflops());
+            println!(
+                "|   its other products alone ({:.0}% of its FLOPs, no time loop, no element-wise work) | | | {alone:.1} | {:.0}% | | | | | | |",
+                100.0 * (1.0 - step_share),
+                100.0 * alone / peak
+            );
+            println!(
+                "|   its limit with the one-row steps and the other products each at their own rate | | | {both:.1} | {:.0}% | | | | | | |",
+                100.0 * both / peak
+            );
+            rec["train"]["other_products_alone_gflops"] = serde_json::json!(alone);
+            rec["train"]["limit_steps_and_products_gflops"] = serde_json::json!(both);
         }
         if case.windows == 0 {
             // The same step's matrix products alone, as training cuts them: what the step
             // would reach if everything else cost nothing (a bound through this BLAS).
-            let alone = hms_nets::ceiling::train_gemm_rate(cfg, tc.batch_frames, &copts)?;
+            let alone = hms_nets::ceiling::train_gemm_rate(
+                cfg,
+                hms_nets::SeqShape::frames(tc.batch_frames),
+                &copts,
+            )?;
             println!(
                 "|   its products alone (no element-wise work) | | | {alone:.1} | {:.0}% | | | | | | |",
                 100.0 * alone / peak
@@ -657,7 +681,7 @@ fn run_nets(args: &Args) -> Result<()> {
                 r["train"]["step_limit_gflops_at_larger_ceiling"] = serde_json::json!(l);
             }
             Some(format!(
-                "{} {:.1}%{}{}",
+                "{} {:.1}%{}{}{}",
                 r["net"].as_str().unwrap_or("?"),
                 100.0 * g / larger,
                 alone.map_or(String::new(), |a| format!(
@@ -669,7 +693,14 @@ fn run_nets(args: &Args) -> Result<()> {
                     " (its limit with the one-row steps at their own rate {:.1}%; the step at {:.0}% of it)",
                     100.0 * l / larger,
                     100.0 * g / l
-                ))
+                )),
+                r["train"]["limit_steps_and_products_gflops"]
+                    .as_f64()
+                    .map_or(String::new(), |b| format!(
+                        " (with its other products at their own rate too {:.1}%; the step at {:.0}% of that)",
+                        100.0 * b / larger,
+                        100.0 * g / b
+                    ))
             ))
         })
         .collect();

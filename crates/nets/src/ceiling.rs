@@ -352,104 +352,152 @@ pub fn measure(opts: &CeilingOptions, blas: BlasThreads) -> Result<Ceiling> {
     })
 }
 
-/// The rate of the matrix products of one training step of a feed-forward net, run alone
-/// as its training runs them: for each dense layer the forward product from the bias rows
-/// (`beta = 1`), the weight gradient cut by output rows as the update cuts it, and the input
-/// gradient (not for the first layer), each cut over rayon's threads by hms-nets' own rule
-/// (so call it with BLAS single-threaded and [`crate::set_single_threaded_blas`] on, as
-/// training runs). Nothing element-wise runs: no activation, derivative or update.
+/// The rate of the matrix products of one training step of a net, run alone as its
+/// training runs them, on a batch of shape `seq` (`SeqShape::frames(n)` for a frame-wise
+/// minibatch of `n` frames, `t x b` windows for a BLSTM net): for each dense layer the
+/// forward product from the bias rows (`beta = 1`), the weight gradient cut by output rows
+/// as the update cuts it, and the input gradient (not for the first layer), each cut over
+/// rayon's threads by hms-nets' own rule; for each BLSTM layer the two directions' input
+/// projections, input gradient and parameter-gradient products on the threads training
+/// runs them on, but not the time loops (their one-row products are what [`step_rate`]
+/// times). Call it with BLAS single-threaded and [`crate::set_single_threaded_blas`] on, as
+/// training runs. Nothing element-wise runs: no activation, derivative, gate or update.
 ///
-/// The result, [`crate::NetConfig::train_flops_per_frame`] x `batch` over the median time of
-/// `opts.reps` timed batches of steps (calibrated to `opts.min_seconds`), in GFLOP/s, bounds
-/// what the whole training step can reach through this BLAS: as a share of
-/// [`Ceiling::peak`], it is the share the step would have if everything but the products
-/// cost nothing.
+/// The result, the FLOPs of those products ([`crate::NetConfig::train_flops_per_frame`]
+/// less [`crate::NetConfig::step_flops_per_frame`], times the rows) over the median time of
+/// `opts.reps` timed batches of steps (calibrated to `opts.min_seconds`), in GFLOP/s,
+/// bounds what the rest of the training step can reach through this BLAS: as a share of
+/// [`Ceiling::peak`], it is the share the step would have if the time loops and everything
+/// element-wise cost nothing.
 ///
 /// # Errors
-/// A net with a BLSTM layer (its recurrent steps are not products of this kind), or a batch
-/// of 0.
+/// A batch of no rows, or a BLSTM net with one frame per sequence (`seq.t` of 1 is a
+/// frame-wise batch).
 pub fn train_gemm_rate(
     config: &crate::NetConfig,
-    batch: usize,
+    seq: crate::SeqShape,
     opts: &CeilingOptions,
 ) -> Result<f64> {
     use crate::dense::{product_init_in_parts, product_with_epilogue};
+    use crate::lstm::BlstmScratch;
     use crate::sink::{weight_and_bias_grads, WeightSink};
-    use crate::LayerSpec;
-    if batch == 0 {
+    use crate::{Blstm, LayerSpec};
+    let rows = seq.rows();
+    if rows == 0 {
         return Err(NetError::Training {
             name: "batch",
-            value: "0".into(),
-            why: "must be >= 1",
+            value: format!("{} x {}", seq.t, seq.b),
+            why: "must have >= 1 row",
         });
     }
-    let mut widths = vec![config.input()];
-    for l in config.layers() {
-        match l {
-            LayerSpec::Dense { units, .. } => widths.push(*units),
-            LayerSpec::Blstm { .. } => {
-                return Err(NetError::Config(
-                    "train_gemm_rate: feed-forward nets only (this one has a BLSTM layer)".into(),
-                ))
-            }
-        }
+    let recurrent = config
+        .layers()
+        .iter()
+        .any(|l| matches!(l, LayerSpec::Blstm { .. }));
+    if recurrent && seq.t < 2 {
+        return Err(NetError::Training {
+            name: "batch",
+            value: format!("{} x {}", seq.t, seq.b),
+            why: "a BLSTM net needs sequences of >= 2 frames",
+        });
     }
-    // Per layer: its input, weights (out x in), bias, pre-activation gradient, output,
-    // weight gradient and input gradient.
+    // Per layer: its input, the layer's parameters and their gradient, its output, the
+    // gradient of its output (dense: of the pre-activation) and its input gradient.
+    // One per layer, a handful in all: the variants' sizes do not matter.
+    #[allow(clippy::large_enum_variant)]
+    enum Params {
+        Dense {
+            w: Array2<f32>,
+            b: ndarray::Array1<f32>,
+            dz: Array2<f32>,
+            dw: Array2<f32>,
+        },
+        Blstm {
+            net: Blstm<f32>,
+            grad: Blstm<f32>,
+            sc: BlstmScratch<f32>,
+        },
+    }
     struct L {
         x: Array2<f32>,
-        w: Array2<f32>,
-        b: ndarray::Array1<f32>,
-        dz: Array2<f32>,
         y: Array2<f32>,
-        dw: Array2<f32>,
         dx: Array2<f32>,
+        p: Params,
     }
-    let mut layers: Vec<L> = widths
-        .windows(2)
-        .enumerate()
-        .map(|(i, io)| L {
-            x: operand(batch, io[0], 4 * i),
-            w: operand(io[1], io[0], 4 * i + 1),
-            b: ndarray::Array1::zeros(io[1]),
-            dz: operand(batch, io[1], 4 * i + 2),
-            y: Array2::zeros((batch, io[1])),
-            dw: Array2::zeros((io[1], io[0])),
-            dx: Array2::zeros((batch, io[0])),
-        })
-        .collect();
+    let mut inp = config.input();
+    let mut layers = Vec::with_capacity(config.layers().len());
+    for (i, l) in config.layers().iter().enumerate() {
+        let (out, p) = match l {
+            LayerSpec::Dense { units, .. } => (
+                *units,
+                Params::Dense {
+                    w: operand(*units, inp, 4 * i + 1),
+                    b: ndarray::Array1::zeros(*units),
+                    dz: operand(rows, *units, 4 * i + 2),
+                    dw: Array2::zeros((*units, inp)),
+                },
+            ),
+            LayerSpec::Blstm { cells } => (
+                2 * cells,
+                Params::Blstm {
+                    net: Blstm::zeros(inp, *cells),
+                    grad: Blstm::zeros(inp, *cells),
+                    sc: BlstmScratch::default(),
+                },
+            ),
+        };
+        layers.push(L {
+            x: operand(rows, inp, 4 * i),
+            y: operand(rows, out, 4 * i + 3),
+            dx: Array2::zeros((rows, inp)),
+            p,
+        });
+        inp = out;
+    }
     let noop = |_: std::ops::Range<usize>,
                 _: std::ops::Range<usize>,
                 _: ndarray::ArrayViewMut2<'_, f32>| {};
     let mut step = || {
         for l in layers.iter_mut() {
-            let work = batch * l.w.ncols() * l.w.nrows();
-            let parts = crate::par::parts_for(work);
-            product_init_in_parts(
-                parts,
-                Some(l.b.view()),
-                &[(l.x.view(), l.w.t())],
-                l.y.view_mut(),
-                &noop,
-            );
+            match &mut l.p {
+                Params::Dense { w, b, .. } => {
+                    let parts = crate::par::parts_for(rows * w.ncols() * w.nrows());
+                    product_init_in_parts(
+                        parts,
+                        Some(b.view()),
+                        &[(l.x.view(), w.t())],
+                        l.y.view_mut(),
+                        &noop,
+                    );
+                }
+                Params::Blstm { net, sc, .. } => net.project_alone(l.x.view(), seq, sc),
+            }
         }
         for (i, l) in layers.iter_mut().enumerate().rev() {
-            let work = batch * l.w.ncols() * l.w.nrows();
-            weight_and_bias_grads(
-                crate::par::parts_for(work),
-                l.dz.view(),
-                l.x.view(),
-                WeightSink::Grad(l.dw.view_mut()),
-                None,
-                None,
-            );
-            if i > 0 {
-                product_with_epilogue(&[(l.dz.view(), l.w.view())], l.dx.view_mut(), &noop);
+            match &mut l.p {
+                Params::Dense { w, dz, dw, .. } => {
+                    let work = rows * w.ncols() * w.nrows();
+                    weight_and_bias_grads(
+                        crate::par::parts_for(work),
+                        dz.view(),
+                        l.x.view(),
+                        WeightSink::Grad(dw.view_mut()),
+                        None,
+                        None,
+                    );
+                    if i > 0 {
+                        product_with_epilogue(&[(dz.view(), w.view())], l.dx.view_mut(), &noop);
+                    }
+                }
+                Params::Blstm { net, grad, sc } => {
+                    let dx = (i > 0).then(|| l.dx.view_mut());
+                    net.grads_alone(l.x.view(), seq, l.y.view(), dx, sc, grad);
+                }
             }
         }
     };
     // Run on one of rayon's threads, as a training step does.
-    let flops = config.train_flops_per_frame() * batch as f64;
+    let flops = (config.train_flops_per_frame() - config.step_flops_per_frame(true)) * rows as f64;
     let rates = rayon::scope(|_| {
         let calls = calibrate(&mut step, opts.min_seconds);
         (0..opts.reps.max(1))

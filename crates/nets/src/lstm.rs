@@ -867,6 +867,54 @@ impl<F: Float> Blstm<F> {
         }
     }
 
+    /// The forward products of a training step of this layer alone, without its time loops
+    /// ([`crate::ceiling::train_gemm_rate`]): the two directions' input projections, on the
+    /// threads training runs them on.
+    pub(crate) fn project_alone(
+        &self,
+        x: ArrayView2<'_, F>,
+        seq: SeqShape,
+        sc: &mut BlstmScratch<F>,
+    ) {
+        let BlstmScratch {
+            gates_f, gates_b, ..
+        } = sc;
+        both(
+            directions_in_parallel(seq.b),
+            || self.fwd.project_into(x, gates_f),
+            || self.bwd.project_into(x, gates_b),
+        );
+    }
+
+    /// The backward products of a training step of this layer alone, without its time
+    /// loops: the input gradient (if `dx` is given) and the parameter gradients into
+    /// `grad`, from whatever gate gradients `sc` holds (zeros the first time; only the time
+    /// taken is of use), on the paths and threads training takes.
+    pub(crate) fn grads_alone(
+        &self,
+        x: ArrayView2<'_, F>,
+        seq: SeqShape,
+        y: ArrayView2<'_, F>,
+        dx: Option<ArrayViewMut2<'_, F>>,
+        sc: &mut BlstmScratch<F>,
+        grad: &mut Blstm<F>,
+    ) {
+        let (rows, g) = (seq.rows(), 4 * self.fwd.hidden());
+        ensure_shape(&mut sc.fwd.dg, rows, g);
+        ensure_shape(&mut sc.bwd.dg, rows, g);
+        if let Some(dx) = dx {
+            product_with_epilogue(
+                &[
+                    (sc.fwd.dg.view(), self.fwd.w_ih.view()),
+                    (sc.bwd.dg.view(), self.bwd.w_ih.view()),
+                ],
+                dx,
+                &|_, _, _| {},
+            );
+        }
+        Self::param_grads(x, seq, y, sc, BlstmTarget::Grad(grad));
+    }
+
     /// The parameter gradients from the gate gradients that
     /// [`Blstm::backward_time_and_input`] left in `sc`, the layer's input `x` and output `y`
     /// (rows x 2H), into `target`; the two directions at once when they ran at once.

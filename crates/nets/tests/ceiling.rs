@@ -6,7 +6,7 @@
 use hms_nets::ceiling::{
     fma_rate, measure, step_rate, train_gemm_rate, BlasThreads, CeilingOptions, GemmShape,
 };
-use hms_nets::NetConfig;
+use hms_nets::{NetConfig, SeqShape};
 
 fn tiny() -> CeilingOptions {
     CeilingOptions {
@@ -60,17 +60,26 @@ fn the_ceiling_is_the_best_single_thread_rate_times_the_threads() {
 }
 
 #[test]
-fn the_products_of_a_training_step_are_timed_for_feed_forward_nets_only() {
+fn the_products_of_a_training_step_are_timed_without_the_time_loops() {
     let dnn = NetConfig::dnn(40, &[64, 64], 9).unwrap();
-    let g = train_gemm_rate(&dnn, 128, &tiny()).unwrap();
+    let g = train_gemm_rate(&dnn, SeqShape::frames(128), &tiny()).unwrap();
     assert!(g.is_finite() && g > 0.0, "{g}");
-    let e = train_gemm_rate(&dnn, 0, &tiny()).unwrap_err().to_string();
-    assert!(e.contains("batch"), "{e}");
-    let blstm = NetConfig::dnn_blstm(4, &[8], 4, 2).unwrap();
-    let e = train_gemm_rate(&blstm, 16, &tiny())
+    let e = train_gemm_rate(&dnn, SeqShape::frames(0), &tiny())
         .unwrap_err()
         .to_string();
-    assert!(e.contains("BLSTM"), "{e}");
+    assert!(e.contains("batch"), "{e}");
+    // A BLSTM net: one window, and several, of 20 frames.
+    let blstm = NetConfig::dnn_blstm(4, &[8], 4, 2).unwrap();
+    assert!(blstm.step_flops_per_frame(true) > 0.0);
+    for b in [1, 3] {
+        let g = train_gemm_rate(&blstm, SeqShape { t: 20, b }, &tiny()).unwrap();
+        assert!(g.is_finite() && g > 0.0, "{b} windows: {g}");
+    }
+    // Frames one by one are no sequences.
+    let e = train_gemm_rate(&blstm, SeqShape::frames(16), &tiny())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("BLSTM") && e.contains("1 x 16"), "{e}");
 }
 
 #[test]
