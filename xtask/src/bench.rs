@@ -593,7 +593,7 @@ fn run_nets(args: &Args) -> Result<()> {
             let alone = hms_nets::ceiling::train_gemm_rate(cfg, seq, &copts)?;
             let both = step_limit_gflops(step_share, alone, r.gflops());
             println!(
-                "|   its other products alone ({:.0}% of its FLOPs, no time loop, no element-wise work) | | | {alone:.1} | {:.0}% | | | | | | |",
+                "|   its other products alone ({:.0}% of its FLOPs, no time loop, no element-wise work but the bias sums) | | | {alone:.1} | {:.0}% | | | | | | |",
                 100.0 * (1.0 - step_share),
                 100.0 * alone / peak
             );
@@ -696,8 +696,10 @@ fn run_nets(args: &Args) -> Result<()> {
                 )),
                 r["train"]["limit_steps_and_products_gflops"]
                     .as_f64()
-                    .map_or(String::new(), |b| format!(
-                        " (with its other products at their own rate too {:.1}%; the step at {:.0}% of that)",
+                    .zip(r["train"]["other_products_alone_gflops"].as_f64())
+                    .map_or(String::new(), |(b, o)| format!(
+                        " (its other products alone {:.1}%; with them at that rate too {:.1}%; the step at {:.0}% of that)",
+                        100.0 * o / larger,
                         100.0 * b / larger,
                         100.0 * g / b
                     ))

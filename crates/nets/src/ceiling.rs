@@ -361,7 +361,8 @@ pub fn measure(opts: &CeilingOptions, blas: BlasThreads) -> Result<Ceiling> {
 /// projections, input gradient and parameter-gradient products on the threads training
 /// runs them on, but not the time loops (their one-row products are what [`step_rate`]
 /// times). Call it with BLAS single-threaded and [`crate::set_single_threaded_blas`] on, as
-/// training runs. Nothing element-wise runs: no activation, derivative, gate or update.
+/// training runs. Nothing element-wise runs but the BLSTM layers' bias sums (inside their
+/// weight-gradient pass): no activation, derivative, gate or update.
 ///
 /// The result, the FLOPs of those products ([`crate::NetConfig::train_flops_per_frame`]
 /// less [`crate::NetConfig::step_flops_per_frame`], times the rows) over the median time of
@@ -535,11 +536,11 @@ pub struct StepRate {
     /// the alternating ones of the same round (above 1: alternating is faster).
     pub one_way_over_alternating: f64,
     /// Median seconds of one forward step of *one* direction split over every thread: each
-    /// thread holds the gate columns of its share of the cells (1 / threads of the
-    /// direction's weights), and after its product publishes its cells' share of the next
-    /// step's input, waits for the others (a spinning barrier) and reads the whole input
-    /// back. The alternative to a direction per thread, with the two directions then run
-    /// one after the other.
+    /// thread holds a contiguous share of the direction's gate columns (1 / threads of its
+    /// weights; as many bytes as the four gates of its share of the cells would be), and
+    /// after its product publishes its share of the next step's input, waits for the others
+    /// (a spinning barrier) and reads the whole input back. The alternative to a direction
+    /// per thread, with the two directions then run one after the other.
     pub forward_split_seconds: f64,
     /// The same for the backward step (`1 x 4H @ 4H x H` split by output columns; each
     /// thread publishes its cells' four gate gradients).
@@ -556,7 +557,9 @@ impl StepRate {
     }
 
     /// The rate of the step products over every thread, GFLOP/s: one forward and one
-    /// backward step per thread in `forward_seconds + backward_seconds`.
+    /// backward step per thread in `forward_seconds + backward_seconds`. A BLSTM layer has
+    /// two directions, so on more than two threads this is more than one layer's time
+    /// loops can use.
     pub fn gflops(&self) -> f64 {
         let t = self.forward_seconds + self.backward_seconds;
         if t > 0.0 {
@@ -621,30 +624,43 @@ fn read_sum(x: &[f32]) -> f32 {
 /// as many threads as there are cores (a thread that spins holds its core).
 struct SpinBarrier {
     threads: usize,
-    arrived: std::sync::atomic::AtomicUsize,
-    generation: std::sync::atomic::AtomicUsize,
+    arrived: Padded,
+    generation: Padded,
 }
+
+/// A counter on a cache line (pair) of its own, so that the arrivals do not disturb the
+/// line the waiting threads spin on.
+#[repr(align(128))]
+struct Padded(std::sync::atomic::AtomicUsize);
 
 impl SpinBarrier {
     fn new(threads: usize) -> Self {
         use std::sync::atomic::AtomicUsize;
         Self {
             threads,
-            arrived: AtomicUsize::new(0),
-            generation: AtomicUsize::new(0),
+            arrived: Padded(AtomicUsize::new(0)),
+            generation: Padded(AtomicUsize::new(0)),
         }
     }
 
-    /// Returns once every thread has called it (the `n`-th time for the `n`-th call).
+    /// Returns once every thread has called it (the `n`-th time for the `n`-th call). A
+    /// thread that has spun for long (more threads than cores, or a vCPU the host took
+    /// away) yields its core between checks.
     fn wait(&self) {
         use std::sync::atomic::Ordering;
-        let generation = self.generation.load(Ordering::Acquire);
-        if self.arrived.fetch_add(1, Ordering::AcqRel) + 1 == self.threads {
-            self.arrived.store(0, Ordering::Relaxed);
-            self.generation.fetch_add(1, Ordering::Release);
+        let generation = self.generation.0.load(Ordering::Acquire);
+        if self.arrived.0.fetch_add(1, Ordering::AcqRel) + 1 == self.threads {
+            self.arrived.0.store(0, Ordering::Relaxed);
+            self.generation.0.fetch_add(1, Ordering::Release);
         } else {
-            while self.generation.load(Ordering::Acquire) == generation {
-                std::hint::spin_loop();
+            let mut spins = 0u32;
+            while self.generation.0.load(Ordering::Acquire) == generation {
+                if spins < 1 << 16 {
+                    spins += 1;
+                    std::hint::spin_loop();
+                } else {
+                    std::thread::yield_now();
+                }
             }
         }
     }
@@ -778,7 +794,7 @@ pub fn step_rate(cells: usize, opts: &CeilingOptions) -> Result<StepRate> {
                     let t0 = Instant::now();
                     for step in 0..n {
                         let (x, y) = if fwd {
-                            f32::packed_gemm(1, &xf, &wf, false, &mut yf, Sweep::alternate(step));
+                            f32::packed_gemm(1, &xf, &wf, true, &mut yf, Sweep::alternate(step));
                             (&mut xf, &yf)
                         } else {
                             f32::packed_gemm(1, &xb, &wb, false, &mut yb, Sweep::alternate(step));

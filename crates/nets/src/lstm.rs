@@ -879,11 +879,18 @@ impl<F: Float> Blstm<F> {
         let BlstmScratch {
             gates_f, gates_b, ..
         } = sc;
-        both(
-            directions_in_parallel(seq.b),
-            || self.fwd.project_into(x, gates_f),
-            || self.bwd.project_into(x, gates_b),
-        );
+        let parallel = directions_in_parallel(seq.b);
+        if parallel && !single_threaded_blas() {
+            // As `forward_into`: BLAS has every thread, one direction after the other.
+            self.fwd.project_into(x, gates_f);
+            self.bwd.project_into(x, gates_b);
+        } else {
+            both(
+                parallel,
+                || self.fwd.project_into(x, gates_f),
+                || self.bwd.project_into(x, gates_b),
+            );
+        }
     }
 
     /// The backward products of a training step of this layer alone, without its time

@@ -84,7 +84,9 @@ fn the_products_of_a_training_step_are_timed_without_the_time_loops() {
 
 #[test]
 fn the_recurrent_step_rate_counts_one_forward_and_one_backward_step_per_thread() {
-    let r = step_rate(32, &tiny()).unwrap();
+    // Two rounds: the split steps go last in one and first in the other.
+    let two = CeilingOptions { reps: 2, ..tiny() };
+    let r = step_rate(32, &two).unwrap();
     assert_eq!((r.cells, r.threads), (32, rayon::current_num_threads()));
     for v in [
         r.forward_seconds,
