@@ -561,7 +561,7 @@ impl StepRate {
     /// two directions, so on more than two threads this is more than one layer's time
     /// loops can use.
     pub fn gflops(&self) -> f64 {
-        let t = self.forward_seconds + self.backward_seconds;
+        let t = self.layer_step_seconds();
         if t > 0.0 {
             2.0 * self.flops_per_step() * self.threads as f64 / t / 1e9
         } else {
@@ -572,7 +572,7 @@ impl StepRate {
     /// The recurrent weights each thread reads per second, GB/s (`4H x H` values of 4 bytes
     /// per step).
     pub fn weight_gbytes_per_second(&self) -> f64 {
-        let t = self.forward_seconds + self.backward_seconds;
+        let t = self.layer_step_seconds();
         if t > 0.0 {
             2.0 * 16.0 * (self.cells * self.cells) as f64 / t / 1e9
         } else {
@@ -704,20 +704,22 @@ pub fn step_rate(cells: usize, opts: &CeilingOptions) -> Result<StepRate> {
     let pool = thread_pool(threads)?;
     let (h, g) = (cells, 4 * cells);
     // The operands of one thread: a row and packed weights of each direction of the pass.
-    type Operands = (
-        crate::Packed<f32>,
-        crate::Packed<f32>,
-        Vec<f32>,
-        Vec<f32>,
-        Vec<f32>,
-        Vec<f32>,
-    );
-    let setup = |salt: usize| -> Operands {
-        let wf = crate::Packed::new(operand(h, g, 4 * salt).view());
-        let wb = crate::Packed::new(operand(g, h, 4 * salt + 1).view());
-        let xf = operand(1, h, 4 * salt + 2).into_raw_vec_and_offset().0;
-        let xb = operand(1, g, 4 * salt + 3).into_raw_vec_and_offset().0;
-        (wf, wb, xf, xb, vec![0f32; g], vec![0f32; h])
+    // Weights, input row and output row of the forward (`f`) and backward (`b`) step.
+    struct Operands {
+        wf: crate::Packed<f32>,
+        wb: crate::Packed<f32>,
+        xf: Vec<f32>,
+        xb: Vec<f32>,
+        yf: Vec<f32>,
+        yb: Vec<f32>,
+    }
+    let setup = |salt: usize| Operands {
+        wf: crate::Packed::new(operand(h, g, 4 * salt).view()),
+        wb: crate::Packed::new(operand(g, h, 4 * salt + 1).view()),
+        xf: operand(1, h, 4 * salt + 2).into_raw_vec_and_offset().0,
+        xb: operand(1, g, 4 * salt + 3).into_raw_vec_and_offset().0,
+        yf: vec![0f32; g],
+        yb: vec![0f32; h],
     };
     // One product of the forward (`fwd`) or backward shape as step `i` of a time loop runs
     // it: alternating sweeps, or (`one_way`) every product first to last.
@@ -727,11 +729,10 @@ pub fn step_rate(cells: usize, opts: &CeilingOptions) -> Result<StepRate> {
         } else {
             Sweep::alternate(i)
         };
-        let (wf, wb, xf, xb, yf, yb) = ops;
         if fwd {
-            f32::packed_gemm(1, xf, wf, true, yf, sweep)
+            f32::packed_gemm(1, &ops.xf, &ops.wf, true, &mut ops.yf, sweep)
         } else {
-            f32::packed_gemm(1, xb, wb, false, yb, sweep)
+            f32::packed_gemm(1, &ops.xb, &ops.wb, false, &mut ops.yb, sweep)
         }
     };
     let calls = |fwd: bool| {
@@ -776,7 +777,7 @@ pub fn step_rate(cells: usize, opts: &CeilingOptions) -> Result<StepRate> {
             let mut out = [0.0; 7];
             // One direction split over the threads, timed after the per-thread steps in
             // even rounds and before them in odd ones.
-            let (xf0, xb0) = (ops.2.clone(), ops.3.clone());
+            let (xf0, xb0) = (ops.xf.clone(), ops.xb.clone());
             let split = |out: &mut [f64; 7]| {
                 let i = ctx.index();
                 let (cols_f, cols_b) = (share_of(i, g, threads), share_of(i, h, threads));
@@ -841,7 +842,7 @@ pub fn step_rate(cells: usize, opts: &CeilingOptions) -> Result<StepRate> {
                 out[slot] = t0.elapsed().as_secs_f64() / n as f64;
             }
             std::hint::black_box(&ops);
-            let w = ops.0.values();
+            let w = ops.wf.values();
             barrier.wait();
             let t0 = Instant::now();
             for _ in 0..calls_r {
