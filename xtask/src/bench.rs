@@ -360,6 +360,33 @@ fn run_ceiling(args: &Args) -> Result<()> {
         r.layer_step_split_seconds() * 1e6,
         r.layer_step_split_seconds() / r.layer_step_seconds()
     );
+    // Whether a GEMM of our own would raise the ceiling: a plain blocked one against BLAS,
+    // one thread each, in the same rounds.
+    match hms_nets::ceiling::own_gemm_rate(&CeilingOptions::default(), blas_threads())? {
+        Some(own) => {
+            let [mr, nr, kc, mc] = own.blocking;
+            println!(
+                "a blocked GEMM of our own ({mr} x {nr} AVX2 register tile, depth slices of {kc}, blocks of {mc} rows, no assembly; the networks do not use it) against {}, one thread each, taking turns:",
+                hms_blas::backend_name()
+            );
+            println!("| shape | m x k @ k x n | BLAS 1 thread | own 1 thread | own / BLAS (median of the rounds) |");
+            println!("|---|---|---|---|---|");
+            for s in &own.shapes {
+                println!(
+                    "| {} | {}x{} @ {}x{} | {:.1} | {:.1} | {:.3} |",
+                    s.shape.name,
+                    s.shape.m,
+                    s.shape.k,
+                    s.shape.k,
+                    s.shape.n,
+                    s.blas,
+                    s.own,
+                    s.own_over_blas
+                );
+            }
+        }
+        None => println!("a blocked GEMM of our own: not measured (this CPU lacks AVX2 + FMA)"),
+    }
     // Whether the cores give twice one core's arithmetic at all when both are busy.
     print_fma(
         &hms_nets::ceiling::fma_rate(&CeilingOptions::default())?,

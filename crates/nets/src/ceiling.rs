@@ -1114,9 +1114,279 @@ pub fn fma_rate(opts: &CeilingOptions) -> Result<FmaRate> {
     })
 }
 
+/// Rows of `C` per tile of the blocked GEMM of [`own_gemm_rate`].
+const OWN_MR: usize = 6;
+/// Columns of `C` per tile (two AVX2 registers): with [`OWN_MR`], 12 accumulators.
+const OWN_NR: usize = 16;
+/// Depth of one packed slice of `A` and `B` (a `B` tile panel of 16 KiB stays in L1).
+const OWN_KC: usize = 256;
+/// Rows of `A` per packed block (72 KiB with [`OWN_KC`], in L2).
+const OWN_MC: usize = 72;
+
+/// One shape of [`own_gemm_rate`]: the linked BLAS and the blocked GEMM of this module, each
+/// on one thread, in the same rounds.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct OwnGemmShape {
+    /// The shape.
+    pub shape: GemmShape,
+    /// BLAS single-threaded, GFLOP/s (median of the rounds).
+    pub blas: f64,
+    /// The blocked GEMM, GFLOP/s (median of the rounds).
+    pub own: f64,
+    /// The median over the rounds of each round's own / BLAS ratio.
+    pub own_over_blas: f64,
+}
+
+/// What [`own_gemm_rate`] measured.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct OwnGemm {
+    /// Rows x columns of its register tile, and the depth and rows of its packed blocks.
+    pub blocking: [usize; 4],
+    /// Per shape.
+    pub shapes: Vec<OwnGemmShape>,
+}
+
+/// `C = A B` (row-major `m x k` and `k x n`, `C` overwritten) by the usual blocking of
+/// BLIS-style GEMMs: slices of [`OWN_KC`] depth, `B`'s slice packed in panels of
+/// [`OWN_NR`] columns, blocks of [`OWN_MC`] rows of `A` packed in panels of [`OWN_MR`] rows,
+/// and a 6 x 16 register tile per pair of panels ([`gemm_x86::tile`]). Tiles at the edges are
+/// computed whole on zero-padded panels and only their valid part is added to `C`.
+#[cfg(target_arch = "x86_64")]
+fn own_sgemm(
+    (m, k, n): (usize, usize, usize),
+    a: &[f32],
+    b: &[f32],
+    c: &mut [f32],
+    (pa, pb): (&mut Vec<f32>, &mut Vec<f32>),
+) {
+    let mut tile = [0f32; OWN_MR * OWN_NR];
+    c[..m * n].fill(0.0);
+    for pc in (0..k).step_by(OWN_KC) {
+        let kc = OWN_KC.min(k - pc);
+        // B[pc..pc + kc, ..] in panels of 16 columns, each kc rows of 16 values.
+        pb.clear();
+        for jr in (0..n).step_by(OWN_NR) {
+            let nr = OWN_NR.min(n - jr);
+            for p in pc..pc + kc {
+                pb.extend_from_slice(&b[p * n + jr..p * n + jr + nr]);
+                pb.extend(std::iter::repeat(0.0).take(OWN_NR - nr));
+            }
+        }
+        for ic in (0..m).step_by(OWN_MC) {
+            let mc = OWN_MC.min(m - ic);
+            // A[ic..ic + mc, pc..pc + kc] in panels of 6 rows, each kc columns of 6 values.
+            pa.clear();
+            for ir in (0..mc).step_by(OWN_MR) {
+                let mr = OWN_MR.min(mc - ir);
+                for p in pc..pc + kc {
+                    pa.extend((0..OWN_MR).map(|i| {
+                        if i < mr {
+                            a[(ic + ir + i) * k + p]
+                        } else {
+                            0.0
+                        }
+                    }));
+                }
+            }
+            for jr in (0..n).step_by(OWN_NR) {
+                let nr = OWN_NR.min(n - jr);
+                let bp = &pb[(jr / OWN_NR) * OWN_NR * kc..][..OWN_NR * kc];
+                for ir in (0..mc).step_by(OWN_MR) {
+                    let mr = OWN_MR.min(mc - ir);
+                    let ap = &pa[(ir / OWN_MR) * OWN_MR * kc..][..OWN_MR * kc];
+                    gemm_x86::tile(kc, ap, bp, &mut tile);
+                    for (i, t) in tile.chunks_exact(OWN_NR).take(mr).enumerate() {
+                        let row = (ic + ir + i) * n + jr;
+                        for (x, &y) in c[row..row + nr].iter_mut().zip(t) {
+                            *x += y;
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The register tile of [`own_sgemm`] in AVX2 intrinsics (12 accumulators, two loads of `B`
+/// and six broadcasts of `A` per depth step).
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+mod gemm_x86 {
+    use super::{OWN_MR, OWN_NR};
+    use std::arch::x86_64::*;
+
+    /// `out = A_panel B_panel` for one panel of 6 rows of `A` (`a`: `kc` steps of 6 values)
+    /// and one of 16 columns of `B` (`b`: `kc` steps of 16 values).
+    ///
+    /// # Panics
+    /// If `a` or `b` is shorter than `kc` steps, or the CPU lacks AVX2 or FMA.
+    pub(super) fn tile(kc: usize, a: &[f32], b: &[f32], out: &mut [f32; OWN_MR * OWN_NR]) {
+        assert!(a.len() >= kc * OWN_MR && b.len() >= kc * OWN_NR);
+        assert!(is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma"));
+        // SAFETY: the CPU has AVX2 and FMA (checked above), and `a` and `b` hold the `kc`
+        // steps the kernel reads.
+        unsafe { tile_avx2(kc, a.as_ptr(), b.as_ptr(), out) }
+    }
+
+    /// # Safety
+    /// The CPU must have AVX2 and FMA; `a` must point to `6 kc` and `b` to `16 kc` readable
+    /// values.
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn tile_avx2(kc: usize, a: *const f32, b: *const f32, out: &mut [f32; OWN_MR * OWN_NR]) {
+        let mut acc = [_mm256_setzero_ps(); 2 * OWN_MR];
+        for p in 0..kc {
+            // SAFETY (both loads and every broadcast): step `p < kc` of the panels, inside
+            // the `6 kc` and `16 kc` values the caller guarantees.
+            let b0 = _mm256_loadu_ps(b.add(p * OWN_NR));
+            let b1 = _mm256_loadu_ps(b.add(p * OWN_NR + 8));
+            for i in 0..OWN_MR {
+                let ai = _mm256_set1_ps(*a.add(p * OWN_MR + i));
+                acc[2 * i] = _mm256_fmadd_ps(ai, b0, acc[2 * i]);
+                acc[2 * i + 1] = _mm256_fmadd_ps(ai, b1, acc[2 * i + 1]);
+            }
+        }
+        for (chunk, v) in out.chunks_exact_mut(8).zip(acc) {
+            // SAFETY: each chunk has the 8 f32 an unaligned 256-bit store writes.
+            _mm256_storeu_ps(chunk.as_mut_ptr(), v);
+        }
+    }
+}
+
+/// Whether a GEMM of our own could beat the linked BLAS on this machine: times, on one
+/// thread, the BLAS's single-threaded sgemm and a plain blocked GEMM of this module (the
+/// BLIS-style loops and packing, a 6 x 16 AVX2 register tile, no assembly, no prefetching;
+/// see `own_sgemm`) on `opts.shapes`, the two taking turns in every round.
+///
+/// The networks never use this GEMM: it exists to answer, with a number measured here,
+/// whether writing one would raise the ceiling of [`measure`] (the linked BLAS's best
+/// single-thread rate times the threads). `Ok(None)` on a CPU without AVX2 and FMA.
+///
+/// # Errors
+/// No shapes, a zero shape, or a `min_seconds` that is not finite and positive.
+pub fn own_gemm_rate(opts: &CeilingOptions, blas: BlasThreads) -> Result<Option<OwnGemm>> {
+    if opts.shapes.is_empty() || opts.shapes.iter().any(|s| s.m * s.k * s.n == 0) {
+        return Err(NetError::Config(
+            "own GEMM: no shapes, or a shape with a zero dimension".into(),
+        ));
+    }
+    timed_threads(opts)?;
+    #[cfg(target_arch = "x86_64")]
+    {
+        if !(std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma"))
+        {
+            return Ok(None);
+        }
+        let before = (blas.get)();
+        (blas.set)(1);
+        let mut shapes = Vec::with_capacity(opts.shapes.len());
+        for &shape in &opts.shapes {
+            let a = operand(shape.m, shape.k, 0);
+            let b = operand(shape.k, shape.n, 1);
+            let mut c = Array2::<f32>::zeros((shape.m, shape.n));
+            let mut c_own = vec![0f32; shape.m * shape.n];
+            let (mut pa, mut pb) = (Vec::new(), Vec::new());
+            let (sa, sb) = (a.as_slice(), b.as_slice());
+            let (Some(sa), Some(sb)) = (sa, sb) else {
+                return Err(NetError::Config("own GEMM: operands not contiguous".into()));
+            };
+            let dims = (shape.m, shape.k, shape.n);
+            let mut blas_call = || general_mat_mul(1.0, &a, &b, 0.0, &mut c);
+            let mut own_call = || own_sgemm(dims, sa, sb, &mut c_own, (&mut pa, &mut pb));
+            let blas_calls = calibrate(&mut blas_call, opts.min_seconds);
+            let own_calls = calibrate(&mut own_call, opts.min_seconds);
+            let time = |f: &mut dyn FnMut(), calls: usize| {
+                let t0 = Instant::now();
+                for _ in 0..calls {
+                    f();
+                }
+                shape.flops() * calls as f64 / t0.elapsed().as_secs_f64() / 1e9
+            };
+            let (mut r_blas, mut r_own, mut ratio) = (Vec::new(), Vec::new(), Vec::new());
+            for round in 0..opts.reps.max(1) {
+                // The two take turns going first.
+                let (x, y) = if round % 2 == 0 {
+                    let x = time(&mut blas_call, blas_calls);
+                    (x, time(&mut own_call, own_calls))
+                } else {
+                    let y = time(&mut own_call, own_calls);
+                    (time(&mut blas_call, blas_calls), y)
+                };
+                r_blas.push(x);
+                r_own.push(y);
+                ratio.push(y / x);
+            }
+            shapes.push(OwnGemmShape {
+                shape,
+                blas: median(r_blas),
+                own: median(r_own),
+                own_over_blas: median(ratio),
+            });
+        }
+        (blas.set)(before);
+        Ok(Some(OwnGemm {
+            blocking: [OWN_MR, OWN_NR, OWN_KC, OWN_MC],
+            shapes,
+        }))
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = blas;
+        Ok(None)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The blocked GEMM that [`own_gemm_rate`] times computes the product it counts: within
+    /// float32 rounding of a float64 product, on shapes with partial tiles, partial blocks
+    /// and several depth slices.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn the_own_gemm_computes_the_product() {
+        if !(std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma"))
+        {
+            return;
+        }
+        for (m, k, n) in [
+            (1, 1, 1),
+            (6, 256, 16),
+            (13, 300, 37),
+            (151, 513, 33),
+            (5, 7, 70),
+        ] {
+            let a = operand(m, k, 3);
+            let b = operand(k, n, 4);
+            let mut c = vec![f32::NAN; m * n];
+            let (mut pa, mut pb) = (Vec::new(), Vec::new());
+            own_sgemm(
+                (m, k, n),
+                a.as_slice().unwrap(),
+                b.as_slice().unwrap(),
+                &mut c,
+                (&mut pa, &mut pb),
+            );
+            for i in 0..m {
+                for j in 0..n {
+                    let (mut want, mut mag) = (0f64, 0f64);
+                    for p in 0..k {
+                        let x = f64::from(a[[i, p]]) * f64::from(b[[p, j]]);
+                        want += x;
+                        mag += x.abs();
+                    }
+                    let got = f64::from(c[i * n + j]);
+                    let tol = 2.0 * k as f64 * f64::from(f32::EPSILON) * mag + 1e-30;
+                    assert!(
+                        (got - want).abs() <= tol,
+                        "{m}x{k}x{n} [{i},{j}]: {got} vs {want}"
+                    );
+                }
+            }
+        }
+    }
 
     /// The timed loop does the arithmetic it counts: its result is, to the bit, that of
     /// the same fused multiply-adds written out one lane at a time, over the lanes it says
