@@ -53,6 +53,10 @@ pub(crate) struct Args {
     /// 0 keeps OpenBLAS's own threading.
     #[arg(long, default_value_t = 1)]
     blas_threads: usize,
+    /// `nets`: also train two copies of each network at once, each on one thread, and give
+    /// their rate together against one copy on every thread.
+    #[arg(long)]
+    pairs: bool,
 }
 
 /// pysptk 1.0.1 `mcep` on the 4-minute tiled fixture and openSMILE 3.0.1 energy + voicing on
@@ -591,6 +595,41 @@ fn run_nets(args: &Args) -> Result<()> {
             "foreign_load_cores": load,
             "torch": t.map(|t| serde_json::json!({"train": t.train, "infer": t_inf})),
         });
+        if args.pairs {
+            // Two copies of the same network trained at once, each on its own one-thread
+            // pool (the other way to use both cores: nothing split, nothing joined).
+            let copy = |seed: u64| -> Result<Vec<f64>> {
+                let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
+                pool.install(|| {
+                    let mut net = Network::<f32>::new(cfg, seed)?;
+                    let mut secs = Vec::new();
+                    train(&mut net, &data, &valid, &tc, |r| secs.push(r.train_seconds))?;
+                    Ok(secs)
+                })
+            };
+            let (first, second) = std::thread::scope(|scope| {
+                let other = scope.spawn(|| copy(2));
+                let mine = copy(1);
+                (other.join(), mine)
+            });
+            let first =
+                first.map_err(|_| anyhow::anyhow!("a copy's training thread panicked"))??;
+            let second = second?;
+            // Each timed epoch of the two together lasts as long as the slower copy's.
+            let together: Vec<f64> = first[1..]
+                .iter()
+                .zip(&second[1..])
+                .map(|(a, b)| a.max(*b))
+                .collect();
+            let pair_fps = 2.0 * 48_000.0 / median(&together);
+            let pair_gflops = cfg.train_flops_per_frame() * pair_fps / 1e9;
+            println!(
+                "|   two copies at once, one thread each (`--pairs`; together, against the one above: {:.2}x) | | {pair_fps:.0} | {pair_gflops:.1} | {:.0}% | | | | | | |",
+                pair_fps / fps,
+                100.0 * pair_gflops / peak
+            );
+            rec["train"]["two_copies_at_once"] = serde_json::json!({"frames_per_s": pair_fps, "epoch_s": [first, second], "gflops": pair_gflops, "over_one": pair_fps / fps});
+        }
         let cells = cfg.layers().iter().find_map(|l| match l {
             hms_nets::LayerSpec::Blstm { cells } => Some(*cells),
             hms_nets::LayerSpec::Dense { .. } => None,
