@@ -188,8 +188,8 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
         }
     }
     let _ = writeln!(s, "\n## Training\n");
-    let _ = writeln!(s, "| network | parameters | frames / epoch | updates / epoch | initial valid | best valid (epoch) | epochs run | seconds | GFLOP/s | inference |");
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(s, "| network | parameters | frames / epoch | updates / epoch | initial valid | best valid (epoch) | epochs run | seconds | GFLOP/s | training passes GFLOP/s | inference |");
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|");
     let mut nets: Vec<(&hms_system::NetSummary, String)> = Vec::new();
     if let Some(b) = &r.bottleneck {
         nets.push((b, "-".into()));
@@ -219,7 +219,7 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
     for (n, inf) in nets {
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {} | {:.4} | {:.4} ({}) | {} | {:.1}{} | {:.1} | {inf} |",
+            "| {} | {} | {} | {} | {:.4} | {:.4} ({}) | {} | {:.1}{} | {:.1} | {} | {inf} |",
             n.name,
             n.params,
             n.train_frames,
@@ -230,7 +230,9 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
             n.report.epochs.len(),
             n.seconds,
             if n.reused { " (stored)" } else { "" },
-            n.gflops()
+            n.gflops(),
+            n.train_pass_gflops()
+                .map_or("-".into(), |g| format!("{g:.1}"))
         );
     }
     // One training length for all speakers of a system, chosen on their validation

@@ -45,13 +45,24 @@ pub struct NetSummary {
 }
 
 impl NetSummary {
-    /// Achieved GFLOP/s of the training.
+    /// Achieved GFLOP/s of the training (its validation passes included).
     pub fn gflops(&self) -> f64 {
         if self.seconds > 0.0 {
             self.flops / self.seconds / 1e9
         } else {
             0.0
         }
+    }
+
+    /// Achieved GFLOP/s of the training passes alone (gathering, forward, backward and
+    /// update of every epoch, without the validation passes): the rate `cargo xtask bench
+    /// nets` measures. `None` when the epochs carry no training time (results written before
+    /// it was recorded) or no epoch ran.
+    pub fn train_pass_gflops(&self) -> Option<f64> {
+        let seconds: f64 = self.report.epochs.iter().map(|e| e.train_seconds).sum();
+        let frames: usize = self.report.epochs.iter().map(|e| e.frames).sum();
+        (seconds > 0.0 && frames > 0)
+            .then(|| self.layout.train_flops_per_frame() * frames as f64 / seconds / 1e9)
     }
 }
 
@@ -601,5 +612,60 @@ fn diff_values(path: &str, a: &serde_json::Value, b: &serde_json::Value, out: &m
         }
         _ if a != b => out.push(format!("{path}: baseline {a}, this run {b}")),
         _ => {}
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hms_nets::{EpochReport, NetConfig, TrainReport};
+
+    fn epoch(epoch: usize, seconds: f64, train_seconds: f64, frames: usize) -> EpochReport {
+        EpochReport {
+            epoch,
+            train_loss: 1.0,
+            valid_loss: 1.0,
+            lr: 0.002,
+            momentum: 0.3,
+            seconds,
+            train_seconds,
+            frames,
+            updates: 1,
+            clipped: 0,
+            grad_norms: Vec::new(),
+        }
+    }
+
+    /// The training passes' rate counts their frames and their time only; the whole rate
+    /// counts the validation too.
+    #[test]
+    fn the_training_passes_rate_leaves_out_the_validation() {
+        let layout = NetConfig::dnn(4, &[8], 2).unwrap();
+        let per_frame = layout.train_flops_per_frame();
+        let mut n = NetSummary {
+            name: "dnn/spk1".into(),
+            params: 58,
+            train_frames: 1000,
+            report: TrainReport {
+                epochs: vec![epoch(1, 3.0, 2.0, 1000), epoch(2, 3.0, 2.0, 1000)],
+                initial_valid_loss: 1.0,
+                best_epoch: 1,
+                best_valid_loss: 1.0,
+                updates_per_epoch: 1,
+            },
+            layout,
+            seconds: 6.5,
+            flops: 1e9,
+            reused: false,
+            valid_scores: Vec::new(),
+        };
+        let got = n.train_pass_gflops().unwrap();
+        assert!((got - per_frame * 2000.0 / 4.0 / 1e9).abs() < 1e-12 * got.abs().max(1.0));
+        assert!((n.gflops() - 1e9 / 6.5 / 1e9).abs() < 1e-12);
+        // Results written before the epochs carried their training time.
+        for e in &mut n.report.epochs {
+            e.train_seconds = 0.0;
+        }
+        assert_eq!(n.train_pass_gflops(), None);
     }
 }
