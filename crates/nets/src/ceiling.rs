@@ -16,6 +16,8 @@
 //! every thread at once): whether the cores give the ceiling's `threads x` one core's
 //! arithmetic at all when all of them are busy. [`step_rate`] times the BLSTM's one-row time
 //! steps, which are bound by streaming their weights rather than by arithmetic.
+//! [`own_gemm_rate`] times a plain blocked GEMM of our own against the linked BLAS, one
+//! thread each: whether writing one would raise the ceiling (the networks never use it).
 //!
 //! The library never chooses BLAS's thread count on its own: the caller passes
 //! [`BlasThreads`] (e.g. `hms_blas::num_threads` / `hms_blas::set_num_threads`) and [`measure`]
