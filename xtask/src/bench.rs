@@ -54,7 +54,8 @@ pub(crate) struct Args {
     #[arg(long, default_value_t = 1)]
     blas_threads: usize,
     /// `nets`: also train two copies of each network at once, each on one thread, and give
-    /// their rate together against one copy on every thread.
+    /// their rate together against one copy on every thread, epoch against epoch in rounds
+    /// that take turns going first (`--repeats` rounds).
     #[arg(long)]
     pairs: bool,
 }
@@ -400,6 +401,98 @@ fn run_ceiling(args: &Args) -> Result<()> {
     Ok(())
 }
 
+/// Per round of [`two_copies_against_one`]: frames/s of one copy on every thread, of two
+/// copies at once together, and their ratio.
+struct PairRounds {
+    one: Vec<f64>,
+    two: Vec<f64>,
+    ratios: Vec<f64>,
+}
+
+/// Rounds of one training epoch of `data` each way: one copy of the network on every rayon
+/// thread, and two copies at once, each on its own one-thread pool (BLAS single-threaded),
+/// started together at a barrier and timed by the wall clock until both end. The two ways
+/// take turns going first; one round of each warms up first.
+fn two_copies_against_one<'a>(
+    cfg: &NetConfig,
+    data: &[Sequence<'a, f32>],
+    valid: &[Sequence<'a, f32>],
+    tc: &TrainConfig,
+    rounds: usize,
+) -> Result<PairRounds> {
+    if hms_blas::num_threads() != 1 {
+        bail!("--pairs needs BLAS on one thread per call (--blas-threads 1)");
+    }
+    let frames = data.iter().map(|s| s.x.nrows()).sum::<usize>() as f64;
+    let one_epoch = TrainConfig {
+        schedule: Schedule {
+            max_epochs: 1,
+            ..tc.schedule
+        },
+        ..*tc
+    };
+    let epoch = |net: &mut Network<f32>| -> Result<()> {
+        train(net, data, valid, &one_epoch, |_| {})?;
+        Ok(())
+    };
+    let mut one = Network::<f32>::new(cfg, 1)?;
+    let mut two = [Network::<f32>::new(cfg, 2)?, Network::<f32>::new(cfg, 3)?];
+    let pools = [
+        rayon::ThreadPoolBuilder::new().num_threads(1).build()?,
+        rayon::ThreadPoolBuilder::new().num_threads(1).build()?,
+    ];
+    let mut time_one = || -> Result<f64> {
+        let t0 = Instant::now();
+        epoch(&mut one)?;
+        Ok(t0.elapsed().as_secs_f64())
+    };
+    let mut time_two = || -> Result<f64> {
+        let barrier = std::sync::Barrier::new(2);
+        let [a, b] = &mut two;
+        std::thread::scope(|scope| {
+            let other = scope.spawn(|| {
+                pools[1].install(|| {
+                    barrier.wait();
+                    epoch(b)
+                })
+            });
+            let (mine, seconds) = pools[0].install(|| {
+                barrier.wait();
+                let t0 = Instant::now();
+                let r = epoch(a);
+                (r, t0)
+            });
+            let theirs = other
+                .join()
+                .unwrap_or_else(|p| std::panic::resume_unwind(p));
+            let seconds = seconds.elapsed().as_secs_f64();
+            mine?;
+            theirs?;
+            Ok(seconds)
+        })
+    };
+    time_one()?;
+    time_two()?;
+    let mut r = PairRounds {
+        one: Vec::new(),
+        two: Vec::new(),
+        ratios: Vec::new(),
+    };
+    for round in 0..rounds {
+        let (s1, s2) = if round % 2 == 0 {
+            let s1 = time_one()?;
+            (s1, time_two()?)
+        } else {
+            let s2 = time_two()?;
+            (time_one()?, s2)
+        };
+        r.one.push(frames / s1);
+        r.two.push(2.0 * frames / s2);
+        r.ratios.push(s1 * 2.0 / s2);
+    }
+    Ok(r)
+}
+
 /// The training rate, GFLOP/s, of a net whose one-row BLSTM steps are `step_share` of its
 /// FLOPs, with those at `step_gflops` and the rest at `peak_gflops`
 /// (`hms_system::Timings::step_bound` per FLOP).
@@ -596,39 +689,25 @@ fn run_nets(args: &Args) -> Result<()> {
             "torch": t.map(|t| serde_json::json!({"train": t.train, "infer": t_inf})),
         });
         if args.pairs {
-            // Two copies of the same network trained at once, each on its own one-thread
-            // pool (the other way to use both cores: nothing split, nothing joined).
-            let copy = |seed: u64| -> Result<Vec<f64>> {
-                let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
-                pool.install(|| {
-                    let mut net = Network::<f32>::new(cfg, seed)?;
-                    let mut secs = Vec::new();
-                    train(&mut net, &data, &valid, &tc, |r| secs.push(r.train_seconds))?;
-                    Ok(secs)
-                })
-            };
-            let (first, second) = std::thread::scope(|scope| {
-                let other = scope.spawn(|| copy(2));
-                let mine = copy(1);
-                (other.join(), mine)
+            let (pair, load) = foreign_load(|| {
+                two_copies_against_one(cfg, &data, &valid, &tc, args.repeats.max(1))
             });
-            let first =
-                first.map_err(|_| anyhow::anyhow!("a copy's training thread panicked"))??;
-            let second = second?;
-            // Each timed epoch of the two together lasts as long as the slower copy's.
-            let together: Vec<f64> = first[1..]
-                .iter()
-                .zip(&second[1..])
-                .map(|(a, b)| a.max(*b))
-                .collect();
-            let pair_fps = 2.0 * 48_000.0 / median(&together);
-            let pair_gflops = cfg.train_flops_per_frame() * pair_fps / 1e9;
+            let p = pair?;
+            let flops = cfg.train_flops_per_frame();
             println!(
-                "|   two copies at once, one thread each (`--pairs`; together, against the one above: {:.2}x) | | {pair_fps:.0} | {pair_gflops:.1} | {:.0}% | | | | | | |",
-                pair_fps / fps,
-                100.0 * pair_gflops / peak
+                "|   two copies at once, one thread each (`--pairs`, {} rounds taking turns with one copy on every thread; together / one copy, median of the rounds: {:.2}x; one copy in the same rounds {:.0} frames/s) | | {:.0} | {:.1} | {:.0}% | | | | | | {} |",
+                p.ratios.len(),
+                median(&p.ratios),
+                median(&p.one),
+                median(&p.two),
+                flops * median(&p.two) / 1e9,
+                100.0 * flops * median(&p.two) / 1e9 / peak,
+                load.map_or("n/a".into(), |l| format!("{l:.2}")),
             );
-            rec["train"]["two_copies_at_once"] = serde_json::json!({"frames_per_s": pair_fps, "epoch_s": [first, second], "gflops": pair_gflops, "over_one": pair_fps / fps});
+            rec["train"]["two_copies_at_once"] = serde_json::json!({
+                "frames_per_s": p.two, "one_copy_frames_per_s": p.one, "two_over_one": p.ratios,
+                "median_two_over_one": median(&p.ratios), "foreign_load_cores": load,
+            });
         }
         let cells = cfg.layers().iter().find_map(|l| match l {
             hms_nets::LayerSpec::Blstm { cells } => Some(*cells),

@@ -1117,13 +1117,29 @@ pub fn fma_rate(opts: &CeilingOptions) -> Result<FmaRate> {
 }
 
 /// Rows of `C` per tile of the blocked GEMM of [`own_gemm_rate`].
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
 const OWN_MR: usize = 6;
 /// Columns of `C` per tile (two AVX2 registers): with [`OWN_MR`], 12 accumulators.
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
 const OWN_NR: usize = 16;
 /// Depth of one packed slice of `A` and `B` (a `B` tile panel of 16 KiB stays in L1).
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
 const OWN_KC: usize = 256;
 /// Rows of `A` per packed block (72 KiB with [`OWN_KC`], in L2).
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
 const OWN_MC: usize = 72;
+
+/// Sets BLAS's thread count back to what it was when dropped (also on an early return or a
+/// panic).
+#[cfg(target_arch = "x86_64")]
+struct RestoreBlasThreads(BlasThreads, usize);
+
+#[cfg(target_arch = "x86_64")]
+impl Drop for RestoreBlasThreads {
+    fn drop(&mut self) {
+        (self.0.set)(self.1);
+    }
+}
 
 /// One shape of [`own_gemm_rate`]: the linked BLAS and the blocked GEMM of this module, each
 /// on one thread, in the same rounds.
@@ -1263,8 +1279,11 @@ mod gemm_x86 {
 /// whether writing one would raise the ceiling of [`measure`] (the linked BLAS's best
 /// single-thread rate times the threads). `Ok(None)` on a CPU without AVX2 and FMA.
 ///
+/// BLAS's thread count is set to 1 through `blas` while it runs and restored afterwards.
+///
 /// # Errors
-/// No shapes, a zero shape, or a `min_seconds` that is not finite and positive.
+/// No shapes, a zero shape, a `min_seconds` that is not finite and positive, or operands
+/// that are not contiguous (which `operand` never builds).
 pub fn own_gemm_rate(opts: &CeilingOptions, blas: BlasThreads) -> Result<Option<OwnGemm>> {
     if opts.shapes.is_empty() || opts.shapes.iter().any(|s| s.m * s.k * s.n == 0) {
         return Err(NetError::Config(
@@ -1279,7 +1298,8 @@ pub fn own_gemm_rate(opts: &CeilingOptions, blas: BlasThreads) -> Result<Option<
         {
             return Ok(None);
         }
-        let before = (blas.get)();
+        // BLAS on one thread while this runs; its count is restored however this ends.
+        let _restore = RestoreBlasThreads(blas, (blas.get)());
         (blas.set)(1);
         let mut shapes = Vec::with_capacity(opts.shapes.len());
         for &shape in &opts.shapes {
@@ -1288,8 +1308,8 @@ pub fn own_gemm_rate(opts: &CeilingOptions, blas: BlasThreads) -> Result<Option<
             let mut c = Array2::<f32>::zeros((shape.m, shape.n));
             let mut c_own = vec![0f32; shape.m * shape.n];
             let (mut pa, mut pb) = (Vec::new(), Vec::new());
-            let (sa, sb) = (a.as_slice(), b.as_slice());
-            let (Some(sa), Some(sb)) = (sa, sb) else {
+            // `operand` builds standard-layout arrays, so both slices exist.
+            let (Some(sa), Some(sb)) = (a.as_slice(), b.as_slice()) else {
                 return Err(NetError::Config("own GEMM: operands not contiguous".into()));
             };
             let dims = (shape.m, shape.k, shape.n);
@@ -1325,7 +1345,6 @@ pub fn own_gemm_rate(opts: &CeilingOptions, blas: BlasThreads) -> Result<Option<
                 own_over_blas: median(ratio),
             });
         }
-        (blas.set)(before);
         Ok(Some(OwnGemm {
             blocking: [OWN_MR, OWN_NR, OWN_KC, OWN_MC],
             shapes,

@@ -1,10 +1,11 @@
 //! The ceiling measurement, the products-alone bound of a training step, the recurrent step
-//! rate and the FMA units' rate: finite rates, their arithmetic, and clear errors for what
-//! they cannot measure.
+//! rate, the FMA units' rate and the GEMM of our own: finite rates, their arithmetic, and
+//! clear errors for what they cannot measure.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use hms_nets::ceiling::{
-    fma_rate, measure, step_rate, train_gemm_rate, BlasThreads, CeilingOptions, GemmShape,
+    fma_rate, measure, own_gemm_rate, step_rate, train_gemm_rate, BlasThreads, CeilingOptions,
+    GemmShape,
 };
 use hms_nets::{NetConfig, SeqShape};
 
@@ -156,4 +157,46 @@ fn the_fma_rate_is_measured_alone_and_on_every_thread_at_once() {
     bad.min_seconds = -1.0;
     let e = fma_rate(&bad).unwrap_err().to_string();
     assert!(e.contains("min_seconds"), "{e}");
+}
+
+#[test]
+fn the_own_gemm_is_timed_beside_blas_and_restores_its_threads() {
+    let blas = BlasThreads {
+        get: hms_blas::num_threads,
+        set: |n| {
+            hms_blas::set_num_threads(n);
+        },
+    };
+    let before = hms_blas::num_threads();
+    let got = own_gemm_rate(&tiny(), blas).unwrap();
+    assert_eq!(
+        hms_blas::num_threads(),
+        before,
+        "the BLAS thread count is restored"
+    );
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        let own = got.expect("measured on an AVX2 + FMA CPU");
+        assert_eq!(own.blocking, [6, 16, 256, 72]);
+        assert_eq!(own.shapes.len(), 1);
+        let r = own.shapes[0];
+        for v in [r.blas, r.own, r.own_over_blas] {
+            assert!(v.is_finite() && v > 0.0, "{r:?}");
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    assert!(got.is_none());
+    let mut bad = tiny();
+    bad.shapes[0].n = 0;
+    assert!(own_gemm_rate(&bad, blas)
+        .unwrap_err()
+        .to_string()
+        .contains("zero"));
+    let mut bad = tiny();
+    bad.min_seconds = f64::NAN;
+    assert!(own_gemm_rate(&bad, blas)
+        .unwrap_err()
+        .to_string()
+        .contains("min_seconds"));
+    assert_eq!(hms_blas::num_threads(), before);
 }

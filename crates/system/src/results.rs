@@ -55,8 +55,9 @@ impl NetSummary {
     }
 
     /// Achieved GFLOP/s of the training passes alone (gathering, forward, backward and
-    /// update of every epoch, without the validation passes): the rate `cargo xtask bench
-    /// nets` measures. `None` when the epochs carry no training time (results written before
+    /// update of every epoch, without the validation passes), over all epochs, the first
+    /// included: what `cargo xtask bench nets` times (it reports the median of the epochs
+    /// after the first). `None` when the epochs carry no training time (results written before
     /// it was recorded) or no epoch ran.
     pub fn train_pass_gflops(&self) -> Option<f64> {
         let seconds: f64 = self.report.epochs.iter().map(|e| e.train_seconds).sum();
