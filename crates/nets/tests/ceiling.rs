@@ -9,6 +9,16 @@ use hms_nets::ceiling::{
 };
 use hms_nets::{NetConfig, SeqShape};
 
+/// BLAS's thread count through `hms_blas`.
+fn blas() -> BlasThreads {
+    BlasThreads {
+        get: hms_blas::num_threads,
+        set: |n| {
+            hms_blas::set_num_threads(n);
+        },
+    }
+}
+
 fn tiny() -> CeilingOptions {
     CeilingOptions {
         shapes: vec![GemmShape {
@@ -25,12 +35,7 @@ fn tiny() -> CeilingOptions {
 
 #[test]
 fn the_ceiling_is_the_best_single_thread_rate_times_the_threads() {
-    let blas = BlasThreads {
-        get: hms_blas::num_threads,
-        set: |n| {
-            hms_blas::set_num_threads(n);
-        },
-    };
+    let blas = blas();
     let before = hms_blas::num_threads();
     let c = measure(&tiny(), blas).unwrap();
     assert_eq!(
@@ -161,12 +166,7 @@ fn the_fma_rate_is_measured_alone_and_on_every_thread_at_once() {
 
 #[test]
 fn the_own_gemm_is_timed_beside_blas_and_restores_its_threads() {
-    let blas = BlasThreads {
-        get: hms_blas::num_threads,
-        set: |n| {
-            hms_blas::set_num_threads(n);
-        },
-    };
+    let blas = blas();
     let before = hms_blas::num_threads();
     let got = own_gemm_rate(&tiny(), blas).unwrap();
     assert_eq!(
