@@ -76,6 +76,19 @@ pub(crate) struct RunHooks {
 }
 
 impl RunHooks {
+    /// The FMA units' rate on every thread at once, measured right before a network trains
+    /// (about 0.2 s), into `fma_samples`.
+    fn sample_fma(&mut self) {
+        let opts = hms_nets::ceiling::CeilingOptions {
+            min_seconds: 0.03,
+            reps: 3,
+            ..hms_nets::ceiling::CeilingOptions::quick()
+        };
+        if let Ok(r) = hms_nets::ceiling::fma_rate(&opts) {
+            self.fma_samples.push(r.at_once);
+        }
+    }
+
     /// Hooks showing progress as `mode` says, storing steps under `steps` (if given).
     pub(crate) fn new(mode: Mode, steps: Option<PathBuf>) -> Self {
         let multi = MultiProgress::with_draw_target(if mode == Mode::Bars {
@@ -156,14 +169,7 @@ impl Hooks for RunHooks {
                     self.reused.push(step.to_string());
                 }
                 if trains {
-                    let opts = hms_nets::ceiling::CeilingOptions {
-                        min_seconds: 0.03,
-                        reps: 3,
-                        ..hms_nets::ceiling::CeilingOptions::quick()
-                    };
-                    if let Ok(r) = hms_nets::ceiling::fma_rate(&opts) {
-                        self.fma_samples.push(r.at_once);
-                    }
+                    self.sample_fma();
                 }
                 match self.mode {
                     Mode::Bars => {
@@ -234,6 +240,12 @@ impl Hooks for RunHooks {
                 if self.mode == Mode::Lines {
                     println!("  [{step}] done in {seconds:.1} s");
                 }
+            }
+            Event::Retrains { step } => {
+                // Announced as reused, it trains after all: it is not reused, and it gets
+                // the FMA sample every training step gets.
+                self.reused.retain(|s| s != step);
+                self.sample_fma();
             }
             Event::Note { step, message } => self.line(&format!("  [{step}] {message}")),
         }

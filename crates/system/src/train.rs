@@ -85,6 +85,13 @@ pub enum Event<'a> {
         /// Its wall time in seconds.
         seconds: f64,
     },
+    /// A step announced as reused (`StepStarted` with `reused`) trains after all: its stored
+    /// result could not be read, or was made for another layout. A [`Event::Note`] before it
+    /// says so in words.
+    Retrains {
+        /// The step.
+        step: &'a str,
+    },
     /// Something worth telling (a stored step that could not be read, a choice made).
     Note {
         /// The step.
@@ -476,11 +483,14 @@ fn fit_net(
                 };
                 return Ok((net, summary, s.inference));
             }
-            None => hooks.event(Event::Note {
-                step: &key.name,
-                message:
-                    "the stored result could not be read or is for another layout; training again",
-            }),
+            None => {
+                hooks.event(Event::Note {
+                    step: &key.name,
+                    message:
+                        "the stored result could not be read or is for another layout; training again",
+                });
+                hooks.event(Event::Retrains { step: &key.name });
+            }
         }
     }
     let t0 = Instant::now();
@@ -840,11 +850,19 @@ fn fit_inversion(
     }
     let key = kh.finish("inversion");
     let (stored, t0) = steps.begin(hooks, &key.name, Some(&key));
+    let had_stored = stored.is_some();
     let decoded = stored.and_then(|bytes| {
         let s: StoredInversion = bincode::deserialize(&bytes).ok()?;
         let m = InversionModel::from_bytes(&s.model, std::path::Path::new("inversion")).ok()?;
         Some((m, s))
     });
+    if had_stored && decoded.is_none() {
+        hooks.event(Event::Note {
+            step: &key.name,
+            message: "the stored result could not be read; training again",
+        });
+        hooks.event(Event::Retrains { step: &key.name });
+    }
     let (model, report, seconds, reused) = match decoded {
         Some((m, s)) => (m, s.report, s.seconds, true),
         None => {

@@ -1184,6 +1184,7 @@ fn early_stopping_on_the_validation_local_cca_keeps_the_best_scoring_epoch() {
 struct MemoryStore {
     steps: std::collections::HashMap<hms_system::StepKey, Vec<u8>>,
     reused: Vec<(String, bool)>,
+    retrained: Vec<String>,
 }
 
 impl hms_system::Hooks for MemoryStore {
@@ -1199,6 +1200,13 @@ impl hms_system::Hooks for MemoryStore {
             // closed-form linear maps.
             assert_eq!(trains, !reused && !step.starts_with("linear/"), "{step}");
             self.reused.push((step.to_string(), reused));
+        }
+        if let hms_system::Event::Retrains { step } = event {
+            // Only a step announced as reused can turn out to train after all.
+            let last = self.reused.last_mut().expect("announced first");
+            assert_eq!((last.0.as_str(), last.1), (step, true));
+            last.1 = false;
+            self.retrained.push(step.to_string());
         }
     }
     fn load_step(&mut self, key: &hms_system::StepKey) -> Option<Vec<u8>> {
@@ -1231,6 +1239,34 @@ fn run_stored(cfg: &SystemConfig, store: &mut MemoryStore) -> (bool, bool, Exper
         of[0]
     };
     (all("dnn/"), all("dnn-blstm/"), exp)
+}
+
+#[test]
+fn a_damaged_stored_step_is_trained_again_and_said_so() {
+    // Every stored step cut short: the next run announces each as reused, finds it
+    // unreadable, says it trains it again, and gets the first run's results.
+    let cfg = tiny_config();
+    let mut store = MemoryStore::default();
+    let first = run_on_world(&cfg, &[System::Dnn], false, &mut store);
+    for bytes in store.steps.values_mut() {
+        bytes.truncate(bytes.len() / 2);
+    }
+    store.reused.clear();
+    let again = run_on_world(&cfg, &[System::Dnn], false, &mut store);
+    assert!(!store.retrained.is_empty());
+    assert!(
+        store.reused.iter().all(|&(_, r)| !r),
+        "nothing is reused: {:?}",
+        store.reused
+    );
+    let (a, b) = (
+        first.results.system(System::Dnn).unwrap(),
+        again.results.system(System::Dnn).unwrap(),
+    );
+    for (x, y) in a.speakers.iter().zip(&b.speakers) {
+        assert_eq!(x.mean, y.mean);
+        assert!(!y.net.as_ref().unwrap().reused);
+    }
 }
 
 #[test]
