@@ -456,16 +456,15 @@ fn two_copies_against_one<'a>(
                     epoch(b)
                 })
             });
-            let (mine, seconds) = pools[0].install(|| {
+            let (mine, started) = pools[0].install(|| {
                 barrier.wait();
                 let t0 = Instant::now();
-                let r = epoch(a);
-                (r, t0)
+                (epoch(a), t0)
             });
             let theirs = other
                 .join()
                 .unwrap_or_else(|p| std::panic::resume_unwind(p));
-            let seconds = seconds.elapsed().as_secs_f64();
+            let seconds = started.elapsed().as_secs_f64();
             mine?;
             theirs?;
             Ok(seconds)
@@ -693,15 +692,16 @@ fn run_nets(args: &Args) -> Result<()> {
                 two_copies_against_one(cfg, &data, &valid, &tc, args.repeats.max(1))
             });
             let p = pair?;
-            let flops = cfg.train_flops_per_frame();
+            let two = median(&p.two);
+            let gflops = cfg.train_flops_per_frame() * two / 1e9;
             println!(
                 "|   two copies at once, one thread each (`--pairs`, {} rounds taking turns with one copy on every thread; together / one copy, median of the rounds: {:.2}x; one copy in the same rounds {:.0} frames/s) | | {:.0} | {:.1} | {:.0}% | | | | | | {} |",
                 p.ratios.len(),
                 median(&p.ratios),
                 median(&p.one),
-                median(&p.two),
-                flops * median(&p.two) / 1e9,
-                100.0 * flops * median(&p.two) / 1e9 / peak,
+                two,
+                gflops,
+                100.0 * gflops / peak,
                 load.map_or("n/a".into(), |l| format!("{l:.2}")),
             );
             rec["train"]["two_copies_at_once"] = serde_json::json!({

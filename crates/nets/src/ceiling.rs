@@ -192,6 +192,23 @@ impl Ceiling {
     }
 }
 
+/// Sets BLAS's thread count back to what it was when made, once dropped (also on an early
+/// return or a panic).
+struct RestoreBlasThreads(BlasThreads, usize);
+
+impl RestoreBlasThreads {
+    /// Remembers `blas`'s current count.
+    fn new(blas: BlasThreads) -> Self {
+        Self(blas, (blas.get)())
+    }
+}
+
+impl Drop for RestoreBlasThreads {
+    fn drop(&mut self) {
+        (self.0.set)(self.1);
+    }
+}
+
 /// Deterministic operands in [-1, 1).
 fn operand(rows: usize, cols: usize, salt: usize) -> Array2<f32> {
     Array2::from_shape_fn((rows, cols), |(i, j)| {
@@ -318,20 +335,13 @@ pub fn measure(opts: &CeilingOptions, blas: BlasThreads) -> Result<Ceiling> {
         ));
     }
     let threads = timed_threads(opts)?;
-    let before = (blas.get)();
+    let _restore = RestoreBlasThreads::new(blas);
     let t0 = Instant::now();
     let mut out = Vec::with_capacity(opts.shapes.len());
-    let mut result = Ok(());
     (blas.set)(1);
     for &shape in &opts.shapes {
         let single = time_one(shape, None, opts, 0);
-        let concurrent = match time_concurrent(shape, threads, opts) {
-            Ok(v) => v,
-            Err(e) => {
-                result = Err(e);
-                break;
-            }
-        };
+        let concurrent = time_concurrent(shape, threads, opts)?;
         out.push(ShapeRate {
             shape,
             single,
@@ -339,14 +349,10 @@ pub fn measure(opts: &CeilingOptions, blas: BlasThreads) -> Result<Ceiling> {
             blas_threaded: f64::NAN,
         });
     }
-    if result.is_ok() {
-        (blas.set)(threads);
-        for r in &mut out {
-            r.blas_threaded = time_one(r.shape, None, opts, 0);
-        }
+    (blas.set)(threads);
+    for r in &mut out {
+        r.blas_threaded = time_one(r.shape, None, opts, 0);
     }
-    (blas.set)(before);
-    result?;
     Ok(Ceiling {
         threads,
         shapes: out,
@@ -1129,18 +1135,6 @@ const OWN_KC: usize = 256;
 #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
 const OWN_MC: usize = 72;
 
-/// Sets BLAS's thread count back to what it was when dropped (also on an early return or a
-/// panic).
-#[cfg(target_arch = "x86_64")]
-struct RestoreBlasThreads(BlasThreads, usize);
-
-#[cfg(target_arch = "x86_64")]
-impl Drop for RestoreBlasThreads {
-    fn drop(&mut self) {
-        (self.0.set)(self.1);
-    }
-}
-
 /// One shape of [`own_gemm_rate`]: the linked BLAS and the blocked GEMM of this module, each
 /// on one thread, in the same rounds.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -1167,10 +1161,11 @@ pub struct OwnGemm {
 /// `C = A B` (row-major `m x k` and `k x n`, `C` overwritten) by the usual blocking of
 /// BLIS-style GEMMs: slices of [`OWN_KC`] depth, `B`'s slice packed in panels of
 /// [`OWN_NR`] columns, blocks of [`OWN_MC`] rows of `A` packed in panels of [`OWN_MR`] rows,
-/// and a 6 x 16 register tile per pair of panels ([`gemm_x86::tile`]). Tiles at the edges are
+/// and a 6 x 16 register tile per pair of panels ([`gemm_x86::Avx2Fma::tile`]). Tiles at the edges are
 /// computed whole on zero-padded panels and only their valid part is added to `C`.
 #[cfg(target_arch = "x86_64")]
 fn own_sgemm(
+    cpu: gemm_x86::Avx2Fma,
     (m, k, n): (usize, usize, usize),
     a: &[f32],
     b: &[f32],
@@ -1212,7 +1207,7 @@ fn own_sgemm(
                 for ir in (0..mc).step_by(OWN_MR) {
                     let mr = OWN_MR.min(mc - ir);
                     let ap = &pa[(ir / OWN_MR) * OWN_MR * kc..][..OWN_MR * kc];
-                    gemm_x86::tile(kc, ap, bp, &mut tile);
+                    cpu.tile(kc, ap, bp, &mut tile);
                     for (i, t) in tile.chunks_exact(OWN_NR).take(mr).enumerate() {
                         let row = (ic + ir + i) * n + jr;
                         for (x, &y) in c[row..row + nr].iter_mut().zip(t) {
@@ -1233,17 +1228,35 @@ mod gemm_x86 {
     use super::{OWN_MR, OWN_NR};
     use std::arch::x86_64::*;
 
-    /// `out = A_panel B_panel` for one panel of 6 rows of `A` (`a`: `kc` steps of 6 values)
-    /// and one of 16 columns of `B` (`b`: `kc` steps of 16 values).
-    ///
-    /// # Panics
-    /// If `a` or `b` is shorter than `kc` steps, or the CPU lacks AVX2 or FMA.
-    pub(super) fn tile(kc: usize, a: &[f32], b: &[f32], out: &mut [f32; OWN_MR * OWN_NR]) {
-        assert!(a.len() >= kc * OWN_MR && b.len() >= kc * OWN_NR);
-        assert!(is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma"));
-        // SAFETY: the CPU has AVX2 and FMA (checked above), and `a` and `b` hold the `kc`
-        // steps the kernel reads.
-        unsafe { tile_avx2(kc, a.as_ptr(), b.as_ptr(), out) }
+    /// Proof that this CPU has AVX2 and FMA: only [`Avx2Fma::detect`] makes one, so the
+    /// tile checks the CPU once per GEMM rather than once per tile.
+    #[derive(Debug, Clone, Copy)]
+    pub(super) struct Avx2Fma(());
+
+    impl Avx2Fma {
+        /// `Some` where the CPU has AVX2 and FMA.
+        pub(super) fn detect() -> Option<Self> {
+            (is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma"))
+                .then_some(Self(()))
+        }
+
+        /// `out = A_panel B_panel` for one panel of 6 rows of `A` (`a`: `kc` steps of 6
+        /// values) and one of 16 columns of `B` (`b`: `kc` steps of 16 values).
+        ///
+        /// # Panics
+        /// If `a` or `b` is shorter than `kc` steps.
+        pub(super) fn tile(
+            self,
+            kc: usize,
+            a: &[f32],
+            b: &[f32],
+            out: &mut [f32; OWN_MR * OWN_NR],
+        ) {
+            assert!(a.len() >= kc * OWN_MR && b.len() >= kc * OWN_NR);
+            // SAFETY: `self` exists only where the CPU has AVX2 and FMA (`detect`), and `a`
+            // and `b` hold the `kc` steps the kernel reads (checked above).
+            unsafe { tile_avx2(kc, a.as_ptr(), b.as_ptr(), out) }
+        }
     }
 
     /// # Safety
@@ -1293,13 +1306,11 @@ pub fn own_gemm_rate(opts: &CeilingOptions, blas: BlasThreads) -> Result<Option<
     timed_threads(opts)?;
     #[cfg(target_arch = "x86_64")]
     {
-        if !(std::arch::is_x86_feature_detected!("avx2")
-            && std::arch::is_x86_feature_detected!("fma"))
-        {
+        let Some(cpu) = gemm_x86::Avx2Fma::detect() else {
             return Ok(None);
-        }
+        };
         // BLAS on one thread while this runs; its count is restored however this ends.
-        let _restore = RestoreBlasThreads(blas, (blas.get)());
+        let _restore = RestoreBlasThreads::new(blas);
         (blas.set)(1);
         let mut shapes = Vec::with_capacity(opts.shapes.len());
         for &shape in &opts.shapes {
@@ -1314,7 +1325,7 @@ pub fn own_gemm_rate(opts: &CeilingOptions, blas: BlasThreads) -> Result<Option<
             };
             let dims = (shape.m, shape.k, shape.n);
             let mut blas_call = || general_mat_mul(1.0, &a, &b, 0.0, &mut c);
-            let mut own_call = || own_sgemm(dims, sa, sb, &mut c_own, (&mut pa, &mut pb));
+            let mut own_call = || own_sgemm(cpu, dims, sa, sb, &mut c_own, (&mut pa, &mut pb));
             let blas_calls = calibrate(&mut blas_call, opts.min_seconds);
             let own_calls = calibrate(&mut own_call, opts.min_seconds);
             let time = |f: &mut dyn FnMut(), calls: usize| {
@@ -1367,11 +1378,9 @@ mod tests {
     #[cfg(target_arch = "x86_64")]
     #[test]
     fn the_own_gemm_computes_the_product() {
-        if !(std::arch::is_x86_feature_detected!("avx2")
-            && std::arch::is_x86_feature_detected!("fma"))
-        {
+        let Some(cpu) = gemm_x86::Avx2Fma::detect() else {
             return;
-        }
+        };
         for (m, k, n) in [
             (1, 1, 1),
             (6, 256, 16),
@@ -1384,6 +1393,7 @@ mod tests {
             let mut c = vec![f32::NAN; m * n];
             let (mut pa, mut pb) = (Vec::new(), Vec::new());
             own_sgemm(
+                cpu,
                 (m, k, n),
                 a.as_slice().unwrap(),
                 b.as_slice().unwrap(),
