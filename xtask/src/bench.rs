@@ -402,17 +402,22 @@ fn run_ceiling(args: &Args) -> Result<()> {
 }
 
 /// Per round of [`two_copies_against_one`]: frames/s of one copy on every thread, of two
-/// copies at once together, and their ratio.
+/// copies at once together (each on its own one-thread pool, and both on the shared pool),
+/// and their ratios to one copy.
 struct PairRounds {
     one: Vec<f64>,
     two: Vec<f64>,
     ratios: Vec<f64>,
+    shared: Vec<f64>,
+    shared_ratios: Vec<f64>,
 }
 
-/// Rounds of one training epoch of `data` each way: one copy of the network on every rayon
-/// thread, and two copies at once, each on its own one-thread pool (BLAS single-threaded),
-/// started together at a barrier and timed by the wall clock until both end. The two ways
-/// take turns going first; one round of each warms up first.
+/// Rounds of one training epoch of `data` each of three ways: one copy of the network on
+/// every rayon thread; two copies at once, each on its own one-thread pool (BLAS
+/// single-threaded), started together at a barrier; and two copies at once on the shared
+/// pool (`rayon::join`), each splitting its products as one copy does, so that a thread
+/// waiting at one copy's join works on the other's. Timed by the wall clock until both end.
+/// The three ways take turns going first; one round of each warms up first.
 fn two_copies_against_one<'a>(
     cfg: &NetConfig,
     data: &[Sequence<'a, f32>],
@@ -470,24 +475,42 @@ fn two_copies_against_one<'a>(
             Ok(seconds)
         })
     };
+    let mut shared_two = [Network::<f32>::new(cfg, 4)?, Network::<f32>::new(cfg, 5)?];
+    let mut time_shared = || -> Result<f64> {
+        let [a, b] = &mut shared_two;
+        let t0 = Instant::now();
+        let (x, y) = rayon::join(|| epoch(a), || epoch(b));
+        let seconds = t0.elapsed().as_secs_f64();
+        x?;
+        y?;
+        Ok(seconds)
+    };
     time_one()?;
     time_two()?;
+    time_shared()?;
     let mut r = PairRounds {
         one: Vec::new(),
         two: Vec::new(),
         ratios: Vec::new(),
+        shared: Vec::new(),
+        shared_ratios: Vec::new(),
     };
     for round in 0..rounds {
-        let (s1, s2) = if round % 2 == 0 {
-            let s1 = time_one()?;
-            (s1, time_two()?)
-        } else {
-            let s2 = time_two()?;
-            (time_one()?, s2)
-        };
-        r.one.push(frames / s1);
-        r.two.push(2.0 * frames / s2);
-        r.ratios.push(s1 * 2.0 / s2);
+        // Each way goes first, second and third in turn.
+        let mut s = [0.0f64; 3];
+        for k in 0..3 {
+            let way = (round + k) % 3;
+            s[way] = match way {
+                0 => time_one()?,
+                1 => time_two()?,
+                _ => time_shared()?,
+            };
+        }
+        r.one.push(frames / s[0]);
+        r.two.push(2.0 * frames / s[1]);
+        r.ratios.push(s[0] * 2.0 / s[1]);
+        r.shared.push(2.0 * frames / s[2]);
+        r.shared_ratios.push(s[0] * 2.0 / s[2]);
     }
     Ok(r)
 }
@@ -704,9 +727,19 @@ fn run_nets(args: &Args) -> Result<()> {
                 100.0 * gflops / peak,
                 load.map_or("n/a".into(), |l| format!("{l:.2}")),
             );
+            let shared = median(&p.shared);
+            let shared_gflops = cfg.train_flops_per_frame() * shared / 1e9;
+            println!(
+                "|   two copies at once on the shared pool (`--pairs`, `rayon::join`, each splitting its products as one copy does; together / one copy, median of the same rounds: {:.2}x) | | {shared:.0} | {shared_gflops:.1} | {:.0}% | | | | | | {} |",
+                median(&p.shared_ratios),
+                100.0 * shared_gflops / peak,
+                load.map_or("n/a".into(), |l| format!("{l:.2}")),
+            );
             rec["train"]["two_copies_at_once"] = serde_json::json!({
                 "frames_per_s": p.two, "one_copy_frames_per_s": p.one, "two_over_one": p.ratios,
                 "median_two_over_one": median(&p.ratios), "foreign_load_cores": load,
+                "shared_pool_frames_per_s": p.shared, "shared_pool_over_one": p.shared_ratios,
+                "median_shared_pool_over_one": median(&p.shared_ratios),
             });
         }
         let cells = cfg.layers().iter().find_map(|l| match l {
