@@ -54,6 +54,7 @@ fn make_bundles(root: &Path, cfg: &SystemConfig, quick: bool, out: &Path) -> Res
             config: cfg,
             comparisons: false,
             diagnose: false,
+            jobs_at_once: 1,
         },
         &mut NoHooks,
     )?;

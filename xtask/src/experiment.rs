@@ -169,6 +169,13 @@ pub(crate) struct Args {
     /// split the large GEMMs over rayon's threads itself; 0 keeps OpenBLAS's own threading.
     #[arg(long, default_value_t = 1)]
     blas_threads: usize,
+    /// Jobs (the bottleneck net; each system with its pooled and speaker nets) run at once,
+    /// at most one per thread: 2 (default) lets a thread that waits at one network's split
+    /// product work on another job's; 1 runs them one after the other. The results are the
+    /// same bits either way. Above 1 the FMA units are not sampled before each network.
+    /// With --blas-threads other than 1 the jobs run one at a time.
+    #[arg(long, default_value_t = 2)]
+    jobs_at_once: usize,
 }
 
 fn parse_halving(s: &str) -> std::result::Result<LrHalving, String> {
@@ -519,7 +526,15 @@ pub(crate) fn run(args: &Args) -> Result<()> {
         config: &cfg,
         comparisons: !args.no_comparisons,
         diagnose: args.diagnose,
+        // With BLAS threading itself, the products are not split, and two jobs would only
+        // oversubscribe the cores.
+        jobs_at_once: if args.blas_threads == 1 {
+            args.jobs_at_once
+        } else {
+            1
+        },
     };
+    hooks.sample_fma_per_step = input.lanes() <= 1;
     // The machine's sgemm ceiling, measured in this process before and after the run; the
     // FLOP-bound limit of the training is its FLOPs at the better of the two.
     let ceiling = || {

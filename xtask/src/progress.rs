@@ -4,6 +4,7 @@
 
 use hms_system::{Event, Hooks, StepKey, SystemError};
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
+use std::collections::BTreeMap;
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -64,7 +65,10 @@ pub(crate) struct RunHooks {
     mode: Mode,
     multi: MultiProgress,
     overall: Option<ProgressBar>,
-    net: Option<ProgressBar>,
+    /// One bar per network training now (two with two jobs at once).
+    nets: BTreeMap<String, ProgressBar>,
+    /// Steps begun.
+    begun: usize,
     steps: Option<PathBuf>,
     interrupted: Arc<AtomicBool>,
     started: Instant,
@@ -73,12 +77,18 @@ pub(crate) struct RunHooks {
     /// The FMA units' rate on every thread at once, GFLOP/s, measured right before each
     /// step that trains (about 0.2 s each): what the cores gave together over the run.
     pub(crate) fma_samples: Vec<f64>,
+    /// Whether to take those samples: not while another job trains (they would measure
+    /// the two sharing the cores, and slow the other one down).
+    pub(crate) sample_fma_per_step: bool,
 }
 
 impl RunHooks {
     /// The FMA units' rate on every thread at once, measured right before a network trains
     /// (about 0.2 s), into `fma_samples`.
     fn sample_fma(&mut self) {
+        if !self.sample_fma_per_step {
+            return;
+        }
         let opts = hms_nets::ceiling::CeilingOptions {
             min_seconds: 0.03,
             reps: 3,
@@ -100,12 +110,14 @@ impl RunHooks {
             mode,
             multi,
             overall: None,
-            net: None,
+            nets: BTreeMap::new(),
+            begun: 0,
             steps,
             interrupted: interrupt_flag(),
             started: Instant::now(),
             reused: Vec::new(),
             fma_samples: Vec::new(),
+            sample_fma_per_step: true,
         }
     }
 
@@ -122,7 +134,10 @@ impl RunHooks {
 
     /// Removes the bars.
     pub(crate) fn clear(&mut self) {
-        for b in [self.net.take(), self.overall.take()].into_iter().flatten() {
+        for b in std::mem::take(&mut self.nets).into_values() {
+            b.finish_and_clear();
+        }
+        if let Some(b) = self.overall.take() {
             b.finish_and_clear();
         }
     }
@@ -179,7 +194,9 @@ impl Hooks for RunHooks {
                             b.set_prefix("steps");
                             b
                         });
-                        o.set_position(index as u64);
+                        // Steps begun so far: with jobs at once, step numbers do not
+                        // come in order.
+                        o.set_position(self.begun as u64);
                         o.set_message(format!("{step}{how}"));
                     }
                     Mode::Lines => println!(
@@ -189,6 +206,7 @@ impl Hooks for RunHooks {
                     ),
                     Mode::Quiet => {}
                 }
+                self.begun += 1;
             }
             Event::Update {
                 step,
@@ -197,15 +215,15 @@ impl Hooks for RunHooks {
             } => {
                 if self.mode == Mode::Bars {
                     let total = (max_epochs * progress.of) as u64;
-                    let b = self.net.get_or_insert_with(|| {
+                    let b = self.nets.entry(step.to_string()).or_insert_with(|| {
                         let b = self.multi.add(ProgressBar::new(total));
                         b.set_style(bar_style());
+                        b.set_prefix(step.to_string());
                         b
                     });
                     if b.length() != Some(total) {
                         b.set_length(total);
                     }
-                    b.set_prefix(step.to_string());
                     b.set_position(((progress.epoch - 1) * progress.of + progress.done) as u64);
                 }
             }
@@ -225,7 +243,7 @@ impl Hooks for RunHooks {
                     report.seconds,
                     report.frames as f64 / report.seconds.max(1e-9)
                 );
-                if let Some(b) = &self.net {
+                if let Some(b) = self.nets.get(step) {
                     b.set_message(format!(
                         "epoch {}/{max_epochs} train {:.3} valid {:.3}",
                         report.epoch, report.train_loss, report.valid_loss
@@ -234,7 +252,7 @@ impl Hooks for RunHooks {
                 self.line(&text);
             }
             Event::StepDone { step, seconds } => {
-                if let Some(b) = self.net.take() {
+                if let Some(b) = self.nets.remove(step) {
                     b.finish_and_clear();
                 }
                 if self.mode == Mode::Lines {

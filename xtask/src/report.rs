@@ -364,30 +364,53 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
     let t = &r.timings;
     let _ = writeln!(s, "\n## Timings\n");
     let _ = writeln!(s, "- whole run: {:.1} s; training: {:.1} s for {:.2} TFLOP of matrix products ({:.1} GFLOP/s)", t.total_seconds, t.training_seconds, t.training_flops / 1e12, if t.training_seconds > 0.0 { t.training_flops / t.training_seconds / 1e9 } else { 0.0 });
-    if let (Some(g), Some(l)) = (t.sgemm_gflops, t.flop_limit_seconds) {
+    if t.jobs_at_once > 1 {
         let _ = writeln!(
             s,
-            "- sgemm ceiling measured in the same process (2 threads): {g:.1} GFLOP/s; FLOP-bound limit of the training {l:.1} s; the training took {:.2}x the limit, the whole run {:.2}x",
-            t.training_seconds / l,
-            t.total_seconds / l
+            "- {} jobs ran at once, so the training time above is the networks' own times summed: they overlap, and each network's rate is its share of the cores. The whole run's time is the one to read against the limits below ({:.2} TFLOP over the whole run: {:.1} GFLOP/s)",
+            t.jobs_at_once,
+            t.training_flops / 1e12,
+            if t.total_seconds > 0.0 { t.training_flops / t.total_seconds / 1e9 } else { 0.0 }
+        );
+    }
+    // With jobs at once the networks' own times overlap: the ratios are the whole run's.
+    let (took, secs) = if t.jobs_at_once > 1 {
+        ("the whole run took", t.total_seconds)
+    } else {
+        ("the training took", t.training_seconds)
+    };
+    if let (Some(g), Some(l)) = (t.sgemm_gflops, t.flop_limit_seconds) {
+        let took = if t.jobs_at_once > 1 {
+            format!("the whole run took {:.2}x the limit", t.total_seconds / l)
+        } else {
+            format!(
+                "the training took {:.2}x the limit, the whole run {:.2}x",
+                t.training_seconds / l,
+                t.total_seconds / l
+            )
+        };
+        let _ = writeln!(
+            s,
+            "- sgemm ceiling measured in the same process (2 threads): {g:.1} GFLOP/s; FLOP-bound limit of the training {l:.1} s; {took}"
         );
     }
     if let (Some(g), Some(b), Some(l)) = (t.step_gflops, t.step_bound_seconds, t.flop_limit_seconds)
     {
         let _ = writeln!(
             s,
-            "- with the BLSTM's one-row time-step products at their own measured rate ({g:.1} GFLOP/s over the threads, the packed step kernel alone) and every other FLOP at the ceiling: limit {b:.1} s ({:.2}x the FLOP-bound limit); the training took {:.2}x it",
+            "- with the BLSTM's one-row time-step products at their own measured rate ({g:.1} GFLOP/s over the threads, the packed step kernel alone) and every other FLOP at the ceiling: limit {b:.1} s ({:.2}x the FLOP-bound limit); {took} {:.2}x it",
             b / l,
-            t.training_seconds / b
+            secs / b
         );
     }
     if let (Some(f), Some(g)) = (t.fma_at_once_gflops, t.sgemm_gflops) {
         if f > 0.0 {
             let _ = writeln!(
                 s,
-                "- the FMA units alone (a register-only loop, no memory) gave {f:.1} GFLOP/s on every thread at once: the sgemm ceiling is {:.0}% of that, and the training ran at {:.0}% of it",
+                "- the FMA units alone (a register-only loop, no memory) gave {f:.1} GFLOP/s on every thread at once: the sgemm ceiling is {:.0}% of that, and {} ran at {:.0}% of it",
                 100.0 * g / f,
-                if t.training_seconds > 0.0 { 100.0 * t.training_flops / t.training_seconds / 1e9 / f } else { 0.0 }
+                if t.jobs_at_once > 1 { "the whole run" } else { "the training" },
+                if secs > 0.0 { 100.0 * t.training_flops / secs / 1e9 / f } else { 0.0 }
             );
         }
     }
@@ -400,9 +423,9 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
         let limit = t.training_flops / (median * 1e9);
         let _ = writeln!(
             s,
-            "- the same, measured right before each of the {} networks trained: {lo:.1}-{hi:.1} GFLOP/s (median {median:.1}); the training's FLOPs at the median take {limit:.1} s, and the training took {:.2}x that",
+            "- the same, measured right before each of the {} networks trained: {lo:.1}-{hi:.1} GFLOP/s (median {median:.1}); the training's FLOPs at the median take {limit:.1} s, and {took} {:.2}x that",
             v.len(),
-            t.training_seconds / limit
+            secs / limit
         );
     }
     // Networks taken from the step store were trained by an earlier run: their time and

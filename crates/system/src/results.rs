@@ -319,7 +319,7 @@ pub struct CorpusSummary {
 }
 
 /// Wall times and FLOPs of a run.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Timings {
     /// Whole run, in seconds (loading to results).
     pub total_seconds: f64,
@@ -352,6 +352,40 @@ pub struct Timings {
     pub fma_at_once_during: Vec<f64>,
     /// Named phases (loading, evaluation, ...) in seconds.
     pub phases: BTreeMap<String, f64>,
+    /// The lanes the run's jobs ran in ([`crate::ExperimentInput::lanes`]): how many could
+    /// run at once. Above 1 the networks' own training times overlap, so
+    /// [`Timings::training_seconds`] (their sum) can exceed the wall time.
+    #[serde(default = "one_job", skip_serializing_if = "is_one_job")]
+    pub jobs_at_once: usize,
+}
+
+/// The jobs at once of results written before they could be more than one.
+fn one_job() -> usize {
+    1
+}
+
+// serde's `skip_serializing_if` passes a reference.
+#[allow(clippy::trivially_copy_pass_by_ref)]
+fn is_one_job(n: &usize) -> bool {
+    *n == 1
+}
+
+impl Default for Timings {
+    fn default() -> Self {
+        Timings {
+            total_seconds: 0.0,
+            training_seconds: 0.0,
+            training_flops: 0.0,
+            sgemm_gflops: None,
+            flop_limit_seconds: None,
+            step_gflops: None,
+            step_bound_seconds: None,
+            fma_at_once_gflops: None,
+            fma_at_once_during: Vec::new(),
+            phases: BTreeMap::new(),
+            jobs_at_once: 1,
+        }
+    }
 }
 
 impl Timings {

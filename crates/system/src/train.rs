@@ -3,6 +3,12 @@
 //! choice on validation data, the untrained controls and the linear baselines, all scored on
 //! the test recordings alike. Progress, cancellation and resumable steps go through [`Hooks`],
 //! so this crate neither prints nor knows where anything is stored.
+//!
+//! After the inversion, a run is a list of jobs: the bottleneck net, and each system with its
+//! pooled and speaker nets. [`ExperimentInput::jobs_at_once`] lanes take them from a shared
+//! board on rayon's one pool, so that a thread waiting at one network's split product works on
+//! another job's; every network splits its products as it would alone, so the results are
+//! the same bits whatever the number of lanes.
 
 use crate::bundle::{Provenance, SystemBundle};
 use crate::config::{EmaInput, SystemConfig, LINEAR_BASE_REACH, LINEAR_BASE_STEP};
@@ -31,6 +37,8 @@ use ndarray::{concatenate, s, Array2, Axis};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 use std::time::Instant;
 
 /// The identity of a resumable step: a readable name and a hash of everything it depends on
@@ -46,7 +54,9 @@ pub struct StepKey {
 /// Something that happened during a run.
 #[derive(Debug, Clone, Copy)]
 pub enum Event<'a> {
-    /// A step begins (`index` of `of`); `reused` when a stored result will be used.
+    /// A step begins (`index` of `of`, numbered as in a run of one job at a time, so with
+    /// jobs at once not announced in increasing order); `reused` when a stored result will
+    /// be used.
     StepStarted {
         /// Its name.
         step: &'a str,
@@ -102,7 +112,11 @@ pub enum Event<'a> {
 }
 
 /// What a run tells and asks its caller. Every method has a default that does nothing.
-pub trait Hooks {
+/// The jobs after the inversion call it from rayon's threads (from several at once with
+/// [`ExperimentInput::jobs_at_once`] above 1), one call at a time, so it is `Send`. A hook
+/// must not wait for work on rayon's pool (`rayon::broadcast`, say): the call holds the
+/// lock the other lanes' calls wait for.
+pub trait Hooks: Send {
     /// Progress.
     fn event(&mut self, _event: Event<'_>) {}
     /// Asked between updates; `true` stops the run with [`SystemError::Cancelled`].
@@ -146,6 +160,14 @@ pub struct ExperimentInput<'a> {
     /// Record gradient norms per layer and epoch, and diagnose every speaker network
     /// ([`NetDiagnostics`]).
     pub diagnose: bool,
+    /// How many jobs (the bottleneck net; each system with its pooled and speaker nets)
+    /// run at once on rayon's pool, at most one per thread: 1 runs them one after the
+    /// other. With 2 on two threads, a thread that waits at one network's split product
+    /// works on the other job's instead. Every network splits its products by the pool's
+    /// size as before, so the results are the same bits either way; what changes is the
+    /// order of the hooks' events and the networks' own times, which overlap.
+    /// [`ExperimentInput::lanes`] is the number that runs.
+    pub jobs_at_once: usize,
 }
 
 /// The synthesised motion of one test recording (for files and plots).
@@ -997,6 +1019,14 @@ struct Tally {
 }
 
 impl Tally {
+    /// Adds another job's tally.
+    fn merge(&mut self, other: &Tally) {
+        self.seconds += other.seconds;
+        self.flops += other.flops;
+        self.updates_per_epoch
+            .extend(other.updates_per_epoch.iter().map(|(k, v)| (k.clone(), *v)));
+    }
+
     /// Counts the network `name` of `summary`.
     fn add(&mut self, name: &str, summary: &NetSummary) {
         self.updates_per_epoch
@@ -1006,6 +1036,750 @@ impl Tally {
             self.flops += summary.flops;
         }
     }
+}
+
+/// The corpus as every job of a run reads it: the speakers, the recordings with the speech
+/// inputs the systems see (EMA joined or inverted), and the inversion model those were made
+/// with.
+struct Prepared<'a> {
+    input: ExperimentInput<'a>,
+    speakers: Vec<String>,
+    recs: Vec<Rec<'a>>,
+    speech_columns: Vec<String>,
+    inversion: Option<InversionModel>,
+}
+
+impl<'a> Prepared<'a> {
+    /// The recordings of `split`, of speaker `spk` or of all.
+    fn pick(&self, spk: Option<&str>, split: Split) -> Vec<&Rec<'a>> {
+        self.recs
+            .iter()
+            .filter(|r| r.r.split == split && spk.is_none_or(|s| r.r.speaker == s))
+            .collect()
+    }
+}
+
+/// The trained bottleneck net with its summary, its step key's hash (part of the keys of
+/// the systems that read it) and its training's tally.
+struct TrainedBottleneck {
+    net: Bottleneck,
+    summary: NetSummary,
+    key_hash: String,
+    tally: Tally,
+}
+
+/// What one system's job produced.
+struct SystemRun {
+    entry: Entry,
+    control: Option<Entry>,
+    bundle: SystemBundle,
+    motion: Vec<TestMotion>,
+    tally: Tally,
+}
+
+/// The steps one system's job announces: one per speaker and pass, and its pooled net.
+fn per_system_steps(cfg: &SystemConfig, speakers: usize) -> usize {
+    speakers * if cfg.common_epoch { 2 } else { 1 } + usize::from(cfg.pooled_init)
+}
+
+/// A job of a run after the inversion: the bottleneck net, which the systems that read it
+/// wait for, or one system (its index in [`ExperimentInput::systems`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Job {
+    Bottleneck,
+    System(usize),
+}
+
+/// What the lanes share: the jobs not yet taken, and what the finished ones produced.
+struct Board {
+    pending: Vec<Job>,
+    bottleneck: Option<Arc<TrainedBottleneck>>,
+    systems: Vec<Option<SystemRun>>,
+}
+
+/// The run's hooks shared by its lanes, one call at a time. `stop` is set when a lane
+/// fails: the other lanes' networks then see a cancelled run and end.
+struct SharedHooks<'h> {
+    inner: Mutex<&'h mut dyn Hooks>,
+    stop: AtomicBool,
+}
+
+/// One lane's handle on [`SharedHooks`].
+struct LaneHooks<'s, 'h>(&'s SharedHooks<'h>);
+
+/// The guard of `m`, also after a lane panicked holding it (the panic itself reaches the
+/// caller when the lanes are joined).
+fn lock<T: ?Sized>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(PoisonError::into_inner)
+}
+
+impl Hooks for LaneHooks<'_, '_> {
+    fn event(&mut self, event: Event<'_>) {
+        lock(&self.0.inner).event(event);
+    }
+    fn cancelled(&self) -> bool {
+        self.0.stop.load(Ordering::Relaxed) || lock(&self.0.inner).cancelled()
+    }
+    fn load_step(&mut self, key: &StepKey) -> Option<Vec<u8>> {
+        lock(&self.0.inner).load_step(key)
+    }
+    fn save_step(&mut self, key: &StepKey, bytes: &[u8]) -> Result<()> {
+        lock(&self.0.inner).save_step(key, bytes)
+    }
+}
+
+/// One lane: takes the first job in `board` whose inputs are ready and runs it, until no
+/// job is left that it could start (a job waiting for the bottleneck net is then taken by
+/// the lane training that net, after it). It returns rather than waits: rayon may run a
+/// lane on top of another's stack on one thread, where waiting for the other would never
+/// end. A failure or a panic stops the other lanes.
+fn lane(
+    ctx: &Prepared<'_>,
+    board: &Mutex<Board>,
+    hooks: &SharedHooks<'_>,
+    first_step: usize,
+    of: usize,
+) -> Result<()> {
+    let cfg = ctx.input.config;
+    let uses_bn = ctx.input.systems.iter().any(|s| s.uses_bottleneck());
+    let per_system = per_system_steps(cfg, ctx.speakers.len());
+    let mut h = LaneHooks(hooks);
+    loop {
+        let (job, bn) = {
+            let mut b = lock(board);
+            if hooks.stop.load(Ordering::Relaxed) {
+                return Ok(());
+            }
+            let ready = b.pending.iter().position(|j| match *j {
+                Job::Bottleneck => true,
+                Job::System(i) => !ctx.input.systems[i].uses_bottleneck() || b.bottleneck.is_some(),
+            });
+            let Some(k) = ready else {
+                return Ok(());
+            };
+            (b.pending.remove(k), b.bottleneck.clone())
+        };
+        // Steps are numbered in the order of a run of one job at a time, whatever order
+        // the lanes take them in.
+        let done = match job {
+            Job::Bottleneck => {
+                let mut steps = Steps {
+                    index: first_step,
+                    of,
+                };
+                fit_bottleneck(ctx, &mut h, &mut steps).map(|t| {
+                    lock(board).bottleneck = Some(Arc::new(t));
+                })
+            }
+            Job::System(i) => {
+                let system = ctx.input.systems[i];
+                let mut steps = Steps {
+                    index: first_step + usize::from(uses_bn) + i * per_system,
+                    of,
+                };
+                let bn = bn.as_deref().filter(|_| system.uses_bottleneck());
+                run_system(ctx, system, bn, &mut h, &mut steps).map(|r| {
+                    lock(board).systems[i] = Some(r);
+                })
+            }
+        };
+        if let Err(e) = done {
+            hooks.stop.store(true, Ordering::Relaxed);
+            return Err(e);
+        }
+    }
+}
+
+impl ExperimentInput<'_> {
+    /// The jobs that run at once: [`ExperimentInput::jobs_at_once`], at least 1, at most one
+    /// per thread of the current rayon pool and at most the run's jobs (the bottleneck net
+    /// if a system reads it, and the systems).
+    pub fn lanes(&self) -> usize {
+        let jobs =
+            self.systems.len() + usize::from(self.systems.iter().any(|s| s.uses_bottleneck()));
+        self.jobs_at_once
+            .min(rayon::current_num_threads())
+            .min(jobs)
+            .max(1)
+    }
+}
+
+/// Sets the lanes' `stop` when dropped in a panic, so that the other lanes end their job
+/// instead of running every job left before the panic reaches the caller.
+struct StopOnPanic<'a>(&'a AtomicBool);
+
+impl Drop for StopOnPanic<'_> {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            self.0.store(true, Ordering::Relaxed);
+        }
+    }
+}
+
+/// Runs the bottleneck net's job and every system's, [`ExperimentInput::jobs_at_once`] at
+/// a time on rayon's pool (one after the other when it has one thread), and returns the
+/// bottleneck net with the systems' runs in the order asked. Steps are numbered from
+/// `first_step`, of `of`.
+fn run_jobs(
+    ctx: &Prepared<'_>,
+    hooks: &mut dyn Hooks,
+    first_step: usize,
+    of: usize,
+) -> Result<(Option<Arc<TrainedBottleneck>>, Vec<SystemRun>)> {
+    let systems = ctx.input.systems;
+    let lanes = ctx.input.lanes();
+    let mut pending: Vec<Job> = systems
+        .iter()
+        .any(|s| s.uses_bottleneck())
+        .then_some(Job::Bottleneck)
+        .into_iter()
+        .chain((0..systems.len()).map(Job::System))
+        .collect();
+    if lanes > 1 {
+        // The longest jobs first, so that the run does not end on one long job alone: the
+        // bottleneck net, then the recurrent systems (their networks take the longest), the
+        // bottleneck's readers before the others. Those wait for the net, so while it trains
+        // the other lane takes the first system that does not read it. The order changes no
+        // result.
+        pending.sort_by_key(|j| match *j {
+            Job::Bottleneck => (0, 0, 0),
+            Job::System(i) => (
+                1,
+                usize::from(!systems[i].is_recurrent()),
+                usize::from(!systems[i].uses_bottleneck()),
+            ),
+        });
+    }
+    let board = Mutex::new(Board {
+        pending,
+        bottleneck: None,
+        systems: (0..systems.len()).map(|_| None).collect(),
+    });
+    let shared = SharedHooks {
+        inner: Mutex::new(hooks),
+        stop: AtomicBool::new(false),
+    };
+    let errors = Mutex::new(Vec::new());
+    let run_lane = || {
+        let _stop = StopOnPanic(&shared.stop);
+        if let Err(e) = lane(ctx, &board, &shared, first_step, of) {
+            lock(&errors).push(e);
+        }
+    };
+    rayon::scope(|s| {
+        for _ in 1..lanes {
+            s.spawn(|_| run_lane());
+        }
+        run_lane();
+    });
+    let mut errors = errors.into_inner().unwrap_or_else(PoisonError::into_inner);
+    if !errors.is_empty() {
+        // The failure itself, rather than the cancellation it caused in the other lanes.
+        let k = errors
+            .iter()
+            .position(|e| !matches!(e, SystemError::Cancelled { .. }))
+            .unwrap_or(0);
+        return Err(errors.swap_remove(k));
+    }
+    let board = board.into_inner().unwrap_or_else(PoisonError::into_inner);
+    let runs = board
+        .systems
+        .into_iter()
+        .zip(systems)
+        .map(|(r, s)| r.ok_or_else(|| SystemError::Input(format!("system {s} was never trained"))))
+        .collect::<Result<Vec<_>>>()?;
+    Ok((board.bottleneck, runs))
+}
+
+/// Trains the bottleneck net on every speaker's training data (or takes it from the step
+/// store): the net, its summary, its step key's hash (part of the keys of the systems that
+/// read it) and its tally.
+fn fit_bottleneck(
+    ctx: &Prepared<'_>,
+    hooks: &mut dyn Hooks,
+    steps: &mut Steps,
+) -> Result<TrainedBottleneck> {
+    let (input, cfg, speech_columns) = (&ctx.input, ctx.input.config, &ctx.speech_columns);
+    let pick = |spk: Option<&str>, split: Split| ctx.pick(spk, split);
+    let mut tally = Tally::default();
+    let mut kh = KeyHasher::new("bottleneck");
+    kh.json(&(
+        cfg.hidden,
+        cfg.context,
+        BottleneckNetKey::of(&cfg.bottleneck),
+        cfg.train,
+        cfg.ema,
+        &speech_columns,
+    ));
+    kh.json(&input.diagnose);
+    for r in pick(None, Split::Train)
+        .iter()
+        .chain(&pick(None, Split::Valid))
+    {
+        kh.text(&r.hash);
+    }
+    let key = kh.finish("bottleneck");
+    let key_hash = key.hash.clone();
+    let (stored, t0) = steps.begin(hooks, &key.name, Some(&key));
+    let train_recs = pick(None, Split::Train);
+    let norm = Normaliser::fit(&train_recs.iter().map(|r| &r.speech).collect::<Vec<_>>())?;
+    let hnorm = Normaliser::fit(&train_recs.iter().map(|r| &r.r.head).collect::<Vec<_>>())?;
+    let prep = |r: &Rec<'_>| -> Result<(Array2<f32>, Array2<f32>)> {
+        let x = hms_stack::stack_context(&norm.apply(&r.speech)?, cfg.context, cfg.context)?;
+        Ok(f32_pair(&x, &hnorm.apply(&r.r.head)?))
+    };
+    let tr = train_recs
+        .iter()
+        .map(|r| prep(r))
+        .collect::<Result<Vec<_>>>()?;
+    let va = pick(None, Split::Valid)
+        .iter()
+        .map(|r| prep(r))
+        .collect::<Result<Vec<_>>>()?;
+    let layout = cfg.bottleneck_net(speech_columns.len())?;
+    let (net, summary, _) = fit_net(
+        hooks,
+        &key,
+        stored,
+        &layout,
+        cfg,
+        &tr,
+        &va,
+        false,
+        input.diagnose,
+        None,
+        None,
+    )?;
+    tally.add("bottleneck", &summary);
+    hooks.event(Event::StepDone {
+        step: &key.name,
+        seconds: t0.elapsed().as_secs_f64(),
+    });
+    let b = Bottleneck {
+        net,
+        input_norm: norm,
+        output_norm: hnorm,
+        context: cfg.context,
+        tap: cfg.bottleneck.position,
+        stack: cfg.bottleneck.stack,
+        stack_step: cfg.bottleneck.stack_step,
+    };
+    b.check()?;
+    Ok(TrainedBottleneck {
+        net: b,
+        summary,
+        key_hash,
+        tally,
+    })
+}
+
+/// Trains and scores one system (its pooled net, if any, and one net per speaker, or takes
+/// them from the step store), with its untrained control when comparisons are asked for.
+/// `bn`: the trained bottleneck net, for a system that reads it.
+fn run_system(
+    ctx: &Prepared<'_>,
+    system: System,
+    bn: Option<&TrainedBottleneck>,
+    hooks: &mut dyn Hooks,
+    steps: &mut Steps,
+) -> Result<SystemRun> {
+    let (input, cfg) = (&ctx.input, ctx.input.config);
+    let (speakers, speech_columns, inversion) =
+        (&ctx.speakers, &ctx.speech_columns, &ctx.inversion);
+    let pick = |spk: Option<&str>, split: Split| ctx.pick(spk, split);
+    let bn_hash = bn.map_or("", |b| b.key_hash.as_str());
+    let mut tally = Tally::default();
+    let mut motion = Vec::new();
+    let pipeline = InputPipeline::new(
+        system,
+        cfg.context,
+        if system.uses_bottleneck() {
+            bn.map(|b| b.net.clone())
+        } else {
+            None
+        },
+    )?;
+    let mut trained = Vec::new();
+    let mut untrained = Vec::new();
+    let mut models = BTreeMap::new();
+    let mut best_epochs = BTreeMap::new();
+    // With `common_epoch` a first pass trains every speaker's net as configured and keeps
+    // only its validation curve; the second trains them all for the epoch those curves
+    // choose together (`SystemConfig::at_common_epoch`). One pass otherwise.
+    //
+    // With `pooled_init` a collecting pass (pass 0) prepares every speaker's training and
+    // validation data, normalised as its speaker net sees them, without training; the
+    // pooled net is trained on them all, and the training passes start from it.
+    let first = usize::from(cfg.pooled_init);
+    let passes = first + if cfg.common_epoch { 2 } else { 1 };
+    let mut pass_cfg = cfg.clone();
+    let mut first_reports: Vec<TrainReport> = Vec::new();
+    let mut common_kept = None;
+    let (mut pooled_tr, mut pooled_va) = (Vec::new(), Vec::new());
+    // The pooled net and its step key's hash (part of every speaker net's key).
+    let mut pooled: Option<(Network<f32>, String)> = None;
+    let mut pooled_summary = None;
+    for pass in 0..passes {
+        if cfg.pooled_init && pass == first {
+            let layout = cfg.speaker_net(system, pipeline.width(speech_columns.len()))?;
+            let mut kh = KeyHasher::new("pooled");
+            // It watches its validation loss whatever the speaker nets watch.
+            let mut view = cfg.speaker_step_view(system);
+            view.select_on_local_cca = false;
+            view.select_on_angle_loss = false;
+            kh.json(&(system, view, input.diagnose));
+            if system.uses_bottleneck() {
+                kh.text(bn_hash);
+            }
+            if cfg.linear_base {
+                kh.linear_base();
+            }
+            for r in pick(None, Split::Train)
+                .iter()
+                .chain(&pick(None, Split::Valid))
+            {
+                kh.text(&r.hash);
+            }
+            let key = kh.finish(&format!("{system}/pooled"));
+            let (stored, t0) = steps.begin(hooks, &key.name, Some(&key));
+            // Over linear maps it starts as the speaker nets do: at the maps themselves.
+            let start = if cfg.linear_base {
+                Some(initial_net(&layout, cfg, true)?)
+            } else {
+                None
+            };
+            let (net, summary, _) = fit_net(
+                hooks,
+                &key,
+                stored,
+                &layout,
+                cfg,
+                &std::mem::take(&mut pooled_tr),
+                &std::mem::take(&mut pooled_va),
+                false,
+                input.diagnose,
+                None,
+                start.as_ref(),
+            )?;
+            tally.add(&key.name, &summary);
+            hooks.event(Event::StepDone {
+                step: &key.name,
+                seconds: t0.elapsed().as_secs_f64(),
+            });
+            pooled = Some((net, key.hash.clone()));
+            pooled_summary = Some(summary);
+        }
+        if pass == first + 1 {
+            let reports: Vec<&TrainReport> = first_reports.iter().collect();
+            let (e, loss) = pooled_epoch(&reports, 1).ok_or_else(|| {
+                SystemError::Input(format!(
+                    "{system}: no epoch of the first pass has a finite validation loss averaged over the speakers"
+                ))
+            })?;
+            common_kept = Some((e, loss));
+            pass_cfg = cfg.at_common_epoch(system, e);
+        }
+        let cfg = &pass_cfg;
+        for spk in speakers {
+            let mut kh = KeyHasher::new("speaker");
+            kh.json(&(system, cfg.speaker_step_view(system), input.diagnose));
+            // Only a system that reads the bottleneck depends on it: a `dnn` net trained in
+            // an `all` run is reused by a `dnn` run.
+            if system.uses_bottleneck() {
+                kh.text(bn_hash);
+            }
+            if let Some((_, h)) = &pooled {
+                kh.text(h);
+            }
+            let collecting = pass < first;
+            let (tri, vai, tei) = (
+                pick(Some(spk), Split::Train),
+                pick(Some(spk), Split::Valid),
+                pick(Some(spk), Split::Test),
+            );
+            for r in tri.iter().chain(&vai) {
+                kh.text(&r.hash);
+            }
+            // The map under the network is fitted by code whose settings the configuration
+            // does not hold: they go into the key with it.
+            if cfg.linear_base {
+                kh.linear_base();
+            }
+            // The score that chooses the epoch and the inference is computed by this code.
+            if cfg.select_on_local_cca {
+                kh.text("select-on-local-cca: epoch and inference by the post-processed score");
+            }
+            if cfg.select_on_angle_loss {
+                kh.text("select-on-angle-loss: epoch and inference by the angle columns' loss");
+            }
+            let key = kh.finish(&format!("{system}/{spk}"));
+            let (stored, t0) = if collecting {
+                (None, Instant::now())
+            } else {
+                steps.begin(hooks, &key.name, Some(&key))
+            };
+            let inputs = |rs: &[&Rec<'_>]| -> Result<Vec<Track>> {
+                rs.iter().map(|r| pipeline.inputs(&r.speech)).collect()
+            };
+            let (xtr, xva) = (inputs(&tri)?, inputs(&vai)?);
+            let xnorm = Normaliser::fit(&xtr.iter().collect::<Vec<_>>())?;
+            // The speaker nets' targets: the 9 head-motion columns, or with `angle_targets`
+            // pitch, yaw and roll alone.
+            let target = |r: &Rec<'_>| -> Result<Track> {
+                Ok(if cfg.angle_targets {
+                    r.r.head.select_indices(&[0, 1, 2])?
+                } else {
+                    r.r.head.clone()
+                })
+            };
+            let (ttr, tva) = (
+                tri.iter().map(|r| target(r)).collect::<Result<Vec<_>>>()?,
+                vai.iter().map(|r| target(r)).collect::<Result<Vec<_>>>()?,
+            );
+            let ynorm = Normaliser::fit(&ttr.iter().collect::<Vec<_>>())?;
+            // The linear map under the network, if any: fitted on this speaker's training
+            // recordings to the network's z-normalised targets; the network learns the rest.
+            let linear = if cfg.linear_base {
+                let heads = ttr
+                    .iter()
+                    .map(|h| Ok(ynorm.apply(h)?.into_data()))
+                    .collect::<Result<Vec<_>>>()?;
+                let pairs: Vec<(&Track, ndarray::ArrayView2<'_, f64>)> = tri
+                    .iter()
+                    .zip(&heads)
+                    .map(|(r, y)| (&r.speech, y.view()))
+                    .collect();
+                Some(LinearMap::fit_targets(
+                    &pairs,
+                    LINEAR_BASE_REACH,
+                    LINEAR_BASE_STEP,
+                )?)
+            } else {
+                None
+            };
+            let prep = |x: &[Track],
+                        rs: &[&Rec<'_>],
+                        ts: &[Track]|
+             -> Result<Vec<(Array2<f32>, Array2<f32>)>> {
+                x.iter()
+                    .zip(rs)
+                    .zip(ts)
+                    .map(|((x, r), t)| {
+                        let mut y = ynorm.apply(t)?.into_data();
+                        if let Some(l) = &linear {
+                            y -= &l.predict(&r.speech)?;
+                        }
+                        Ok((to_f32(xnorm.apply(x)?.data()), to_f32(&y)))
+                    })
+                    .collect()
+            };
+            let (tr, va) = (prep(&xtr, &tri, &ttr)?, prep(&xva, &vai, &tva)?);
+            if collecting {
+                pooled_tr.extend(tr);
+                pooled_va.extend(va);
+                continue;
+            }
+            let layout = cfg.speaker_net(system, pipeline.width(speech_columns.len()))?;
+            let rescaler = train_rescaler(&tri)?;
+            // Early stopping on the validation recordings' local CCA after post-processing,
+            // computed as the report computes it (map added back, de-normalised, rescaled and
+            // smoothed), when the configuration asks for it.
+            let valid_linear = match &linear {
+                Some(l) => vai
+                    .iter()
+                    .map(|r| l.predict(&r.speech))
+                    .collect::<Result<Vec<_>>>()?,
+                None => Vec::new(),
+            };
+            let valid_orig: Vec<Array2<f64>> = vai.iter().map(|r| angles(&r.r.head)).collect();
+            let local_cca = |preds: &[Array2<f64>]| -> Result<f64> {
+                if preds.len() != valid_orig.len() {
+                    return Err(SystemError::Input(format!(
+                        "{} predictions for {} validation recordings",
+                        preds.len(),
+                        valid_orig.len()
+                    )));
+                }
+                let mut sum = 0.0;
+                for (k, (p, orig)) in preds.iter().zip(&valid_orig).enumerate() {
+                    let y = match valid_linear.get(k) {
+                        Some(l) => p + l,
+                        None => p.clone(),
+                    };
+                    let raw = ynorm.invert_matrix(y.view())?.slice(s![.., ..3]).to_owned();
+                    let post = post_process(&raw, &rescaler, &cfg.post, 1.0)?;
+                    sum += cca_scores(orig.view(), post.view(), &cfg.local_cca)?.local;
+                }
+                Ok(sum / preds.len().max(1) as f64)
+            };
+            // Early stopping on the angle columns' validation loss, when asked for: minus the
+            // per-frame squared error summed over pitch, yaw and roll, averaged over the
+            // validation frames (the paper's loss convention, on three of its columns).
+            let angle_loss = |preds: &[Array2<f64>]| -> Result<f64> { angle_score(preds, &va) };
+            let scorer: Option<Scorer<'_>> = if cfg.select_on_local_cca {
+                Some(&local_cca)
+            } else if cfg.select_on_angle_loss {
+                Some(&angle_loss)
+            } else {
+                None
+            };
+            let (net, summary, choice) = fit_net(
+                hooks,
+                &key,
+                stored,
+                &layout,
+                cfg,
+                &tr,
+                &va,
+                true,
+                input.diagnose,
+                scorer,
+                pooled.as_ref().map(|p| &p.0),
+            )?;
+            tally.add(&key.name, &summary);
+            // The first pass of a common-epoch run: only the validation curve is kept.
+            if pass + 1 < passes {
+                first_reports.push(summary.report);
+                hooks.event(Event::StepDone {
+                    step: &key.name,
+                    seconds: t0.elapsed().as_secs_f64(),
+                });
+                continue;
+            }
+            // The test inputs only once the first pass is past.
+            let xte = inputs(&tei)?;
+            best_epochs.insert(spk.clone(), summary.report.best_epoch);
+            let model = SpeakerModel {
+                net,
+                input_norm: xnorm.clone(),
+                output_norm: ynorm.clone(),
+                inference: choice.as_ref().map_or(Inference::Whole, |c| c.chosen),
+                rescaler: rescaler.clone(),
+                linear,
+            };
+            model.check()?;
+            // Test recordings keep their synthesised motion; validation ones only their scores.
+            let score_all = |xs: &[Track], rs: &[&Rec<'_>], keep: &mut Vec<_>| {
+                xs.iter()
+                    .zip(rs)
+                    .map(|(x, r)| {
+                        score(
+                            r,
+                            model.predict(x, &r.speech)?,
+                            &rescaler,
+                            cfg,
+                            system.name(),
+                            keep,
+                        )
+                    })
+                    .collect::<Result<Vec<_>>>()
+            };
+            let test = score_all(&xte, &tei, &mut motion)?;
+            let valid = score_all(&xva, &vai, &mut Vec::new())?;
+            let diagnostics = if input.diagnose {
+                let train_heads: Vec<Array2<f64>> = ttr
+                    .iter()
+                    .map(|h| Ok(ynorm.apply(h)?.into_data()))
+                    .collect::<Result<_>>()?;
+                let valid_heads: Vec<Array2<f64>> = tva
+                    .iter()
+                    .map(|h| Ok(ynorm.apply(h)?.into_data()))
+                    .collect::<Result<_>>()?;
+                Some(diagnose(
+                    &model,
+                    cfg,
+                    (&tr, &va),
+                    (&tri, &vai),
+                    (&train_heads, &valid_heads),
+                )?)
+            } else {
+                None
+            };
+            trained.push(SpeakerResult {
+                speaker: spk.clone(),
+                valid_mean: Some(mean_scores(&valid)?),
+                mean: mean_scores(&test)?,
+                net: Some(summary),
+                inference: choice,
+                diagnostics,
+                test,
+            });
+            if input.comparisons {
+                let control = SpeakerModel {
+                    net: initial_net(&layout, cfg, true)?,
+                    inference: Inference::Whole,
+                    ..model.clone()
+                };
+                let name = format!("{system} (untrained)");
+                let mut test = Vec::new();
+                for (x, r) in xte.iter().zip(&tei) {
+                    test.push(score(
+                        r,
+                        control.predict(x, &r.speech)?,
+                        &rescaler,
+                        cfg,
+                        &name,
+                        &mut motion,
+                    )?);
+                }
+                untrained.push(SpeakerResult {
+                    speaker: spk.clone(),
+                    net: None,
+                    inference: None,
+                    diagnostics: None,
+                    mean: mean_scores(&test)?,
+                    valid_mean: None,
+                    test,
+                });
+            }
+            models.insert(spk.clone(), model);
+            hooks.event(Event::StepDone {
+                step: &key.name,
+                seconds: t0.elapsed().as_secs_f64(),
+            });
+        }
+    }
+    let mut e = entry(system.name().into(), EntryKind::System(system), trained)?;
+    e.common_epoch_kept = common_kept;
+    e.pooled = pooled_summary;
+    let control = if input.comparisons {
+        Some(entry(
+            format!("{system} (untrained)"),
+            EntryKind::Untrained(system),
+            untrained,
+        )?)
+    } else {
+        None
+    };
+    let bundle = SystemBundle::new(
+            cfg.clone(),
+            speech_columns.clone(),
+            inversion.clone(),
+            pipeline,
+            models,
+            Provenance {
+                hmsynth: env!("CARGO_PKG_VERSION").into(),
+                corpus: input.corpus_name.into(),
+                corpus_manifest_sha256: input.manifest_sha256.map(str::to_string),
+                best_epochs,
+                notes: common_kept
+                    .map(|(e, loss)| {
+                        (
+                            "common_epoch".to_string(),
+                            format!("every speaker's network trained for and kept at epoch {e} (first-pass validation loss averaged over the speakers {loss:.4})"),
+                        )
+                    })
+                    .into_iter()
+                    .collect(),
+            },
+        )?;
+    Ok(SystemRun {
+        entry: e,
+        control,
+        bundle,
+        motion,
+        tally,
+    })
 }
 
 /// Trains and scores `input.systems` on `input.corpus` (see the module docs).
@@ -1024,12 +1798,7 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
         index: 0,
         of: usize::from(uses_inv)
             + usize::from(uses_bn)
-            + input.systems.len() * speakers.len() * if cfg.common_epoch { 2 } else { 1 }
-            + if cfg.pooled_init {
-                input.systems.len()
-            } else {
-                0
-            }
+            + input.systems.len() * per_system_steps(cfg, speakers.len())
             + if input.comparisons { speakers.len() } else { 0 },
     };
     let mut tally = Tally::default();
@@ -1084,477 +1853,40 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
             speech_columns.len()
         )));
     }
-    let pick = |spk: Option<&str>, split: Split| -> Vec<&Rec<'_>> {
-        recs.iter()
-            .filter(|r| r.r.split == split && spk.is_none_or(|s| r.r.speaker == s))
-            .collect()
+    let ctx = Prepared {
+        input: *input,
+        speakers,
+        recs,
+        speech_columns,
+        inversion,
     };
-
-    // The bottleneck net, on every speaker's training data.
-    let mut bn_key_hash = String::new();
-    let (bottleneck, bn_summary) = if uses_bn {
-        let mut kh = KeyHasher::new("bottleneck");
-        kh.json(&(
-            cfg.hidden,
-            cfg.context,
-            BottleneckNetKey::of(&cfg.bottleneck),
-            cfg.train,
-            cfg.ema,
-            &speech_columns,
-        ));
-        kh.json(&input.diagnose);
-        for r in pick(None, Split::Train)
-            .iter()
-            .chain(&pick(None, Split::Valid))
-        {
-            kh.text(&r.hash);
-        }
-        let key = kh.finish("bottleneck");
-        bn_key_hash = key.hash.clone();
-        let (stored, t0) = steps.begin(hooks, &key.name, Some(&key));
-        let train_recs = pick(None, Split::Train);
-        let norm = Normaliser::fit(&train_recs.iter().map(|r| &r.speech).collect::<Vec<_>>())?;
-        let hnorm = Normaliser::fit(&train_recs.iter().map(|r| &r.r.head).collect::<Vec<_>>())?;
-        let prep = |r: &Rec<'_>| -> Result<(Array2<f32>, Array2<f32>)> {
-            let x = hms_stack::stack_context(&norm.apply(&r.speech)?, cfg.context, cfg.context)?;
-            Ok(f32_pair(&x, &hnorm.apply(&r.r.head)?))
-        };
-        let tr = train_recs
-            .iter()
-            .map(|r| prep(r))
-            .collect::<Result<Vec<_>>>()?;
-        let va = pick(None, Split::Valid)
-            .iter()
-            .map(|r| prep(r))
-            .collect::<Result<Vec<_>>>()?;
-        let layout = cfg.bottleneck_net(speech_columns.len())?;
-        let (net, summary, _) = fit_net(
-            hooks,
-            &key,
-            stored,
-            &layout,
-            cfg,
-            &tr,
-            &va,
-            false,
-            input.diagnose,
-            None,
-            None,
-        )?;
-        tally.add("bottleneck", &summary);
-        hooks.event(Event::StepDone {
-            step: &key.name,
-            seconds: t0.elapsed().as_secs_f64(),
-        });
-        let b = Bottleneck {
-            net,
-            input_norm: norm,
-            output_norm: hnorm,
-            context: cfg.context,
-            tap: cfg.bottleneck.position,
-            stack: cfg.bottleneck.stack,
-            stack_step: cfg.bottleneck.stack_step,
-        };
-        b.check()?;
-        (Some(b), Some(summary))
-    } else {
-        (None, None)
-    };
-
+    let pick = |spk: Option<&str>, split: Split| ctx.pick(spk, split);
+    let speakers = &ctx.speakers;
+    let (bottleneck, runs) = run_jobs(&ctx, hooks, usize::from(uses_inv), steps.of)?;
+    steps.index = usize::from(uses_inv)
+        + usize::from(uses_bn)
+        + input.systems.len() * per_system_steps(cfg, speakers.len());
+    let bn_summary = bottleneck.map(|b| {
+        tally.merge(&b.tally);
+        b.summary.clone()
+    });
     let mut motion = Vec::new();
     let mut systems = Vec::new();
     let mut controls = Vec::new();
     let mut bundles = Vec::new();
-    for &system in input.systems {
-        let pipeline = InputPipeline::new(
-            system,
-            cfg.context,
-            if system.uses_bottleneck() {
-                bottleneck.clone()
-            } else {
-                None
-            },
-        )?;
-        let mut trained = Vec::new();
-        let mut untrained = Vec::new();
-        let mut models = BTreeMap::new();
-        let mut best_epochs = BTreeMap::new();
-        // With `common_epoch` a first pass trains every speaker's net as configured and keeps
-        // only its validation curve; the second trains them all for the epoch those curves
-        // choose together (`SystemConfig::at_common_epoch`). One pass otherwise.
-        //
-        // With `pooled_init` a collecting pass (pass 0) prepares every speaker's training and
-        // validation data, normalised as its speaker net sees them, without training; the
-        // pooled net is trained on them all, and the training passes start from it.
-        let first = usize::from(cfg.pooled_init);
-        let passes = first + if cfg.common_epoch { 2 } else { 1 };
-        let mut pass_cfg = cfg.clone();
-        let mut first_reports: Vec<TrainReport> = Vec::new();
-        let mut common_kept = None;
-        let (mut pooled_tr, mut pooled_va) = (Vec::new(), Vec::new());
-        // The pooled net and its step key's hash (part of every speaker net's key).
-        let mut pooled: Option<(Network<f32>, String)> = None;
-        let mut pooled_summary = None;
-        for pass in 0..passes {
-            if cfg.pooled_init && pass == first {
-                let layout = cfg.speaker_net(system, pipeline.width(speech_columns.len()))?;
-                let mut kh = KeyHasher::new("pooled");
-                // It watches its validation loss whatever the speaker nets watch.
-                let mut view = cfg.speaker_step_view(system);
-                view.select_on_local_cca = false;
-                view.select_on_angle_loss = false;
-                kh.json(&(system, view, input.diagnose));
-                if system.uses_bottleneck() {
-                    kh.text(&bn_key_hash);
-                }
-                if cfg.linear_base {
-                    kh.linear_base();
-                }
-                for r in pick(None, Split::Train)
-                    .iter()
-                    .chain(&pick(None, Split::Valid))
-                {
-                    kh.text(&r.hash);
-                }
-                let key = kh.finish(&format!("{system}/pooled"));
-                let (stored, t0) = steps.begin(hooks, &key.name, Some(&key));
-                // Over linear maps it starts as the speaker nets do: at the maps themselves.
-                let start = if cfg.linear_base {
-                    Some(initial_net(&layout, cfg, true)?)
-                } else {
-                    None
-                };
-                let (net, summary, _) = fit_net(
-                    hooks,
-                    &key,
-                    stored,
-                    &layout,
-                    cfg,
-                    &std::mem::take(&mut pooled_tr),
-                    &std::mem::take(&mut pooled_va),
-                    false,
-                    input.diagnose,
-                    None,
-                    start.as_ref(),
-                )?;
-                tally.add(&key.name, &summary);
-                hooks.event(Event::StepDone {
-                    step: &key.name,
-                    seconds: t0.elapsed().as_secs_f64(),
-                });
-                pooled = Some((net, key.hash.clone()));
-                pooled_summary = Some(summary);
-            }
-            if pass == first + 1 {
-                let reports: Vec<&TrainReport> = first_reports.iter().collect();
-                let (e, loss) = pooled_epoch(&reports, 1).ok_or_else(|| {
-                SystemError::Input(format!(
-                    "{system}: no epoch of the first pass has a finite validation loss averaged over the speakers"
-                ))
-            })?;
-                common_kept = Some((e, loss));
-                pass_cfg = cfg.at_common_epoch(system, e);
-            }
-            let cfg = &pass_cfg;
-            for spk in &speakers {
-                let mut kh = KeyHasher::new("speaker");
-                kh.json(&(system, cfg.speaker_step_view(system), input.diagnose));
-                // Only a system that reads the bottleneck depends on it: a `dnn` net trained in
-                // an `all` run is reused by a `dnn` run.
-                if system.uses_bottleneck() {
-                    kh.text(&bn_key_hash);
-                }
-                if let Some((_, h)) = &pooled {
-                    kh.text(h);
-                }
-                let collecting = pass < first;
-                let (tri, vai, tei) = (
-                    pick(Some(spk), Split::Train),
-                    pick(Some(spk), Split::Valid),
-                    pick(Some(spk), Split::Test),
-                );
-                for r in tri.iter().chain(&vai) {
-                    kh.text(&r.hash);
-                }
-                // The map under the network is fitted by code whose settings the configuration
-                // does not hold: they go into the key with it.
-                if cfg.linear_base {
-                    kh.linear_base();
-                }
-                // The score that chooses the epoch and the inference is computed by this code.
-                if cfg.select_on_local_cca {
-                    kh.text("select-on-local-cca: epoch and inference by the post-processed score");
-                }
-                if cfg.select_on_angle_loss {
-                    kh.text("select-on-angle-loss: epoch and inference by the angle columns' loss");
-                }
-                let key = kh.finish(&format!("{system}/{spk}"));
-                let (stored, t0) = if collecting {
-                    (None, Instant::now())
-                } else {
-                    steps.begin(hooks, &key.name, Some(&key))
-                };
-                let inputs = |rs: &[&Rec<'_>]| -> Result<Vec<Track>> {
-                    rs.iter().map(|r| pipeline.inputs(&r.speech)).collect()
-                };
-                let (xtr, xva) = (inputs(&tri)?, inputs(&vai)?);
-                let xnorm = Normaliser::fit(&xtr.iter().collect::<Vec<_>>())?;
-                // The speaker nets' targets: the 9 head-motion columns, or with `angle_targets`
-                // pitch, yaw and roll alone.
-                let target = |r: &Rec<'_>| -> Result<Track> {
-                    Ok(if cfg.angle_targets {
-                        r.r.head.select_indices(&[0, 1, 2])?
-                    } else {
-                        r.r.head.clone()
-                    })
-                };
-                let (ttr, tva) = (
-                    tri.iter().map(|r| target(r)).collect::<Result<Vec<_>>>()?,
-                    vai.iter().map(|r| target(r)).collect::<Result<Vec<_>>>()?,
-                );
-                let ynorm = Normaliser::fit(&ttr.iter().collect::<Vec<_>>())?;
-                // The linear map under the network, if any: fitted on this speaker's training
-                // recordings to the network's z-normalised targets; the network learns the rest.
-                let linear = if cfg.linear_base {
-                    let heads = ttr
-                        .iter()
-                        .map(|h| Ok(ynorm.apply(h)?.into_data()))
-                        .collect::<Result<Vec<_>>>()?;
-                    let pairs: Vec<(&Track, ndarray::ArrayView2<'_, f64>)> = tri
-                        .iter()
-                        .zip(&heads)
-                        .map(|(r, y)| (&r.speech, y.view()))
-                        .collect();
-                    Some(LinearMap::fit_targets(
-                        &pairs,
-                        LINEAR_BASE_REACH,
-                        LINEAR_BASE_STEP,
-                    )?)
-                } else {
-                    None
-                };
-                let prep = |x: &[Track],
-                            rs: &[&Rec<'_>],
-                            ts: &[Track]|
-                 -> Result<Vec<(Array2<f32>, Array2<f32>)>> {
-                    x.iter()
-                        .zip(rs)
-                        .zip(ts)
-                        .map(|((x, r), t)| {
-                            let mut y = ynorm.apply(t)?.into_data();
-                            if let Some(l) = &linear {
-                                y -= &l.predict(&r.speech)?;
-                            }
-                            Ok((to_f32(xnorm.apply(x)?.data()), to_f32(&y)))
-                        })
-                        .collect()
-                };
-                let (tr, va) = (prep(&xtr, &tri, &ttr)?, prep(&xva, &vai, &tva)?);
-                if collecting {
-                    pooled_tr.extend(tr);
-                    pooled_va.extend(va);
-                    continue;
-                }
-                let layout = cfg.speaker_net(system, pipeline.width(speech_columns.len()))?;
-                let rescaler = train_rescaler(&tri)?;
-                // Early stopping on the validation recordings' local CCA after post-processing,
-                // computed as the report computes it (map added back, de-normalised, rescaled and
-                // smoothed), when the configuration asks for it.
-                let valid_linear = match &linear {
-                    Some(l) => vai
-                        .iter()
-                        .map(|r| l.predict(&r.speech))
-                        .collect::<Result<Vec<_>>>()?,
-                    None => Vec::new(),
-                };
-                let valid_orig: Vec<Array2<f64>> = vai.iter().map(|r| angles(&r.r.head)).collect();
-                let local_cca = |preds: &[Array2<f64>]| -> Result<f64> {
-                    if preds.len() != valid_orig.len() {
-                        return Err(SystemError::Input(format!(
-                            "{} predictions for {} validation recordings",
-                            preds.len(),
-                            valid_orig.len()
-                        )));
-                    }
-                    let mut sum = 0.0;
-                    for (k, (p, orig)) in preds.iter().zip(&valid_orig).enumerate() {
-                        let y = match valid_linear.get(k) {
-                            Some(l) => p + l,
-                            None => p.clone(),
-                        };
-                        let raw = ynorm.invert_matrix(y.view())?.slice(s![.., ..3]).to_owned();
-                        let post = post_process(&raw, &rescaler, &cfg.post, 1.0)?;
-                        sum += cca_scores(orig.view(), post.view(), &cfg.local_cca)?.local;
-                    }
-                    Ok(sum / preds.len().max(1) as f64)
-                };
-                // Early stopping on the angle columns' validation loss, when asked for: minus the
-                // per-frame squared error summed over pitch, yaw and roll, averaged over the
-                // validation frames (the paper's loss convention, on three of its columns).
-                let angle_loss = |preds: &[Array2<f64>]| -> Result<f64> { angle_score(preds, &va) };
-                let scorer: Option<Scorer<'_>> = if cfg.select_on_local_cca {
-                    Some(&local_cca)
-                } else if cfg.select_on_angle_loss {
-                    Some(&angle_loss)
-                } else {
-                    None
-                };
-                let (net, summary, choice) = fit_net(
-                    hooks,
-                    &key,
-                    stored,
-                    &layout,
-                    cfg,
-                    &tr,
-                    &va,
-                    true,
-                    input.diagnose,
-                    scorer,
-                    pooled.as_ref().map(|p| &p.0),
-                )?;
-                tally.add(&key.name, &summary);
-                // The first pass of a common-epoch run: only the validation curve is kept.
-                if pass + 1 < passes {
-                    first_reports.push(summary.report);
-                    hooks.event(Event::StepDone {
-                        step: &key.name,
-                        seconds: t0.elapsed().as_secs_f64(),
-                    });
-                    continue;
-                }
-                // The test inputs only once the first pass is past.
-                let xte = inputs(&tei)?;
-                best_epochs.insert(spk.clone(), summary.report.best_epoch);
-                let model = SpeakerModel {
-                    net,
-                    input_norm: xnorm.clone(),
-                    output_norm: ynorm.clone(),
-                    inference: choice.as_ref().map_or(Inference::Whole, |c| c.chosen),
-                    rescaler: rescaler.clone(),
-                    linear,
-                };
-                model.check()?;
-                // Test recordings keep their synthesised motion; validation ones only their scores.
-                let score_all = |xs: &[Track], rs: &[&Rec<'_>], keep: &mut Vec<_>| {
-                    xs.iter()
-                        .zip(rs)
-                        .map(|(x, r)| {
-                            score(
-                                r,
-                                model.predict(x, &r.speech)?,
-                                &rescaler,
-                                cfg,
-                                system.name(),
-                                keep,
-                            )
-                        })
-                        .collect::<Result<Vec<_>>>()
-                };
-                let test = score_all(&xte, &tei, &mut motion)?;
-                let valid = score_all(&xva, &vai, &mut Vec::new())?;
-                let diagnostics = if input.diagnose {
-                    let train_heads: Vec<Array2<f64>> = ttr
-                        .iter()
-                        .map(|h| Ok(ynorm.apply(h)?.into_data()))
-                        .collect::<Result<_>>()?;
-                    let valid_heads: Vec<Array2<f64>> = tva
-                        .iter()
-                        .map(|h| Ok(ynorm.apply(h)?.into_data()))
-                        .collect::<Result<_>>()?;
-                    Some(diagnose(
-                        &model,
-                        cfg,
-                        (&tr, &va),
-                        (&tri, &vai),
-                        (&train_heads, &valid_heads),
-                    )?)
-                } else {
-                    None
-                };
-                trained.push(SpeakerResult {
-                    speaker: spk.clone(),
-                    valid_mean: Some(mean_scores(&valid)?),
-                    mean: mean_scores(&test)?,
-                    net: Some(summary),
-                    inference: choice,
-                    diagnostics,
-                    test,
-                });
-                if input.comparisons {
-                    let control = SpeakerModel {
-                        net: initial_net(&layout, cfg, true)?,
-                        inference: Inference::Whole,
-                        ..model.clone()
-                    };
-                    let name = format!("{system} (untrained)");
-                    let mut test = Vec::new();
-                    for (x, r) in xte.iter().zip(&tei) {
-                        test.push(score(
-                            r,
-                            control.predict(x, &r.speech)?,
-                            &rescaler,
-                            cfg,
-                            &name,
-                            &mut motion,
-                        )?);
-                    }
-                    untrained.push(SpeakerResult {
-                        speaker: spk.clone(),
-                        net: None,
-                        inference: None,
-                        diagnostics: None,
-                        mean: mean_scores(&test)?,
-                        valid_mean: None,
-                        test,
-                    });
-                }
-                models.insert(spk.clone(), model);
-                hooks.event(Event::StepDone {
-                    step: &key.name,
-                    seconds: t0.elapsed().as_secs_f64(),
-                });
-            }
-        }
-        let mut e = entry(system.name().into(), EntryKind::System(system), trained)?;
-        e.common_epoch_kept = common_kept;
-        e.pooled = pooled_summary;
-        systems.push(e);
-        if input.comparisons {
-            controls.push(entry(
-                format!("{system} (untrained)"),
-                EntryKind::Untrained(system),
-                untrained,
-            )?);
-        }
-        bundles.push(SystemBundle::new(
-            cfg.clone(),
-            speech_columns.clone(),
-            inversion.clone(),
-            pipeline,
-            models,
-            Provenance {
-                hmsynth: env!("CARGO_PKG_VERSION").into(),
-                corpus: input.corpus_name.into(),
-                corpus_manifest_sha256: input.manifest_sha256.map(str::to_string),
-                best_epochs,
-                notes: common_kept
-                    .map(|(e, loss)| {
-                        (
-                            "common_epoch".to_string(),
-                            format!("every speaker's network trained for and kept at epoch {e} (first-pass validation loss averaged over the speakers {loss:.4})"),
-                        )
-                    })
-                    .into_iter()
-                    .collect(),
-            },
-        )?);
+    for run in runs {
+        tally.merge(&run.tally);
+        motion.extend(run.motion);
+        systems.push(run.entry);
+        controls.extend(run.control);
+        bundles.push(run.bundle);
     }
 
     // Linear baselines: frame-wise, and +-1 s of context every 100 ms.
     let mut baselines = Vec::new();
     if input.comparisons {
         let mut per: BTreeMap<usize, Vec<SpeakerResult>> = BTreeMap::new();
-        for spk in &speakers {
+        for spk in speakers {
             let name = format!("linear/{spk}");
             let (_, t0) = steps.begin(hooks, &name, None);
             let tri = pick(Some(spk), Split::Train);
@@ -1629,10 +1961,10 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
         corpus: CorpusSummary {
             name: input.corpus_name.into(),
             manifest_sha256: input.manifest_sha256.map(str::to_string),
-            speakers,
+            speakers: speakers.clone(),
             recordings,
             frames,
-            speech_columns: speech_columns.len(),
+            speech_columns: ctx.speech_columns.len(),
         },
         config: cfg.clone(),
         updates_per_epoch: tally.updates_per_epoch,
@@ -1646,6 +1978,7 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
             total_seconds: t_start.elapsed().as_secs_f64(),
             training_seconds: tally.seconds,
             training_flops: tally.flops,
+            jobs_at_once: input.lanes(),
             ..Timings::default()
         },
         environment: BTreeMap::new(),
@@ -1678,6 +2011,7 @@ pub fn train_system(
             config: cfg,
             comparisons: true,
             diagnose: false,
+            jobs_at_once: 1,
         },
         hooks,
     )?;

@@ -53,6 +53,7 @@ fn good_bundle(dir: &Path) -> PathBuf {
             config: &cfg,
             comparisons: false,
             diagnose: false,
+            jobs_at_once: 1,
         },
         &mut NoHooks,
     )

@@ -60,6 +60,7 @@ fn world() -> &'static World {
                 config: &cfg,
                 comparisons: true,
                 diagnose: true,
+                jobs_at_once: 2,
             },
             &mut NoHooks,
         )
@@ -307,6 +308,7 @@ fn run_on_world(
             config: cfg,
             comparisons: false,
             diagnose,
+            jobs_at_once: 2,
         },
         hooks,
     )
@@ -567,6 +569,7 @@ fn the_guard_passes_the_run_itself_and_rejects_shuffled_targets() {
             config: &cfg,
             comparisons: false,
             diagnose: false,
+            jobs_at_once: 1,
         },
         &mut NoHooks,
     )
@@ -657,6 +660,7 @@ fn a_corpus_that_cannot_run_the_experiment_is_named() {
                 config: cfg,
                 comparisons: false,
                 diagnose: false,
+                jobs_at_once: 1,
             },
             &mut NoHooks,
         )
@@ -927,6 +931,7 @@ fn networks_over_a_linear_map_train_on_its_residual_save_it_and_stream() {
             config: &cfg,
             comparisons: true,
             diagnose: true,
+            jobs_at_once: 1,
         },
         &mut NoHooks,
     )
@@ -1202,9 +1207,15 @@ impl hms_system::Hooks for MemoryStore {
             self.reused.push((step.to_string(), reused));
         }
         if let hms_system::Event::Retrains { step } = event {
-            // Only a step announced as reused can turn out to train after all.
-            let last = self.reused.last_mut().expect("announced first");
-            assert_eq!((last.0.as_str(), last.1), (step, true));
+            // Only a step announced as reused can turn out to train after all (with two
+            // jobs at once, another job's step may have been announced since).
+            let last = self
+                .reused
+                .iter_mut()
+                .rev()
+                .find(|(n, _)| n == step)
+                .expect("announced first");
+            assert!(last.1, "{step} was not announced as reused");
             last.1 = false;
             self.retrained.push(step.to_string());
         }
