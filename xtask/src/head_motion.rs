@@ -4,7 +4,11 @@
 //!
 //! All outputs of one run are written as one unit: each goes to a temporary name beside its
 //! destination (`.NAME.hms-tmp-PID.EXT`), and only once every part is complete are they renamed
-//! into place, earlier results moved aside first and restored if a rename fails. Temporaries are
+//! into place, earlier results moved aside first and restored if a rename fails. Before the
+//! first rename a journal listing every rename goes beside each destination
+//! (`.NAME.hms-commit-PID`): a run killed while renaming leaves some outputs new and some
+//! old, and the next run writing to those destinations finishes the renames from the journal
+//! (every part was complete), so it starts from the new results, complete. Temporaries are
 //! removed on every error path; those a killed run left behind are removed by the next run.
 
 use anyhow::{bail, Context, Result};
@@ -88,6 +92,50 @@ fn temp_name(dest: &Path, pid: u32) -> PathBuf {
     dir.join(name)
 }
 
+/// The journal of process `pid`'s commit beside `dest`: `.NAME.hms-commit-PID`.
+fn journal_name(dest: &Path, pid: u32) -> PathBuf {
+    let dir = dest.parent().unwrap_or(Path::new(""));
+    let name = dest
+        .file_name()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    dir.join(format!(".{name}.hms-commit-{pid}"))
+}
+
+/// Finishes the commit a killed process `pid` began, from its `journal`: every temporary
+/// still there is renamed into place (all were complete before the journal was written),
+/// then its moved-aside earlier results and its journals are removed. A journal that cannot
+/// be read was cut short while being written, before anything was moved: it is removed, and
+/// the usual sweep removes that run's temporaries.
+fn finish_commit(journal: &Path, pid: u32) {
+    let pairs = std::fs::read(journal)
+        .ok()
+        .and_then(|b| serde_json::from_slice::<Vec<(PathBuf, PathBuf)>>(&b).ok());
+    let Some(pairs) = pairs else {
+        let _ = std::fs::remove_file(journal);
+        return;
+    };
+    for (tmp, dest) in &pairs {
+        if tmp.exists() {
+            let _ = std::fs::rename(tmp, dest);
+        }
+    }
+    for (_, dest) in &pairs {
+        let _ = std::fs::remove_file(backup_name(dest, pid));
+    }
+    for (_, dest) in &pairs {
+        let _ = std::fs::remove_file(journal_name(dest, pid));
+    }
+    let _ = std::fs::remove_file(journal);
+}
+
+/// Writes the journal of a commit (its (temporary, destination) pairs) to `path`, synced.
+fn write_journal(path: &Path, text: &[u8]) -> std::io::Result<()> {
+    let mut f = std::fs::File::create(path)?;
+    std::io::Write::write_all(&mut f, text)?;
+    f.sync_all()
+}
+
 fn backup_name(dest: &Path, pid: u32) -> PathBuf {
     let dir = dest.parent().unwrap_or(Path::new(""));
     let name = dest
@@ -127,6 +175,18 @@ impl Outputs {
             return;
         };
         let (stem, name) = (stem.to_string_lossy(), name.to_string_lossy());
+        // First the commits killed runs began: finished from their journals.
+        let journal_marker = format!(".{name}.hms-commit-");
+        if let Ok(entries) = std::fs::read_dir(&dir) {
+            for e in entries.flatten() {
+                let f = e.file_name().to_string_lossy().into_owned();
+                if let Some(pid) = pid_after(&f, &journal_marker) {
+                    if pid != std::process::id() && !alive(pid) {
+                        finish_commit(&e.path(), pid);
+                    }
+                }
+            }
+        }
         let Ok(entries) = std::fs::read_dir(&dir) else {
             return;
         };
@@ -191,7 +251,13 @@ impl Outputs {
         let staged = std::mem::take(&mut self.staged);
         let mut moved: Vec<(PathBuf, PathBuf)> = Vec::new();
         let mut placed: Vec<PathBuf> = Vec::new();
+        let journals: Vec<PathBuf> = staged.iter().map(|(_, d)| journal_name(d, pid)).collect();
         let result = (|| -> std::io::Result<()> {
+            // Every part is complete: say so beside each destination before moving anything.
+            let text = serde_json::to_vec(&staged)?;
+            for j in &journals {
+                write_journal(j, &text)?;
+            }
             for (_, dest) in &staged {
                 if dest.exists() {
                     let b = backup_name(dest, pid);
@@ -210,9 +276,16 @@ impl Outputs {
                 for (b, _) in moved {
                     let _ = std::fs::remove_file(b);
                 }
+                for j in &journals {
+                    let _ = std::fs::remove_file(j);
+                }
                 Ok(())
             }
             Err(e) => {
+                // The journals first: from here on the earlier results are what stays.
+                for j in &journals {
+                    let _ = std::fs::remove_file(j);
+                }
                 for d in &placed {
                     let _ = std::fs::remove_file(d);
                 }

@@ -88,7 +88,12 @@ fn temporaries(dir: &Path) -> Vec<String> {
         .unwrap()
         .flatten()
         .map(|e| e.file_name().to_string_lossy().into_owned())
-        .filter(|f| f.contains(".hms-tmp-") || f.contains(".hms-old-") || f.contains(".tmp-"))
+        .filter(|f| {
+            f.contains(".hms-tmp-")
+                || f.contains(".hms-old-")
+                || f.contains(".tmp-")
+                || f.contains(".hms-commit-")
+        })
         .collect()
 }
 
@@ -271,9 +276,14 @@ fn killed_runs_leave_old_or_new_never_a_mix() {
         std::thread::sleep(std::time::Duration::from_secs_f64(uniform() * dur * 1.1));
         let _ = child.kill();
         let _ = child.wait();
+        // Right after the kill each output is its old content, its new one, or (killed
+        // between the renames of the commit) moved aside: never a part of a file.
         let got = read();
-        if got != old && got != new {
-            mixed += 1;
+        for (k, g) in got.iter().enumerate() {
+            assert!(
+                g.is_none() || *g == old[k] || *g == new[k],
+                "output {k} is neither old nor new"
+            );
         }
         killed_with_temps += usize::from(!temporaries(&d).is_empty());
         // The next run (here one that fails early, on a bad joint flag) sweeps the leftovers.
@@ -292,9 +302,95 @@ fn killed_runs_leave_old_or_new_never_a_mix() {
             left += 1;
             eprintln!("left: {:?}", temporaries(&d));
         }
+        // Once the next run has started, the outputs are all old or all new: a commit cut
+        // short between its renames was finished from its journal.
+        let swept = read();
+        if swept != old && swept != new {
+            mixed += 1;
+        }
     }
     eprintln!("head-motion: {runs} runs killed at random points, {mixed} mixed results, {killed_with_temps} left temporaries when killed, {left} still after the next run");
     assert_eq!(mixed, 0);
     assert_eq!(left, 0);
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+/// The process id of a process that has ended.
+fn dead_pid() -> u32 {
+    let mut c = Command::new("true").spawn().unwrap();
+    let pid = c.id();
+    c.wait().unwrap();
+    pid
+}
+
+#[test]
+fn a_commit_cut_short_between_its_renames_is_finished_by_the_next_run() {
+    let d = tmp("journal");
+    let c3d = d.join("m.c3d");
+    markers(&c3d, 500);
+    let (out, side, bvh) = (d.join("h.npy"), d.join("h.json"), d.join("h.bvh"));
+    let bvh_s = bvh.to_str().unwrap().to_string();
+    let read = || [&out, &side, &bvh].map(|p| std::fs::read(p).unwrap());
+    assert!(hm(&c3d, &out, &["--rate", "50", "--bvh", &bvh_s])
+        .status
+        .success());
+    let new = read();
+    assert!(hm(&c3d, &out, &["--rate", "100", "--bvh", &bvh_s])
+        .status
+        .success());
+    let old = read();
+    assert_ne!(old, new);
+    // The next run: one that fails early (on a bad joint flag), after sweeping.
+    let next = || {
+        xtask(&[
+            "head-motion",
+            "--input",
+            c3d.to_str().unwrap(),
+            "--joint",
+            "Head",
+            "--out",
+            out.to_str().unwrap(),
+            "--bvh",
+            &bvh_s,
+        ])
+    };
+    // What a run killed right after renaming its matrix into place leaves: the matrix new,
+    // the sidecar and the BVH moved aside, their new contents still under temporary names,
+    // and the journal of the renames beside every output.
+    let pid = dead_pid();
+    let temps = [
+        d.join(format!(".h.hms-tmp-{pid}.npy")),
+        d.join(format!(".h.hms-tmp-{pid}.json")),
+        d.join(format!(".h.hms-tmp-{pid}.bvh")),
+    ];
+    let dests = [&out, &side, &bvh];
+    std::fs::write(&out, &new[0]).unwrap();
+    for k in 1..3 {
+        std::fs::write(
+            d.join(format!(".h.{}.hms-old-{pid}", ["npy", "json", "bvh"][k])),
+            &old[k],
+        )
+        .unwrap();
+        std::fs::remove_file(dests[k]).unwrap();
+        std::fs::write(&temps[k], &new[k]).unwrap();
+    }
+    let pairs: Vec<(&PathBuf, &PathBuf)> = temps.iter().zip(dests).collect();
+    let journal = serde_json::to_vec(&pairs).unwrap();
+    for name in ["h.npy", "h.json", "h.bvh"] {
+        std::fs::write(d.join(format!(".{name}.hms-commit-{pid}")), &journal).unwrap();
+    }
+    assert_eq!(next().status.code(), Some(1));
+    assert!(read() == new, "the cut commit was not finished");
+    assert!(temporaries(&d).is_empty(), "{:?}", temporaries(&d));
+    // A journal cut short while being written (nothing moved yet): the earlier results
+    // stay, and the temporaries and the journal go.
+    let pid = dead_pid();
+    for (k, ext) in ["npy", "json", "bvh"].iter().enumerate() {
+        std::fs::write(d.join(format!(".h.hms-tmp-{pid}.{ext}")), &old[k]).unwrap();
+    }
+    std::fs::write(d.join(format!(".h.npy.hms-commit-{pid}")), b"[[\"/tm").unwrap();
+    assert_eq!(next().status.code(), Some(1));
+    assert!(read() == new, "the earlier results were not kept");
+    assert!(temporaries(&d).is_empty(), "{:?}", temporaries(&d));
     std::fs::remove_dir_all(&d).unwrap();
 }
