@@ -92,14 +92,19 @@ fn temp_name(dest: &Path, pid: u32) -> PathBuf {
     dir.join(name)
 }
 
-/// The journal of process `pid`'s commit beside `dest`: `.NAME.hms-commit-PID`.
-fn journal_name(dest: &Path, pid: u32) -> PathBuf {
+/// `.NAME.hms-TAG-PID` beside `dest`, for process `pid`.
+fn beside(dest: &Path, tag: &str, pid: u32) -> PathBuf {
     let dir = dest.parent().unwrap_or(Path::new(""));
     let name = dest
         .file_name()
         .map(|s| s.to_string_lossy().into_owned())
         .unwrap_or_default();
-    dir.join(format!(".{name}.hms-commit-{pid}"))
+    dir.join(format!(".{name}.hms-{tag}-{pid}"))
+}
+
+/// The journal of process `pid`'s commit beside `dest`: `.NAME.hms-commit-PID`.
+fn journal_name(dest: &Path, pid: u32) -> PathBuf {
+    beside(dest, "commit", pid)
 }
 
 /// Finishes the commit a killed process `pid` began, from its `journal`: every temporary
@@ -136,13 +141,9 @@ fn write_journal(path: &Path, text: &[u8]) -> std::io::Result<()> {
     f.sync_all()
 }
 
+/// Where process `pid` moves an earlier result at `dest` aside: `.NAME.hms-old-PID`.
 fn backup_name(dest: &Path, pid: u32) -> PathBuf {
-    let dir = dest.parent().unwrap_or(Path::new(""));
-    let name = dest
-        .file_name()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    dir.join(format!(".{name}.hms-old-{pid}"))
+    beside(dest, "old", pid)
 }
 
 /// Whether process `pid` is running (Linux `/proc`; elsewhere every process counts as alive,

@@ -287,17 +287,7 @@ fn killed_runs_leave_old_or_new_never_a_mix() {
         }
         killed_with_temps += usize::from(!temporaries(&d).is_empty());
         // The next run (here one that fails early, on a bad joint flag) sweeps the leftovers.
-        let _ = xtask(&[
-            "head-motion",
-            "--input",
-            c3d.to_str().unwrap(),
-            "--joint",
-            "Head",
-            "--out",
-            out.to_str().unwrap(),
-            "--bvh",
-            &bvh_s,
-        ]);
+        let _ = failing_next_run(&c3d, &out, &bvh);
         if !temporaries(&d).is_empty() {
             left += 1;
             eprintln!("left: {:?}", temporaries(&d));
@@ -313,6 +303,22 @@ fn killed_runs_leave_old_or_new_never_a_mix() {
     assert_eq!(mixed, 0);
     assert_eq!(left, 0);
     std::fs::remove_dir_all(&d).unwrap();
+}
+
+/// A head-motion run writing `out` and `bvh` that fails early (on a bad joint flag for a
+/// marker file), after sweeping what killed runs left beside them.
+fn failing_next_run(c3d: &Path, out: &Path, bvh: &Path) -> Output {
+    xtask(&[
+        "head-motion",
+        "--input",
+        c3d.to_str().unwrap(),
+        "--joint",
+        "Head",
+        "--out",
+        out.to_str().unwrap(),
+        "--bvh",
+        bvh.to_str().unwrap(),
+    ])
 }
 
 /// The process id of a process that has ended.
@@ -340,20 +346,7 @@ fn a_commit_cut_short_between_its_renames_is_finished_by_the_next_run() {
         .success());
     let old = read();
     assert_ne!(old, new);
-    // The next run: one that fails early (on a bad joint flag), after sweeping.
-    let next = || {
-        xtask(&[
-            "head-motion",
-            "--input",
-            c3d.to_str().unwrap(),
-            "--joint",
-            "Head",
-            "--out",
-            out.to_str().unwrap(),
-            "--bvh",
-            &bvh_s,
-        ])
-    };
+    let next = || failing_next_run(&c3d, &out, &bvh);
     // What a run killed right after renaming its matrix into place leaves: the matrix new,
     // the sidecar and the BVH moved aside, their new contents still under temporary names,
     // and the journal of the renames beside every output.
