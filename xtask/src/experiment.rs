@@ -173,7 +173,8 @@ pub(crate) struct Args {
     /// at most one per thread: 2 (default) lets a thread that waits at one network's split
     /// product work on another job's; 1 runs them one after the other. The results are the
     /// same bits either way. Above 1 the FMA units are not sampled before each network.
-    /// With --blas-threads other than 1 the jobs run one at a time.
+    /// With --blas-threads other than 1 the jobs run one at a time (BLAS threads each
+    /// product then, and two jobs would only oversubscribe the cores).
     #[arg(long, default_value_t = 2)]
     jobs_at_once: usize,
 }
@@ -526,15 +527,8 @@ pub(crate) fn run(args: &Args) -> Result<()> {
         config: &cfg,
         comparisons: !args.no_comparisons,
         diagnose: args.diagnose,
-        // With BLAS threading itself, the products are not split, and two jobs would only
-        // oversubscribe the cores.
-        jobs_at_once: if args.blas_threads == 1 {
-            args.jobs_at_once
-        } else {
-            1
-        },
+        jobs_at_once: args.jobs_at_once,
     };
-    hooks.sample_fma_per_step = input.lanes() <= 1;
     // The machine's sgemm ceiling, measured in this process before and after the run; the
     // FLOP-bound limit of the training is its FLOPs at the better of the two.
     let ceiling = || {
@@ -556,6 +550,7 @@ pub(crate) fn run(args: &Args) -> Result<()> {
     let step_before = steps_rate()?;
     let fma_before = fma()?;
     crate::configure_blas(args.blas_threads);
+    hooks.sample_fma_per_step = input.lanes() <= 1;
     let exp = match run_experiment(&input, &mut hooks) {
         Ok(e) => e,
         Err(SystemError::Cancelled { stage }) => {

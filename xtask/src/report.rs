@@ -380,7 +380,7 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
         ("the training took", t.training_seconds)
     };
     if let (Some(g), Some(l)) = (t.sgemm_gflops, t.flop_limit_seconds) {
-        let took = if t.jobs_at_once > 1 {
+        let ratios = if t.jobs_at_once > 1 {
             format!("the whole run took {:.2}x the limit", t.total_seconds / l)
         } else {
             format!(
@@ -391,7 +391,7 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
         };
         let _ = writeln!(
             s,
-            "- sgemm ceiling measured in the same process (2 threads): {g:.1} GFLOP/s; FLOP-bound limit of the training {l:.1} s; {took}"
+            "- sgemm ceiling measured in the same process (2 threads): {g:.1} GFLOP/s; FLOP-bound limit of the training {l:.1} s; {ratios}"
         );
     }
     if let (Some(g), Some(b), Some(l)) = (t.step_gflops, t.step_bound_seconds, t.flop_limit_seconds)

@@ -166,7 +166,8 @@ pub struct ExperimentInput<'a> {
     /// works on the other job's instead. Every network splits its products by the pool's
     /// size as before, so the results are the same bits either way; what changes is the
     /// order of the hooks' events and the networks' own times, which overlap.
-    /// [`ExperimentInput::lanes`] is the number that runs.
+    /// [`ExperimentInput::lanes`] is the number that runs (1 while BLAS threads its own
+    /// products).
     pub jobs_at_once: usize,
 }
 
@@ -1193,8 +1194,13 @@ fn lane(
 impl ExperimentInput<'_> {
     /// The jobs that run at once: [`ExperimentInput::jobs_at_once`], at least 1, at most one
     /// per thread of the current rayon pool and at most the run's jobs (the bottleneck net
-    /// if a system reads it, and the systems).
+    /// if a system reads it, and the systems). 1 unless hms-nets splits the products itself
+    /// ([`hms_nets::single_threaded_blas`]): with BLAS threading each product, two jobs
+    /// would only oversubscribe the cores.
     pub fn lanes(&self) -> usize {
+        if !hms_nets::single_threaded_blas() {
+            return 1;
+        }
         let jobs =
             self.systems.len() + usize::from(self.systems.iter().any(|s| s.uses_bottleneck()));
         self.jobs_at_once
