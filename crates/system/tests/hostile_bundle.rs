@@ -5,7 +5,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stderr)]
 
 use hms_blas as _;
-use hms_corpus::{load_corpus, simulate, LoadConfig, Manifest, SimConfig};
+use hms_corpus::SimConfig;
 use hms_system::{
     run_experiment, EmaInput, ExperimentInput, NoHooks, System, SystemBundle, SystemConfig,
 };
@@ -17,16 +17,15 @@ use std::path::{Path, PathBuf};
 #[global_allocator]
 static ALLOC: hms_testkit::CappedAllocator = hms_testkit::CappedAllocator::new(256 << 20);
 
+mod common;
+
 fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("hms-hostile-bundle-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+    common::tmp("hms-hostile-bundle", name)
 }
 
 /// A small trained dnn-blstm-bn bundle with an inversion model, saved under `dir/good`.
 fn good_bundle(dir: &Path) -> PathBuf {
-    let rep = simulate(
+    let (m, corpus) = common::simulated(
         &dir.join("corpus"),
         &SimConfig {
             seed: 5,
@@ -34,10 +33,7 @@ fn good_bundle(dir: &Path) -> PathBuf {
             recordings: 3,
             minutes: 0.1,
         },
-    )
-    .unwrap();
-    let m = Manifest::load(&rep.manifest).unwrap();
-    let corpus = load_corpus(&m, &LoadConfig::default()).unwrap();
+    );
     let mut cfg = SystemConfig::quick();
     cfg.hidden = 12;
     cfg.cells = 4;

@@ -6,41 +6,24 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use hms_blas as _;
-use hms_corpus::{load_corpus, simulate, LoadConfig, LoadedRecording, Manifest, SimConfig};
+use hms_corpus::LoadedRecording;
 use hms_system::{
     run_experiment, EmaInput, Event, Experiment, ExperimentInput, Hooks, StepKey, System,
     SystemConfig, SystemError,
 };
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::OnceLock;
 
+mod common;
+
 fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("hms-system-jobs-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+    common::tmp("hms-system-jobs", name)
 }
 
 /// A tiny simulated corpus (2 speakers, 3 recordings each of 12 s).
 fn corpus() -> &'static [LoadedRecording] {
     static C: OnceLock<Vec<LoadedRecording>> = OnceLock::new();
-    C.get_or_init(|| {
-        let rep = simulate(
-            &tmp("corpus"),
-            &SimConfig {
-                seed: 11,
-                speakers: 2,
-                recordings: 3,
-                minutes: 0.2,
-            },
-        )
-        .unwrap();
-        load_corpus(
-            &Manifest::load(&rep.manifest).unwrap(),
-            &LoadConfig::default(),
-        )
-        .unwrap()
-    })
+    C.get_or_init(|| common::simulated(&tmp("corpus"), &common::tiny()).1)
 }
 
 /// Settings whose products are large enough to be split over two threads (minibatches of
@@ -140,12 +123,7 @@ fn saved(b: &hms_system::SystemBundle, name: &str) -> Vec<(std::ffi::OsString, V
         .collect();
     f.sort();
     f.iter()
-        .map(|p: &PathBuf| {
-            (
-                p.file_name().unwrap().to_owned(),
-                std::fs::read(Path::new(p)).unwrap(),
-            )
-        })
+        .map(|p| (p.file_name().unwrap().to_owned(), std::fs::read(p).unwrap()))
         .collect()
 }
 

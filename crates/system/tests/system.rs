@@ -4,7 +4,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use hms_blas as _;
-use hms_corpus::{load_corpus, simulate, LoadConfig, LoadedRecording, Manifest, SimConfig};
+use hms_corpus::{LoadedRecording, Manifest};
 use hms_system::{
     check_baseline, run_experiment, Baseline, EmaInput, Experiment, ExperimentInput, NoHooks,
     SpeakerModel, SynthOptions, System, SystemBundle, SystemConfig, SystemError,
@@ -12,11 +12,10 @@ use hms_system::{
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
+mod common;
+
 fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("hms-system-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+    common::tmp("hms-system", name)
 }
 
 fn tiny_config() -> SystemConfig {
@@ -38,18 +37,7 @@ fn world() -> &'static World {
     static W: OnceLock<World> = OnceLock::new();
     W.get_or_init(|| {
         let dir = tmp("world");
-        let rep = simulate(
-            &dir.join("corpus"),
-            &SimConfig {
-                seed: 11,
-                speakers: 2,
-                recordings: 3,
-                minutes: 0.2,
-            },
-        )
-        .unwrap();
-        let m = Manifest::load(&rep.manifest).unwrap();
-        let corpus = load_corpus(&m, &LoadConfig::default()).unwrap();
+        let (m, corpus) = common::simulated(&dir.join("corpus"), &common::tiny());
         let cfg = tiny_config();
         let exp = run_experiment(
             &ExperimentInput {
@@ -60,7 +48,7 @@ fn world() -> &'static World {
                 config: &cfg,
                 comparisons: true,
                 diagnose: true,
-                jobs_at_once: 2,
+                jobs_at_once: 1,
             },
             &mut NoHooks,
         )
@@ -308,7 +296,7 @@ fn run_on_world(
             config: cfg,
             comparisons: false,
             diagnose,
-            jobs_at_once: 2,
+            jobs_at_once: 1,
         },
         hooks,
     )

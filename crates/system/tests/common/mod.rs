@@ -1,0 +1,32 @@
+//! What the hms-system test binaries share: a fresh temporary folder and a simulated corpus.
+// Each test binary uses its own part of this module.
+#![allow(dead_code)]
+
+use hms_corpus::{load_corpus, simulate, LoadConfig, LoadedRecording, Manifest, SimConfig};
+use std::path::{Path, PathBuf};
+
+/// An empty folder `<temp>/<prefix>-<pid>-<name>`, emptied if a run before left it.
+pub(crate) fn tmp(prefix: &str, name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("{prefix}-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// The tiny corpus: 2 speakers, 3 recordings each of 12 s, seed 11.
+pub(crate) fn tiny() -> SimConfig {
+    SimConfig {
+        seed: 11,
+        speakers: 2,
+        recordings: 3,
+        minutes: 0.2,
+    }
+}
+
+/// The corpus `cfg` simulated under `dir` and loaded, with its manifest.
+pub(crate) fn simulated(dir: &Path, cfg: &SimConfig) -> (Manifest, Vec<LoadedRecording>) {
+    let rep = simulate(dir, cfg).unwrap();
+    let m = Manifest::load(&rep.manifest).unwrap();
+    let corpus = load_corpus(&m, &LoadConfig::default()).unwrap();
+    (m, corpus)
+}
