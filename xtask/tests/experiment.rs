@@ -233,11 +233,99 @@ fn synth_turns_speech_into_head_motion_with_the_bundles() {
     assert_eq!(std::fs::read(&csv).unwrap(), before);
 }
 
+/// Starts `args`, kills the run as soon as `stored` steps are in `steps` (the network after
+/// them has just begun training), and waits for it to end.
+fn kill_after_steps(args: &[&str], steps: &Path, stored: usize) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_xtask"))
+        .args(args)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = std::time::Instant::now();
+    loop {
+        let n = std::fs::read_dir(steps)
+            .map(|d| {
+                d.filter_map(|e| e.ok())
+                    .filter(|e| e.file_name().to_string_lossy().ends_with(".step"))
+                    .count()
+            })
+            .unwrap_or(0);
+        if n >= stored || child.try_wait().unwrap().is_some() {
+            break;
+        }
+        assert!(t0.elapsed().as_secs() < 600, "{stored} steps never stored");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+}
+
+/// The trained model files of `system` in an output folder, by name (the manifest, which
+/// records where and when it was written, left out).
+fn model_files(out: &Path, system: &str) -> Vec<(String, Vec<u8>)> {
+    let mut files: Vec<(String, Vec<u8>)> = std::fs::read_dir(out.join("models").join(system))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.file_name().is_some_and(|n| n != "manifest.json"))
+        .map(|p| {
+            (
+                p.file_name().unwrap().to_string_lossy().into_owned(),
+                std::fs::read(&p).unwrap(),
+            )
+        })
+        .collect();
+    files.sort();
+    files
+}
+
+/// Resume is exact wherever the run is cut: killed after the inversion model, after the
+/// bottleneck net and after the first speaker net (each time while the next network
+/// trains), the resumed run's scores and model files equal the uninterrupted `all` run's bit
+/// for bit. The `all` run computed its speech features afresh on a fresh clone while the
+/// resumed runs read them from the feature cache; on a fresh Zen 4 clone that once moved the
+/// resumed run's local CCA after post-processing by 1.1e-6 (0.3448724394613045 against
+/// 0.3448735200386322), because a computed track was column-major and a cached one
+/// row-major (hms-track now keeps every track row-major).
 #[test]
 fn an_interrupted_run_resumes_to_the_same_result() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let all = quick_all();
-    let out = base().join("resume");
+    let a = all.system(System::DnnBn).unwrap();
+    let expected_models = model_files(&base().join("all"), "dnn-bn");
+    let same = |x: &hms_system::ScoreSummary, y: &hms_system::ScoreSummary| {
+        assert_eq!(x, y, "scores differ from the uninterrupted run");
+    };
+    for (stored, reused) in [(1, "inversion"), (2, "bottleneck"), (3, "dnn-bn/spk1")] {
+        let out = base().join(format!("resume-{stored}"));
+        let args = [
+            "experiment",
+            "dnn-bn",
+            "--quick",
+            "--no-comparisons",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        kill_after_steps(&args, &out.join("steps"), stored);
+        // Rerun: the stored steps are reused, the result equals the uninterrupted run's.
+        let o = xtask(&args);
+        let stdout = ok(&o, "resumed experiment");
+        let r = read_results(&out);
+        assert!(
+            r.environment
+                .get("reused_steps")
+                .is_some_and(|s| s.contains(reused)),
+            "cut after {stored} steps: {:?}\n{stdout}",
+            r.environment
+        );
+        same(&r.system(System::DnnBn).unwrap().mean, &a.mean);
+        assert!(
+            model_files(&out, "dnn-bn") == expected_models,
+            "cut after {stored} steps: the model files differ from the uninterrupted run's"
+        );
+    }
+    // A third run reuses every step.
+    let out = base().join("resume-1");
     let args = [
         "experiment",
         "dnn-bn",
@@ -246,64 +334,11 @@ fn an_interrupted_run_resumes_to_the_same_result() {
         "--out",
         out.to_str().unwrap(),
     ];
-    // Kill the run as soon as its first step (the inversion model) is stored.
-    let mut child = Command::new(env!("CARGO_BIN_EXE_xtask"))
-        .args(args)
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    let steps = out.join("steps");
-    let t0 = std::time::Instant::now();
-    loop {
-        let stored = std::fs::read_dir(&steps)
-            .map(|d| {
-                d.filter_map(|e| e.ok())
-                    .any(|e| e.file_name().to_string_lossy().ends_with(".step"))
-            })
-            .unwrap_or(false);
-        if stored || child.try_wait().unwrap().is_some() {
-            break;
-        }
-        assert!(t0.elapsed().as_secs() < 300, "no step stored");
-        std::thread::sleep(std::time::Duration::from_millis(20));
-    }
-    let _ = child.kill();
-    let _ = child.wait();
-    // Rerun: the inversion step is reused, the result equals the uninterrupted run's.
-    let o = xtask(&args);
-    let stdout = ok(&o, "resumed experiment");
-    let r = read_results(&out);
-    assert!(
-        r.environment
-            .get("reused_steps")
-            .is_some_and(|s| s.contains("inversion")),
-        "{:?}\n{stdout}",
-        r.environment
-    );
-    // Equal to 1e-9: the runs are bit-identical on the development machines (Intel with
-    // OpenBLAS's SkylakeX kernels, and with OPENBLAS_CORETYPE=Zen), but one CI machine once
-    // gave the uninterrupted `all` run a local CCA 2e-10 away from the single-system runs,
-    // cause not found. A resumed run that trained anything differently (another seed, another
-    // split, a stale step) moves the scores by 1e-3 or more.
-    let close = |a: &hms_system::ScoreSummary, b: &hms_system::ScoreSummary| {
-        let d = [
-            a.global_cca - b.global_cca,
-            a.local_cca - b.local_cca,
-            a.global_cca_post - b.global_cca_post,
-            a.local_cca_post - b.local_cca_post,
-        ];
-        assert!(d.iter().all(|d| d.abs() < 1e-9), "{a:?} vs {b:?}");
-    };
-    let a = all.system(System::DnnBn).unwrap();
-    let b = r.system(System::DnnBn).unwrap();
-    close(&a.mean, &b.mean);
-    // A third run reuses every step.
     let o = xtask(&args);
     ok(&o, "third run");
     let r3 = read_results(&out);
     assert!(r3.environment["reused_steps"].contains("dnn-bn/spk3"));
-    close(&r3.system(System::DnnBn).unwrap().mean, &a.mean);
+    same(&r3.system(System::DnnBn).unwrap().mean, &a.mean);
     // A single-system run takes the nets an `all` run stored: `dnn` does not read the
     // bottleneck, so its nets do not depend on it.
     let single = base().join("single-dnn");
@@ -325,7 +360,7 @@ fn an_interrupted_run_resumes_to_the_same_result() {
         "{:?}",
         rs.environment
     );
-    close(
+    same(
         &rs.system(System::Dnn).unwrap().mean,
         &all.system(System::Dnn).unwrap().mean,
     );

@@ -137,9 +137,15 @@ fn cache_hits_misses_and_rebuilds() {
     assert!(second
         .iter()
         .all(|r| r.speech_source == Source::Cached && r.head_source == Source::Cached));
+    // Computed and cached tracks are the same values in the same (row-major) layout, so
+    // that a fresh run and a run from the cache compute the same bits downstream.
     for (a, b) in first.iter().zip(&second) {
         assert_eq!(a.speech, b.speech);
         assert_eq!(a.head, b.head);
+        for (x, y) in [(&a.speech, &b.speech), (&a.head, &b.head)] {
+            assert!(x.data().is_standard_layout(), "{}: {:?}", a.id, x.data().strides());
+            assert_eq!(x.data().strides(), y.data().strides(), "{}", a.id);
+        }
     }
     // A changed setting misses the speech entries only.
     let mut other = cfg.clone();

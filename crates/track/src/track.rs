@@ -16,6 +16,12 @@ const GRID_TOL_FRAMES: f64 = 1e-6;
 /// Frame `t` sits at time `start + t / rate` seconds. Invariants (checked by every
 /// constructor, and when deserialised): the rate is finite and positive, the start time is
 /// finite, there is one non-empty, unique name per column, and every value is finite.
+///
+/// The matrix is always held in standard (row-major, frame after frame) layout: every
+/// constructor copies a matrix in any other layout. Arithmetic on a matrix (BLAS products,
+/// sums along an axis) rounds according to its layout, so without this a track computed in
+/// memory (`ndarray::concatenate` along the columns builds a column-major matrix) and the
+/// same track read back from a file would give results a few ulps apart.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(try_from = "TrackRepr")]
 pub struct Track {
@@ -74,7 +80,7 @@ impl Track {
         validate_names(&names, data.ncols())?;
         check_finite(data.view(), &names)?;
         Ok(Self {
-            data,
+            data: standard(data),
             rate,
             start,
             names,
@@ -182,7 +188,7 @@ impl Track {
                 columns: self.n_dims(),
             });
         }
-        let data = self.data.select(Axis(1), indices);
+        let data = standard(self.data.select(Axis(1), indices));
         let names: Vec<String> = indices.iter().map(|&i| self.names[i].clone()).collect();
         validate_names(&names, data.ncols())?;
         Ok(Track {
@@ -206,7 +212,7 @@ impl Track {
             });
         }
         Ok(Track {
-            data: self.data.slice(s![range.clone(), ..]).to_owned(),
+            data: standard(self.data.slice(s![range.clone(), ..]).to_owned()),
             rate: self.rate,
             start: self.time_of(range.start),
             names: self.names.clone(),
@@ -237,7 +243,7 @@ impl Track {
         }
         check_finite(data.view(), &self.names)?;
         Ok(Track {
-            data,
+            data: standard(data),
             rate: self.rate,
             start: self.start,
             names: self.names.clone(),
@@ -274,10 +280,15 @@ impl Track {
                 });
             }
         }
-        let views: Vec<ArrayView2<'_, f64>> = tracks.iter().map(|t| t.view()).collect();
-        let data = ndarray::concatenate(Axis(1), &views).map_err(|e| TrackError::GridMismatch {
-            detail: e.to_string(),
-        })?;
+        // Built row by row rather than with `ndarray::concatenate`, whose result is
+        // column-major when it joins columns (see the layout invariant on [`Track`]).
+        let cols: usize = tracks.iter().map(|t| t.n_dims()).sum();
+        let mut data = Array2::<f64>::zeros((first.n_frames(), cols));
+        let mut at = 0;
+        for t in tracks {
+            data.slice_mut(s![.., at..at + t.n_dims()]).assign(&t.data);
+            at += t.n_dims();
+        }
         let names: Vec<String> = tracks.iter().flat_map(|t| t.names.clone()).collect();
         validate_names(&names, data.ncols())?;
         Ok(Track {
@@ -286,6 +297,15 @@ impl Track {
             start: first.start,
             names,
         })
+    }
+}
+
+/// `data` in standard (row-major) layout: itself if it is, else a copy.
+fn standard(data: Array2<f64>) -> Array2<f64> {
+    if data.is_standard_layout() {
+        data
+    } else {
+        data.as_standard_layout().into_owned()
     }
 }
 

@@ -152,6 +152,37 @@ fn select_slice_concat() {
     ));
 }
 
+/// A track computed in memory and the same track read back from a `.npy` must give the same
+/// arithmetic downstream, so every constructor leaves the matrix row-major. Before this held,
+/// `concat` (through `ndarray::concatenate` along the columns) built column-major features on
+/// a fresh run and the feature cache gave row-major ones on the next: the two runs' head
+/// motion was 2e-14 deg apart, and one window near the local CCA's degenerate-variance limit
+/// moved a resumed run's local CCA by 1.1e-6 on a fresh clone.
+#[test]
+fn every_constructor_leaves_the_matrix_row_major() {
+    use ndarray::ShapeBuilder;
+    let f_order = Array2::from_shape_vec((4, 3).f(), (0..12).map(f64::from).collect()).unwrap();
+    assert!(!f_order.is_standard_layout());
+    let a = Track::new(f_order.clone(), 100.0, vec!["x", "y", "z"]).unwrap();
+    assert!(a.data().is_standard_layout());
+    assert_eq!(a.data(), &f_order);
+    let b = Track::with_prefix(f_order.slice(ndarray::s![.., ..1]).to_owned(), 100.0, "w").unwrap();
+    let c = Track::concat(&[&a, &b]).unwrap();
+    assert!(c.data().is_standard_layout());
+    assert_eq!(c.data().row(1).to_vec(), vec![1.0, 5.0, 9.0, 1.0]);
+    for t in [
+        c.select(&["z", "x"]).unwrap(),
+        c.slice_frames(1..3).unwrap(),
+        c.with_data(Array2::from_shape_vec((4, 4).f(), vec![0.5; 16]).unwrap())
+            .unwrap(),
+    ] {
+        assert!(t.data().is_standard_layout(), "{:?}", t.data().strides());
+    }
+    let json = serde_json::to_string(&a).unwrap();
+    let back: Track = serde_json::from_str(&json).unwrap();
+    assert_eq!(back.data().strides(), a.data().strides());
+}
+
 #[test]
 fn align_trims_to_common_span_and_reports_amounts() {
     let a = Track::with_start(
