@@ -143,7 +143,12 @@ fn cache_hits_misses_and_rebuilds() {
         assert_eq!(a.speech, b.speech);
         assert_eq!(a.head, b.head);
         for (x, y) in [(&a.speech, &b.speech), (&a.head, &b.head)] {
-            assert!(x.data().is_standard_layout(), "{}: {:?}", a.id, x.data().strides());
+            assert!(
+                x.data().is_standard_layout(),
+                "{}: {:?}",
+                a.id,
+                x.data().strides()
+            );
             assert_eq!(x.data().strides(), y.data().strides(), "{}", a.id);
         }
     }
