@@ -6,10 +6,10 @@
 //! the coordinates are estimated from the audio by acoustic-to-articulatory inversion, a
 //! network trained on parallel audio + EMA recordings:
 //!
-//! - EMA data (re-exported): EST track files, MNGU0's format ([`read_est`], [`write_est`],
-//!   [`EstTrack`], from `hms-track`), and the 12 coordinates by channel name with short gaps
+//! - EMA data: EST track files, MNGU0's format ([`read_est`], [`write_est`], [`EstTrack`],
+//!   re-exported from `hms-track`), and the 12 coordinates by channel name with short gaps
 //!   filled and a band-limited resampling to 100 Hz ([`read_ema`], [`ema_from_est`],
-//!   [`EmaConfig`], [`EmaReport`], from `hms-speech`, so that `hms-corpus` can load them too).
+//!   [`EmaConfig`], [`EmaReport`]; `hms-corpus` loads a manifest's EMA files with them).
 //! - [`InversionConfig`]: the recipe (presets [`InversionConfig::paper`],
 //!   [`InversionConfig::quick`], [`InversionConfig::tiny`]): a DNN on the acoustic frames
 //!   stacked over +-c frames ([`hms_stack`]), a DNN-BLSTM over the whole recording, or both with
@@ -94,6 +94,7 @@
 //! ```
 
 mod config;
+mod ema;
 mod error;
 mod eval;
 mod model;
@@ -105,10 +106,11 @@ pub use eval::{evaluate, score_tracks, ChannelScore, InversionScores};
 pub use model::{acoustic_names, InversionModel, FORMAT_VERSION, MAGIC};
 pub use train::{train_inversion, CandidateReport, InversionReport, Silent};
 
-// EMA data: EST track files (hms-track) and the 12 coordinates on the 100 Hz grid (hms-speech).
-pub use hms_speech::{
+// EMA data: the 12 coordinates on the 100 Hz grid, and EST track files (hms-track).
+pub use ema::{
     check_ema_covers, ema_channel_map, ema_coordinate, ema_from_est, ema_from_samples, read_ema,
-    EmaConfig, EmaError, EmaGap, EmaReport, EMA_COVERAGE_TOLERANCE_S, EMA_MAX_GAP_S,
+    resample_to_grid, EmaConfig, EmaError, EmaGap, EmaReport, EmaResult, EMA_COVERAGE_TOLERANCE_S,
+    EMA_MAX_GAP_S,
 };
 pub use hms_track::{parse_est, read_est, write_est, ByteOrder, EstError, EstFormat, EstTrack};
 

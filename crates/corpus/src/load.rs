@@ -62,7 +62,7 @@ pub struct LoadedRecording {
     pub ema: Option<Track>,
     /// What reading the measured EMA did (source rate, channels, the gaps it filled), if the
     /// manifest gives an EMA file.
-    pub ema_report: Option<hms_speech::EmaReport>,
+    pub ema_report: Option<hms_articulatory::EmaReport>,
     /// Head motion (9 columns), aligned.
     pub head: Track,
     /// Frames cut from the (start, end) of the speech track by the alignment.
@@ -147,9 +147,9 @@ fn speech_track(r: &Recording, fe: &Frontend) -> Result<Track> {
 
 /// The recording's EMA track (12 columns at 100 Hz on the audio's clock), if it has one: an
 /// EST track (ASCII or binary, MNGU0's format) or a `.npy` matrix with its sidecar, channels
-/// found by name, short gaps filled, resampled to 100 Hz (`hms_speech::read_ema`). It must
-/// cover the audio to within `hms_speech::EMA_COVERAGE_TOLERANCE_S` (0.05 s) at each end.
-fn ema_track(r: &Recording) -> Result<Option<(Track, hms_speech::EmaReport)>> {
+/// found by name, short gaps filled, resampled to 100 Hz (`hms_articulatory::read_ema`). It must
+/// cover the audio to within `hms_articulatory::EMA_COVERAGE_TOLERANCE_S` (0.05 s) at each end.
+fn ema_track(r: &Recording) -> Result<Option<(Track, hms_articulatory::EmaReport)>> {
     let Some(p) = &r.ema else {
         return Ok(None);
     };
@@ -157,7 +157,7 @@ fn ema_track(r: &Recording) -> Result<Option<(Track, hms_speech::EmaReport)>> {
         id: r.id.clone(),
         detail: format!("EMA {}: {d}", p.display()),
     };
-    let (t, report) = hms_speech::read_ema(p, &hms_speech::EmaConfig::default())
+    let (t, report) = hms_articulatory::read_ema(p, &hms_articulatory::EmaConfig::default())
         .map_err(|e| err(e.to_string()))?;
     let wav =
         hms_speech::WavStream::open(&r.audio, r.channel).map_err(|e| CorpusError::Recording {
@@ -165,7 +165,7 @@ fn ema_track(r: &Recording) -> Result<Option<(Track, hms_speech::EmaReport)>> {
             detail: format!("audio: {e}"),
         })?;
     let audio_seconds = wav.frames() as f64 / f64::from(wav.rate());
-    hms_speech::check_ema_covers(&t, audio_seconds)
+    hms_articulatory::check_ema_covers(&t, audio_seconds)
         .map_err(|e| err(format!("{e} (audio {})", r.audio.display())))?;
     Ok(Some((t, report)))
 }

@@ -74,7 +74,6 @@ macro_rules! by_count {
 }
 
 mod audio;
-mod ema;
 mod error;
 mod frame;
 mod mcep;
@@ -85,11 +84,6 @@ mod stream;
 mod wav_stream;
 
 pub use audio::{read_wav, resample, Audio, MAX_SAMPLE_RATE, MIN_SAMPLE_RATE};
-pub use ema::{
-    check_ema_covers, ema_channel_map, ema_coordinate, ema_from_est, ema_from_samples, read_ema,
-    resample_to_grid, EmaConfig, EmaError, EmaGap, EmaReport, EmaResult, EMA_COVERAGE_TOLERANCE_S,
-    EMA_MAX_GAP_S,
-};
 pub use error::{Result, SpeechError};
 pub use frame::{
     blackman_sptk, centred_count, centred_frame, hamming, left_count, FRAME_LEN, HOP, RATE,

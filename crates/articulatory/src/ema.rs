@@ -50,7 +50,7 @@
 //! the file holds millimetres, as the simulated corpus and hmsynth's own files do). Check the
 //! corpus documentation of real data and set the factor (e.g. 10 for centimetres).
 
-use crate::EMA_COLUMNS;
+use hms_speech::EMA_COLUMNS;
 use hms_track::{
     is_est, read_est, read_matrix_npy, sidecar_path, EstError, EstTrack, Track, TrackError,
     TrackMeta,
