@@ -11,8 +11,9 @@
 
 use crate::progress::{steps_dir, Mode, RunHooks};
 use anyhow::{bail, Context, Result};
-use hms_corpus::{load_corpus, simulate, LoadConfig, Manifest, SimConfig};
+use hms_corpus::{load_corpus, LoadConfig, Manifest};
 use hms_nets::LrHalving;
+use hms_sim::{simulate, SimConfig};
 use hms_system::{
     check_baseline, check_baseline_settings, run_experiment, Baseline, EmaInput, Entry,
     ExperimentInput, Results, System, SystemConfig, SystemError,

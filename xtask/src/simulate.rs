@@ -4,9 +4,8 @@
 
 use anyhow::Result;
 use hms_cca::{global_cca, local_cca, LocalCcaConfig};
-use hms_corpus::{
-    load_corpus, simulate_with, LoadConfig, Manifest, SimConfig, SimMocap, SimOptions, Split,
-};
+use hms_corpus::{load_corpus, LoadConfig, Manifest, Split};
+use hms_sim::{simulate_with, SimConfig, SimMocap, SimOptions};
 use ndarray::s;
 use std::path::PathBuf;
 use std::time::Instant;

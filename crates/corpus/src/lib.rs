@@ -1,6 +1,6 @@
 //! Corpora for hmsynth: TOML manifests of recordings (audio + marker capture, optional EMA),
-//! aligned loading of the speech and head tracks on the 100 Hz grid with an on-disk cache,
-//! and a built-in simulated talker corpus in the real file formats.
+//! aligned loading of the speech and head tracks on the 100 Hz grid with an on-disk cache.
+//! The built-in simulated talker corpus, written in the same formats, is `hms-sim`'s.
 //!
 //! - [`Manifest::load`] validates a manifest and reports every problem at once, with lines.
 //! - [`load_corpus`] loads every recording in parallel: acoustic speech features (hms-speech,
@@ -9,7 +9,6 @@
 //!   applied) and trimmed, with the trimmed amounts reported. Extracted tracks are cached,
 //!   keyed by the SHA-256 of the input files and the configuration; a changed file or setting
 //!   misses, a corrupt entry is rebuilt.
-//! - [`simulate`] writes the simulated corpus (`docs/CORPUS.md`).
 //!
 //! # References
 //! - Haag & Shimodaira (2016), section 3: the Edinburgh Speaker Personality and MoCap Dataset
@@ -19,27 +18,23 @@
 //! # Example
 //! ```no_run
 //! # use hms_blas as _;
-//! use hms_corpus::{load_corpus, simulate, LoadConfig, Manifest, SimConfig};
+//! use hms_corpus::{load_corpus, LoadConfig, Manifest};
+//! use hms_sim::{simulate, SimConfig};
 //! let dir = std::path::Path::new("/tmp/sim");
 //! let report = simulate(dir, &SimConfig { minutes: 0.5, ..SimConfig::default() })?;
 //! let manifest = Manifest::load(&report.manifest)?;
 //! let corpus = load_corpus(&manifest, &LoadConfig::default())?;
 //! assert_eq!(corpus[0].head.n_dims(), 9);
-//! # Ok::<(), hms_corpus::CorpusError>(())
+//! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
 mod error;
 mod load;
 mod manifest;
-mod sim;
 
 pub use error::{CorpusError, Problem, Result};
 pub use load::{load_corpus, load_recording, LoadConfig, LoadedRecording, Source};
 pub use manifest::{Manifest, Recording, Split};
-pub use sim::{
-    simulate, simulate_with, SimConfig, SimMocap, SimOptions, SimReport, MARKER_NOISE_MM,
-    SIM_AUDIO_RATE, SIM_MAX_COUNT, SIM_MAX_MINUTES,
-};
 
 #[cfg(test)]
 use hms_blas as _;

@@ -1,13 +1,10 @@
-//! The simulated corpus with BVH skeletons (issue 15): manifest -> loading -> head track on
-//! BVH input matches the generator's truth; the C3D files do not depend on the mode; the
-//! output folder is refused when it holds something, replaced with `force`; sizes are bounded.
+//! The simulated corpus with BVH skeletons: manifest -> loading -> head track on
+//! BVH input matches the generator's truth; the C3D files do not depend on the mode.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stderr)]
 
 use hms_blas as _;
-use hms_corpus::{
-    load_corpus, simulate, simulate_with, CorpusError, LoadConfig, Manifest, SimConfig, SimMocap,
-    SimOptions,
-};
+use hms_corpus::{load_corpus, LoadConfig, Manifest};
+use hms_sim::{simulate, simulate_with, SimConfig, SimMocap, SimOptions};
 use hms_track::Track;
 use std::path::PathBuf;
 
@@ -105,65 +102,4 @@ fn bvh_corpus_head_tracks_match_the_truth_and_the_markers() {
     for d in [dir, only, bvh_only] {
         std::fs::remove_dir_all(d).unwrap();
     }
-}
-
-#[test]
-fn existing_folders_are_refused_unless_forced_and_sizes_are_bounded() {
-    let dir = tmp("exists");
-    std::fs::create_dir_all(&dir).unwrap();
-    // An empty folder is fine.
-    simulate(&dir, &SMALL).unwrap();
-    let before = std::fs::read(dir.join("manifest.toml")).unwrap();
-    // A non-empty one is refused and left alone.
-    let other = SimConfig { seed: 12, ..SMALL };
-    let e = simulate(&dir, &other).unwrap_err().to_string();
-    assert!(e.contains("not empty") && e.contains("--force"), "{e}");
-    assert_eq!(std::fs::read(dir.join("manifest.toml")).unwrap(), before);
-    // With force it is replaced, completely (no file of the old corpus stays).
-    std::fs::write(dir.join("stray.txt"), "old").unwrap();
-    simulate_with(
-        &dir,
-        &other,
-        &SimOptions {
-            mocap: SimMocap::C3d,
-            force: true,
-        },
-    )
-    .unwrap();
-    assert_ne!(std::fs::read(dir.join("manifest.toml")).unwrap(), before);
-    assert!(!dir.join("stray.txt").exists());
-    // Nothing temporary beside it.
-    let parent = dir.parent().unwrap();
-    let name = dir.file_name().unwrap().to_string_lossy().into_owned();
-    let left: Vec<_> = std::fs::read_dir(parent)
-        .unwrap()
-        .flatten()
-        .filter(|e| {
-            e.file_name()
-                .to_string_lossy()
-                .contains(&format!(".{name}.hms-"))
-        })
-        .collect();
-    assert!(left.is_empty(), "{left:?}");
-    std::fs::remove_dir_all(&dir).unwrap();
-    // Sizes: minutes, speakers, recordings.
-    for (minutes, speakers, recordings) in [
-        (1e9, 1, 3),
-        (f64::NAN, 1, 3),
-        (31.0, 1, 3),
-        (0.05, 1, 3),
-        (1.0, 101, 3),
-        (1.0, 1, 1000),
-        (1.0, 0, 3),
-    ] {
-        let cfg = SimConfig {
-            seed: 1,
-            speakers,
-            recordings,
-            minutes,
-        };
-        let e = simulate(&tmp("bounds"), &cfg).unwrap_err();
-        assert!(matches!(e, CorpusError::Parameter { .. }), "{e}");
-    }
-    assert!(!tmp("bounds").exists());
 }

@@ -2,9 +2,8 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stderr)]
 
 use hms_blas as _;
-use hms_corpus::{
-    load_corpus, simulate, CorpusError, LoadConfig, Manifest, SimConfig, Source, Split,
-};
+use hms_corpus::{load_corpus, CorpusError, LoadConfig, Manifest, Source, Split};
+use hms_sim::{simulate, SimConfig};
 use hms_track::Track;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;

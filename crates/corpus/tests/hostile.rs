@@ -5,7 +5,8 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stderr)]
 
 use hms_blas as _;
-use hms_corpus::{simulate, simulate_with, CorpusError, Manifest, SimConfig, SimMocap, SimOptions};
+use hms_corpus::{CorpusError, Manifest};
+use hms_sim::{simulate, simulate_with, SimConfig, SimMocap, SimOptions};
 use rand::{rngs::StdRng, Rng, SeedableRng};
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;

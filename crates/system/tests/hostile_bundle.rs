@@ -5,7 +5,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stderr)]
 
 use hms_blas as _;
-use hms_corpus::SimConfig;
+use hms_sim::SimConfig;
 use hms_system::{
     run_experiment, EmaInput, ExperimentInput, NoHooks, System, SystemBundle, SystemConfig,
 };

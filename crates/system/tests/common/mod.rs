@@ -2,7 +2,8 @@
 // Each test binary uses its own part of this module.
 #![allow(dead_code)]
 
-use hms_corpus::{load_corpus, simulate, LoadConfig, LoadedRecording, Manifest, SimConfig};
+use hms_corpus::{load_corpus, LoadConfig, LoadedRecording, Manifest};
+use hms_sim::{simulate, SimConfig};
 use std::path::{Path, PathBuf};
 
 /// An empty folder `<temp>/<prefix>-<pid>-<name>`, emptied if a run before left it.

@@ -8,7 +8,7 @@
 //! complete: an interrupted run never leaves a half corpus at `out` (its temporary folder is
 //! removed by the next run), and an existing non-empty `out` is refused unless `force` is set.
 
-use crate::error::{CorpusError, Result};
+use crate::error::{Result, SimError};
 use hms_mocap::rotation::{apply, from_euler, from_pitch_yaw_roll, mul, transpose, Mat3};
 use hms_mocap::{write_c3d, Bvh, BvhChannel, BvhJoint, MarkerSet, Processor, Storage};
 use hms_track::Track;
@@ -362,7 +362,7 @@ fn markers(rng: &mut StdRng, angles: &Array2<f64>, prefix: &str) -> Result<Marke
         ou(rng, n, 15.0, 2.0),
         ou(rng, n, 5.0, 2.0),
     ];
-    let noise = Normal::new(0.0, MARKER_NOISE_MM).map_err(|e| CorpusError::Parameter {
+    let noise = Normal::new(0.0, MARKER_NOISE_MM).map_err(|e| SimError::Parameter {
         name: "noise",
         value: e.to_string(),
         why: "normal",
@@ -419,15 +419,15 @@ fn markers(rng: &mut StdRng, angles: &Array2<f64>, prefix: &str) -> Result<Marke
         .iter()
         .map(|(l, _)| format!("{prefix}:{l}"))
         .collect();
-    MarkerSet::new(pos, RATE, labels, "mm").map_err(|e| CorpusError::Parameter {
+    MarkerSet::new(pos, RATE, labels, "mm").map_err(|e| SimError::Parameter {
         name: "markers",
         value: e.to_string(),
         why: "internal",
     })
 }
 
-fn io_err(path: &Path, e: impl std::fmt::Display) -> CorpusError {
-    CorpusError::Io {
+fn io_err(path: &Path, e: impl std::fmt::Display) -> SimError {
+    SimError::Io {
         path: path.to_path_buf(),
         detail: e.to_string(),
     }
@@ -643,21 +643,21 @@ pub fn simulate(out: &Path, cfg: &SimConfig) -> Result<SimReport> {
 /// `out` without `force`, or I/O errors.
 pub fn simulate_with(out: &Path, cfg: &SimConfig, opts: &SimOptions) -> Result<SimReport> {
     if cfg.speakers == 0 || cfg.recordings < 3 {
-        return Err(CorpusError::Parameter {
+        return Err(SimError::Parameter {
             name: "speakers/recordings",
             value: format!("{} x {}", cfg.speakers, cfg.recordings),
             why: "need at least 1 speaker with 3 recordings (train, valid, test)",
         });
     }
     if cfg.speakers > SIM_MAX_COUNT || cfg.recordings > SIM_MAX_COUNT {
-        return Err(CorpusError::Parameter {
+        return Err(SimError::Parameter {
             name: "speakers/recordings",
             value: format!("{} x {}", cfg.speakers, cfg.recordings),
             why: "at most 100 speakers and 100 recordings per speaker",
         });
     }
     if !(cfg.minutes.is_finite() && (0.1..=SIM_MAX_MINUTES).contains(&cfg.minutes)) {
-        return Err(CorpusError::Parameter {
+        return Err(SimError::Parameter {
             name: "minutes",
             value: cfg.minutes.to_string(),
             why: "must lie in 0.1..=30 minutes per recording",
@@ -680,7 +680,7 @@ pub fn simulate_with(out: &Path, cfg: &SimConfig, opts: &SimOptions) -> Result<S
         Err(e) => return Err(io_err(out, e)),
     };
     if existing == Some(true) && !opts.force {
-        return Err(CorpusError::Io {
+        return Err(SimError::Io {
             path: out.to_path_buf(),
             detail:
                 "the folder exists and is not empty; remove it, or replace it with simulate --force"
