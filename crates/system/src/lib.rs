@@ -47,6 +47,7 @@ mod bundle;
 mod config;
 mod error;
 mod eval;
+pub mod limits;
 mod pipeline;
 mod results;
 mod synth;

@@ -20,6 +20,7 @@
 use crate::bundle::SystemBundle;
 use crate::config::{EmaInput, PostConfig};
 use crate::error::{Result, SystemError};
+use crate::limits;
 use crate::pipeline::SpeakerModel;
 use hms_nets::Inference;
 use hms_post::{Edge, SavitzkyGolay, VarianceRescaler};
@@ -36,8 +37,8 @@ fn frontend_halo(cfg: &hms_speech::FrontendConfig) -> usize {
         .saturating_add(cfg.smooth_window.div_ceil(2))
         .saturating_add(2)
 }
-/// Largest BLSTM halo accepted (an hour of frames).
-const MAX_BLSTM_HALO: usize = 360_000;
+/// Largest BLSTM halo accepted, in frames at 100 Hz ([`limits::BLSTM_HALO_SECONDS`]).
+const MAX_BLSTM_HALO: usize = (limits::BLSTM_HALO_SECONDS.max * 100.0) as usize;
 /// Frames the deltas of the estimated EMA (`hms_speech::join_ema`, SPTK's `-0.5 0 0.5`) read
 /// on each side, beyond the inversion net's own reach.
 const EMA_DELTA_HALO: usize = 1;
@@ -93,24 +94,13 @@ impl SynthOptions {
             return Err(SystemError::config(
                 "blstm_halo",
                 self.blstm_halo,
-                "must be at most 360000 frames (an hour)",
+                format!("must be at most {MAX_BLSTM_HALO} frames (an hour)"),
             ));
         }
-        if !(self.scale.is_finite() && self.scale >= 0.0 && self.scale <= 100.0) {
-            return Err(SystemError::config(
-                "scale",
-                self.scale,
-                "must be in [0, 100]",
-            ));
-        }
+        let refused = |e: limits::OutOfLimit| SystemError::config(e.name, e.value, e.allowed);
+        limits::SCALE.check_f64(self.scale).map_err(refused)?;
         if let Some(w) = self.smooth_window {
-            if w != 0 && (w % 2 == 0 || !(5..=10_001).contains(&w)) {
-                return Err(SystemError::config(
-                    "smooth_window",
-                    w,
-                    "must be 0 (off) or odd in 5..=10001",
-                ));
-            }
+            limits::SMOOTH_WINDOW.check_count(w).map_err(refused)?;
         }
         Ok(())
     }
@@ -679,5 +669,31 @@ impl Synthesiser<'_> {
             .map_err(|e| SystemError::Input(format!("internal: {e}")))?;
         let y = self.bundle.post_process(&raw, &self.speaker, &self.opts)?;
         Ok(Track::new(y, 100.0, vec!["pitch", "yaw", "roll"])?)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_smoothing_window_is_checked_against_the_smoothers_limit() {
+        let with = |w| SynthOptions {
+            smooth_window: Some(w),
+            ..SynthOptions::default()
+        };
+        for ok in [0, 5, 11, 1001] {
+            assert!(with(ok).check().is_ok(), "{ok}");
+        }
+        // 2999 used to pass this check and fail only in the smoother, after synthesis.
+        for bad in [4, 12, 1003, 2999] {
+            let e = with(bad).check().unwrap_err().to_string();
+            assert!(e.contains("smooth_window") && e.contains("5..=1001"), "{e}");
+        }
+        let nan = SynthOptions {
+            scale: f64::NAN,
+            ..SynthOptions::default()
+        };
+        assert!(nan.check().unwrap_err().to_string().contains("scale"));
     }
 }
