@@ -24,7 +24,8 @@ pub(crate) struct Args {
     #[command(flatten)]
     synth: crate::bench_synth::SynthArgs,
     /// `nets`: timed training epochs per network (the median is reported, and the best).
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = 3,
+          value_parser = crate::limited::<usize>(&hms_system::limits::REPEATS))]
     repeats: usize,
     /// Only these networks (dnn, bndnn, dnnbn2, blstm, blstm-w1, blstm-best); all by default.
     /// `blstm` trains on 16 windows of 300 frames per update (as `bench_torch.py` does by
@@ -51,7 +52,8 @@ pub(crate) struct Args {
     /// `nets`: OpenBLAS threads per call, as `experiment` takes it: 1 (default) makes BLAS
     /// single-threaded and lets hms-nets split the large GEMMs over rayon's threads itself;
     /// 0 keeps OpenBLAS's own threading.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1,
+          value_parser = crate::limited::<usize>(&hms_system::limits::BLAS_THREADS))]
     blas_threads: usize,
     /// `nets`: also train two copies of each network at once, each on one thread, and give
     /// their rate together against one copy on every thread, epoch against epoch in rounds
@@ -298,6 +300,15 @@ fn print_ceiling(c: &Ceiling, when: &str) {
 }
 
 pub(crate) fn run(args: &Args) -> Result<()> {
+    if let Some(out) = &args.out {
+        let mut guard = crate::guard::Guard::new();
+        for (flag, input) in [("--torch", &args.torch), ("--pysptk", &args.pysptk)] {
+            if let Some(p) = input {
+                guard.reads(flag, p)?;
+            }
+        }
+        guard.writes("--out", out)?.check()?;
+    }
     match args.what.as_str() {
         "nets" => run_nets(args),
         "ceiling" => run_ceiling(args),

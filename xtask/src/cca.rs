@@ -12,6 +12,7 @@ use hms_cca::{
     frechet_distance, global_cca, hellinger_histograms, local_cca, motion_stats, CcaError,
     LocalCcaConfig, RATE_RANGE,
 };
+use hms_system::limits;
 use hms_track::{sidecar_path, OutputSet, Track};
 use ndarray::Array2;
 use serde_json::json;
@@ -30,25 +31,25 @@ pub(crate) struct Args {
     #[arg(long)]
     b: PathBuf,
     /// Local CCA window in frames (at least 3, at most the number of frames).
-    #[arg(long, default_value_t = 300)]
+    #[arg(long, default_value_t = 300, value_parser = crate::limited::<usize>(&limits::LOCAL_CCA_WINDOW))]
     window: usize,
     /// Local CCA hop in frames (at least 1).
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = crate::limited::<usize>(&limits::LOCAL_CCA_HOP))]
     hop: usize,
     /// Frame rate in frames per second (1..=10000), for velocity, acceleration and jerk. The
     /// sidecars' rate is used when they have one; a --rate that differs from it is refused.
     /// Without either, 100.
-    #[arg(long, allow_negative_numbers = true)]
+    #[arg(long, allow_negative_numbers = true, value_parser = crate::limited::<f64>(&limits::SCORE_RATE))]
     rate: Option<f64>,
     /// Use only the first N columns (e.g. 3 for pitch, yaw, roll of a 9-column head track).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::limited::<usize>(&limits::SCORE_COLUMNS))]
     columns: Option<usize>,
     /// Histogram bins for the Hellinger distances (1..=100000).
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, default_value_t = 50, value_parser = crate::limited::<usize>(&limits::HISTOGRAM_BINS))]
     bins: usize,
     /// Window (frames) of the Fréchet distance between Gaussian fits; window x columns must
     /// be at most 1024.
-    #[arg(long, default_value_t = 30)]
+    #[arg(long, default_value_t = 30, value_parser = crate::limited::<usize>(&limits::FRECHET_WINDOW))]
     fd_window: usize,
     /// Write the results as JSON here (atomically; not one of the inputs or their sidecars).
     #[arg(long)]
@@ -212,11 +213,17 @@ fn name_cca_error(e: CcaError, a: &Input, b: &Input) -> anyhow::Error {
 }
 
 pub(crate) fn run(args: &Args) -> Result<()> {
-    let mut outputs = OutputSet::new();
-    for input in [&args.a, &args.b] {
-        outputs.protect(input)?;
-        outputs.protect(&sidecar_path(input))?;
+    let mut guard = crate::guard::Guard::new();
+    for (flag, input) in [("--a", &args.a), ("--b", &args.b)] {
+        guard
+            .reads(flag, input)?
+            .reads(&format!("the sidecar of {flag}"), &sidecar_path(input))?;
     }
+    if let Some(out) = &args.out {
+        guard.writes("--out", out)?;
+    }
+    guard.check()?;
+    let mut outputs = OutputSet::new();
     if let Some(out) = &args.out {
         outputs.reserve(out).context("--out")?;
     }

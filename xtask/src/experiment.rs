@@ -148,8 +148,9 @@ pub(crate) struct Args {
     /// `fixtures/experiment/cca_baseline.json` after a deliberate change of the pipeline).
     #[arg(long)]
     write_baseline: Option<PathBuf>,
-    /// The tolerance recorded by --write-baseline.
-    #[arg(long, default_value_t = 0.01)]
+    /// The tolerance recorded by --write-baseline (0..=1).
+    #[arg(long, default_value_t = 0.01,
+          value_parser = crate::limited::<f64>(&hms_system::limits::BASELINE_TOLERANCE))]
     tolerance: f64,
     /// Replace the results in OUT of a run with other settings (without it, such a folder is
     /// refused; its stored steps are kept and reused where they match).
@@ -167,15 +168,17 @@ pub(crate) struct Args {
     quiet: bool,
     /// OpenBLAS threads per call: 1 (default) makes BLAS single-threaded and lets hms-nets
     /// split the large GEMMs over rayon's threads itself; 0 keeps OpenBLAS's own threading.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1,
+          value_parser = crate::limited::<usize>(&hms_system::limits::BLAS_THREADS))]
     blas_threads: usize,
     /// Jobs (the bottleneck net; each system with its pooled and speaker nets) run at once,
     /// at most one per thread: 2 (default) lets a thread that waits at one network's split
     /// product work on another job's; 1 runs them one after the other. The results are the
     /// same bits either way. Above 1 the FMA units are not sampled before each network.
     /// With --blas-threads other than 1 the jobs run one at a time (BLAS threads each
-    /// product then, and two jobs would only oversubscribe the cores).
-    #[arg(long, default_value_t = 2)]
+    /// product then, and two jobs would only oversubscribe the cores). 1..=256.
+    #[arg(long, default_value_t = 2,
+          value_parser = crate::limited::<usize>(&hms_system::limits::JOBS_AT_ONCE))]
     jobs_at_once: usize,
 }
 
@@ -422,6 +425,13 @@ pub(crate) fn run(args: &Args) -> Result<()> {
             name.clone()
         })
     });
+    crate::guard::experiment(
+        (&manifest_path, &manifest),
+        &out,
+        args.baseline.as_deref(),
+        args.steps.as_deref(),
+        args.write_baseline.as_deref(),
+    )?;
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     let mode = Mode::detect(args.quiet);
     let steps = args.steps.clone().unwrap_or_else(|| steps_dir(&out));

@@ -9,6 +9,7 @@
 use anyhow::{Context, Result};
 use hms_articulatory::InversionModel;
 use hms_speech::{read_wav, Frontend, FrontendConfig, DEFAULT_MCEP_FLOOR};
+use hms_system::limits;
 use hms_track::{OutputSet, Track};
 use serde_json::json;
 use std::path::PathBuf;
@@ -20,11 +21,13 @@ pub(crate) struct Args {
     #[arg(long)]
     wav: PathBuf,
     /// Channel to analyse (0-based).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, value_parser = crate::limited::<usize>(&limits::CHANNEL))]
     channel: usize,
-    /// Periodogram floor of the mel-cepstral analysis (SPTK -e), finite and >= 0; 0 gives
-    /// SPTK's exact behaviour, including its error on digital silence.
-    #[arg(long, default_value_t = DEFAULT_MCEP_FLOOR, allow_negative_numbers = true)]
+    /// Periodogram floor of the mel-cepstral analysis (SPTK -e), within 0..=0.001; 0 gives
+    /// SPTK's exact behaviour, including its error on digital silence. A higher floor is
+    /// louder than quiet speech and flattens the mel-cepstra.
+    #[arg(long, default_value_t = DEFAULT_MCEP_FLOOR, allow_negative_numbers = true,
+          value_parser = crate::limited::<f64>(&limits::MCEP_FLOOR))]
     mcep_floor: f64,
     /// Inversion model (`cargo xtask train-inversion`): add its 12 estimated EMA coordinates
     /// and their deltas, the paper's 52 columns (statics, EMA, deltas, EMA deltas).
@@ -36,8 +39,15 @@ pub(crate) struct Args {
 }
 
 pub(crate) fn run(args: &Args) -> Result<()> {
+    let mut guard = crate::guard::Guard::new();
+    guard
+        .reads("--wav", &args.wav)?
+        .writes_track("--out", &args.out)?;
+    if let Some(m) = &args.inversion {
+        guard.reads("--inversion", m)?;
+    }
+    guard.check()?;
     let mut outputs = OutputSet::new();
-    outputs.protect(&args.wav)?;
     Track::reserve_npy(&mut outputs, &args.out).context("--out")?;
     let inversion = args
         .inversion

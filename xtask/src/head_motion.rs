@@ -60,8 +60,8 @@ pub(crate) struct Args {
     #[arg(long, default_value = "+z", allow_hyphen_values = true)]
     forward: String,
     /// Output frame rate (rotations resampled by SLERP; the file's own rate is kept as is),
-    /// 10..1000 Hz.
-    #[arg(long, default_value_t = 100.0)]
+    /// 10..=1000 Hz.
+    #[arg(long, default_value_t = 100.0, value_parser = crate::limited::<f64>(&RATE))]
     rate: f64,
     /// Output .npy (frames x 9); the sidecar .json is written next to it.
     #[arg(long)]
@@ -70,6 +70,10 @@ pub(crate) struct Args {
     #[arg(long)]
     bvh: Option<PathBuf>,
 }
+
+/// The limit of `--rate`: hms-mocap's output rates.
+static RATE: hms_system::limits::Limit =
+    hms_system::limits::Limit::real("rate", OUTPUT_RATE_HZ.0, OUTPUT_RATE_HZ.1, "Hz");
 
 /// Outputs staged under temporary names, committed together.
 pub(crate) struct Outputs {
@@ -371,19 +375,15 @@ fn spec(args: &Args) -> Result<HeadSpec> {
 }
 
 pub(crate) fn run(args: &Args) -> Result<()> {
-    if !hms_mocap::rate_in(args.rate, OUTPUT_RATE_HZ) {
-        bail!(
-            "--rate {}: output rates must lie in {}..{} Hz",
-            args.rate,
-            OUTPUT_RATE_HZ.0,
-            OUTPUT_RATE_HZ.1
-        );
+    // Before the sweeps below, which remove what killed runs left beside the outputs.
+    let mut guard = crate::guard::Guard::new();
+    guard
+        .reads("--input", &args.input)?
+        .writes_track("--out", &args.out)?;
+    if let Some(b) = &args.bvh {
+        guard.writes("--bvh", b)?;
     }
-    if args.bvh.as_deref() == Some(args.out.as_path())
-        || args.bvh.as_deref() == Some(hms_track::sidecar_path(&args.out).as_path())
-    {
-        bail!("--bvh must not be --out or its sidecar");
-    }
+    guard.check()?;
     Outputs::sweep(&args.out);
     Outputs::sweep(&hms_track::sidecar_path(&args.out));
     if let Some(b) = &args.bvh {

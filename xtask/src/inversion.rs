@@ -47,10 +47,11 @@ pub(crate) struct Args {
     #[arg(long, value_enum, default_value_t = Net::Best)]
     net: Net,
     /// Maximum epochs per network (default: the recipe's).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::limited::<usize>(&hms_system::limits::EPOCHS))]
     epochs: Option<usize>,
     /// OpenBLAS threads per call (see `experiment --blas-threads`).
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1,
+          value_parser = crate::limited::<usize>(&hms_system::limits::BLAS_THREADS))]
     blas_threads: usize,
 }
 
@@ -120,14 +121,20 @@ pub(crate) fn run(args: &Args) -> Result<()> {
             &crate::experiment::sim_config(args.seed, args.quick),
         )?,
     };
-    if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    }
     let manifest = Manifest::load(&manifest_path)?;
     let cache = manifest_path
         .parent()
         .map(|p| p.join(".cache"))
         .unwrap_or_else(|| root.join("target/hmsynth-cache"));
+    let side = args.out.with_extension("json");
+    crate::guard::Guard::new()
+        .reads_corpus("--corpus", &manifest_path, &manifest, &cache)?
+        .writes("--out", &args.out)?
+        .writes("the report beside --out", &side)?
+        .check()?;
+    if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
     let load = LoadConfig {
         cache_dir: Some(cache),
         ..LoadConfig::default()
@@ -207,7 +214,6 @@ pub(crate) fn run(args: &Args) -> Result<()> {
     model
         .save(&args.out)
         .with_context(|| format!("writing {}", args.out.display()))?;
-    let side = args.out.with_extension("json");
     let doc = json!({
         "corpus": manifest_path, "corpus_name": manifest.name, "seed": args.seed, "quick": args.quick,
         "config": cfg, "report": report, "test": test, "train_seconds": train_seconds,

@@ -14,6 +14,7 @@ mod blender;
 mod cca;
 mod experiment;
 mod features;
+mod guard;
 mod head_motion;
 mod inversion;
 mod plots;
@@ -62,6 +63,54 @@ enum Command {
     Report(report::Args),
     /// Train the acoustic-to-articulatory inversion model on a corpus's audio + EMA.
     TrainInversion(inversion::Args),
+}
+
+/// A clap value parser for a numeric flag, from its entry in the table of limits
+/// ([`hms_system::limits`]): NaN, infinities, fractions of whole numbers and values outside
+/// the limit are refused when the flags are parsed, with the limit in the message.
+pub(crate) fn limited<T>(
+    limit: &'static hms_system::limits::Limit,
+) -> impl Fn(&str) -> std::result::Result<T, String> + Clone + Send + Sync + 'static
+where
+    T: std::str::FromStr + Limited,
+{
+    move |s: &str| {
+        let v: T = s.trim().parse().map_err(|_| {
+            format!(
+                "{s:?} is not a number; {} must be {}",
+                limit.name,
+                limit.allowed()
+            )
+        })?;
+        v.check(limit).map_err(|e| e.to_string())
+    }
+}
+
+/// Numbers a [`limited`] flag can hold.
+pub(crate) trait Limited: Sized {
+    /// `self` if `limit` allows it.
+    fn check(
+        self,
+        limit: &hms_system::limits::Limit,
+    ) -> std::result::Result<Self, hms_system::limits::OutOfLimit>;
+}
+
+impl Limited for f64 {
+    fn check(
+        self,
+        limit: &hms_system::limits::Limit,
+    ) -> std::result::Result<Self, hms_system::limits::OutOfLimit> {
+        limit.check_f64(self)
+    }
+}
+
+impl Limited for usize {
+    fn check(
+        self,
+        limit: &hms_system::limits::Limit,
+    ) -> std::result::Result<Self, hms_system::limits::OutOfLimit> {
+        limit.check_count(self)
+    }
 }
 
 /// The fields of a JSON object (an empty map for anything else), for track sidecars.

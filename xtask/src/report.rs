@@ -548,13 +548,22 @@ pub(crate) fn write(out: &Path, r: &Results, no_plots: bool) -> Result<PathBuf> 
 }
 
 pub(crate) fn run(args: &Args) -> Result<()> {
-    let text = std::fs::read(&args.results)
-        .with_context(|| format!("reading {}", args.results.display()))?;
-    let r = Results::from_json(&text).with_context(|| args.results.display().to_string())?;
     let out = match args.results.parent() {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
     };
+    let mut guard = crate::guard::Guard::new();
+    guard
+        .reads("RESULTS", &args.results)?
+        .reads_folder("the motion beside RESULTS", &out.join("motion"))?
+        .writes("the report beside RESULTS", &out.join("results.md"))?;
+    if !args.no_plots {
+        guard.writes_folder("the plots beside RESULTS", &out.join("plots"))?;
+    }
+    guard.check()?;
+    let text = std::fs::read(&args.results)
+        .with_context(|| format!("reading {}", args.results.display()))?;
+    let r = Results::from_json(&text).with_context(|| args.results.display().to_string())?;
     let path = write(&out, &r, args.no_plots)?;
     println!("{}", path.display());
     Ok(())

@@ -7,6 +7,7 @@ use hms_cca::{global_cca, local_cca, LocalCcaConfig};
 use hms_corpus::{
     load_corpus, simulate_with, LoadConfig, Manifest, SimConfig, SimMocap, SimOptions, Split,
 };
+use hms_system::limits;
 use ndarray::s;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -37,18 +38,21 @@ pub(crate) struct SimArgs {
     /// Seed.
     #[arg(long, default_value_t = 2016)]
     seed: u64,
-    /// Speakers.
-    #[arg(long, default_value_t = 3)]
+    /// Speakers (1..=100).
+    #[arg(long, default_value_t = 3, value_parser = crate::limited::<usize>(&limits::SIM_SPEAKERS))]
     speakers: usize,
-    /// Recordings per speaker (the last is test, the one before validation).
-    #[arg(long, default_value_t = 4)]
+    /// Recordings per speaker (3..=100; the last is test, the one before validation).
+    #[arg(long, default_value_t = 4, value_parser = crate::limited::<usize>(&limits::SIM_RECORDINGS))]
     recordings: usize,
     /// Minutes per recording (0.1 to 30).
-    #[arg(long, default_value_t = 4.0)]
+    #[arg(long, default_value_t = 4.0, value_parser = crate::limited::<f64>(&limits::SIM_MINUTES))]
     minutes: f64,
 }
 
 pub(crate) fn run_simulate(a: &SimArgs) -> Result<()> {
+    crate::guard::Guard::new()
+        .writes_folder("--out", &a.out)?
+        .check()?;
     let t0 = Instant::now();
     let cfg = SimConfig {
         seed: a.seed,

@@ -5,7 +5,7 @@
 use crate::progress::{Meter, Mode};
 use anyhow::{bail, Context, Result};
 use hms_speech::WavStream;
-use hms_system::{SynthOptions, SystemBundle};
+use hms_system::{limits, SynthOptions, SystemBundle};
 use hms_track::Track;
 use ndarray::Array2;
 use std::path::{Path, PathBuf};
@@ -21,7 +21,7 @@ pub(crate) struct Args {
     #[arg(long)]
     wav: PathBuf,
     /// The channel of the speaker in the WAV (0-based).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, value_parser = crate::limited::<usize>(&limits::CHANNEL))]
     channel: usize,
     /// Whose head-motion style (a speaker of the bundle; needed when it has several).
     #[arg(long)]
@@ -30,29 +30,32 @@ pub(crate) struct Args {
     /// `.bvh` (one head joint, for Blender and other animation tools).
     #[arg(long)]
     out: PathBuf,
-    /// Multiply the motion amplitude around its mean (1 = as synthesised).
-    #[arg(long, default_value_t = 1.0)]
+    /// Multiply the motion amplitude around its mean (1 = as synthesised), 0..=100.
+    #[arg(long, default_value_t = 1.0, value_parser = crate::limited::<f64>(&limits::SCALE))]
     scale: f64,
-    /// Savitzky-Golay window in frames (odd, 0 = off; default: the bundle's, 11).
-    #[arg(long)]
+    /// Savitzky-Golay window in frames (odd in 5..=1001, 0 = off; default: the bundle's, 11).
+    #[arg(long, value_parser = crate::limited::<usize>(&limits::SMOOTH_WINDOW))]
     smooth: Option<usize>,
     /// Output frame rate (e.g. 24, 25, 30, 50, 60; default 100, the synthesis grid), by
-    /// band-limited interpolation.
-    #[arg(long)]
+    /// band-limited interpolation; 0.1..=10000.
+    #[arg(long, value_parser = crate::limited::<f64>(&limits::MOTION_RATE))]
     rate: Option<f64>,
     /// Seconds of audio per synthesis chunk (bounded memory for long audio: an hour through a
-    /// paper-size system peaks below 300 MB with the default).
-    #[arg(long, default_value_t = 50.0)]
+    /// paper-size system peaks below 300 MB with the default); 1..=3600.
+    #[arg(long, default_value_t = 50.0,
+          value_parser = crate::limited::<f64>(&limits::CHUNK_SECONDS))]
     chunk_seconds: f64,
     /// Seconds of extra context on each side of a chunk for a BLSTM run on whole sequences
-    /// (its recurrent state carried across the seam; the inversion BLSTM gets as much again).
-    #[arg(long, default_value_t = hms_system::BLSTM_WHOLE_HALO as f64 / 100.0)]
+    /// (its recurrent state carried across the seam; the inversion BLSTM gets as much again);
+    /// 0..=3600.
+    #[arg(long, default_value_t = hms_system::BLSTM_WHOLE_HALO as f64 / 100.0,
+          value_parser = crate::limited::<f64>(&limits::BLSTM_HALO_SECONDS))]
     blstm_halo_seconds: f64,
     /// No progress output.
     #[arg(long)]
     quiet: bool,
     /// OpenBLAS threads per call (see `experiment --blas-threads`).
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = crate::limited::<usize>(&limits::BLAS_THREADS))]
     blas_threads: usize,
 }
 
@@ -138,24 +141,16 @@ pub(crate) fn run(args: &Args) -> Result<()> {
     crate::configure_blas(args.blas_threads);
     let t0 = Instant::now();
     let format = format_of(&args.out)?;
+    let mut guard = crate::guard::Guard::new();
+    guard
+        .reads_folder("--model", &args.model)?
+        .reads("--wav", &args.wav)?;
+    match format {
+        Format::Npy => guard.writes_track("--out", &args.out)?,
+        Format::Csv | Format::Bvh => guard.writes("--out", &args.out)?,
+    };
+    guard.check()?;
     check_writable(&args.out)?;
-    if let Some(r) = args.rate {
-        if !(r.is_finite() && hms_post::RATE_RANGE.contains(&r)) {
-            bail!("--rate {r}: must be within 0.1..=10000 frames per second");
-        }
-    }
-    if !(args.chunk_seconds.is_finite() && (1.0..=3600.0).contains(&args.chunk_seconds)) {
-        bail!(
-            "--chunk-seconds {}: must be within 1..=3600",
-            args.chunk_seconds
-        );
-    }
-    if !(args.blstm_halo_seconds.is_finite() && (0.0..=600.0).contains(&args.blstm_halo_seconds)) {
-        bail!(
-            "--blstm-halo-seconds {}: must be within 0..=600",
-            args.blstm_halo_seconds
-        );
-    }
     // Only the chosen speaker's network is read (the others' are 13 MB each at paper size).
     let bundle = match &args.speaker {
         Some(s) => SystemBundle::load_speaker(&args.model, s)

@@ -195,11 +195,11 @@ fn synth_turns_speech_into_head_motion_with_the_bundles() {
     fail(synth(&dir.join("m.mp4"), &[]), "use .csv, .npy or .bvh");
     fail(
         synth(&csv, &["--blstm-halo-seconds=-1"]),
-        "--blstm-halo-seconds -1: must be within 0..=600",
+        "blstm_halo_seconds = -1: must be a finite number within 0..=3600 s",
     );
     fail(
         synth(&csv, &["--blstm-halo-seconds", "NaN"]),
-        "--blstm-halo-seconds NaN",
+        "'--blstm-halo-seconds <BLSTM_HALO_SECONDS>': blstm_halo_seconds = NaN",
     );
     fail(
         synth(&dir.join("no/such/folder/m.csv"), &[]),

@@ -171,12 +171,13 @@ fn bvh_input_round_trip_warnings_and_rates() {
         .as_str()
         .unwrap()
         .contains("POINT:FRAMES = 600"));
-    // Rates outside 10..1000 Hz, before anything is read or written.
+    // Rates outside 10..=1000 Hz, refused with the flags (clap's exit status 2), before
+    // anything is read or written.
     for r in ["1e9", "1e-30", "0", "-1", "NaN"] {
         let o = hm(&c3d, &d.join("r.npy"), &[&format!("--rate={r}")]);
         let e = String::from_utf8_lossy(&o.stderr);
         assert!(
-            o.status.code() == Some(1) && e.contains("--rate") && e.contains("10..1000 Hz"),
+            o.status.code() == Some(2) && e.contains("--rate") && e.contains("10..=1000 Hz"),
             "{r}: {e}"
         );
     }

@@ -20,6 +20,9 @@
 //!   atomically, validated on load; [`SystemBundle::synthesise`] turns speech into head motion,
 //!   [`Synthesiser`] streams long audio in bounded memory.
 //! - [`check_baseline`]: the CCA regression guard.
+//! - [`limits`]: the one table of limits of the numeric parameters (the smoothing window,
+//!   scale, rates, tolerances, jobs at once, epochs...), read by the library's checks and by
+//!   the command line's flag parsers alike.
 //!
 //! # References
 //! - K. Haag, H. Shimodaira, *Bidirectional LSTM Networks Employing Stacked Bottleneck
