@@ -6,12 +6,21 @@
 //! Blender maps BVH Y-up to its Z-up with `K = [[1,0,0],[0,0,-1],[0,1,0]]`, so a bone's world
 //! rotation relative to the first frame must equal `K G(t) G(0)^T K^T`, with `G` the joint's
 //! global orientation in the BVH.
+//!
+//! Blender keeps the imported angles in float32. Unwrapped angles grow without bound (a head
+//! that spun 10 turns reaches 3,600 degrees, where one float32 step is 2.4e-4 degrees), so
+//! the rotations are compared as rotations (angles equal modulo 360 give the same matrix) and
+//! each frame is allowed, on top of `--tolerance`, one float32 step of every angle on the
+//! bone's chain in that frame and in the first: the most that storing them in float32 can
+//! turn the bone. Blender is stopped, and the check fails, after `--timeout-s` seconds.
 
 use anyhow::{bail, Context, Result};
 use hms_mocap::read_bvh;
 use hms_mocap::rotation::{angle_between, mul, transpose, Mat3};
+use hms_system::limits;
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
 
 /// Flags of `blender-check`.
 #[derive(clap::Args)]
@@ -22,9 +31,93 @@ pub(crate) struct Args {
     /// The Blender executable.
     #[arg(long, default_value = "blender")]
     blender: String,
-    /// Largest rotation difference that passes, in degrees.
-    #[arg(long, default_value_t = 1e-4)]
+    /// Largest rotation difference that passes, in degrees (0..=180), on top of the float32
+    /// precision of the file's angles.
+    #[arg(long, default_value_t = 1e-4,
+          value_parser = crate::limited::<f64>(&limits::ROTATION_TOLERANCE))]
     tolerance: f64,
+    /// Seconds Blender may take before it is stopped and the check fails (1..=86400).
+    #[arg(long, default_value_t = 120.0,
+          value_parser = crate::limited::<f64>(&limits::TIMEOUT_SECONDS))]
+    timeout_s: f64,
+}
+
+/// One float32 step (the spacing of float32 numbers) at `deg` degrees, in degrees: how far
+/// Blender's float32 copy of an angle in radians can be from the file's value.
+fn f32_step_deg(deg: f64) -> f64 {
+    let rad = deg.to_radians().abs() as f32;
+    if rad.is_nan() || rad >= f32::MAX {
+        // Beyond float32 (or NaN): no allowance, so the comparison decides alone.
+        return 0.0;
+    }
+    let next = f32::from_bits(rad.to_bits() + 1);
+    f64::from(next - rad).to_degrees()
+}
+
+/// Per frame, the most that float32 storage of the rotation angles can turn joint `j`
+/// relative to the first frame: one float32 step of every rotation channel on its chain, in
+/// that frame and in the first, in degrees.
+fn f32_slack(bvh: &hms_mocap::Bvh, j: usize) -> Vec<f64> {
+    let mut columns = Vec::new();
+    let mut at = Some(j);
+    while let Some(i) = at {
+        let joint = &bvh.joints[i];
+        if let Some(ch) = &joint.channels {
+            for (k, c) in ch.iter().enumerate() {
+                if c.rotation_axis().is_some() {
+                    columns.push(joint.first_column + k);
+                }
+            }
+        }
+        at = joint.parent;
+    }
+    let step = |t: usize| -> f64 {
+        columns
+            .iter()
+            .map(|&c| f32_step_deg(bvh.motion[[t, c]]))
+            .sum()
+    };
+    let first = step(0);
+    (0..bvh.n_frames()).map(|t| first + step(t)).collect()
+}
+
+/// Runs `cmd` with its output captured, stopping it after `timeout`.
+fn run_with_timeout(
+    mut cmd: Command,
+    timeout: Duration,
+    what: &str,
+) -> Result<(std::process::ExitStatus, Vec<u8>)> {
+    let mut child = cmd
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .with_context(|| format!("running {what} (install Blender to use this check)"))?;
+    // Read stderr on a thread so a chatty child never blocks on a full pipe.
+    let reader = child.stderr.take().map(|mut e| {
+        std::thread::spawn(move || {
+            let mut buf = Vec::new();
+            let _ = std::io::Read::read_to_end(&mut e, &mut buf);
+            buf
+        })
+    });
+    let started = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().context("waiting for Blender")? {
+            break s;
+        }
+        if started.elapsed() >= timeout {
+            let _ = child.kill();
+            let _ = child.wait();
+            bail!(
+                "{what} did not finish within --timeout-s {}; it was stopped",
+                timeout.as_secs_f64()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let err = reader.and_then(|r| r.join().ok()).unwrap_or_default();
+    Ok((status, err))
 }
 
 /// Removes its files when dropped: the dump and its partial file go on every path out.
@@ -94,22 +187,23 @@ pub(crate) fn run(args: &Args) -> Result<()> {
         .unwrap_or(0);
     let out = std::env::temp_dir().join(format!("hms-blender-{}-{stamp}.json", std::process::id()));
     let part = PathBuf::from(format!("{}.part", out.display()));
+    crate::guard::Guard::new()
+        .reads("--bvh", &args.bvh)?
+        .reads("the Blender script", &script)?
+        .writes("Blender's dump", &out)?
+        .writes("Blender's partial dump", &part)?
+        .check()?;
     let _cleanup = TempFiles(vec![out.clone(), part]);
-    let status = Command::new(&args.blender)
-        .args(["-b", "--factory-startup", "--python"])
+    let mut cmd = Command::new(&args.blender);
+    cmd.args(["-b", "--factory-startup", "--python"])
         .arg(&script)
         .arg("--")
         .arg(&args.bvh)
-        .arg(&out)
-        .output()
-        .with_context(|| {
-            format!(
-                "running {} (install Blender to use this check)",
-                args.blender
-            )
-        })?;
-    if !status.status.success() || !out.exists() {
-        let err = String::from_utf8_lossy(&status.stderr);
+        .arg(&out);
+    let (status, stderr) =
+        run_with_timeout(cmd, Duration::from_secs_f64(args.timeout_s), &args.blender)?;
+    if !status.success() || !out.exists() {
+        let err = String::from_utf8_lossy(&stderr);
         let last: Vec<&str> = err.lines().rev().take(6).collect();
         bail!(
             "{}: Blender could not import it: {}",
@@ -133,6 +227,10 @@ pub(crate) fn run(args: &Args) -> Result<()> {
     let k: Mat3 = [[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]];
     let mut worst = 0.0_f64;
     let mut worst_at = String::new();
+    // The largest difference beyond its frame's float32 allowance (0 when every frame passes).
+    let mut excess = 0.0_f64;
+    let mut excess_d = 0.0_f64;
+    let mut excess_at = String::new();
     let mut checked = 0;
     let mut scene_frames = 0;
     for (j, joint) in bvh.joints.iter().enumerate() {
@@ -161,6 +259,7 @@ pub(crate) fn run(args: &Args) -> Result<()> {
         }
         scene_frames = mats.len();
         let g = bvh.global_rotations(j)?;
+        let slack = f32_slack(&bvh, j);
         let b0 = transpose(&mats[0]);
         let g0 = transpose(&g[0]);
         for (t, gt) in g.iter().enumerate() {
@@ -179,6 +278,14 @@ pub(crate) fn run(args: &Args) -> Result<()> {
                 worst = d;
                 worst_at = format!("bone {}, frame {t}", joint.name);
             }
+            if d - slack[t] > excess {
+                excess = d - slack[t];
+                excess_d = d;
+                excess_at = format!(
+                    "bone {}, frame {t} (allowed {} + {:.2e} deg of float32 precision)",
+                    joint.name, args.tolerance, slack[t]
+                );
+            }
         }
         checked += 1;
     }
@@ -189,9 +296,9 @@ pub(crate) fn run(args: &Args) -> Result<()> {
         bvh.n_frames(),
         if worst_at.is_empty() { String::new() } else { format!(" ({worst_at})") }
     );
-    if worst > args.tolerance {
+    if excess > args.tolerance {
         bail!(
-            "{}: Blender's rotation differs from the file by {worst} deg at {worst_at}",
+            "{}: Blender's rotation differs from the file by {excess_d} deg at {excess_at}",
             args.bvh.display()
         );
     }

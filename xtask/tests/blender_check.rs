@@ -1,7 +1,9 @@
-//! `xtask blender-check` without Blender (issue 14): a stand-in `blender` script writes the
+//! `xtask blender-check` without Blender: a stand-in `blender` script writes the
 //! dumps that used to crash or fool the check (an empty dump, NaN rotations, a wrong frame
 //! rate), and the files that used to panic it (one channel, `Frame Time: 0`) are refused; the
-//! temporary JSON never stays behind. Real Blender runs are optional (`docs/CORPUS.md`).
+//! temporary JSON never stays behind; a head that spun 10 turns passes (float32 precision of
+//! its unwrapped angles), and a Blender that hangs is stopped after `--timeout-s`. Real
+//! Blender runs are optional (`docs/CORPUS.md`).
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::{Path, PathBuf};
@@ -133,5 +135,80 @@ fn bad_dumps_and_files_fail_cleanly_and_leave_nothing() {
     let after = leftovers();
     let new: Vec<&String> = after.iter().filter(|f| !before.contains(f)).collect();
     assert!(new.is_empty(), "left behind: {new:?}");
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+/// Blender's rotation about its Z axis (BVH's Y) by `deg` as it computes it: the angle
+/// converted to radians and kept in float32, its cosine and sine in float32.
+fn blender_z_turn(deg: f64) -> String {
+    let t = deg.to_radians() as f32;
+    let (c, s) = (f64::from(t.cos()), f64::from(t.sin()));
+    format!("[[{c},{},0],[{s},{c},0],[0,0,1]]", -s)
+}
+
+#[test]
+fn a_head_that_spun_ten_turns_passes_its_own_check() {
+    let d = tmp("spin");
+    // The angle near 10 turns where float32 rounds the radians the most: the probe found
+    // head-motion's BVH of such a head (3,596 degrees unwrapped) rejected against the
+    // default tolerance of 1e-4 degrees.
+    let err = |deg: f64| {
+        (f64::from(deg.to_radians() as f32) - deg.to_radians())
+            .abs()
+            .to_degrees()
+    };
+    let deg = (0..1000)
+        .map(|k| 3590.0 + k as f64 * 0.01)
+        .max_by(|a, b| err(*a).total_cmp(&err(*b)))
+        .unwrap();
+    assert!(err(deg) > 1e-4, "{deg}: float32 error {} deg", err(deg));
+    let bvh = d.join("spin.bvh");
+    std::fs::write(
+        &bvh,
+        BVH.replace("0 0 0\n0 0 0\n", &format!("0 0 0\n0 0 {deg}\n")),
+    )
+    .unwrap();
+    let identity = "[[1,0,0],[0,1,0],[0,0,1]]";
+    let dump = |turn: &str| {
+        format!("{{\"fps\": 100.0, \"bones\": {{\"Head\": [{identity}, {turn}, {turn}]}}}}")
+    };
+    let o = check(&bvh, &fake_blender(&d, &dump(&blender_z_turn(deg))));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // The float32 allowance is no more than that: 0.01 degrees off still fails.
+    let o = check(&bvh, &fake_blender(&d, &dump(&blender_z_turn(deg + 0.01))));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        o.status.code() == Some(1) && e.contains("differs from the file") && e.contains("float32"),
+        "{e}"
+    );
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
+fn a_blender_that_hangs_is_stopped_after_the_timeout() {
+    let d = tmp("hang");
+    let bvh = d.join("h.bvh");
+    std::fs::write(&bvh, BVH).unwrap();
+    let hang = d.join("blender");
+    std::fs::write(&hang, "#!/bin/sh\nexec sleep 60\n").unwrap();
+    Command::new("chmod").arg("+x").arg(&hang).status().unwrap();
+    let started = std::time::Instant::now();
+    let o = Command::new(env!("CARGO_BIN_EXE_xtask"))
+        .args(["blender-check", "--timeout-s", "1", "--bvh"])
+        .arg(&bvh)
+        .arg("--blender")
+        .arg(&hang)
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        o.status.code() == Some(1) && e.contains("did not finish within --timeout-s 1"),
+        "{e}"
+    );
+    assert!(
+        started.elapsed().as_secs_f64() < 20.0,
+        "{:?}",
+        started.elapsed()
+    );
     std::fs::remove_dir_all(&d).unwrap();
 }
