@@ -2,8 +2,8 @@
 //! `--inversion`), as float64 `.npy` with a JSON sidecar naming the columns, frame rate and
 //! parameters.
 //!
-//! The output path is checked before any work (it must not end in `.json`, be the input or
-//! lie in a missing folder), and the matrix and its sidecar are written as one unit
+//! The output path is checked before any work (it must not end in `.json`, be the WAV or the
+//! inversion model, nor have its sidecar there, or lie in a missing folder), and the matrix and its sidecar are written as one unit
 //! ([`hms_track::OutputSet`]): an error or an interruption leaves an earlier result whole.
 
 use anyhow::{Context, Result};
