@@ -7,7 +7,6 @@
 
 use std::path::{Path, PathBuf};
 use std::process::Output;
-use std::sync::OnceLock;
 
 fn tmp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("hms-xguard-{}-{name}", std::process::id()));
@@ -70,26 +69,23 @@ fn s(p: &Path) -> String {
     p.display().to_string()
 }
 
-/// The smallest simulated corpus (1 speaker, 3 recordings of 12 s), made once.
-fn corpus() -> &'static Path {
-    static DIR: OnceLock<PathBuf> = OnceLock::new();
-    DIR.get_or_init(|| {
-        let root = tmp("corpus");
-        let dir = root.join("c");
-        let o = xtask(&[
-            p("simulate"),
-            p("--out"),
-            &dir,
-            p("--speakers"),
-            p("1"),
-            p("--recordings"),
-            p("3"),
-            p("--minutes"),
-            p("0.2"),
-        ]);
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        dir
-    })
+/// The smallest simulated corpus (1 speaker, 3 recordings of 12 s) in `TMP/c` of a fresh
+/// temporary folder named `name`; returns `TMP/c`.
+fn corpus(name: &str) -> PathBuf {
+    let dir = tmp(name).join("c");
+    let o = xtask(&[
+        p("simulate"),
+        p("--out"),
+        &dir,
+        p("--speakers"),
+        p("1"),
+        p("--recordings"),
+        p("3"),
+        p("--minutes"),
+        p("0.2"),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    dir
 }
 
 fn c3d_fixture() -> PathBuf {
@@ -329,7 +325,8 @@ fn simulate_refuses_a_file_as_its_folder() {
 
 #[test]
 fn train_inversion_refuses_outputs_on_the_corpus() {
-    let c = corpus();
+    let corpus = corpus("inversion");
+    let c = corpus.as_path();
     let manifest = c.join("manifest.toml");
     let train = |out: &Path| {
         vec![
@@ -360,11 +357,13 @@ fn train_inversion_refuses_outputs_on_the_corpus() {
     );
     // --out onto the manifest itself.
     run(&manifest, &["--out", "--corpus", &s(&manifest)]);
+    std::fs::remove_dir_all(c.parent().unwrap()).unwrap();
 }
 
 #[test]
 fn experiment_refuses_outputs_on_the_corpus_before_training() {
-    let c = corpus();
+    let corpus = corpus("experiment");
+    let c = corpus.as_path();
     let manifest = c.join("manifest.toml");
     let out = c.parent().unwrap().join("run");
     let exp = |extra: &[&Path]| {
@@ -406,4 +405,5 @@ fn experiment_refuses_outputs_on_the_corpus_before_training() {
         &[p("--write-baseline"), &into],
         &["--write-baseline", "--out's models/"],
     );
+    std::fs::remove_dir_all(c.parent().unwrap()).unwrap();
 }
