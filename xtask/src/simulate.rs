@@ -6,6 +6,7 @@ use anyhow::Result;
 use hms_cca::{global_cca, local_cca, LocalCcaConfig};
 use hms_corpus::{load_corpus, LoadConfig, Manifest, Split};
 use hms_sim::{simulate_with, SimConfig, SimMocap, SimOptions};
+use hms_system::limits;
 use ndarray::s;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -36,18 +37,21 @@ pub(crate) struct SimArgs {
     /// Seed.
     #[arg(long, default_value_t = 2016)]
     seed: u64,
-    /// Speakers.
-    #[arg(long, default_value_t = 3)]
+    /// Speakers (1..=100).
+    #[arg(long, default_value_t = 3, value_parser = crate::limited::<usize>(&limits::SIM_SPEAKERS))]
     speakers: usize,
-    /// Recordings per speaker (the last is test, the one before validation).
-    #[arg(long, default_value_t = 4)]
+    /// Recordings per speaker (3..=100; the last is test, the one before validation).
+    #[arg(long, default_value_t = 4, value_parser = crate::limited::<usize>(&limits::SIM_RECORDINGS))]
     recordings: usize,
     /// Minutes per recording (0.1 to 30).
-    #[arg(long, default_value_t = 4.0)]
+    #[arg(long, default_value_t = 4.0, value_parser = crate::limited::<f64>(&limits::SIM_MINUTES))]
     minutes: f64,
 }
 
 pub(crate) fn run_simulate(a: &SimArgs) -> Result<()> {
+    crate::guard::Guard::new()
+        .writes_folder("--out", &a.out)?
+        .check()?;
     let t0 = Instant::now();
     let cfg = SimConfig {
         seed: a.seed,
