@@ -11,6 +11,20 @@ use ndarray::s;
 use std::path::PathBuf;
 use std::time::Instant;
 
+// The simulator's limits live in hms-sim (hms-system's table does not depend on it); these
+// entries read them there, in the same form as the table's.
+
+/// Speakers of the simulated corpus.
+const SIM_SPEAKERS: limits::Limit = limits::Limit::count("speakers", 1, hms_sim::SIM_MAX_COUNT, "");
+
+/// Recordings per speaker of the simulated corpus (train, valid and test need 3).
+const SIM_RECORDINGS: limits::Limit =
+    limits::Limit::count("recordings", 3, hms_sim::SIM_MAX_COUNT, "per speaker");
+
+/// Minutes per recording of the simulated corpus.
+const SIM_MINUTES: limits::Limit =
+    limits::Limit::real("minutes", 0.1, hms_sim::SIM_MAX_MINUTES, "minutes");
+
 /// Head-motion files of the simulated corpus.
 #[derive(Clone, Copy, clap::ValueEnum)]
 pub(crate) enum Mocap {
@@ -38,13 +52,13 @@ pub(crate) struct SimArgs {
     #[arg(long, default_value_t = 2016)]
     seed: u64,
     /// Speakers (1..=100).
-    #[arg(long, default_value_t = 3, value_parser = crate::limited::<usize>(&limits::SIM_SPEAKERS))]
+    #[arg(long, default_value_t = 3, value_parser = crate::limited::<usize>(&SIM_SPEAKERS))]
     speakers: usize,
     /// Recordings per speaker (3..=100; the last is test, the one before validation).
-    #[arg(long, default_value_t = 4, value_parser = crate::limited::<usize>(&limits::SIM_RECORDINGS))]
+    #[arg(long, default_value_t = 4, value_parser = crate::limited::<usize>(&SIM_RECORDINGS))]
     recordings: usize,
     /// Minutes per recording (0.1 to 30).
-    #[arg(long, default_value_t = 4.0, value_parser = crate::limited::<f64>(&limits::SIM_MINUTES))]
+    #[arg(long, default_value_t = 4.0, value_parser = crate::limited::<f64>(&SIM_MINUTES))]
     minutes: f64,
 }
 

@@ -217,18 +217,6 @@ pub const ROTATION_TOLERANCE: Limit = Limit::real("tolerance", 0.0, 180.0, "degr
 /// Seconds an external program (Blender) may run before it is stopped.
 pub const TIMEOUT_SECONDS: Limit = Limit::real("timeout_s", 1.0, 86_400.0, "s");
 
-// ------------------------------------------------------------------------ simulated corpus
-
-/// Speakers of the simulated corpus.
-pub const SIM_SPEAKERS: Limit = Limit::count("speakers", 1, hms_corpus::SIM_MAX_COUNT, "");
-
-/// Recordings per speaker of the simulated corpus (train, valid and test need 3).
-pub const SIM_RECORDINGS: Limit =
-    Limit::count("recordings", 3, hms_corpus::SIM_MAX_COUNT, "per speaker");
-
-/// Minutes per recording of the simulated corpus.
-pub const SIM_MINUTES: Limit = Limit::real("minutes", 0.1, hms_corpus::SIM_MAX_MINUTES, "minutes");
-
 // ------------------------------------------------------------------------ scoring
 
 /// Frame rate of motion scored by the motion metrics ([`hms_cca::RATE_RANGE`]).
