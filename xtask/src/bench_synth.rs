@@ -4,7 +4,8 @@
 //! run, and the peak memory of one hour of audio.
 
 use anyhow::{bail, Context, Result};
-use hms_system::{run_experiment, ExperimentInput, NoHooks, System, SystemBundle, SystemConfig};
+use hms_system::experiment::{run_experiment, ExperimentInput, NoHooks};
+use hms_system::{System, SystemBundle, SystemConfig};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};

@@ -13,9 +13,10 @@ use crate::progress::{steps_dir, Mode, RunHooks};
 use anyhow::{bail, Context, Result};
 use hms_corpus::{load_corpus, simulate, LoadConfig, Manifest, SimConfig};
 use hms_nets::LrHalving;
+use hms_system::experiment::{run_experiment, ExperimentInput};
 use hms_system::{
-    check_baseline, check_baseline_settings, run_experiment, Baseline, EmaInput, Entry,
-    ExperimentInput, Results, System, SystemConfig, SystemError,
+    check_baseline, check_baseline_settings, Baseline, EmaInput, Entry, Results, Selection, System,
+    SystemConfig, SystemError,
 };
 use hms_track::Track;
 use sha2::{Digest, Sha256};
@@ -40,97 +41,52 @@ pub(crate) struct Args {
     /// Maximum epochs (default: the recipe's; 25 for the paper's).
     #[arg(long)]
     epochs: Option<usize>,
-    /// BLSTM cells per direction (default: the recipe's; 256 for the paper's, 32 for quick).
-    #[arg(long)]
-    cells: Option<usize>,
     /// The quick recipe (layers of 128, 32 cells, a short schedule) on a small simulated
     /// corpus: a smoke run that learns, in about a minute.
     #[arg(long)]
     quick: bool,
-    /// The training recipe: `paper` (the default, for reproduction) or `best` (the
-    /// bottleneck taps 5 frames apart; frame-wise nets with the paper's SGD, BLSTM nets with
-    /// Adam at lr 0.0003, clipping, forget-gate bias 1, longer patience: chosen on the
-    /// validation recordings, docs/RESULTS.md). Ignored with --quick. The recipe flags below
-    /// change every network's recipe.
-    #[arg(long, default_value = "paper")]
-    recipe: String,
-    /// Optimiser: `sgd` (SGD with the schedule's momentum, the paper's) or `adam`.
-    #[arg(long)]
-    optimizer: Option<String>,
-    /// Initial learning rate.
-    #[arg(long)]
-    lr: Option<f64>,
-    /// Clip each update's gradient to this global L2 norm.
-    #[arg(long)]
-    clip_norm: Option<f64>,
-    /// Initial forget-gate bias of the BLSTM layers.
-    #[arg(long, allow_negative_numbers = true)]
-    forget_bias: Option<f64>,
-    /// Early-stopping patience in epochs.
-    #[arg(long)]
-    patience: Option<usize>,
-    /// The BLSTM nets alone train for exactly N epochs and keep the last (no early stopping);
-    /// the frame-wise nets and the bottleneck net keep their schedule (and stored steps).
-    #[arg(long)]
-    blstm_fixed_epochs: Option<usize>,
-    /// What every network keeps: `best` (its best-validated epoch, with early stopping; the
-    /// paper's), `last` (the last of its --epochs epochs: a fixed schedule, no early
-    /// stopping, validation still measured and reported) or `common` (the speaker networks
-    /// of each system all at one epoch: the one with the lowest validation loss averaged
-    /// over the speakers in a first, early-stopped pass, then trained again for that many
-    /// epochs; the bottleneck net keeps its best).
-    #[arg(long, value_parser = ["best", "last", "common"])]
-    keep: Option<String>,
-    /// Speaker networks learn the residual of the +-1 s linear map (the baseline's ridge map,
-    /// fitted per speaker on the training recordings), which is added to their outputs and
-    /// saved with the model: `on` or `off` (the recipe's; the paper's is off).
-    #[arg(long, value_parser = ["on", "off"])]
-    linear_base: Option<String>,
-    /// Speaker networks start from a pooled network, trained first with the same recipe on
-    /// all speakers' training recordings (each normalised as its own speaker net sees it) and
-    /// early-stopped on all their validation recordings: `on` or `off` (the recipe's; the
-    /// paper's is off: each speaker net from a random start).
-    #[arg(long, value_parser = ["on", "off"])]
-    pooled_init: Option<String>,
-    /// What the speaker networks are trained to predict: `all` (the paper's 9 columns,
-    /// pitch, yaw, roll and their first and second deltas) or `angles` (pitch, yaw, roll).
-    #[arg(long, value_parser = ["all", "angles"])]
-    targets: Option<String>,
-    /// What the speaker networks' early stopping watches on the validation recordings:
-    /// `loss` (the paper's), `angle-loss` (the loss of the pitch, yaw and roll columns alone)
-    /// or `local-cca` (their local CCA after post-processing, the score the systems are
-    /// compared by).
-    #[arg(long, value_parser = ["loss", "angle-loss", "local-cca"])]
-    select: Option<String>,
-    /// Standard deviation of Gaussian noise added to the BLSTM speaker nets' training inputs
-    /// (z-normalised, so in standard deviations; a regulariser). Only the recurrent recipe
-    /// gets it: the frame-wise nets keep none.
-    #[arg(long)]
-    input_noise: Option<f64>,
-    /// Polyak averaging of the BLSTM speaker nets' parameters: the decay per update of the
-    /// moving average that is validated and kept (for example 0.99). The decay is ramped in
-    /// as `min(D, (1 + n) / (10 + n))` at update n, so it reaches D only after
-    /// (10 D - 1) / (1 - D) updates (890 for 0.99); until then the average is held mostly by
-    /// about the last tenth of the updates. Only the recurrent recipe gets it.
-    #[arg(long)]
-    weight_average: Option<f64>,
-    /// BLSTM windows per update (the paper: 1).
-    #[arg(long)]
-    batch_windows: Option<usize>,
-    /// Frames between the stacked bottleneck taps (the paper: 1, 41 contiguous frames; 5
-    /// spreads the same 41 taps over +-100 frames).
-    #[arg(long)]
-    bn_stack_step: Option<usize>,
-    /// The two readings of "halved after 10 epochs": once (the default) or every-epoch.
-    #[arg(long, value_parser = parse_halving)]
-    lr_halving: Option<LrHalving>,
+    /// The training recipe: `paper` (for reproduction) or `best` (the bottleneck taps 5
+    /// frames apart; frame-wise nets with the paper's SGD, BLSTM nets with Adam at lr 0.0003,
+    /// clipping, forget-gate bias 1, longer patience, Polyak averaging, a pooled start: chosen
+    /// on the validation recordings, docs/RESULTS.md). Ignored with --quick.
+    #[arg(long, value_enum, default_value_t = RecipeArg::Paper)]
+    recipe: RecipeArg,
     /// Articulatory inputs: `inversion` (EMA estimated from the audio by an inversion model
     /// trained on the training recordings' measured EMA, 52 columns, the paper's input),
     /// `truth` (the corpus's measured EMA, 52 columns; such systems cannot synthesise from new
     /// speech) or `none` (28 acoustic columns). Default: inversion when every recording has
     /// EMA, else none.
-    #[arg(long)]
-    ema: Option<String>,
+    #[arg(long, value_enum)]
+    ema: Option<EmaArg>,
+    /// Changes the recipe by hand, KEY=VALUE, repeatable (`--set lr=0.001 --set keep=last`).
+    /// A setting of the training recipe changes every network's (frame-wise and recurrent)
+    /// unless it says BLSTM. Keys:
+    /// `cells=N` (BLSTM cells per direction);
+    /// `optimizer=sgd|adam`; `lr=X` (initial learning rate);
+    /// `lr-halving=once|every-epoch` (the two readings of "halved after 10 epochs");
+    /// `clip-norm=X` (clip each update's gradient to this global L2 norm);
+    /// `patience=N` (early-stopping patience in epochs);
+    /// `keep=best|last|common` (what every network keeps: its best-validated epoch, the
+    /// paper's; the last of its epochs, no early stopping; or the speaker nets of each system
+    /// all at one epoch, the lowest validation loss averaged over the speakers in a first,
+    /// early-stopped pass, then trained again for that many epochs);
+    /// `select=loss|angle-loss|local-cca` (what the speaker nets' early stopping watches on
+    /// the validation recordings: the loss, the paper's; the pitch, yaw and roll columns'
+    /// loss; their local CCA after post-processing);
+    /// `blstm-fixed-epochs=N` (the BLSTM nets alone train exactly N epochs and keep the last);
+    /// `forget-bias=X` (initial forget-gate bias of the BLSTM layers);
+    /// `input-noise=SD` (Gaussian noise on the BLSTM nets' z-normalised training inputs);
+    /// `weight-average=D` (Polyak averaging of the BLSTM nets' parameters, decay D per update,
+    /// ramped in as min(D, (1 + n) / (10 + n)));
+    /// `bn-stack-step=S` (the 41 stacked bottleneck taps S frames apart; the paper: 1);
+    /// `linear-base=on|off` (speaker nets learn the residual of the +-1 s ridge map, saved
+    /// with the model);
+    /// `pooled-init=on|off` (speaker nets start from a pooled net trained first on all
+    /// speakers' recordings);
+    /// `targets=all|angles` (speaker nets trained on the 9 columns, the paper's, or on pitch,
+    /// yaw and roll alone).
+    #[arg(long = "set", value_name = "KEY=VALUE", value_parser = parse_setting)]
+    set: Vec<Setting>,
     /// Skip the untrained controls and the linear baselines.
     #[arg(long)]
     no_comparisons: bool,
@@ -179,8 +135,140 @@ pub(crate) struct Args {
     jobs_at_once: usize,
 }
 
-fn parse_halving(s: &str) -> std::result::Result<LrHalving, String> {
-    s.parse()
+/// `--recipe`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub(crate) enum RecipeArg {
+    /// The paper's.
+    Paper,
+    /// The recipe chosen on the validation recordings.
+    Best,
+}
+
+/// `--ema`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub(crate) enum EmaArg {
+    /// EMA estimated from the audio.
+    Inversion,
+    /// The corpus's measured EMA.
+    Truth,
+    /// 28 acoustic columns.
+    None,
+}
+
+/// `--set optimizer=...`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub(crate) enum OptimizerArg {
+    Sgd,
+    Adam,
+}
+
+/// `--set keep=...`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub(crate) enum KeepArg {
+    Best,
+    Last,
+    Common,
+}
+
+/// `--set select=...`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub(crate) enum SelectArg {
+    Loss,
+    AngleLoss,
+    LocalCca,
+}
+
+/// `--set targets=...`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub(crate) enum TargetsArg {
+    All,
+    Angles,
+}
+
+/// `on` or `off`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub(crate) enum OnOff {
+    On,
+    Off,
+}
+
+/// One `--set KEY=VALUE`, its value parsed and checked for its type.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) enum Setting {
+    Cells(usize),
+    Optimizer(OptimizerArg),
+    Lr(f64),
+    LrHalving(LrHalving),
+    ClipNorm(f64),
+    Patience(usize),
+    Keep(KeepArg),
+    Select(SelectArg),
+    BlstmFixedEpochs(usize),
+    ForgetBias(f64),
+    InputNoise(f64),
+    WeightAverage(f64),
+    BnStackStep(usize),
+    LinearBase(OnOff),
+    PooledInit(OnOff),
+    Targets(TargetsArg),
+}
+
+/// The name of a value on the command line (`angle-loss`).
+fn value_name(v: impl clap::ValueEnum) -> String {
+    v.to_possible_value()
+        .map_or_else(String::new, |p| p.get_name().to_string())
+}
+
+/// The keys of `--set`, for messages.
+const SET_KEYS: &str = "cells, optimizer, lr, lr-halving, clip-norm, patience, keep, select, blstm-fixed-epochs, forget-bias, input-noise, weight-average, bn-stack-step, linear-base, pooled-init, targets";
+
+/// Parses `KEY=VALUE` of `--set`.
+fn parse_setting(s: &str) -> std::result::Result<Setting, String> {
+    fn choice<T: clap::ValueEnum>(key: &str, v: &str) -> std::result::Result<T, String> {
+        T::from_str(v, false).map_err(|_| {
+            let names: Vec<String> = T::value_variants()
+                .iter()
+                .filter_map(|c| c.to_possible_value().map(|p| p.get_name().to_string()))
+                .collect();
+            format!("{key}={v}: not one of {}", names.join(", "))
+        })
+    }
+    fn number<T: std::str::FromStr>(key: &str, v: &str) -> std::result::Result<T, String>
+    where
+        T::Err: std::fmt::Display,
+    {
+        v.parse().map_err(|e| format!("{key}={v}: {e}"))
+    }
+    fn real(key: &str, v: &str) -> std::result::Result<f64, String> {
+        let x: f64 = number(key, v)?;
+        if x.is_finite() {
+            Ok(x)
+        } else {
+            Err(format!("{key}={v}: must be a finite number"))
+        }
+    }
+    let (k, v) = s
+        .split_once('=')
+        .ok_or_else(|| format!("{s:?} is not KEY=VALUE (keys: {SET_KEYS})"))?;
+    Ok(match k {
+        "cells" => Setting::Cells(number(k, v)?),
+        "optimizer" => Setting::Optimizer(choice(k, v)?),
+        "lr" => Setting::Lr(real(k, v)?),
+        "lr-halving" => Setting::LrHalving(v.parse().map_err(|e| format!("{k}={v}: {e}"))?),
+        "clip-norm" => Setting::ClipNorm(real(k, v)?),
+        "patience" => Setting::Patience(number(k, v)?),
+        "keep" => Setting::Keep(choice(k, v)?),
+        "select" => Setting::Select(choice(k, v)?),
+        "blstm-fixed-epochs" => Setting::BlstmFixedEpochs(number(k, v)?),
+        "forget-bias" => Setting::ForgetBias(real(k, v)?),
+        "input-noise" => Setting::InputNoise(real(k, v)?),
+        "weight-average" => Setting::WeightAverage(real(k, v)?),
+        "bn-stack-step" => Setting::BnStackStep(number(k, v)?),
+        "linear-base" => Setting::LinearBase(choice(k, v)?),
+        "pooled-init" => Setting::PooledInit(choice(k, v)?),
+        "targets" => Setting::Targets(choice(k, v)?),
+        other => return Err(format!("unknown key {other:?} (keys: {SET_KEYS})")),
+    })
 }
 
 /// The simulated corpus of the given size, generated once under `target/hmsynth-corpus/`.
@@ -219,127 +307,134 @@ pub(crate) fn parse_systems(s: &str) -> Result<Vec<System>> {
 
 /// The configuration the flags ask for.
 fn config(args: &Args, has_ema: bool) -> Result<SystemConfig> {
-    let mut cfg = match (args.quick, args.recipe.as_str()) {
+    let mut cfg = match (args.quick, args.recipe) {
         (true, _) => SystemConfig::quick(),
-        (false, "paper") => SystemConfig::paper(),
-        (false, "best") => SystemConfig::best(),
-        (false, other) => bail!("--recipe {other:?} is not one of paper, best"),
+        (false, RecipeArg::Paper) => SystemConfig::paper(),
+        (false, RecipeArg::Best) => SystemConfig::best(),
     };
     cfg.set_seed(args.seed);
-    let base = cfg.clone();
-    if let (Some("last"), Some(p)) = (args.keep.as_deref(), args.patience) {
-        bail!("--keep last runs every epoch of --epochs: it takes no --patience (got {p})");
-    }
     if args.epochs == Some(0) {
         bail!("--epochs 0 trains nothing; the untrained controls are scored in every run (use --epochs 1 or more)");
     }
-    if let Some(c) = args.cells {
-        cfg.cells = c;
+    let keep = args.set.iter().rev().find_map(|s| match s {
+        Setting::Keep(k) => Some(*k),
+        _ => None,
+    });
+    let select = args.set.iter().rev().find_map(|s| match s {
+        Setting::Select(k) => Some(*k),
+        _ => None,
+    });
+    for s in &args.set {
+        match (keep, s) {
+            (Some(KeepArg::Last), Setting::Patience(p)) => {
+                bail!("--set keep=last runs every epoch of --epochs: it takes no patience (got patience={p})")
+            }
+            (Some(KeepArg::Common), Setting::BlstmFixedEpochs(_)) => bail!(
+                "--set keep=common chooses the epoch on a first pass trained with early stopping: it takes no blstm-fixed-epochs"
+            ),
+            (Some(KeepArg::Common), Setting::Select(s)) if *s != SelectArg::Loss => bail!(
+                "--set keep=common chooses the epoch on the validation loss: it takes no select={}",
+                value_name(*s)
+            ),
+            _ => {}
+        }
     }
-    let optimizer = match args.optimizer.as_deref() {
-        None => None,
-        Some("sgd") => Some(hms_nets::Optimizer::SgdMomentum),
-        Some("adam") => Some(hms_nets::Optimizer::adam()),
-        Some(o) => bail!("--optimizer {o:?} is not one of sgd, adam"),
-    };
-    // A recipe flag changes the recipe of every network (the frame-wise and, where it has
-    // its own, the recurrent one).
-    for t in cfg.trains_mut() {
-        if let Some(e) = args.epochs {
+    if let Some(e) = args.epochs {
+        for t in cfg.trains_mut() {
             t.schedule.max_epochs = e;
         }
-        if let Some(h) = args.lr_halving {
-            t.schedule.halving = h;
-        }
-        if let Some(o) = optimizer {
-            t.optimizer = o;
-        }
-        if let Some(lr) = args.lr {
-            t.schedule.lr = lr;
-        }
-        if args.clip_norm.is_some() {
-            t.clip_norm = args.clip_norm;
-        }
-        if let Some(p) = args.patience {
-            t.patience = Some(p);
-        }
-        if let Some(b) = args.batch_windows {
-            t.batch_windows = b;
-        }
-        if args.keep.as_deref() == Some("last") {
+    }
+    // The fixed BLSTM schedule last: it overrides the recurrent recipe's epochs and
+    // patience whatever order the settings came in.
+    let (fixed, others): (Vec<Setting>, Vec<Setting>) = args
+        .set
+        .iter()
+        .partition(|s| matches!(s, Setting::BlstmFixedEpochs(_)));
+    for s in others.into_iter().chain(fixed) {
+        apply(&mut cfg, s)?;
+    }
+    if keep == Some(KeepArg::Last) {
+        for t in cfg.trains_mut() {
             t.keep_last = true;
             t.patience = None;
         }
     }
-    // The BLSTM-only settings go into the recurrent recipe, made from the frame-wise one if
-    // the recipe has none. Noise 0 on such a recipe changes nothing (and so leaves the recipe
-    // and its stored steps as they are).
-    let train = cfg.train;
-    if let Some(sd) = args.input_noise {
-        if sd != 0.0 || cfg.recurrent_train.is_some() {
-            cfg.recurrent_train.get_or_insert(train).input_noise = sd;
+    if let Some(k) = keep {
+        if k == KeepArg::Common {
+            cfg.selection = Selection::CommonEpoch;
+        } else if cfg.selection == Selection::CommonEpoch {
+            cfg.selection = Selection::Loss;
         }
     }
-    if let Some(d) = args.weight_average {
-        cfg.recurrent_train.get_or_insert(train).weight_average = Some(d);
+    if let Some(s) = select {
+        cfg.selection = match s {
+            SelectArg::Loss if keep == Some(KeepArg::Common) => Selection::CommonEpoch,
+            SelectArg::Loss => Selection::Loss,
+            SelectArg::AngleLoss => Selection::AngleLoss,
+            SelectArg::LocalCca => Selection::LocalCca,
+        };
     }
-    if let Some(n) = args.blstm_fixed_epochs {
-        if n == 0 {
-            bail!("--blstm-fixed-epochs 0 trains nothing (use 1 or more)");
-        }
-        let r = cfg.recurrent_train.get_or_insert(train);
-        r.schedule.max_epochs = n;
-        r.keep_last = true;
-        r.patience = None;
-    }
-    if args.forget_bias.is_some() {
-        cfg.forget_bias = args.forget_bias;
-    }
-    if let Some(l) = args.linear_base.as_deref() {
-        cfg.linear_base = l == "on";
-    }
-    if let Some(p) = args.pooled_init.as_deref() {
-        cfg.pooled_init = p == "on";
-    }
-    if let Some(t) = args.targets.as_deref() {
-        cfg.angle_targets = t == "angles";
-    }
-    if let Some(t) = args.select.as_deref() {
-        cfg.select_on_local_cca = t == "local-cca";
-        cfg.select_on_angle_loss = t == "angle-loss";
-    }
-    if let Some(k) = args.keep.as_deref() {
-        cfg.common_epoch = k == "common";
-    }
-    if let Some(st) = args.bn_stack_step {
-        cfg.bottleneck.stack_step = st;
-    }
-    cfg.ema = match args.ema.as_deref() {
+    cfg.ema = match args.ema {
         None if has_ema => EmaInput::Inversion,
-        None | Some("none") => EmaInput::None,
-        Some("truth") if has_ema => EmaInput::Truth,
-        Some("inversion") if has_ema => EmaInput::Inversion,
-        Some(e @ ("truth" | "inversion")) => {
-            bail!("--ema {e}: the corpus has recordings without an EMA track (use --ema none)")
-        }
-        Some(other) => bail!("--ema {other:?} is not one of inversion, truth, none"),
+        None | Some(EmaArg::None) => EmaInput::None,
+        Some(EmaArg::Truth) if has_ema => EmaInput::Truth,
+        Some(EmaArg::Inversion) if has_ema => EmaInput::Inversion,
+        Some(e) => bail!(
+            "--ema {}: the corpus has recordings without an EMA track (use --ema none)",
+            value_name(e)
+        ),
     };
-    if cfg.train != base.train
-        || cfg.recurrent_train != base.recurrent_train
-        || cfg.cells != base.cells
-        || cfg.forget_bias != base.forget_bias
-        || cfg.linear_base != base.linear_base
-        || cfg.angle_targets != base.angle_targets
-        || cfg.select_on_local_cca != base.select_on_local_cca
-        || cfg.select_on_angle_loss != base.select_on_angle_loss
-        || cfg.common_epoch != base.common_epoch
-        || cfg.pooled_init != base.pooled_init
-        || cfg.bottleneck != base.bottleneck
-    {
-        cfg.recipe = hms_system::Recipe::Custom;
-    }
+    cfg.recipe = cfg.matching_recipe();
     cfg.check()?;
     Ok(cfg)
+}
+
+/// Applies one `--set` to the configuration (`keep` and `select` are applied by [`config`]
+/// once all are read).
+fn apply(cfg: &mut SystemConfig, s: Setting) -> Result<()> {
+    // The BLSTM-only settings go into the recurrent recipe, made from the frame-wise one if
+    // the recipe has none.
+    let train = cfg.train;
+    match s {
+        Setting::Cells(c) => cfg.cells = c,
+        Setting::Optimizer(o) => {
+            let o = match o {
+                OptimizerArg::Sgd => hms_nets::Optimizer::SgdMomentum,
+                OptimizerArg::Adam => hms_nets::Optimizer::adam(),
+            };
+            cfg.trains_mut().for_each(|t| t.optimizer = o);
+        }
+        Setting::Lr(lr) => cfg.trains_mut().for_each(|t| t.schedule.lr = lr),
+        Setting::LrHalving(h) => cfg.trains_mut().for_each(|t| t.schedule.halving = h),
+        Setting::ClipNorm(c) => cfg.trains_mut().for_each(|t| t.clip_norm = Some(c)),
+        Setting::Patience(p) => cfg.trains_mut().for_each(|t| t.patience = Some(p)),
+        Setting::Keep(_) | Setting::Select(_) => {}
+        Setting::BlstmFixedEpochs(n) => {
+            if n == 0 {
+                bail!("--set blstm-fixed-epochs=0 trains nothing (use 1 or more)");
+            }
+            let r = cfg.recurrent_train.get_or_insert(train);
+            r.schedule.max_epochs = n;
+            r.keep_last = true;
+            r.patience = None;
+        }
+        Setting::ForgetBias(b) => cfg.forget_bias = Some(b),
+        // Noise 0 on a recipe without a recurrent one changes nothing (and so leaves the
+        // recipe and its stored steps as they are).
+        Setting::InputNoise(sd) => {
+            if sd != 0.0 || cfg.recurrent_train.is_some() {
+                cfg.recurrent_train.get_or_insert(train).input_noise = sd;
+            }
+        }
+        Setting::WeightAverage(d) => {
+            cfg.recurrent_train.get_or_insert(train).weight_average = Some(d);
+        }
+        Setting::BnStackStep(st) => cfg.bottleneck.stack_step = st,
+        Setting::LinearBase(l) => cfg.linear_base = l == OnOff::On,
+        Setting::PooledInit(p) => cfg.pooled_init = p == OnOff::On,
+        Setting::Targets(t) => cfg.angle_targets = t == TargetsArg::Angles,
+    }
+    Ok(())
 }
 
 fn sha256_file(p: &Path) -> Result<String> {
@@ -725,7 +820,11 @@ pub(crate) fn run(args: &Args) -> Result<()> {
 
 /// Writes the synthesised test motion of the systems (post-processed, `.npy` + sidecar and
 /// BVH) and the original motion, under `out/motion/`.
-fn write_motion(out: &Path, motion: &[hms_system::TestMotion], systems: &[System]) -> Result<()> {
+fn write_motion(
+    out: &Path,
+    motion: &[hms_system::experiment::TestMotion],
+    systems: &[System],
+) -> Result<()> {
     let names: Vec<&str> = systems.iter().map(|s| s.name()).collect();
     let mut originals = std::collections::BTreeSet::new();
     for m in motion {
@@ -784,54 +883,76 @@ mod tests {
     }
 
     #[test]
-    fn recipe_flags_reach_the_networks_they_name() {
+    fn recipe_settings_reach_the_networks_they_name() {
         let best = config(&args(&["all", "--recipe", "best"]), true).unwrap();
+        assert_eq!(best.recipe, hms_system::Recipe::Best);
         // The BLSTM nets alone get the fixed schedule; the frame-wise recipe (and so the
-        // bottleneck net) is untouched.
-        let fixed = config(
-            &args(&["all", "--recipe", "best", "--blstm-fixed-epochs", "4"]),
-            true,
-        )
-        .unwrap();
-        assert_eq!(fixed.train, best.train);
-        let r = fixed.recurrent_train.unwrap();
-        assert_eq!(
-            (r.schedule.max_epochs, r.keep_last, r.patience),
-            (4, true, None)
-        );
-        assert_eq!(
-            r.weight_average,
-            best.recurrent_train.unwrap().weight_average
-        );
-        // `--keep last` is every network's, and refuses a patience.
-        let last = config(&args(&["all", "--epochs", "6", "--keep", "last"]), true).unwrap();
+        // bottleneck net) is untouched, whatever the order of the settings.
+        for order in [
+            &[
+                "all",
+                "--recipe",
+                "best",
+                "--set",
+                "blstm-fixed-epochs=4",
+                "--set",
+                "patience=3",
+            ][..],
+            &[
+                "all",
+                "--recipe",
+                "best",
+                "--set",
+                "patience=3",
+                "--set",
+                "blstm-fixed-epochs=4",
+            ][..],
+        ] {
+            let fixed = config(&args(order), true).unwrap();
+            assert_eq!(fixed.train.patience, Some(3));
+            let r = fixed.recurrent_train.unwrap();
+            assert_eq!(
+                (r.schedule.max_epochs, r.keep_last, r.patience),
+                (4, true, None)
+            );
+            assert_eq!(
+                r.weight_average,
+                best.recurrent_train.unwrap().weight_average
+            );
+        }
+        // `keep=last` is every network's, and refuses a patience.
+        let last = config(&args(&["all", "--epochs", "6", "--set", "keep=last"]), true).unwrap();
         assert!(std::iter::once(&last.train)
             .chain(last.recurrent_train.as_ref())
-            .all(|t| t.keep_last && t.patience.is_none()));
-        let e = config(&args(&["all", "--keep", "last", "--patience", "3"]), true)
+            .all(|t| t.keep_last && t.patience.is_none() && t.schedule.max_epochs == 6));
+        let e = config(
+            &args(&["all", "--set", "keep=last", "--set", "patience=3"]),
+            true,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("patience") && e.contains("3"), "{e}");
+        let e = config(&args(&["all", "--set", "blstm-fixed-epochs=0"]), true)
             .unwrap_err()
             .to_string();
-        assert!(e.contains("--patience") && e.contains("3"), "{e}");
-        let e = config(&args(&["all", "--blstm-fixed-epochs", "0"]), true)
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("--blstm-fixed-epochs 0"), "{e}");
-        // `--keep common` leaves every recipe as it is and sets the two-pass choice; it
-        // refuses a fixed schedule and a second way of choosing the epoch.
+        assert!(e.contains("blstm-fixed-epochs=0"), "{e}");
+        // `keep=common` leaves every recipe as it is and sets the two-pass choice; it refuses
+        // a fixed schedule and a second way of choosing the epoch.
         let common = config(
-            &args(&["all", "--recipe", "best", "--keep", "common"]),
+            &args(&["all", "--recipe", "best", "--set", "keep=common"]),
             true,
         )
         .unwrap();
-        assert!(common.common_epoch && !best.common_epoch);
+        assert_eq!(common.selection, Selection::CommonEpoch);
+        assert_eq!(best.selection, Selection::Loss);
         assert_eq!(
             (common.train, common.recurrent_train),
             (best.train, best.recurrent_train)
         );
         assert_eq!(common.recipe, hms_system::Recipe::Custom);
-        // Its second pass trains the speaker nets as the by-hand flags do.
+        // Its second pass trains the speaker nets as the by-hand settings do.
         let blstm = config(
-            &args(&["all", "--recipe", "best", "--blstm-fixed-epochs", "8"]),
+            &args(&["all", "--recipe", "best", "--set", "blstm-fixed-epochs=8"]),
             true,
         )
         .unwrap();
@@ -840,20 +961,37 @@ mod tests {
             (second.train, second.recurrent_train),
             (blstm.train, blstm.recurrent_train)
         );
-        let frame = config(&args(&["all", "--epochs", "8", "--keep", "last"]), true).unwrap();
+        let frame = config(&args(&["all", "--epochs", "8", "--set", "keep=last"]), true).unwrap();
         let paper = config(&args(&["all"]), true).unwrap();
         assert_eq!(paper.at_common_epoch(System::Dnn, 8).train, frame.train);
-        for bad in [
-            &["all", "--keep", "common", "--blstm-fixed-epochs", "4"][..],
-            &["all", "--keep", "common", "--select", "local-cca"][..],
+        for (bad, says) in [
+            (
+                &[
+                    "all",
+                    "--set",
+                    "keep=common",
+                    "--set",
+                    "blstm-fixed-epochs=4",
+                ][..],
+                "blstm-fixed-epochs",
+            ),
+            (
+                &["all", "--set", "keep=common", "--set", "select=local-cca"][..],
+                "select=local-cca",
+            ),
         ] {
             let e = config(&args(bad), true).unwrap_err().to_string();
-            assert!(e.contains("common_epoch"), "{bad:?}: {e}");
+            assert!(
+                e.contains("keep=common") && e.contains(says),
+                "{bad:?}: {e}"
+            );
         }
-        // `best` starts its speaker nets from a pooled net; `--pooled-init off` takes that
-        // and nothing else away, `on` gives it to the paper's recipe.
+        let angles = config(&args(&["all", "--set", "select=angle-loss"]), true).unwrap();
+        assert_eq!(angles.selection, Selection::AngleLoss);
+        // `best` starts its speaker nets from a pooled net; `pooled-init=off` takes that and
+        // nothing else away, `on` gives it to the paper's recipe.
         let own = config(
-            &args(&["all", "--recipe", "best", "--pooled-init", "off"]),
+            &args(&["all", "--recipe", "best", "--set", "pooled-init=off"]),
             true,
         )
         .unwrap();
@@ -863,8 +1001,65 @@ mod tests {
             (best.train, best.recurrent_train)
         );
         assert_eq!(own.recipe, hms_system::Recipe::Custom);
-        let paper_pooled = config(&args(&["all", "--pooled-init", "on"]), true).unwrap();
+        let paper_pooled = config(&args(&["all", "--set", "pooled-init=on"]), true).unwrap();
         assert!(paper_pooled.pooled_init && !paper.pooled_init);
         assert_eq!(paper_pooled.train, paper.train);
+        // The paper's settings given by hand are the paper's recipe.
+        let by_hand = config(
+            &args(&["all", "--set", "lr=0.002", "--set", "cells=256"]),
+            true,
+        )
+        .unwrap();
+        assert_eq!(by_hand.recipe, hms_system::Recipe::Paper);
+        let quick = config(&args(&["all", "--quick", "--ema", "none"]), true).unwrap();
+        assert_eq!(quick.recipe, hms_system::Recipe::Quick);
+    }
+
+    #[test]
+    fn set_refuses_unknown_keys_and_bad_values_naming_them() {
+        let parse = |v: &[&str]| {
+            use clap::{Args as _, FromArgMatches};
+            let cmd = Args::augment_args(clap::Command::new("experiment"));
+            cmd.try_get_matches_from(std::iter::once("experiment").chain(v.iter().copied()))
+                .and_then(|m| Args::from_arg_matches(&m))
+                .map(|_| ())
+                .map_err(|e| e.to_string())
+        };
+        for (bad, says) in [
+            ("speed=2", "unknown key \"speed\""),
+            ("lr", "KEY=VALUE"),
+            ("lr=fast", "lr=fast"),
+            ("lr=inf", "finite"),
+            ("cells=-3", "cells=-3"),
+            ("optimizer=rmsprop", "sgd, adam"),
+            ("select=cca", "loss, angle-loss, local-cca"),
+            ("keep=first", "best, last, common"),
+            ("linear-base=yes", "on, off"),
+            ("lr-halving=twice", "lr-halving=twice"),
+        ] {
+            let e = parse(&["all", "--set", bad]).unwrap_err();
+            assert!(e.contains(says), "{bad}: {e}");
+        }
+        let e = parse(&["all", "--recipe", "fast"]).unwrap_err();
+        assert!(e.contains("paper") && e.contains("best"), "{e}");
+        let e = parse(&["all", "--ema", "some"]).unwrap_err();
+        assert!(e.contains("inversion"), "{e}");
+        // The keys are listed in the help.
+        let help = {
+            use clap::Args as _;
+            Args::augment_args(clap::Command::new("experiment"))
+                .render_long_help()
+                .to_string()
+        };
+        for key in SET_KEYS.split(", ") {
+            assert!(
+                help.contains(&format!("`{key}=")),
+                "{key} missing from --help"
+            );
+        }
+        let e = config(&args(&["all", "--ema", "truth"]), false)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("--ema truth"), "{e}");
     }
 }

@@ -177,7 +177,7 @@ fn local_cca_plot(path: &Path, r: &Results, recording: &str) -> Result<()> {
     if len < 2 {
         return Ok(());
     }
-    let step = hms_system::LOCAL_CCA_STRIDE as f64 / 100.0;
+    let step = hms_system::format::LOCAL_CCA_STRIDE as f64 / 100.0;
     let (lo, hi) = range(series.iter().flat_map(|s| s.1.iter().copied()));
     let root = BitMapBackend::new(path, (1200, 600)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;

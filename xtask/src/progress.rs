@@ -2,7 +2,8 @@
 //! output goes to a file or a CI log, nothing with `--quiet`; Ctrl-C handling; the folder of
 //! resumable steps. This is where `hms_system::Hooks` meets the terminal and the disk.
 
-use hms_system::{Event, Hooks, StepKey, SystemError};
+use hms_system::experiment::{Event, Hooks, StepKey};
+use hms_system::SystemError;
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::collections::BTreeMap;
 use std::io::IsTerminal;

@@ -311,7 +311,7 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
                         k.to_string()
                     }
                 };
-                let range = if r.max_offset == hms_system::REACH_MAX_OFFSET {
+                let range = if r.max_offset == hms_system::format::REACH_MAX_OFFSET {
                     String::new()
                 } else {
                     format!(" (to +-{})", r.max_offset)
@@ -478,14 +478,17 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
         } else {
             ""
         },
-        if c.select_on_local_cca {
-            ", speaker nets' early stopping on the validation local CCA"
-        } else if c.select_on_angle_loss {
-            ", speaker nets' early stopping on the validation loss of the angles"
-        } else if c.common_epoch {
-            ", speaker nets of each system kept at one common epoch (two passes)"
-        } else {
-            ""
+        match c.selection {
+            hms_system::Selection::LocalCca => {
+                ", speaker nets' early stopping on the validation local CCA"
+            }
+            hms_system::Selection::AngleLoss => {
+                ", speaker nets' early stopping on the validation loss of the angles"
+            }
+            hms_system::Selection::CommonEpoch => {
+                ", speaker nets of each system kept at one common epoch (two passes)"
+            }
+            hms_system::Selection::Loss => "",
         }
     );
     let _ = writeln!(s, "- training: {:?}, loss {:?}, lr {} halved after epoch {} ({}), momentum {} then {} after epoch {}, at most {} epochs, patience {:?}{}, minibatches of {} frames, BLSTM windows of {} frames x {} per update, gradient clipping {:?}, forget-gate bias {:?}{}", tr.optimizer, tr.loss, tr.schedule.lr, tr.schedule.halve_after, tr.schedule.halving, tr.schedule.momentum_early, tr.schedule.momentum_late, tr.schedule.momentum_switch, tr.schedule.max_epochs, tr.patience, if tr.keep_last { ", the last epoch kept" } else { "" }, tr.batch_frames, tr.window, tr.batch_windows, tr.clip_norm, c.forget_bias, extras);

@@ -46,7 +46,7 @@ pub(crate) struct Args {
     chunk_seconds: f64,
     /// Seconds of extra context on each side of a chunk for a BLSTM run on whole sequences
     /// (its recurrent state carried across the seam; the inversion BLSTM gets as much again).
-    #[arg(long, default_value_t = hms_system::BLSTM_WHOLE_HALO as f64 / 100.0)]
+    #[arg(long, default_value_t = hms_system::format::BLSTM_WHOLE_HALO as f64 / 100.0)]
     blstm_halo_seconds: f64,
     /// No progress output.
     #[arg(long)]

@@ -1,11 +1,11 @@
 //! Turns a WAV file into head motion with a trained system, as CSV on standard output:
-//! `cargo run --release -p hms-system --example synthesise -- MODEL_DIR SPEECH.wav [SPEAKER]`
-//! (`MODEL_DIR` is a bundle that `cargo xtask experiment` wrote under `OUT/models/`).
+//! `cargo run --release -p hms-system --features blas --example synthesise -- MODEL_DIR SPEECH.wav [SPEAKER]`
+//! (`MODEL_DIR` is a bundle that `cargo xtask experiment` wrote under `OUT/models/`; without
+//! `SPEAKER`, its first speaker).
 
 #![allow(clippy::print_stdout)]
 
-use hms_blas as _;
-use hms_system::SystemBundle;
+use hms_system::{read_wav, SystemBundle};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().collect();
@@ -13,19 +13,22 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         return Err("usage: synthesise MODEL_DIR SPEECH.wav [SPEAKER]".into());
     };
     let bundle = SystemBundle::load(model.as_ref())?;
-    let speaker = args.get(3).map_or(bundle.speakers()[0], String::as_str);
-    let audio = hms_speech::read_wav(wav.as_ref(), 0)?;
+    let first = bundle.speakers().first().map(|s| s.to_string());
+    let speaker = args
+        .get(3)
+        .or(first.as_ref())
+        .ok_or("the bundle has no speakers")?;
+    let audio = read_wav(wav.as_ref(), 0)?;
     let motion = bundle.synthesise(&audio.samples, audio.rate, speaker)?;
-    let mut out = String::from("time_s,pitch_deg,yaw_deg,roll_deg\n");
+    println!("time_s,pitch_deg,yaw_deg,roll_deg");
     for (t, r) in motion.data().rows().into_iter().enumerate() {
-        out += &format!(
-            "{:.2},{:.4},{:.4},{:.4}\n",
+        println!(
+            "{:.2},{:.4},{:.4},{:.4}",
             t as f64 / 100.0,
             r[0],
             r[1],
             r[2]
         );
     }
-    print!("{out}");
     Ok(())
 }

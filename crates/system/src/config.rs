@@ -25,6 +25,21 @@ pub enum Recipe {
     Custom,
 }
 
+impl Recipe {
+    /// The presets, in the order [`SystemConfig::matching_recipe`] tries them.
+    pub const PRESETS: [Recipe; 3] = [Recipe::Paper, Recipe::Quick, Recipe::Best];
+
+    /// The preset's configuration (seed 2016); `None` for [`Recipe::Custom`].
+    pub fn config(self) -> Option<SystemConfig> {
+        match self {
+            Recipe::Paper => Some(SystemConfig::paper()),
+            Recipe::Quick => Some(SystemConfig::quick()),
+            Recipe::Best => Some(SystemConfig::best()),
+            Recipe::Custom => None,
+        }
+    }
+}
+
 impl std::fmt::Display for Recipe {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(match self {
@@ -143,6 +158,67 @@ impl std::fmt::Display for EmaInput {
     }
 }
 
+/// How the speaker networks' training length is chosen on their validation recordings:
+/// which figure early stopping watches, or one epoch common to all speakers of a system.
+/// The bottleneck net (and a pooled net) always watch their validation loss.
+///
+/// Serialised as `selection: "angle-loss"` and so on, left out when [`Selection::Loss`];
+/// configurations written before it existed hold the three flags it replaces
+/// (`select_on_angle_loss`, `select_on_local_cca`, `common_epoch`), which still read.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Selection {
+    /// Early stopping on the validation loss over all outputs (the paper's).
+    #[default]
+    Loss,
+    /// Early stopping on the validation loss of the three angle columns alone (pitch, yaw,
+    /// roll: the per-frame squared error summed over them, averaged over the validation
+    /// frames, in the networks' normalised output space; the paper's loss convention whatever
+    /// `train.loss` is). The delta columns stay in the training loss (unless
+    /// [`SystemConfig::angle_targets`], with which the two figures are the same). The BLSTM
+    /// inference is chosen by the same figure; recorded as minus the loss.
+    AngleLoss,
+    /// Early stopping on the validation recordings' local CCA after post-processing (the
+    /// score the systems are compared by: mean over the speaker's validation recordings,
+    /// computed after every epoch as the report computes it). The epoch kept is the
+    /// best-scoring one, the patience counts epochs without a better score; the BLSTM
+    /// inference is chosen by the same score.
+    LocalCca,
+    /// Every speaker network of a system kept at one common epoch: a first pass trains each
+    /// as configured (early stopping on the loss included) and records its validation curve;
+    /// the epoch (1 or more) with the lowest validation loss averaged over the speakers,
+    /// among the epochs all of them ran, is then trained again for every speaker with that
+    /// many epochs, keeping the last ([`SystemConfig::at_common_epoch`]). One training length
+    /// chosen on the speakers' validation recordings pooled instead of one recording each.
+    /// Costs a second training of every speaker network (the first pass's steps are a plain
+    /// run's and are stored as such). Not with a recipe that keeps its last epoch.
+    CommonEpoch,
+}
+
+impl Selection {
+    /// Serde's `skip_serializing_if` for the default.
+    #[allow(clippy::trivially_copy_pass_by_ref)] // serde's skip_serializing_if passes a reference
+    fn is_loss(&self) -> bool {
+        *self == Selection::Loss
+    }
+
+    /// The name on the command line and in files (`angle-loss`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Selection::Loss => "loss",
+            Selection::AngleLoss => "angle-loss",
+            Selection::LocalCca => "local-cca",
+            Selection::CommonEpoch => "common-epoch",
+        }
+    }
+}
+
+impl std::fmt::Display for Selection {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 /// Everything that defines how the four systems are built, trained, run and scored.
 /// Construct from a preset and change fields, then [`SystemConfig::check`]; deserialising
 /// checks too.
@@ -189,33 +265,9 @@ pub struct SystemConfig {
     /// paper's). The bottleneck net keeps the 9 columns. Left out of the serialised form when
     /// `false`.
     pub angle_targets: bool,
-    /// Whether the speaker networks' early stopping watches their validation recordings'
-    /// local CCA after post-processing (the score the systems are compared by: mean over the
-    /// speaker's validation recordings, computed after every epoch as the report computes it)
-    /// instead of the validation loss. The epoch kept is the best-scoring one, the patience
-    /// counts epochs without a better score. `false` (the paper's): the validation loss. The
-    /// bottleneck net always watches its loss. Left out of the serialised form when `false`.
-    pub select_on_local_cca: bool,
-    /// Whether the speaker networks' early stopping watches the validation loss of the three
-    /// angle columns alone (pitch, yaw, roll: the per-frame squared error summed over them,
-    /// averaged over the validation frames, in the networks' normalised output space; the
-    /// paper's loss convention whatever `train.loss` is) instead of the loss over all
-    /// outputs. The delta columns stay in the training loss (unless
-    /// [`SystemConfig::angle_targets`], with which the two figures are the same).
-    /// The BLSTM inference is chosen by the same figure. `false` (the paper's). Not with
-    /// [`SystemConfig::select_on_local_cca`]. Left out of the serialised form when `false`.
-    pub select_on_angle_loss: bool,
-    /// Whether every speaker network of a system is kept at one common epoch: a first pass
-    /// trains each as configured (early stopping included) and records its validation
-    /// curve; the epoch (1 or more) with the lowest validation loss averaged over the
-    /// speakers, among the epochs all of them ran, is then trained again for every speaker
-    /// with that many epochs, keeping the last ([`SystemConfig::at_common_epoch`]). One
-    /// training length chosen on the speakers' validation recordings pooled instead of one
-    /// recording each. Costs a second training of every speaker network (the first pass's
-    /// steps are a plain run's and are stored as such). `false` (the paper's). Not with
-    /// [`SystemConfig::select_on_local_cca`], [`SystemConfig::select_on_angle_loss`] or a
-    /// recipe that keeps its last epoch. Left out of the serialised form when `false`.
-    pub common_epoch: bool,
+    /// How the speaker networks' training length is chosen ([`Selection::Loss`], the
+    /// paper's: early stopping on the validation loss).
+    pub selection: Selection,
     /// Whether every speaker network of a system starts from a pooled network: one net of
     /// the speaker-net layout trained first with the system's recipe on the training
     /// recordings of all speakers together (each speaker's recordings normalised with that
@@ -226,7 +278,7 @@ pub struct SystemConfig {
     /// the data for the first net. Costs one more training over all speakers' recordings.
     /// With [`SystemConfig::linear_base`] the pooled net learns every speaker's residual of
     /// that speaker's map (its output layer starts at zero, as a speaker net's does); with
-    /// [`SystemConfig::common_epoch`] both passes start from the one pooled net. `false` (the
+    /// [`Selection::CommonEpoch`] both passes start from the one pooled net. `false` (the
     /// paper's: speaker-dependent nets from a random start). Left out of the serialised form
     /// when `false`.
     pub pooled_init: bool,
@@ -262,11 +314,15 @@ struct RawSystemConfig {
     linear_base: bool,
     #[serde(default, skip_serializing_if = "is_false")]
     angle_targets: bool,
-    #[serde(default, skip_serializing_if = "is_false")]
+    #[serde(default, skip_serializing_if = "Selection::is_loss")]
+    selection: Selection,
+    // The flags `selection` replaced, read from configurations written before it (never
+    // written).
+    #[serde(default, skip_serializing)]
     select_on_local_cca: bool,
-    #[serde(default, skip_serializing_if = "is_false")]
+    #[serde(default, skip_serializing)]
     select_on_angle_loss: bool,
-    #[serde(default, skip_serializing_if = "is_false")]
+    #[serde(default, skip_serializing)]
     common_epoch: bool,
     #[serde(default, skip_serializing_if = "is_false")]
     pooled_init: bool,
@@ -277,9 +333,42 @@ struct RawSystemConfig {
     local_cca: LocalCcaConfig,
 }
 
+impl RawSystemConfig {
+    /// The selection, from `selection` or from the flags it replaced (at most one of all).
+    fn selection(&self) -> Result<Selection> {
+        let old = [
+            (
+                self.select_on_angle_loss,
+                Selection::AngleLoss,
+                "select_on_angle_loss",
+            ),
+            (
+                self.select_on_local_cca,
+                Selection::LocalCca,
+                "select_on_local_cca",
+            ),
+            (self.common_epoch, Selection::CommonEpoch, "common_epoch"),
+        ];
+        let set: Vec<_> = old.iter().filter(|o| o.0).collect();
+        match (self.selection, set.as_slice()) {
+            (s, []) => Ok(s),
+            (Selection::Loss, [one]) => Ok(one.1),
+            _ => Err(SystemError::config(
+                "selection",
+                set.iter().map(|o| o.2).collect::<Vec<_>>().join(" and "),
+                format!(
+                    "one way of choosing the training length: selection {} with the older flags",
+                    self.selection
+                ),
+            )),
+        }
+    }
+}
+
 impl TryFrom<RawSystemConfig> for SystemConfig {
     type Error = SystemError;
     fn try_from(r: RawSystemConfig) -> Result<Self> {
+        let selection = r.selection()?;
         let c = SystemConfig {
             recipe: r.recipe,
             hidden: r.hidden,
@@ -294,9 +383,7 @@ impl TryFrom<RawSystemConfig> for SystemConfig {
             blstm_inference: r.blstm_inference,
             linear_base: r.linear_base,
             angle_targets: r.angle_targets,
-            select_on_local_cca: r.select_on_local_cca,
-            select_on_angle_loss: r.select_on_angle_loss,
-            common_epoch: r.common_epoch,
+            selection,
             pooled_init: r.pooled_init,
             post: r.post,
             frontend: r.frontend,
@@ -325,9 +412,10 @@ impl From<SystemConfig> for RawSystemConfig {
             blstm_inference: c.blstm_inference,
             linear_base: c.linear_base,
             angle_targets: c.angle_targets,
-            select_on_local_cca: c.select_on_local_cca,
-            select_on_angle_loss: c.select_on_angle_loss,
-            common_epoch: c.common_epoch,
+            selection: c.selection,
+            select_on_local_cca: false,
+            select_on_angle_loss: false,
+            common_epoch: false,
             pooled_init: c.pooled_init,
             post: c.post,
             frontend: c.frontend,
@@ -376,9 +464,7 @@ impl SystemConfig {
             blstm_inference: BlstmInference::Auto { overlap: 150 },
             linear_base: false,
             angle_targets: false,
-            select_on_local_cca: false,
-            select_on_angle_loss: false,
-            common_epoch: false,
+            selection: Selection::Loss,
             pooled_init: false,
             post: PostConfig {
                 rescale: true,
@@ -451,6 +537,25 @@ impl SystemConfig {
         c
     }
 
+    /// The preset this configuration is, whatever its `recipe` field says: the first of
+    /// [`Recipe::PRESETS`] that equals it given the same seed and articulatory input (the
+    /// seed and the input a corpus allows are the run's, not the recipe's), else
+    /// [`Recipe::Custom`]. Whole values are compared, so a setting added later is counted
+    /// without further code.
+    pub fn matching_recipe(&self) -> Recipe {
+        Recipe::PRESETS
+            .into_iter()
+            .find(|&r| {
+                r.config().is_some_and(|mut p| {
+                    p.set_seed(self.seed());
+                    p.ema = self.ema;
+                    p.recipe = self.recipe;
+                    p == *self
+                })
+            })
+            .unwrap_or(Recipe::Custom)
+    }
+
     /// Sets the seed of every random choice: initialisation and shuffling of every network,
     /// the inversion's included.
     pub fn set_seed(&mut self, seed: u64) {
@@ -484,7 +589,9 @@ impl SystemConfig {
         let mut v = self.clone();
         v.recipe = Recipe::Custom;
         // A common-epoch run's passes train as a plain run and as a fixed-length one do.
-        v.common_epoch = false;
+        if v.selection == Selection::CommonEpoch {
+            v.selection = Selection::Loss;
+        }
         if !system.uses_bottleneck() {
             v.bottleneck = paper.bottleneck;
         }
@@ -509,14 +616,14 @@ impl SystemConfig {
 
     /// The configuration that trains `system`'s speaker networks for exactly `epochs` epochs,
     /// keeping the last, without early stopping: the second pass of
-    /// [`SystemConfig::common_epoch`] (which it clears). Only the recipe the system's speaker
+    /// [`Selection::CommonEpoch`] (which it clears). Only the recipe the system's speaker
     /// nets read changes (`recurrent_train` for a BLSTM system, made from `train` if unset;
     /// `train` otherwise). Its stored steps are those of a run given that schedule by hand
     /// (`--epochs E --keep last` for `dnn`, `--blstm-fixed-epochs E` for the BLSTM systems);
     /// `dnn-bn` has no such run, since changing `train` by hand retrains the bottleneck net.
     pub fn at_common_epoch(&self, system: System, epochs: usize) -> SystemConfig {
         let mut c = self.clone();
-        c.common_epoch = false;
+        c.selection = Selection::Loss;
         let t = if system.is_recurrent() {
             let train = c.train;
             c.recurrent_train.get_or_insert(train)
@@ -609,29 +716,11 @@ impl SystemConfig {
                 ));
             }
         }
-        if self.common_epoch {
-            let other = if self.select_on_local_cca {
-                Some("select_on_local_cca")
-            } else if self.select_on_angle_loss {
-                Some("select_on_angle_loss")
-            } else if self.trains().any(|t| t.keep_last) {
-                Some("keep_last (a fixed number of epochs)")
-            } else {
-                None
-            };
-            if let Some(o) = other {
-                return Err(SystemError::config(
-                    "common_epoch",
-                    true,
-                    format!("the common epoch is chosen on the validation loss of a first pass trained with early stopping: {o} is set too"),
-                ));
-            }
-        }
-        if self.select_on_angle_loss && self.select_on_local_cca {
+        if self.selection == Selection::CommonEpoch && self.trains().any(|t| t.keep_last) {
             return Err(SystemError::config(
-                "select_on_angle_loss",
-                true,
-                "early stopping watches one figure: select_on_local_cca is set too",
+                "selection",
+                self.selection,
+                "the common epoch is chosen on the validation loss of a first pass trained with early stopping: keep_last (a fixed number of epochs) is set too",
             ));
         }
         if let Some(b) = self.forget_bias {

@@ -1,25 +1,51 @@
-//! The four systems of Haag & Shimodaira (2016) as a library: configurations, the one input
-//! pipeline that training and synthesis share, training and scoring on a corpus, trained
-//! systems as files, and synthesis of head motion from new speech.
+//! The four systems of Haag & Shimodaira (2016) as a library: load a trained system and turn
+//! speech into head motion; or train and score the systems on a corpus.
 //!
+//! # Synthesis from another project
+//! One dependency: `hms-system` with its `blas` feature, which links the OpenBLAS backend of
+//! `hms-blas` for you. A library never chooses a BLAS backend by itself (docs/ARCHITECTURE.md),
+//! so the feature is off by default: a program that links its own backend, or the wasm build
+//! (which has none), leaves it off. What synthesis needs is re-exported here: [`read_wav`] and
+//! [`Audio`] (hms-speech), [`Track`] (hms-track), [`SystemBundle`].
+//!
+//! ```toml
+//! hms-system = { version = "0.1", features = ["blas"] }
+//! ```
+//!
+//! ```no_run
+//! use hms_system::{read_wav, SystemBundle};
+//!
+//! let bundle = SystemBundle::load("target/hmsynth-results/models/dnn-bn".as_ref())?;
+//! let audio = read_wav("speech.wav".as_ref(), 0)?;
+//! let speaker = bundle.speakers()[0].to_string();
+//! let motion = bundle.synthesise(&audio.samples, audio.rate, &speaker)?;
+//! assert_eq!(motion.names(), ["pitch", "yaw", "roll"]);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+//! (`examples/synthesise.rs` writes the motion as CSV.) [`Synthesiser`] streams long audio in
+//! bounded memory; [`SystemBundle::synthesise_with`] takes [`SynthOptions`].
+//!
+//! # What is here
 //! - [`System`]: `dnn`, `dnn-bn`, `dnn-blstm`, `dnn-blstm-bn` (paper section 3.3).
 //! - [`SystemConfig`]: layouts, contexts, the bottleneck, the training recipe, BLSTM inference,
-//!   post-processing, validated once (also when deserialised); [`SystemConfig::paper`] and
-//!   [`SystemConfig::quick`].
+//!   how the training length is chosen ([`Selection`]), post-processing, validated once (also
+//!   when deserialised); the presets [`SystemConfig::paper`], [`SystemConfig::quick`] and
+//!   [`SystemConfig::best`] ([`Recipe`]).
 //! - [`InputPipeline`]: speech features -> (z-normalise -> stack over `t-5..t+5` -> bottleneck
 //!   net -> stack its 16 activations over `t-20..t+20`) -> the speaker network's inputs;
 //!   [`SpeakerModel`]: z-normalise -> network (+ a ridge map of the speech features, with
 //!   [`SystemConfig::linear_base`]) -> de-normalise -> pitch, yaw, roll.
-//! - [`run_experiment`] (several systems) and [`train_system`] (one): the inversion model and
-//!   the bottleneck net on every speaker's training data, one network per
+//! - [`train_system`] (one system) and [`experiment::run_experiment`] (several): the
+//!   inversion model and the bottleneck net on every speaker's training data, one network per
 //!   speaker and system (2 recordings train, 1 validates, 1 tests), the BLSTM inference chosen
 //!   on validation data, untrained controls and linear baselines, all scored alike with
 //!   global and local CCA before and after post-processing and motion metrics ([`Results`]);
-//!   progress, Ctrl-C and resumable steps through [`Hooks`].
+//!   progress, Ctrl-C and resumable steps through [`experiment::Hooks`].
 //! - [`SystemBundle`]: a trained system as a folder (`manifest.json` + model files), written
-//!   atomically, validated on load; [`SystemBundle::synthesise`] turns speech into head motion,
-//!   [`Synthesiser`] streams long audio in bounded memory.
+//!   atomically, validated on load.
 //! - [`check_baseline`]: the CCA regression guard.
+//! - [`format`]: the names and versions of the files this crate writes, and the fixed sizes
+//!   of the pipeline.
 //!
 //! # References
 //! - K. Haag, H. Shimodaira, *Bidirectional LSTM Networks Employing Stacked Bottleneck
@@ -27,55 +53,55 @@
 //!   (bottleneck features, BLSTM training on windows), 3.3 (the systems and their recipe),
 //!   3.4 (global CCA, Eq. 1; local CCA, Eq. 2).
 //! - The project's `docs/PIPELINE.md` for every decision the paper leaves open.
-//!
-//! # Example
-//! Load a trained system and turn speech into head motion (see also
-//! `examples/synthesise.rs`, which writes a CSV):
-//! ```no_run
-//! # use hms_blas as _;
-//! use hms_system::SystemBundle;
-//!
-//! let bundle = SystemBundle::load("target/hmsynth-results/models/dnn-bn".as_ref())?;
-//! let speaker = bundle.speakers()[0].to_string();
-//! let audio = hms_speech::read_wav("speech.wav".as_ref(), 0)?;
-//! let motion = bundle.synthesise(&audio.samples, audio.rate, &speaker)?;
-//! assert_eq!(motion.names(), ["pitch", "yaw", "roll"]);
-//! # Ok::<(), Box<dyn std::error::Error>>(())
-//! ```
 
 mod bundle;
 mod config;
 mod error;
 mod eval;
 mod pipeline;
+mod plan;
 mod results;
 mod synth;
 mod system;
 mod train;
 
-pub use bundle::{Provenance, SystemBundle, BUNDLE_FORMAT, BUNDLE_VERSION, MANIFEST};
+pub use bundle::{Provenance, SystemBundle};
 pub use config::{
-    BlstmInference, BottleneckConfig, EmaInput, PostConfig, Recipe, SystemConfig,
-    LINEAR_BASE_REACH, LINEAR_BASE_STEP, OUTPUTS,
+    BlstmInference, BottleneckConfig, EmaInput, PostConfig, Recipe, Selection, SystemConfig,
 };
 pub use error::{Result, SystemError};
-pub use eval::{
-    cca_scores, motion_scores, CcaScores, LinearMap, MotionScores, ScoreSummary, LINEAR_MAGIC,
-    LINEAR_MAX_OFFSET, LINEAR_VERSION, LOCAL_CCA_STRIDE,
-};
+pub use eval::{cca_scores, motion_scores, CcaScores, LinearMap, MotionScores, ScoreSummary};
+pub use hms_speech::{read_wav, Audio};
+pub use hms_track::Track;
 pub use pipeline::{Bottleneck, InputPipeline, SpeakerModel};
 pub use results::{
     check_baseline, check_baseline_settings, Baseline, CorpusSummary, Entry, EntryKind,
     InferenceChoice, InversionSummary, LayerStats, LinearLoss, NetDiagnostics, NetSummary,
     OriginalMotion, ReachStats, RecordingScores, Results, ScoreCheck, SpeakerResult, Timings,
-    RESULTS_FORMAT, RESULTS_VERSION,
 };
-pub use synth::{post_process, SynthOptions, Synthesiser, BLSTM_WHOLE_HALO};
+pub use synth::{post_process, SynthOptions, Synthesiser};
 pub use system::System;
-pub use train::{
-    linear_name, run_experiment, train_system, Event, Experiment, ExperimentInput, Hooks, NoHooks,
-    StepKey, TestMotion, REACH_MAX_OFFSET,
-};
+pub use train::train_system;
 
-#[cfg(test)]
+/// Running experiments: several systems trained and scored on one corpus, with progress,
+/// cancellation and resumable steps through [`Hooks`] (what `cargo xtask experiment` drives).
+pub mod experiment {
+    pub use crate::train::{
+        linear_name, run_experiment, Event, Experiment, ExperimentInput, Hooks, NoHooks, StepKey,
+        TestMotion,
+    };
+}
+
+/// The names and versions of the files this crate writes, and the fixed sizes of the
+/// pipeline.
+pub mod format {
+    pub use crate::bundle::{BUNDLE_FORMAT, BUNDLE_VERSION, MANIFEST};
+    pub use crate::config::{LINEAR_BASE_REACH, LINEAR_BASE_STEP, OUTPUTS};
+    pub use crate::eval::{LINEAR_MAGIC, LINEAR_MAX_OFFSET, LINEAR_VERSION, LOCAL_CCA_STRIDE};
+    pub use crate::results::{RESULTS_FORMAT, RESULTS_VERSION};
+    pub use crate::synth::BLSTM_WHOLE_HALO;
+    pub use crate::train::REACH_MAX_OFFSET;
+}
+
+#[cfg(any(test, feature = "blas"))]
 use hms_blas as _;

@@ -36,8 +36,8 @@ pub struct NetSummary {
     /// Whether it was reused from a stored step instead of trained in this run.
     pub reused: bool,
     /// With early stopping on the validation local CCA
-    /// ([`crate::SystemConfig::select_on_local_cca`]) or on the angle columns' validation loss
-    /// ([`crate::SystemConfig::select_on_angle_loss`], recorded as minus the loss): the score
+    /// ([`crate::Selection::LocalCca`]) or on the angle columns' validation loss
+    /// ([`crate::Selection::AngleLoss`], recorded as minus the loss): the score
     /// of the initial parameters, then of every epoch (empty otherwise, and for a reused
     /// step).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
@@ -82,8 +82,8 @@ pub struct InversionSummary {
 }
 
 /// How a BLSTM speaker net runs over whole recordings, and the validation losses that chose it
-/// (with [`crate::SystemConfig::select_on_local_cca`] the validation local CCA chose it, with
-/// [`crate::SystemConfig::select_on_angle_loss`] the angle columns' loss: the losses are
+/// (with [`crate::Selection::LocalCca`] the validation local CCA chose it, with
+/// [`crate::Selection::AngleLoss`] the angle columns' loss: the losses are
 /// recorded all the same).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct InferenceChoice {
@@ -233,7 +233,7 @@ pub struct Entry {
     /// Means over the speakers of the validation scores, where every speaker has them.
     #[serde(default)]
     pub valid_mean: Option<ScoreSummary>,
-    /// With [`crate::SystemConfig::common_epoch`]: the epoch every speaker's network was
+    /// With [`crate::Selection::CommonEpoch`]: the epoch every speaker's network was
     /// trained for and kept at, and the first pass's validation loss averaged over the
     /// speakers there (the networks' own curves then stop at that epoch).
     #[serde(default, skip_serializing_if = "Option::is_none")]

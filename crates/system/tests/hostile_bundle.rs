@@ -6,9 +6,8 @@
 
 use hms_blas as _;
 use hms_corpus::SimConfig;
-use hms_system::{
-    run_experiment, EmaInput, ExperimentInput, NoHooks, System, SystemBundle, SystemConfig,
-};
+use hms_system::experiment::{run_experiment, ExperimentInput, NoHooks};
+use hms_system::{EmaInput, System, SystemBundle, SystemConfig};
 use rand::{rngs::StdRng, Rng, SeedableRng};
 use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};

@@ -7,10 +7,8 @@
 
 use hms_blas as _;
 use hms_corpus::LoadedRecording;
-use hms_system::{
-    run_experiment, EmaInput, Event, Experiment, ExperimentInput, Hooks, StepKey, System,
-    SystemConfig, SystemError,
-};
+use hms_system::experiment::{run_experiment, Event, Experiment, ExperimentInput, Hooks, StepKey};
+use hms_system::{EmaInput, System, SystemConfig, SystemError};
 use std::path::PathBuf;
 use std::sync::OnceLock;
 

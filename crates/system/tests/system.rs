@@ -5,9 +5,10 @@
 
 use hms_blas as _;
 use hms_corpus::{LoadedRecording, Manifest};
+use hms_system::experiment::{run_experiment, Experiment, ExperimentInput, NoHooks};
 use hms_system::{
-    check_baseline, run_experiment, Baseline, EmaInput, Experiment, ExperimentInput, NoHooks,
-    SpeakerModel, SynthOptions, System, SystemBundle, SystemConfig, SystemError,
+    check_baseline, Baseline, EmaInput, Selection, SpeakerModel, SynthOptions, System,
+    SystemBundle, SystemConfig, SystemError,
 };
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
@@ -285,7 +286,7 @@ fn run_on_world(
     cfg: &SystemConfig,
     systems: &[System],
     diagnose: bool,
-    hooks: &mut dyn hms_system::Hooks,
+    hooks: &mut dyn hms_system::experiment::Hooks,
 ) -> Experiment {
     run_experiment(
         &ExperimentInput {
@@ -941,7 +942,7 @@ fn networks_over_a_linear_map_train_on_its_residual_save_it_and_stream() {
         .results
         .baselines
         .iter()
-        .find(|b| b.name == hms_system::linear_name(100))
+        .find(|b| b.name == hms_system::experiment::linear_name(100))
         .unwrap();
     for c in &exp.results.controls {
         for (a, b) in c.mean.named().iter().zip(ridge.mean.named()) {
@@ -974,7 +975,7 @@ fn networks_over_a_linear_map_train_on_its_residual_save_it_and_stream() {
     for b in &exp.bundles {
         let m = b.speaker("spk1").unwrap();
         let l = m.linear.as_ref().unwrap();
-        assert_eq!(l.reach_frames(), hms_system::LINEAR_BASE_REACH);
+        assert_eq!(l.reach_frames(), hms_system::format::LINEAR_BASE_REACH);
         assert_eq!(l.input_names(), b.speech_columns());
         // The prediction is the network's plus the map's, de-normalised: without the map,
         // the difference is the map's z-scored prediction times the targets' deviations.
@@ -1129,7 +1130,7 @@ fn early_stopping_on_the_validation_local_cca_keeps_the_best_scoring_epoch() {
     // recordings score best, and the score watched is the one the report gives: the kept
     // epoch's score equals the reported validation local CCA after post-processing.
     let mut cfg = tiny_config();
-    cfg.select_on_local_cca = true;
+    cfg.selection = Selection::LocalCca;
     cfg.train.schedule.max_epochs = 4;
     cfg.train.patience = Some(2);
     cfg.blstm_inference = hms_system::BlstmInference::Whole;
@@ -1167,22 +1168,22 @@ fn early_stopping_on_the_validation_local_cca_keeps_the_best_scoring_epoch() {
     let spk = &plain.exp.results.system(System::Dnn).unwrap().speakers[0];
     assert!(spk.net.as_ref().unwrap().valid_scores.is_empty());
     let back: SystemConfig = serde_json::from_str(&serde_json::to_string(&cfg).unwrap()).unwrap();
-    assert!(back.select_on_local_cca);
+    assert_eq!(back.selection, Selection::LocalCca);
     let json = serde_json::to_string(&tiny_config()).unwrap();
-    assert!(!json.contains("select_on_local_cca"), "{json}");
+    assert!(!json.contains("selection"), "{json}");
 }
 
 /// A step store in memory that records which steps each run found stored.
 #[derive(Default)]
 struct MemoryStore {
-    steps: std::collections::HashMap<hms_system::StepKey, Vec<u8>>,
+    steps: std::collections::HashMap<hms_system::experiment::StepKey, Vec<u8>>,
     reused: Vec<(String, bool)>,
     retrained: Vec<String>,
 }
 
-impl hms_system::Hooks for MemoryStore {
-    fn event(&mut self, event: hms_system::Event<'_>) {
-        if let hms_system::Event::StepStarted {
+impl hms_system::experiment::Hooks for MemoryStore {
+    fn event(&mut self, event: hms_system::experiment::Event<'_>) {
+        if let hms_system::experiment::Event::StepStarted {
             step,
             reused,
             trains,
@@ -1194,7 +1195,7 @@ impl hms_system::Hooks for MemoryStore {
             assert_eq!(trains, !reused && !step.starts_with("linear/"), "{step}");
             self.reused.push((step.to_string(), reused));
         }
-        if let hms_system::Event::Retrains { step } = event {
+        if let hms_system::experiment::Event::Retrains { step } = event {
             // Only a step announced as reused can turn out to train after all (with two
             // jobs at once, another job's step may have been announced since).
             let last = self
@@ -1208,10 +1209,14 @@ impl hms_system::Hooks for MemoryStore {
             self.retrained.push(step.to_string());
         }
     }
-    fn load_step(&mut self, key: &hms_system::StepKey) -> Option<Vec<u8>> {
+    fn load_step(&mut self, key: &hms_system::experiment::StepKey) -> Option<Vec<u8>> {
         self.steps.get(key).cloned()
     }
-    fn save_step(&mut self, key: &hms_system::StepKey, bytes: &[u8]) -> hms_system::Result<()> {
+    fn save_step(
+        &mut self,
+        key: &hms_system::experiment::StepKey,
+        bytes: &[u8],
+    ) -> hms_system::Result<()> {
         self.steps.insert(key.clone(), bytes.to_vec());
         Ok(())
     }
@@ -1324,7 +1329,7 @@ fn early_stopping_on_the_angle_loss_keeps_the_epoch_with_the_best_angles() {
     // three angle columns is lowest, and that loss is the one the diagnostics measure per
     // column on the kept net.
     let mut cfg = tiny_config();
-    cfg.select_on_angle_loss = true;
+    cfg.selection = Selection::AngleLoss;
     cfg.train.schedule.max_epochs = 4;
     cfg.train.patience = Some(2);
     cfg.blstm_inference = hms_system::BlstmInference::Whole;
@@ -1349,15 +1354,11 @@ fn early_stopping_on_the_angle_loss_keeps_the_epoch_with_the_best_angles() {
             assert!(total > angles + 1e-3, "{s}: {total} vs {angles}");
         }
     }
-    // One figure at a time; the setting is left out of the serialised form when off.
-    let mut both = cfg.clone();
-    both.select_on_local_cca = true;
-    let e = both.check().unwrap_err().to_string();
-    assert!(e.contains("select_on_angle_loss"), "{e}");
+    // The setting survives a round trip and is left out of the serialised form when off.
     let back: SystemConfig = serde_json::from_str(&serde_json::to_string(&cfg).unwrap()).unwrap();
-    assert!(back.select_on_angle_loss);
+    assert_eq!(back.selection, Selection::AngleLoss);
     let json = serde_json::to_string(&tiny_config()).unwrap();
-    assert!(!json.contains("select_on_angle_loss"), "{json}");
+    assert!(!json.contains("selection"), "{json}");
 }
 
 #[test]
@@ -1444,7 +1445,7 @@ fn keep_common_trains_every_speaker_for_the_pooled_epoch_of_a_plain_first_pass()
     let mut store = MemoryStore::default();
     let plain = run_on_world(&cfg, &systems, false, &mut store);
     let mut common_cfg = cfg.clone();
-    common_cfg.common_epoch = true;
+    common_cfg.selection = Selection::CommonEpoch;
     store.reused.clear();
     let common = run_on_world(&common_cfg, &systems, false, &mut store);
     let common_reused = store.reused.clone();
@@ -1495,22 +1496,92 @@ fn keep_common_trains_every_speaker_for_the_pooled_epoch_of_a_plain_first_pass()
     // of the serialised form when off.
     let back: SystemConfig =
         serde_json::from_str(&serde_json::to_string(&common_cfg).unwrap()).unwrap();
-    assert!(back.common_epoch);
-    let mut both = common_cfg.clone();
-    both.select_on_angle_loss = true;
-    let e = both.check().unwrap_err().to_string();
-    assert!(
-        e.contains("common_epoch") && e.contains("select_on_angle_loss"),
-        "{e}"
-    );
+    assert_eq!(back.selection, Selection::CommonEpoch);
     let mut fixed = common_cfg;
     fixed.train.keep_last = true;
     fixed.train.patience = None;
     let e = fixed.check().unwrap_err().to_string();
     assert!(e.contains("keep_last"), "{e}");
-    assert!(!serde_json::to_string(&cfg)
-        .unwrap()
-        .contains("common_epoch"));
+    assert!(!serde_json::to_string(&cfg).unwrap().contains("selection"));
+}
+
+/// `cfg` serialised with the flags `flags` set to true, as configurations were written before
+/// [`Selection`] replaced them.
+fn with_old_flags(cfg: &SystemConfig, flags: &[&str]) -> String {
+    let mut v = serde_json::to_value(cfg).unwrap();
+    for f in flags {
+        v[*f] = serde_json::Value::Bool(true);
+    }
+    v.to_string()
+}
+
+#[test]
+fn configurations_written_with_the_old_selection_flags_still_read() {
+    let cfg = tiny_config();
+    for (flag, want) in [
+        ("select_on_angle_loss", Selection::AngleLoss),
+        ("select_on_local_cca", Selection::LocalCca),
+        ("common_epoch", Selection::CommonEpoch),
+    ] {
+        let back: SystemConfig = serde_json::from_str(&with_old_flags(&cfg, &[flag])).unwrap();
+        assert_eq!(back.selection, want, "{flag}");
+        // Written back in the new form only.
+        let json = serde_json::to_string(&back).unwrap();
+        assert!(!json.contains(flag), "{json}");
+        assert!(
+            json.contains(&format!("\"selection\":\"{want}\"")),
+            "{json}"
+        );
+    }
+    // Two ways of choosing the training length are refused, naming both.
+    let e = serde_json::from_str::<SystemConfig>(&with_old_flags(
+        &cfg,
+        &["common_epoch", "select_on_angle_loss"],
+    ))
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("common_epoch") && e.contains("select_on_angle_loss"),
+        "{e}"
+    );
+    let mut local = cfg.clone();
+    local.selection = Selection::LocalCca;
+    let e = serde_json::from_str::<SystemConfig>(&with_old_flags(&local, &["common_epoch"]))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("common_epoch") && e.contains("local-cca"), "{e}");
+    // The flags at false (as a writer that spelled out its defaults would) change nothing.
+    let mut v = serde_json::to_value(&cfg).unwrap();
+    v["common_epoch"] = serde_json::Value::Bool(false);
+    let back: SystemConfig = serde_json::from_value(v).unwrap();
+    assert_eq!(back, cfg);
+}
+
+#[test]
+fn the_recipe_is_the_preset_the_whole_configuration_equals() {
+    use hms_system::Recipe;
+    for r in Recipe::PRESETS {
+        let mut c = r.config().unwrap();
+        assert_eq!(c.matching_recipe(), r);
+        // The seed and the articulatory input are the run's, not the recipe's.
+        c.set_seed(7);
+        c.ema = EmaInput::None;
+        assert_eq!(c.matching_recipe(), r);
+        // Whatever the field says: a change anywhere makes it custom, and undoing it makes it
+        // the preset again.
+        c.recipe = Recipe::Custom;
+        assert_eq!(c.matching_recipe(), r);
+        c.post.smooth_window = 7;
+        assert_eq!(c.matching_recipe(), Recipe::Custom, "{r}");
+        c.post.smooth_window = r.config().unwrap().post.smooth_window;
+        c.cells += 1;
+        assert_eq!(c.matching_recipe(), Recipe::Custom, "{r}");
+    }
+    assert!(Recipe::Custom.config().is_none());
+    // A seed that differs between the recipes of one configuration is a change too.
+    let mut c = SystemConfig::paper();
+    c.inversion.seed = 1;
+    assert_eq!(c.matching_recipe(), Recipe::Custom);
 }
 
 #[test]
@@ -1587,7 +1658,7 @@ fn pooled_init_starts_every_speaker_net_from_one_net_trained_on_all_speakers() {
     // With a common epoch both passes start from the stored pooled net, and every speaker
     // is kept at the epoch of the pooled-start curves.
     let mut common_cfg = pooled_cfg.clone();
-    common_cfg.common_epoch = true;
+    common_cfg.selection = Selection::CommonEpoch;
     store.reused.clear();
     let common = run_on_world(&common_cfg, &[System::DnnBlstm], false, &mut store);
     assert_eq!(

@@ -1,0 +1,88 @@
+//! Scoring synthesised motion of test and validation recordings alike, and the means that
+//! make an entry of the results.
+
+use super::{Rec, TestMotion};
+use crate::config::SystemConfig;
+use crate::error::{Result, SystemError};
+use crate::eval::{cca_scores, motion_scores, ScoreSummary};
+use crate::results::{Entry, EntryKind, RecordingScores, SpeakerResult};
+use crate::synth::post_process;
+use hms_post::VarianceRescaler;
+use hms_track::Track;
+use ndarray::{concatenate, s, Array2, Axis};
+
+/// The variance rescaler of a speaker: the standard deviations of pitch, yaw and roll over
+/// its training recordings.
+pub(super) fn train_rescaler(train: &[&Rec<'_>]) -> Result<VarianceRescaler> {
+    let angles: Vec<Array2<f64>> = train.iter().map(|r| angles(&r.r.head)).collect();
+    let views: Vec<_> = angles.iter().map(|a| a.view()).collect();
+    let all = concatenate(Axis(0), &views)
+        .map_err(|e| SystemError::Input(format!("training angles: {e}")))?;
+    Ok(VarianceRescaler::fit(all.view())?)
+}
+
+/// Pitch, yaw and roll of a head-motion track (frames x 3).
+pub(super) fn angles(t: &Track) -> Array2<f64> {
+    t.data().slice(s![.., ..3]).to_owned()
+}
+
+/// Scores post-processed and raw predictions of one test recording.
+pub(super) fn score(
+    rec: &Rec<'_>,
+    raw: Array2<f64>,
+    rescaler: &VarianceRescaler,
+    cfg: &SystemConfig,
+    entry: &str,
+    motion: &mut Vec<TestMotion>,
+) -> Result<RecordingScores> {
+    let orig = angles(&rec.r.head);
+    let post = post_process(&raw, rescaler, &cfg.post, 1.0)?;
+    let id = &rec.r.id;
+    let named = |e: SystemError| SystemError::Input(format!("scoring {entry} on {id}: {e}"));
+    let scores = RecordingScores {
+        recording: id.clone(),
+        frames: raw.nrows(),
+        raw: cca_scores(orig.view(), raw.view(), &cfg.local_cca).map_err(named)?,
+        post: cca_scores(orig.view(), post.view(), &cfg.local_cca).map_err(named)?,
+        motion: motion_scores(orig.view(), post.view(), rec.r.head.rate()).map_err(named)?,
+    };
+    motion.push(TestMotion {
+        entry: entry.to_string(),
+        speaker: rec.r.speaker.clone(),
+        recording: id.clone(),
+        start: rec.r.head.start(),
+        original: orig,
+        raw,
+        post,
+    });
+    Ok(scores)
+}
+
+/// The mean of a speaker's recordings' scores.
+pub(super) fn mean_scores(test: &[RecordingScores]) -> Result<ScoreSummary> {
+    let per: Vec<ScoreSummary> = test
+        .iter()
+        .map(|t| ScoreSummary {
+            global_cca: t.raw.global,
+            local_cca: t.raw.local,
+            global_cca_post: t.post.global,
+            local_cca_post: t.post.local,
+        })
+        .collect();
+    ScoreSummary::mean(&per)
+}
+
+/// An entry of the results from its speakers' results.
+pub(super) fn entry(name: String, kind: EntryKind, speakers: Vec<SpeakerResult>) -> Result<Entry> {
+    let means: Vec<ScoreSummary> = speakers.iter().map(|s| s.mean).collect();
+    let valid: Option<Vec<ScoreSummary>> = speakers.iter().map(|s| s.valid_mean).collect();
+    Ok(Entry {
+        name,
+        kind,
+        mean: ScoreSummary::mean(&means)?,
+        valid_mean: valid.map(|v| ScoreSummary::mean(&v)).transpose()?,
+        speakers,
+        common_epoch_kept: None,
+        pooled: None,
+    })
+}
