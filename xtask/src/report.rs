@@ -237,7 +237,7 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
     }
     // One training length for all speakers of a system, chosen on their validation
     // recordings pooled (docs/RESULTS.md, "A common epoch").
-    // The systems whose run kept that epoch (`--keep common`), or else the epoch their
+    // The systems whose run kept that epoch (`--set keep=common`), or else the epoch their
     // curves point to (`Entry::common_epoch` gives either).
     let epochs = |kept: bool, loss_name: &str| -> Vec<String> {
         r.systems
@@ -253,7 +253,7 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
     if !kept.is_empty() {
         let _ = writeln!(
             s,
-            "\nEvery speaker's network trained for and kept at one epoch per system (`--keep common`: the lowest validation loss averaged over the speakers in a first, early-stopped pass): {}.",
+            "\nEvery speaker's network trained for and kept at one epoch per system (`--set keep=common`: the lowest validation loss averaged over the speakers in a first, early-stopped pass): {}.",
             kept.join("; ")
         );
     }
@@ -261,7 +261,7 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
     if !common.is_empty() {
         let _ = writeln!(
             s,
-            "\nThe epoch with the lowest validation loss averaged over the speakers (among the epochs all of them ran): {}. `--keep common` trains every speaker's network for that many epochs (1 or more) and keeps it there.",
+            "\nThe epoch with the lowest validation loss averaged over the speakers (among the epochs all of them ran): {}. `--set keep=common` trains every speaker's network for that many epochs (1 or more) and keeps it there.",
             common.join("; ")
         );
     }

@@ -3,9 +3,8 @@
 //! (`MODEL_DIR` is a bundle that `cargo xtask experiment` wrote under `OUT/models/`; without
 //! `SPEAKER`, its first speaker).
 
-#![allow(clippy::print_stdout)]
-
 use hms_system::{read_wav, SystemBundle};
+use std::io::Write;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().collect();
@@ -20,15 +19,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .ok_or("the bundle has no speakers")?;
     let audio = read_wav(wav.as_ref(), 0)?;
     let motion = bundle.synthesise(&audio.samples, audio.rate, speaker)?;
-    println!("time_s,pitch_deg,yaw_deg,roll_deg");
+    // Written, not printed: a closed pipe (`| head`) is an error returned, not a panic.
+    let mut out = std::io::BufWriter::new(std::io::stdout().lock());
+    writeln!(out, "time_s,pitch_deg,yaw_deg,roll_deg")?;
     for (t, r) in motion.data().rows().into_iter().enumerate() {
-        println!(
-            "{:.2},{:.4},{:.4},{:.4}",
-            t as f64 / 100.0,
-            r[0],
-            r[1],
-            r[2]
-        );
+        let s = t as f64 / 100.0;
+        writeln!(out, "{s:.2},{:.4},{:.4},{:.4}", r[0], r[1], r[2])?;
     }
+    out.flush()?;
     Ok(())
 }

@@ -17,8 +17,8 @@
 //!
 //! let bundle = SystemBundle::load("target/hmsynth-results/models/dnn-bn".as_ref())?;
 //! let audio = read_wav("speech.wav".as_ref(), 0)?;
-//! let speaker = bundle.speakers()[0].to_string();
-//! let motion = bundle.synthesise(&audio.samples, audio.rate, &speaker)?;
+//! let speaker = bundle.speakers().first().copied().ok_or("the bundle has no speakers")?;
+//! let motion = bundle.synthesise(&audio.samples, audio.rate, speaker)?;
 //! assert_eq!(motion.names(), ["pitch", "yaw", "roll"]);
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
@@ -44,7 +44,7 @@
 //! - [`SystemBundle`]: a trained system as a folder (`manifest.json` + model files), written
 //!   atomically, validated on load.
 //! - [`check_baseline`]: the CCA regression guard.
-//! - [`format`]: the names and versions of the files this crate writes, and the fixed sizes
+//! - [`mod@format`]: the names and versions of the files this crate writes, and the fixed sizes
 //!   of the pipeline.
 //!
 //! # References
@@ -83,18 +83,19 @@ pub use synth::{post_process, SynthOptions, Synthesiser};
 pub use system::System;
 pub use train::train_system;
 
-/// Running experiments: several systems trained and scored on one corpus, with progress,
-/// cancellation and resumable steps through [`Hooks`] (what `cargo xtask experiment` drives).
 pub mod experiment {
+    //! Running experiments: several systems trained and scored on one corpus, with progress,
+    //! cancellation and resumable steps through [`Hooks`] (what `cargo xtask experiment`
+    //! drives).
     pub use crate::train::{
         linear_name, run_experiment, Event, Experiment, ExperimentInput, Hooks, NoHooks, StepKey,
         TestMotion,
     };
 }
 
-/// The names and versions of the files this crate writes, and the fixed sizes of the
-/// pipeline.
 pub mod format {
+    //! The names and versions of the files this crate writes, and the fixed sizes of the
+    //! pipeline.
     pub use crate::bundle::{BUNDLE_FORMAT, BUNDLE_VERSION, MANIFEST};
     pub use crate::config::{LINEAR_BASE_REACH, LINEAR_BASE_STEP, OUTPUTS};
     pub use crate::eval::{LINEAR_MAGIC, LINEAR_MAX_OFFSET, LINEAR_VERSION, LOCAL_CCA_STRIDE};

@@ -94,3 +94,61 @@ impl SystemPlan {
         self.cfg.speaker_step_view(self.system)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_plan_says_what_each_system_is() {
+        let cfg = SystemConfig::quick();
+        let kinds: Vec<(bool, bool)> = System::ALL
+            .iter()
+            .map(|&s| {
+                let p = SystemPlan::new(s, &cfg);
+                (p.recurrent, p.reads_bottleneck)
+            })
+            .collect();
+        assert_eq!(
+            kinds,
+            [(false, false), (false, true), (true, false), (true, true)]
+        );
+        // Frame-wise nets choose no inference; BLSTM nets choose among the configured ones.
+        let dnn = SystemPlan::new(System::Dnn, &cfg);
+        let blstm = SystemPlan::new(System::DnnBlstm, &cfg);
+        assert!(dnn.inference_choice().is_empty());
+        assert_eq!(blstm.inference_choice(), cfg.inference_candidates());
+        // The recurrent recipe is the BLSTM nets' alone.
+        let best = SystemConfig::best();
+        assert_eq!(*SystemPlan::new(System::DnnBn, &best).train(), best.train);
+        assert_eq!(
+            Some(*SystemPlan::new(System::DnnBlstmBn, &best).train()),
+            best.recurrent_train
+        );
+        // Steps: one per speaker and pass, and the pooled net.
+        assert_eq!(dnn.steps(3), 3);
+        assert_eq!(SystemPlan::new(System::Dnn, &best).steps(3), 4);
+        let mut common = cfg.clone();
+        common.selection = Selection::CommonEpoch;
+        let plan = SystemPlan::new(System::DnnBlstm, &common);
+        assert!(plan.common_epoch());
+        assert_eq!(plan.steps(3), 6);
+        // The second pass trains a fixed number of epochs and is a plain run's plan.
+        let second = plan.at_common_epoch(4);
+        assert!(!second.common_epoch());
+        assert_eq!(second.train().schedule.max_epochs, 4);
+        assert!(second.train().keep_last);
+        // Recurrent systems rank first, then the bottleneck's readers.
+        let mut order = System::ALL.to_vec();
+        order.sort_by_key(|&s| SystemPlan::new(s, &cfg).job_rank());
+        assert_eq!(
+            order,
+            [
+                System::DnnBlstmBn,
+                System::DnnBlstm,
+                System::DnnBn,
+                System::Dnn
+            ]
+        );
+    }
+}

@@ -271,11 +271,11 @@ impl Entry {
     /// (epoch 0: the initial parameters), among the epochs every one of them ran, and that
     /// mean loss: one training length for all speakers, chosen on their validation
     /// recordings pooled rather than one recording each. Rerunning with that many epochs and
-    /// `keep_last` ([`hms_nets::TrainConfig::keep_last`], `--keep last`) keeps every
+    /// `keep_last` ([`hms_nets::TrainConfig::keep_last`], `--set keep=last`) keeps every
     /// speaker's network at it (training is deterministic). `None` for an entry without
     /// networks.
     ///
-    /// For an entry of a `--keep common` run ([`Entry::common_epoch_kept`]) it is the epoch
+    /// For an entry of a `--set keep=common` run ([`Entry::common_epoch_kept`]) it is the epoch
     /// kept, with its first-pass loss: the networks' own curves stop there.
     pub fn common_epoch(&self) -> Option<(usize, f64)> {
         if self.common_epoch_kept.is_some() {
@@ -352,7 +352,7 @@ pub struct Timings {
     pub fma_at_once_during: Vec<f64>,
     /// Named phases (loading, evaluation, ...) in seconds.
     pub phases: BTreeMap<String, f64>,
-    /// The lanes the run's jobs ran in ([`crate::ExperimentInput::lanes`]): how many could
+    /// The lanes the run's jobs ran in ([`crate::experiment::ExperimentInput::lanes`]): how many could
     /// run at once. Above 1 the networks' own training times overlap, so
     /// [`Timings::training_seconds`] (their sum) can exceed the wall time.
     #[serde(default = "one_job", skip_serializing_if = "is_one_job")]

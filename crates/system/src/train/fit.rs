@@ -122,7 +122,7 @@ pub(super) fn seqs(v: &[(Array2<f32>, Array2<f32>)]) -> Vec<Sequence<'_, f32>> {
 }
 
 /// A network as its training starts: seeded initialisation, the configured forget-gate
-/// bias, and for a speaker net over a linear map ([`SystemConfig::linear_base`]) an output
+/// bias, and for a speaker net over a linear map ([`crate::SystemConfig::linear_base`]) an output
 /// layer of zeros, so that the system starts as the linear map itself and early stopping
 /// (which also weighs the untrained network) keeps the map wherever training does not
 /// improve on it on validation data. The hidden layers keep their random initialisation: the

@@ -68,7 +68,7 @@ pub struct ExperimentInput<'a> {
     /// Also score the untrained controls and the linear baselines.
     pub comparisons: bool,
     /// Record gradient norms per layer and epoch, and diagnose every speaker network
-    /// ([`NetDiagnostics`]).
+    /// ([`crate::NetDiagnostics`]).
     pub diagnose: bool,
     /// How many jobs (the bottleneck net; each system with its pooled and speaker nets)
     /// run at once on rayon's pool, at most one per thread: 1 runs them one after the

@@ -51,7 +51,7 @@ const STEP_VERSION: &str = "hmsynth-step-1";
 pub(super) struct KeyHasher(Sha256);
 
 impl KeyHasher {
-    /// The settings of the linear map under the speaker nets ([`SystemConfig::linear_base`]),
+    /// The settings of the linear map under the speaker nets ([`crate::SystemConfig::linear_base`]),
     /// fixed by code rather than held by the configuration.
     pub(super) fn linear_base(&mut self) {
         self.json(&(
