@@ -36,8 +36,8 @@ pub struct NetSummary {
     /// Whether it was reused from a stored step instead of trained in this run.
     pub reused: bool,
     /// With early stopping on the validation local CCA
-    /// ([`crate::SystemConfig::select_on_local_cca`]) or on the angle columns' validation loss
-    /// ([`crate::SystemConfig::select_on_angle_loss`], recorded as minus the loss): the score
+    /// ([`crate::Selection::LocalCca`]) or on the angle columns' validation loss
+    /// ([`crate::Selection::AngleLoss`], recorded as minus the loss): the score
     /// of the initial parameters, then of every epoch (empty otherwise, and for a reused
     /// step).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
@@ -82,8 +82,8 @@ pub struct InversionSummary {
 }
 
 /// How a BLSTM speaker net runs over whole recordings, and the validation losses that chose it
-/// (with [`crate::SystemConfig::select_on_local_cca`] the validation local CCA chose it, with
-/// [`crate::SystemConfig::select_on_angle_loss`] the angle columns' loss: the losses are
+/// (with [`crate::Selection::LocalCca`] the validation local CCA chose it, with
+/// [`crate::Selection::AngleLoss`] the angle columns' loss: the losses are
 /// recorded all the same).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct InferenceChoice {
@@ -233,7 +233,7 @@ pub struct Entry {
     /// Means over the speakers of the validation scores, where every speaker has them.
     #[serde(default)]
     pub valid_mean: Option<ScoreSummary>,
-    /// With [`crate::SystemConfig::common_epoch`]: the epoch every speaker's network was
+    /// With [`crate::Selection::CommonEpoch`]: the epoch every speaker's network was
     /// trained for and kept at, and the first pass's validation loss averaged over the
     /// speakers there (the networks' own curves then stop at that epoch).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -271,11 +271,11 @@ impl Entry {
     /// (epoch 0: the initial parameters), among the epochs every one of them ran, and that
     /// mean loss: one training length for all speakers, chosen on their validation
     /// recordings pooled rather than one recording each. Rerunning with that many epochs and
-    /// `keep_last` ([`hms_nets::TrainConfig::keep_last`], `--keep last`) keeps every
+    /// `keep_last` ([`hms_nets::TrainConfig::keep_last`], `--set keep=last`) keeps every
     /// speaker's network at it (training is deterministic). `None` for an entry without
     /// networks.
     ///
-    /// For an entry of a `--keep common` run ([`Entry::common_epoch_kept`]) it is the epoch
+    /// For an entry of a `--set keep=common` run ([`Entry::common_epoch_kept`]) it is the epoch
     /// kept, with its first-pass loss: the networks' own curves stop there.
     pub fn common_epoch(&self) -> Option<(usize, f64)> {
         if self.common_epoch_kept.is_some() {
@@ -352,7 +352,7 @@ pub struct Timings {
     pub fma_at_once_during: Vec<f64>,
     /// Named phases (loading, evaluation, ...) in seconds.
     pub phases: BTreeMap<String, f64>,
-    /// The lanes the run's jobs ran in ([`crate::ExperimentInput::lanes`]): how many could
+    /// The lanes the run's jobs ran in ([`crate::experiment::ExperimentInput::lanes`]): how many could
     /// run at once. Above 1 the networks' own training times overlap, so
     /// [`Timings::training_seconds`] (their sum) can exceed the wall time.
     #[serde(default = "one_job", skip_serializing_if = "is_one_job")]
