@@ -153,4 +153,12 @@ pub enum TrackError {
         /// What is wrong with it.
         detail: String,
     },
+    /// An id (recording, speaker) that cannot name a file.
+    #[error("id {id}: {detail}")]
+    Id {
+        /// The id, cut to 40 characters and escaped.
+        id: String,
+        /// Which part of the rule it breaks.
+        detail: String,
+    },
 }

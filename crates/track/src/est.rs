@@ -405,9 +405,11 @@ fn equally_spaced(times: &[f64]) -> bool {
 /// # Errors
 /// An unreadable file, or anything [`parse_est`] refuses.
 pub fn read_est(path: &Path) -> EstResult<EstTrack> {
-    let bytes = std::fs::read(path).map_err(|source| EstError::Io {
-        path: path.to_path_buf(),
-        source,
+    let bytes = crate::input::read_bounded(path, crate::input::MAX_READ_LEN).map_err(|source| {
+        EstError::Io {
+            path: path.to_path_buf(),
+            source,
+        }
     })?;
     parse_est(&bytes, path)
 }

@@ -133,8 +133,8 @@ fn read_sidecar(side: &Path) -> Result<TrackMeta> {
         path: side.to_path_buf(),
         source,
     };
-    let file = File::open(side).map_err(io_err)?;
-    let len = file.metadata().map_err(io_err)?.len();
+    let (file, meta) = crate::input::open_regular(side).map_err(io_err)?;
+    let len = meta.len();
     if len > MAX_SIDECAR_LEN {
         return Err(TrackError::Sidecar {
             path: side.to_path_buf(),

@@ -16,6 +16,9 @@
 //! - `.npy` storage with a JSON sidecar ([`TrackMeta`]): a reader whose memory use is bounded
 //!   by the file's size ([`read_matrix_npy`]), pairs checked by a SHA-256 in the sidecar,
 //!   [`write_atomic`] for one file and [`OutputSet`] for all outputs of a command as one unit.
+//! - Safe inputs: [`read_bounded`] and [`open_regular`] open a file once, without blocking,
+//!   refuse anything but a regular file and cap what is read; [`check_id`] and [`id_path`] are
+//!   the rule for ids that become file names.
 //!
 //! Rows are frames and columns are features, everywhere.
 //!
@@ -44,6 +47,8 @@ mod commit;
 mod delta;
 mod error;
 mod est;
+mod ids;
+mod input;
 mod io;
 mod norm;
 mod npy;
@@ -56,6 +61,8 @@ pub use error::{Result, TrackError};
 pub use est::{
     is_est, parse_est, read_est, write_est, ByteOrder, EstError, EstFormat, EstResult, EstTrack,
 };
+pub use ids::{check_id, id_path, show_id, MAX_ID_LEN};
+pub use input::{open_regular, read_bounded, read_bounded_string, MAX_READ_LEN};
 pub use io::{
     read_matrix_npy, sidecar_path, write_atomic, write_matrix_npy, TrackMeta, MAX_SIDECAR_LEN,
 };

@@ -59,11 +59,11 @@ pub(crate) fn read(path: &Path, hash: bool) -> Result<NpyMatrix> {
         path: path.to_path_buf(),
         source,
     };
-    let mut file = File::open(path).map_err(io_err)?;
-    let meta = file.metadata().map_err(io_err)?;
-    if meta.is_dir() {
+    if path.is_dir() {
         return Err(npy_err(path, "is a folder, not a .npy file"));
     }
+    // Opened once, without blocking; a FIFO or device is refused.
+    let (mut file, meta) = crate::input::open_regular(path).map_err(io_err)?;
     let file_len = meta.len();
     let mut hasher = hash.then(Sha256::new);
     let header = read_header(&mut file, file_len, path, hasher.as_mut())?;
