@@ -118,7 +118,10 @@ fn walk_riff<R: Read + Seek>(r: &mut R, file_len: u64) -> std::result::Result<Ri
     let mut fmt: Option<Vec<u8>> = None;
     let mut data: Option<(u64, u64)> = None;
     let mut prev_odd = false;
-    while pos + 8 <= file_len && !(fmt.is_some() && data.is_some()) {
+    // The walk goes on past the data chunk to the end of the file: a second data chunk is an
+    // error (its samples would be lost), other chunks after the samples are skipped.
+    while pos + 8 <= file_len {
+        let both = fmt.is_some() && data.is_some();
         let mut h = chunk_header_at(r, pos)?;
         if prev_odd && !plausible_id(&h[..4]) {
             // A writer that left out the pad byte: the chunk starts one byte earlier.
@@ -155,9 +158,9 @@ fn walk_riff<R: Read + Seek>(r: &mut R, file_len: u64) -> std::result::Result<Ri
                 fmt = Some(b);
             }
             b"data" => {
-                if data.is_some() {
+                if let Some((first, _)) = data {
                     return Err(format!(
-                        "not a valid WAV file: a second data chunk at byte {pos}"
+                        "not a valid WAV file: a second data chunk at byte {pos} (the first's samples start at byte {first}); join the two into one data chunk"
                     ));
                 }
                 if len == STREAMED_LEN && end != file_len && end + 1 != file_len {
@@ -182,6 +185,11 @@ fn walk_riff<R: Read + Seek>(r: &mut R, file_len: u64) -> std::result::Result<Ri
                 data = Some((body, u64::from(len)));
             }
             _ => {
+                if end > file_len && both {
+                    // Trailing bytes after the samples that are not a whole chunk (padding
+                    // some writers leave): nothing more to read.
+                    break;
+                }
                 if end > file_len {
                     return Err(format!(
                         "not a valid WAV file: chunk {name:?} at byte {pos} declares {len} bytes, past the end of the file ({file_len} bytes)"
@@ -263,8 +271,10 @@ pub(crate) fn open_wav(path: &Path) -> Result<WavView> {
         path: path.to_path_buf(),
         detail,
     };
-    let file = File::open(path).map_err(|e| wav_err(e.to_string()))?;
-    let file_len = file.metadata().map_err(|e| wav_err(e.to_string()))?.len();
+    // Opened once, without blocking: a FIFO, `/dev/stdin` or a device is refused as "not a
+    // regular file" (its length cannot be checked), not read as an empty file.
+    let (file, meta) = hms_track::open_regular(path).map_err(|e| wav_err(e.to_string()))?;
+    let file_len = meta.len();
     let mut file = BufReader::with_capacity(1 << 16, file);
     let layout = walk_riff(&mut file, file_len).map_err(wav_err)?;
     let f = fmt_fields(&layout.fmt);

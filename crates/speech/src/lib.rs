@@ -94,7 +94,7 @@ pub use error::{Result, SpeechError};
 pub use frame::{
     blackman_sptk, centred_count, centred_frame, hamming, left_count, FRAME_LEN, HOP, RATE,
 };
-pub use mcep::{freqt, frqtr, Mcep, McepConfig, McepStatus};
+pub use mcep::{freqt, frqtr, Mcep, McepConfig, McepStatus, MAX_FFT_LEN, MAX_ITER, MAX_ORDER};
 pub use opensmile::{acf_preskip, log_energy, rms_energy, Voicing, ENERGY_FLOOR};
 pub use stream::StreamResampler;
 pub use wav_stream::WavStream;
@@ -186,6 +186,9 @@ pub fn join_ema(acoustic: &Track, ema: &Track) -> Result<Track> {
     Ok(Track::concat(&[&statics, &e, &deltas, &d_ema])?)
 }
 
+/// The longest contour smoother window [`Frontend::new`] accepts, in frames (10 s).
+pub const MAX_SMOOTH_WINDOW: usize = 1000;
+
 /// Configuration of the front-end (checked by [`Frontend::new`]).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -237,14 +240,15 @@ impl Frontend {
     /// Checks the configuration once.
     ///
     /// # Errors
-    /// Any invalid mcep parameter or a zero smoothing window.
+    /// Any invalid mcep parameter (sizes bounded by [`MAX_FFT_LEN`], [`MAX_ORDER`] and
+    /// [`MAX_ITER`]), or a smoothing window of 0 or above [`MAX_SMOOTH_WINDOW`].
     pub fn new(cfg: FrontendConfig) -> Result<Self> {
         let mcep = Mcep::new(cfg.mcep)?;
-        if cfg.smooth_window == 0 {
+        if cfg.smooth_window == 0 || cfg.smooth_window > MAX_SMOOTH_WINDOW {
             return Err(SpeechError::Parameter {
                 name: "smooth_window",
-                value: "0".into(),
-                why: "must be >= 1",
+                value: cfg.smooth_window.to_string(),
+                why: "must be in 1..=1000 (MAX_SMOOTH_WINDOW)",
             });
         }
         Ok(Self {

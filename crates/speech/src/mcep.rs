@@ -28,6 +28,15 @@ pub struct McepConfig {
     pub floor: f64,
 }
 
+/// The largest FFT length [`Mcep::new`] accepts (a frame is 400 samples; 8192 is 16 times
+/// SPTK's 512). Checked before anything is allocated, so a configuration read from a file
+/// cannot ask for gigabytes.
+pub const MAX_FFT_LEN: usize = 8192;
+/// The largest mel-cepstral order [`Mcep::new`] accepts (SPTK's recipes use 12 to 60).
+pub const MAX_ORDER: usize = 64;
+/// The largest iteration limit [`Mcep::new`] accepts (SPTK's default is 30).
+pub const MAX_ITER: usize = 1000;
+
 impl Default for McepConfig {
     /// Order 12, alpha 0.42, FFT 512, SPTK's iteration defaults, floor 0 (exact SPTK).
     fn default() -> Self {
@@ -539,13 +548,35 @@ impl Mcep {
     /// Plans an analyser.
     ///
     /// # Errors
-    /// An FFT length that is not even or smaller than `2 (order + 1)`, |alpha| >= 1, or
+    /// An order above [`MAX_ORDER`], an FFT length above [`MAX_FFT_LEN`], not even or smaller
+    /// than `2 (order + 1)`, |alpha| >= 1, `max_iter` above [`MAX_ITER`], or
     /// iteration limits with `min_iter > max_iter` or `max_iter == 0`, a negative floor or
     /// threshold.
     pub fn new(cfg: McepConfig) -> Result<Self> {
         let bad = |name: &'static str, value: String, why: &'static str| {
             Err(SpeechError::Parameter { name, value, why })
         };
+        if cfg.order > MAX_ORDER {
+            return bad(
+                "order",
+                cfg.order.to_string(),
+                "must be at most 64 (MAX_ORDER)",
+            );
+        }
+        if cfg.fft_len > MAX_FFT_LEN {
+            return bad(
+                "fft_len",
+                cfg.fft_len.to_string(),
+                "must be at most 8192 (MAX_FFT_LEN)",
+            );
+        }
+        if cfg.max_iter > MAX_ITER {
+            return bad(
+                "max_iter",
+                cfg.max_iter.to_string(),
+                "must be at most 1000 (MAX_ITER)",
+            );
+        }
         let least = cfg.order.checked_add(1).and_then(|n| n.checked_mul(2));
         if least.is_none_or(|least| cfg.fft_len < least) || !cfg.fft_len.is_multiple_of(2) {
             return bad(

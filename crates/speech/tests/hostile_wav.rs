@@ -360,3 +360,90 @@ fn ema_that_does_not_cover_the_audio_is_a_short_specific_error() {
         .to_string();
     assert!(msg.contains("starts at 0.5 s"), "{msg}");
 }
+
+#[test]
+fn a_second_data_chunk_is_an_error_not_lost_samples() {
+    // The probe's WAV with two data chunks lost the second one's samples silently.
+    let b = riff(&[
+        fmt(1, 16_000, 16),
+        chunk(b"data", &bytes(&pcm(800)), None, true),
+        chunk(b"data", &bytes(&pcm(800)), None, true),
+    ]);
+    let e = read_bytes("two_data.wav", &b).unwrap_err().to_string();
+    assert!(e.contains("a second data chunk at byte"), "{e}");
+    assert!(e.contains("two_data.wav"), "{e}");
+    // Chunks after the samples that are not data (a LIST) are still fine, and so are a few
+    // stray bytes at the end.
+    let mut b = riff(&[
+        fmt(1, 16_000, 16),
+        chunk(b"data", &bytes(&pcm(800)), None, true),
+        chunk(b"LIST", b"INFOISFT\x05\0\0\0lavf\0", None, true),
+    ]);
+    b.extend_from_slice(&[0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10]);
+    assert_eq!(read_bytes("list_after.wav", &b).unwrap().samples.len(), 800);
+}
+
+#[cfg(unix)]
+#[test]
+fn fifos_devices_and_stdin_are_not_regular_files() {
+    // The probe: a FIFO or /dev/stdin was "empty file (0 bytes)", and a FIFO named as a WAV
+    // could hang; a symlink to /dev/zero is a device. Each is refused at once, by name.
+    let fifo = tmp("a_fifo.wav");
+    let _ = std::fs::remove_file(&fifo);
+    let made = std::process::Command::new("mkfifo").arg(&fifo).status();
+    let zero = tmp("link_to_dev_zero.wav");
+    let _ = std::fs::remove_file(&zero);
+    std::os::unix::fs::symlink("/dev/zero", &zero).unwrap();
+    let mut paths = vec![zero, PathBuf::from("/dev/null")];
+    if made.is_ok_and(|s| s.success()) {
+        paths.push(fifo);
+    }
+    for p in &paths {
+        for e in [
+            read_wav(p, 0).unwrap_err().to_string(),
+            WavStream::open(p, 0).unwrap_err().to_string(),
+        ] {
+            assert!(e.contains("not a regular file"), "{}: {e}", p.display());
+            assert!(!e.contains("empty file"), "{e}");
+            assert!(e.contains(&p.display().to_string()), "{e}");
+        }
+    }
+}
+
+#[test]
+fn absurd_frontend_sizes_are_refused_before_allocating() {
+    // The probe's fft_len of 2^30 aborted on a 4 GiB allocation; this binary's allocator
+    // refuses anything above 256 MiB, so reaching the allocation would abort the test.
+    let base = FrontendConfig::default();
+    for (name, cfg) in [
+        ("fft_len", {
+            let mut c = base;
+            c.mcep.fft_len = 1 << 30;
+            c
+        }),
+        ("order", {
+            let mut c = base;
+            c.mcep.order = 1 << 20;
+            c
+        }),
+        ("max_iter", {
+            let mut c = base;
+            c.mcep.max_iter = usize::MAX;
+            c
+        }),
+        ("smooth_window", {
+            let mut c = base;
+            c.smooth_window = 1 << 40;
+            c
+        }),
+    ] {
+        let e = Frontend::new(cfg).unwrap_err().to_string();
+        assert!(
+            e.contains(name) && e.contains("at most") || e.contains("1..="),
+            "{e}"
+        );
+    }
+    let mut c = base;
+    c.mcep.fft_len = hms_speech::MAX_FFT_LEN;
+    assert!(Frontend::new(c).is_ok());
+}
