@@ -674,14 +674,20 @@ pub fn write_bvh(path: &Path, joint: &str, rotations: &[Mat3], rate: f64) -> Res
     Ok(())
 }
 
+/// The largest rotation channel value a BVH may hold, in degrees (a million degrees is
+/// 2,778 turns; an f64 angle near 1e17 degrees has no precision left below a full turn).
+pub const MAX_ANGLE_DEG: f64 = 1e6;
+
 /// Reads a BVH file.
 ///
 /// # Errors
 /// See [`parse_bvh`]; also a missing or non-UTF-8 file.
 pub fn read_bvh(path: &Path) -> Result<Bvh> {
-    let bytes = std::fs::read(path).map_err(|source| MocapError::Io {
-        path: path.to_path_buf(),
-        source,
+    let bytes = hms_track::read_bounded(path, crate::markers::MAX_MOCAP_LEN).map_err(|source| {
+        MocapError::Io {
+            path: path.to_path_buf(),
+            source,
+        }
     })?;
     let text = String::from_utf8(bytes).map_err(|e| MocapError::Format {
         path: path.to_path_buf(),
@@ -719,7 +725,8 @@ fn rate_of(dt: f64, text: &str) -> f64 {
 /// differs from its list or that names an unknown channel; an OFFSET without 3 numbers; a
 /// `Frames:` or `Frame Time:` line that does not parse; a frame time that is not positive or
 /// whose rate lies outside [`crate::CAPTURE_RATE_HZ`]; a motion row with the wrong number of
-/// values or a value that is not a finite number; fewer rows than `Frames:` (truncated).
+/// values or a value that is not a finite number; a rotation beyond +-[`MAX_ANGLE_DEG`]; fewer
+/// rows than `Frames:` (truncated).
 pub fn parse_bvh(text: &str, path: &Path) -> Result<Bvh> {
     let err = |line: usize, d: String| MocapError::Format {
         path: path.to_path_buf(),
@@ -1001,6 +1008,18 @@ pub fn parse_bvh(text: &str, path: &Path) -> Result<Bvh> {
                     li + 1,
                     format!("value {} ({jn} {cn}) is {v}, not a finite number", c + 1),
                 ));
+            }
+            if x.abs() > MAX_ANGLE_DEG {
+                let (jn, cn) = channel_of(&joints, c);
+                if cn.ends_with("rotation") {
+                    return Err(err(
+                        li + 1,
+                        format!(
+                            "value {} ({jn} {cn}) is {v} degrees; rotations beyond +-{MAX_ANGLE_DEG:e} degrees are not plausible (and lose all precision)",
+                            c + 1
+                        ),
+                    ));
+                }
             }
             data.push(x);
         }

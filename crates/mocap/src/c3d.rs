@@ -17,7 +17,7 @@
 //! length before anything is allocated.
 
 use crate::error::{MocapError, Result};
-use crate::markers::{check_capture_rate, mm_per_unit, rate_in, MarkerSet};
+use crate::markers::{check_capture_rate, mm_per_unit, rate_in, MarkerSet, MAX_MOCAP_LEN};
 use ndarray::Array3;
 use std::collections::HashMap;
 use std::path::Path;
@@ -182,7 +182,7 @@ fn fmt_err(path: &Path, detail: String) -> MocapError {
 /// POINT parameters, a capture rate outside [`crate::CAPTURE_RATE_HZ`], unknown units, or
 /// header and parameters that disagree in a way the data cannot settle.
 pub fn read_c3d(path: &Path) -> Result<MarkerSet> {
-    let bytes = std::fs::read(path).map_err(|source| MocapError::Io {
+    let bytes = hms_track::read_bounded(path, MAX_MOCAP_LEN).map_err(|source| MocapError::Io {
         path: path.to_path_buf(),
         source,
     })?;

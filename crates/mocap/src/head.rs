@@ -128,8 +128,8 @@ impl HeadConfig {
     /// and the lab up axis.
     ///
     /// # Errors
-    /// Fewer than 3 markers, a repeated marker, an empty front or back list, or a front/back
-    /// marker that is not a head marker.
+    /// Fewer than 3 markers, a repeated marker, an empty front or back list, a front/back
+    /// marker that is not a head marker, or a marker in both the front and the back list.
     pub fn new(markers: &[&str], front: &[&str], back: &[&str], up: UpAxis) -> Result<Self> {
         if markers.len() < 3 {
             return Err(MocapError::TooFewMarkers { got: markers.len() });
@@ -158,6 +158,13 @@ impl HeadConfig {
                     why: "front and back markers must be among the head markers",
                 });
             }
+        }
+        if let Some(m) = front.iter().find(|m| back.contains(m)) {
+            return Err(MocapError::Parameter {
+                name: "front/back",
+                value: (*m).to_string(),
+                why: "a marker is both in front and at the back: forward would be undefined",
+            });
         }
         Ok(Self {
             markers: markers.iter().map(|s| s.to_string()).collect(),
@@ -394,6 +401,15 @@ impl HeadRotation {
 }
 
 /// numpy's median (mean of the two middle values for an even count), in O(n).
+/// The plausible range of the largest distance between head markers in the reference pose,
+/// in millimetres (a micrometre to ten kilometres): outside it the file's units or scale are
+/// wrong, as with markers written at 1e-30 of the unit.
+pub const MARKER_SPAN_MM: (f64, f64) = (1e-3, 1e7);
+
+fn dist(a: &[f64; 3], b: &[f64; 3]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
 fn median(v: &mut [f64]) -> f64 {
     let n = v.len();
     let (_, &mut hi, _) = v.select_nth_unstable_by(n / 2, f64::total_cmp);
@@ -496,6 +512,21 @@ pub fn head_rotation(set: &MarkerSet, cfg: &HeadConfig) -> Result<HeadRotation> 
             ]
         })
         .collect();
+    // Marker distances far below a millimetre or beyond kilometres are a file in the wrong
+    // units (or garbage), not a head: said so, before the geometry checks below give a
+    // misleading reason.
+    let span = refp
+        .iter()
+        .enumerate()
+        .flat_map(|(i, a)| refp[..i].iter().map(move |b| dist(a, b)))
+        .fold(0.0_f64, f64::max);
+    if !(MARKER_SPAN_MM.0..=MARKER_SPAN_MM.1).contains(&span) {
+        return Err(MocapError::Parameter {
+            name: "markers",
+            value: format!("{span:e} mm apart at most in the reference pose (frame {reference})"),
+            why: "head markers must lie 1e-3 mm to 1e7 mm apart; check the file's units and scale",
+        });
+    }
     // Collinearity of the full reference set is a configuration error.
     let ratio_of = |pts: &[[f64; 3]]| {
         let n = pts.len() as f64;

@@ -67,12 +67,16 @@ mod text;
 
 pub use bvh::{
     bvh_string, bvh_to_head, head_to_bvh, parse_bvh, read_bvh, write_bvh, Bvh, BvhChannel,
-    BvhForward, BvhHeadConfig, BvhJoint,
+    BvhForward, BvhHeadConfig, BvhJoint, MAX_ANGLE_DEG,
 };
 pub use c3d::{parse_c3d, read_c3d, write_c3d, Processor, Storage, C3D_MAX_FRAMES, C3D_MAX_POINTS};
 pub use error::{MocapError, Result};
-pub use head::{head_rotation, FrameStatus, HeadConfig, HeadRotation, StatusCounts, UpAxis};
-pub use markers::{mm_per_unit, rate_in, MarkerSet, CAPTURE_RATE_HZ, OUTPUT_RATE_HZ};
+pub use head::{
+    head_rotation, FrameStatus, HeadConfig, HeadRotation, StatusCounts, UpAxis, MARKER_SPAN_MM,
+};
+pub use markers::{
+    mm_per_unit, rate_in, MarkerSet, CAPTURE_RATE_HZ, MAX_MOCAP_LEN, OUTPUT_RATE_HZ,
+};
 pub use source::{is_bvh, read_head, HeadSource, HeadSpec};
 pub use text::{read_motive_csv, read_trc};
 

@@ -10,6 +10,10 @@ use std::path::Path;
 /// optical or inertial system records above 10 kHz.
 pub const CAPTURE_RATE_HZ: (f64, f64) = (10.0, 10_000.0);
 
+/// The largest motion-capture file the readers read, in bytes (2 GiB: hours of a full-body
+/// C3D). Files are opened with [`hms_track::read_bounded`]: a FIFO or device is refused.
+pub const MAX_MOCAP_LEN: u64 = 2 << 30;
+
 /// Output rates (frames per second) head tracks and BVH files can be resampled to.
 pub const OUTPUT_RATE_HZ: (f64, f64) = (10.0, 1_000.0);
 

@@ -4,12 +4,12 @@
 //! checked against [`crate::CAPTURE_RATE_HZ`] with the line and field named.
 
 use crate::error::{MocapError, Result};
-use crate::markers::{check_capture_rate, mm_per_unit, MarkerSet};
+use crate::markers::{check_capture_rate, mm_per_unit, MarkerSet, MAX_MOCAP_LEN};
 use ndarray::Array3;
 use std::path::Path;
 
 fn read_text(path: &Path) -> Result<String> {
-    let bytes = std::fs::read(path).map_err(|source| MocapError::Io {
+    let bytes = hms_track::read_bounded(path, MAX_MOCAP_LEN).map_err(|source| MocapError::Io {
         path: path.to_path_buf(),
         source,
     })?;
@@ -184,7 +184,10 @@ pub fn read_motive_csv(path: &Path) -> Result<MarkerSet> {
 ///
 /// # Errors
 /// A missing file, a header that does not follow the TRC layout (line 3 must hold 8 values),
-/// unknown units, a non-numeric cell (named by line and column).
+/// unknown units, a `NumFrames` that is not a whole number or exceeds the rows present
+/// (truncated; rows beyond it are ignored with a warning in [`MarkerSet::warnings`], as
+/// BVH's `Frames:`), a last row cut short without a line end, a non-numeric cell (named by
+/// line and column).
 pub fn read_trc(path: &Path) -> Result<MarkerSet> {
     let text = read_text(path)?;
     let lines: Vec<&str> = text.lines().collect();
@@ -242,13 +245,55 @@ pub fn read_trc(path: &Path) -> Result<MarkerSet> {
             ),
         ));
     }
-    let data: Vec<(usize, Vec<&str>)> = lines
+    let nf_text = val("NumFrames").unwrap_or("");
+    let n_frames: u64 = nf_text.parse().map_err(|_| {
+        err(
+            path,
+            format!("line 3: NumFrames {nf_text:?} is not a whole number"),
+        )
+    })?;
+    let mut data: Vec<(usize, Vec<&str>)> = lines
         .iter()
         .enumerate()
         .skip(5)
         .filter(|(_, l)| !l.trim().is_empty())
         .map(|(i, l)| (i, l.split('\t').collect()))
         .collect();
+    // A last row cut short with no line end is a truncated file, not a frame whose markers
+    // are missing.
+    let width = 2 + 3 * n_markers;
+    if let Some((line_no, fields)) = data.last() {
+        if fields.len() < width && !text.ends_with('\n') {
+            return Err(err(
+                path,
+                format!(
+                    "line {}: the last row has {} of its {width} fields and no line end: the file is truncated",
+                    line_no + 1,
+                    fields.len()
+                ),
+            ));
+        }
+    }
+    // NumFrames is treated as BVH's `Frames:`: fewer rows is a truncated file, rows beyond
+    // it are ignored with a warning.
+    let rows = data.len() as u64;
+    if rows < n_frames {
+        let last = data.last().map_or(5, |(l, _)| l + 1);
+        return Err(err(
+            path,
+            format!(
+                "line {last}: truncated: NumFrames is {n_frames} (line 3) but {rows} rows follow"
+            ),
+        ));
+    }
+    let mut warnings = Vec::new();
+    if rows > n_frames {
+        warnings.push(format!(
+            "{} row(s) after the {n_frames} frames that NumFrames declares were ignored",
+            rows - n_frames
+        ));
+        data.truncate(n_frames as usize);
+    }
     let mut pos = Array3::<f64>::from_elem((data.len(), n_markers, 3), f64::NAN);
     for (t, (line_no, fields)) in data.iter().enumerate() {
         for m in 0..n_markers {
@@ -269,5 +314,7 @@ pub fn read_trc(path: &Path) -> Result<MarkerSet> {
             }
         }
     }
-    MarkerSet::new(pos, rate, labels, &units)
+    let mut set = MarkerSet::new(pos, rate, labels, &units)?;
+    set.warnings = warnings;
+    Ok(set)
 }
