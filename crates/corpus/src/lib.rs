@@ -35,7 +35,7 @@ mod sim;
 
 pub use error::{CorpusError, Problem, Result};
 pub use load::{load_corpus, load_recording, LoadConfig, LoadedRecording, Source};
-pub use manifest::{Manifest, Recording, Split};
+pub use manifest::{Manifest, Recording, Split, MAX_MANIFEST_LEN};
 pub use sim::{
     simulate, simulate_with, SimConfig, SimMocap, SimOptions, SimReport, MARKER_NOISE_MM,
     SIM_AUDIO_RATE, SIM_MAX_COUNT, SIM_MAX_MINUTES,

@@ -75,13 +75,24 @@ pub struct LoadedRecording {
     pub head_source: Source,
 }
 
+/// Hashes the file's length and content into `h`, streamed in blocks (a recording's WAV can
+/// be gigabytes; it is not held in memory for its hash). The file is opened once, as a
+/// regular file.
 fn hash_file(h: &mut Sha256, path: &Path) -> Result<()> {
-    let bytes = std::fs::read(path).map_err(|e| CorpusError::Io {
+    let io = |e: std::io::Error| CorpusError::Io {
         path: path.to_path_buf(),
         detail: e.to_string(),
-    })?;
-    h.update((bytes.len() as u64).to_le_bytes());
-    h.update(&bytes);
+    };
+    let (file, meta) = hms_track::open_regular(path).map_err(io)?;
+    let len = meta.len();
+    h.update(len.to_le_bytes());
+    // `take(len)`: a file that grows while it is hashed hashes as the length says.
+    let hashed = std::io::copy(&mut std::io::Read::take(file, len), h).map_err(io)?;
+    if hashed != len {
+        return Err(io(std::io::Error::other(format!(
+            "changed while it was read: {len} bytes at the open, {hashed} read"
+        ))));
+    }
     Ok(())
 }
 

@@ -102,6 +102,9 @@ pub struct Manifest {
     pub warnings: Vec<Problem>,
 }
 
+/// The largest manifest read, in bytes (64 MiB: some 200,000 recordings).
+pub const MAX_MANIFEST_LEN: u64 = 64 << 20;
+
 fn line_of(text: &str, byte: usize) -> usize {
     text[..byte.min(text.len())]
         .bytes()
@@ -309,9 +312,11 @@ impl Manifest {
     /// [`CorpusError::Parse`] for TOML syntax errors, [`CorpusError::Invalid`] listing the
     /// problems.
     pub fn load(path: &Path) -> Result<Manifest> {
-        let text = std::fs::read_to_string(path).map_err(|e| CorpusError::Io {
-            path: path.to_path_buf(),
-            detail: e.to_string(),
+        let text = hms_track::read_bounded_string(path, MAX_MANIFEST_LEN).map_err(|e| {
+            CorpusError::Io {
+                path: path.to_path_buf(),
+                detail: e.to_string(),
+            }
         })?;
         let doc = toml_edit::ImDocument::parse(text.as_str()).map_err(|e| CorpusError::Parse {
             path: path.to_path_buf(),
@@ -369,6 +374,7 @@ impl Manifest {
                 message: "the manifest lists no [[recording]]".into(),
             });
         }
+        shared_files(&recordings, &mut problems);
         let mut by_speaker: BTreeMap<&str, Vec<Split>> = BTreeMap::new();
         for r in &recordings {
             by_speaker.entry(&r.speaker).or_default().push(r.split);
@@ -412,6 +418,89 @@ impl Manifest {
     }
 }
 
+/// Which file a path names: device and inode on unix (hard links and symlinks included), else
+/// the canonical path; `None` for a file that cannot be opened (reported elsewhere).
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+enum FileId {
+    #[cfg(unix)]
+    Inode(u64, u64),
+    #[cfg(not(unix))]
+    Path(PathBuf),
+}
+
+fn file_id(p: &Path) -> Option<FileId> {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::MetadataExt;
+        let m = std::fs::metadata(p).ok()?;
+        Some(FileId::Inode(m.dev(), m.ino()))
+    }
+    #[cfg(not(unix))]
+    {
+        std::fs::canonicalize(p).ok().map(FileId::Path)
+    }
+}
+
+/// Two recordings reading the same data: the same WAV channel, the same head in the same
+/// mocap file, the same EMA file (same file = same device and inode, whatever the path). A
+/// WAV with one channel per speaker, or one capture holding two speakers' markers, is shared
+/// legitimately; the same recording listed twice (a test recording that is a training one
+/// inflates every score) is not.
+fn shared_files(recordings: &[Recording], problems: &mut Vec<Problem>) {
+    let mut seen: HashMap<(FileId, &'static str, String), &Recording> = HashMap::new();
+    for r in recordings {
+        let head = match &r.joint {
+            Some(j) => format!("joint {j:?} relative to {:?}", r.relative_to),
+            None => {
+                let mut m = r.markers.clone();
+                m.sort();
+                format!("markers {m:?}")
+            }
+        };
+        let uses = [
+            ("audio", Some(&r.audio), format!("channel {}", r.channel)),
+            ("mocap", Some(&r.mocap), head),
+            ("EMA", r.ema.as_ref(), String::new()),
+        ];
+        for (what, path, part) in uses {
+            let Some(path) = path else { continue };
+            let Some(key) = file_id(path) else { continue };
+            let part_text = if part.is_empty() {
+                String::new()
+            } else {
+                format!(" ({part})")
+            };
+            if let Some(first) = seen.insert((key, what, part.clone()), r) {
+                problems.push(Problem {
+                    line: r.line,
+                    message: format!(
+                        "recording {} ({}): its {what} {}{part_text} is the same data as recording {}'s ({}, line {}, {}); each recording needs its own",
+                        hms_track::show_id(&r.id),
+                        split_name(r.split),
+                        path.display(),
+                        hms_track::show_id(&first.id),
+                        split_name(first.split),
+                        first.line,
+                        match what {
+                            "audio" => first.audio.display(),
+                            "mocap" => first.mocap.display(),
+                            _ => first.ema.as_deref().unwrap_or(path).display(),
+                        }
+                    ),
+                });
+            }
+        }
+    }
+}
+
+fn split_name(s: Split) -> &'static str {
+    match s {
+        Split::Train => "train",
+        Split::Valid => "valid",
+        Split::Test => "test",
+    }
+}
+
 /// One `[[recording]]`: its fields checked (all problems collected), its files opened.
 fn read_recording(
     text: &str,
@@ -425,7 +514,7 @@ fn read_recording(
     let id_text = table
         .get("id")
         .and_then(Item::as_str)
-        .map(|s| format!("recording {s:?}: "))
+        .map(|s| format!("recording {}: ", hms_track::show_id(s)))
         .unwrap_or_else(|| "recording: ".into());
     let mut f = Fields {
         text,
@@ -447,8 +536,19 @@ fn read_recording(
         }
     }
     let req = Some("");
-    let id = f.string("id", req);
-    let speaker = f.string("speaker", req);
+    let mut id = f.string("id", req);
+    let mut speaker = f.string("speaker", req);
+    // Ids and speakers become file names (motion per recording, networks per speaker): one
+    // rule, hms_track::check_id, checked here once.
+    for (key, value) in [("id", &mut id), ("speaker", &mut speaker)] {
+        if let Some(v) = value.as_deref() {
+            if let Err(why) = hms_track::check_id(v) {
+                let l = f.item_line(key);
+                f.problem(l, format!("{key} {} {why}", hms_track::show_id(v)));
+                *value = None;
+            }
+        }
+    }
     let split_s = f.string("split", req);
     let audio_s = f.string("audio", req);
     let channel = f.integer("channel");

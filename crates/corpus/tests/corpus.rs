@@ -177,9 +177,13 @@ fn cache_hits_misses_and_rebuilds() {
     wav[last] ^= 0x10;
     std::fs::write(copy.join("audio/x.wav"), &wav).unwrap();
     std::fs::copy(&r0.mocap, copy.join("mocap/x.c3d")).unwrap();
+    // The test recording has its own files: two recordings reading the same data is an error.
+    let r1 = &m.recordings[1];
+    std::fs::copy(&r1.audio, copy.join("audio/y.wav")).unwrap();
+    std::fs::copy(&r1.mocap, copy.join("mocap/y.c3d")).unwrap();
     std::fs::write(
         copy.join("manifest.toml"),
-        "name = \"c\"\n[[recording]]\nid = \"x\"\nspeaker = \"s\"\nsplit = \"train\"\naudio = \"audio/x.wav\"\nmocap = \"mocap/x.c3d\"\nmarkers = [\"LFHD\", \"RFHD\", \"LBHD\", \"RBHD\"]\nfront = [\"LFHD\", \"RFHD\"]\nback = [\"LBHD\", \"RBHD\"]\noffset = 0.05\n\n[[recording]]\nid = \"y\"\nspeaker = \"s\"\nsplit = \"test\"\naudio = \"audio/x.wav\"\nmocap = \"mocap/x.c3d\"\nmarkers = [\"LFHD\", \"RFHD\", \"LBHD\", \"RBHD\"]\nfront = [\"LFHD\", \"RFHD\"]\nback = [\"LBHD\", \"RBHD\"]\n",
+        "name = \"c\"\n[[recording]]\nid = \"x\"\nspeaker = \"s\"\nsplit = \"train\"\naudio = \"audio/x.wav\"\nmocap = \"mocap/x.c3d\"\nmarkers = [\"LFHD\", \"RFHD\", \"LBHD\", \"RBHD\"]\nfront = [\"LFHD\", \"RFHD\"]\nback = [\"LBHD\", \"RBHD\"]\noffset = 0.05\n\n[[recording]]\nid = \"y\"\nspeaker = \"s\"\nsplit = \"test\"\naudio = \"audio/y.wav\"\nmocap = \"mocap/y.c3d\"\nmarkers = [\"LFHD\", \"RFHD\", \"LBHD\", \"RBHD\"]\nfront = [\"LFHD\", \"RFHD\"]\nback = [\"LBHD\", \"RBHD\"]\n",
     )
     .unwrap();
     let mc = Manifest::load(&copy.join("manifest.toml")).unwrap();

@@ -164,9 +164,16 @@ fn mutated_manifests_never_panic_and_stay_small() {
             .unwrap()
             .split_once("\n[[recording]]")
             .map(|(_, r)| {
+                // The BVH recordings share the C3D ones' WAVs and EMA: another channel and no
+                // EMA, so that no two recordings read the same data.
                 format!(
                     "\n[[recording]]{}",
                     r.replace("id = \"spk1", "id = \"b_spk1")
+                        .replace("channel = 0", "channel = 1")
+                        .lines()
+                        .filter(|l| !l.starts_with("ema = "))
+                        .map(|l| format!("{l}\n"))
+                        .collect::<String>()
                 )
             })
             .unwrap();
