@@ -7,6 +7,7 @@
 //! a temporary sibling folder that replaces the old one only when complete) and validated
 //! field by field when loaded.
 
+use crate::bounds;
 use crate::config::{EmaInput, PostConfig, SystemConfig};
 use crate::error::{Result, SystemError};
 use crate::eval::LinearMap;
@@ -130,19 +131,6 @@ fn bundle_err(path: &Path, detail: impl Into<String>) -> SystemError {
     }
 }
 
-/// A speaker id as a file-name part: ASCII letters, digits, `-` and `_` kept, others `_`.
-fn file_stem(id: &str) -> String {
-    id.chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
-                c
-            } else {
-                '_'
-            }
-        })
-        .collect()
-}
-
 impl SystemBundle {
     /// Assembles a bundle and checks that its parts fit: an inversion model exactly when the
     /// configuration asks for estimated EMA, trained for the same front-end; every speaker
@@ -150,7 +138,8 @@ impl SystemBundle {
     /// exactly those columns (checked by running the pipeline on one frame).
     ///
     /// # Errors
-    /// No speakers, or parts that do not fit (named).
+    /// No speakers, a speaker id that breaks the id rule (`hms_track::check_id`: it names the
+    /// bundle's files), or parts that do not fit (named).
     pub fn new(
         config: SystemConfig,
         speech_columns: Vec<String>,
@@ -206,6 +195,10 @@ impl SystemBundle {
         }
         let inputs = pipeline.inputs(&probe)?;
         for (id, s) in &speakers {
+            // Speaker ids name the bundle's files (hms_track::id_path).
+            hms_track::check_id(id).map_err(|why| {
+                SystemError::Input(format!("speaker id {} {why}", hms_track::show_id(id)))
+            })?;
             s.check()
                 .map_err(|e| SystemError::Input(format!("speaker {id}: {e}")))?;
             match (&s.linear, config.linear_base) {
@@ -379,12 +372,12 @@ impl SystemBundle {
                 .map(|m| save_bytes("inversion.hmsinv", &m.to_bytes()?))
                 .transpose()?;
             let mut speakers = BTreeMap::new();
-            let mut used = std::collections::HashSet::new();
+            // File names come from speaker ids only through hms_track::id_path.
+            let file_of = |prefix: &str, id: &str, suffix: &str| -> Result<String> {
+                let p = hms_track::id_path(Path::new(""), prefix, id, suffix)?;
+                Ok(p.to_string_lossy().into_owned())
+            };
             for (id, s) in &self.speakers {
-                let mut stem = file_stem(id);
-                while !used.insert(stem.clone()) {
-                    stem.push('_');
-                }
                 let mut m = ModelFile::new(
                     &s.net,
                     Some(s.input_norm.clone()),
@@ -396,13 +389,15 @@ impl SystemBundle {
                 speakers.insert(
                     id.clone(),
                     SpeakerEntry {
-                        model: save_model(&format!("speaker-{stem}.hmsnet"), &m)?,
+                        model: save_model(&file_of("speaker-", id, ".hmsnet")?, &m)?,
                         inference: s.inference,
                         rescaler_std: s.rescaler.train_std().to_vec(),
                         linear: s
                             .linear
                             .as_ref()
-                            .map(|l| save_bytes(&format!("linear-{stem}.hmslin"), &l.to_bytes()?))
+                            .map(|l| {
+                                save_bytes(&file_of("linear-", id, ".hmslin")?, &l.to_bytes()?)
+                            })
                             .transpose()?,
                     },
                 );
@@ -453,7 +448,9 @@ impl SystemBundle {
                 "not a folder (a system bundle is a folder holding manifest.json and model files)",
             ));
         }
-        let text = std::fs::read(&mpath).map_err(|e| {
+        // Read once, as a regular file (a FIFO or a link to /dev/zero is refused at the open),
+        // at most MAX_MANIFEST_LEN bytes.
+        let text = hms_track::read_bounded(&mpath, bounds::MAX_MANIFEST_LEN).map_err(|e| {
             bundle_err(
                 &mpath,
                 format!("cannot read the bundle manifest ({e}); is this a system bundle folder?"),
@@ -487,18 +484,24 @@ impl SystemBundle {
                 ))
             }
         }
+        // Every size, the configuration's included, within its plausible maximum before
+        // deserialising (which builds the front-end) or anything it sizes is allocated.
+        bounds::check_manifest(&value).map_err(|e| bundle_err(&mpath, e))?;
         let m: BundleManifest = serde_json::from_value(value)
             .map_err(|e| bundle_err(&mpath, format!("invalid manifest: {e}")))?;
         let read_bytes = |e: &FileEntry| -> Result<(PathBuf, Vec<u8>)> {
-            if e.file.contains(['/', '\\']) || e.file.starts_with('.') {
-                return Err(bundle_err(
-                    &mpath,
-                    format!("model file name {:?} must be a plain file name", e.file),
-                ));
-            }
+            bounds::check_file_name(&e.file).map_err(|err| bundle_err(&mpath, err))?;
             let p = dir.join(&e.file);
-            let bytes = std::fs::read(&p).map_err(|err| {
-                bundle_err(&p, format!("missing or unreadable model file ({err})"))
+            // At most the declared size is read: a longer file (or a device) is refused
+            // before it fills memory.
+            let bytes = hms_track::read_bounded(&p, e.bytes).map_err(|err| {
+                bundle_err(
+                    &p,
+                    format!(
+                        "missing or unreadable model file ({err}; the manifest says {} bytes)",
+                        e.bytes
+                    ),
+                )
             })?;
             if bytes.len() as u64 != e.bytes {
                 return Err(bundle_err(

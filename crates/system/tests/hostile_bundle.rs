@@ -210,3 +210,96 @@ fn mutated_bundles_fail_cleanly_in_bounded_memory() {
     assert!(SystemBundle::load(&good).is_ok());
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// Writes `v` as the manifest of a copy of `good` at `case`.
+fn with_manifest(good: &Path, case: &Path, v: &serde_json::Value) {
+    copy_dir(good, case);
+    std::fs::write(
+        case.join("manifest.json"),
+        serde_json::to_vec_pretty(v).unwrap(),
+    )
+    .unwrap();
+}
+
+fn load_err(case: &Path) -> String {
+    SystemBundle::load(case).unwrap_err().to_string()
+}
+
+#[test]
+fn the_probes_bundles_are_refused_before_they_allocate_or_block() {
+    let dir = tmp("probe");
+    let good = good_bundle(&dir);
+    let case = dir.join("case");
+    let v: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(good.join("manifest.json")).unwrap()).unwrap();
+    // fft_len 2^30 aborted on a 4 GiB allocation while the manifest was read; this binary's
+    // allocator refuses anything above 256 MiB, so reaching it would abort the test.
+    for (field, value) in [
+        ("/config/frontend/mcep/fft_len", 1u64 << 30),
+        ("/config/inversion/frontend/mcep/fft_len", 1u64 << 30),
+        ("/config/frontend/mcep/order", 1u64 << 20),
+        ("/config/hidden", 1u64 << 40),
+        ("/config/cells", 1u64 << 40),
+        ("/config/context", 1u64 << 40),
+    ] {
+        let mut m = v.clone();
+        *m.pointer_mut(field).unwrap() = value.into();
+        with_manifest(&good, &case, &m);
+        let e = load_err(&case);
+        let dotted = field.trim_start_matches('/').replace('/', ".");
+        assert!(
+            e.contains("manifest.json") && e.contains(&dotted) && e.contains("at most"),
+            "{field}: {e}"
+        );
+    }
+    // Speaker ids name files: a hostile one is refused.
+    let mut m = v.clone();
+    let speakers = m["speakers"].as_object_mut().unwrap();
+    let (id, entry) = speakers
+        .iter()
+        .next()
+        .map(|(k, e)| (k.clone(), e.clone()))
+        .unwrap();
+    speakers.remove(&id);
+    speakers.insert("../../x".into(), entry);
+    with_manifest(&good, &case, &m);
+    assert!(load_err(&case).contains("speaker id \"../../x\" contains '/'"));
+    // A model file longer than its declared size is refused without being read whole.
+    copy_dir(&good, &case);
+    let model = case.join(v["speakers"][&id]["model"]["file"].as_str().unwrap());
+    let mut bytes = std::fs::read(&model).unwrap();
+    bytes.extend_from_slice(&[0; 100]);
+    std::fs::write(&model, &bytes).unwrap();
+    let e = load_err(&case);
+    assert!(
+        e.contains("more than the") && e.contains("the manifest says"),
+        "{e}"
+    );
+    #[cfg(unix)]
+    {
+        // A model file that is a symlink to /dev/zero read gigabytes; a FIFO as the
+        // manifest or as a model file hung forever.
+        copy_dir(&good, &case);
+        std::fs::remove_file(&model).unwrap();
+        std::os::unix::fs::symlink("/dev/zero", &model).unwrap();
+        let e = load_err(&case);
+        assert!(e.contains("not a regular file (a character device)"), "{e}");
+        std::fs::remove_file(&model).unwrap();
+        let made = std::process::Command::new("mkfifo").arg(&model).status();
+        if made.is_ok_and(|s| s.success()) {
+            let e = load_err(&case);
+            assert!(e.contains("not a regular file (a FIFO or pipe)"), "{e}");
+            copy_dir(&good, &case);
+            let manifest = case.join("manifest.json");
+            std::fs::remove_file(&manifest).unwrap();
+            std::process::Command::new("mkfifo")
+                .arg(&manifest)
+                .status()
+                .unwrap();
+            let e = load_err(&case);
+            assert!(e.contains("not a regular file (a FIFO or pipe)"), "{e}");
+        }
+    }
+    assert_eq!(hms_testkit::refused(), 0);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
