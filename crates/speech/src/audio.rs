@@ -313,9 +313,10 @@ pub(crate) fn open_wav(path: &Path) -> Result<WavView> {
 /// file's size.
 ///
 /// # Errors
-/// A missing, empty, truncated or non-WAV file; a chunk that claims more bytes than the file
-/// holds; an unsupported format; a sample rate out of range; a channel out of range; a
-/// non-finite float sample. Messages name the file.
+/// A missing, empty, truncated or non-WAV file; a path that is not a regular file (a FIFO,
+/// `/dev/stdin`, a device: refused at the open, without waiting); a chunk that claims more
+/// bytes than the file holds; a second data chunk; an unsupported format; a sample rate out
+/// of range; a channel out of range; a non-finite float sample. Messages name the file.
 pub fn read_wav(path: &Path, channel: usize) -> Result<Audio> {
     let mut stream = crate::WavStream::open(path, channel)?;
     // Bounded: the data chunk was checked against the file's length.
