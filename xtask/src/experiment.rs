@@ -736,9 +736,7 @@ fn write_motion(out: &Path, motion: &[hms_system::TestMotion], systems: &[System
                 m.start,
                 vec!["pitch", "yaw", "roll"],
             )?;
-            let p = out
-                .join("motion/original")
-                .join(format!("{}.npy", m.recording));
+            let p = hms_track::id_path(&out.join("motion/original"), "", &m.recording, ".npy")?;
             std::fs::create_dir_all(p.parent().unwrap_or(out))?;
             t.write_npy(&p, serde_json::Map::new())?;
         }
@@ -752,8 +750,9 @@ fn write_motion(out: &Path, motion: &[hms_system::TestMotion], systems: &[System
         extra.insert("system".into(), m.entry.clone().into());
         extra.insert("speaker".into(), m.speaker.clone().into());
         extra.insert("post_processed".into(), true.into());
-        t.write_npy(&dir.join(format!("{}.npy", m.recording)), extra)?;
-        crate::synth::write_bvh_file(&dir.join(format!("{}.bvh", m.recording)), &m.post, 100.0)?;
+        t.write_npy(&hms_track::id_path(&dir, "", &m.recording, ".npy")?, extra)?;
+        let bvh = hms_track::id_path(&dir, "", &m.recording, ".bvh")?;
+        crate::synth::write_bvh_file(&bvh, &m.post, 100.0)?;
     }
     Ok(())
 }
