@@ -470,7 +470,9 @@ fn shared_files(recordings: &[Recording], problems: &mut Vec<Problem>) {
             } else {
                 format!(" ({part})")
             };
-            if let Some(first) = seen.insert((key, what, part.clone()), r) {
+            // Each later user is named against the first one.
+            let first = *seen.entry((key, what, part.clone())).or_insert(r);
+            if !std::ptr::eq(first, r) {
                 problems.push(Problem {
                     line: r.line,
                     message: format!(

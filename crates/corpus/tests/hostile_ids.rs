@@ -120,6 +120,16 @@ fn a_test_recording_that_is_a_training_one_is_an_error_naming_both() {
     ] {
         assert!(p.contains(want), "{want}: {p}");
     }
+    // A third user is named against the first, not the second.
+    let text = format!(
+        "name = \"c\"\n{}{}{}",
+        rec("tr", "spk1", "train", 1, 0),
+        rec("te", "spk1", "test", 1, 0),
+        rec("va", "spk1", "valid", 1, 0)
+    );
+    let p = problems("three.toml", &text);
+    assert!(p.contains("recording \"va\" (valid): its audio"), "{p}");
+    assert!(!p.contains("recording \"te\"'s"), "{p}");
     let text = format!(
         "name = \"c\"\n{}{}",
         rec("tr", "spk1", "train", 1, 0),
