@@ -34,7 +34,7 @@ mod manifest;
 
 pub use error::{CorpusError, Problem, Result};
 pub use load::{load_corpus, load_recording, LoadConfig, LoadedRecording, Source};
-pub use manifest::{Manifest, Recording, Split};
+pub use manifest::{Manifest, Recording, Split, MAX_MANIFEST_LEN};
 
 #[cfg(test)]
 use hms_blas as _;

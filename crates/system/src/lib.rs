@@ -57,6 +57,7 @@
 //!   3.4 (global CCA, Eq. 1; local CCA, Eq. 2).
 //! - The project's `docs/PIPELINE.md` for every decision the paper leaves open.
 
+mod bounds;
 mod bundle;
 mod config;
 mod error;
