@@ -59,6 +59,9 @@ use ndarray::{Array2, ArrayView2};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
+/// The longest `.npy` sidecar read (its JSON is a few hundred bytes).
+const SIDECAR_MAX_LEN: u64 = 16 << 20;
+
 /// Default longest run of missing samples that is filled (seconds).
 pub const EMA_MAX_GAP_S: f64 = 0.1;
 /// At most this much of the audio (seconds) may lack EMA at either end ([`check_ema_covers`]).
@@ -717,7 +720,8 @@ pub fn read_ema(path: &Path, cfg: &EmaConfig) -> EmaResult<(Track, EmaReport)> {
     let mut head = [0u8; 8];
     let got = {
         use std::io::Read;
-        let mut f = std::fs::File::open(path).map_err(|source| {
+        // Opened as a regular file only (a FIFO would block, a device never end).
+        let (mut f, _) = hms_track::open_regular(path).map_err(|source| {
             EmaError::Track(TrackError::Io {
                 path: path.to_path_buf(),
                 source,
@@ -746,7 +750,7 @@ pub fn read_ema(path: &Path, cfg: &EmaConfig) -> EmaResult<(Track, EmaReport)> {
     if head.starts_with(b"\x93NUMPY") {
         let data = read_matrix_npy(path)?;
         let side = sidecar_path(path);
-        let text = std::fs::read(&side).map_err(|source| {
+        let text = hms_track::read_bounded(&side, SIDECAR_MAX_LEN).map_err(|source| {
             EmaError::Track(TrackError::Io {
                 path: side.clone(),
                 source,

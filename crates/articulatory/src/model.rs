@@ -379,9 +379,11 @@ impl InversionModel {
     /// # Errors
     /// As [`InversionModel::from_bytes`], and I/O errors.
     pub fn load(path: &Path) -> Result<Self> {
-        let bytes = std::fs::read(path).map_err(|e| InversionError::Model {
-            path: path.to_path_buf(),
-            detail: e.to_string(),
+        let bytes = hms_track::read_bounded(path, hms_track::MAX_READ_LEN).map_err(|e| {
+            InversionError::Model {
+                path: path.to_path_buf(),
+                detail: e.to_string(),
+            }
         })?;
         Self::from_bytes(&bytes, path)
     }
