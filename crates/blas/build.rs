@@ -11,24 +11,11 @@ fn main() {
     println!("cargo:rerun-if-changed=build.rs");
     println!("cargo:rerun-if-env-changed=OPENBLAS_LIB_DIR");
     println!("cargo:rerun-if-env-changed=LIBRARY_PATH");
-    let system = env::var_os("CARGO_FEATURE_OPENBLAS_SYSTEM").is_some();
-    let static_build = env::var_os("CARGO_FEATURE_OPENBLAS_STATIC").is_some();
-    if static_build && system {
-        // openblas-src then links the system library; say so instead of surprising the user.
-        println!(
-            "cargo:warning=hms-blas: both `openblas-system` and `openblas-static` are enabled; \
-             the system OpenBLAS is used. Build with `--no-default-features --features \
-             openblas-static` to compile OpenBLAS from source."
-        );
-    }
-    if !system && !static_build {
+    if env::var_os("CARGO_FEATURE_OPENBLAS_SYSTEM").is_none() {
         panic!(
             "hms-blas: no BLAS backend selected. Enable the feature `openblas-system` \
-             (default) or `openblas-static`."
+             (the default)."
         );
-    }
-    if !system {
-        return;
     }
     if env::var("CARGO_CFG_TARGET_OS").as_deref() != Ok("linux") {
         // Only the Linux search paths are known here; elsewhere openblas-src reports itself.
@@ -49,9 +36,7 @@ fn main() {
              \x20   Debian/Ubuntu: sudo apt-get install -y libopenblas-dev\n\
              \x20   Fedora:        sudo dnf install -y openblas-devel\n\
              \x20   Arch:          sudo pacman -S openblas\n\
-             or point OPENBLAS_LIB_DIR at the folder that holds libopenblas, or build OpenBLAS \
-             from source with `--no-default-features --features openblas-static` (needs network \
-             access).\n\n",
+             or point OPENBLAS_LIB_DIR at the folder that holds libopenblas.\n\n",
             looked.join(", ")
         );
     }

@@ -12,8 +12,9 @@
 //! - `openblas-system` (default): the distribution's OpenBLAS (`libopenblas-dev` on Debian).
 //!   The build script stops with the install command when the library is missing, instead of
 //!   a linker error.
-//! - `openblas-static`: OpenBLAS compiled from source by `openblas-src`; needs network access
-//!   at build time.
+//!
+//! There is no build of OpenBLAS from source: `openblas-src`'s `static` feature downloads
+//! OpenBLAS's release at build time, which offline machines (and CI here) cannot do.
 //!
 //! # Why a crate
 //! A test or binary that uses BLAS through ndarray but never names `ndarray_linalg` fails to
@@ -117,11 +118,7 @@ pub fn ensure_linked() {}
 
 /// The backend this crate was built with, for logs and benchmark reports.
 pub fn backend_name() -> &'static str {
-    if cfg!(feature = "openblas-system") {
-        "openblas-system"
-    } else {
-        "openblas-static"
-    }
+    "openblas-system"
 }
 
 #[cfg(test)]

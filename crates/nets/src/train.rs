@@ -621,8 +621,8 @@ fn update<F: Float>(
         );
         // Every state network is made from the trained one's configuration.
         debug_assert!(p.len() == g.len() && p.len() == s1.len());
-        debug_assert!(s2t.as_ref().map_or(true, |t| t.len() == p.len()));
-        debug_assert!(avgt.as_ref().map_or(true, |t| t.len() == p.len()));
+        debug_assert!(s2t.as_ref().is_none_or(|t| t.len() == p.len()));
+        debug_assert!(avgt.as_ref().is_none_or(|t| t.len() == p.len()));
         let mut s2c = s2t.map(|t| t.chunks_mut(C));
         let mut avgc = avgt.map(|t| t.chunks_mut(C));
         for ((p, g), s1) in p.chunks_mut(C).zip(g.chunks(C)).zip(s1.chunks_mut(C)) {
