@@ -27,23 +27,24 @@
 //! the same rounds) the kernel alone ran about 10% faster alternating: the figures are in
 //! `docs/PERFORMANCE.md`.
 
-use crate::float::Float;
 use ndarray::ArrayView2;
+use num_traits::Float;
+use std::ops::AddAssign;
 
 /// Columns per packed panel.
 pub(crate) const PW: usize = 64;
 
-/// A `k x n` matrix `B` packed for the LSTM step kernel ([`Float::packed_gemm`]): column
+/// A `k x n` matrix `B` packed for the LSTM step kernel ([`crate::Float::packed_gemm`]): column
 /// panels of 64, each `k` rows of 64 contiguous values (the last panel zero-padded), so one
 /// product streams it in order.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Packed<F: Float> {
+pub struct Packed<F> {
     k: usize,
     n: usize,
     panels: Vec<[F; PW]>,
 }
 
-impl<F: Float> Packed<F> {
+impl<F: Float + AddAssign> Packed<F> {
     /// Packs `b` (any memory layout).
     pub fn new(b: ArrayView2<'_, F>) -> Self {
         let (k, n) = b.dim();
@@ -100,7 +101,7 @@ impl<F: Float> Packed<F> {
 /// are contiguous in memory, forwards or backwards (the transposed recurrent weights of the
 /// forward step), row by row otherwise, so that it reads a row- or column-major `b` in its
 /// memory order.
-fn fill<F: Float>(panels: &mut [[F; PW]], b: ArrayView2<'_, F>) {
+fn fill<F: Float + AddAssign>(panels: &mut [[F; PW]], b: ArrayView2<'_, F>) {
     let k = b.nrows();
     if k > 1 && b.strides()[0].unsigned_abs() == 1 {
         for (c, col) in b.columns().into_iter().enumerate() {
@@ -153,7 +154,7 @@ impl Sweep {
 /// # Panics
 /// If `a` or `c` is shorter than stated (an internal caller's error, never data).
 #[inline(always)]
-fn gemm_generic<F: Float>(
+fn gemm_generic<F: Float + AddAssign>(
     m: usize,
     a: &[F],
     b: &Packed<F>,
@@ -210,7 +211,7 @@ fn gemm_generic<F: Float>(
 }
 
 #[inline(always)]
-fn store<F: Float>(c: &mut [F], acc: &[F], accumulate: bool) {
+fn store<F: Float + AddAssign>(c: &mut [F], acc: &[F], accumulate: bool) {
     if accumulate {
         for (x, &v) in c.iter_mut().zip(acc) {
             *x += v;
