@@ -1,35 +1,55 @@
 //! `cargo xtask bench nets`: training epochs of 48,000 frames and inference for each network
-//! of PIPELINE.md (float32), with frames/s, achieved GFLOP/s, its share of this machine's
-//! sgemm ceiling measured in the same process (`hms_nets::ceiling`), and PyTorch's figures
-//! measured side by side (`--torch`). `cargo xtask bench ceiling`: the ceiling alone.
-//! `cargo xtask bench speech`: the whole speech front-end on 4 minutes of 16 kHz speech, with
-//! the ratio to pysptk's mcep (and openSMILE) on the anchors or side by side.
-//! `cargo xtask bench synth`: the real-time factor of `xtask synth` per system against its
-//! FLOP-bound factor, and the memory of an hour of audio (`bench_synth.rs`).
+//! of the paper's systems (float32; the layouts and recipes of `SystemConfig::paper` and
+//! `best`, listed by `hms_system::shapes`), with frames/s, achieved GFLOP/s, its share of
+//! this machine's sgemm ceiling measured in the same process (`hms_bench`), and PyTorch's
+//! figures measured side by side (`--torch`). `cargo xtask bench ceiling`: the ceiling alone,
+//! with the BLSTM's step rate beside it. `cargo xtask bench speech`: the whole speech
+//! front-end on 4 minutes of 16 kHz speech, with the ratio to pysptk's mcep (and openSMILE)
+//! measured side by side (`--pysptk`). `cargo xtask bench synth`: the real-time factor of
+//! `xtask synth` per system against its FLOP-bound factor, and the memory of an hour of
+//! audio (`bench_synth.rs`).
 
 use anyhow::{bail, Result};
-use hms_nets::ceiling::{BlasThreads, Ceiling, CeilingOptions};
+use hms_bench::timing::{foreign_load, median};
+use hms_bench::{Ceiling, CeilingOptions};
 use hms_nets::{
     predict_with, train, Inference, NetConfig, Network, Schedule, Sequence, TrainConfig,
 };
+use hms_system::shapes::{speech_columns, system_nets};
+use hms_system::SystemConfig;
 use ndarray::Array2;
 use std::time::Instant;
+
+/// The benchmarks of `bench`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub(crate) enum What {
+    /// Training and inference of every network of the paper's systems.
+    Nets,
+    /// The sgemm ceiling per shape, and the BLSTM's one-row step rate.
+    Ceiling,
+    /// The speech front-end on 4 minutes of speech.
+    Speech,
+    /// `xtask synth`'s real-time factor per system, and an hour's memory.
+    Synth,
+}
 
 /// Flags of `bench`.
 #[derive(clap::Args)]
 pub(crate) struct Args {
-    /// What to benchmark (`nets`, `ceiling`, `speech` or `synth`).
-    what: String,
+    /// What to benchmark.
+    #[arg(value_enum)]
+    what: What,
     /// `synth`'s flags.
     #[command(flatten)]
     synth: crate::bench_synth::SynthArgs,
     /// `nets`: timed training epochs per network (the median is reported, and the best).
     #[arg(long, default_value_t = 3)]
     repeats: usize,
-    /// Only these networks (dnn, bndnn, dnnbn2, blstm, blstm-w1, blstm-best); all by default.
-    /// `blstm` trains on 16 windows of 300 frames per update (as `bench_torch.py` does by
-    /// default), `blstm-w1` on one window per update (the paper's recipe), `blstm-best` on one
-    /// window per update with `--recipe best`'s BLSTM recipe (Adam, clipping, averaging).
+    /// Only these networks (`bottleneck`, `dnn`, `dnn-bn`, `dnn-blstm`, `dnn-blstm-bn`,
+    /// `dnn-blstm-x16`, `dnn-blstm-best`); all by default. The systems' networks train with
+    /// the paper's recipe (one 300-frame window per BLSTM update); `dnn-blstm-x16` on 16
+    /// windows per update (as `bench_torch.py` does by default), `dnn-blstm-best` with
+    /// `--recipe best`'s BLSTM recipe (Adam, clipping, averaging).
     #[arg(long, value_delimiter = ',')]
     only: Vec<String>,
     /// PyTorch figures measured side by side on this machine: the JSON lines that
@@ -40,15 +60,15 @@ pub(crate) struct Args {
     /// `nets`: append one JSON record per network and the ceilings to this file.
     #[arg(long)]
     out: Option<std::path::PathBuf>,
-    /// `nets`: a quick ceiling (2 shapes) instead of the full one (6 shapes).
+    /// `nets`: a quick ceiling (2 shapes) instead of the full one.
     #[arg(long)]
     quick_ceiling: bool,
     /// pysptk and openSMILE timings measured side by side on this machine: the JSON that
-    /// `fixtures/speech/bench_speed.py` prints (saved to a file); without it the ratios
-    /// are against the anchors of the Zen 4 machine (pysptk 7.2 s, openSMILE 0.53 s).
+    /// `fixtures/speech/bench_speed.py` prints (saved to a file); without it no ratio is
+    /// printed.
     #[arg(long)]
     pysptk: Option<std::path::PathBuf>,
-    /// `nets`: OpenBLAS threads per call, as `experiment` takes it: 1 (default) makes BLAS
+    /// OpenBLAS threads per call, as `experiment` takes it: 1 (default) makes BLAS
     /// single-threaded and lets hms-nets split the large GEMMs over rayon's threads itself;
     /// 0 keeps OpenBLAS's own threading.
     #[arg(long, default_value_t = 1)]
@@ -59,12 +79,6 @@ pub(crate) struct Args {
     #[arg(long)]
     pairs: bool,
 }
-
-/// pysptk 1.0.1 `mcep` on the 4-minute tiled fixture and openSMILE 3.0.1 energy + voicing on
-/// it, in seconds, measured by `fixtures/speech/bench_speed.py` on a 2-core AMD Zen 4 machine
-/// when the project was set up (used only without `--pysptk`).
-const PYSPTK_MCEP_S: f64 = 7.2;
-const OPENSMILE_S: f64 = 0.53;
 
 /// `(pysptk mcep seconds, openSMILE in-process seconds)` from `bench_speed.py`'s JSON (each a
 /// `[median, [runs]]` pair).
@@ -108,22 +122,21 @@ fn run_speech(args: &Args) -> Result<()> {
     }
     runs.sort_by(f64::total_cmp);
     let median = runs[runs.len() / 2];
-    let (pysptk, smile, source) = match &args.pysptk {
-        Some(p) => {
-            let (a, b) = read_pysptk(p)?;
-            (a, b, format!("measured on this machine ({})", p.display()))
-        }
-        None => (
-            PYSPTK_MCEP_S,
-            OPENSMILE_S,
-            "the anchors of the Zen 4 machine (compare side by side with --pysptk)".into(),
-        ),
+    let reference = match &args.pysptk {
+        Some(p) => Some((read_pysptk(p)?, p)),
+        None => None,
     };
     println!(
         "hmsynth speech benchmark: 240 s of 16 kHz speech ({frames} frames, 28 columns), rayon threads {}",
         rayon::current_num_threads()
     );
-    println!("reference timings: {source}");
+    println!(
+        "reference timings: {}",
+        reference.map_or(
+            "none (measure side by side with bench_speed.py and pass --pysptk)".into(),
+            |(_, p)| format!("measured on this machine ({})", p.display())
+        )
+    );
     println!(
         "extract_4min: median {:.1} ms, best {:.1} ms over {} runs ({:.0}x real time)",
         1e3 * median,
@@ -131,12 +144,14 @@ fn run_speech(args: &Args) -> Result<()> {
         runs.len(),
         240.0 / median
     );
-    println!(
-        "vs pysptk mcep ({pysptk:.2} s): {:.1}x; vs pysptk + openSMILE ({:.2} s): {:.1}x",
-        pysptk / median,
-        pysptk + smile,
-        (pysptk + smile) / median
-    );
+    if let Some(((pysptk, smile), _)) = reference {
+        println!(
+            "vs pysptk mcep ({pysptk:.2} s): {:.1}x; vs pysptk + openSMILE ({:.2} s): {:.1}x",
+            pysptk / median,
+            pysptk + smile,
+            (pysptk + smile) / median
+        );
+    }
     Ok(())
 }
 
@@ -208,80 +223,6 @@ fn read_torch(path: &std::path::Path) -> Result<Vec<TorchNet>> {
     Ok(out)
 }
 
-/// CPU time other processes took while `f` ran, in cores (busy time of the whole machine
-/// from `/proc/stat` minus this process's own from `/proc/self/stat`, over the wall time);
-/// `None` where `/proc` cannot be read.
-fn foreign_load<T>(f: impl FnOnce() -> T) -> (T, Option<f64>) {
-    fn machine_busy() -> Option<f64> {
-        let s = std::fs::read_to_string("/proc/stat").ok()?;
-        let v: Vec<f64> = s
-            .lines()
-            .next()?
-            .split_whitespace()
-            .skip(1)
-            .filter_map(|x| x.parse().ok())
-            .collect();
-        // user nice system (idle iowait) irq softirq
-        Some(v.first()? + v.get(1)? + v.get(2)? + v.get(5)? + v.get(6)?)
-    }
-    fn own() -> Option<f64> {
-        let s = std::fs::read_to_string("/proc/self/stat").ok()?;
-        let rest = s.rsplit_once(')')?.1;
-        let f: Vec<&str> = rest.split_whitespace().collect();
-        // utime and stime are fields 14 and 15 (1-based) of the line, 12 and 13 after ')'.
-        Some(f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?)
-    }
-    // Clock ticks per second: 100 on Linux unless configured otherwise.
-    const TICK: f64 = 100.0;
-    let (b0, o0) = (machine_busy(), own());
-    let t0 = Instant::now();
-    let r = f();
-    let wall = t0.elapsed().as_secs_f64();
-    let load = match (b0, o0, machine_busy(), own()) {
-        (Some(b0), Some(o0), Some(b1), Some(o1)) if wall > 0.0 => {
-            Some((((b1 - b0) - (o1 - o0)) / TICK / wall).max(0.0))
-        }
-        _ => None,
-    };
-    (r, load)
-}
-
-/// The median of `v` (NaN when empty).
-pub(crate) fn median(v: &[f64]) -> f64 {
-    let mut v = v.to_vec();
-    v.sort_by(f64::total_cmp);
-    match v.len() {
-        0 => f64::NAN,
-        n if n % 2 == 1 => v[n / 2],
-        n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
-    }
-}
-
-/// `hms_blas`'s thread controls for the ceiling measurement.
-pub(crate) fn blas_threads() -> BlasThreads {
-    BlasThreads {
-        get: hms_blas::num_threads,
-        set: |n| {
-            hms_blas::set_num_threads(n);
-        },
-    }
-}
-
-/// The FMA units' own rate beside a ceiling of `peak` GFLOP/s.
-fn print_fma(r: &hms_nets::ceiling::FmaRate, peak: f64, when: &str) {
-    println!(
-        "FMA units alone ({when}; {} loop of {} lanes, no memory traffic): 1 thread {:.1} GFLOP/s, {} at once {:.1} ({:.2}x one thread); the sgemm ceiling {:.1} is {:.0}% of the at-once rate",
-        r.kernel,
-        r.lanes,
-        r.single,
-        r.threads,
-        r.at_once,
-        r.scaling(),
-        peak,
-        100.0 * peak / r.at_once
-    );
-}
-
 fn print_ceiling(c: &Ceiling, when: &str) {
     println!(
         "sgemm ceiling ({when}, {:.1} s): {:.1} GFLOP/s = {} threads x {:.1} (best single-thread median); \
@@ -298,20 +239,29 @@ fn print_ceiling(c: &Ceiling, when: &str) {
 }
 
 pub(crate) fn run(args: &Args) -> Result<()> {
-    match args.what.as_str() {
-        "nets" => run_nets(args),
-        "ceiling" => run_ceiling(args),
-        "speech" => run_speech(args),
-        "synth" => crate::bench_synth::run(&args.synth, args.repeats),
-        other => bail!("unknown benchmark {other:?}; available: nets, ceiling, speech, synth"),
+    match args.what {
+        What::Nets => {
+            crate::configure_blas(args.blas_threads);
+            run_nets(args)
+        }
+        What::Ceiling => {
+            crate::configure_blas(args.blas_threads);
+            run_ceiling()
+        }
+        What::Speech => run_speech(args),
+        What::Synth => {
+            crate::configure_blas(args.blas_threads);
+            crate::bench_synth::run(&args.synth, args.repeats)
+        }
     }
 }
 
-/// `bench ceiling`: the full ceiling measurement, per shape.
-fn run_ceiling(args: &Args) -> Result<()> {
-    crate::configure_blas(args.blas_threads);
-    let (c, load) =
-        foreign_load(|| hms_nets::ceiling::measure(&CeilingOptions::default(), blas_threads()));
+/// `bench ceiling`: the full ceiling measurement on the paper's products, per shape, and the
+/// BLSTM's one-row step rate at the paper's cell count.
+fn run_ceiling() -> Result<()> {
+    let paper = SystemConfig::paper();
+    let opts = CeilingOptions::for_config(&paper)?;
+    let (c, load) = foreign_load(|| hms_bench::measure(&opts, crate::blas_threads()));
     let c = c?;
     println!(
         "sgemm ceiling, float32, backend {} (kernels {}), rayon threads {}; other processes took {} cores meanwhile",
@@ -341,12 +291,16 @@ fn run_ceiling(args: &Args) -> Result<()> {
     print_ceiling(&c, "full");
     // The BLSTM's one-row time steps are bound by streaming their weights, not by the FMA
     // units: their own rate, beside the ceiling.
-    let r = hms_nets::ceiling::step_rate(256, &CeilingOptions::default())?;
+    let h = paper.cells;
+    let r = hms_bench::step_rate(h, &opts)?;
     println!(
-        "BLSTM one-row step products (256 cells, packed kernel alone, {} threads at once, panels swept alternately as the time loops do): {:.1} us forward (1x256 @ 256x1024), {:.1} us backward (1x1024 @ 1024x256) (swept one way every step: {:.1} us, {:.1} us; one way / alternating, median of the rounds: {:.3}), {:.1} GFLOP/s over the threads ({:.0}% of the ceiling), {:.1} GB/s of weights per thread; a plain read of the same 1 MiB on every thread at once: {:.1} us, {:.1} GB/s per thread",
+        "BLSTM one-row step products ({h} cells, packed kernel alone, {} threads at once, panels swept alternately as the time loops do): {:.1} us forward (1x{h} @ {h}x{}), {:.1} us backward (1x{} @ {}x{h}) (swept one way every step: {:.1} us, {:.1} us; one way / alternating, median of the rounds: {:.3}), {:.1} GFLOP/s over the threads ({:.0}% of the ceiling), {:.1} GB/s of weights per thread; a plain read of the same weights on every thread at once: {:.1} us, {:.1} GB/s per thread",
         r.threads,
         r.forward_seconds * 1e6,
+        4 * h,
         r.backward_seconds * 1e6,
+        4 * h,
+        4 * h,
         r.forward_one_way_seconds * 1e6,
         r.backward_one_way_seconds * 1e6,
         r.one_way_over_alternating,
@@ -355,48 +309,6 @@ fn run_ceiling(args: &Args) -> Result<()> {
         r.weight_gbytes_per_second(),
         r.read_seconds * 1e6,
         r.read_gbytes_per_second()
-    );
-    println!(
-        "the same layer step (both directions, forward and backward product) with a direction per thread: {:.1} us; with each direction split over the {} threads (a spinning barrier per step, each thread publishing its cells' share of the next input) and the two directions one after the other: 2 x ({:.1} + {:.1}) = {:.1} us ({:.2}x)",
-        r.layer_step_seconds() * 1e6,
-        r.threads,
-        r.forward_split_seconds * 1e6,
-        r.backward_split_seconds * 1e6,
-        r.layer_step_split_seconds() * 1e6,
-        r.layer_step_split_seconds() / r.layer_step_seconds()
-    );
-    // Whether a GEMM of our own would raise the ceiling: a plain blocked one against BLAS,
-    // one thread each, in the same rounds.
-    match hms_nets::ceiling::own_gemm_rate(&CeilingOptions::default(), blas_threads())? {
-        Some(own) => {
-            let [mr, nr, kc, mc] = own.blocking;
-            println!(
-                "a blocked GEMM of our own ({mr} x {nr} AVX2 register tile, depth slices of {kc}, blocks of {mc} rows, no assembly; the networks do not use it) against {}, one thread each, taking turns:",
-                hms_blas::backend_name()
-            );
-            println!("| shape | m x k @ k x n | BLAS 1 thread | own 1 thread | own / BLAS (median of the rounds) |");
-            println!("|---|---|---|---|---|");
-            for s in &own.shapes {
-                println!(
-                    "| {} | {}x{} @ {}x{} | {:.1} | {:.1} | {:.3} |",
-                    s.shape.name,
-                    s.shape.m,
-                    s.shape.k,
-                    s.shape.k,
-                    s.shape.n,
-                    s.blas,
-                    s.own,
-                    s.own_over_blas
-                );
-            }
-        }
-        None => println!("a blocked GEMM of our own: not measured (this CPU lacks AVX2 + FMA)"),
-    }
-    // Whether the cores give twice one core's arithmetic at all when both are busy.
-    print_fma(
-        &hms_nets::ceiling::fma_rate(&CeilingOptions::default())?,
-        c.peak(),
-        "after the ceiling",
     );
     Ok(())
 }
@@ -515,70 +427,74 @@ fn two_copies_against_one<'a>(
     Ok(r)
 }
 
-/// The training rate, GFLOP/s, of a net whose one-row BLSTM steps are `step_share` of its
-/// FLOPs, with those at `step_gflops` and the rest at `peak_gflops`
-/// (`hms_system::Timings::step_bound` per FLOP).
-fn step_limit_gflops(step_share: f64, peak_gflops: f64, step_gflops: f64) -> f64 {
-    1e-9 / hms_system::Timings::step_bound(1.0, step_share, peak_gflops, step_gflops)
-}
-
 /// One network to benchmark.
 struct NetCase {
-    name: &'static str,
+    name: String,
     cfg: NetConfig,
+    /// Its training recipe (the update size included).
+    train: TrainConfig,
     /// Windows per update (recurrent nets), 0 for frame nets.
     windows: usize,
-    /// Trained with `--recipe best`'s BLSTM recipe (Adam, gradient clipping, Polyak
-    /// averaging) instead of the paper's SGD with momentum.
-    best: bool,
+    /// The network's name in `bench_torch.py`'s records, where it has one.
+    torch: Option<&'static str>,
+}
+
+/// The networks `bench nets` trains: those of the paper's systems (the bottleneck net and the
+/// four speaker networks, with the paper's recipe), `dnn-blstm` again on 16 windows per
+/// update (`bench_torch.py`'s default batch), and `dnn-blstm` with the best recipe's BLSTM
+/// training.
+fn net_cases() -> Result<Vec<NetCase>> {
+    let case = |name: &str, n: &hms_system::shapes::SystemNet, train: TrainConfig| {
+        let torch = match n.system {
+            None => Some("bndnn"),
+            Some(hms_system::System::Dnn) => Some("dnn"),
+            Some(hms_system::System::DnnBn) => Some("dnnbn2"),
+            Some(hms_system::System::DnnBlstm) => Some("blstm"),
+            Some(hms_system::System::DnnBlstmBn) => None,
+        };
+        NetCase {
+            name: name.to_string(),
+            cfg: n.net.clone(),
+            train,
+            windows: if n.is_recurrent() {
+                train.batch_windows.max(1)
+            } else {
+                0
+            },
+            torch,
+        }
+    };
+    let paper = SystemConfig::paper();
+    let mut cases = Vec::new();
+    for n in system_nets(&paper, speech_columns(&paper))? {
+        cases.push(case(&n.name, &n, n.train));
+        if n.system == Some(hms_system::System::DnnBlstm) {
+            let train = TrainConfig {
+                batch_windows: 16,
+                ..n.train
+            };
+            cases.push(case("dnn-blstm-x16", &n, train));
+        }
+    }
+    let best = SystemConfig::best();
+    if let Some(n) = system_nets(&best, speech_columns(&best))?
+        .into_iter()
+        .find(|n| n.system == Some(hms_system::System::DnnBlstm))
+    {
+        let mut c = case("dnn-blstm-best", &n, n.train);
+        c.torch = None;
+        cases.push(c);
+    }
+    Ok(cases)
 }
 
 /// `bench nets`.
 fn run_nets(args: &Args) -> Result<()> {
-    crate::configure_blas(args.blas_threads);
-    let cases = [
-        NetCase {
-            name: "dnn",
-            cfg: NetConfig::dnn(572, &[768; 3], 9)?,
-            windows: 0,
-            best: false,
-        },
-        NetCase {
-            name: "bndnn",
-            cfg: NetConfig::bottleneck(572, 768, 4, 16, 2, 9)?,
-            windows: 0,
-            best: false,
-        },
-        NetCase {
-            name: "dnnbn2",
-            cfg: NetConfig::dnn(708, &[768; 3], 9)?,
-            windows: 0,
-            best: false,
-        },
-        NetCase {
-            name: "blstm",
-            cfg: NetConfig::dnn_blstm(52, &[768; 2], 256, 9)?,
-            windows: 16,
-            best: false,
-        },
-        NetCase {
-            name: "blstm-w1",
-            cfg: NetConfig::dnn_blstm(52, &[768; 2], 256, 9)?,
-            windows: 1,
-            best: false,
-        },
-        NetCase {
-            name: "blstm-best",
-            cfg: NetConfig::dnn_blstm(52, &[768; 2], 256, 9)?,
-            windows: 1,
-            best: true,
-        },
-    ];
+    let cases = net_cases()?;
     for o in &args.only {
-        if !cases.iter().any(|c| c.name == o) {
-            bail!(
-                "unknown network {o:?}; available: dnn, bndnn, dnnbn2, blstm, blstm-w1, blstm-best"
-            );
+        if !cases.iter().any(|c| &c.name == o) {
+            let names: Vec<&str> = cases.iter().map(|c| c.name.as_str()).collect();
+            bail!("unknown network {o:?}; available: {}", names.join(", "));
         }
     }
     println!(
@@ -592,15 +508,14 @@ fn run_nets(args: &Args) -> Result<()> {
         rayon::current_num_threads(),
         hms_nets::single_threaded_blas()
     );
+    let paper = SystemConfig::paper();
     let copts = if args.quick_ceiling {
-        CeilingOptions::quick()
+        CeilingOptions::quick_for(&paper)?
     } else {
-        CeilingOptions::default()
+        CeilingOptions::for_config(&paper)?
     };
-    let ceiling = hms_nets::ceiling::measure(&copts, blas_threads())?;
+    let ceiling = hms_bench::measure(&copts, crate::blas_threads())?;
     print_ceiling(&ceiling, "before");
-    let fma_before = hms_nets::ceiling::fma_rate(&copts)?;
-    print_fma(&fma_before, ceiling.peak(), "before");
     let peak = ceiling.peak();
     let torch = match &args.torch {
         Some(p) => Some(read_torch(p)?),
@@ -617,7 +532,7 @@ fn run_nets(args: &Args) -> Result<()> {
     println!("|---|---|---|---|---|---|---|---|---|---|---|");
     let mut records = Vec::new();
     for case in &cases {
-        if !args.only.is_empty() && !args.only.iter().any(|o| o == case.name) {
+        if !args.only.is_empty() && !args.only.iter().any(|o| o == &case.name) {
             continue;
         }
         let cfg = &case.cfg;
@@ -628,7 +543,7 @@ fn run_nets(args: &Args) -> Result<()> {
             })
         };
         let (x1, x2) = (make(1, cfg.input()), make(2, cfg.input()));
-        let (y1, y2) = (make(3, 9), make(4, 9));
+        let (y1, y2) = (make(3, cfg.output()), make(4, cfg.output()));
         let data = [
             Sequence {
                 x: x1.view(),
@@ -645,21 +560,13 @@ fn run_nets(args: &Args) -> Result<()> {
             y: y1.slice(ndarray::s![..600, ..]),
         }];
         let mut net = Network::<f32>::new(cfg, 1)?;
-        let base = if case.best {
-            hms_system::SystemConfig::best()
-                .recurrent_train
-                .unwrap_or_default()
-        } else {
-            TrainConfig::default()
-        };
         let tc = TrainConfig {
             schedule: Schedule {
                 max_epochs: args.repeats.max(1) + 1,
-                ..base.schedule
+                ..case.train.schedule
             },
-            batch_windows: case.windows.max(1),
             patience: None,
-            ..base
+            ..case.train
         };
         let mut secs = Vec::new();
         let (res, load) =
@@ -671,11 +578,8 @@ fn run_nets(args: &Args) -> Result<()> {
         let best = 48_000.0 / timed.iter().copied().fold(f64::INFINITY, f64::min);
         let gflops = cfg.train_flops_per_frame() * fps / 1e9;
         let t = torch.as_ref().and_then(|list| {
-            list.iter().find(|t| {
-                !case.best
-                    && t.net == case.name.trim_end_matches("-w1")
-                    && t.windows == case.windows
-            })
+            list.iter()
+                .find(|t| case.torch == Some(t.net.as_str()) && t.windows == case.windows)
         });
         // Inference: frame nets over 48,000 frames (chunks of 4,096, as PyTorch's batch 4096);
         // BLSTM nets over one 24,000-frame recording as one sequence.
@@ -750,9 +654,9 @@ fn run_nets(args: &Args) -> Result<()> {
             // One window per update: the time loops' one-row products run on the packed
             // kernel at the rate its weights stream in, far below the ceiling. The step's
             // limit with those at their measured rate and every other FLOP at the ceiling.
-            let r = hms_nets::ceiling::step_rate(cells, &copts)?;
+            let r = hms_bench::step_rate(cells, &copts)?;
             let step_share = cfg.step_flops_per_frame(true) / cfg.train_flops_per_frame();
-            let limit = step_limit_gflops(step_share, peak, r.gflops());
+            let limit = hms_bench::step_limit_gflops(step_share, peak, r.gflops());
             println!(
                 "|   its limit with the one-row steps ({:.0}% of its FLOPs) at their own rate ({:.1} GFLOP/s) | | | {limit:.1} | {:.0}% | | | | | | |",
                 100.0 * step_share,
@@ -768,8 +672,8 @@ fn run_nets(args: &Args) -> Result<()> {
                 t: tc.window,
                 b: case.windows,
             };
-            let alone = hms_nets::ceiling::train_gemm_rate(cfg, seq, &copts)?;
-            let both = step_limit_gflops(step_share, alone, r.gflops());
+            let alone = hms_bench::train_gemm_rate(cfg, seq, &copts)?;
+            let both = hms_bench::step_limit_gflops(step_share, alone, r.gflops());
             println!(
                 "|   its other products alone ({:.0}% of its FLOPs, no time loop, no element-wise work but the bias sums) | | | {alone:.1} | {:.0}% | | | | | | |",
                 100.0 * (1.0 - step_share),
@@ -785,7 +689,7 @@ fn run_nets(args: &Args) -> Result<()> {
         if case.windows == 0 {
             // The same step's matrix products alone, as training cuts them: what the step
             // would reach if everything else cost nothing (a bound through this BLAS).
-            let alone = hms_nets::ceiling::train_gemm_rate(
+            let alone = hms_bench::train_gemm_rate(
                 cfg,
                 hms_nets::SeqShape::frames(tc.batch_frames),
                 &copts,
@@ -837,10 +741,8 @@ fn run_nets(args: &Args) -> Result<()> {
         }
         records.push(rec);
     }
-    let after = hms_nets::ceiling::measure(&copts, blas_threads())?;
+    let after = hms_bench::measure(&copts, crate::blas_threads())?;
     print_ceiling(&after, "after");
-    let fma_after = hms_nets::ceiling::fma_rate(&copts)?;
-    print_fma(&fma_after, after.peak(), "after");
     // The ceiling moves between measurements (one taken right after another heavy process
     // reads 10-20% low), so each share is also given against the larger of the two.
     let larger = peak.max(after.peak());
@@ -854,7 +756,7 @@ fn run_nets(args: &Args) -> Result<()> {
             let limit = r["train"]["step_share_of_flops"]
                 .as_f64()
                 .zip(r["train"]["step_gflops"].as_f64())
-                .map(|(f, sg)| step_limit_gflops(f, larger, sg));
+                .map(|(f, sg)| hms_bench::step_limit_gflops(f, larger, sg));
             if let Some(l) = limit {
                 r["train"]["step_limit_gflops_at_larger_ceiling"] = serde_json::json!(l);
             }
@@ -901,8 +803,7 @@ fn run_nets(args: &Args) -> Result<()> {
         writeln!(
             f,
             "{}",
-            serde_json::json!({"bench": "hms_ceiling", "before": ceiling, "after": after,
-                "fma_before": fma_before, "fma_after": fma_after})
+            serde_json::json!({"bench": "hms_ceiling", "before": ceiling, "after": after})
         )?;
     }
     Ok(())
@@ -910,13 +811,45 @@ fn run_nets(args: &Args) -> Result<()> {
 
 #[cfg(test)]
 mod tests {
-    use super::{read_pysptk, step_limit_gflops};
+    use super::{net_cases, read_pysptk};
 
+    /// The benchmarked networks are the systems' own: their layouts come from the
+    /// configurations, the BLSTM variants differ in their update size or recipe only.
     #[test]
-    fn the_step_limit_mixes_the_two_rates_by_time() {
-        assert!((step_limit_gflops(0.0, 100.0, 10.0) - 100.0).abs() < 1e-9);
-        // Half the FLOPs at 100 and half at 10 GFLOP/s: 0.005 + 0.05 ns per FLOP.
-        assert!((step_limit_gflops(0.5, 100.0, 10.0) - 1.0 / 0.055).abs() < 1e-9);
+    fn the_benchmarked_networks_are_the_systems_networks() {
+        let cases = net_cases().unwrap();
+        let names: Vec<&str> = cases.iter().map(|c| c.name.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "bottleneck",
+                "dnn",
+                "dnn-bn",
+                "dnn-blstm",
+                "dnn-blstm-x16",
+                "dnn-blstm-bn",
+                "dnn-blstm-best"
+            ]
+        );
+        let inputs: Vec<usize> = cases.iter().map(|c| c.cfg.input()).collect();
+        assert_eq!(inputs, [572, 572, 708, 52, 52, 708, 52]);
+        let windows: Vec<usize> = cases.iter().map(|c| c.windows).collect();
+        assert_eq!(windows, [0, 0, 0, 1, 16, 1, 1]);
+        assert_eq!(cases[3].cfg, cases[6].cfg);
+        assert_ne!(cases[3].train.optimizer, cases[6].train.optimizer);
+        let torch: Vec<Option<&str>> = cases.iter().map(|c| c.torch).collect();
+        assert_eq!(
+            torch,
+            [
+                Some("bndnn"),
+                Some("dnn"),
+                Some("dnnbn2"),
+                Some("blstm"),
+                Some("blstm"),
+                None,
+                None
+            ]
+        );
     }
 
     #[test]

@@ -155,10 +155,9 @@ pub(crate) fn run(args: &SynthArgs, repeats: usize) -> Result<()> {
             d
         }
     };
-    crate::configure_blas(1);
-    let ceiling = hms_nets::ceiling::measure(
-        &hms_nets::ceiling::CeilingOptions::default(),
-        crate::bench::blas_threads(),
+    let ceiling = hms_bench::measure(
+        &hms_bench::CeilingOptions::for_config(&SystemConfig::paper())?,
+        crate::blas_threads(),
     )?;
     let peak = ceiling.peak();
     println!(

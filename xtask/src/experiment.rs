@@ -172,11 +172,15 @@ pub(crate) struct Args {
     /// Jobs (the bottleneck net; each system with its pooled and speaker nets) run at once,
     /// at most one per thread: 2 (default) lets a thread that waits at one network's split
     /// product work on another job's; 1 runs them one after the other. The results are the
-    /// same bits either way. Above 1 the FMA units are not sampled before each network.
+    /// same bits either way.
     /// With --blas-threads other than 1 the jobs run one at a time (BLAS threads each
     /// product then, and two jobs would only oversubscribe the cores).
     #[arg(long, default_value_t = 2)]
     jobs_at_once: usize,
+    /// Measure the machine's sgemm ceiling (about 1 s, before training) and report the
+    /// training's FLOP-bound limit at it; off by default, so that a run probes nothing.
+    #[arg(long)]
+    measure: bool,
 }
 
 fn parse_halving(s: &str) -> std::result::Result<LrHalving, String> {
@@ -529,28 +533,14 @@ pub(crate) fn run(args: &Args) -> Result<()> {
         diagnose: args.diagnose,
         jobs_at_once: args.jobs_at_once,
     };
-    // The machine's sgemm ceiling, measured in this process before and after the run; the
-    // FLOP-bound limit of the training is its FLOPs at the better of the two.
-    let ceiling = || {
-        hms_nets::ceiling::measure(
-            &hms_nets::ceiling::CeilingOptions::quick(),
-            crate::bench::blas_threads(),
-        )
+    // The machine's sgemm ceiling, only if asked: one quick probe on the paper's large
+    // products, before training.
+    let ceiling = if args.measure {
+        let opts = hms_bench::CeilingOptions::quick_for(&SystemConfig::paper())?;
+        Some(hms_bench::measure(&opts, crate::blas_threads())?)
+    } else {
+        None
     };
-    // The rate of the BLSTM's one-row time steps, measured beside the ceiling.
-    let steps_rate = || {
-        hms_nets::ceiling::step_rate(
-            input.config.cells,
-            &hms_nets::ceiling::CeilingOptions::quick(),
-        )
-    };
-    // The FMA units alone, beside them: what the cores give together at all.
-    let fma = || hms_nets::ceiling::fma_rate(&hms_nets::ceiling::CeilingOptions::quick());
-    let before = ceiling()?;
-    let step_before = steps_rate()?;
-    let fma_before = fma()?;
-    crate::configure_blas(args.blas_threads);
-    hooks.sample_fma_per_step = input.lanes() <= 1;
     let exp = match run_experiment(&input, &mut hooks) {
         Ok(e) => e,
         Err(SystemError::Cancelled { stage }) => {
@@ -564,70 +554,22 @@ pub(crate) fn run(args: &Args) -> Result<()> {
         Err(e) => return Err(e.into()),
     };
     hooks.clear();
-    let after = ceiling()?;
-    let step_after = steps_rate()?;
-    let fma_after = fma()?;
-    crate::configure_blas(args.blas_threads);
     let mut results = exp.results;
-    let peak = before.peak().max(after.peak());
-    let step = step_before.gflops().max(step_after.gflops());
-    results.timings.sgemm_gflops = Some(peak);
-    results.timings.flop_limit_seconds = Some(results.timings.training_flops / (peak * 1e9));
-    results.timings.step_gflops = Some(step);
-    results.timings.fma_at_once_gflops = Some(fma_before.at_once.max(fma_after.at_once));
-    results.timings.fma_at_once_during = std::mem::take(&mut hooks.fma_samples);
-    results.timings.step_bound_seconds = Some(hms_system::Timings::step_bound(
-        results.timings.training_flops,
-        results.step_flops(),
-        peak,
-        step,
-    ));
-    results.environment.insert(
-        "sgemm_ceiling".into(),
-        format!(
-            "{:.1} / {:.1} GFLOP/s before / after the run ({:.1} / {:.1} per thread x {} threads; OpenBLAS's own threading {:.1} / {:.1})",
-            before.peak(),
-            after.peak(),
-            before.single_thread(),
-            after.single_thread(),
-            rayon::current_num_threads(),
-            before.blas_threaded(),
-            after.blas_threaded()
-        ),
-    );
-    results.environment.insert(
-        "fma_rate".into(),
-        format!(
-            "{:.1} / {:.1} GFLOP/s before / after the run on {} threads at once, {:.1} / {:.1} on one thread ({:.2}x / {:.2}x one thread): the FMA units alone, the {} loop of {} lanes, no memory traffic",
-            fma_before.at_once,
-            fma_after.at_once,
-            fma_before.threads,
-            fma_before.single,
-            fma_after.single,
-            fma_before.scaling(),
-            fma_after.scaling(),
-            fma_before.kernel,
-            fma_before.lanes
-        ),
-    );
-    results.environment.insert(
-        "step_rate".into(),
-        format!(
-            "{:.1} / {:.1} GFLOP/s before / after the run: the BLSTM's one-row step products of {} cells alone on {} threads at once ({:.1} / {:.1} us per forward step with the panels swept alternately, {:.1} / {:.1} us swept one way; {:.1} / {:.1} GB/s of weights per thread; a plain read of the weights {:.1} / {:.1} GB/s per thread)",
-            step_before.gflops(),
-            step_after.gflops(),
-            step_before.cells,
-            step_before.threads,
-            step_before.forward_seconds * 1e6,
-            step_after.forward_seconds * 1e6,
-            step_before.forward_one_way_seconds * 1e6,
-            step_after.forward_one_way_seconds * 1e6,
-            step_before.weight_gbytes_per_second(),
-            step_after.weight_gbytes_per_second(),
-            step_before.read_gbytes_per_second(),
-            step_after.read_gbytes_per_second()
-        ),
-    );
+    if let Some(c) = &ceiling {
+        let peak = c.peak();
+        results.timings.sgemm_gflops = Some(peak);
+        results.timings.flop_limit_seconds = Some(results.timings.training_flops / (peak * 1e9));
+        results.environment.insert(
+            "sgemm_ceiling".into(),
+            format!(
+                "{:.1} GFLOP/s before the run ({:.1} per thread x {} threads; OpenBLAS's own threading {:.1})",
+                peak,
+                c.single_thread(),
+                c.threads,
+                c.blas_threaded()
+            ),
+        );
+    }
     results
         .timings
         .phases

@@ -82,6 +82,17 @@ pub(crate) fn configure_blas(n: usize) {
     hms_nets::set_single_threaded_blas(n == 1);
 }
 
+/// `hms_blas`'s thread controls, for the measurements of `hms_bench` (which restore the
+/// count they found).
+pub(crate) fn blas_threads() -> hms_bench::BlasThreads {
+    hms_bench::BlasThreads {
+        get: hms_blas::num_threads,
+        set: |n| {
+            hms_blas::set_num_threads(n);
+        },
+    }
+}
+
 /// Runs the command; an error is printed as its chain of causes on one line each (never as a
 /// backtrace, whatever `RUST_BACKTRACE` says), with exit status 1.
 fn main() {

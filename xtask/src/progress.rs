@@ -74,31 +74,9 @@ pub(crate) struct RunHooks {
     started: Instant,
     /// Steps reused from the store.
     pub(crate) reused: Vec<String>,
-    /// The FMA units' rate on every thread at once, GFLOP/s, measured right before each
-    /// step that trains (about 0.2 s each): what the cores gave together over the run.
-    pub(crate) fma_samples: Vec<f64>,
-    /// Whether to take those samples: not while another job trains (they would measure
-    /// the two sharing the cores, and slow the other one down).
-    pub(crate) sample_fma_per_step: bool,
 }
 
 impl RunHooks {
-    /// The FMA units' rate on every thread at once, measured right before a network trains
-    /// (about 0.2 s), into `fma_samples`.
-    fn sample_fma(&mut self) {
-        if !self.sample_fma_per_step {
-            return;
-        }
-        let opts = hms_nets::ceiling::CeilingOptions {
-            min_seconds: 0.03,
-            reps: 3,
-            ..hms_nets::ceiling::CeilingOptions::quick()
-        };
-        if let Ok(r) = hms_nets::ceiling::fma_rate(&opts) {
-            self.fma_samples.push(r.at_once);
-        }
-    }
-
     /// Hooks showing progress as `mode` says, storing steps under `steps` (if given).
     pub(crate) fn new(mode: Mode, steps: Option<PathBuf>) -> Self {
         let multi = MultiProgress::with_draw_target(if mode == Mode::Bars {
@@ -116,8 +94,6 @@ impl RunHooks {
             interrupted: interrupt_flag(),
             started: Instant::now(),
             reused: Vec::new(),
-            fma_samples: Vec::new(),
-            sample_fma_per_step: true,
         }
     }
 
@@ -173,7 +149,7 @@ impl Hooks for RunHooks {
                 index,
                 of,
                 reused,
-                trains,
+                trains: _,
             } => {
                 let how = if reused {
                     " (stored result reused)"
@@ -182,9 +158,6 @@ impl Hooks for RunHooks {
                 };
                 if reused {
                     self.reused.push(step.to_string());
-                }
-                if trains {
-                    self.sample_fma();
                 }
                 match self.mode {
                     Mode::Bars => {
@@ -260,10 +233,8 @@ impl Hooks for RunHooks {
                 }
             }
             Event::Retrains { step } => {
-                // Announced as reused, it trains after all: it is not reused, and it gets
-                // the FMA sample every training step gets.
+                // Announced as reused, it trains after all: it is not reused.
                 self.reused.retain(|s| s != step);
-                self.sample_fma();
             }
             Event::Note { step, message } => self.line(&format!("  [{step}] {message}")),
         }

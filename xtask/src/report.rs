@@ -367,18 +367,12 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
     if t.jobs_at_once > 1 {
         let _ = writeln!(
             s,
-            "- {} jobs ran at once, so the training time above is the networks' own times summed: they overlap, and each network's rate is its share of the cores. The whole run's time is the one to read against the limits below ({:.2} TFLOP over the whole run: {:.1} GFLOP/s)",
+            "- {} jobs ran at once, so the training time above is the networks' own times summed: they overlap, and each network's rate is its share of the cores. The whole run's time is the one to read against a FLOP-bound limit ({:.2} TFLOP over the whole run: {:.1} GFLOP/s)",
             t.jobs_at_once,
             t.training_flops / 1e12,
             if t.total_seconds > 0.0 { t.training_flops / t.total_seconds / 1e9 } else { 0.0 }
         );
     }
-    // With jobs at once the networks' own times overlap: the ratios are the whole run's.
-    let (took, secs) = if t.jobs_at_once > 1 {
-        ("the whole run took", t.total_seconds)
-    } else {
-        ("the training took", t.training_seconds)
-    };
     if let (Some(g), Some(l)) = (t.sgemm_gflops, t.flop_limit_seconds) {
         let ratios = if t.jobs_at_once > 1 {
             format!("the whole run took {:.2}x the limit", t.total_seconds / l)
@@ -391,41 +385,7 @@ pub(crate) fn markdown(r: &Results, plots: &[Plot]) -> String {
         };
         let _ = writeln!(
             s,
-            "- sgemm ceiling measured in the same process (2 threads): {g:.1} GFLOP/s; FLOP-bound limit of the training {l:.1} s; {ratios}"
-        );
-    }
-    if let (Some(g), Some(b), Some(l)) = (t.step_gflops, t.step_bound_seconds, t.flop_limit_seconds)
-    {
-        let _ = writeln!(
-            s,
-            "- with the BLSTM's one-row time-step products at their own measured rate ({g:.1} GFLOP/s over the threads, the packed step kernel alone) and every other FLOP at the ceiling: limit {b:.1} s ({:.2}x the FLOP-bound limit); {took} {:.2}x it",
-            b / l,
-            secs / b
-        );
-    }
-    if let (Some(f), Some(g)) = (t.fma_at_once_gflops, t.sgemm_gflops) {
-        if f > 0.0 {
-            let _ = writeln!(
-                s,
-                "- the FMA units alone (a register-only loop, no memory) gave {f:.1} GFLOP/s on every thread at once: the sgemm ceiling is {:.0}% of that, and {} ran at {:.0}% of it",
-                100.0 * g / f,
-                if t.jobs_at_once > 1 { "the whole run" } else { "the training" },
-                if secs > 0.0 { 100.0 * t.training_flops / secs / 1e9 / f } else { 0.0 }
-            );
-        }
-    }
-    let v = &t.fma_at_once_during;
-    let median = crate::bench::median(v);
-    if !v.is_empty() && median > 0.0 && t.training_flops > 0.0 {
-        let (lo, hi) = v
-            .iter()
-            .fold((f64::INFINITY, 0.0f64), |(a, b), &x| (a.min(x), b.max(x)));
-        let limit = t.training_flops / (median * 1e9);
-        let _ = writeln!(
-            s,
-            "- the same, measured right before each of the {} networks trained: {lo:.1}-{hi:.1} GFLOP/s (median {median:.1}); the training's FLOPs at the median take {limit:.1} s, and {took} {:.2}x that",
-            v.len(),
-            secs / limit
+            "- sgemm ceiling measured in the same process before training (`--measure`): {g:.1} GFLOP/s; FLOP-bound limit of the training {l:.1} s; {ratios}"
         );
     }
     // Networks taken from the step store were trained by an earlier run: their time and

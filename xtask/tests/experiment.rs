@@ -75,6 +75,9 @@ fn quick_all() -> &'static Results {
 fn quick_run_learns_and_stays_within_the_cca_baseline() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let r = quick_all();
+    // Without --measure the run probes nothing: no ceiling, no FLOP-bound limit.
+    assert_eq!(r.timings.sgemm_gflops, None);
+    assert_eq!(r.timings.flop_limit_seconds, None);
     let baseline: Baseline = serde_json::from_slice(
         &std::fs::read(root().join("fixtures/experiment/cca_baseline.json")).unwrap(),
     )

@@ -50,7 +50,6 @@
 //! # Ok::<(), hms_nets::NetError>(())
 //! ```
 
-pub mod ceiling;
 mod dense;
 mod error;
 mod float;
@@ -59,6 +58,7 @@ mod lstm;
 mod model;
 mod net;
 mod par;
+mod products;
 mod sink;
 mod stats;
 mod train;
@@ -71,6 +71,7 @@ pub use lstm::{Blstm, BlstmCache, Lstm, LstmCache, SeqShape, BLAS_STEP_MIN_BATCH
 pub use model::{ModelFile, FORMAT_VERSION, MAGIC};
 pub use net::{mse, Layer, LayerSpec, Loss, NetConfig, Network, Trace};
 pub use par::{set_single_threaded_blas, single_threaded_blas};
+pub use products::StepProducts;
 pub use stats::{input_reach, layer_stats, ActivationStats, InputReach, SATURATED};
 pub use train::{
     adam_step, average_decay, evaluate, evaluate_predictions, predict, predict_from, predict_with,

@@ -868,7 +868,7 @@ impl<F: Float> Blstm<F> {
     }
 
     /// The forward products of a training step of this layer alone, without its time loops
-    /// ([`crate::ceiling::train_gemm_rate`]): the two directions' input projections, on the
+    /// ([`crate::StepProducts`]): the two directions' input projections, on the
     /// threads training runs them on.
     pub(crate) fn project_alone(
         &self,

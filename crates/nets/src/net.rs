@@ -276,8 +276,8 @@ impl NetConfig {
     /// (`2 x H x 4H`) and, in training, the backward one `dg W_hh`. The recurrent weight
     /// gradient is one product over the whole window and is not in it. 0 for a net without
     /// a BLSTM layer. At fewer than [`crate::BLAS_STEP_MIN_BATCH`] sequences per step these
-    /// products run on the packed step kernel, at the rate [`crate::ceiling::step_rate`]
-    /// measures.
+    /// products run on the packed step kernel, at the rate hms-bench's
+    /// `step_rate` measures.
     pub fn step_flops_per_frame(&self, training: bool) -> f64 {
         let passes = if training { 2.0 } else { 1.0 };
         self.layers

@@ -49,6 +49,7 @@ mod error;
 mod eval;
 mod pipeline;
 mod results;
+pub mod shapes;
 mod synth;
 mod system;
 mod train;

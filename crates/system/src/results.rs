@@ -328,28 +328,14 @@ pub struct Timings {
     pub training_seconds: f64,
     /// FLOPs of that training (see [`NetSummary::flops`]; the inversion's included).
     pub training_flops: f64,
-    /// The 2-thread sgemm rate measured in the same process, GFLOP/s, if measured.
+    /// The machine's sgemm ceiling measured in the same process before training, GFLOP/s:
+    /// only with `experiment --measure` (results without it, and older results, have none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sgemm_gflops: Option<f64>,
-    /// `training_flops / sgemm rate`, seconds: the FLOP-bound limit of the training.
+    /// `training_flops / sgemm rate`, seconds: the FLOP-bound limit of the training, with
+    /// [`Timings::sgemm_gflops`].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub flop_limit_seconds: Option<f64>,
-    /// The rate of the BLSTM's one-row time-step products (`hms_nets::ceiling::step_rate`,
-    /// every thread running its own at once), GFLOP/s, if measured.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub step_gflops: Option<f64>,
-    /// The limit of the training with its one-row time steps ([`Results::step_flops`]) at
-    /// [`Timings::step_gflops`] and every other FLOP at the sgemm rate, seconds
-    /// ([`Timings::step_bound`]).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub step_bound_seconds: Option<f64>,
-    /// The rate of the cores' FMA units alone on every thread at once
-    /// (`hms_nets::ceiling::fma_rate`: a register-only loop, no memory), GFLOP/s, the better
-    /// of the measurements around the run, if measured.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub fma_at_once_gflops: Option<f64>,
-    /// The same rate measured right before each step that trained in the run, GFLOP/s, in
-    /// order: how much arithmetic the cores gave together while the run went on.
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub fma_at_once_during: Vec<f64>,
     /// Named phases (loading, evaluation, ...) in seconds.
     pub phases: BTreeMap<String, f64>,
     /// The lanes the run's jobs ran in ([`crate::ExperimentInput::lanes`]): how many could
@@ -378,24 +364,9 @@ impl Default for Timings {
             training_flops: 0.0,
             sgemm_gflops: None,
             flop_limit_seconds: None,
-            step_gflops: None,
-            step_bound_seconds: None,
-            fma_at_once_gflops: None,
-            fma_at_once_during: Vec::new(),
             phases: BTreeMap::new(),
             jobs_at_once: 1,
         }
-    }
-}
-
-impl Timings {
-    /// The time `flops` take when the `step_flops` among them run at `step_gflops` and the
-    /// rest at `peak_gflops`, seconds. With `step_flops = 0` it is the FLOP-bound limit.
-    /// Both rates are measured ones, so this is a limit, not a prediction: every FLOP at
-    /// the better of the two rates it can have.
-    pub fn step_bound(flops: f64, step_flops: f64, peak_gflops: f64, step_gflops: f64) -> f64 {
-        let step_flops = step_flops.clamp(0.0, flops);
-        (flops - step_flops) / (peak_gflops * 1e9) + step_flops / (step_gflops * 1e9)
     }
 }
 
@@ -702,5 +673,26 @@ mod tests {
             e.train_seconds = 0.0;
         }
         assert_eq!(n.train_pass_gflops(), None);
+    }
+
+    /// Results written while every run probed the machine still load: the probe fields
+    /// they carry are ignored, the FLOP-bound figures kept; without measurement none of them
+    /// is written.
+    #[test]
+    fn timings_of_old_runs_load_and_unmeasured_ones_write_no_limits() {
+        let old = r#"{"total_seconds": 10.0, "training_seconds": 8.0, "training_flops": 1e12,
+            "sgemm_gflops": 100.0, "flop_limit_seconds": 10.0, "step_gflops": 20.0,
+            "step_bound_seconds": 30.0, "fma_at_once_gflops": 150.0,
+            "fma_at_once_during": [140.0, 145.0], "phases": {"loading": 1.0}}"#;
+        let t: Timings = serde_json::from_str(old).unwrap();
+        assert_eq!(t.sgemm_gflops, Some(100.0));
+        assert_eq!(t.flop_limit_seconds, Some(10.0));
+        assert_eq!(t.phases["loading"], 1.0);
+        let written = serde_json::to_value(Timings::default()).unwrap();
+        for key in ["sgemm_gflops", "flop_limit_seconds"] {
+            assert!(written.get(key).is_none(), "{key} in {written}");
+        }
+        let back: Timings = serde_json::from_value(written).unwrap();
+        assert_eq!(back, Timings::default());
     }
 }

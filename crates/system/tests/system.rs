@@ -115,14 +115,6 @@ fn four_systems_train_and_score_with_controls_and_baselines() {
     rt.batch_windows = hms_nets::BLAS_STEP_MIN_BATCH;
     batched.config.recurrent_train = Some(rt);
     assert_eq!(batched.step_flops(), 0.0, "batched steps run through BLAS");
-    // The limit with those steps at their own rate: 1e12 FLOPs of which 1e11 steps, at 100
-    // and 10 GFLOP/s, take 9 + 10 s; without steps it is the FLOP-bound limit.
-    let b = hms_system::Timings::step_bound(1e12, 1e11, 100.0, 10.0);
-    assert!((b - 19.0).abs() < 1e-9, "{b}");
-    assert_eq!(
-        hms_system::Timings::step_bound(1e12, 0.0, 100.0, 10.0),
-        10.0
-    );
     // The systems see 28 acoustic columns; the inputs are what the paper describes.
     assert_eq!(r.corpus.speech_columns, 28);
     assert_eq!(bundle(System::Dnn).pipeline().width(28), 28 * 11);

@@ -1,13 +1,12 @@
-//! The ceiling measurement, the products-alone bound of a training step, the recurrent step
-//! rate, the FMA units' rate and the GEMM of our own: finite rates, their arithmetic, and
+//! The ceiling measurement, the products-alone bound of a training step and the recurrent
+//! step rate: finite rates, their arithmetic, shapes from the systems' configuration, and
 //! clear errors for what they cannot measure.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use hms_nets::ceiling::{
-    fma_rate, measure, own_gemm_rate, step_rate, train_gemm_rate, BlasThreads, CeilingOptions,
-    GemmShape,
-};
+use hms_bench::{measure, step_rate, train_gemm_rate, BlasThreads, CeilingOptions};
 use hms_nets::{NetConfig, SeqShape};
+use hms_system::shapes::GemmShape;
+use hms_system::SystemConfig;
 
 /// BLAS's thread count through `hms_blas`.
 fn blas() -> BlasThreads {
@@ -22,7 +21,7 @@ fn blas() -> BlasThreads {
 fn tiny() -> CeilingOptions {
     CeilingOptions {
         shapes: vec![GemmShape {
-            name: "small",
+            name: "small".into(),
             m: 64,
             k: 96,
             n: 128,
@@ -44,7 +43,7 @@ fn the_ceiling_is_the_best_single_thread_rate_times_the_threads() {
         "the BLAS thread count is restored"
     );
     assert_eq!(c.shapes.len(), 1);
-    let r = c.shapes[0];
+    let r = &c.shapes[0];
     for v in [r.single, r.concurrent, r.blas_threaded] {
         assert!(v.is_finite() && v > 0.0, "{r:?}");
     }
@@ -53,16 +52,46 @@ fn the_ceiling_is_the_best_single_thread_rate_times_the_threads() {
     // What it cannot measure is named.
     let mut bad = tiny();
     bad.shapes[0].k = 0;
+    let e = measure(&bad, blas).unwrap_err().to_string();
+    assert!(e.contains("zero") && e.contains("small"), "{e}");
+    bad.shapes.clear();
     assert!(measure(&bad, blas)
         .unwrap_err()
         .to_string()
-        .contains("zero"));
+        .contains("at least one shape"));
     let mut bad = tiny();
     bad.min_seconds = f64::NAN;
     assert!(measure(&bad, blas)
         .unwrap_err()
         .to_string()
         .contains("min_seconds"));
+    assert_eq!(hms_blas::num_threads(), before);
+}
+
+#[test]
+fn the_ceiling_shapes_come_from_the_configuration() {
+    let full = CeilingOptions::for_config(&SystemConfig::paper()).unwrap();
+    let dims: Vec<(usize, usize, usize)> = full.shapes.iter().map(|s| (s.m, s.k, s.n)).collect();
+    // The paper's products: a DNN's first and hidden layers and their weight gradient, the
+    // DNN-BN second net's first layer, the BLSTM's input projection over one window.
+    for want in [
+        (256, 572, 768),
+        (256, 768, 768),
+        (768, 256, 768),
+        (256, 708, 768),
+        (300, 768, 2048),
+    ] {
+        assert!(dims.contains(&want), "{want:?} not in {dims:?}");
+    }
+    assert!(dims.iter().all(|&(m, k, n)| m.min(k).min(n) >= 256));
+    let quick = CeilingOptions::quick_for(&SystemConfig::paper()).unwrap();
+    let q: Vec<(usize, usize, usize)> = quick.shapes.iter().map(|s| (s.m, s.k, s.n)).collect();
+    assert_eq!(q, [(256, 768, 768), (768, 256, 768)]);
+    // The quick recipe's layers of 128 have no product of 256 on each side.
+    let e = CeilingOptions::quick_for(&SystemConfig::quick())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("hidden") && e.contains("128"), "{e}");
 }
 
 #[test]
@@ -76,7 +105,6 @@ fn the_products_of_a_training_step_are_timed_without_the_time_loops() {
     assert!(e.contains("batch"), "{e}");
     // A BLSTM net: one window, and several, of 20 frames.
     let blstm = NetConfig::dnn_blstm(4, &[8], 4, 2).unwrap();
-    assert!(blstm.step_flops_per_frame(true) > 0.0);
     for b in [1, 3] {
         let g = train_gemm_rate(&blstm, SeqShape { t: 20, b }, &tiny()).unwrap();
         assert!(g.is_finite() && g > 0.0, "{b} windows: {g}");
@@ -86,11 +114,17 @@ fn the_products_of_a_training_step_are_timed_without_the_time_loops() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("BLSTM") && e.contains("1 x 16"), "{e}");
+    let mut bad = tiny();
+    bad.min_seconds = 0.0;
+    let e = train_gemm_rate(&dnn, SeqShape::frames(8), &bad)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("min_seconds"), "{e}");
 }
 
 #[test]
 fn the_recurrent_step_rate_counts_one_forward_and_one_backward_step_per_thread() {
-    // Two rounds: the split steps go last in one and first in the other.
+    // Two rounds: the two sweep orders go first in turn.
     let two = CeilingOptions { reps: 2, ..tiny() };
     let r = step_rate(32, &two).unwrap();
     assert_eq!((r.cells, r.threads), (32, rayon::current_num_threads()));
@@ -99,8 +133,6 @@ fn the_recurrent_step_rate_counts_one_forward_and_one_backward_step_per_thread()
         r.backward_seconds,
         r.forward_one_way_seconds,
         r.backward_one_way_seconds,
-        r.forward_split_seconds,
-        r.backward_split_seconds,
         r.read_seconds,
     ] {
         assert!(v.is_finite() && v > 0.0, "{r:?}");
@@ -108,6 +140,7 @@ fn the_recurrent_step_rate_counts_one_forward_and_one_backward_step_per_thread()
     // 2 x 32 x 128 FLOPs per step; one step of each kind per thread in their summed time.
     assert_eq!(r.flops_per_step(), 8192.0);
     let t = r.forward_seconds + r.backward_seconds;
+    assert_eq!(r.layer_step_seconds(), t);
     let want = 2.0 * 8192.0 * r.threads as f64 / t / 1e9;
     assert!((r.gflops() - want).abs() <= 1e-12 * want, "{r:?}");
     // 32 x 128 weights of 4 bytes, read twice per (forward, backward) pair.
@@ -115,88 +148,17 @@ fn the_recurrent_step_rate_counts_one_forward_and_one_backward_step_per_thread()
     assert!((r.weight_gbytes_per_second() - bytes).abs() <= 1e-12 * bytes);
     let read = 4.0 * 32.0 * 128.0 / r.read_seconds / 1e9;
     assert!((r.read_gbytes_per_second() - read).abs() <= 1e-12 * read);
-    // The per-round ratio of the two orders (one way over alternating) is a rate ratio.
     let q = r.one_way_over_alternating;
     assert!(q.is_finite() && q > 0.0, "{r:?}");
-    // A layer's step: both directions at once, or one after the other, each split.
-    assert_eq!(r.layer_step_seconds(), t);
-    let split = 2.0 * (r.forward_split_seconds + r.backward_split_seconds);
-    assert_eq!(r.layer_step_split_seconds(), split);
-    // One thread alone runs the split steps too (its barrier returns at once).
     let one = CeilingOptions {
         threads: Some(1),
         ..tiny()
     };
-    let r1 = step_rate(32, &one).unwrap();
-    assert_eq!(r1.threads, 1);
-    assert!(r1.forward_split_seconds > 0.0 && r1.backward_split_seconds > 0.0);
+    assert_eq!(step_rate(32, &one).unwrap().threads, 1);
     let e = step_rate(0, &tiny()).unwrap_err().to_string();
     assert!(e.contains("cells"), "{e}");
     let mut bad = tiny();
     bad.min_seconds = 0.0;
     let e = step_rate(32, &bad).unwrap_err().to_string();
     assert!(e.contains("min_seconds"), "{e}");
-}
-
-#[test]
-fn the_fma_rate_is_measured_alone_and_on_every_thread_at_once() {
-    let r = fma_rate(&tiny()).unwrap();
-    assert_eq!(r.threads, rayon::current_num_threads());
-    let lanes = match r.kernel {
-        "avx512" => 192,
-        "avx2" | "portable" => 96,
-        other => panic!("unknown FMA loop {other}"),
-    };
-    assert_eq!(r.lanes, lanes);
-    for v in [r.single, r.at_once] {
-        assert!(v.is_finite() && v > 0.0, "{r:?}");
-    }
-    assert!((r.scaling() - r.at_once / r.single).abs() <= 1e-12 * r.scaling());
-    let one = fma_rate(&CeilingOptions {
-        threads: Some(1),
-        ..tiny()
-    })
-    .unwrap();
-    assert_eq!(one.threads, 1);
-    let mut bad = tiny();
-    bad.min_seconds = -1.0;
-    let e = fma_rate(&bad).unwrap_err().to_string();
-    assert!(e.contains("min_seconds"), "{e}");
-}
-
-#[test]
-fn the_own_gemm_is_timed_beside_blas_and_restores_its_threads() {
-    let blas = blas();
-    let before = hms_blas::num_threads();
-    let got = own_gemm_rate(&tiny(), blas).unwrap();
-    assert_eq!(
-        hms_blas::num_threads(),
-        before,
-        "the BLAS thread count is restored"
-    );
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-        let own = got.expect("measured on an AVX2 + FMA CPU");
-        assert_eq!(own.blocking, [6, 16, 256, 72]);
-        assert_eq!(own.shapes.len(), 1);
-        let r = own.shapes[0];
-        for v in [r.blas, r.own, r.own_over_blas] {
-            assert!(v.is_finite() && v > 0.0, "{r:?}");
-        }
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    assert!(got.is_none());
-    let mut bad = tiny();
-    bad.shapes[0].n = 0;
-    assert!(own_gemm_rate(&bad, blas)
-        .unwrap_err()
-        .to_string()
-        .contains("zero"));
-    let mut bad = tiny();
-    bad.min_seconds = f64::NAN;
-    assert!(own_gemm_rate(&bad, blas)
-        .unwrap_err()
-        .to_string()
-        .contains("min_seconds"));
-    assert_eq!(hms_blas::num_threads(), before);
 }
