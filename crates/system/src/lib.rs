@@ -66,6 +66,7 @@ pub mod limits;
 mod pipeline;
 mod plan;
 mod results;
+pub mod shapes;
 mod synth;
 mod system;
 mod train;
