@@ -250,6 +250,70 @@ impl<T: PartialEq + Copy> Candidates<T> {
 /// As [`read_c3d`].
 pub fn parse_c3d(bytes: &[u8], path: &Path) -> Result<MarkerSet> {
     let mut warnings: Vec<String> = Vec::new();
+    let header = read_header(bytes, path, &mut warnings)?;
+    let (params, read_blocks) = read_param_section(bytes, &header, path, &mut warnings)?;
+    let rate = point_rate(&params, header.rate, path, &mut warnings)?;
+    let need = |name: &str| fmt_err(path, format!("missing parameter POINT:{name}"));
+    let param_used = params
+        .unsigned("POINT", "USED")
+        .ok_or_else(|| need("USED"))?;
+    let scale = params
+        .number("POINT", "SCALE")
+        .ok_or_else(|| need("SCALE"))?;
+    if scale == 0.0 || !scale.is_finite() {
+        return Err(fmt_err(path, format!("POINT:SCALE is {scale}")));
+    }
+    let cands = gather_candidates(
+        &params,
+        &header,
+        param_used,
+        scale,
+        rate,
+        read_blocks,
+        path,
+        &mut warnings,
+    )?;
+    let chosen = match choose_layout(bytes, &cands) {
+        Some(((false, ..), l)) => l,
+        _ => return Err(layout_error(bytes, &header, &cands, path)),
+    };
+    report_disagreements(bytes, &header, &cands, &chosen, scale, &mut warnings);
+    let units_raw = params
+        .strings("POINT", "UNITS")
+        .into_iter()
+        .next()
+        .unwrap_or_default();
+    let to_mm = mm_per_unit(&units_raw).ok_or_else(|| {
+        fmt_err(
+            path,
+            format!("POINT:UNITS {units_raw:?} is not one of mm, cm, dm, m"),
+        )
+    })?;
+    let labels = read_labels(&params, chosen.used, &mut warnings);
+    let pos = read_frames(bytes, header.proc, &chosen, scale, to_mm);
+    let mut set = MarkerSet::new(pos, rate, labels, &units_raw)?;
+    set.warnings = warnings;
+    Ok(set)
+}
+
+/// The fields of the 512-byte C3D header that the reader uses.
+struct Header {
+    /// The block the parameter section starts in (1-based).
+    pblock: usize,
+    /// The byte the parameter section starts at.
+    pstart: usize,
+    proc: Processor,
+    points: usize,
+    analog: usize,
+    first: usize,
+    last: usize,
+    scale: f64,
+    start: usize,
+    rate: f64,
+}
+
+/// Reads the header block and the processor type of the parameter section.
+fn read_header(bytes: &[u8], path: &Path, warnings: &mut Vec<String>) -> Result<Header> {
     if bytes.len() < BLOCK {
         return Err(fmt_err(
             path,
@@ -285,9 +349,25 @@ pub fn parse_c3d(bytes: &[u8], path: &Path) -> Result<MarkerSet> {
             ),
         ));
     }
-    let proc_byte = bytes[pstart + 3];
-    let proc = match (Processor::from_byte(proc_byte), proc_byte) {
-        (Some(p), _) => p,
+    let proc = read_processor(bytes[pstart + 3], path, warnings)?;
+    Ok(Header {
+        pblock,
+        pstart,
+        proc,
+        points: proc.u16(&bytes[2..4]) as usize,
+        analog: proc.u16(&bytes[4..6]) as usize,
+        first: proc.u16(&bytes[6..8]) as usize,
+        last: proc.u16(&bytes[8..10]) as usize,
+        scale: proc.f32(&bytes[12..16]) as f64,
+        start: proc.u16(&bytes[16..18]) as usize,
+        rate: proc.f32(&bytes[20..24]) as f64,
+    })
+}
+
+/// Reads the processor type byte of the parameter section.
+fn read_processor(proc_byte: u8, path: &Path, warnings: &mut Vec<String>) -> Result<Processor> {
+    match (Processor::from_byte(proc_byte), proc_byte) {
+        (Some(p), _) => Ok(p),
         // btk's rule: some writers store 1, 2, 3 instead of 83 + 1, 2, 3.
         (None, b @ 1..=3) => {
             let p = [Processor::Intel, Processor::Dec, Processor::Mips][b as usize - 1];
@@ -295,44 +375,50 @@ pub fn parse_c3d(bytes: &[u8], path: &Path) -> Result<MarkerSet> {
                 "processor type is {b}, not {}; read as {p:?}",
                 p.byte()
             ));
-            p
+            Ok(p)
         }
-        _ => {
-            return Err(fmt_err(
-                path,
-                format!(
-                    "unknown processor type {proc_byte} (expected 84 Intel, 85 DEC or 86 MIPS)"
-                ),
-            ))
-        }
-    };
-    let header_points = proc.u16(&bytes[2..4]) as usize;
-    let header_analog = proc.u16(&bytes[4..6]) as usize;
-    let header_first = proc.u16(&bytes[6..8]) as usize;
-    let header_last = proc.u16(&bytes[8..10]) as usize;
-    let header_scale = proc.f32(&bytes[12..16]) as f64;
-    let header_start = proc.u16(&bytes[16..18]) as usize;
-    let header_rate = proc.f32(&bytes[20..24]) as f64;
+        _ => Err(fmt_err(
+            path,
+            format!("unknown processor type {proc_byte} (expected 84 Intel, 85 DEC or 86 MIPS)"),
+        )),
+    }
+}
 
+/// Reads the parameter section; returns the parameters and the blocks their records fill.
+fn read_param_section(
+    bytes: &[u8],
+    header: &Header,
+    path: &Path,
+    warnings: &mut Vec<String>,
+) -> Result<(Params, usize)> {
+    let pstart = header.pstart;
     // The parameter section: the block count of its header, but records may run on (btk reads
     // on up to the data section and warns).
     let declared_blocks = bytes[pstart + 2] as usize;
     let mut hard_end = pstart + declared_blocks.max(1) * BLOCK;
-    if header_start > pblock {
-        hard_end = hard_end.max((header_start - 1) * BLOCK);
+    if header.start > header.pblock {
+        hard_end = hard_end.max((header.start - 1) * BLOCK);
     }
     let hard_end = hard_end.min(bytes.len());
-    let (params, used_bytes) = parse_params(&bytes[pstart..hard_end], proc, path)?;
+    let (params, used_bytes) = parse_params(&bytes[pstart..hard_end], header.proc, path)?;
     let read_blocks = used_bytes.div_ceil(BLOCK).max(1);
     if read_blocks > declared_blocks {
         warnings.push(format!(
             "the parameter header declares {declared_blocks} block(s), the parameter records fill {read_blocks}; read them all"
         ));
     }
+    Ok((params, read_blocks))
+}
 
-    let need = |name: &str| fmt_err(path, format!("missing parameter POINT:{name}"));
-    // Rate: POINT:RATE, or the header's when the parameter is missing or 0 (ezc3d's rule).
-    let rate = match params.number("POINT", "RATE") {
+/// The point rate: POINT:RATE, or the header's when the parameter is missing or 0 (ezc3d's
+/// rule).
+fn point_rate(
+    params: &Params,
+    header_rate: f64,
+    path: &Path,
+    warnings: &mut Vec<String>,
+) -> Result<f64> {
+    match params.number("POINT", "RATE") {
         Some(r) if r != 0.0 => {
             if rate_in(header_rate, crate::CAPTURE_RATE_HZ)
                 && (header_rate - r).abs() > 1e-4 * r.abs().max(1.0)
@@ -342,7 +428,7 @@ pub fn parse_c3d(bytes: &[u8], path: &Path) -> Result<MarkerSet> {
                 ));
             }
             check_capture_rate(path, "POINT:RATE", r)?;
-            r
+            Ok(r)
         }
         other => {
             let what = if other.is_some() {
@@ -354,27 +440,46 @@ pub fn parse_c3d(bytes: &[u8], path: &Path) -> Result<MarkerSet> {
             warnings.push(format!(
                 "POINT:RATE {what}; using the header rate {header_rate} Hz"
             ));
-            header_rate
+            Ok(header_rate)
         }
-    };
-    let param_used = params
-        .unsigned("POINT", "USED")
-        .ok_or_else(|| need("USED"))?;
-    let scale = params
-        .number("POINT", "SCALE")
-        .ok_or_else(|| need("SCALE"))?;
-    if scale == 0.0 || !scale.is_finite() {
-        return Err(fmt_err(path, format!("POINT:SCALE is {scale}")));
     }
+}
 
+/// The candidate values of every layout field, each list most trusted first.
+struct LayoutCandidates {
+    used: Candidates<usize>,
+    float: Candidates<bool>,
+    analog: Candidates<usize>,
+    start: Candidates<usize>,
+    frames: Candidates<usize>,
+    /// Data starts that point into the header or the parameter section.
+    bad_starts: Vec<String>,
+    /// Whether the long frame counts outrank POINT:FRAMES.
+    long_first: bool,
+    /// Whether the parameters declare a frame count at all.
+    declared_in_params: bool,
+}
+
+/// Collects the candidate values of every layout field from the header and the parameters.
+#[allow(clippy::too_many_arguments)]
+fn gather_candidates(
+    params: &Params,
+    header: &Header,
+    param_used: usize,
+    scale: f64,
+    rate: f64,
+    read_blocks: usize,
+    path: &Path,
+    warnings: &mut Vec<String>,
+) -> Result<LayoutCandidates> {
     // Candidate values, most trusted first.
     let mut used_c = Candidates::new();
     used_c.push(param_used, "POINT:USED");
-    used_c.push(header_points, "header word 2");
+    used_c.push(header.points, "header word 2");
     let mut float_c = Candidates::new();
     float_c.push(scale < 0.0, "the sign of POINT:SCALE");
-    if header_scale.is_finite() && header_scale != 0.0 {
-        float_c.push(header_scale < 0.0, "the sign of the header scale");
+    if header.scale.is_finite() && header.scale != 0.0 {
+        float_c.push(header.scale < 0.0, "the sign of the header scale");
     }
     // Least trusted: the other storage, read only if it alone fits the data exactly.
     float_c.push(scale > 0.0, "the data size");
@@ -394,13 +499,35 @@ pub fn parse_c3d(bytes: &[u8], path: &Path) -> Result<MarkerSet> {
         (Some(0), _) => analog_c.push(0, "ANALOG:USED"),
         _ => {}
     }
-    analog_c.push(header_analog, "header word 3");
+    analog_c.push(header.analog, "header word 3");
+    let (start_c, bad_starts) = start_candidates(params, header, read_blocks, path)?;
+    let (frames_c, long_first, declared_in_params) = frame_candidates(params, header, warnings);
+    Ok(LayoutCandidates {
+        used: used_c,
+        float: float_c,
+        analog: analog_c,
+        start: start_c,
+        frames: frames_c,
+        bad_starts,
+        long_first,
+        declared_in_params,
+    })
+}
+
+/// The data start blocks past the parameter section, and those that point into it.
+fn start_candidates(
+    params: &Params,
+    header: &Header,
+    read_blocks: usize,
+    path: &Path,
+) -> Result<(Candidates<usize>, Vec<String>)> {
+    let pblock = header.pblock;
     let mut start_c = Candidates::new();
     let first_data_block = pblock + read_blocks;
     let mut bad_starts = Vec::new();
     for (v, src) in [
         (params.unsigned("POINT", "DATA_START"), "POINT:DATA_START"),
-        (Some(header_start), "header word 9"),
+        (Some(header.start), "header word 9"),
     ] {
         match v {
             Some(b) if b >= first_data_block => start_c.push(b, src),
@@ -418,6 +545,16 @@ pub fn parse_c3d(bytes: &[u8], path: &Path) -> Result<MarkerSet> {
             ),
         ));
     }
+    Ok((start_c, bad_starts))
+}
+
+/// The declared frame counts; also whether the long counts come first and whether the
+/// parameters declare any count.
+fn frame_candidates(
+    params: &Params,
+    header: &Header,
+    warnings: &mut Vec<String>,
+) -> (Candidates<usize>, bool, bool) {
     let mut frames_c = Candidates::new();
     let frames_param = params.unsigned("POINT", "FRAMES");
     let long_frames = params.get("POINT", "LONG_FRAMES").map(|_| {
@@ -450,30 +587,38 @@ pub fn parse_c3d(bytes: &[u8], path: &Path) -> Result<MarkerSet> {
         }
     };
     if long_first {
-        push_long(&mut frames_c, &mut warnings);
+        push_long(&mut frames_c, warnings);
     }
     if let Some(f) = frames_param {
         frames_c.push(f, "POINT:FRAMES");
     }
     if !long_first {
-        push_long(&mut frames_c, &mut warnings);
+        push_long(&mut frames_c, warnings);
     }
-    if header_last >= header_first {
+    let (first, last) = (header.first, header.last);
+    if last >= first {
         frames_c.push(
-            header_last - header_first + 1,
-            format!("header words 4-5 (frames {header_first}..{header_last})"),
+            last - first + 1,
+            format!("header words 4-5 (frames {first}..{last})"),
         );
     }
-
     let declared_in_params =
         frames_param.is_some() || matches!(long_frames, Some(Ok(_))) || trial.is_some();
-    // Every combination, the one the data hold best and that trusts the parameters most.
-    let mut best: Option<((bool, bool, bool, usize), Layout)> = None;
-    for (iu, &(used, _)) in used_c.items.iter().enumerate() {
-        for (is, &(float, _)) in float_c.items.iter().enumerate() {
-            for (ia, &(analog, _)) in analog_c.items.iter().enumerate() {
-                for (ib, &(start_block, _)) in start_c.items.iter().enumerate() {
-                    let declared = frames_c.items.iter().map(|&(f, _)| Some(f));
+    (frames_c, long_first, declared_in_params)
+}
+
+/// The ranking key of a layout: lower is better.
+type LayoutKey = (bool, bool, bool, usize);
+
+/// Tries every combination of candidates; returns the one the data hold best and that trusts
+/// the parameters most, with its key.
+fn choose_layout(bytes: &[u8], c: &LayoutCandidates) -> Option<(LayoutKey, Layout)> {
+    let mut best: Option<(LayoutKey, Layout)> = None;
+    for (iu, &(used, _)) in c.used.items.iter().enumerate() {
+        for (is, &(float, _)) in c.float.items.iter().enumerate() {
+            for (ia, &(analog, _)) in c.analog.items.iter().enumerate() {
+                for (ib, &(start_block, _)) in c.start.items.iter().enumerate() {
+                    let declared = c.frames.items.iter().map(|&(f, _)| Some(f));
                     for (ifr, frames) in declared.chain(std::iter::once(None)).enumerate() {
                         // Least trusted: the complete frames present, only for a file that
                         // declares no frame count in its parameters (POINT:FRAMES, LONG_FRAMES,
@@ -481,31 +626,13 @@ pub fn parse_c3d(bytes: &[u8], path: &Path) -> Result<MarkerSet> {
                         // count the data do not hold is a truncated file, never read in part.
                         let frames = match frames {
                             Some(f) => f,
-                            None if declared_in_params => continue,
+                            None if c.declared_in_params => continue,
                             None => {
-                                let probe = Layout {
-                                    used,
-                                    float,
-                                    analog,
-                                    start_block,
-                                    frames: 0,
-                                    ranks: [0; 5],
-                                };
-                                let (Some(stride), Some(begin)) = (probe.stride(), probe.end())
+                                let Some(n) =
+                                    frames_present(bytes, used, float, analog, start_block)
                                 else {
                                     continue;
                                 };
-                                if stride == 0 || begin >= bytes.len() {
-                                    continue;
-                                }
-                                let n = (bytes.len() - begin) / stride;
-                                let rest = bytes.len() - begin - n * stride;
-                                if n == 0
-                                    || (rest != 0 && bytes.len() % BLOCK != 0)
-                                    || rest >= BLOCK
-                                {
-                                    continue;
-                                }
                                 n
                             }
                         };
@@ -522,10 +649,10 @@ pub fn parse_c3d(bytes: &[u8], path: &Path) -> Result<MarkerSet> {
                         let exact = fits && bytes.len() - end < BLOCK.max(l.stride().unwrap_or(0));
                         // The storage the declared scales contradict is read only if the
                         // data fit it exactly (a cut float file is not an int16 one).
-                        let fits = fits && (float_c.items[is].1 != "the data size" || exact);
+                        let fits = fits && (c.float.items[is].1 != "the data size" || exact);
                         let distrust: usize = l.ranks.iter().sum();
                         // The frames present count only when no declared count fits.
-                        let present = ifr == frames_c.items.len();
+                        let present = ifr == c.frames.items.len();
                         let key = (!fits, present, !exact, distrust);
                         if best.as_ref().map_or(true, |b| key < b.0) {
                             best = Some((key, l));
@@ -535,46 +662,86 @@ pub fn parse_c3d(bytes: &[u8], path: &Path) -> Result<MarkerSet> {
             }
         }
     }
-    let trusted = Layout {
-        used: used_c.items[0].0,
-        float: float_c.items[0].0,
-        analog: analog_c.items[0].0,
-        start_block: start_c.items[0].0,
-        frames: frames_c.items.first().map_or(0, |f| f.0),
+    best
+}
+
+/// The complete frames of a layout in the file, if the file ends on a frame or block boundary
+/// after them.
+fn frames_present(
+    bytes: &[u8],
+    used: usize,
+    float: bool,
+    analog: usize,
+    start_block: usize,
+) -> Option<usize> {
+    let probe = Layout {
+        used,
+        float,
+        analog,
+        start_block,
+        frames: 0,
         ranks: [0; 5],
     };
-    let chosen = match best {
-        Some(((false, ..), l)) => l,
-        _ => {
-            if frames_c.items.is_empty() {
-                return Err(fmt_err(
-                    path,
-                    format!("no frame count: POINT:FRAMES is missing, the header's frames run {header_first}..{header_last}, and the file does not end on a frame"),
-                ));
-            }
-            if trusted.used == 0 {
-                return Err(fmt_err(
-                    path,
-                    "POINT:USED is 0: the file has no 3-D points".into(),
-                ));
-            }
-            let need = trusted
-                .end()
-                .map(|e| format!("{e} bytes"))
-                .unwrap_or_else(|| "more bytes than any file holds".into());
-            return Err(fmt_err(
-                path,
-                format!(
-                    "truncated C3D: {} frames of {} points ({}) from block {} need {need}, the file has {}",
-                    trusted.frames,
-                    trusted.used,
-                    frames_c.items.first().map_or("", |f| f.1.as_str()),
-                    trusted.start_block,
-                    bytes.len()
-                ),
-            ));
-        }
+    let (Some(stride), Some(begin)) = (probe.stride(), probe.end()) else {
+        return None;
     };
+    if stride == 0 || begin >= bytes.len() {
+        return None;
+    }
+    let n = (bytes.len() - begin) / stride;
+    let rest = bytes.len() - begin - n * stride;
+    if n == 0 || (rest != 0 && bytes.len() % BLOCK != 0) || rest >= BLOCK {
+        return None;
+    }
+    Some(n)
+}
+
+/// The error for a file no layout fits, stated for the most trusted layout.
+fn layout_error(bytes: &[u8], header: &Header, c: &LayoutCandidates, path: &Path) -> MocapError {
+    let trusted = Layout {
+        used: c.used.items[0].0,
+        float: c.float.items[0].0,
+        analog: c.analog.items[0].0,
+        start_block: c.start.items[0].0,
+        frames: c.frames.items.first().map_or(0, |f| f.0),
+        ranks: [0; 5],
+    };
+    if c.frames.items.is_empty() {
+        let (header_first, header_last) = (header.first, header.last);
+        return fmt_err(
+            path,
+            format!("no frame count: POINT:FRAMES is missing, the header's frames run {header_first}..{header_last}, and the file does not end on a frame"),
+        );
+    }
+    if trusted.used == 0 {
+        return fmt_err(path, "POINT:USED is 0: the file has no 3-D points".into());
+    }
+    let need = trusted
+        .end()
+        .map(|e| format!("{e} bytes"))
+        .unwrap_or_else(|| "more bytes than any file holds".into());
+    fmt_err(
+        path,
+        format!(
+            "truncated C3D: {} frames of {} points ({}) from block {} need {need}, the file has {}",
+            trusted.frames,
+            trusted.used,
+            c.frames.items.first().map_or("", |f| f.1.as_str()),
+            trusted.start_block,
+            bytes.len()
+        ),
+    )
+}
+
+/// Warns of every disagreement between the candidates and of the value read.
+fn report_disagreements(
+    bytes: &[u8],
+    header: &Header,
+    c: &LayoutCandidates,
+    chosen: &Layout,
+    scale: f64,
+    warnings: &mut Vec<String>,
+) {
     // Report every disagreement and the value read. Each list holds (text, rank, shown).
     let why = |rank: usize| {
         if rank == 0 {
@@ -590,20 +757,21 @@ pub fn parse_c3d(bytes: &[u8], path: &Path) -> Result<MarkerSet> {
             .map(|(i, (v, s))| (format!("{s} = {v}"), i, *v))
             .collect::<Vec<_>>()
     };
-    let mut frame_list = list(&frames_c);
-    if chosen.ranks[4] == frames_c.items.len() {
+    let mut frame_list = list(&c.frames);
+    if chosen.ranks[4] == c.frames.items.len() {
         frame_list.push((
             format!("complete frames in the file = {}", chosen.frames),
-            frames_c.items.len(),
+            c.frames.items.len(),
             chosen.frames,
         ));
     }
     // Above 65535 frames, POINT:FRAMES and the header hold 65535 by the manual's rule: no
     // disagreement.
-    if chosen.frames > 65_535 && long_first {
+    if chosen.frames > 65_535 && c.long_first {
         frame_list.retain(|(_, i, v)| *v != 65_535 || *i == chosen.ranks[4]);
     }
-    let storage: Vec<(String, usize, usize)> = float_c
+    let storage: Vec<(String, usize, usize)> = c
+        .float
         .items
         .iter()
         .enumerate()
@@ -618,10 +786,10 @@ pub fn parse_c3d(bytes: &[u8], path: &Path) -> Result<MarkerSet> {
         .filter(|(t, i, _)| !t.starts_with("the data size") || *i == chosen.ranks[1])
         .collect();
     let lists = [
-        ("point counts", list(&used_c)),
+        ("point counts", list(&c.used)),
         ("storage", storage),
-        ("analog samples per frame", list(&analog_c)),
-        ("data start blocks", list(&start_c)),
+        ("analog samples per frame", list(&c.analog)),
+        ("data start blocks", list(&c.start)),
         ("frame counts", frame_list),
     ];
     for (k, (what, items)) in lists.into_iter().enumerate() {
@@ -640,7 +808,7 @@ pub fn parse_c3d(bytes: &[u8], path: &Path) -> Result<MarkerSet> {
             why(chosen.ranks[k])
         ));
     }
-    for b in bad_starts {
+    for b in &c.bad_starts {
         warnings.push(format!("{b} points into the header or parameters; ignored"));
     }
     let stride = chosen.stride().unwrap_or(usize::MAX);
@@ -652,6 +820,7 @@ pub fn parse_c3d(bytes: &[u8], path: &Path) -> Result<MarkerSet> {
             chosen.frames, chosen.frames
         ));
     }
+    let header_scale = header.scale;
     if !chosen.float
         && header_scale.is_finite()
         && (header_scale.abs() - scale.abs()).abs() > 1e-6 * scale.abs()
@@ -660,19 +829,11 @@ pub fn parse_c3d(bytes: &[u8], path: &Path) -> Result<MarkerSet> {
             "header scale {header_scale}, POINT:SCALE {scale}; using POINT:SCALE"
         ));
     }
-    let (frames, used, float) = (chosen.frames, chosen.used, chosen.float);
-    let word = if float { 4 } else { 2 };
-    let units_raw = params
-        .strings("POINT", "UNITS")
-        .into_iter()
-        .next()
-        .unwrap_or_default();
-    let to_mm = mm_per_unit(&units_raw).ok_or_else(|| {
-        fmt_err(
-            path,
-            format!("POINT:UNITS {units_raw:?} is not one of mm, cm, dm, m"),
-        )
-    })?;
+}
+
+/// The point labels: POINT:LABELS, LABELS2, ..., padded to `used` with `Point<n>` and made
+/// unique.
+fn read_labels(params: &Params, used: usize, warnings: &mut Vec<String>) -> Vec<String> {
     // Labels: POINT:LABELS, then LABELS2, LABELS3, ... (ezc3d's rule: until one is missing).
     let mut labels = params.strings("POINT", "LABELS");
     let mut k = 2;
@@ -704,7 +865,21 @@ pub fn parse_c3d(bytes: &[u8], path: &Path) -> Result<MarkerSet> {
             l.push_str(&format!("#{n}"));
         }
     }
+    labels
+}
 
+/// Reads the point data of the chosen layout in millimetres; invalid points are NaN.
+fn read_frames(
+    bytes: &[u8],
+    proc: Processor,
+    chosen: &Layout,
+    scale: f64,
+    to_mm: f64,
+) -> Array3<f64> {
+    let (frames, used, float) = (chosen.frames, chosen.used, chosen.float);
+    let word = if float { 4 } else { 2 };
+    let stride = chosen.stride().unwrap_or(usize::MAX);
+    let start = (chosen.start_block - 1) * BLOCK;
     // The layout fits the file, so frames x used x 3 values are bounded by its size.
     let mut pos = Array3::<f64>::from_elem((frames, used, 3), f64::NAN);
     for t in 0..frames {
@@ -727,9 +902,7 @@ pub fn parse_c3d(bytes: &[u8], path: &Path) -> Result<MarkerSet> {
             }
         }
     }
-    let mut set = MarkerSet::new(pos, rate, labels, &units_raw)?;
-    set.warnings = warnings;
-    Ok(set)
+    pos
 }
 
 /// Parses the parameter records of `sec` (the parameter section from its first byte); returns
@@ -883,6 +1056,7 @@ pub fn write_c3d(
     Ok(())
 }
 
+/// The bytes of the C3D file [`write_c3d`] writes; the error is the detail of its message.
 fn encode_c3d(
     ms: &MarkerSet,
     storage: Storage,
@@ -903,43 +1077,70 @@ fn encode_c3d(
         Storage::Int16 { scale } => return Err(format!("int16 scale {scale} must be > 0")),
         Storage::Float => -1.0,
     };
+    let records = param_records(ms, scale, label_len, proc);
+    let (p, data_start) = param_section(records, proc)?;
+    let h = header_block(ms, scale, data_start, proc);
+    let word = if matches!(storage, Storage::Float) {
+        4
+    } else {
+        2
+    };
+    let mut out = h;
+    out.reserve(p.len() + frames * used * 4 * word + BLOCK);
+    out.extend_from_slice(&p);
+    put_point_data(ms, storage, scale, proc, &mut out)?;
+    let len = out.len().div_ceil(BLOCK) * BLOCK;
+    out.resize(len, 0);
+    Ok(out)
+}
+
+/// A group record: its name and (negative) id.
+fn group_record(name: &str, id: i8) -> Vec<u8> {
+    let mut r = Vec::new();
+    put_param_header(&mut r, name, id);
+    r
+}
+
+/// An int16 parameter record of group `gid`: a scalar for one value, else a 1-D array.
+fn int_param(name: &str, gid: i8, v: &[i16], proc: Processor) -> Vec<u8> {
+    let mut r = Vec::new();
+    put_param_header(&mut r, name, gid);
+    r.push(2); // type int16
+    if v.len() == 1 {
+        r.push(0); // scalar
+    } else {
+        r.extend_from_slice(&[1, v.len() as u8]);
+    }
+    for &x in v {
+        proc.put_i16(x, &mut r);
+    }
+    r
+}
+
+/// A scalar float32 parameter record of group POINT.
+fn float_param(name: &str, v: f32, proc: Processor) -> Vec<u8> {
+    let mut r = Vec::new();
+    put_param_header(&mut r, name, 1);
+    r.push(4);
+    r.push(0);
+    proc.put_f32(v, &mut r);
+    r
+}
+
+/// The parameter records (without offset words and descriptions): group POINT (id 1) and,
+/// for long files, TRIAL (id 2); the last is a DATA_START placeholder.
+fn param_records(ms: &MarkerSet, scale: f32, label_len: usize, proc: Processor) -> Vec<Vec<u8>> {
+    let (frames, used) = (ms.n_frames(), ms.n_markers());
     let long = frames > 65_535;
-    // Parameter records: group POINT (id 1) and, for long files, TRIAL (id 2).
-    let mut records: Vec<Vec<u8>> = Vec::new();
-    let group = |name: &str, id: i8| {
-        let mut r = Vec::new();
-        put_param_header(&mut r, name, id);
-        r
-    };
-    let ints = |name: &str, gid: i8, v: &[i16]| {
-        let mut r = Vec::new();
-        put_param_header(&mut r, name, gid);
-        r.push(2); // type int16
-        if v.len() == 1 {
-            r.push(0); // scalar
-        } else {
-            r.extend_from_slice(&[1, v.len() as u8]);
-        }
-        for &x in v {
-            proc.put_i16(x, &mut r);
-        }
-        r
-    };
-    let float_param = |name: &str, v: f32| {
-        let mut r = Vec::new();
-        put_param_header(&mut r, name, 1);
-        r.push(4);
-        r.push(0);
-        proc.put_f32(v, &mut r);
-        r
-    };
-    records.push(group("POINT", -1));
-    records.push(ints("USED", 1, &[used as i16]));
-    records.push(float_param("SCALE", scale));
-    records.push(float_param("RATE", ms.rate as f32));
-    records.push(ints("FRAMES", 1, &[frames.min(65_535) as u16 as i16]));
+    let mut records: Vec<Vec<u8>> = vec![
+        group_record("POINT", -1),
+        int_param("USED", 1, &[used as i16], proc),
+        float_param("SCALE", scale, proc),
+        float_param("RATE", ms.rate as f32, proc),
+        int_param("FRAMES", 1, &[frames.min(65_535) as u16 as i16], proc),
+    ];
     if long {
-        records.push(float_param("LONG_FRAMES", frames as f32));
+        records.push(float_param("LONG_FRAMES", frames as f32, proc));
     }
     let mut units = Vec::new();
     put_param_header(&mut units, "UNITS", 1);
@@ -963,13 +1164,22 @@ fn encode_c3d(
         records.push(labels);
     }
     if long {
-        records.push(group("TRIAL", -2));
+        records.push(group_record("TRIAL", -2));
         let words = |v: usize| [(v & 0xFFFF) as u16 as i16, (v >> 16) as u16 as i16];
-        records.push(ints("ACTUAL_START_FIELD", 2, &words(1)));
-        records.push(ints("ACTUAL_END_FIELD", 2, &words(frames)));
+        records.push(int_param("ACTUAL_START_FIELD", 2, &words(1), proc));
+        records.push(int_param("ACTUAL_END_FIELD", 2, &words(frames), proc));
     }
-    // DATA_START is fixed below once the parameter size is known; reserve its record.
-    records.push(ints("DATA_START", 1, &[0]));
+    // DATA_START is fixed once the parameter size is known; reserve its record.
+    records.push(int_param("DATA_START", 1, &[0], proc));
+    records
+}
+
+/// Lays the records out as the parameter section, with DATA_START set; returns the section
+/// (whole blocks) and the data start block.
+fn param_section(
+    mut records: Vec<Vec<u8>>,
+    proc: Processor,
+) -> std::result::Result<(Vec<u8>, usize), String> {
     // Each record gains a 2-byte offset word and a 1-byte (empty) description.
     let body: usize = records.iter().map(|r| r.len() + 3).sum();
     let n_pblocks = (4 + body).div_ceil(BLOCK);
@@ -980,7 +1190,7 @@ fn encode_c3d(
     }
     let data_start = 2 + n_pblocks;
     if let Some(last) = records.last_mut() {
-        *last = ints("DATA_START", 1, &[data_start as i16]);
+        *last = int_param("DATA_START", 1, &[data_start as i16], proc);
     }
     let mut p: Vec<u8> = vec![1, 80, n_pblocks as u8, proc.byte()];
     let n = records.len();
@@ -998,7 +1208,12 @@ fn encode_c3d(
         p.push(0); // empty description
     }
     p.resize(n_pblocks * BLOCK, 0);
+    Ok((p, data_start))
+}
 
+/// The 512-byte header block.
+fn header_block(ms: &MarkerSet, scale: f32, data_start: usize, proc: Processor) -> Vec<u8> {
+    let (frames, used) = (ms.n_frames(), ms.n_markers());
     let mut h: Vec<u8> = vec![2, 0x50];
     proc.put_i16(used as u16 as i16, &mut h);
     proc.put_i16(0, &mut h); // analog
@@ -1010,22 +1225,24 @@ fn encode_c3d(
     proc.put_i16(0, &mut h);
     proc.put_f32(ms.rate as f32, &mut h);
     h.resize(BLOCK, 0);
+    h
+}
 
-    let word = if matches!(storage, Storage::Float) {
-        4
-    } else {
-        2
-    };
-    let mut out = h;
-    out.reserve(p.len() + frames * used * 4 * word + BLOCK);
-    out.extend_from_slice(&p);
-    for t in 0..frames {
-        for m in 0..used {
+/// Appends every frame's points (x, y, z and the fourth word: 0 valid, -1 missing).
+fn put_point_data(
+    ms: &MarkerSet,
+    storage: Storage,
+    scale: f32,
+    proc: Processor,
+    out: &mut Vec<u8>,
+) -> std::result::Result<(), String> {
+    for t in 0..ms.n_frames() {
+        for m in 0..ms.n_markers() {
             let valid = ms.is_valid(t, m);
             for k in 0..3 {
                 let v = if valid { ms.positions[[t, m, k]] } else { 0.0 };
                 match storage {
-                    Storage::Float => proc.put_f32(v as f32, &mut out),
+                    Storage::Float => proc.put_f32(v as f32, out),
                     Storage::Int16 { .. } => {
                         let q = (v / scale as f64).round();
                         if !(-32768.0..=32767.0).contains(&q) {
@@ -1033,18 +1250,16 @@ fn encode_c3d(
                                 "coordinate {v} mm does not fit int16 storage at scale {scale}"
                             ));
                         }
-                        proc.put_i16(q as i16, &mut out);
+                        proc.put_i16(q as i16, out);
                     }
                 }
             }
             let w4 = if valid { 0.0 } else { -1.0 };
             match storage {
-                Storage::Float => proc.put_f32(w4, &mut out),
-                Storage::Int16 { .. } => proc.put_i16(w4 as i16, &mut out),
+                Storage::Float => proc.put_f32(w4, out),
+                Storage::Int16 { .. } => proc.put_i16(w4 as i16, out),
             }
         }
     }
-    let len = out.len().div_ceil(BLOCK) * BLOCK;
-    out.resize(len, 0);
-    Ok(out)
+    Ok(())
 }
