@@ -456,7 +456,7 @@ impl Bvh {
             }
             let tab = "\t".repeat(open.len());
             let kw = if j.parent.is_none() { "ROOT" } else { "JOINT" };
-            let _ = writeln!(s, "{tab}{kw} {}\n{tab}{{", j.name);
+            let _ = writeln!(s, "{tab}{kw} {}\n{tab}{OPEN}", j.name);
             let _ = writeln!(
                 s,
                 "{tab}\tOFFSET {:.6} {:.6} {:.6}",
@@ -593,11 +593,11 @@ impl Bvh {
             };
             let _ = writeln!(
                 s,
-                "{tab}\tEnd Site\n{tab}\t{{\n{tab}\t\tOFFSET {:.6} {:.6} {:.6}\n{tab}\t}}",
+                "{tab}\tEnd Site\n{tab}\t{OPEN}\n{tab}\t\tOFFSET {:.6} {:.6} {:.6}\n{tab}\t{CLOSE}",
                 e[0], e[1], e[2]
             );
         }
-        let _ = writeln!(s, "{tab}}}");
+        let _ = writeln!(s, "{tab}{CLOSE}");
         Ok(())
     }
 
@@ -728,11 +728,76 @@ fn rate_of(dt: f64, text: &str) -> f64 {
 /// values or a value that is not a finite number; a rotation beyond +-[`MAX_ANGLE_DEG`]; fewer
 /// rows than `Frames:` (truncated).
 pub fn parse_bvh(text: &str, path: &Path) -> Result<Bvh> {
-    let err = |line: usize, d: String| MocapError::Format {
+    let lines: Vec<&str> = text.lines().collect();
+    let (first, motion_line) = find_sections(&lines, path)?;
+    let toks = hierarchy_tokens(&lines, first, motion_line);
+    let mut h = Hierarchy::default();
+    let mut i = 0;
+    while i < toks.len() {
+        i = h.statement(&toks, i, path)?;
+    }
+    if !h.stack.is_empty() {
+        return Err(line_err(
+            path,
+            motion_line + 1,
+            format!("{} block(s) not closed before MOTION", h.stack.len()),
+        ));
+    }
+    if h.joints.is_empty() {
+        return Err(line_err(
+            path,
+            motion_line + 1,
+            "no ROOT joint before MOTION".into(),
+        ));
+    }
+    let Hierarchy {
+        joints,
+        mut warnings,
+        columns,
+        ..
+    } = h;
+    let timing = read_motion_header(&lines, motion_line, path)?;
+    if columns == 0 {
+        return Err(line_err(
+            path,
+            motion_line + 1,
+            "no joint has channels".into(),
+        ));
+    }
+    let (data, rows, extra) = read_motion_rows(&lines, &timing, columns, &joints, path)?;
+    let n_frames = timing.n_frames;
+    if extra > 0 {
+        warnings.push(format!(
+            "{extra} row(s) after the {n_frames} frames that 'Frames:' declares were ignored"
+        ));
+    }
+    let motion =
+        Array2::from_shape_vec((rows as usize, columns), data).map_err(|e| MocapError::Format {
+            path: path.to_path_buf(),
+            detail: e.to_string(),
+        })?;
+    Ok(Bvh {
+        path: path.to_path_buf(),
+        joints,
+        frame_time: timing.dt,
+        rate: timing.rate,
+        motion,
+        warnings,
+    })
+}
+
+/// A format error at 1-based `line` of the BVH file `path`.
+fn line_err(path: &Path, line: usize, d: String) -> MocapError {
+    MocapError::Format {
         path: path.to_path_buf(),
         detail: format!("line {line}: {d}"),
-    };
-    let lines: Vec<&str> = text.lines().collect();
+    }
+}
+
+/// Checks that the file starts with HIERARCHY; returns the indices of that line and of the
+/// MOTION line.
+fn find_sections(lines: &[&str], path: &Path) -> Result<(usize, usize)> {
+    let err = |line: usize, d: String| line_err(path, line, d);
     let first = lines
         .iter()
         .position(|l| !l.trim().is_empty())
@@ -750,11 +815,20 @@ pub fn parse_bvh(text: &str, path: &Path) -> Result<Bvh> {
             ),
         ));
     }
-    // Hierarchy: tokens with their line numbers, braces split off.
     let motion_line = lines
         .iter()
         .position(|l| l.trim().eq_ignore_ascii_case("MOTION"))
         .ok_or_else(|| err(lines.len(), "no MOTION section".into()))?;
+    Ok((first, motion_line))
+}
+
+/// Splits the hierarchy (the lines between HIERARCHY and MOTION) into tokens with their
+/// 1-based line numbers, braces split off.
+fn hierarchy_tokens<'a>(
+    lines: &[&'a str],
+    first: usize,
+    motion_line: usize,
+) -> Vec<(&'a str, usize)> {
     let mut toks: Vec<(&str, usize)> = Vec::new();
     for (i, l) in lines.iter().enumerate().take(motion_line).skip(first + 1) {
         for t in l.split_whitespace() {
@@ -771,159 +845,216 @@ pub fn parse_bvh(text: &str, path: &Path) -> Result<Bvh> {
             }
         }
     }
-    let mut joints: Vec<BvhJoint> = Vec::new();
-    let mut warnings = Vec::new();
-    // Stack of open blocks: Some(joint) or None for an End Site.
-    let mut stack: Vec<Option<usize>> = Vec::new();
-    let mut columns = 0usize;
-    let mut i = 0;
-    let number = |s: &str, line: usize, what: &str| -> Result<f64> {
-        s.parse::<f64>()
-            .ok()
-            .filter(|v| v.is_finite())
-            .ok_or_else(|| err(line, format!("{what}: {s:?} is not a finite number")))
-    };
-    while i < toks.len() {
+    toks
+}
+
+/// The brace that opens a hierarchy block (a named constant keeps brace literals out of the
+/// parser's code).
+const OPEN: &str = "{";
+/// The brace that closes a hierarchy block.
+const CLOSE: &str = "}";
+
+/// The hierarchy read so far.
+#[derive(Default)]
+struct Hierarchy {
+    joints: Vec<BvhJoint>,
+    warnings: Vec<String>,
+    /// Stack of open blocks: Some(joint) or None for an End Site.
+    stack: Vec<Option<usize>>,
+    /// Motion columns claimed by the CHANNELS lines so far.
+    columns: usize,
+}
+
+/// Parses a finite number of the hierarchy.
+fn hierarchy_number(s: &str, line: usize, what: &str, path: &Path) -> Result<f64> {
+    s.parse::<f64>()
+        .ok()
+        .filter(|v| v.is_finite())
+        .ok_or_else(|| line_err(path, line, format!("{what}: {s:?} is not a finite number")))
+}
+
+impl Hierarchy {
+    /// Reads the statement starting at token `i`; returns the index of the next one.
+    fn statement(&mut self, toks: &[(&str, usize)], i: usize, path: &Path) -> Result<usize> {
         let (t, line) = toks[i];
         let kw = t.to_ascii_uppercase();
         match kw.as_str() {
-            "ROOT" | "JOINT" => {
-                if kw == "ROOT" && !stack.is_empty() {
-                    return Err(err(line, "ROOT inside another joint".into()));
+            "ROOT" | "JOINT" => self.open_joint(toks, i, &kw, path),
+            "END" => self.end_site(toks, i, path),
+            "OFFSET" => self.offset(toks, i, path),
+            "CHANNELS" => self.channels(toks, i, path),
+            CLOSE => {
+                if self.stack.pop().is_none() {
+                    return Err(line_err(path, line, format!("unbalanced {CLOSE}")));
                 }
-                if kw == "JOINT" && !matches!(stack.last(), Some(Some(_))) {
-                    return Err(err(line, "JOINT outside a ROOT or JOINT block".into()));
-                }
-                // The name: the rest of the line up to a brace.
-                let mut name_parts = Vec::new();
-                i += 1;
-                while i < toks.len() && toks[i].1 == line && toks[i].0 != "{" {
-                    name_parts.push(toks[i].0);
-                    i += 1;
-                }
-                if name_parts.is_empty() {
-                    return Err(err(line, format!("{t} without a name")));
-                }
-                if i >= toks.len() || toks[i].0 != "{" {
-                    return Err(err(
-                        toks.get(i).map(|t| t.1).unwrap_or(line),
-                        format!("expected {{ after {t} {}", name_parts.join(" ")),
-                    ));
-                }
-                i += 1;
-                let name = name_parts.join(" ");
-                if joints.iter().any(|j| j.name == name) {
-                    warnings.push(format!("line {line}: a second joint named {name:?}"));
-                }
-                joints.push(BvhJoint {
-                    name,
-                    parent: stack.last().copied().flatten(),
-                    offset: [0.0; 3],
-                    channels: None,
-                    first_column: columns,
-                    line,
-                });
-                stack.push(Some(joints.len() - 1));
+                Ok(i + 1)
             }
-            "END" => {
-                let site = toks.get(i + 1).map(|t| t.0.to_ascii_uppercase());
-                if site.as_deref() != Some("SITE") {
-                    return Err(err(line, "expected End Site".into()));
-                }
-                if !matches!(stack.last(), Some(Some(_))) {
-                    return Err(err(line, "End Site outside a joint".into()));
-                }
-                if toks.get(i + 2).map(|t| t.0) != Some("{") {
-                    return Err(err(line, "expected { after End Site".into()));
-                }
-                i += 3;
-                stack.push(None);
-            }
-            "OFFSET" => {
-                let vals: Vec<&(&str, usize)> = toks[i + 1..]
-                    .iter()
-                    .take_while(|t| t.1 == line && t.0 != "{" && t.0 != "}")
-                    .collect();
-                if vals.len() < 3 {
-                    return Err(err(
-                        line,
-                        format!("OFFSET needs 3 numbers, has {}", vals.len()),
-                    ));
-                }
-                let mut o = [0.0; 3];
-                for k in 0..3 {
-                    o[k] = number(vals[k].0, line, "OFFSET")?;
-                }
-                match stack.last() {
-                    Some(Some(j)) => joints[*j].offset = o,
-                    Some(None) => {}
-                    None => return Err(err(line, "OFFSET outside a joint".into())),
-                }
-                i += 1 + vals.len();
-            }
-            "CHANNELS" => {
-                let Some(Some(j)) = stack.last().copied() else {
-                    return Err(err(line, "CHANNELS outside a joint".into()));
-                };
-                if joints[j].channels.is_some() {
-                    return Err(err(
-                        line,
-                        format!("a second CHANNELS line for joint {}", joints[j].name),
-                    ));
-                }
-                let vals: Vec<&str> = toks[i + 1..]
-                    .iter()
-                    .take_while(|t| t.1 == line && t.0 != "{" && t.0 != "}")
-                    .map(|t| t.0)
-                    .collect();
-                let n: usize = vals
-                    .first()
-                    .and_then(|v| v.parse().ok())
-                    .ok_or_else(|| err(line, "CHANNELS needs a count".into()))?;
-                let names = &vals[1..];
-                if names.len() != n {
-                    return Err(err(
-                        line,
-                        format!("CHANNELS says {n}, lists {}", names.len()),
-                    ));
-                }
-                let ch = names
-                    .iter()
-                    .map(|s| {
-                        BvhChannel::parse(s)
-                            .ok_or_else(|| err(line, format!("unknown channel {s:?}")))
-                    })
-                    .collect::<Result<Vec<_>>>()?;
-                for (k, c) in ch.iter().enumerate() {
-                    if ch[..k].contains(c) {
-                        return Err(err(line, format!("channel {} listed twice", c.name())));
-                    }
-                }
-                joints[j].first_column = columns;
-                columns += n;
-                joints[j].channels = Some(ch);
-                i += 1 + vals.len();
-            }
-            "}" => {
-                if stack.pop().is_none() {
-                    return Err(err(line, "unbalanced }".into()));
-                }
-                i += 1;
-            }
-            _ => {
-                return Err(err(line, format!("unexpected {t:?} in the HIERARCHY")));
-            }
+            _ => Err(line_err(
+                path,
+                line,
+                format!("unexpected {t:?} in the HIERARCHY"),
+            )),
         }
     }
-    if !stack.is_empty() {
-        return Err(err(
-            motion_line + 1,
-            format!("{} block(s) not closed before MOTION", stack.len()),
-        ));
+
+    /// Reads `ROOT name {` or `JOINT name {` and opens the joint's block.
+    fn open_joint(
+        &mut self,
+        toks: &[(&str, usize)],
+        mut i: usize,
+        kw: &str,
+        path: &Path,
+    ) -> Result<usize> {
+        let err = |line: usize, d: String| line_err(path, line, d);
+        let (t, line) = toks[i];
+        if kw == "ROOT" && !self.stack.is_empty() {
+            return Err(err(line, "ROOT inside another joint".into()));
+        }
+        if kw == "JOINT" && !matches!(self.stack.last(), Some(Some(_))) {
+            return Err(err(line, "JOINT outside a ROOT or JOINT block".into()));
+        }
+        // The name: the rest of the line up to a brace.
+        let mut name_parts = Vec::new();
+        i += 1;
+        while i < toks.len() && toks[i].1 == line && toks[i].0 != OPEN {
+            name_parts.push(toks[i].0);
+            i += 1;
+        }
+        if name_parts.is_empty() {
+            return Err(err(line, format!("{t} without a name")));
+        }
+        if i >= toks.len() || toks[i].0 != OPEN {
+            return Err(err(
+                toks.get(i).map(|t| t.1).unwrap_or(line),
+                format!("expected {OPEN} after {t} {}", name_parts.join(" ")),
+            ));
+        }
+        i += 1;
+        let name = name_parts.join(" ");
+        if self.joints.iter().any(|j| j.name == name) {
+            self.warnings
+                .push(format!("line {line}: a second joint named {name:?}"));
+        }
+        self.joints.push(BvhJoint {
+            name,
+            parent: self.stack.last().copied().flatten(),
+            offset: [0.0; 3],
+            channels: None,
+            first_column: self.columns,
+            line,
+        });
+        self.stack.push(Some(self.joints.len() - 1));
+        Ok(i)
     }
-    if joints.is_empty() {
-        return Err(err(motion_line + 1, "no ROOT joint before MOTION".into()));
+
+    /// Reads `End Site {` and opens its block.
+    fn end_site(&mut self, toks: &[(&str, usize)], i: usize, path: &Path) -> Result<usize> {
+        let line = toks[i].1;
+        let site = toks.get(i + 1).map(|t| t.0.to_ascii_uppercase());
+        if site.as_deref() != Some("SITE") {
+            return Err(line_err(path, line, "expected End Site".into()));
+        }
+        if !matches!(self.stack.last(), Some(Some(_))) {
+            return Err(line_err(path, line, "End Site outside a joint".into()));
+        }
+        if toks.get(i + 2).map(|t| t.0) != Some(OPEN) {
+            return Err(line_err(
+                path,
+                line,
+                format!("expected {OPEN} after End Site"),
+            ));
+        }
+        self.stack.push(None);
+        Ok(i + 3)
     }
+
+    /// Reads `OFFSET x y z` into the open joint (an End Site's is read and dropped).
+    fn offset(&mut self, toks: &[(&str, usize)], i: usize, path: &Path) -> Result<usize> {
+        let line = toks[i].1;
+        let vals: Vec<&(&str, usize)> = toks[i + 1..]
+            .iter()
+            .take_while(|t| t.1 == line && t.0 != OPEN && t.0 != CLOSE)
+            .collect();
+        if vals.len() < 3 {
+            return Err(line_err(
+                path,
+                line,
+                format!("OFFSET needs 3 numbers, has {}", vals.len()),
+            ));
+        }
+        let mut o = [0.0; 3];
+        for k in 0..3 {
+            o[k] = hierarchy_number(vals[k].0, line, "OFFSET", path)?;
+        }
+        match self.stack.last() {
+            Some(Some(j)) => self.joints[*j].offset = o,
+            Some(None) => {}
+            None => return Err(line_err(path, line, "OFFSET outside a joint".into())),
+        }
+        Ok(i + 1 + vals.len())
+    }
+
+    /// Reads `CHANNELS n name...` for the open joint and claims its motion columns.
+    fn channels(&mut self, toks: &[(&str, usize)], i: usize, path: &Path) -> Result<usize> {
+        let err = |line: usize, d: String| line_err(path, line, d);
+        let line = toks[i].1;
+        let Some(Some(j)) = self.stack.last().copied() else {
+            return Err(err(line, "CHANNELS outside a joint".into()));
+        };
+        if self.joints[j].channels.is_some() {
+            return Err(err(
+                line,
+                format!("a second CHANNELS line for joint {}", self.joints[j].name),
+            ));
+        }
+        let vals: Vec<&str> = toks[i + 1..]
+            .iter()
+            .take_while(|t| t.1 == line && t.0 != OPEN && t.0 != CLOSE)
+            .map(|t| t.0)
+            .collect();
+        let n: usize = vals
+            .first()
+            .and_then(|v| v.parse().ok())
+            .ok_or_else(|| err(line, "CHANNELS needs a count".into()))?;
+        let names = &vals[1..];
+        if names.len() != n {
+            return Err(err(
+                line,
+                format!("CHANNELS says {n}, lists {}", names.len()),
+            ));
+        }
+        let ch = names
+            .iter()
+            .map(|s| {
+                BvhChannel::parse(s).ok_or_else(|| err(line, format!("unknown channel {s:?}")))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        for (k, c) in ch.iter().enumerate() {
+            if ch[..k].contains(c) {
+                return Err(err(line, format!("channel {} listed twice", c.name())));
+            }
+        }
+        self.joints[j].first_column = self.columns;
+        self.columns += n;
+        self.joints[j].channels = Some(ch);
+        Ok(i + 1 + vals.len())
+    }
+}
+
+/// The `Frames:` and `Frame Time:` lines of the MOTION section.
+struct MotionTiming {
+    n_frames: u64,
+    dt: f64,
+    rate: f64,
+    /// 1-based line of `Frame Time:`.
+    time_line: usize,
+    /// Index of the line after `Frame Time:`, where the rows start.
+    rows_from: usize,
+}
+
+/// Reads the `Frames: N` and `Frame Time: dt` lines after MOTION and checks the rate.
+fn read_motion_header(lines: &[&str], motion_line: usize, path: &Path) -> Result<MotionTiming> {
+    let err = |line: usize, d: String| line_err(path, line, d);
     // MOTION: "Frames: N", "Frame Time: dt", then N rows.
     let mut k = motion_line + 1;
     let next_line = |k: &mut usize| -> Option<(usize, &str)> {
@@ -967,9 +1098,25 @@ pub fn parse_bvh(text: &str, path: &Path) -> Result<Bvh> {
             ),
         ));
     }
-    if columns == 0 {
-        return Err(err(motion_line + 1, "no joint has channels".into()));
-    }
+    Ok(MotionTiming {
+        n_frames,
+        dt,
+        rate,
+        time_line: tl,
+        rows_from: k,
+    })
+}
+
+/// Reads the motion rows; returns the values row by row, the rows read and the rows past
+/// `Frames:` that were ignored.
+fn read_motion_rows(
+    lines: &[&str],
+    timing: &MotionTiming,
+    columns: usize,
+    joints: &[BvhJoint],
+    path: &Path,
+) -> Result<(Vec<f64>, u64, usize)> {
+    let (k, n_frames) = (timing.rows_from, timing.n_frames);
     // Rows: never trust N for allocation; each value takes at least 2 bytes of the file.
     let remaining: usize = lines[k.min(lines.len())..]
         .iter()
@@ -979,7 +1126,7 @@ pub fn parse_bvh(text: &str, path: &Path) -> Result<Bvh> {
     let mut data: Vec<f64> = Vec::with_capacity(columns * (n_frames as usize).min(can_hold));
     let mut rows = 0u64;
     let mut extra = 0usize;
-    let mut last_line = tl;
+    let mut last_line = timing.time_line;
     for (li, l) in lines.iter().enumerate().skip(k) {
         if l.trim().is_empty() {
             continue;
@@ -988,74 +1135,66 @@ pub fn parse_bvh(text: &str, path: &Path) -> Result<Bvh> {
             extra += 1;
             continue;
         }
-        let before = data.len();
-        for (c, v) in l.split_whitespace().enumerate() {
-            if c >= columns {
-                return Err(err(
-                    li + 1,
-                    format!(
-                        "{} values for {columns} channels",
-                        l.split_whitespace().count()
-                    ),
-                ));
-            }
-            let x: f64 = v
-                .parse()
-                .map_err(|_| err(li + 1, format!("value {} ({v:?}) is not a number", c + 1)))?;
-            if !x.is_finite() {
-                let (jn, cn) = channel_of(&joints, c);
-                return Err(err(
-                    li + 1,
-                    format!("value {} ({jn} {cn}) is {v}, not a finite number", c + 1),
-                ));
-            }
-            if x.abs() > MAX_ANGLE_DEG {
-                let (jn, cn) = channel_of(&joints, c);
-                if cn.ends_with("rotation") {
-                    return Err(err(
-                        li + 1,
-                        format!(
-                            "value {} ({jn} {cn}) is {v} degrees; rotations beyond +-{MAX_ANGLE_DEG:e} degrees are not plausible (and lose all precision)",
-                            c + 1
-                        ),
-                    ));
-                }
-            }
-            data.push(x);
-        }
-        if data.len() - before != columns {
-            return Err(err(
-                li + 1,
-                format!("{} values for {columns} channels", data.len() - before),
-            ));
-        }
+        read_motion_row(l, li + 1, columns, joints, &mut data, path)?;
         rows += 1;
         last_line = li + 1;
     }
     if rows < n_frames {
-        return Err(err(
+        return Err(line_err(
+            path,
             last_line,
             format!("the MOTION section is truncated: Frames: {n_frames} but {rows} rows"),
         ));
     }
-    if extra > 0 {
-        warnings.push(format!(
-            "{extra} row(s) after the {n_frames} frames that 'Frames:' declares were ignored"
-        ));
+    Ok((data, rows, extra))
+}
+
+/// Reads one motion row (1-based `line`) onto `data`, checking its count and values.
+fn read_motion_row(
+    l: &str,
+    line: usize,
+    columns: usize,
+    joints: &[BvhJoint],
+    data: &mut Vec<f64>,
+    path: &Path,
+) -> Result<()> {
+    let err = |d: String| line_err(path, line, d);
+    let before = data.len();
+    for (c, v) in l.split_whitespace().enumerate() {
+        if c >= columns {
+            return Err(err(format!(
+                "{} values for {columns} channels",
+                l.split_whitespace().count()
+            )));
+        }
+        let x: f64 = v
+            .parse()
+            .map_err(|_| err(format!("value {} ({v:?}) is not a number", c + 1)))?;
+        if !x.is_finite() {
+            let (jn, cn) = channel_of(joints, c);
+            return Err(err(format!(
+                "value {} ({jn} {cn}) is {v}, not a finite number",
+                c + 1
+            )));
+        }
+        if x.abs() > MAX_ANGLE_DEG {
+            let (jn, cn) = channel_of(joints, c);
+            if cn.ends_with("rotation") {
+                return Err(err(format!(
+                    "value {} ({jn} {cn}) is {v} degrees; rotations beyond +-{MAX_ANGLE_DEG:e} degrees are not plausible (and lose all precision)",
+                    c + 1
+                )));
+            }
+        }
+        data.push(x);
     }
-    let motion =
-        Array2::from_shape_vec((rows as usize, columns), data).map_err(|e| MocapError::Format {
-            path: path.to_path_buf(),
-            detail: e.to_string(),
-        })?;
-    Ok(Bvh {
-        path: path.to_path_buf(),
-        joints,
-        frame_time: dt,
-        rate,
-        motion,
-        warnings,
-    })
+    if data.len() - before != columns {
+        return Err(err(format!(
+            "{} values for {columns} channels",
+            data.len() - before
+        )));
+    }
+    Ok(())
 }
 
 /// The joint and channel names of motion column `c`.
