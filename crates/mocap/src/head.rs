@@ -13,7 +13,7 @@ use hms_track::{DeltaWindow, Track};
 
 /// Most frames a resampled head track may have (2^25: 93 hours at 100 Hz).
 const MAX_OUTPUT_FRAMES: usize = 1 << 25;
-use ndarray::Array2;
+use ndarray::{Array2, Array3};
 use serde::{Deserialize, Serialize};
 
 /// The lab axis that points up.
@@ -449,7 +449,6 @@ pub fn head_rotation(set: &MarkerSet, cfg: &HeadConfig) -> Result<HeadRotation> 
         })
         .collect();
     let all_mask: u64 = if m == 64 { u64::MAX } else { (1u64 << m) - 1 };
-    let vis = |t: usize, j: usize| valid[t] >> j & 1 == 1;
     let full: Vec<usize> = (0..t_len).filter(|&t| valid[t] == all_mask).collect();
     let first_full = *full.first().ok_or_else(|| MocapError::NoReference {
         detail: format!(
@@ -457,6 +456,59 @@ pub fn head_rotation(set: &MarkerSet, cfg: &HeadConfig) -> Result<HeadRotation> 
             names.join(", ")
         ),
     })?;
+    let rigidity = rigidity_per_frame(x, &valid, &full, m);
+    let reference = full
+        .iter()
+        .copied()
+        .find(|&t| rigidity[t] <= cfg.rigidity_tol_mm)
+        .ok_or_else(|| MocapError::NoReference {
+            detail: format!(
+                "none of the {} fully visible frames keeps every marker distance within {} mm of its median",
+                full.len(),
+                cfg.rigidity_tol_mm
+            ),
+        })?;
+    let refp: Vec<[f64; 3]> = (0..m)
+        .map(|j| {
+            [
+                x[[reference, j, 0]],
+                x[[reference, j, 1]],
+                x[[reference, j, 2]],
+            ]
+        })
+        .collect();
+    check_reference_pose(&refp, reference, cfg.collinear_tol)?;
+    let fits = fit_frames(x, &valid, &refp, cfg.collinear_tol)?;
+    let fitted: Vec<usize> = (0..t_len).filter(|&t| fits.rot[t].is_some()).collect();
+    if fitted.len() < 2 {
+        return Err(MocapError::TooFewFrames {
+            fitted: fitted.len(),
+            needed: 2,
+        });
+    }
+    let mut status = fits.status;
+    let rot = fill_gaps(&fits.rot, &fitted, &mut status);
+    let heading_axes = heading_axes(cfg, &refp)?;
+    let _ = angle_between;
+    Ok(HeadRotation {
+        rate: sel.rate,
+        reference_frame: reference,
+        first_fully_visible: first_full,
+        heading_axes,
+        rot_lab_raw: fits.rot,
+        rot_lab: rot,
+        status,
+        fit_rms_mm: fits.rms,
+        rigidity_dev_mm: rigidity,
+        reflections: fits.reflections,
+    })
+}
+
+/// Per frame, the largest deviation of a visible marker pair's distance from its median over
+/// the fully visible frames `full` (NaN where no pair is visible).
+fn rigidity_per_frame(x: &Array3<f64>, valid: &[u64], full: &[usize], m: usize) -> Vec<f64> {
+    let t_len = valid.len();
+    let vis = |t: usize, j: usize| valid[t] >> j & 1 == 1;
     let pairs: Vec<(usize, usize)> = (0..m)
         .flat_map(|i| (i + 1..m).map(move |j| (i, j)))
         .collect();
@@ -479,7 +531,7 @@ pub fn head_rotation(set: &MarkerSet, cfg: &HeadConfig) -> Result<HeadRotation> 
             median(&mut buf)
         })
         .collect();
-    let rigidity: Vec<f64> = (0..t_len)
+    (0..t_len)
         .map(|t| {
             let mut worst = f64::NAN;
             for pi in 0..np {
@@ -491,27 +543,12 @@ pub fn head_rotation(set: &MarkerSet, cfg: &HeadConfig) -> Result<HeadRotation> 
             }
             worst
         })
-        .collect();
-    let reference = full
-        .iter()
-        .copied()
-        .find(|&t| rigidity[t] <= cfg.rigidity_tol_mm)
-        .ok_or_else(|| MocapError::NoReference {
-            detail: format!(
-                "none of the {} fully visible frames keeps every marker distance within {} mm of its median",
-                full.len(),
-                cfg.rigidity_tol_mm
-            ),
-        })?;
-    let refp: Vec<[f64; 3]> = (0..m)
-        .map(|j| {
-            [
-                x[[reference, j, 0]],
-                x[[reference, j, 1]],
-                x[[reference, j, 2]],
-            ]
-        })
-        .collect();
+        .collect()
+}
+
+/// Rejects a reference pose whose markers lie implausibly close or far apart (wrong units or
+/// scale) or on a line.
+fn check_reference_pose(refp: &[[f64; 3]], reference: usize, collinear_tol: f64) -> Result<()> {
     // Marker distances far below a millimetre or beyond kilometres are a file in the wrong
     // units (or garbage), not a head: said so, before the geometry checks below give a
     // misleading reason.
@@ -528,28 +565,52 @@ pub fn head_rotation(set: &MarkerSet, cfg: &HeadConfig) -> Result<HeadRotation> 
         });
     }
     // Collinearity of the full reference set is a configuration error.
-    let ratio_of = |pts: &[[f64; 3]]| {
-        let n = pts.len() as f64;
-        let c = [0, 1, 2].map(|k| pts.iter().map(|p| p[k]).sum::<f64>() / n);
-        let mut s = [[0.0; 3]; 3];
-        for p in pts {
-            for a in 0..3 {
-                for b in 0..3 {
-                    s[a][b] += (p[a] - c[a]) * (p[b] - c[b]);
-                }
-            }
-        }
-        let (l, _) = sym_eigen3(&s);
-        (l[1].max(0.0) / l[0].max(f64::MIN_POSITIVE)).sqrt()
-    };
-    let full_ratio = ratio_of(&refp);
-    if full_ratio < cfg.collinear_tol {
+    let full_ratio = spread_ratio(refp);
+    if full_ratio < collinear_tol {
         return Err(MocapError::Collinear {
             frame: reference,
             ratio: full_ratio,
-            tol: cfg.collinear_tol,
+            tol: collinear_tol,
         });
     }
+    Ok(())
+}
+
+/// The square root of the ratio of the second to the largest eigenvalue of the points'
+/// scatter matrix: near 0 for collinear points.
+fn spread_ratio(pts: &[[f64; 3]]) -> f64 {
+    let n = pts.len() as f64;
+    let c = [0, 1, 2].map(|k| pts.iter().map(|p| p[k]).sum::<f64>() / n);
+    let mut s = [[0.0; 3]; 3];
+    for p in pts {
+        for a in 0..3 {
+            for b in 0..3 {
+                s[a][b] += (p[a] - c[a]) * (p[b] - c[b]);
+            }
+        }
+    }
+    let (l, _) = sym_eigen3(&s);
+    (l[1].max(0.0) / l[0].max(f64::MIN_POSITIVE)).sqrt()
+}
+
+/// The per-frame Kabsch fits, before gap filling.
+struct FrameFits {
+    rot: Vec<Option<Mat3>>,
+    status: Vec<FrameStatus>,
+    rms: Vec<f64>,
+    reflections: usize,
+}
+
+/// Fits the rotation of every frame with at least 3 visible, non-collinear markers onto the
+/// reference pose `refp`.
+fn fit_frames(
+    x: &Array3<f64>,
+    valid: &[u64],
+    refp: &[[f64; 3]],
+    collinear_tol: f64,
+) -> Result<FrameFits> {
+    let (t_len, m) = (valid.len(), refp.len());
+    let vis = |t: usize, j: usize| valid[t] >> j & 1 == 1;
     let mut rot_raw: Vec<Option<Mat3>> = vec![None; t_len];
     let mut status = vec![FrameStatus::Missing; t_len];
     let mut rms = vec![f64::NAN; t_len];
@@ -572,29 +633,12 @@ pub fn head_rotation(set: &MarkerSet, cfg: &HeadConfig) -> Result<HeadRotation> 
         }
         let ok = *subset_ok
             .entry(valid[t])
-            .or_insert_with(|| ratio_of(&p) >= cfg.collinear_tol);
+            .or_insert_with(|| spread_ratio(&p) >= collinear_tol);
         if !ok {
             continue;
         }
-        let cp = [0, 1, 2].map(|a| p.iter().map(|v| v[a]).sum::<f64>() / k as f64);
-        let cq = [0, 1, 2].map(|a| q.iter().map(|v| v[a]).sum::<f64>() / k as f64);
-        for v in p.iter_mut() {
-            for a in 0..3 {
-                v[a] -= cp[a];
-            }
-        }
-        for v in q.iter_mut() {
-            for a in 0..3 {
-                v[a] -= cq[a];
-            }
-        }
-        let (r, refl) = kabsch(&p, &q)?;
-        let mut sq = 0.0;
-        for (pi, qi) in p.iter().zip(&q) {
-            let rp = crate::rotation::apply(&r, pi);
-            sq += (0..3).map(|a| (qi[a] - rp[a]).powi(2)).sum::<f64>();
-        }
-        rms[t] = (sq / k as f64).sqrt();
+        let (r, refl, fit_rms) = fit_centred(&mut p, &mut q)?;
+        rms[t] = fit_rms;
         reflections += usize::from(refl);
         rot_raw[t] = Some(r);
         status[t] = if k == m {
@@ -603,15 +647,46 @@ pub fn head_rotation(set: &MarkerSet, cfg: &HeadConfig) -> Result<HeadRotation> 
             FrameStatus::Subset
         };
     }
-    let fitted: Vec<usize> = (0..t_len).filter(|&t| rot_raw[t].is_some()).collect();
-    if fitted.len() < 2 {
-        return Err(MocapError::TooFewFrames {
-            fitted: fitted.len(),
-            needed: 2,
-        });
+    Ok(FrameFits {
+        rot: rot_raw,
+        status,
+        rms,
+        reflections,
+    })
+}
+
+/// Centres the reference points `p` and the observed points `q` and fits the rotation of `p`
+/// onto `q`; returns it, whether a reflection was corrected and the RMS residual.
+fn fit_centred(p: &mut [[f64; 3]], q: &mut [[f64; 3]]) -> Result<(Mat3, bool, f64)> {
+    let k = p.len();
+    let cp = [0, 1, 2].map(|a| p.iter().map(|v| v[a]).sum::<f64>() / k as f64);
+    let cq = [0, 1, 2].map(|a| q.iter().map(|v| v[a]).sum::<f64>() / k as f64);
+    for v in p.iter_mut() {
+        for a in 0..3 {
+            v[a] -= cp[a];
+        }
     }
-    // SLERP over interior gaps, between the nearest fitted frames.
-    let mut rot = rot_raw.clone();
+    for v in q.iter_mut() {
+        for a in 0..3 {
+            v[a] -= cq[a];
+        }
+    }
+    let (r, refl) = kabsch(p, q)?;
+    let mut sq = 0.0;
+    for (pi, qi) in p.iter().zip(q.iter()) {
+        let rp = crate::rotation::apply(&r, pi);
+        sq += (0..3).map(|a| (qi[a] - rp[a]).powi(2)).sum::<f64>();
+    }
+    Ok((r, refl, (sq / k as f64).sqrt()))
+}
+
+/// SLERP over interior gaps, between the nearest fitted frames; marks the filled frames.
+fn fill_gaps(
+    rot_raw: &[Option<Mat3>],
+    fitted: &[usize],
+    status: &mut [FrameStatus],
+) -> Vec<Option<Mat3>> {
+    let mut rot = rot_raw.to_vec();
     for w in fitted.windows(2) {
         let (a, b) = (w[0], w[1]);
         if b - a < 2 {
@@ -627,7 +702,12 @@ pub fn head_rotation(set: &MarkerSet, cfg: &HeadConfig) -> Result<HeadRotation> 
             status[t] = FrameStatus::Filled;
         }
     }
-    // Heading frame at the reference pose.
+    rot
+}
+
+/// The heading frame at the reference pose: columns forward (back to front markers, made
+/// horizontal), left and up.
+fn heading_axes(cfg: &HeadConfig, refp: &[[f64; 3]]) -> Result<[[f64; 3]; 3]> {
     let up = cfg.up.index();
     let mean_of = |list: &[String]| -> Result<[f64; 3]> {
         let idx =
@@ -663,18 +743,5 @@ pub fn head_rotation(set: &MarkerSet, cfg: &HeadConfig) -> Result<HeadRotation> 
         u[2] * f[0] - u[0] * f[2],
         u[0] * f[1] - u[1] * f[0],
     ];
-    let heading_axes = [[f[0], l[0], u[0]], [f[1], l[1], u[1]], [f[2], l[2], u[2]]];
-    let _ = angle_between;
-    Ok(HeadRotation {
-        rate: sel.rate,
-        reference_frame: reference,
-        first_fully_visible: first_full,
-        heading_axes,
-        rot_lab_raw: rot_raw,
-        rot_lab: rot,
-        status,
-        fit_rms_mm: rms,
-        rigidity_dev_mm: rigidity,
-        reflections,
-    })
+    Ok([[f[0], l[0], u[0]], [f[1], l[1], u[1]], [f[2], l[2], u[2]]])
 }
