@@ -197,6 +197,26 @@ pub fn read_trc(path: &Path) -> Result<MarkerSet> {
             "not a TRC file: line 1 must start with 'PathFileType'".into(),
         ));
     }
+    let h = read_trc_header(&lines, path)?;
+    let (data, warnings) = trc_rows(&text, &lines, h.n_markers, h.n_frames, path)?;
+    let pos = trc_positions(&data, h.n_markers, h.to_mm, path)?;
+    let mut set = MarkerSet::new(pos, h.rate, h.labels, &h.units)?;
+    set.warnings = warnings;
+    Ok(set)
+}
+
+/// The TRC header values (lines 2 to 4) the reader uses.
+struct TrcHeader {
+    rate: f64,
+    units: String,
+    to_mm: f64,
+    n_markers: usize,
+    labels: Vec<String>,
+    n_frames: u64,
+}
+
+/// Reads the header keys and values (lines 2 and 3) and the marker names (line 4).
+fn read_trc_header(lines: &[&str], path: &Path) -> Result<TrcHeader> {
     let keys: Vec<&str> = lines[1].split('\t').map(str::trim).collect();
     let vals: Vec<&str> = lines[2].split('\t').map(str::trim).collect();
     if vals.len() < 8 || keys.len() < 8 {
@@ -252,7 +272,29 @@ pub fn read_trc(path: &Path) -> Result<MarkerSet> {
             format!("line 3: NumFrames {nf_text:?} is not a whole number"),
         )
     })?;
-    let mut data: Vec<(usize, Vec<&str>)> = lines
+    Ok(TrcHeader {
+        rate,
+        units,
+        to_mm,
+        n_markers,
+        labels,
+        n_frames,
+    })
+}
+
+/// A data row: its 0-based line index and its tab-separated fields.
+type TrcRow<'a> = (usize, Vec<&'a str>);
+
+/// The data rows (from line 6), cut to `NumFrames` with a warning for the rest; a truncated
+/// file is an error.
+fn trc_rows<'a>(
+    text: &str,
+    lines: &[&'a str],
+    n_markers: usize,
+    n_frames: u64,
+    path: &Path,
+) -> Result<(Vec<TrcRow<'a>>, Vec<String>)> {
+    let mut data: Vec<TrcRow<'a>> = lines
         .iter()
         .enumerate()
         .skip(5)
@@ -294,6 +336,16 @@ pub fn read_trc(path: &Path) -> Result<MarkerSet> {
         ));
         data.truncate(n_frames as usize);
     }
+    Ok((data, warnings))
+}
+
+/// The marker positions of the rows in millimetres (empty or NaN cells are missing).
+fn trc_positions(
+    data: &[TrcRow<'_>],
+    n_markers: usize,
+    to_mm: f64,
+    path: &Path,
+) -> Result<Array3<f64>> {
     let mut pos = Array3::<f64>::from_elem((data.len(), n_markers, 3), f64::NAN);
     for (t, (line_no, fields)) in data.iter().enumerate() {
         for m in 0..n_markers {
@@ -314,7 +366,5 @@ pub fn read_trc(path: &Path) -> Result<MarkerSet> {
             }
         }
     }
-    let mut set = MarkerSet::new(pos, rate, labels, &units)?;
-    set.warnings = warnings;
-    Ok(set)
+    Ok(pos)
 }
