@@ -86,8 +86,8 @@ pub(crate) struct Args {
 /// `[median, [runs]]` pair).
 fn read_pysptk(path: &std::path::Path) -> Result<(f64, f64)> {
     use anyhow::Context;
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let text = hms_track::read_bounded_string(path, crate::JSON_MAX_LEN)
+        .with_context(|| format!("reading {}", path.display()))?;
     let v: serde_json::Value = serde_json::from_str(&text)
         .with_context(|| format!("{}: not the JSON of bench_speed.py", path.display()))?;
     let get = |key: &str| {
@@ -171,8 +171,8 @@ struct TorchNet {
 /// network and batch wins).
 fn read_torch(path: &std::path::Path) -> Result<Vec<TorchNet>> {
     use anyhow::Context;
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let text = hms_track::read_bounded_string(path, crate::JSON_MAX_LEN)
+        .with_context(|| format!("reading {}", path.display()))?;
     let mut out: Vec<TorchNet> = Vec::new();
     for (i, line) in text
         .lines()

@@ -147,7 +147,7 @@ type Bones = Vec<(String, Vec<Mat3>)>;
 /// The Blender dump: fps and the bones.
 fn read_dump(path: &Path) -> Result<(f64, Bones)> {
     let dump: serde_json::Value = serde_json::from_slice(
-        &std::fs::read(path)
+        &hms_track::read_bounded(path, crate::JSON_MAX_LEN)
             .with_context(|| format!("reading Blender's dump {}", path.display()))?,
     )
     .with_context(|| format!("Blender's dump {} is not JSON", path.display()))?;

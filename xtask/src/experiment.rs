@@ -40,7 +40,7 @@ pub(crate) struct Args {
     #[arg(long, default_value_t = 2016)]
     seed: u64,
     /// Maximum epochs (default: the recipe's; 25 for the paper's).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::limited::<usize>(&hms_system::limits::EPOCHS))]
     epochs: Option<usize>,
     /// The quick recipe (layers of 128, 32 cells, a short schedule) on a small simulated
     /// corpus: a smoke run that learns, in about a minute.
@@ -446,7 +446,8 @@ fn apply(cfg: &mut SystemConfig, s: Setting) -> Result<()> {
 }
 
 fn sha256_file(p: &Path) -> Result<String> {
-    let bytes = std::fs::read(p).with_context(|| format!("reading {}", p.display()))?;
+    let bytes = hms_track::read_bounded(p, hms_corpus::MAX_MANIFEST_LEN)
+        .with_context(|| format!("reading {}", p.display()))?;
     Ok(Sha256::digest(&bytes)
         .iter()
         .map(|b| format!("{b:02x}"))
@@ -454,7 +455,8 @@ fn sha256_file(p: &Path) -> Result<String> {
 }
 
 fn read_baseline(p: &Path) -> Result<Baseline> {
-    let text = std::fs::read(p).with_context(|| format!("reading {}", p.display()))?;
+    let text = hms_track::read_bounded(p, crate::JSON_MAX_LEN)
+        .with_context(|| format!("reading {}", p.display()))?;
     serde_json::from_slice(&text).with_context(|| format!("{}: not a baseline file", p.display()))
 }
 
@@ -539,7 +541,7 @@ pub(crate) fn run(args: &Args) -> Result<()> {
         let _ = std::fs::remove_dir_all(&steps);
     }
     let mut hooks = RunHooks::new(mode, Some(steps.clone()));
-    if let Ok(text) = std::fs::read(out.join("results.json")) {
+    if let Ok(text) = hms_track::read_bounded(&out.join("results.json"), crate::JSON_MAX_LEN) {
         let differs = match Results::from_json(&text) {
             Ok(old) => {
                 let old_systems: Vec<System> = old

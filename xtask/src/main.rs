@@ -121,6 +121,10 @@ pub(crate) fn json_object(v: serde_json::Value) -> serde_json::Map<String, serde
     }
 }
 
+/// The longest JSON file a command reads (a baseline, a results.json, Blender's dump): far
+/// above any real one, so that a link to `/dev/zero` or a runaway file is refused, not read.
+pub(crate) const JSON_MAX_LEN: u64 = 1 << 30;
+
 /// Applies a `--blas-threads` choice: `n >= 1` sets OpenBLAS to `n` threads per call and, for
 /// `n == 1`, tells hms-nets to split large GEMMs over rayon's threads itself; 0 restores
 /// OpenBLAS's own thread count (as it was at the first call) and hms-nets' default.

@@ -1,6 +1,6 @@
 //! Progress of long commands: bars on a terminal (indicatif), a plain line per step when
 //! output goes to a file or a CI log, nothing with `--quiet`; Ctrl-C handling; the folder of
-//! resumable steps. This is where `hms_system::Hooks` meets the terminal and the disk.
+//! resumable steps. This is where `hms_system::experiment::Hooks` meets the terminal and the disk.
 
 use hms_system::experiment::{Event, Hooks, StepKey};
 use hms_system::SystemError;
@@ -246,7 +246,7 @@ impl Hooks for RunHooks {
     }
 
     fn load_step(&mut self, key: &StepKey) -> Option<Vec<u8>> {
-        std::fs::read(self.step_path(key)?).ok()
+        hms_track::read_bounded(&self.step_path(key)?, hms_track::MAX_READ_LEN).ok()
     }
 
     fn save_step(&mut self, key: &StepKey, bytes: &[u8]) -> hms_system::Result<()> {

@@ -524,7 +524,7 @@ pub(crate) fn run(args: &Args) -> Result<()> {
         guard.writes_folder("the plots beside RESULTS", &out.join("plots"))?;
     }
     guard.check()?;
-    let text = std::fs::read(&args.results)
+    let text = hms_track::read_bounded(&args.results, crate::JSON_MAX_LEN)
         .with_context(|| format!("reading {}", args.results.display()))?;
     let r = Results::from_json(&text).with_context(|| args.results.display().to_string())?;
     let path = write(&out, &r, args.no_plots)?;

@@ -222,10 +222,7 @@ fn crate_sources() -> Vec<PathBuf> {
 
 /// Cycles that exist and are to be removed, as `crate folder: cycle`: listed so that this
 /// test fails on any other, and fails too once one of them is gone (then delete its line).
-const KNOWN: &[&str] = &[
-    // `read_wav` reads through `WavStream`, which opens files with `audio::open_wav`.
-    "speech: audio -> wav_stream -> audio",
-];
+const KNOWN: &[&str] = &[];
 
 #[test]
 fn no_module_imports_one_that_imports_it_back() {

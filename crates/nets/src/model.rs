@@ -211,9 +211,11 @@ impl ModelFile {
     /// # Errors
     /// As [`ModelFile::from_bytes`], and I/O errors.
     pub fn load(path: &Path) -> Result<Self> {
-        let bytes = std::fs::read(path).map_err(|e| NetError::Model {
-            path: path.to_path_buf(),
-            detail: e.to_string(),
+        let bytes = hms_track::read_bounded(path, hms_track::MAX_READ_LEN).map_err(|e| {
+            NetError::Model {
+                path: path.to_path_buf(),
+                detail: e.to_string(),
+            }
         })?;
         Self::from_bytes(&bytes, path)
     }

@@ -24,9 +24,9 @@ pub struct Audio {
     pub format: String,
 }
 
-/// Lowest sample rate [`read_wav`] accepts, in Hz (telephone speech is 8 kHz).
+/// Lowest sample rate [`crate::read_wav`] accepts, in Hz (telephone speech is 8 kHz).
 pub const MIN_SAMPLE_RATE: u32 = 4_000;
-/// Highest sample rate [`read_wav`] accepts, in Hz (the highest common studio rate).
+/// Highest sample rate [`crate::read_wav`] accepts, in Hz (the highest common studio rate).
 pub const MAX_SAMPLE_RATE: u32 = 768_000;
 
 /// The data length a writer leaves when it cannot seek back to fill it in (ffmpeg or sox
@@ -250,7 +250,7 @@ fn clean_header(layout: &RiffLayout) -> Vec<u8> {
 /// A WAV file opened for decoding: hound's reading of the `fmt ` chunk (format, bits,
 /// channels, rate), the width of one sample in bytes, the frames of the `data` chunk, and
 /// the file positioned at its first sample byte. The samples themselves are decoded in
-/// blocks by [`crate::WavStream`] (hound's per-sample iterator cost a quarter of `synth`'s
+/// blocks by `WavStream` (hound's per-sample iterator cost a quarter of `synth`'s
 /// wall time).
 pub(crate) struct WavView {
     pub(crate) spec: hound::WavSpec,
@@ -298,43 +298,6 @@ pub(crate) fn open_wav(path: &Path) -> Result<WavView> {
         extensible: f.tag == WAVE_FORMAT_EXTENSIBLE,
         frames,
         data: file.take(layout.data_len),
-    })
-}
-
-/// Reads channel `channel` (0-based) of a WAV file: 8/16/24/32-bit integer or 32-bit float,
-/// rates from [`MIN_SAMPLE_RATE`] to [`MAX_SAMPLE_RATE`], any channel count (through
-/// [`crate::WavStream`], which reads the same files block by block).
-///
-/// The RIFF chunks are walked here (pad bytes after odd-sized chunks such as `LIST` are
-/// honoured, and every length is checked against the file's size before anything is
-/// allocated; a data length of 0xFFFFFFFF, left by ffmpeg or sox writing to a pipe, means the
-/// samples run to the end of the file); hound reads the `fmt ` chunk and the samples are
-/// decoded in blocks. Memory use is bounded by the
-/// file's size.
-///
-/// # Errors
-/// A missing, empty, truncated or non-WAV file; a path that is not a regular file (a FIFO,
-/// `/dev/stdin`, a device: refused at the open, without waiting); a chunk that claims more
-/// bytes than the file holds; a second data chunk; an unsupported format; a sample rate out
-/// of range; a channel out of range; a non-finite float sample. Messages name the file.
-pub fn read_wav(path: &Path, channel: usize) -> Result<Audio> {
-    let mut stream = crate::WavStream::open(path, channel)?;
-    // Bounded: the data chunk was checked against the file's length.
-    let declared = stream.frames() as usize;
-    let mut samples = Vec::new();
-    stream.next_block(declared, &mut samples)?;
-    if samples.is_empty() {
-        return Err(SpeechError::Wav {
-            path: path.to_path_buf(),
-            detail: "no audio samples".into(),
-        });
-    }
-    Ok(Audio {
-        samples,
-        rate: stream.rate(),
-        channels: stream.channels(),
-        channel,
-        format: stream.format().to_string(),
     })
 }
 

@@ -83,7 +83,7 @@ mod simd;
 mod stream;
 mod wav_stream;
 
-pub use audio::{read_wav, resample, Audio, MAX_SAMPLE_RATE, MIN_SAMPLE_RATE};
+pub use audio::{resample, Audio, MAX_SAMPLE_RATE, MIN_SAMPLE_RATE};
 pub use error::{Result, SpeechError};
 pub use frame::{
     blackman_sptk, centred_count, centred_frame, hamming, left_count, FRAME_LEN, HOP, RATE,
@@ -91,7 +91,7 @@ pub use frame::{
 pub use mcep::{freqt, frqtr, Mcep, McepConfig, McepStatus, MAX_FFT_LEN, MAX_ITER, MAX_ORDER};
 pub use opensmile::{acf_preskip, log_energy, rms_energy, Voicing, ENERGY_FLOOR};
 pub use stream::StreamResampler;
-pub use wav_stream::WavStream;
+pub use wav_stream::{read_wav, WavStream};
 
 use hms_track::{DeltaWindow, Track};
 

@@ -2,7 +2,7 @@
 //! memory (an hour at 44.1 kHz is 1.3 GB of f64 samples): the one decoder of WAV samples,
 //! which [`crate::read_wav`] also uses, behind the validated RIFF walk of `audio.rs`.
 
-use crate::audio::{open_wav, WavView};
+use crate::audio::{open_wav, Audio, WavView};
 use crate::error::{Result, SpeechError};
 use std::fs::File;
 use std::io::{BufReader, Read, Take};
@@ -263,4 +263,41 @@ fn decode(
         }
     }
     Ok(())
+}
+
+/// Reads channel `channel` (0-based) of a WAV file: 8/16/24/32-bit integer or 32-bit float,
+/// rates from [`crate::MIN_SAMPLE_RATE`] to [`crate::MAX_SAMPLE_RATE`], any channel count (through
+/// [`WavStream`], which reads the same files block by block).
+///
+/// The RIFF chunks are walked here (pad bytes after odd-sized chunks such as `LIST` are
+/// honoured, and every length is checked against the file's size before anything is
+/// allocated; a data length of 0xFFFFFFFF, left by ffmpeg or sox writing to a pipe, means the
+/// samples run to the end of the file); hound reads the `fmt ` chunk and the samples are
+/// decoded in blocks. Memory use is bounded by the
+/// file's size.
+///
+/// # Errors
+/// A missing, empty, truncated or non-WAV file; a path that is not a regular file (a FIFO,
+/// `/dev/stdin`, a device: refused at the open, without waiting); a chunk that claims more
+/// bytes than the file holds; a second data chunk; an unsupported format; a sample rate out
+/// of range; a channel out of range; a non-finite float sample. Messages name the file.
+pub fn read_wav(path: &Path, channel: usize) -> Result<Audio> {
+    let mut stream = WavStream::open(path, channel)?;
+    // Bounded: the data chunk was checked against the file's length.
+    let declared = stream.frames() as usize;
+    let mut samples = Vec::new();
+    stream.next_block(declared, &mut samples)?;
+    if samples.is_empty() {
+        return Err(SpeechError::Wav {
+            path: path.to_path_buf(),
+            detail: "no audio samples".into(),
+        });
+    }
+    Ok(Audio {
+        samples,
+        rate: stream.rate(),
+        channels: stream.channels(),
+        channel,
+        format: stream.format().to_string(),
+    })
 }

@@ -4,8 +4,9 @@
 //! so a value is accepted by both or refused by both, with the limit in the message.
 //!
 //! Where a lower crate owns the number (the Savitzky-Golay smoother's longest window in
-//! `hms-post`, the CCA metrics' frame rates in `hms-cca`, the simulated corpus's sizes in
-//! `hms-corpus`), the entry reads that crate's constant instead of repeating it.
+//! `hms-post`, the CCA metrics' frame rates in `hms-cca`), the entry reads that crate's
+//! constant instead of repeating it. The simulated corpus's sizes are hms-sim's, made into
+//! limits beside the `simulate` flags (this crate does not depend on the simulator).
 //!
 //! # Example
 //! ```
