@@ -447,31 +447,106 @@ struct Header {
 }
 
 fn parse_header(bytes: &[u8], path: &Path) -> EstResult<Header> {
-    let herr = |detail: String| EstError::Header {
-        path: path.to_path_buf(),
-        detail,
+    let herr = |detail: String| header_err(path, detail);
+    check_magic(bytes, path)?;
+    let (file_type, fields, data_start) = header_lines(bytes, path)?;
+    match file_type.as_deref() {
+        Some("Track") => {}
+        Some(t) => {
+            return Err(herr(format!(
+                "file type {t:?} after EST_File; a track file says \"EST_File Track\""
+            )))
+        }
+        None => return Err(herr("no file type after EST_File".into())),
+    }
+    let f = header_fields(&fields, path)?;
+    let frames = f.frames.ok_or_else(|| herr("no NumFrames field".into()))?;
+    let channels = f
+        .channels
+        .ok_or_else(|| herr("no NumChannels field".into()))?;
+    let binary = match f.data_type {
+        None | Some("ascii") => false,
+        Some("binary") => true,
+        Some(other) => {
+            return Err(herr(format!(
+                "DataType {other:?} is neither ascii nor binary"
+            )))
+        }
     };
-    if !is_est(bytes) {
-        let head: String = bytes
-            .iter()
-            .take(16)
-            .map(|&b| {
-                if b.is_ascii_graphic() || b == b' ' {
-                    b as char
-                } else {
-                    '.'
-                }
-            })
-            .collect();
+    let order = match f.order {
+        // speech_tools assumes its host's order; the files it writes on PCs are "01".
+        None | Some("01") => ByteOrder::Little,
+        Some("10") => ByteOrder::Big,
+        Some(other) => {
+            return Err(herr(format!(
+                "ByteOrder {other:?} is neither 01 (little-endian) nor 10 (big-endian)"
+            )))
+        }
+    };
+    let aux = f.aux;
+    if binary && aux > 0 {
         return Err(herr(format!(
-            "not an EST file: it starts with {head:?}, an EST file with \"EST_File\""
+            "NumAuxChannels {aux} in a binary file; speech_tools cannot store auxiliary channels in binary tracks"
         )));
     }
+    let names = channel_names(f.named, channels, bytes.len(), path)?;
+    Ok(Header {
+        binary,
+        order,
+        frames,
+        channels,
+        aux,
+        breaks: f.breaks,
+        equal_space: f.equal_space,
+        names,
+        features: f.features,
+        data_start,
+    })
+}
+
+/// An [`EstError::Header`] for the file at `path`.
+fn header_err(path: &Path, detail: String) -> EstError {
+    EstError::Header {
+        path: path.to_path_buf(),
+        detail,
+    }
+}
+
+/// Checks that `bytes` start with the `EST_File` magic, showing what they start with if not.
+fn check_magic(bytes: &[u8], path: &Path) -> EstResult<()> {
+    if is_est(bytes) {
+        return Ok(());
+    }
+    let head: String = bytes
+        .iter()
+        .take(16)
+        .map(|&b| {
+            if b.is_ascii_graphic() || b == b' ' {
+                b as char
+            } else {
+                '.'
+            }
+        })
+        .collect();
+    Err(header_err(
+        path,
+        format!("not an EST file: it starts with {head:?}, an EST file with \"EST_File\""),
+    ))
+}
+
+/// A header line's key, value and line number.
+type HeaderLine = (String, String, usize);
+
+/// Splits the header into lines up to `EST_Header_End`: returns the file type (the rest of
+/// the magic line), every other non-empty line's key, value and line number, and the byte
+/// offset where the data start (after the line of `EST_Header_End`).
+fn header_lines(bytes: &[u8], path: &Path) -> EstResult<(Option<String>, Vec<HeaderLine>, usize)> {
+    let herr = |detail: String| header_err(path, detail);
     // Header lines, each ending at '\n'; the data start after the line of EST_Header_End.
     let mut pos = 8;
     let mut line_no = 0usize;
     let mut file_type: Option<String> = None;
-    let mut fields: Vec<(String, String, usize)> = Vec::new();
+    let mut fields: Vec<HeaderLine> = Vec::new();
     let data_start = loop {
         if pos >= bytes.len() {
             return Err(herr(format!(
@@ -513,25 +588,40 @@ fn parse_header(bytes: &[u8], path: &Path) -> EstResult<Header> {
         fields.push((key.to_string(), value.to_string(), line_no));
         pos = next;
     };
-    match file_type.as_deref() {
-        Some("Track") => {}
-        Some(t) => {
-            return Err(herr(format!(
-                "file type {t:?} after EST_File; a track file says \"EST_File Track\""
-            )))
-        }
-        None => return Err(herr("no file type after EST_File".into())),
-    }
+    Ok((file_type, fields, data_start))
+}
+
+/// The header's fields as read, before they are checked against one another.
+struct HeaderFields<'a> {
+    data_type: Option<&'a str>,
+    order: Option<&'a str>,
+    frames: Option<usize>,
+    channels: Option<usize>,
+    aux: usize,
+    breaks: bool,
+    equal_space: bool,
+    /// `Channel_N` fields: channel number, name, line.
+    named: Vec<(usize, String, usize)>,
+    /// Every field that is not a layout field, in file order.
+    features: Vec<(String, String)>,
+}
+
+/// Reads the header lines' layout fields (refusing one given twice or with a bad value) and
+/// keeps the others as features.
+fn header_fields<'a>(fields: &'a [HeaderLine], path: &Path) -> EstResult<HeaderFields<'a>> {
+    let herr = |detail: String| header_err(path, detail);
     let mut seen: Vec<&str> = Vec::new();
-    let mut data_type: Option<&str> = None;
-    let mut order: Option<&str> = None;
-    let mut frames: Option<usize> = None;
-    let mut channels: Option<usize> = None;
-    let mut aux = 0usize;
-    let mut breaks = false;
-    let mut equal_space = false;
-    let mut named: Vec<(usize, String, usize)> = Vec::new();
-    let mut features = Vec::new();
+    let mut f = HeaderFields {
+        data_type: None,
+        order: None,
+        frames: None,
+        channels: None,
+        aux: 0,
+        breaks: false,
+        equal_space: false,
+        named: Vec::new(),
+        features: Vec::new(),
+    };
     let count = |key: &str, v: &str, line: usize| -> EstResult<usize> {
         v.parse::<usize>().map_err(|_| {
             herr(format!(
@@ -539,7 +629,7 @@ fn parse_header(bytes: &[u8], path: &Path) -> EstResult<Header> {
             ))
         })
     };
-    for (key, value, line) in &fields {
+    for (key, value, line) in fields {
         let (key, value, line) = (key.as_str(), value.as_str(), *line);
         let is_layout = LAYOUT_KEYS.contains(&key) || key.starts_with("Channel_");
         if is_layout {
@@ -549,14 +639,14 @@ fn parse_header(bytes: &[u8], path: &Path) -> EstResult<Header> {
             seen.push(key);
         }
         match key {
-            "DataType" => data_type = Some(value),
-            "ByteOrder" => order = Some(value),
-            "NumFrames" => frames = Some(count(key, value, line)?),
-            "NumChannels" => channels = Some(count(key, value, line)?),
-            "NumAuxChannels" => aux = count(key, value, line)?,
-            "EqualSpace" => equal_space = value == "1" || value == "true",
+            "DataType" => f.data_type = Some(value),
+            "ByteOrder" => f.order = Some(value),
+            "NumFrames" => f.frames = Some(count(key, value, line)?),
+            "NumChannels" => f.channels = Some(count(key, value, line)?),
+            "NumAuxChannels" => f.aux = count(key, value, line)?,
+            "EqualSpace" => f.equal_space = value == "1" || value == "true",
             // speech_tools reads a break field whenever the key is present.
-            "BreaksPresent" => breaks = true,
+            "BreaksPresent" => f.breaks = true,
             k if k.starts_with("Channel_") => {
                 let n = k["Channel_".len()..].parse::<usize>().map_err(|_| {
                     herr(format!(
@@ -566,42 +656,28 @@ fn parse_header(bytes: &[u8], path: &Path) -> EstResult<Header> {
                 if value.is_empty() {
                     return Err(herr(format!("line {line}: {k} has no name")));
                 }
-                named.push((n, value.to_string(), line));
+                f.named.push((n, value.to_string(), line));
             }
-            _ => features.push((key.to_string(), value.to_string())),
+            _ => f.features.push((key.to_string(), value.to_string())),
         }
     }
-    let frames = frames.ok_or_else(|| herr("no NumFrames field".into()))?;
-    let channels = channels.ok_or_else(|| herr("no NumChannels field".into()))?;
-    let binary = match data_type {
-        None | Some("ascii") => false,
-        Some("binary") => true,
-        Some(other) => {
-            return Err(herr(format!(
-                "DataType {other:?} is neither ascii nor binary"
-            )))
-        }
-    };
-    let order = match order {
-        // speech_tools assumes its host's order; the files it writes on PCs are "01".
-        None | Some("01") => ByteOrder::Little,
-        Some("10") => ByteOrder::Big,
-        Some(other) => {
-            return Err(herr(format!(
-                "ByteOrder {other:?} is neither 01 (little-endian) nor 10 (big-endian)"
-            )))
-        }
-    };
-    if binary && aux > 0 {
-        return Err(herr(format!(
-            "NumAuxChannels {aux} in a binary file; speech_tools cannot store auxiliary channels in binary tracks"
-        )));
-    }
+    Ok(f)
+}
+
+/// The names of `channels` channels from the `Channel_N` fields (`track_<i>` for a channel
+/// not named), refusing more channels than a file of `file_len` bytes can hold and a
+/// channel number beyond them.
+fn channel_names(
+    named: Vec<(usize, String, usize)>,
+    channels: usize,
+    file_len: usize,
+    path: &Path,
+) -> EstResult<Vec<String>> {
+    let herr = |detail: String| header_err(path, detail);
     // No allocation beyond what the file can hold: every channel needs at least one byte.
-    if channels > bytes.len() {
+    if channels > file_len {
         return Err(herr(format!(
-            "NumChannels {channels} is more than the file's {} bytes can hold",
-            bytes.len()
+            "NumChannels {channels} is more than the file's {file_len} bytes can hold"
         )));
     }
     let mut names: Vec<Option<String>> = vec![None; channels];
@@ -613,23 +689,11 @@ fn parse_header(bytes: &[u8], path: &Path) -> EstResult<Header> {
         }
         names[n] = Some(name);
     }
-    let names = names
+    Ok(names
         .into_iter()
         .enumerate()
         .map(|(i, n)| n.unwrap_or_else(|| format!("track_{i}")))
-        .collect();
-    Ok(Header {
-        binary,
-        order,
-        frames,
-        channels,
-        aux,
-        breaks,
-        equal_space,
-        names,
-        features,
-        data_start,
-    })
+        .collect())
 }
 
 /// Parses the bytes of an EST track file; `path` names it in errors.
