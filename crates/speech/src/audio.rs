@@ -91,6 +91,53 @@ fn chunk_header_at<R: Read + Seek>(r: &mut R, at: u64) -> std::result::Result<[u
 /// pad, when the unpadded position is where the next chunk id is). Nothing is allocated from
 /// a length field before it is checked against the file's length.
 fn walk_riff<R: Read + Seek>(r: &mut R, file_len: u64) -> std::result::Result<RiffLayout, String> {
+    check_riff_header(r, file_len)?;
+    let mut pos: u64 = 12;
+    let mut fmt: Option<Vec<u8>> = None;
+    let mut data: Option<(u64, u64)> = None;
+    let mut prev_odd = false;
+    // The walk goes on past the data chunk to the end of the file: a second data chunk is an
+    // error (its samples would be lost), other chunks after the samples are skipped.
+    while pos + 8 <= file_len {
+        let both = fmt.is_some() && data.is_some();
+        let (at, h) = next_chunk_header(r, pos, prev_odd)?;
+        pos = at;
+        let id = [h[0], h[1], h[2], h[3]];
+        let len = u32::from_le_bytes([h[4], h[5], h[6], h[7]]);
+        let body = pos + 8;
+        let end = body + len as u64;
+        let name = String::from_utf8_lossy(&id).into_owned();
+        match &id {
+            b"fmt " => fmt = Some(read_fmt_chunk(r, pos, len, file_len, fmt.is_some())?),
+            b"data" => {
+                let (extent, streamed) = data_extent(pos, len, file_len, fmt.is_some(), data)?;
+                data = Some(extent);
+                if streamed {
+                    break;
+                }
+            }
+            _ => {
+                if end > file_len && both {
+                    // Trailing bytes after the samples that are not a whole chunk (padding
+                    // some writers leave): nothing more to read.
+                    break;
+                }
+                if end > file_len {
+                    return Err(format!(
+                        "not a valid WAV file: chunk {name:?} at byte {pos} declares {len} bytes, past the end of the file ({file_len} bytes)"
+                    ));
+                }
+            }
+        }
+        prev_odd = len % 2 == 1;
+        pos = end + u64::from(prev_odd);
+    }
+    finish_layout(fmt, data)
+}
+
+/// Reads the 12-byte RIFF header of a file of `file_len` bytes and checks that it starts a
+/// little-endian RIFF WAVE file.
+fn check_riff_header<R: Read + Seek>(r: &mut R, file_len: u64) -> std::result::Result<(), String> {
     if file_len == 0 {
         return Err("empty file (0 bytes)".into());
     }
@@ -114,92 +161,102 @@ fn walk_riff<R: Read + Seek>(r: &mut R, file_len: u64) -> std::result::Result<Ri
     if &head[8..12] != b"WAVE" {
         return Err("not a valid WAV file: a RIFF file, but not WAVE".into());
     }
-    let mut pos: u64 = 12;
-    let mut fmt: Option<Vec<u8>> = None;
-    let mut data: Option<(u64, u64)> = None;
-    let mut prev_odd = false;
-    // The walk goes on past the data chunk to the end of the file: a second data chunk is an
-    // error (its samples would be lost), other chunks after the samples are skipped.
-    while pos + 8 <= file_len {
-        let both = fmt.is_some() && data.is_some();
-        let mut h = chunk_header_at(r, pos)?;
-        if prev_odd && !plausible_id(&h[..4]) {
-            // A writer that left out the pad byte: the chunk starts one byte earlier.
-            let alt = chunk_header_at(r, pos - 1)?;
-            if plausible_id(&alt[..4]) {
-                pos -= 1;
-                h = alt;
-            }
+    Ok(())
+}
+
+/// The chunk header at byte `pos`, or one byte earlier when the previous chunk was of odd
+/// length and its writer left out the pad byte; returns the header's position and bytes.
+fn next_chunk_header<R: Read + Seek>(
+    r: &mut R,
+    pos: u64,
+    prev_odd: bool,
+) -> std::result::Result<(u64, [u8; 8]), String> {
+    let h = chunk_header_at(r, pos)?;
+    if prev_odd && !plausible_id(&h[..4]) {
+        // A writer that left out the pad byte: the chunk starts one byte earlier.
+        let alt = chunk_header_at(r, pos - 1)?;
+        if plausible_id(&alt[..4]) {
+            return Ok((pos - 1, alt));
         }
-        let id = [h[0], h[1], h[2], h[3]];
-        let len = u32::from_le_bytes([h[4], h[5], h[6], h[7]]);
-        let body = pos + 8;
-        let end = body + len as u64;
-        let name = String::from_utf8_lossy(&id).into_owned();
-        match &id {
-            b"fmt " => {
-                if fmt.is_some() {
-                    return Err(format!(
-                        "not a valid WAV file: a second fmt chunk at byte {pos}"
-                    ));
-                }
-                if !(16..=MAX_FMT_LEN).contains(&len) {
-                    return Err(format!(
-                        "not a valid WAV file: the fmt chunk declares {len} bytes (16..={MAX_FMT_LEN} expected)"
-                    ));
-                }
-                if end > file_len {
-                    return Err(format!(
-                        "truncated file: the fmt chunk at byte {pos} declares {len} bytes, the file ends at byte {file_len}"
-                    ));
-                }
-                let mut b = vec![0u8; len as usize];
-                r.read_exact(&mut b).map_err(|e| e.to_string())?;
-                fmt = Some(b);
-            }
-            b"data" => {
-                if let Some((first, _)) = data {
-                    return Err(format!(
-                        "not a valid WAV file: a second data chunk at byte {pos} (the first's samples start at byte {first}); join the two into one data chunk"
-                    ));
-                }
-                if len == STREAMED_LEN && end != file_len && end + 1 != file_len {
-                    // Written to a pipe (ffmpeg, sox): the length was never filled in, and
-                    // the samples run to the end of the file, shorter or longer than 4 GiB
-                    // (nothing after them could be told apart from samples). A chunk of
-                    // exactly 0xFFFFFFFF bytes that ends the file is read as declared.
-                    if fmt.is_none() {
-                        return Err(format!(
-                            "not a valid WAV file: the data chunk at byte {pos} has no length (0xFFFFFFFF, as written to a pipe) and no fmt chunk precedes it"
-                        ));
-                    }
-                    data = Some((body, file_len - body));
-                    break;
-                }
-                if end > file_len {
-                    return Err(format!(
-                        "truncated: the data chunk declares {len} bytes, the file holds {} after its header",
-                        file_len - body
-                    ));
-                }
-                data = Some((body, u64::from(len)));
-            }
-            _ => {
-                if end > file_len && both {
-                    // Trailing bytes after the samples that are not a whole chunk (padding
-                    // some writers leave): nothing more to read.
-                    break;
-                }
-                if end > file_len {
-                    return Err(format!(
-                        "not a valid WAV file: chunk {name:?} at byte {pos} declares {len} bytes, past the end of the file ({file_len} bytes)"
-                    ));
-                }
-            }
-        }
-        prev_odd = len % 2 == 1;
-        pos = end + u64::from(prev_odd);
     }
+    Ok((pos, h))
+}
+
+/// Reads the body of the `fmt ` chunk whose header is at byte `pos` and declares `len` bytes,
+/// checking that it is the first (`seen` is false), of a plausible length, and inside the file.
+fn read_fmt_chunk<R: Read + Seek>(
+    r: &mut R,
+    pos: u64,
+    len: u32,
+    file_len: u64,
+    seen: bool,
+) -> std::result::Result<Vec<u8>, String> {
+    if seen {
+        return Err(format!(
+            "not a valid WAV file: a second fmt chunk at byte {pos}"
+        ));
+    }
+    if !(16..=MAX_FMT_LEN).contains(&len) {
+        return Err(format!(
+            "not a valid WAV file: the fmt chunk declares {len} bytes (16..={MAX_FMT_LEN} expected)"
+        ));
+    }
+    let end = pos + 8 + len as u64;
+    if end > file_len {
+        return Err(format!(
+            "truncated file: the fmt chunk at byte {pos} declares {len} bytes, the file ends at byte {file_len}"
+        ));
+    }
+    let mut b = vec![0u8; len as usize];
+    r.read_exact(&mut b).map_err(|e| e.to_string())?;
+    Ok(b)
+}
+
+/// The offset and length of the samples of the `data` chunk whose header is at byte `pos` and
+/// declares `len` bytes, and whether it is a streamed chunk whose samples run to the end of
+/// the file. `prior` is an earlier data chunk (an error), `have_fmt` whether a fmt chunk
+/// precedes it.
+fn data_extent(
+    pos: u64,
+    len: u32,
+    file_len: u64,
+    have_fmt: bool,
+    prior: Option<(u64, u64)>,
+) -> std::result::Result<((u64, u64), bool), String> {
+    let body = pos + 8;
+    let end = body + len as u64;
+    if let Some((first, _)) = prior {
+        return Err(format!(
+            "not a valid WAV file: a second data chunk at byte {pos} (the first's samples start at byte {first}); join the two into one data chunk"
+        ));
+    }
+    if len == STREAMED_LEN && end != file_len && end + 1 != file_len {
+        // Written to a pipe (ffmpeg, sox): the length was never filled in, and
+        // the samples run to the end of the file, shorter or longer than 4 GiB
+        // (nothing after them could be told apart from samples). A chunk of
+        // exactly 0xFFFFFFFF bytes that ends the file is read as declared.
+        if !have_fmt {
+            return Err(format!(
+                "not a valid WAV file: the data chunk at byte {pos} has no length (0xFFFFFFFF, as written to a pipe) and no fmt chunk precedes it"
+            ));
+        }
+        return Ok(((body, file_len - body), true));
+    }
+    if end > file_len {
+        return Err(format!(
+            "truncated: the data chunk declares {len} bytes, the file holds {} after its header",
+            file_len - body
+        ));
+    }
+    Ok(((body, u64::from(len)), false))
+}
+
+/// Checks that the walk found both a fmt and a data chunk and that the format's channels and
+/// block size are usable, and cuts the samples to whole frames.
+fn finish_layout(
+    fmt: Option<Vec<u8>>,
+    data: Option<(u64, u64)>,
+) -> std::result::Result<RiffLayout, String> {
     let Some(fmt) = fmt else {
         return Err("not a valid WAV file: no fmt chunk".into());
     };
