@@ -89,6 +89,53 @@ const SLOTS: usize = 4;
 // `by_count!` (lib.rs) hands the kernels groups of up to four vectors.
 const _: () = assert!(SLOTS <= 4);
 
+/// Marks a slot of [`Slots`] that holds no frame.
+const FREE: usize = usize::MAX;
+
+/// The frames in flight in [`Mcep::analyse_many`]: which frame each slot holds ([`FREE`] for
+/// none), its iteration count and last convergence measure, the next frame to start, and the
+/// first frame that failed.
+struct Slots {
+    frame_of: [usize; SLOTS],
+    iter: [usize; SLOTS],
+    s: [f64; SLOTS],
+    next: usize,
+    failed: Option<(usize, SpeechError)>,
+}
+
+impl Slots {
+    /// All slots free, no frame started.
+    fn new() -> Self {
+        Self {
+            frame_of: [FREE; SLOTS],
+            iter: [0; SLOTS],
+            s: [0.0; SLOTS],
+            next: 0,
+            failed: None,
+        }
+    }
+
+    /// Records frame `t`'s error unless an earlier frame's is recorded already.
+    fn fail(&mut self, t: usize, e: SpeechError) {
+        if self.failed.as_ref().is_none_or(|(f, _)| t < *f) {
+            self.failed = Some((t, e));
+        }
+    }
+
+    /// The slots holding a frame, in slot order: the first `n` entries of the array.
+    fn active(&self) -> ([usize; SLOTS], usize) {
+        let mut active = [0usize; SLOTS];
+        let mut n_active = 0;
+        for (k, &t) in self.frame_of.iter().enumerate() {
+            if t != FREE {
+                active[n_active] = k;
+                n_active += 1;
+            }
+        }
+        (active, n_active)
+    }
+}
+
 /// Four values of `v` from `k` as a `wide::f64x4`.
 #[inline(always)]
 fn load4(v: &[f64], k: usize) -> wide::f64x4 {
@@ -663,8 +710,32 @@ impl Mcep {
         status: &mut [McepStatus],
     ) -> std::result::Result<(), (usize, SpeechError)> {
         let count = status.len();
-        let m = self.cfg.order;
-        let (m1, h1, r1) = (m + 1, self.cfg.fft_len / 2 + 1, 2 * m + 1);
+        self.check_many(frames, frame_len, mc, count)?;
+        let mut slots = Slots::new();
+        loop {
+            self.fill_slots(&mut slots, frames, frame_len, count);
+            let (active, n_active) = slots.active();
+            if n_active == 0 {
+                break;
+            }
+            self.iterate_slots(&mut slots, &active[..n_active], mc, status);
+        }
+        match slots.failed {
+            Some(f) => Err(f),
+            None => Ok(()),
+        }
+    }
+
+    /// Checks the lengths [`Mcep::analyse_many`] is given for `count` frames; a mismatch is
+    /// a parameter error with index 0.
+    fn check_many(
+        &self,
+        frames: &[f64],
+        frame_len: usize,
+        mc: &[f64],
+        count: usize,
+    ) -> std::result::Result<(), (usize, SpeechError)> {
+        let m1 = self.cfg.order + 1;
         let param = |name: &'static str, value: usize, why: &'static str| {
             Err((
                 0,
@@ -688,98 +759,87 @@ impl Mcep {
         if mc.len() != count * m1 {
             return param("mc length", mc.len(), "must be (order + 1) per frame");
         }
-        const FREE: usize = usize::MAX;
-        let mut frame_of = [FREE; SLOTS];
-        let mut iter = [0usize; SLOTS];
-        let mut s = [0.0f64; SLOTS];
-        let mut next = 0;
-        let mut failed: Option<(usize, SpeechError)> = None;
-        let fail = |failed: &mut Option<(usize, SpeechError)>, t: usize, e: SpeechError| {
-            if failed.as_ref().is_none_or(|(f, _)| t < *f) {
-                *failed = Some((t, e));
-            }
-        };
-        loop {
-            // Give every free slot the next frame (none after a failure: later frames cannot
-            // be the first to fail, but the frames in flight still can).
-            for k in 0..SLOTS {
-                while frame_of[k] == FREE && failed.is_none() && next < count {
-                    let t = next;
-                    next += 1;
-                    match self.start(k, &frames[t * frame_len..(t + 1) * frame_len]) {
-                        Ok(s0) => {
-                            frame_of[k] = t;
-                            iter[k] = 0;
-                            s[k] = s0;
-                        }
-                        Err(e) => fail(&mut failed, t, e),
+        Ok(())
+    }
+
+    /// Gives every free slot the next of the `count` frames (none after a failure: later
+    /// frames cannot be the first to fail, but the frames in flight still can).
+    fn fill_slots(&mut self, slots: &mut Slots, frames: &[f64], frame_len: usize, count: usize) {
+        for k in 0..SLOTS {
+            while slots.frame_of[k] == FREE && slots.failed.is_none() && slots.next < count {
+                let t = slots.next;
+                slots.next += 1;
+                match self.start(k, &frames[t * frame_len..(t + 1) * frame_len]) {
+                    Ok(s0) => {
+                        slots.frame_of[k] = t;
+                        slots.iter[k] = 0;
+                        slots.s[k] = s0;
                     }
-                }
-            }
-            let mut active = [0usize; SLOTS];
-            let mut n_active = 0;
-            for (k, &t) in frame_of.iter().enumerate() {
-                if t != FREE {
-                    active[n_active] = k;
-                    n_active += 1;
-                }
-            }
-            if n_active == 0 {
-                break;
-            }
-            let active = &active[..n_active];
-            let tables = &*self.tables;
-            let w = &mut self.work;
-            // Log-magnitude model spectrum of the current estimates, the ratios P / |H|^2, and
-            // their warped autocorrelation r(0) (freqt, FFT, IFFT and frqtr as two matrices).
-            cols_many(&tables.spec, h1, &w.mc, m1, active, &mut w.re);
-            for &k in active {
-                let b = k * h1..(k + 1) * h1;
-                spectrum_ratio(&w.period[b.clone()], &w.re[b.clone()], &mut w.ratio[b]);
-            }
-            rows_many(&tables.corr[..h1], h1, &w.ratio, active, &mut w.rk, r1, 0);
-            // r(0) decides convergence (SPTK's rule); the other 2m orders only if we go on.
-            let mut go = [0usize; SLOTS];
-            let mut n_go = 0;
-            for &k in active {
-                iter[k] += 1;
-                let (j, t) = (iter[k], w.rk[k * r1]);
-                if j >= self.cfg.min_iter {
-                    if ((t - s[k]) / t).abs() < self.cfg.threshold {
-                        let f = frame_of[k];
-                        mc[f * m1..(f + 1) * m1].copy_from_slice(&w.mc[k * m1..(k + 1) * m1]);
-                        status[f] = McepStatus {
-                            iterations: j,
-                            converged: true,
-                        };
-                        frame_of[k] = FREE;
-                        continue;
-                    }
-                    s[k] = t;
-                }
-                go[n_go] = k;
-                n_go += 1;
-            }
-            let go = &go[..n_go];
-            rows_many(&tables.corr[h1..], h1, &w.ratio, go, &mut w.rk, r1, 1);
-            for &k in go {
-                let (f, j) = (frame_of[k], iter[k]);
-                if let Err(e) = w.newton_step(k, m, self.cfg.min_det, j) {
-                    fail(&mut failed, f, e);
-                    frame_of[k] = FREE;
-                } else if j == self.cfg.max_iter {
-                    mc[f * m1..(f + 1) * m1].copy_from_slice(&w.mc[k * m1..(k + 1) * m1]);
-                    status[f] = McepStatus {
-                        iterations: j,
-                        converged: false,
-                    };
-                    frame_of[k] = FREE;
+                    Err(e) => slots.fail(t, e),
                 }
             }
         }
-        match failed {
-            Some(f) => Err(f),
-            None => Ok(()),
+    }
+
+    /// One iteration of every frame in the `active` slots: the convergence test on r(0), then
+    /// a Newton step for those that go on; a finished frame's mel-cepstrum and status are
+    /// written to `mc` and `status` and its slot freed.
+    fn iterate_slots(
+        &mut self,
+        slots: &mut Slots,
+        active: &[usize],
+        mc: &mut [f64],
+        status: &mut [McepStatus],
+    ) {
+        let m = self.cfg.order;
+        let (m1, h1, r1) = (m + 1, self.cfg.fft_len / 2 + 1, 2 * m + 1);
+        let tables = &*self.tables;
+        let w = &mut self.work;
+        // Log-magnitude model spectrum of the current estimates, the ratios P / |H|^2, and
+        // their warped autocorrelation r(0) (freqt, FFT, IFFT and frqtr as two matrices).
+        cols_many(&tables.spec, h1, &w.mc, m1, active, &mut w.re);
+        for &k in active {
+            let b = k * h1..(k + 1) * h1;
+            spectrum_ratio(&w.period[b.clone()], &w.re[b.clone()], &mut w.ratio[b]);
+        }
+        rows_many(&tables.corr[..h1], h1, &w.ratio, active, &mut w.rk, r1, 0);
+        // r(0) decides convergence (SPTK's rule); the other 2m orders only if we go on.
+        let mut go = [0usize; SLOTS];
+        let mut n_go = 0;
+        for &k in active {
+            slots.iter[k] += 1;
+            let (j, t) = (slots.iter[k], w.rk[k * r1]);
+            if j >= self.cfg.min_iter {
+                if ((t - slots.s[k]) / t).abs() < self.cfg.threshold {
+                    let f = slots.frame_of[k];
+                    mc[f * m1..(f + 1) * m1].copy_from_slice(&w.mc[k * m1..(k + 1) * m1]);
+                    status[f] = McepStatus {
+                        iterations: j,
+                        converged: true,
+                    };
+                    slots.frame_of[k] = FREE;
+                    continue;
+                }
+                slots.s[k] = t;
+            }
+            go[n_go] = k;
+            n_go += 1;
+        }
+        let go = &go[..n_go];
+        rows_many(&tables.corr[h1..], h1, &w.ratio, go, &mut w.rk, r1, 1);
+        for &k in go {
+            let (f, j) = (slots.frame_of[k], slots.iter[k]);
+            if let Err(e) = w.newton_step(k, m, self.cfg.min_det, j) {
+                slots.fail(f, e);
+                slots.frame_of[k] = FREE;
+            } else if j == self.cfg.max_iter {
+                mc[f * m1..(f + 1) * m1].copy_from_slice(&w.mc[k * m1..(k + 1) * m1]);
+                status[f] = McepStatus {
+                    iterations: j,
+                    converged: false,
+                };
+                slots.frame_of[k] = FREE;
+            }
         }
     }
 
