@@ -525,6 +525,84 @@ fn read_recording(
         who: id_text,
         problems,
     };
+    check_unknown_fields(&mut f);
+    let (id, speaker) = read_names(&mut f);
+    let req = Some("");
+    let split_s = f.string("split", req);
+    let audio_s = f.string("audio", req);
+    let channel = f.integer("channel");
+    let mocap_s = f.string("mocap", Some(" (a .c3d, .csv, .trc or .bvh file)"));
+    let ema_s = f.string("ema", None);
+    let offset = f.float("offset");
+    let is_bvh = mocap_s
+        .as_deref()
+        .map(|m| hms_mocap::is_bvh(Path::new(m)))
+        .unwrap_or(false);
+    let head = read_head(&mut f, mocap_s.is_some(), is_bvh);
+    if let Some(id) = &id {
+        if let Some(first) = seen.insert(id.clone(), line) {
+            f.problem(line, format!("duplicate id (first at line {first})"));
+        }
+    }
+    let split = parse_split(&mut f, split_s.as_deref());
+    let audio = audio_s.as_ref().map(|a| base.join(a));
+    let mocap = mocap_s.as_ref().map(|m| base.join(m));
+    let ema = ema_s.as_ref().map(|e| base.join(e));
+    if let Some(audio) = &audio {
+        check_audio(&mut f, audio, channel);
+    }
+    if let Some(mocap) = &mocap {
+        check_mocap(&mut f, warnings, mocap, is_bvh, &head);
+    }
+    if let Some(e) = &ema {
+        if !e.exists() {
+            let l = f.item_line("ema");
+            f.problem(l, format!("EMA file {} does not exist", e.display()));
+        }
+    }
+    let offset_v = offset.map(|o| o.unwrap_or(0.0));
+    if let Some(o) = offset_v {
+        check_offset(&mut f, o);
+    }
+    let head_ok = head.ok;
+    Some(Recording {
+        id: id?,
+        speaker: speaker?,
+        split: split?,
+        audio: audio?,
+        channel: channel?.unwrap_or(0),
+        mocap: mocap?,
+        markers: head.markers,
+        front: head.front,
+        back: head.back,
+        up: head.up?,
+        joint: head.joint,
+        relative_to: head.relative_to,
+        forward: head.forward?,
+        ema,
+        offset: offset_v?,
+        line,
+    })
+    .filter(|_| head_ok)
+}
+
+/// The head of one recording as read from its table: markers for marker files, a joint for
+/// BVH skeletons. `None` marks a value that was given but is invalid.
+struct HeadFields {
+    markers: Vec<String>,
+    front: Vec<String>,
+    back: Vec<String>,
+    up: Option<UpAxis>,
+    joint: Option<String>,
+    relative_to: Option<String>,
+    forward: Option<BvhForward>,
+    /// False when a head field is missing, invalid or belongs to the other kind of file.
+    ok: bool,
+}
+
+/// Reports every field of a recording table that is not a known recording field.
+fn check_unknown_fields(f: &mut Fields<'_>) {
+    let table = f.table;
     for (k, _) in table.iter() {
         if !RECORDING_FIELDS.contains(&k) {
             let l = f.item_line(k);
@@ -537,6 +615,10 @@ fn read_recording(
             );
         }
     }
+}
+
+/// Reads the required `id` and `speaker`, dropping (and reporting) any that is not a valid id.
+fn read_names(f: &mut Fields<'_>) -> (Option<String>, Option<String>) {
     let req = Some("");
     let mut id = f.string("id", req);
     let mut speaker = f.string("speaker", req);
@@ -551,26 +633,22 @@ fn read_recording(
             }
         }
     }
-    let split_s = f.string("split", req);
-    let audio_s = f.string("audio", req);
-    let channel = f.integer("channel");
-    let mocap_s = f.string("mocap", Some(" (a .c3d, .csv, .trc or .bvh file)"));
-    let ema_s = f.string("ema", None);
-    let offset = f.float("offset");
-    let is_bvh = mocap_s
-        .as_deref()
-        .map(|m| hms_mocap::is_bvh(Path::new(m)))
-        .unwrap_or(false);
-    // The head: markers for marker files, a joint for BVH skeletons.
-    let mut markers = Vec::new();
-    let mut front = Vec::new();
-    let mut back = Vec::new();
-    let mut up = Some(UpAxis::Z);
-    let mut joint = None;
-    let mut relative_to = None;
-    let mut forward = Some(BvhForward::PlusZ);
-    let mut head_ok = true;
-    if mocap_s.is_some() {
+    (id, speaker)
+}
+
+/// Reads the head fields that fit the motion file's kind, reporting those of the other kind.
+fn read_head(f: &mut Fields<'_>, has_mocap: bool, is_bvh: bool) -> HeadFields {
+    let mut head = HeadFields {
+        markers: Vec::new(),
+        front: Vec::new(),
+        back: Vec::new(),
+        up: Some(UpAxis::Z),
+        joint: None,
+        relative_to: None,
+        forward: Some(BvhForward::PlusZ),
+        ok: true,
+    };
+    if has_mocap {
         let (wrong, kind, fix) = if is_bvh {
             (
                 &MARKER_ONLY[..],
@@ -585,81 +663,98 @@ fn read_recording(
             )
         };
         for k in wrong {
-            if table.contains_key(k) {
+            if f.table.contains_key(k) {
                 let l = f.item_line(k);
                 f.problem(l, format!("field {k:?} does not apply to {kind}; {fix}"));
-                head_ok = false;
+                head.ok = false;
             }
         }
     }
     if is_bvh {
-        let why = " (the head joint of the BVH skeleton, e.g. \"Head\")";
-        joint = f.string("joint", Some(why));
-        head_ok &= joint.is_some();
-        relative_to = f.string("relative_to", None);
-        if let Some(s) = f.string("forward", None) {
-            match BvhForward::parse(&s) {
-                Ok(v) => forward = Some(v),
-                Err(_) => {
-                    let l = f.item_line("forward");
-                    f.problem(l, format!("forward {s:?} is not one of +z, -z, +x, -x"));
-                    forward = None;
-                }
-            }
-        }
-    } else if mocap_s.is_some() {
-        let why = " (the head markers of the marker file)";
-        let m = f.strings("markers", Some(why));
-        let fr = f.strings("front", Some(why));
-        let b = f.strings("back", Some(why));
-        head_ok &= m.is_some() && fr.is_some() && b.is_some();
-        markers = m.unwrap_or_default();
-        front = fr.unwrap_or_default();
-        back = b.unwrap_or_default();
-        if let Some(s) = f.string("up", None) {
-            up = match s.to_ascii_lowercase().as_str() {
-                "x" => Some(UpAxis::X),
-                "y" => Some(UpAxis::Y),
-                "z" => Some(UpAxis::Z),
-                other => {
-                    let l = f.item_line("up");
-                    f.problem(l, format!("up {other:?} is not one of x, y, z"));
-                    None
-                }
-            };
-        }
-        if head_ok {
-            if markers.len() < 3 {
-                let l = f.item_line("markers");
-                f.problem(
-                    l,
-                    format!(
-                        "{} head marker(s) listed, at least 3 are needed",
-                        markers.len()
-                    ),
-                );
-            }
-            for m in front.iter().chain(&back) {
-                if !markers.contains(m) {
-                    let l = f.item_line("front");
-                    f.problem(
-                        l,
-                        format!("front/back marker {m:?} is not among the head markers"),
-                    );
-                }
-            }
-            if front.is_empty() || back.is_empty() {
-                let l = f.item_line("front");
-                f.problem(l, "front and back marker lists must not be empty".into());
+        read_bvh_head(f, &mut head);
+    } else if has_mocap {
+        read_marker_head(f, &mut head);
+    }
+    head
+}
+
+/// Reads `joint`, `relative_to` and `forward`, the head of a BVH skeleton.
+fn read_bvh_head(f: &mut Fields<'_>, head: &mut HeadFields) {
+    let why = " (the head joint of the BVH skeleton, e.g. \"Head\")";
+    head.joint = f.string("joint", Some(why));
+    head.ok &= head.joint.is_some();
+    head.relative_to = f.string("relative_to", None);
+    if let Some(s) = f.string("forward", None) {
+        match BvhForward::parse(&s) {
+            Ok(v) => head.forward = Some(v),
+            Err(_) => {
+                let l = f.item_line("forward");
+                f.problem(l, format!("forward {s:?} is not one of +z, -z, +x, -x"));
+                head.forward = None;
             }
         }
     }
-    if let Some(id) = &id {
-        if let Some(first) = seen.insert(id.clone(), line) {
-            f.problem(line, format!("duplicate id (first at line {first})"));
+}
+
+/// Reads `markers`, `front`, `back` and `up`, the head of a marker file, and checks that the
+/// lists fit together.
+fn read_marker_head(f: &mut Fields<'_>, head: &mut HeadFields) {
+    let why = " (the head markers of the marker file)";
+    let m = f.strings("markers", Some(why));
+    let fr = f.strings("front", Some(why));
+    let b = f.strings("back", Some(why));
+    head.ok &= m.is_some() && fr.is_some() && b.is_some();
+    head.markers = m.unwrap_or_default();
+    head.front = fr.unwrap_or_default();
+    head.back = b.unwrap_or_default();
+    if let Some(s) = f.string("up", None) {
+        head.up = match s.to_ascii_lowercase().as_str() {
+            "x" => Some(UpAxis::X),
+            "y" => Some(UpAxis::Y),
+            "z" => Some(UpAxis::Z),
+            other => {
+                let l = f.item_line("up");
+                f.problem(l, format!("up {other:?} is not one of x, y, z"));
+                None
+            }
+        };
+    }
+    if head.ok {
+        check_marker_lists(f, head);
+    }
+}
+
+/// Checks that at least 3 head markers are listed and that front and back are non-empty
+/// subsets of them.
+fn check_marker_lists(f: &mut Fields<'_>, head: &HeadFields) {
+    if head.markers.len() < 3 {
+        let l = f.item_line("markers");
+        f.problem(
+            l,
+            format!(
+                "{} head marker(s) listed, at least 3 are needed",
+                head.markers.len()
+            ),
+        );
+    }
+    for m in head.front.iter().chain(&head.back) {
+        if !head.markers.contains(m) {
+            let l = f.item_line("front");
+            f.problem(
+                l,
+                format!("front/back marker {m:?} is not among the head markers"),
+            );
         }
     }
-    let split = split_s.as_deref().and_then(|s| match s {
+    if head.front.is_empty() || head.back.is_empty() {
+        let l = f.item_line("front");
+        f.problem(l, "front and back marker lists must not be empty".into());
+    }
+}
+
+/// Parses the `split` value, reporting one that is not train, valid or test.
+fn parse_split(f: &mut Fields<'_>, split: Option<&str>) -> Option<Split> {
+    split.and_then(|s| match s {
         "train" => Some(Split::Train),
         "valid" => Some(Split::Valid),
         "test" => Some(Split::Test),
@@ -671,113 +766,104 @@ fn read_recording(
             );
             None
         }
-    });
-    let audio = audio_s.as_ref().map(|a| base.join(a));
-    let mocap = mocap_s.as_ref().map(|m| base.join(m));
-    let ema = ema_s.as_ref().map(|e| base.join(e));
-    if let Some(audio) = &audio {
-        let l = f.item_line("audio");
-        // The reader synthesis and loading use (RIFF walk, piped files), not hound's own.
-        match hms_speech::WavStream::open(audio, 0) {
-            Ok(w) => {
-                let ch = w.channels();
-                let want = channel.flatten().unwrap_or(0);
-                if want >= ch {
-                    let l = f.item_line("channel");
-                    f.problem(
-                        l,
-                        format!(
-                            "channel {want} requested, {} has {ch} channel(s)",
-                            audio.display()
-                        ),
-                    );
-                }
-            }
-            Err(e) => f.problem(l, format!("audio: {e}")),
-        }
-    }
-    if let Some(mocap) = &mocap {
-        let l = f.item_line("mocap");
-        if !mocap.exists() {
-            f.problem(l, format!("mocap file {} does not exist", mocap.display()));
-        } else if is_bvh {
-            match hms_mocap::read_bvh(mocap) {
-                Ok(bvh) => {
-                    let mut joints_ok = true;
-                    for (key, name) in [("joint", &joint), ("relative_to", &relative_to)] {
-                        if let Some(n) = name {
-                            if let Err(e) = bvh.joint_index(n) {
-                                let lj = f.item_line(key);
-                                f.problem(lj, e.to_string());
-                                joints_ok = false;
-                            }
-                        }
-                    }
-                    if let (true, Some(j), Some(fw)) = (joints_ok, &joint, forward) {
-                        let cfg = BvhHeadConfig {
-                            joint: j.clone(),
-                            relative_to: relative_to.clone(),
-                            forward: fw,
-                        };
-                        if let Err(e) = bvh.head_rotation(&cfg) {
-                            f.problem(l, format!("{}: {e}", mocap.display()));
-                        }
-                    }
-                    warn(&mut f, warnings, l, mocap, &bvh.warnings);
-                }
-                Err(e) => f.problem(l, e.to_string()),
-            }
-        } else {
-            match hms_mocap::read_markers(mocap) {
-                Ok(set) => {
-                    for m in &markers {
-                        if let Err(e) = set.index_of(m) {
-                            let lm = f.item_line("markers");
-                            f.problem(lm, format!("{}: {e}", mocap.display()));
-                        }
-                    }
-                    warn(&mut f, warnings, l, mocap, &set.warnings);
-                }
-                Err(e) => f.problem(l, e.to_string()),
-            }
-        }
-    }
-    if let Some(e) = &ema {
-        if !e.exists() {
-            let l = f.item_line("ema");
-            f.problem(l, format!("EMA file {} does not exist", e.display()));
-        }
-    }
-    let offset_v = offset.map(|o| o.unwrap_or(0.0));
-    if let Some(o) = offset_v {
-        let frames = o * 100.0;
-        if !o.is_finite() || (frames - frames.round()).abs() > 1e-6 {
-            let l = f.item_line("offset");
-            f.problem(
-                l,
-                format!("offset {o} s is not a whole number of 10 ms frames"),
-            );
-        }
-    }
-    Some(Recording {
-        id: id?,
-        speaker: speaker?,
-        split: split?,
-        audio: audio?,
-        channel: channel?.unwrap_or(0),
-        mocap: mocap?,
-        markers,
-        front,
-        back,
-        up: up?,
-        joint,
-        relative_to,
-        forward: forward?,
-        ema,
-        offset: offset_v?,
-        line,
     })
-    .filter(|_| head_ok)
+}
+
+/// Opens the audio file and checks that it has the requested channel.
+fn check_audio(f: &mut Fields<'_>, audio: &Path, channel: Option<Option<usize>>) {
+    let l = f.item_line("audio");
+    // The reader synthesis and loading use (RIFF walk, piped files), not hound's own.
+    match hms_speech::WavStream::open(audio, 0) {
+        Ok(w) => {
+            let ch = w.channels();
+            let want = channel.flatten().unwrap_or(0);
+            if want >= ch {
+                let l = f.item_line("channel");
+                f.problem(
+                    l,
+                    format!(
+                        "channel {want} requested, {} has {ch} channel(s)",
+                        audio.display()
+                    ),
+                );
+            }
+        }
+        Err(e) => f.problem(l, format!("audio: {e}")),
+    }
+}
+
+/// Reads the motion file and checks that the head it names can be found in it, collecting
+/// the reader's warnings.
+fn check_mocap(
+    f: &mut Fields<'_>,
+    warnings: &mut Vec<Problem>,
+    mocap: &Path,
+    is_bvh: bool,
+    head: &HeadFields,
+) {
+    let l = f.item_line("mocap");
+    if !mocap.exists() {
+        f.problem(l, format!("mocap file {} does not exist", mocap.display()));
+    } else if is_bvh {
+        match hms_mocap::read_bvh(mocap) {
+            Ok(bvh) => {
+                check_bvh_head(f, mocap, &bvh, head);
+                warn(f, warnings, l, mocap, &bvh.warnings);
+            }
+            Err(e) => f.problem(l, e.to_string()),
+        }
+    } else {
+        match hms_mocap::read_markers(mocap) {
+            Ok(set) => {
+                for m in &head.markers {
+                    if let Err(e) = set.index_of(m) {
+                        let lm = f.item_line("markers");
+                        f.problem(lm, format!("{}: {e}", mocap.display()));
+                    }
+                }
+                warn(f, warnings, l, mocap, &set.warnings);
+            }
+            Err(e) => f.problem(l, e.to_string()),
+        }
+    }
+}
+
+/// Checks that the BVH skeleton has the named joints and that the head rotation can be
+/// computed from them.
+fn check_bvh_head(f: &mut Fields<'_>, mocap: &Path, bvh: &hms_mocap::Bvh, head: &HeadFields) {
+    let l = f.item_line("mocap");
+    let mut joints_ok = true;
+    for (key, name) in [("joint", &head.joint), ("relative_to", &head.relative_to)] {
+        if let Some(n) = name {
+            if let Err(e) = bvh.joint_index(n) {
+                let lj = f.item_line(key);
+                f.problem(lj, e.to_string());
+                joints_ok = false;
+            }
+        }
+    }
+    if let (true, Some(j), Some(fw)) = (joints_ok, &head.joint, head.forward) {
+        let cfg = BvhHeadConfig {
+            joint: j.clone(),
+            relative_to: head.relative_to.clone(),
+            forward: fw,
+        };
+        if let Err(e) = bvh.head_rotation(&cfg) {
+            f.problem(l, format!("{}: {e}", mocap.display()));
+        }
+    }
+}
+
+/// Checks that the offset is a finite whole number of 10 ms frames.
+fn check_offset(f: &mut Fields<'_>, o: f64) {
+    let frames = o * 100.0;
+    if !o.is_finite() || (frames - frames.round()).abs() > 1e-6 {
+        let l = f.item_line("offset");
+        f.problem(
+            l,
+            format!("offset {o} s is not a whole number of 10 ms frames"),
+        );
+    }
 }
 
 fn warn(f: &mut Fields<'_>, warnings: &mut Vec<Problem>, line: usize, file: &Path, ws: &[String]) {
