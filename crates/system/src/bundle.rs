@@ -131,6 +131,259 @@ fn bundle_err(path: &Path, detail: impl Into<String>) -> SystemError {
     }
 }
 
+/// Reads the manifest of the bundle folder `dir` (at `mpath`), checking its format, version
+/// and sizes before deserialising it.
+fn read_manifest(dir: &Path, mpath: &Path) -> Result<BundleManifest> {
+    if !dir.is_dir() {
+        return Err(bundle_err(
+            dir,
+            "not a folder (a system bundle is a folder holding manifest.json and model files)",
+        ));
+    }
+    // Read once, as a regular file (a FIFO or a link to /dev/zero is refused at the open),
+    // at most MAX_MANIFEST_LEN bytes.
+    let text = hms_track::read_bounded(mpath, bounds::MAX_MANIFEST_LEN).map_err(|e| {
+        bundle_err(
+            mpath,
+            format!("cannot read the bundle manifest ({e}); is this a system bundle folder?"),
+        )
+    })?;
+    let value: serde_json::Value = serde_json::from_slice(&text)
+        .map_err(|e| bundle_err(mpath, format!("not valid JSON: {e}")))?;
+    check_format(mpath, &value)?;
+    // Every size, the configuration's included, within its plausible maximum before
+    // deserialising (which builds the front-end) or anything it sizes is allocated.
+    bounds::check_manifest(&value).map_err(|e| bundle_err(mpath, e))?;
+    serde_json::from_value(value).map_err(|e| bundle_err(mpath, format!("invalid manifest: {e}")))
+}
+
+/// Checks that the manifest's `format` is a bundle's and its `version` the one this build
+/// reads.
+fn check_format(mpath: &Path, value: &serde_json::Value) -> Result<()> {
+    if value["format"] != BUNDLE_FORMAT {
+        return Err(bundle_err(
+            mpath,
+            format!(
+                "field `format` is {}, not {BUNDLE_FORMAT:?}: not a system bundle manifest",
+                value["format"]
+            ),
+        ));
+    }
+    match value["version"].as_u64() {
+        Some(v) if v == u64::from(BUNDLE_VERSION) => Ok(()),
+        Some(v) => Err(bundle_err(
+            mpath,
+            format!(
+                "bundle format version {v}; this build reads version {BUNDLE_VERSION} only (retrain, or use the hmsynth that wrote it)"
+            ),
+        )),
+        None => Err(bundle_err(
+            mpath,
+            format!("field `version` is {}, not a whole number", value["version"]),
+        )),
+    }
+}
+
+/// Reads the model file `e` names in the bundle folder `dir`, checking its name, size and
+/// SHA-256 against the manifest (at `mpath`); returns its path and bytes.
+fn read_entry(dir: &Path, mpath: &Path, e: &FileEntry) -> Result<(PathBuf, Vec<u8>)> {
+    bounds::check_file_name(&e.file).map_err(|err| bundle_err(mpath, err))?;
+    let p = dir.join(&e.file);
+    // At most the declared size is read: a longer file (or a device) is refused
+    // before it fills memory.
+    let bytes = hms_track::read_bounded(&p, e.bytes).map_err(|err| {
+        bundle_err(
+            &p,
+            format!(
+                "missing or unreadable model file ({err}; the manifest says {} bytes)",
+                e.bytes
+            ),
+        )
+    })?;
+    if bytes.len() as u64 != e.bytes {
+        return Err(bundle_err(
+            &p,
+            format!(
+                "{} bytes, the manifest says {} (truncated or replaced)",
+                bytes.len(),
+                e.bytes
+            ),
+        ));
+    }
+    let digest = hex(&Sha256::digest(&bytes));
+    if digest != e.sha256 {
+        return Err(bundle_err(
+            &p,
+            format!(
+                "SHA-256 {digest} differs from the manifest's {} (corrupt or replaced)",
+                e.sha256
+            ),
+        ));
+    }
+    Ok((p, bytes))
+}
+
+/// Reads and decodes the network model file `e` names, checked as by [`read_entry`].
+fn read_entry_model(dir: &Path, mpath: &Path, e: &FileEntry) -> Result<ModelFile> {
+    let (p, bytes) = read_entry(dir, mpath, e)?;
+    Ok(ModelFile::from_bytes(&bytes, &p)?)
+}
+
+/// Loads the bottleneck net the manifest lists, checking its layout against the
+/// configuration and that it is listed exactly when the system uses one.
+fn load_bottleneck(dir: &Path, mpath: &Path, m: &BundleManifest) -> Result<Option<Bottleneck>> {
+    let system = m.system;
+    let speech = m.speech_columns.len();
+    match (&m.bottleneck, system.uses_bottleneck()) {
+        (Some(b), true) => {
+            let p = dir.join(&b.model.file);
+            let mf = read_entry_model(dir, mpath, &b.model)?;
+            let want = m.config.bottleneck_net(speech)?;
+            if mf.config != want {
+                return Err(bundle_err(
+                    &p,
+                    format!(
+                        "the bottleneck net's layout {:?} is not the configuration's {:?}",
+                        mf.config, want
+                    ),
+                ));
+            }
+            let (Some(input_norm), Some(output_norm)) =
+                (mf.input_norm.clone(), mf.output_norm.clone())
+            else {
+                return Err(bundle_err(&p, "the bottleneck net lacks its normalisers"));
+            };
+            // Its context, tap and stack against the configuration's: checked by
+            // `SystemBundle::new`, as for a bundle built in code.
+            Ok(Some(Bottleneck {
+                net: mf.network()?,
+                input_norm,
+                output_norm,
+                context: b.context,
+                tap: b.tap,
+                stack: b.stack,
+                stack_step: b.stack_step,
+            }))
+        }
+        (None, false) => Ok(None),
+        (Some(_), false) => Err(bundle_err(
+            mpath,
+            format!("{system} uses no bottleneck net, the manifest lists one"),
+        )),
+        (None, true) => Err(bundle_err(
+            mpath,
+            format!("{system} needs a bottleneck net, the manifest lists none"),
+        )),
+    }
+}
+
+/// Fails with [`SystemError::UnknownSpeaker`] (listing the bundle's speakers) unless the
+/// manifest lists the speaker `want`.
+fn check_known_speaker(m: &BundleManifest, want: &str) -> Result<()> {
+    if m.speakers.contains_key(want) {
+        return Ok(());
+    }
+    Err(SystemError::UnknownSpeaker {
+        speaker: want.to_string(),
+        available: m
+            .speakers
+            .keys()
+            .map(String::as_str)
+            .collect::<Vec<_>>()
+            .join(", "),
+    })
+}
+
+/// Loads speaker `id`'s network, normalisers, rescaler and linear map, checking the network's
+/// layout against the configuration for pipeline output `width`.
+fn load_speaker_model(
+    dir: &Path,
+    mpath: &Path,
+    m: &BundleManifest,
+    width: usize,
+    id: &str,
+    e: &SpeakerEntry,
+) -> Result<SpeakerModel> {
+    let p = dir.join(&e.model.file);
+    let mf = read_entry_model(dir, mpath, &e.model)?;
+    let want = m.config.speaker_net(m.system, width)?;
+    if mf.config != want {
+        return Err(bundle_err(
+            &p,
+            format!(
+                "speaker {id}: the network's layout {:?} is not the configuration's {:?}",
+                mf.config, want
+            ),
+        ));
+    }
+    let (Some(input_norm), Some(output_norm)) = (mf.input_norm.clone(), mf.output_norm.clone())
+    else {
+        return Err(bundle_err(
+            &p,
+            format!("speaker {id}: the network lacks its normalisers"),
+        ));
+    };
+    let rescaler = VarianceRescaler::from_std(e.rescaler_std.clone().into())
+        .map_err(|err| bundle_err(mpath, format!("speaker {id}: rescaler_std: {err}")))?;
+    let linear = load_linear(dir, mpath, m, id, e, want.output())?;
+    Ok(SpeakerModel {
+        net: mf.network()?,
+        input_norm,
+        output_norm,
+        inference: e.inference,
+        rescaler,
+        linear,
+    })
+}
+
+/// Loads speaker `id`'s linear map, checking that it predicts `outputs` columns from the
+/// bundle's speech columns and that it is listed exactly when the configuration asks for one.
+fn load_linear(
+    dir: &Path,
+    mpath: &Path,
+    m: &BundleManifest,
+    id: &str,
+    e: &SpeakerEntry,
+    outputs: usize,
+) -> Result<Option<LinearMap>> {
+    match (&e.linear, m.config.linear_base) {
+        (Some(le), true) => {
+            let (lp, bytes) = read_entry(dir, mpath, le)?;
+            let l = LinearMap::from_bytes(&bytes, &lp)?;
+            if l.outputs() != outputs {
+                return Err(bundle_err(
+                    &lp,
+                    format!(
+                        "speaker {id}: the linear map predicts {} columns, the network {}",
+                        l.outputs(),
+                        outputs
+                    ),
+                ));
+            }
+            if l.input_names() != m.speech_columns.as_slice() {
+                return Err(bundle_err(
+                    &lp,
+                    format!(
+                        "speaker {id}: the linear map reads the columns {:?}, the bundle's speech columns are {:?}",
+                        l.input_names(),
+                        m.speech_columns
+                    ),
+                ));
+            }
+            Ok(Some(l))
+        }
+        (None, false) => Ok(None),
+        (Some(_), false) => Err(bundle_err(
+            mpath,
+            format!("speaker {id}: field `linear` names a linear map, but the configuration's `linear_base` is false"),
+        )),
+        (None, true) => Err(bundle_err(
+            mpath,
+            format!("speaker {id}: the configuration's `linear_base` is true, but field `linear` names no linear map"),
+        )),
+    }
+}
+
 impl SystemBundle {
     /// Assembles a bundle and checks that its parts fit: an inversion model exactly when the
     /// configuration asks for estimated EMA, trained for the same front-end; every speaker
@@ -442,96 +695,10 @@ impl SystemBundle {
 
     fn load_only(dir: &Path, only: Option<&str>) -> Result<Self> {
         let mpath = dir.join(MANIFEST);
-        if !dir.is_dir() {
-            return Err(bundle_err(
-                dir,
-                "not a folder (a system bundle is a folder holding manifest.json and model files)",
-            ));
-        }
-        // Read once, as a regular file (a FIFO or a link to /dev/zero is refused at the open),
-        // at most MAX_MANIFEST_LEN bytes.
-        let text = hms_track::read_bounded(&mpath, bounds::MAX_MANIFEST_LEN).map_err(|e| {
-            bundle_err(
-                &mpath,
-                format!("cannot read the bundle manifest ({e}); is this a system bundle folder?"),
-            )
-        })?;
-        let value: serde_json::Value = serde_json::from_slice(&text)
-            .map_err(|e| bundle_err(&mpath, format!("not valid JSON: {e}")))?;
-        if value["format"] != BUNDLE_FORMAT {
-            return Err(bundle_err(
-                &mpath,
-                format!(
-                    "field `format` is {}, not {BUNDLE_FORMAT:?}: not a system bundle manifest",
-                    value["format"]
-                ),
-            ));
-        }
-        match value["version"].as_u64() {
-            Some(v) if v == u64::from(BUNDLE_VERSION) => {}
-            Some(v) => {
-                return Err(bundle_err(
-                    &mpath,
-                    format!(
-                        "bundle format version {v}; this build reads version {BUNDLE_VERSION} only (retrain, or use the hmsynth that wrote it)"
-                    ),
-                ))
-            }
-            None => {
-                return Err(bundle_err(
-                    &mpath,
-                    format!("field `version` is {}, not a whole number", value["version"]),
-                ))
-            }
-        }
-        // Every size, the configuration's included, within its plausible maximum before
-        // deserialising (which builds the front-end) or anything it sizes is allocated.
-        bounds::check_manifest(&value).map_err(|e| bundle_err(&mpath, e))?;
-        let m: BundleManifest = serde_json::from_value(value)
-            .map_err(|e| bundle_err(&mpath, format!("invalid manifest: {e}")))?;
-        let read_bytes = |e: &FileEntry| -> Result<(PathBuf, Vec<u8>)> {
-            bounds::check_file_name(&e.file).map_err(|err| bundle_err(&mpath, err))?;
-            let p = dir.join(&e.file);
-            // At most the declared size is read: a longer file (or a device) is refused
-            // before it fills memory.
-            let bytes = hms_track::read_bounded(&p, e.bytes).map_err(|err| {
-                bundle_err(
-                    &p,
-                    format!(
-                        "missing or unreadable model file ({err}; the manifest says {} bytes)",
-                        e.bytes
-                    ),
-                )
-            })?;
-            if bytes.len() as u64 != e.bytes {
-                return Err(bundle_err(
-                    &p,
-                    format!(
-                        "{} bytes, the manifest says {} (truncated or replaced)",
-                        bytes.len(),
-                        e.bytes
-                    ),
-                ));
-            }
-            let digest = hex(&Sha256::digest(&bytes));
-            if digest != e.sha256 {
-                return Err(bundle_err(
-                    &p,
-                    format!(
-                        "SHA-256 {digest} differs from the manifest's {} (corrupt or replaced)",
-                        e.sha256
-                    ),
-                ));
-            }
-            Ok((p, bytes))
-        };
-        let read_model = |e: &FileEntry| -> Result<ModelFile> {
-            let (p, bytes) = read_bytes(e)?;
-            Ok(ModelFile::from_bytes(&bytes, &p)?)
-        };
+        let m = read_manifest(dir, &mpath)?;
         let inversion = match &m.inversion {
             Some(e) => {
-                let (p, bytes) = read_bytes(e)?;
+                let (p, bytes) = read_entry(dir, &mpath, e)?;
                 Some(
                     InversionModel::from_bytes(&bytes, &p)
                         .map_err(|err| bundle_err(&p, err.to_string()))?,
@@ -541,66 +708,12 @@ impl SystemBundle {
         };
         let system = m.system;
         let speech = m.speech_columns.len();
-        let bottleneck = match (&m.bottleneck, system.uses_bottleneck()) {
-            (Some(b), true) => {
-                let p = dir.join(&b.model.file);
-                let mf = read_model(&b.model)?;
-                let want = m.config.bottleneck_net(speech)?;
-                if mf.config != want {
-                    return Err(bundle_err(
-                        &p,
-                        format!(
-                            "the bottleneck net's layout {:?} is not the configuration's {:?}",
-                            mf.config, want
-                        ),
-                    ));
-                }
-                let (Some(input_norm), Some(output_norm)) =
-                    (mf.input_norm.clone(), mf.output_norm.clone())
-                else {
-                    return Err(bundle_err(&p, "the bottleneck net lacks its normalisers"));
-                };
-                // Its context, tap and stack against the configuration's: checked by
-                // `SystemBundle::new` below, as for a bundle built in code.
-                Some(Bottleneck {
-                    net: mf.network()?,
-                    input_norm,
-                    output_norm,
-                    context: b.context,
-                    tap: b.tap,
-                    stack: b.stack,
-                    stack_step: b.stack_step,
-                })
-            }
-            (None, false) => None,
-            (Some(_), false) => {
-                return Err(bundle_err(
-                    &mpath,
-                    format!("{system} uses no bottleneck net, the manifest lists one"),
-                ))
-            }
-            (None, true) => {
-                return Err(bundle_err(
-                    &mpath,
-                    format!("{system} needs a bottleneck net, the manifest lists none"),
-                ))
-            }
-        };
+        let bottleneck = load_bottleneck(dir, &mpath, &m)?;
         let pipeline = InputPipeline::new(system, m.config.context, bottleneck)
             .map_err(|e| bundle_err(&mpath, e.to_string()))?;
         let width = pipeline.width(speech);
         if let Some(want) = only {
-            if !m.speakers.contains_key(want) {
-                return Err(SystemError::UnknownSpeaker {
-                    speaker: want.to_string(),
-                    available: m
-                        .speakers
-                        .keys()
-                        .map(String::as_str)
-                        .collect::<Vec<_>>()
-                        .join(", "),
-                });
-            }
+            check_known_speaker(&m, want)?;
         }
         let mut speakers = BTreeMap::new();
         for (id, e) in m
@@ -608,79 +721,8 @@ impl SystemBundle {
             .iter()
             .filter(|(id, _)| only.is_none_or(|w| w == id.as_str()))
         {
-            let p = dir.join(&e.model.file);
-            let mf = read_model(&e.model)?;
-            let want = m.config.speaker_net(system, width)?;
-            if mf.config != want {
-                return Err(bundle_err(
-                    &p,
-                    format!(
-                        "speaker {id}: the network's layout {:?} is not the configuration's {:?}",
-                        mf.config, want
-                    ),
-                ));
-            }
-            let (Some(input_norm), Some(output_norm)) =
-                (mf.input_norm.clone(), mf.output_norm.clone())
-            else {
-                return Err(bundle_err(
-                    &p,
-                    format!("speaker {id}: the network lacks its normalisers"),
-                ));
-            };
-            let rescaler = VarianceRescaler::from_std(e.rescaler_std.clone().into())
-                .map_err(|err| bundle_err(&mpath, format!("speaker {id}: rescaler_std: {err}")))?;
-            let linear = match (&e.linear, m.config.linear_base) {
-                (Some(le), true) => {
-                    let (lp, bytes) = read_bytes(le)?;
-                    let l = LinearMap::from_bytes(&bytes, &lp)?;
-                    if l.outputs() != want.output() {
-                        return Err(bundle_err(
-                            &lp,
-                            format!(
-                                "speaker {id}: the linear map predicts {} columns, the network {}",
-                                l.outputs(),
-                                want.output()
-                            ),
-                        ));
-                    }
-                    if l.input_names() != m.speech_columns.as_slice() {
-                        return Err(bundle_err(
-                            &lp,
-                            format!(
-                                "speaker {id}: the linear map reads the columns {:?}, the bundle's speech columns are {:?}",
-                                l.input_names(),
-                                m.speech_columns
-                            ),
-                        ));
-                    }
-                    Some(l)
-                }
-                (None, false) => None,
-                (Some(_), false) => {
-                    return Err(bundle_err(
-                        &mpath,
-                        format!("speaker {id}: field `linear` names a linear map, but the configuration's `linear_base` is false"),
-                    ))
-                }
-                (None, true) => {
-                    return Err(bundle_err(
-                        &mpath,
-                        format!("speaker {id}: the configuration's `linear_base` is true, but field `linear` names no linear map"),
-                    ))
-                }
-            };
-            speakers.insert(
-                id.clone(),
-                SpeakerModel {
-                    net: mf.network()?,
-                    input_norm,
-                    output_norm,
-                    inference: e.inference,
-                    rescaler,
-                    linear,
-                },
-            );
+            let model = load_speaker_model(dir, &mpath, &m, width, id, e)?;
+            speakers.insert(id.clone(), model);
         }
         Self::new(
             m.config,
