@@ -299,16 +299,23 @@ fn an_interrupted_run_resumes_to_the_same_result() {
     let same = |x: &hms_system::ScoreSummary, y: &hms_system::ScoreSummary| {
         assert_eq!(x, y, "scores differ from the uninterrupted run");
     };
-    for (stored, reused) in [(1, "inversion"), (2, "bottleneck"), (3, "dnn-bn/spk1")] {
-        let out = base().join(format!("resume-{stored}"));
-        let args = [
+    let dnn_bn_into = |out: &Path| -> Vec<String> {
+        [
             "experiment",
             "dnn-bn",
             "--quick",
             "--no-comparisons",
             "--out",
-            out.to_str().unwrap(),
-        ];
+        ]
+        .iter()
+        .map(|a| a.to_string())
+        .chain([out.to_str().unwrap().to_string()])
+        .collect()
+    };
+    for (stored, reused) in [(1, "inversion"), (2, "bottleneck"), (3, "dnn-bn/spk1")] {
+        let out = base().join(format!("resume-{stored}"));
+        let args = dnn_bn_into(&out);
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
         kill_after_steps(&args, &out.join("steps"), stored);
         // Rerun: the stored steps are reused, the result equals the uninterrupted run's.
         let o = xtask(&args);
@@ -329,14 +336,8 @@ fn an_interrupted_run_resumes_to_the_same_result() {
     }
     // A third run reuses every step.
     let out = base().join("resume-1");
-    let args = [
-        "experiment",
-        "dnn-bn",
-        "--quick",
-        "--no-comparisons",
-        "--out",
-        out.to_str().unwrap(),
-    ];
+    let args = dnn_bn_into(&out);
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
     let o = xtask(&args);
     ok(&o, "third run");
     let r3 = read_results(&out);
