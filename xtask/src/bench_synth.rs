@@ -29,7 +29,11 @@ pub(crate) struct SynthArgs {
 
 /// A 4-minute, 44.1 kHz recording of the simulated corpus (its test recording of speaker 1).
 fn four_minutes(root: &Path) -> Result<PathBuf> {
-    let m = crate::experiment::default_corpus(root, &crate::experiment::sim_config(2016, false))?;
+    let m = crate::experiment::default_corpus(
+        root,
+        &crate::experiment::sim_config(2016, false),
+        crate::simulate::SimVersion::default(),
+    )?;
     let dir = m.parent().context("corpus folder")?;
     Ok(dir.join("audio/spk1_rec4.wav"))
 }
@@ -37,7 +41,11 @@ fn four_minutes(root: &Path) -> Result<PathBuf> {
 /// Trains every system with `cfg` on the simulated corpus of `quick` size and saves the
 /// bundles under `out`.
 fn make_bundles(root: &Path, cfg: &SystemConfig, quick: bool, out: &Path) -> Result<()> {
-    let m = crate::experiment::default_corpus(root, &crate::experiment::sim_config(2016, quick))?;
+    let m = crate::experiment::default_corpus(
+        root,
+        &crate::experiment::sim_config(2016, quick),
+        crate::simulate::SimVersion::default(),
+    )?;
     let manifest = hms_corpus::Manifest::load(&m)?;
     let corpus = hms_corpus::load_corpus(
         &manifest,

@@ -10,10 +10,11 @@
 //! after an interruption and it continues after the last completed step).
 
 use crate::progress::{steps_dir, Mode, RunHooks};
+use crate::simulate::SimVersion;
 use anyhow::{bail, Context, Result};
 use hms_corpus::{load_corpus, LoadConfig, Manifest};
 use hms_nets::LrHalving;
-use hms_sim::{simulate, SimConfig};
+use hms_sim::{simulate_with, SimConfig, SimOptions};
 use hms_system::experiment::{run_experiment, Experiment, ExperimentInput};
 use hms_system::limits;
 use hms_system::{
@@ -40,6 +41,10 @@ pub(crate) struct Args {
     /// Seed of initialisation and shuffling (and of the simulated corpus).
     #[arg(long, default_value_t = 2016)]
     seed: u64,
+    /// The simulated corpus's talkers, without --corpus: 1, the first talkers (the default),
+    /// or 2, calibrated against a real talker (docs/CORPUS.md).
+    #[arg(long, value_enum, default_value = "1", conflicts_with = "corpus")]
+    sim_version: SimVersion,
     /// Maximum epochs (default: the recipe's; 25 for the paper's).
     #[arg(long, value_parser = crate::limited::<usize>(&hms_system::limits::EPOCHS))]
     epochs: Option<usize>,
@@ -276,16 +281,25 @@ fn parse_setting(s: &str) -> std::result::Result<Setting, String> {
     })
 }
 
-/// The simulated corpus of the given size, generated once under `target/hmsynth-corpus/`.
-pub(crate) fn default_corpus(root: &Path, cfg: &SimConfig) -> Result<PathBuf> {
+/// The simulated corpus of the given size and talkers, generated once under
+/// `target/hmsynth-corpus/`.
+pub(crate) fn default_corpus(root: &Path, cfg: &SimConfig, version: SimVersion) -> Result<PathBuf> {
     let dir = root.join("target/hmsynth-corpus").join(format!(
-        "seed{}-{}x{}x{}min",
-        cfg.seed, cfg.speakers, cfg.recordings, cfg.minutes
+        "v{}-seed{}-{}x{}x{}min",
+        version.number(),
+        cfg.seed,
+        cfg.speakers,
+        cfg.recordings,
+        cfg.minutes
     ));
     let manifest = dir.join("manifest.toml");
     if !manifest.exists() {
         eprintln!("generating the simulated corpus into {} ...", dir.display());
-        simulate(&dir, cfg)?;
+        let opts = SimOptions {
+            talkers: version.talkers(),
+            ..SimOptions::default()
+        };
+        simulate_with(&dir, cfg, &opts)?;
     }
     Ok(manifest)
 }
@@ -539,7 +553,7 @@ fn resolve(args: &Args, root: &Path) -> Result<Plan> {
     let systems = parse_systems(&args.system)?;
     let manifest_path = match &args.corpus {
         Some(p) => p.clone(),
-        None => default_corpus(root, &sim_config(args.seed, args.quick))?,
+        None => default_corpus(root, &sim_config(args.seed, args.quick), args.sim_version)?,
     };
     let manifest = Manifest::load(&manifest_path)?;
     let has_ema = manifest.recordings.iter().all(|r| r.ema.is_some());

@@ -119,6 +119,7 @@ pub(crate) fn run(args: &Args) -> Result<()> {
         None => crate::experiment::default_corpus(
             &root,
             &crate::experiment::sim_config(args.seed, args.quick),
+            crate::simulate::SimVersion::default(),
         )?,
     };
     let manifest = Manifest::load(&manifest_path)?;

@@ -26,21 +26,48 @@ fn f3(v: f64) -> String {
     }
 }
 
-fn scores_table(s: &mut String, entries: &[&Entry]) {
+/// A score as a share of the ceiling's (`-` without a ceiling or for the ceiling itself).
+fn share(v: f64, ceiling: Option<f64>) -> String {
+    match ceiling {
+        Some(c) if c.is_finite() && c > 0.0 && v.is_finite() => format!("{:.0}%", 100.0 * v / c),
+        _ => "-".into(),
+    }
+}
+
+fn scores_table(s: &mut String, entries: &[&Entry], ceiling: Option<&Entry>) {
+    let share_head = if ceiling.is_some() {
+        " share of ceiling: global / local after post |"
+    } else {
+        ""
+    };
     let _ = writeln!(
         s,
-        "| | global CCA | after post | local CCA | after post | validation: local CCA after post |"
+        "| | global CCA | after post | local CCA | after post | validation: local CCA after post |{share_head}"
     );
-    let _ = writeln!(s, "|---|---|---|---|---|---|");
+    let _ = writeln!(
+        s,
+        "|---|---|---|---|---|---|{}",
+        if ceiling.is_some() { "---|" } else { "" }
+    );
     for e in entries {
         let m = &e.mean;
         let name = match e.kind {
             EntryKind::System(_) => format!("**{}**", e.name),
+            EntryKind::Ceiling => format!("*{}*", e.name),
             _ => e.name.clone(),
+        };
+        let share_cell = match ceiling {
+            Some(c) if e.kind != EntryKind::Ceiling => format!(
+                " {} / {} |",
+                share(m.global_cca_post, Some(c.mean.global_cca_post)),
+                share(m.local_cca_post, Some(c.mean.local_cca_post))
+            ),
+            Some(_) => " 100% / 100% |".into(),
+            None => String::new(),
         };
         let _ = writeln!(
             s,
-            "| {name} | {} | {} | {} | {} | {} |",
+            "| {name} | {} | {} | {} | {} | {} |{share_cell}",
             f3(m.global_cca),
             f3(m.global_cca_post),
             f3(m.local_cca),
@@ -104,7 +131,13 @@ fn mean_scores(s: &mut String, r: &Results, all: &[&Entry]) {
         c.post.smooth_window,
         c.post.smooth_order
     );
-    scores_table(s, all);
+    if r.ceiling.is_some() {
+        let _ = writeln!(
+            s,
+            "The ceiling row scores the part of the head motion that the speech determines (the simulator's conditional mean given the speech, `head_speech` in the manifest), post-processed alike: no system can correlate better with the original. The last column gives each score after post-processing as a share of the ceiling's.\n"
+        );
+    }
+    scores_table(s, all, r.ceiling.as_ref());
 }
 
 /// Local (and global) CCA after post-processing of every entry per speaker.
@@ -179,6 +212,71 @@ fn motion_metrics(s: &mut String, r: &Results, all: &[&Entry]) {
             m(&|t| t.motion.hellinger_acceleration),
             m(&|t| t.motion.frechet)
         );
+    }
+    noise_free_metrics(s, r, all);
+}
+
+/// The distances of the captured and every entry's motion to the noise-free head motion,
+/// where the corpus has it.
+fn noise_free_metrics(s: &mut String, r: &Results, all: &[&Entry]) {
+    let captured: Option<Vec<&hms_system::MotionScores>> = r
+        .original
+        .iter()
+        .map(|o| o.captured_vs_noise_free.as_ref())
+        .collect();
+    let stats: Option<Vec<&hms_cca::MotionStats>> =
+        r.original.iter().map(|o| o.noise_free.as_ref()).collect();
+    let (Some(captured), Some(stats)) = (captured, stats) else {
+        return;
+    };
+    if captured.is_empty() {
+        return;
+    }
+    let _ = writeln!(
+        s,
+        "\nAgainst the noise-free head motion (the simulator's, before marker noise and head tracking):\n"
+    );
+    let _ = writeln!(
+        s,
+        "| | velocity | acceleration | jerk | Hellinger vel. | Hellinger acc. | Fréchet |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|");
+    let n = captured.len() as f64;
+    let mean_stats =
+        |f: fn(&hms_cca::MotionStats) -> f64| stats.iter().map(|m| f(m)).sum::<f64>() / n;
+    let _ = writeln!(
+        s,
+        "| original (noise-free) | {:.1} | {:.0} | {:.0} | 0 | 0 | 0 |",
+        mean_stats(|m| m.mean_velocity),
+        mean_stats(|m| m.mean_acceleration),
+        mean_stats(|m| m.mean_jerk)
+    );
+    let row = |s: &mut String, name: &str, ms: &[&hms_system::MotionScores]| {
+        let n = ms.len().max(1) as f64;
+        let m =
+            |f: &dyn Fn(&hms_system::MotionScores) -> f64| ms.iter().map(|x| f(x)).sum::<f64>() / n;
+        let _ = writeln!(
+            s,
+            "| {name} | {:.1} | {:.0} | {:.0} | {:.3} | {:.3} | {:.1} |",
+            m(&|x| x.stats.mean_velocity),
+            m(&|x| x.stats.mean_acceleration),
+            m(&|x| x.stats.mean_jerk),
+            m(&|x| x.hellinger_velocity),
+            m(&|x| x.hellinger_acceleration),
+            m(&|x| x.frechet)
+        );
+    };
+    row(s, "original (captured)", &captured);
+    for e in all {
+        let ms: Option<Vec<&hms_system::MotionScores>> = e
+            .speakers
+            .iter()
+            .flat_map(|x| &x.test)
+            .map(|t| t.motion_noise_free.as_ref())
+            .collect();
+        if let Some(ms) = ms {
+            row(s, &e.name, &ms);
+        }
     }
 }
 

@@ -38,6 +38,36 @@ pub(crate) enum Mocap {
     Smplx,
 }
 
+/// Which simulated talkers a corpus has (`--sim-version`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub(crate) enum SimVersion {
+    /// The first talkers (the default).
+    #[default]
+    #[value(name = "1")]
+    V1,
+    /// Talkers calibrated against a real one (docs/CORPUS.md).
+    #[value(name = "2")]
+    V2,
+}
+
+impl SimVersion {
+    /// The simulator's talkers of this version.
+    pub(crate) fn talkers(self) -> SimTalkers {
+        match self {
+            SimVersion::V1 => SimTalkers::V1,
+            SimVersion::V2 => SimTalkers::V2,
+        }
+    }
+
+    /// Its number, as the flag takes it.
+    pub(crate) fn number(self) -> u32 {
+        match self {
+            SimVersion::V1 => 1,
+            SimVersion::V2 => 2,
+        }
+    }
+}
+
 /// Flags of `simulate`.
 #[derive(clap::Args)]
 pub(crate) struct SimArgs {
@@ -52,8 +82,8 @@ pub(crate) struct SimArgs {
     force: bool,
     /// The talkers' model of head motion: 1, the first (the default), or 2, calibrated
     /// against a real talker (docs/CORPUS.md).
-    #[arg(long, default_value = "1", value_parser = ["1", "2"])]
-    sim_version: String,
+    #[arg(long, value_enum, default_value = "1")]
+    sim_version: SimVersion,
     /// Seed.
     #[arg(long, default_value_t = 2016)]
     seed: u64,
@@ -87,11 +117,7 @@ pub(crate) fn run_simulate(a: &SimArgs) -> Result<()> {
             Mocap::Smplx => SimMocap::Smplx,
         },
         force: a.force,
-        talkers: if a.sim_version == "2" {
-            SimTalkers::V2
-        } else {
-            SimTalkers::V1
-        },
+        talkers: a.sim_version.talkers(),
     };
     let rep = simulate_with(&a.out, &cfg, &opts)?;
     println!(

@@ -111,7 +111,40 @@ fn quick_run_learns_and_stays_within_the_cca_baseline() {
             control.mean.local_cca_post
         );
     }
+    // The simulated corpus knows the speech-determined motion: its ceiling lies above every
+    // system and baseline, and the report reads each score against it. Its noise-free motion
+    // gives the motion metrics a second reference.
+    let ceiling = r
+        .ceiling
+        .as_ref()
+        .expect("the simulated corpus has head_speech");
+    for e in r.systems.iter().chain(&r.baselines) {
+        assert!(
+            ceiling.mean.local_cca_post > e.mean.local_cca_post
+                && ceiling.mean.global_cca_post > e.mean.global_cca_post,
+            "{}: {:?} vs the ceiling's {:?}",
+            e.name,
+            e.mean,
+            ceiling.mean
+        );
+        for t in e.speakers.iter().flat_map(|x| &x.test) {
+            assert!(t.motion_noise_free.is_some(), "{} {}", e.name, t.recording);
+        }
+    }
+    assert!(r
+        .original
+        .iter()
+        .all(|o| o.noise_free.is_some() && o.captured_vs_noise_free.is_some()));
     let out = base().join("all");
+    let md = std::fs::read_to_string(out.join("results.md")).unwrap();
+    for needle in [
+        "| *ceiling (speech-determined motion)* |",
+        "share of ceiling",
+        "| original (noise-free) |",
+        "| original (captured) |",
+    ] {
+        assert!(md.contains(needle), "results.md lacks {needle:?}");
+    }
     for s in System::ALL {
         assert!(out
             .join("models")

@@ -65,6 +65,12 @@ pub struct LoadedRecording {
     pub ema_report: Option<hms_articulatory::EmaReport>,
     /// Head motion (9 columns), aligned.
     pub head: Track,
+    /// The noise-free head angles (3 columns) on the head track's frames, if the manifest
+    /// gives them (`head_truth`: a simulated corpus).
+    pub head_truth: Option<Track>,
+    /// The speech-determined component of the head angles (3 columns) on the head track's
+    /// frames, if the manifest gives it (`head_speech`: a simulated corpus).
+    pub head_speech: Option<Track>,
     /// Frames cut from the (start, end) of the speech track by the alignment.
     pub trimmed_speech: (usize, usize),
     /// Frames cut from the (start, end) of the head track by the alignment.
@@ -192,6 +198,62 @@ fn head_track(r: &Recording, rate: f64) -> Result<Track> {
     src.head.head_track(rate).map_err(|e| err(e.to_string()))
 }
 
+/// A reference head track of the recording (`head_truth`, `head_speech`): pitch, yaw and roll
+/// read from `.npy` on the mocap clock (shifted by the recording's offset), cut to the frames
+/// of the aligned head track `head`.
+fn reference_track(
+    r: &Recording,
+    key: &str,
+    path: Option<&PathBuf>,
+    head: &Track,
+) -> Result<Option<Track>> {
+    let Some(p) = path else {
+        return Ok(None);
+    };
+    let err = |d: String| CorpusError::Recording {
+        id: r.id.clone(),
+        detail: format!("{key} {}: {d}", p.display()),
+    };
+    let (t, _) = Track::read_npy(p).map_err(|e| err(e.to_string()))?;
+    if t.n_dims() < 3 {
+        return Err(err(format!(
+            "{} columns; it needs pitch, yaw and roll",
+            t.n_dims()
+        )));
+    }
+    if (t.rate() - head.rate()).abs() > 1e-9 * head.rate() {
+        return Err(err(format!(
+            "rate {} Hz, the head track's is {} Hz",
+            t.rate(),
+            head.rate()
+        )));
+    }
+    let shift = (head.start() - (t.start() + r.offset)) * head.rate();
+    let first = shift.round();
+    let n = head.n_frames();
+    if (shift - first).abs() > 1e-6 || first < 0.0 || first as usize + n > t.n_frames() {
+        return Err(err(format!(
+            "{} frames from {:.3} s do not cover the head track's {n} frames from {:.3} s",
+            t.n_frames(),
+            t.start() + r.offset,
+            head.start()
+        )));
+    }
+    let first = first as usize;
+    let cut = t
+        .slice_frames(first..first + n)
+        .and_then(|c| c.select_indices(&[0, 1, 2]))
+        .map_err(|e| err(e.to_string()))?;
+    Track::with_start(
+        cut.data().clone(),
+        head.rate(),
+        head.start(),
+        vec!["pitch", "yaw", "roll"],
+    )
+    .map(Some)
+    .map_err(|e| err(e.to_string()))
+}
+
 /// Loads one recording (see [`load_corpus`]): the acoustic and head tracks (cached) and the
 /// EMA track if any, aligned to their common span.
 ///
@@ -251,6 +313,8 @@ pub fn load_recording(r: &Recording, cfg: &LoadConfig) -> Result<LoadedRecording
         });
     };
     let ema_a = tracks.next();
+    let head_truth = reference_track(r, "head_truth", r.head_truth.as_ref(), &head_a)?;
+    let head_speech = reference_track(r, "head_speech", r.head_speech.as_ref(), &head_a)?;
     Ok(LoadedRecording {
         id: r.id.clone(),
         speaker: r.speaker.clone(),
@@ -259,6 +323,8 @@ pub fn load_recording(r: &Recording, cfg: &LoadConfig) -> Result<LoadedRecording
         ema: ema_a,
         ema_report,
         head: head_a,
+        head_truth,
+        head_speech,
         trimmed_speech: al.trimmed[0],
         trimmed_head: al.trimmed[1],
         speech_source: ss,

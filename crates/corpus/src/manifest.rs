@@ -57,6 +57,14 @@ pub struct Recording {
     pub forward: BvhForward,
     /// Optional EMA track (`.npy` with sidecar, 12 columns at 100 Hz).
     pub ema: Option<PathBuf>,
+    /// The noise-free head angles (pitch, yaw, roll in degrees, a `.npy` track on the mocap's
+    /// clock), where a simulator knows them: motion metrics are then also taken against them.
+    #[serde(default)]
+    pub head_truth: Option<PathBuf>,
+    /// The component of the head angles that the speech determines (a `.npy` track like
+    /// `head_truth`), where a simulator knows it: the ceiling every score is read against.
+    #[serde(default)]
+    pub head_speech: Option<PathBuf>,
     /// Audio time (s) at which mocap frame 0 was captured; a whole number of 10 ms frames.
     pub offset: f64,
     /// Manifest line of this recording's `[[recording]]` header.
@@ -121,7 +129,7 @@ fn line_of(text: &str, byte: usize) -> usize {
         + 1
 }
 
-const RECORDING_FIELDS: [&str; 15] = [
+const RECORDING_FIELDS: [&str; 17] = [
     "id",
     "speaker",
     "split",
@@ -137,6 +145,8 @@ const RECORDING_FIELDS: [&str; 15] = [
     "forward",
     "ema",
     "offset",
+    "head_truth",
+    "head_speech",
 ];
 const MARKER_ONLY: [&str; 4] = ["markers", "front", "back", "up"];
 const BVH_ONLY: [&str; 3] = ["joint", "relative_to", "forward"];
@@ -543,6 +553,8 @@ fn read_recording(
     let channel = f.integer("channel");
     let mocap_s = f.string("mocap", Some(" (a .c3d, .csv, .trc, .bvh or .npz file)"));
     let ema_s = f.string("ema", None);
+    let truth_s = f.string("head_truth", None);
+    let speech_s = f.string("head_speech", None);
     let offset = f.float("offset");
     let kind = match mocap_s.as_deref().map(Path::new) {
         Some(m) if hms_mocap::is_bvh(m) => MocapKind::Bvh,
@@ -559,16 +571,24 @@ fn read_recording(
     let audio = audio_s.as_ref().map(|a| base.join(a));
     let mocap = mocap_s.as_ref().map(|m| base.join(m));
     let ema = ema_s.as_ref().map(|e| base.join(e));
+    let head_truth = truth_s.as_ref().map(|e| base.join(e));
+    let head_speech = speech_s.as_ref().map(|e| base.join(e));
     if let Some(audio) = &audio {
         check_audio(&mut f, audio, channel);
     }
     if let Some(mocap) = &mocap {
         check_mocap(&mut f, warnings, mocap, kind, &head);
     }
-    if let Some(e) = &ema {
-        if !e.exists() {
-            let l = f.item_line("ema");
-            f.problem(l, format!("EMA file {} does not exist", e.display()));
+    for (key, what, path) in [
+        ("ema", "EMA file", &ema),
+        ("head_truth", "noise-free head file", &head_truth),
+        ("head_speech", "speech-determined head file", &head_speech),
+    ] {
+        if let Some(e) = path {
+            if !e.exists() {
+                let l = f.item_line(key);
+                f.problem(l, format!("{what} {} does not exist", e.display()));
+            }
         }
     }
     let offset_v = offset.map(|o| o.unwrap_or(0.0));
@@ -591,6 +611,8 @@ fn read_recording(
         relative_to: head.relative_to,
         forward: head.forward?,
         ema,
+        head_truth,
+        head_speech,
         offset: offset_v?,
         line,
     })

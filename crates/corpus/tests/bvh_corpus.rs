@@ -60,7 +60,7 @@ fn bvh_corpus_head_tracks_match_the_truth_and_the_markers() {
         );
         // Six decimals per channel over a four-joint chain: about 1e-5 degrees.
         assert!(worst < 1e-4, "{}: {worst}", b.id);
-        // The markers carry 0.3 mm noise: within the marker path's own error of the truth.
+        // Marker noise and gap filling: within the marker path's own error of the truth.
         assert!(worst_c3d < 1.5, "{}: {worst_c3d}", b.id);
         assert_eq!(b.head.n_frames(), c.head.n_frames());
         assert_eq!(b.speech, c.speech);

@@ -108,6 +108,25 @@ fn head_track_from_markers_matches_ground_truth() {
             "{}: rms {rms}, max {worst}",
             rec.id
         );
+        // The loader's noise-free and speech-determined tracks are the truth files on the
+        // head track's frames.
+        let loaded = rec.head_truth.as_ref().expect("head_truth in the manifest");
+        assert_eq!(loaded.start(), rec.head.start());
+        assert_eq!(loaded.n_frames(), rec.head.n_frames());
+        for t in [0, rec.head.n_frames() / 2, rec.head.n_frames() - 1] {
+            for k in 0..3 {
+                assert_eq!(loaded.data()[[t, k]], truth.data()[[t + off, k]]);
+            }
+        }
+        let (speech, _) =
+            Track::read_npy(&dir.join(format!("truth/{}_head_speech.npy", rec.id))).unwrap();
+        let loaded = rec
+            .head_speech
+            .as_ref()
+            .expect("head_speech in the manifest");
+        assert_eq!(loaded.n_frames(), rec.head.n_frames());
+        let last = rec.head.n_frames() - 1;
+        assert_eq!(loaded.data()[[last, 0]], speech.data()[[last + off, 0]]);
         assert_eq!(rec.speech.n_dims(), 28, "acoustic columns");
         let ema = rec.ema.as_ref().expect("EMA loaded");
         assert_eq!((ema.n_dims(), ema.n_frames()), (12, rec.head.n_frames()));
@@ -254,4 +273,77 @@ fn manifest_problems_are_all_reported_with_lines() {
         Err(CorpusError::Parse { .. })
     ));
     std::fs::remove_dir_all(&bad).unwrap();
+}
+
+/// The simulated corpus's manifest with absolute paths, rewritten by `edit`, loaded from a
+/// folder of its own.
+fn edited_manifest(name: &str, edit: impl Fn(String) -> String) -> hms_corpus::Result<Manifest> {
+    let dir = corpus();
+    let text = std::fs::read_to_string(dir.join("manifest.toml")).unwrap();
+    let mut abs = text.clone();
+    for sub in ["audio/", "mocap/", "ema/", "truth/"] {
+        abs = abs.replace(&format!("\"{sub}"), &format!("\"{}/{sub}", dir.display()));
+    }
+    let out = tmp(name);
+    std::fs::write(out.join("m.toml"), edit(abs)).unwrap();
+    Manifest::load(&out.join("m.toml"))
+}
+
+#[test]
+fn noise_free_and_speech_tracks_are_checked_by_name() {
+    let dir = corpus();
+    // A missing file: the field's file and line.
+    let e = edited_manifest("truth-missing", |t| {
+        t.replacen("truth/spk1_rec1_head.npy", "truth/nowhere.npy", 1)
+    })
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("noise-free head file") && e.contains("nowhere.npy"),
+        "{e}"
+    );
+    // Not a string.
+    let e = edited_manifest("speech-type", |t| {
+        let at = t.find("head_speech = ").unwrap();
+        let end = at + t[at..].find('\n').unwrap();
+        format!("{}head_speech = 3{}", &t[..at], &t[end..])
+    })
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("\"head_speech\" must be a string"), "{e}");
+    // Two columns, or too short to cover the head track: the key, the file and the value.
+    let bad = tmp("speech-tracks");
+    let two = Track::new(ndarray::Array2::zeros((3000, 2)), 100.0, vec!["a", "b"]).unwrap();
+    two.write_npy(&bad.join("two.npy"), serde_json::Map::new())
+        .unwrap();
+    let short = Track::new(
+        ndarray::Array2::zeros((50, 3)),
+        100.0,
+        vec!["pitch", "yaw", "roll"],
+    )
+    .unwrap();
+    short
+        .write_npy(&bad.join("short.npy"), serde_json::Map::new())
+        .unwrap();
+    for (file, needle) in [("two.npy", "2 columns"), ("short.npy", "do not cover")] {
+        let m = edited_manifest(&format!("speech-{file}"), |t| {
+            t.replacen(
+                &format!("{}/truth/spk1_rec1_head_speech.npy", dir.display()),
+                &bad.join(file).display().to_string(),
+                1,
+            )
+        })
+        .unwrap();
+        let r = m.recordings.iter().find(|r| r.id == "spk1_rec1").unwrap();
+        let e = hms_corpus::load_recording(r, &LoadConfig::default())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("spk1_rec1")
+                && e.contains("head_speech")
+                && e.contains(file)
+                && e.contains(needle),
+            "{e}"
+        );
+    }
 }

@@ -312,79 +312,145 @@ fn synthesise(rng: &mut StdRng, c: &Control, spk: &Speaker, n_samples: usize) ->
     y
 }
 
-/// Head angles (degrees, frames x 3: pitch, yaw, roll) driven by the prosody.
-fn head_motion(rng: &mut StdRng, c: &Control, spk: &Speaker) -> Array2<f64> {
-    let n = c.energy.len();
-    let mut pitch = ou(rng, n, 2.0, 3.0);
-    let yaw_noise = ou(rng, n, 1.0, 1.0);
-    let roll_noise = ou(rng, n, 0.8, 1.0);
-    let idle = ou(rng, n, 0.5, 0.5);
-    // Nods: start 0.25 s before the accent, peak 0.1 s after it, end 0.6 s after.
-    for &(ta, s) in &c.accents {
+/// Head angles (degrees, frames x 3: pitch, yaw, roll) and the part of them the speech
+/// determines.
+struct HeadMotion {
+    /// The head angles.
+    angles: Array2<f64>,
+    /// Their conditional mean given the speech (the control signals): the nods at the pitch
+    /// accents, the expected shake at each phrase start (a shake's probability times its
+    /// shape; the turn targets are zero-mean and independent of the speech), and the tilt
+    /// with the pitch level. No predictor of the angles from the speech correlates with them
+    /// better, so its scores are the ceiling of every system's.
+    speech: Array2<f64>,
+}
+
+/// Probability that a phrase starts with a head shake.
+const SHAKE_PROB: f64 = 0.1;
+
+/// Adds `gain * strength * shape` of a nod at every accent to `pitch`: it starts 0.25 s before
+/// the accent, peaks 0.1 s after it and ends 0.6 s after.
+fn add_nods(pitch: &mut [f64], accents: &[(f64, f64)], gain: f64) {
+    let n = pitch.len();
+    for &(ta, s) in accents {
         let lo = (ta - 25.0).max(0.0) as usize;
         let hi = ((ta + 60.0) as usize).min(n);
-        for t in lo..hi {
+        for (t, p) in pitch.iter_mut().enumerate().take(hi).skip(lo) {
             let tau = (t as f64 - ta) / RATE;
             let k = if tau < 0.1 {
                 0.5 * (1.0 - (PI * (tau + 0.25) / 0.35).cos())
             } else {
                 0.5 * (1.0 + (PI * (tau - 0.1) / 0.5).cos())
             };
-            pitch[t] += spk.nod_gain * s * k;
+            *p += gain * s * k;
         }
     }
-    // Phrase-level turns (critically damped approach to a new target) and occasional shakes.
+}
+
+/// Adds a 0.8 s, 2.5 Hz head shake of amplitude `amp` at every frame of `starts` to `yaw`.
+fn add_shakes(yaw: &mut [f64], starts: &[usize], amp: f64) {
+    let n = yaw.len();
+    for &s in starts {
+        for k in 0..80usize.min(n - s) {
+            let hann = 0.5 * (1.0 - (2.0 * PI * k as f64 / 80.0).cos());
+            yaw[s + k] += amp * hann * (2.0 * PI * 2.5 * k as f64 / RATE).sin();
+        }
+    }
+}
+
+/// Phrase-level turns (a critically damped approach, time constant `turn_time` s, to a new
+/// zero-mean target of deviation `turn_sd` at each phrase start) and the phrases that start
+/// with a shake.
+fn turns(rng: &mut StdRng, c: &Control, turn_sd: f64, turn_time: f64) -> (Vec<f64>, Vec<usize>) {
+    let n = c.energy.len();
     let mut yaw = vec![0.0; n];
     let mut target = 0.0;
     let (mut y, mut dy) = (0.0, 0.0);
-    let omega = 1.0 / 0.4;
+    let omega = 1.0 / turn_time;
     let mut next = c.phrases.iter().peekable();
     let mut shakes: Vec<usize> = Vec::new();
-    for t in 0..n {
+    for (t, out) in yaw.iter_mut().enumerate() {
         if next.peek().map(|&&p| p == t).unwrap_or(false) {
             next.next();
-            target = Normal::new(0.0, spk.turn_gain)
+            target = Normal::new(0.0, turn_sd)
                 .map(|d| d.sample(rng))
                 .unwrap_or(0.0);
-            if rng.gen_bool(0.1) {
+            if rng.gen_bool(SHAKE_PROB) {
                 shakes.push(t);
             }
         }
         let acc = omega * omega * (target - y) - 2.0 * omega * dy;
         dy += acc / RATE;
         y += dy / RATE;
-        yaw[t] = y;
+        *out = y;
     }
-    for &s in &shakes {
-        for k in 0..80usize.min(n - s) {
-            let hann = 0.5 * (1.0 - (2.0 * PI * k as f64 / 80.0).cos());
-            yaw[s + k] += 4.0 * hann * (2.0 * PI * 2.5 * k as f64 / RATE).sin();
-        }
-    }
-    // Tilt with pitch level (smoothed log f0 while voiced).
-    let mut roll = vec![0.0; n];
+    (yaw, shakes)
+}
+
+/// Tilt with the pitch level (log f0 relative to the speaker's, smoothed over 0.5 s while
+/// voiced), `gain` degrees per octave.
+fn tilt(c: &Control, spk: &Speaker, gain: f64) -> Vec<f64> {
+    let mut roll = vec![0.0; c.energy.len()];
     let mut level = 0.0;
-    for t in 0..n {
+    for (t, r) in roll.iter_mut().enumerate() {
         if c.voiced[t] > 0.5 && c.energy[t] > 0.05 {
             let l = (c.f0[t] / spk.f0).log2();
             level += (l - level) * (1.0 / (0.5 * RATE));
         }
-        roll[t] = spk.tilt_gain * 6.0 * level;
+        *r = gain * level;
     }
+    roll
+}
+
+/// The first second is the neutral reference pose: the motion ramps in over its second half.
+fn ramp(t: usize) -> f64 {
+    let calm = RATE as usize;
+    if t < calm / 2 {
+        0.0
+    } else {
+        ((t - calm / 2) as f64 / (calm / 2) as f64).min(1.0)
+    }
+}
+
+/// The speech-determined part of the motion ([`HeadMotion::speech`]): nods of `nod_gain`, the
+/// expected shake of amplitude `shake` at every phrase start, and `roll`.
+fn speech_part(c: &Control, nod_gain: f64, shake: f64, roll: &[f64]) -> Array2<f64> {
+    let n = c.energy.len();
+    let mut nods = vec![0.0; n];
+    add_nods(&mut nods, &c.accents, nod_gain);
+    let mut shakes = vec![0.0; n];
+    add_shakes(&mut shakes, &c.phrases, SHAKE_PROB * shake);
     let mut out = Array2::<f64>::zeros((n, 3));
-    let calm = RATE as usize; // the first second is the neutral reference pose
     for t in 0..n {
-        let listen = if c.speaking[t] { 0.0 } else { 1.0 };
-        let ramp = if t < calm / 2 {
-            0.0
-        } else {
-            ((t - calm / 2) as f64 / (calm / 2) as f64).min(1.0)
-        };
-        out[[t, 0]] = ramp * (pitch[t] + listen * idle[t]);
-        out[[t, 1]] = ramp * (yaw[t] + yaw_noise[t]);
-        out[[t, 2]] = ramp * (roll[t] + roll_noise[t]);
+        out[[t, 0]] = ramp(t) * nods[t];
+        out[[t, 1]] = ramp(t) * shakes[t];
+        out[[t, 2]] = ramp(t) * roll[t];
     }
     out
+}
+
+/// Head angles of the first talkers ([`SimTalkers::V1`]), driven by the prosody.
+fn head_motion(rng: &mut StdRng, c: &Control, spk: &Speaker) -> HeadMotion {
+    let n = c.energy.len();
+    let mut pitch = ou(rng, n, 2.0, 3.0);
+    let yaw_noise = ou(rng, n, 1.0, 1.0);
+    let roll_noise = ou(rng, n, 0.8, 1.0);
+    let idle = ou(rng, n, 0.5, 0.5);
+    add_nods(&mut pitch, &c.accents, spk.nod_gain);
+    let (mut yaw, shakes) = turns(rng, c, spk.turn_gain, 0.4);
+    add_shakes(&mut yaw, &shakes, 4.0);
+    let roll = tilt(c, spk, spk.tilt_gain * 6.0);
+    let mut out = Array2::<f64>::zeros((n, 3));
+    for t in 0..n {
+        let listen = if c.speaking[t] { 0.0 } else { 1.0 };
+        out[[t, 0]] = ramp(t) * (pitch[t] + listen * idle[t]);
+        out[[t, 1]] = ramp(t) * (yaw[t] + yaw_noise[t]);
+        out[[t, 2]] = ramp(t) * (roll[t] + roll_noise[t]);
+    }
+    HeadMotion {
+        angles: out,
+        speech: speech_part(c, spk.nod_gain, 4.0, &roll),
+    }
 }
 
 /// Head angles of the calibrated talkers ([`SimTalkers::V2`]): the first talkers' prosodic
@@ -392,75 +458,27 @@ fn head_motion(rng: &mut StdRng, c: &Control, spk: &Speaker) -> Array2<f64> {
 /// amplitudes, plus smooth motion of the talker's own on every angle, in speech and in pauses
 /// alike (more of it while listening). The gains are calibrated against the ZEGGS take
 /// (`docs/CORPUS.md`).
-fn head_motion_v2(rng: &mut StdRng, c: &Control, spk: &Speaker) -> Array2<f64> {
+fn head_motion_v2(rng: &mut StdRng, c: &Control, spk: &Speaker) -> HeadMotion {
     let n = c.energy.len();
     let mut pitch = smooth_ou(rng, n, V2.pitch_own, V2.pitch_tau);
     let yaw_own = smooth_ou(rng, n, V2.yaw_own, V2.yaw_tau);
     let roll_own = smooth_ou(rng, n, V2.roll_own, V2.roll_tau);
     let idle = smooth_ou(rng, n, V2.idle, V2.idle_tau);
-    for &(ta, s) in &c.accents {
-        let lo = (ta - 25.0).max(0.0) as usize;
-        let hi = ((ta + 60.0) as usize).min(n);
-        for t in lo..hi {
-            let tau = (t as f64 - ta) / RATE;
-            let k = if tau < 0.1 {
-                0.5 * (1.0 - (PI * (tau + 0.25) / 0.35).cos())
-            } else {
-                0.5 * (1.0 + (PI * (tau - 0.1) / 0.5).cos())
-            };
-            pitch[t] += V2.nod * spk.nod_gain * s * k;
-        }
-    }
-    let mut yaw = vec![0.0; n];
-    let mut target = 0.0;
-    let (mut y, mut dy) = (0.0, 0.0);
-    let omega = 1.0 / V2.turn_time;
-    let mut next = c.phrases.iter().peekable();
-    let mut shakes: Vec<usize> = Vec::new();
-    for t in 0..n {
-        if next.peek().map(|&&p| p == t).unwrap_or(false) {
-            next.next();
-            target = Normal::new(0.0, V2.turn * spk.turn_gain)
-                .map(|d| d.sample(rng))
-                .unwrap_or(0.0);
-            if rng.gen_bool(0.1) {
-                shakes.push(t);
-            }
-        }
-        let acc = omega * omega * (target - y) - 2.0 * omega * dy;
-        dy += acc / RATE;
-        y += dy / RATE;
-        yaw[t] = y;
-    }
-    for &s in &shakes {
-        for k in 0..80usize.min(n - s) {
-            let hann = 0.5 * (1.0 - (2.0 * PI * k as f64 / 80.0).cos());
-            yaw[s + k] += V2.shake * hann * (2.0 * PI * 2.5 * k as f64 / RATE).sin();
-        }
-    }
-    let mut roll = vec![0.0; n];
-    let mut level = 0.0;
-    for t in 0..n {
-        if c.voiced[t] > 0.5 && c.energy[t] > 0.05 {
-            let l = (c.f0[t] / spk.f0).log2();
-            level += (l - level) * (1.0 / (0.5 * RATE));
-        }
-        roll[t] = V2.tilt * spk.tilt_gain * 6.0 * level;
-    }
+    add_nods(&mut pitch, &c.accents, V2.nod * spk.nod_gain);
+    let (mut yaw, shakes) = turns(rng, c, V2.turn * spk.turn_gain, V2.turn_time);
+    add_shakes(&mut yaw, &shakes, V2.shake);
+    let roll = tilt(c, spk, V2.tilt * spk.tilt_gain * 6.0);
     let mut out = Array2::<f64>::zeros((n, 3));
-    let calm = RATE as usize;
     for t in 0..n {
         let listen = if c.speaking[t] { V2.idle_speaking } else { 1.0 };
-        let ramp = if t < calm / 2 {
-            0.0
-        } else {
-            ((t - calm / 2) as f64 / (calm / 2) as f64).min(1.0)
-        };
-        out[[t, 0]] = ramp * (pitch[t] + listen * idle[t]);
-        out[[t, 1]] = ramp * (yaw[t] + yaw_own[t]);
-        out[[t, 2]] = ramp * (roll[t] + roll_own[t]);
+        out[[t, 0]] = ramp(t) * (pitch[t] + listen * idle[t]);
+        out[[t, 1]] = ramp(t) * (yaw[t] + yaw_own[t]);
+        out[[t, 2]] = ramp(t) * (roll[t] + roll_own[t]);
     }
-    out
+    HeadMotion {
+        angles: out,
+        speech: speech_part(c, V2.nod * spk.nod_gain, V2.shake, &roll),
+    }
 }
 
 /// The calibrated talkers' gains ([`head_motion_v2`]): deviations in degrees, times in
@@ -638,8 +656,9 @@ pub enum SimMocap {
 /// Which model of head motion the simulated talkers follow.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum SimTalkers {
-    /// The first talkers (the default): a linear filter of prosody with little motion of
-    /// their own, 2-4 times less than a real talker, and 0.3 mm of marker noise.
+    /// The first talkers (before the calibration; `--sim-version 1`): a linear filter of
+    /// prosody with little motion of their own, 2-4 times less than a real talker, and 0.3 mm
+    /// of marker noise. The default.
     #[default]
     V1,
     /// Talkers calibrated against a real one (the ZEGGS take, `docs/CORPUS.md`): the same
@@ -904,7 +923,9 @@ pub fn simulate(out: &Path, cfg: &SimConfig) -> Result<SimReport> {
 /// (4 head markers at 100 Hz, mm) and/or `mocap/<id>.bvh` (a Hips-Spine-Neck-Head skeleton at
 /// 100 Hz, cm, body sway on the root), or `mocap/<id>.npz` with [`SimMocap::Smplx`] (SMPL-X
 /// poses at 100 Hz, Y up), `ema/<id>.npy` (12 articulator columns at 100 Hz) and
-/// `truth/<id>_head.npy` (the generator's pitch, yaw, roll). Per speaker the last recording
+/// `truth/<id>_head.npy` (the generator's pitch, yaw, roll, free of marker noise) with
+/// `truth/<id>_head_speech.npy` (their speech-determined part, the ceiling of the scores), both
+/// named in the manifest (`head_truth`, `head_speech`). Per speaker the last recording
 /// is the test one, the one before it validation, the rest training. With
 /// [`SimMocap::Both`], `manifest.toml` uses the C3D files and `manifest_bvh.toml` the BVH.
 ///
@@ -1044,7 +1065,7 @@ fn write_corpus(
                 })
                 .collect();
             write_wav(&out.join(format!("audio/{id}.wav")), &[voice, other, sync])?;
-            let angles = match talkers {
+            let HeadMotion { angles, speech } = match talkers {
                 SimTalkers::V1 => head_motion(&mut rng, &c, &spk),
                 SimTalkers::V2 => head_motion_v2(&mut rng, &c, &spk),
             };
@@ -1075,16 +1096,24 @@ fn write_corpus(
             let p = out.join(format!("ema/{id}.npy"));
             ema.write_npy(&p, serde_json::Map::new())
                 .map_err(|e| io_err(&p, e))?;
-            let truth = Track::new(angles, RATE, vec!["pitch", "yaw", "roll"])
-                .map_err(|e| io_err(out, e))?;
-            let p = out.join(format!("truth/{id}_head.npy"));
-            truth
-                .write_npy(&p, serde_json::Map::new())
-                .map_err(|e| io_err(&p, e))
+            for (data, file) in [(angles, "head"), (speech, "head_speech")] {
+                let track = Track::new(data, RATE, vec!["pitch", "yaw", "roll"])
+                    .map_err(|e| io_err(out, e))?;
+                let p = out.join(format!("truth/{id}_{file}.npy"));
+                track
+                    .write_npy(&p, serde_json::Map::new())
+                    .map_err(|e| io_err(&p, e))?;
+            }
+            Ok(())
         })?;
     let manifest = |bvh: bool, smplx: bool| {
+        // The first talkers' corpora keep their name, so that their results stay comparable.
+        let (version, prefix) = match talkers {
+            SimTalkers::V1 => (1, "simulated"),
+            SimTalkers::V2 => (2, "simulated-v2"),
+        };
         let mut toml = format!(
-            "# Simulated talker corpus (hmsynth), seed {}\nname = \"simulated-{}\"\n",
+            "# Simulated talker corpus (hmsynth), talkers version {version}, seed {}\nname = \"{prefix}-{}\"\n",
             cfg.seed, cfg.seed
         );
         for (&(s, r), id) in jobs.iter().zip(&ids) {
@@ -1103,7 +1132,7 @@ fn write_corpus(
                 format!("mocap = \"mocap/{id}.c3d\"\nmarkers = [\"LFHD\", \"RFHD\", \"LBHD\", \"RBHD\"]\nfront = [\"LFHD\", \"RFHD\"]\nback = [\"LBHD\", \"RBHD\"]\nup = \"z\"\n")
             };
             toml.push_str(&format!(
-                "\n[[recording]]\nid = \"{id}\"\nspeaker = \"spk{}\"\nsplit = \"{split}\"\naudio = \"audio/{id}.wav\"\nchannel = 0\n{head}ema = \"ema/{id}.npy\"\noffset = 0.0\n",
+                "\n[[recording]]\nid = \"{id}\"\nspeaker = \"spk{}\"\nsplit = \"{split}\"\naudio = \"audio/{id}.wav\"\nchannel = 0\n{head}ema = \"ema/{id}.npy\"\nhead_truth = \"truth/{id}_head.npy\"\nhead_speech = \"truth/{id}_head_speech.npy\"\noffset = 0.0\n",
                 s + 1
             ));
         }

@@ -4,7 +4,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use hms_blas as _;
-use hms_sim::{simulate, simulate_with, SimConfig, SimError, SimMocap, SimOptions};
+use hms_sim::{simulate, simulate_with, SimConfig, SimError, SimMocap, SimOptions, SimTalkers};
 use hms_track::Track;
 use std::path::{Path, PathBuf};
 
@@ -66,6 +66,8 @@ fn a_seed_gives_the_same_bytes_and_every_named_file() {
             format!("audio/{id}.wav"),
             format!("mocap/{id}.c3d"),
             format!("ema/{id}.npy"),
+            format!("truth/{id}_head.npy"),
+            format!("truth/{id}_head_speech.npy"),
         ] {
             assert!(
                 manifest.contains(&format!("\"{f}\"")),
@@ -162,4 +164,66 @@ fn errors_name_the_folder_and_the_value() {
     .unwrap_err()
     .to_string();
     assert!(e.contains("minutes") && e.contains("45"), "{e}");
+}
+
+/// Pearson correlation of two columns.
+fn corr(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len() as f64;
+    let (ma, mb) = (a.iter().sum::<f64>() / n, b.iter().sum::<f64>() / n);
+    let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
+    for (x, y) in a.iter().zip(b) {
+        sab += (x - ma) * (y - mb);
+        saa += (x - ma) * (x - ma);
+        sbb += (y - mb) * (y - mb);
+    }
+    sab / (saa * sbb).sqrt()
+}
+
+#[test]
+fn the_speech_part_is_the_mean_of_the_motion_given_the_speech() {
+    // Both talker versions: the speech-determined part explains a share of the angles, and
+    // what it leaves (the talker's own motion, the zero-mean turns, the drawn shakes) is
+    // uncorrelated with it, as the conditional mean's residual must be. 4 minutes of one
+    // speaker: the correlation of independent streams stays within about 0.1 here.
+    for talkers in [SimTalkers::V1, SimTalkers::V2] {
+        let dir = tmp(&format!("speech-part-{talkers:?}"));
+        let cfg = SimConfig {
+            recordings: 3,
+            minutes: 4.0,
+            ..SMALL
+        };
+        let opts = SimOptions {
+            talkers,
+            ..SimOptions::default()
+        };
+        simulate_with(&dir, &cfg, &opts).unwrap();
+        let mut explained = [0.0; 3];
+        let mut leftover = [0.0_f64; 3];
+        for r in 1..=3 {
+            let (all, _) =
+                Track::read_npy(&dir.join(format!("truth/spk1_rec{r}_head.npy"))).unwrap();
+            let (speech, _) =
+                Track::read_npy(&dir.join(format!("truth/spk1_rec{r}_head_speech.npy"))).unwrap();
+            assert_eq!(speech.names(), ["pitch", "yaw", "roll"]);
+            assert_eq!(speech.n_frames(), all.n_frames());
+            for k in 0..3 {
+                let s: Vec<f64> = speech.data().column(k).to_vec();
+                let a: Vec<f64> = all.data().column(k).to_vec();
+                let rest: Vec<f64> = a.iter().zip(&s).map(|(a, s)| a - s).collect();
+                explained[k] += corr(&s, &a) / 3.0;
+                leftover[k] = leftover[k].max(corr(&s, &rest).abs());
+            }
+        }
+        // Nods in pitch and the tilt in roll carry most of what speech determines; yaw
+        // only the expected shakes (a correlation near 0).
+        assert!(
+            explained[0] > 0.2 && explained[2] > 0.2,
+            "{talkers:?}: correlation of the speech part with the angles {explained:?}"
+        );
+        assert!(
+            leftover.iter().all(|&c| c < 0.12),
+            "{talkers:?}: the residual correlates with the speech part: {leftover:?}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

@@ -180,6 +180,10 @@ pub struct RecordingScores {
     pub post: CcaScores,
     /// Motion metrics of the post-processed motion against the original.
     pub motion: MotionScores,
+    /// The same against the noise-free head motion, where the corpus has it (a simulated
+    /// one's `head_truth`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub motion_noise_free: Option<MotionScores>,
     /// Frozen time and spectrum of the post-processed motion (absent in older results).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub liveliness: Option<Liveliness>,
@@ -280,6 +284,10 @@ pub enum EntryKind {
         /// Context frames on each side (0: frame-wise).
         reach: usize,
     },
+    /// The component of the head motion that the speech determines, where the corpus knows
+    /// it (a simulated corpus's `head_speech`), scored as if it were synthesised: no system
+    /// can correlate better with the original, so it is the ceiling of every score.
+    Ceiling,
 }
 
 /// One row of the comparison: a system, a control or a baseline, scored alike.
@@ -365,6 +373,14 @@ pub struct OriginalMotion {
     /// Its frozen time and spectrum (absent in older results).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub liveliness: Option<Liveliness>,
+    /// The noise-free head motion's velocity, acceleration and jerk magnitudes, where the
+    /// corpus has it (a simulated one's `head_truth`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub noise_free: Option<MotionStats>,
+    /// The captured motion's metrics against the noise-free motion: what capture and head
+    /// tracking add.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub captured_vs_noise_free: Option<MotionScores>,
 }
 
 /// The corpus an experiment ran on.
@@ -459,6 +475,10 @@ pub struct Results {
     pub controls: Vec<Entry>,
     /// Linear baselines.
     pub baselines: Vec<Entry>,
+    /// The ceiling ([`EntryKind::Ceiling`]), where the corpus knows the speech-determined
+    /// head motion of every recording (absent otherwise, and in older results).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ceiling: Option<Entry>,
     /// The original test motion.
     pub original: Vec<OriginalMotion>,
     /// Time and FLOPs.
@@ -512,6 +532,7 @@ impl Results {
             .iter()
             .chain(&self.controls)
             .chain(&self.baselines)
+            .chain(&self.ceiling)
     }
 
     /// Reads `results.json` text, checking format and version.

@@ -335,6 +335,7 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
     } else {
         Vec::new()
     };
+    let ceiling = ceiling(&ctx, &mut motion)?;
     let results = Results {
         format: RESULTS_FORMAT.into(),
         version: RESULTS_VERSION,
@@ -346,6 +347,7 @@ pub fn run_experiment(input: &ExperimentInput<'_>, hooks: &mut dyn Hooks) -> Res
         systems,
         controls,
         baselines,
+        ceiling,
         original: original_motion(&ctx)?,
         timings: Timings {
             total_seconds: t_start.elapsed().as_secs_f64(),
@@ -498,6 +500,42 @@ fn linear_baselines(
         .collect()
 }
 
+/// The ceiling entry ([`EntryKind::Ceiling`]): every speaker's speech-determined head motion
+/// scored on its test and validation recordings as a system's motion is, post-processing
+/// included (its test motion goes to `motion`). `None` unless every recording has it.
+fn ceiling(ctx: &Prepared<'_>, motion: &mut Vec<TestMotion>) -> Result<Option<Entry>> {
+    if ctx.recs.iter().any(|r| r.r.head_speech.is_none()) {
+        return Ok(None);
+    }
+    let cfg = ctx.input.config;
+    let name = "ceiling (speech-determined motion)";
+    let mut speakers = Vec::new();
+    for spk in &ctx.speakers {
+        let rescaler = train_rescaler(&ctx.pick(Some(spk), Split::Train))?;
+        let scored = |split: Split, motion: &mut Vec<TestMotion>| -> Result<Vec<_>> {
+            ctx.pick(Some(spk), split)
+                .into_iter()
+                .filter_map(|r| r.r.head_speech.as_ref().map(|h| (r, h.data().clone())))
+                .map(|(r, h)| score(r, h, &rescaler, cfg, name, motion))
+                .collect()
+        };
+        let valid = scored(Split::Valid, &mut Vec::new())?;
+        let test = scored(Split::Test, motion)?;
+        speakers.push(SpeakerResult {
+            speaker: spk.clone(),
+            net: None,
+            inference: None,
+            diagnostics: None,
+            mean: mean_scores(&test)?,
+            valid_mean: Some(mean_scores(&valid)?),
+            test,
+            ridge: None,
+            alive: None,
+        });
+    }
+    entry(name.into(), EntryKind::Ceiling, speakers).map(Some)
+}
+
 /// The motion statistics of every test recording's original head motion.
 fn original_motion(ctx: &Prepared<'_>) -> Result<Vec<OriginalMotion>> {
     ctx.pick(None, Split::Test)
@@ -515,6 +553,18 @@ fn original_motion(ctx: &Prepared<'_>) -> Result<Vec<OriginalMotion>> {
                     rate,
                     &alive::rec_pause(r)?,
                 )?),
+                noise_free: r
+                    .r
+                    .head_truth
+                    .as_ref()
+                    .map(|t| hms_cca::motion_stats(t.data().view(), rate))
+                    .transpose()?,
+                captured_vs_noise_free: r
+                    .r
+                    .head_truth
+                    .as_ref()
+                    .map(|t| crate::eval::motion_scores(t.data().view(), a.view(), rate))
+                    .transpose()?,
             })
         })
         .collect()

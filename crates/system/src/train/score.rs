@@ -46,6 +46,13 @@ pub(super) fn score(
         raw: cca_scores(orig.view(), raw.view(), &cfg.local_cca).map_err(named)?,
         post: cca_scores(orig.view(), post.view(), &cfg.local_cca).map_err(named)?,
         motion: motion_scores(orig.view(), post.view(), rec.r.head.rate()).map_err(named)?,
+        motion_noise_free: rec
+            .r
+            .head_truth
+            .as_ref()
+            .map(|t| motion_scores(t.data().view(), post.view(), rec.r.head.rate()))
+            .transpose()
+            .map_err(named)?,
         liveliness: Some(
             liveliness(
                 orig.view(),
