@@ -41,9 +41,9 @@ pub(crate) struct Args {
     /// Seed of initialisation and shuffling (and of the simulated corpus).
     #[arg(long, default_value_t = 2016)]
     seed: u64,
-    /// The simulated corpus's talkers, without --corpus: 1, the first talkers (the default),
-    /// or 2, calibrated against a real talker (docs/CORPUS.md).
-    #[arg(long, value_enum, default_value = "1", conflicts_with = "corpus")]
+    /// The simulated corpus's talkers, without --corpus: 2, calibrated against a real talker
+    /// (the default), or 1, the first talkers (the results made before the calibration).
+    #[arg(long, value_enum, default_value = "2", conflicts_with = "corpus")]
     sim_version: SimVersion,
     /// Maximum epochs (default: the recipe's; 25 for the paper's).
     #[arg(long, value_parser = crate::limited::<usize>(&hms_system::limits::EPOCHS))]

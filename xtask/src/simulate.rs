@@ -41,11 +41,11 @@ pub(crate) enum Mocap {
 /// Which simulated talkers a corpus has (`--sim-version`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
 pub(crate) enum SimVersion {
-    /// The first talkers (the default).
-    #[default]
+    /// The first talkers (the corpus of the results before the calibration).
     #[value(name = "1")]
     V1,
     /// Talkers calibrated against a real one (docs/CORPUS.md).
+    #[default]
     #[value(name = "2")]
     V2,
 }
@@ -80,9 +80,9 @@ pub(crate) struct SimArgs {
     /// Replace an existing non-empty output folder.
     #[arg(long)]
     force: bool,
-    /// The talkers' model of head motion: 1, the first (the default), or 2, calibrated
-    /// against a real talker (docs/CORPUS.md).
-    #[arg(long, value_enum, default_value = "1")]
+    /// The talkers' model of head motion: 2, calibrated against a real talker (the default;
+    /// docs/CORPUS.md), or 1, the first talkers (to reproduce results made before).
+    #[arg(long, value_enum, default_value = "2")]
     sim_version: SimVersion,
     /// Seed.
     #[arg(long, default_value_t = 2016)]

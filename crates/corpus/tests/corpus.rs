@@ -101,10 +101,11 @@ fn head_track_from_markers_matches_ground_truth() {
             "{}: head angles vs truth: rms {rms:.3} deg, max {worst:.3} deg",
             rec.id
         );
-        // 0.3 mm marker noise on a ~170 mm marker base: about 0.1 deg per frame, plus the
-        // noise of the reference pose.
+        // 0.05 mm marker noise on a ~170 mm marker base is about 0.02 deg per frame. The
+        // rest is the gap filling: marker pairs lost for up to 0.2 s are SLERP-filled, and
+        // the calibrated talkers turn fast enough for the chord to miss by up to ~2 deg.
         assert!(
-            rms < 0.3 && worst < 1.5,
+            rms < 0.3 && worst < 3.0,
             "{}: rms {rms}, max {worst}",
             rec.id
         );

@@ -658,13 +658,13 @@ pub enum SimMocap {
 pub enum SimTalkers {
     /// The first talkers (before the calibration; `--sim-version 1`): a linear filter of
     /// prosody with little motion of their own, 2-4 times less than a real talker, and 0.3 mm
-    /// of marker noise. The default.
-    #[default]
+    /// of marker noise.
     V1,
     /// Talkers calibrated against a real one (the ZEGGS take, `docs/CORPUS.md`): the same
     /// prosodic drive at real amplitudes, smooth motion of their own in speech and pauses
     /// (second-order processes, whose spectra fall as a real head's do), and marker noise at
-    /// the level of optical capture ([`MARKER_NOISE_V2_MM`]).
+    /// the level of optical capture ([`MARKER_NOISE_V2_MM`]). The default.
+    #[default]
     V2,
 }
 
