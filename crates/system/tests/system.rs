@@ -1686,6 +1686,51 @@ fn pooled_init_starts_every_speaker_net_from_one_net_trained_on_all_speakers() {
         assert_eq!(whole.data(), alone.data());
         let spk1 = bp.synthesise(&x, 16_000, "spk1").unwrap();
         assert_ne!(whole.data(), spk1.data());
+        // The pooled model has an alive model of its own (every speaker's residuals), kept
+        // as pooled-alive.json and loaded with it: the same seed gives the same motion from
+        // the full bundle and from the pooled model alone, and it moves the head in pauses
+        // (in speech these barely trained nets already move faster than the original, so
+        // their alive motion there is scaled to nothing: `alive::gains`).
+        let alive = bp
+            .alive(SystemBundle::POOLED)
+            .expect("a pooled alive model");
+        assert!(dir.join("pooled-alive.json").is_file());
+        assert_eq!(only.alive(SystemBundle::POOLED), Some(alive));
+        assert_ne!(bp.alive("spk1"), Some(alive));
+        assert!(
+            alive.angles().iter().all(|a| a.sigma_pause > 0.0),
+            "{alive:?}"
+        );
+        // A second of tone, a second of silence, twice.
+        let gapped: Vec<f64> = (0..64_000)
+            .map(|i| {
+                if (i / 16_000) % 2 == 0 {
+                    (i as f64 * 0.013).sin() * 0.3
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let lively = |b: &SystemBundle, k: f64, seed: u64| {
+            b.synthesise_with(
+                &gapped,
+                16_000,
+                SystemBundle::POOLED,
+                &SynthOptions {
+                    alive: k,
+                    alive_seed: seed,
+                    ..SynthOptions::default()
+                },
+            )
+            .unwrap()
+            .into_data()
+        };
+        let a = lively(bp, 1.0, 3);
+        assert_eq!(a, lively(&only, 1.0, 3));
+        assert_ne!(a, lively(bp, 1.0, 4));
+        let still = lively(bp, 0.0, 3);
+        let moved = (&a - &still).iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        assert!(moved > 1e-3, "alive motion moves the pooled head: {moved}");
         let e = SystemBundle::load_speaker(&dir, "nobody")
             .unwrap_err()
             .to_string();
