@@ -117,6 +117,7 @@ pub enum CcaError {
     #[error("internal error: a standard-layout matrix is not contiguous")]
     Layout,
     /// LAPACK failed.
+    #[cfg(feature = "linalg")]
     #[error("linear algebra failed: {0}")]
     Linalg(#[from] ndarray_linalg::error::LinalgError),
 }

@@ -17,6 +17,10 @@
 //!
 //! Rows are frames, columns are features (`[pitch, yaw, roll]` in the paper).
 //!
+//! The scores need LAPACK (the default `linalg` feature, through ndarray-linalg). Without it
+//! (the wasm build of synthesis) only [`LocalCcaConfig`], [`CcaError`] and the limits
+//! ([`RATE_RANGE`], [`MAX_BINS`], [`MAX_FRECHET_DIMS`]) remain, for configurations to check.
+//!
 //! # References
 //! - K. Haag, H. Shimodaira. *Bidirectional LSTM Networks Employing Stacked Bottleneck Features
 //!   for Expressive Speech-Driven Head Motion Synthesis.* IVA 2016, Eq. 1 (global CCA) and Eq. 2
@@ -45,19 +49,29 @@
 //! # Ok::<(), hms_cca::CcaError>(())
 //! ```
 
+mod bounds;
 mod error;
+#[cfg(feature = "linalg")]
 mod global;
+#[cfg(feature = "linalg")]
 mod liveliness;
 mod local;
+#[cfg(feature = "linalg")]
 mod metrics;
 
+pub use bounds::{MAX_BINS, MAX_FRECHET_DIMS, RATE_RANGE};
 pub use error::{CcaError, Result};
+#[cfg(feature = "linalg")]
 pub use global::{global_cca, GlobalCca};
+#[cfg(feature = "linalg")]
 pub use liveliness::{frozen_share, power_above, speed_quantile, FrozenShare, WELCH_SEGMENT};
-pub use local::{local_cca, LocalCca, LocalCcaConfig};
+pub use local::LocalCcaConfig;
+#[cfg(feature = "linalg")]
+pub use local::{local_cca, LocalCca};
+#[cfg(feature = "linalg")]
 pub use metrics::{
     columnwise_correlation, derivative_magnitudes, frechet_distance, hellinger_histograms,
-    motion_stats, HistogramComparison, MotionStats, MAX_BINS, MAX_FRECHET_DIMS, RATE_RANGE,
+    motion_stats, HistogramComparison, MotionStats,
 };
 
 #[cfg(test)]

@@ -2,11 +2,14 @@
 //! computed from compensated running sums in O(T d), not window by window.
 
 use crate::error::{CcaError, Result};
+#[cfg(feature = "linalg")]
 use crate::global::{check_pair, standard_slice, GlobalCca};
+#[cfg(feature = "linalg")]
 use ndarray::{Array1, Array2, ArrayBase, ArrayView1, ArrayView2, Data, Ix2};
 use serde::{Deserialize, Serialize};
 
 /// Window variance (of unit-variance variates) at most this, per frame, counts as constant.
+#[cfg(feature = "linalg")]
 const DEGENERATE_VAR: f64 = 1e-12;
 
 /// Parameters of local CCA, validated by [`LocalCcaConfig::new`] (also when deserialised).
@@ -77,6 +80,7 @@ impl LocalCcaConfig {
 }
 
 /// The local CCA score and its parts.
+#[cfg(feature = "linalg")]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LocalCca {
     /// Mean over windows of the per-window mean over canonical pairs (the paper's score).
@@ -89,6 +93,7 @@ pub struct LocalCca {
     pub degenerate_windows: usize,
 }
 
+#[cfg(feature = "linalg")]
 impl LocalCca {
     /// Number of windows scored.
     pub fn n_windows(&self) -> usize {
@@ -106,6 +111,7 @@ impl LocalCca {
 /// # Errors
 /// Different frame counts, fewer frames than one window, non-finite values, or coefficients
 /// whose row counts differ from the column counts.
+#[cfg(feature = "linalg")]
 pub fn local_cca<Sx, Sy>(
     x: &ArrayBase<Sx, Ix2>,
     y: &ArrayBase<Sy, Ix2>,
@@ -174,6 +180,7 @@ where
 }
 
 /// Canonical variates `(x - mean) A`, transposed: row `i` is variate `i` over all frames.
+#[cfg(feature = "linalg")]
 fn variates(x: ArrayView2<'_, f64>, mean: &Array1<f64>, a: &Array2<f64>) -> Result<Array2<f64>> {
     let (n, p) = x.dim();
     let d = a.ncols();
@@ -198,12 +205,14 @@ fn variates(x: ArrayView2<'_, f64>, mean: &Array1<f64>, a: &Array2<f64>) -> Resu
 }
 
 /// One Neumaier-compensated running sum.
+#[cfg(feature = "linalg")]
 #[derive(Clone, Copy, Default)]
 struct Compensated {
     sum: f64,
     comp: f64,
 }
 
+#[cfg(feature = "linalg")]
 impl Compensated {
     #[inline]
     fn add(&mut self, x: f64) {
@@ -225,6 +234,7 @@ impl Compensated {
 /// Pearson correlation of `u`, `v` inside each window `[t, t + w)`; `None` where one is
 /// constant. Uses compensated prefix sums of `u, v, u^2, v^2, uv` (one pass), so every start
 /// costs O(1).
+#[cfg(feature = "linalg")]
 fn windowed_correlation(
     u: ArrayView1<'_, f64>,
     v: ArrayView1<'_, f64>,

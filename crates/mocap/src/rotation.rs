@@ -3,7 +3,9 @@
 //! BVH `Zrotation Xrotation Yrotation`).
 
 use crate::error::{MocapError, Result};
+#[cfg(feature = "linalg")]
 use ndarray::Array2;
+#[cfg(feature = "linalg")]
 use ndarray_linalg::SVD;
 
 /// A 3x3 matrix, row-major: `m[row][col]`.
@@ -163,7 +165,14 @@ pub fn kabsch(p: &[[f64; 3]], q: &[[f64; 3]]) -> Result<(Mat3, bool)> {
     let s1 = lam[0].max(0.0).sqrt();
     let s2 = lam[1].max(0.0).sqrt();
     if s1.is_nan() || s1 <= 0.0 || s2 <= 1e-7 * s1 {
+        #[cfg(feature = "linalg")]
         return kabsch_lapack(p, q);
+        #[cfg(not(feature = "linalg"))]
+        return Err(MocapError::Parameter {
+            name: "markers",
+            value: format!("singular values {s1:e}, {s2:e}"),
+            why: "the markers are (nearly) collinear; this fit needs LAPACK's SVD (the linalg feature)",
+        });
     }
     let v1 = [v[0][0], v[1][0], v[2][0]];
     let v2 = [v[0][1], v[1][1], v[2][1]];
@@ -182,6 +191,7 @@ pub fn kabsch(p: &[[f64; 3]], q: &[[f64; 3]]) -> Result<(Mat3, bool)> {
     Ok((r, det(&c) < 0.0))
 }
 
+#[cfg(feature = "linalg")]
 /// The same fit with LAPACK's SVD (ndarray-linalg), as in the reference script:
 /// `R = U diag(1, 1, sign det(U V^T)) V^T`. Slower; the reference for [`kabsch`].
 ///

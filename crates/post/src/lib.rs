@@ -36,6 +36,7 @@
 //! ```
 
 use ndarray::{Array1, Array2, ArrayView2, Axis};
+#[cfg(feature = "linalg")]
 use ndarray_linalg::QR;
 
 mod resample;
@@ -114,6 +115,7 @@ pub enum PostError {
         value: f64,
     },
     /// LAPACK failed.
+    #[cfg(feature = "linalg")]
     #[error("linear algebra failed: {0}")]
     Linalg(#[from] ndarray_linalg::error::LinalgError),
 }
@@ -281,6 +283,48 @@ pub struct SavitzkyGolay {
     hat: Array2<f64>,
 }
 
+/// An orthonormal basis of the columns of `v` (full column rank): LAPACK's QR.
+#[cfg(feature = "linalg")]
+fn orthonormal_columns(v: Array2<f64>) -> Result<Array2<f64>> {
+    Ok(v.qr()?.0)
+}
+
+/// An orthonormal basis of the columns of `v` (full column rank) without LAPACK: modified
+/// Gram-Schmidt, each column orthogonalised twice ("twice is enough"), which matches the
+/// Householder QR's basis to rounding for these small, well-conditioned Vandermonde matrices
+/// (the hat matrix `Q Q^T` does not depend on the signs of the columns).
+#[cfg(not(feature = "linalg"))]
+fn orthonormal_columns(v: Array2<f64>) -> Result<Array2<f64>> {
+    gram_schmidt(v)
+}
+
+/// Modified Gram-Schmidt, twice per column, of a full-column-rank `v`.
+#[cfg(any(test, not(feature = "linalg")))]
+fn gram_schmidt(mut v: Array2<f64>) -> Result<Array2<f64>> {
+    for k in 0..v.ncols() {
+        let before = v.column(k).dot(&v.column(k)).sqrt();
+        for _pass in 0..2 {
+            for j in 0..k {
+                let r = v.column(j).dot(&v.column(k));
+                let qj = v.column(j).to_owned();
+                v.column_mut(k).scaled_add(-r, &qj);
+            }
+        }
+        let norm = v.column(k).dot(&v.column(k)).sqrt();
+        // What is left of the column after removing the others' directions: next to nothing
+        // means it was (numerically) in their span.
+        if !(norm > 1e-10 * before && norm.is_finite()) {
+            return Err(PostError::Parameter {
+                name: "order",
+                value: k,
+                why: "the Savitzky-Golay basis is rank deficient at this polynomial order",
+            });
+        }
+        v.column_mut(k).mapv_inplace(|x| x / norm);
+    }
+    Ok(v)
+}
+
 impl SavitzkyGolay {
     /// The paper's smoother: cubic over 11 frames (PIPELINE.md default).
     ///
@@ -317,7 +361,7 @@ impl SavitzkyGolay {
         let v = Array2::from_shape_fn((window, order + 1), |(i, k)| {
             ((i as f64 - h as f64) / scale).powi(k as i32)
         });
-        let (q, _) = v.qr()?;
+        let q = orthonormal_columns(v)?;
         let hat = q.dot(&q.t());
         Ok(Self { window, order, hat })
     }
@@ -391,5 +435,49 @@ impl SavitzkyGolay {
             }
         }
         Ok(y)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The pure-Rust basis (the wasm build's) gives the LAPACK QR's hat matrix to rounding,
+    /// over the windows and orders synthesis uses and the largest window allowed.
+    #[test]
+    fn gram_schmidt_hat_matches_the_lapack_qr() {
+        for (w, p) in [
+            (1, 0),
+            (5, 2),
+            (11, 3),
+            (31, 5),
+            (101, 4),
+            (MAX_SAVGOL_WINDOW, 6),
+        ] {
+            let h = w / 2;
+            let scale = h.max(1) as f64;
+            let v = Array2::from_shape_fn((w, p + 1), |(i, k)| {
+                ((i as f64 - h as f64) / scale).powi(k as i32)
+            });
+            let q = gram_schmidt(v.clone()).expect("full rank");
+            let lapack = SavitzkyGolay::new(w, p).expect("valid window");
+            let worst = (&q.dot(&q.t()) - &lapack.hat)
+                .iter()
+                .fold(0.0_f64, |m, e| m.max(e.abs()));
+            assert!(worst < 1e-12, "window {w}, order {p}: {worst:e}");
+        }
+    }
+
+    #[test]
+    fn gram_schmidt_refuses_a_rank_deficient_basis() {
+        let v = Array2::from_shape_fn((5, 2), |(i, _)| i as f64 + 1.0);
+        assert!(matches!(
+            gram_schmidt(v),
+            Err(PostError::Parameter {
+                name: "order",
+                value: 1,
+                ..
+            })
+        ));
     }
 }

@@ -150,16 +150,16 @@ fn bundle_err(path: &Path, detail: impl Into<String>) -> SystemError {
 
 /// Reads the manifest of the bundle folder `dir` (at `mpath`), checking its format, version
 /// and sizes before deserialising it.
-fn read_manifest(dir: &Path, mpath: &Path) -> Result<BundleManifest> {
+fn read_manifest(dir: &Source<'_>, mpath: &Path) -> Result<BundleManifest> {
     if !dir.is_dir() {
         return Err(bundle_err(
-            dir,
+            dir.path(),
             "not a folder (a system bundle is a folder holding manifest.json and model files)",
         ));
     }
     // Read once, as a regular file (a FIFO or a link to /dev/zero is refused at the open),
     // at most MAX_MANIFEST_LEN bytes.
-    let text = hms_track::read_bounded(mpath, bounds::MAX_MANIFEST_LEN).map_err(|e| {
+    let text = dir.read(MANIFEST, bounds::MAX_MANIFEST_LEN).map_err(|e| {
         bundle_err(
             mpath,
             format!("cannot read the bundle manifest ({e}); is this a system bundle folder?"),
@@ -203,12 +203,12 @@ fn check_format(mpath: &Path, value: &serde_json::Value) -> Result<()> {
 
 /// Reads the model file `e` names in the bundle folder `dir`, checking its name, size and
 /// SHA-256 against the manifest (at `mpath`); returns its path and bytes.
-fn read_entry(dir: &Path, mpath: &Path, e: &FileEntry) -> Result<(PathBuf, Vec<u8>)> {
+fn read_entry(dir: &Source<'_>, mpath: &Path, e: &FileEntry) -> Result<(PathBuf, Vec<u8>)> {
     bounds::check_file_name(&e.file).map_err(|err| bundle_err(mpath, err))?;
     let p = dir.join(&e.file);
     // At most the declared size is read: a longer file (or a device) is refused
     // before it fills memory.
-    let bytes = hms_track::read_bounded(&p, e.bytes).map_err(|err| {
+    let bytes = dir.read(&e.file, e.bytes).map_err(|err| {
         bundle_err(
             &p,
             format!(
@@ -241,14 +241,18 @@ fn read_entry(dir: &Path, mpath: &Path, e: &FileEntry) -> Result<(PathBuf, Vec<u
 }
 
 /// Reads and decodes the network model file `e` names, checked as by [`read_entry`].
-fn read_entry_model(dir: &Path, mpath: &Path, e: &FileEntry) -> Result<ModelFile> {
+fn read_entry_model(dir: &Source<'_>, mpath: &Path, e: &FileEntry) -> Result<ModelFile> {
     let (p, bytes) = read_entry(dir, mpath, e)?;
     Ok(ModelFile::from_bytes(&bytes, &p)?)
 }
 
 /// Loads the bottleneck net the manifest lists, checking its layout against the
 /// configuration and that it is listed exactly when the system uses one.
-fn load_bottleneck(dir: &Path, mpath: &Path, m: &BundleManifest) -> Result<Option<Bottleneck>> {
+fn load_bottleneck(
+    dir: &Source<'_>,
+    mpath: &Path,
+    m: &BundleManifest,
+) -> Result<Option<Bottleneck>> {
     let system = m.system;
     let speech = m.speech_columns.len();
     match (&m.bottleneck, system.uses_bottleneck()) {
@@ -374,6 +378,62 @@ fn check_model(
     Ok(())
 }
 
+/// Where a load reads the bundle's files: a folder, or files in memory.
+enum Source<'a> {
+    /// A bundle folder.
+    Dir(&'a Path),
+    /// File name -> contents; `label` names the bundle in errors.
+    Files {
+        label: &'a Path,
+        files: &'a BTreeMap<String, Vec<u8>>,
+    },
+}
+
+impl Source<'_> {
+    /// The bundle's path (or label), for errors.
+    fn path(&self) -> &Path {
+        match self {
+            Source::Dir(dir) => dir,
+            Source::Files { label, .. } => label,
+        }
+    }
+
+    /// The path of the file `name` inside the bundle, for errors.
+    fn join(&self, name: &str) -> PathBuf {
+        self.path().join(name)
+    }
+
+    /// Whether the bundle exists as a whole (a folder; files in memory always do).
+    fn is_dir(&self) -> bool {
+        match self {
+            Source::Dir(dir) => dir.is_dir(),
+            Source::Files { .. } => true,
+        }
+    }
+
+    /// The contents of the file `name`, at most `cap` bytes (more is an error, as
+    /// [`hms_track::read_bounded`] has it).
+    fn read(&self, name: &str, cap: u64) -> std::io::Result<Vec<u8>> {
+        match self {
+            Source::Dir(dir) => hms_track::read_bounded(&dir.join(name), cap),
+            Source::Files { files, .. } => match files.get(name) {
+                None => Err(std::io::Error::new(
+                    std::io::ErrorKind::NotFound,
+                    format!("the bundle has no file named {name:?}"),
+                )),
+                Some(bytes) if bytes.len() as u64 > cap => Err(std::io::Error::new(
+                    std::io::ErrorKind::InvalidData,
+                    format!(
+                        "{} bytes, more than the {cap} bytes allowed for this file",
+                        bytes.len()
+                    ),
+                )),
+                Some(bytes) => Ok(bytes.clone()),
+            },
+        }
+    }
+}
+
 /// What a load keeps of the speaker models.
 #[derive(Clone, Copy)]
 enum Keep<'a> {
@@ -403,7 +463,7 @@ fn default_of<'a>(speakers: &[&'a str], pooled: bool) -> Result<&'a str> {
 /// Loads speaker `id`'s network, normalisers, rescaler and linear map, checking the network's
 /// layout against the configuration for pipeline output `width`.
 fn load_speaker_model(
-    dir: &Path,
+    dir: &Source<'_>,
     mpath: &Path,
     m: &BundleManifest,
     width: usize,
@@ -444,7 +504,12 @@ fn load_speaker_model(
 
 /// Loads speaker `id`'s alive motion model, if its entry lists one (checked as a model file
 /// is, then decoded and validated).
-fn load_alive(dir: &Path, mpath: &Path, id: &str, e: &SpeakerEntry) -> Result<Option<AliveModel>> {
+fn load_alive(
+    dir: &Source<'_>,
+    mpath: &Path,
+    id: &str,
+    e: &SpeakerEntry,
+) -> Result<Option<AliveModel>> {
     let Some(ae) = &e.alive else {
         return Ok(None);
     };
@@ -457,7 +522,7 @@ fn load_alive(dir: &Path, mpath: &Path, id: &str, e: &SpeakerEntry) -> Result<Op
 /// Loads speaker `id`'s linear map, checking that it predicts `outputs` columns from the
 /// bundle's speech columns and that it is listed exactly when the configuration asks for one.
 fn load_linear(
-    dir: &Path,
+    dir: &Source<'_>,
     mpath: &Path,
     m: &BundleManifest,
     id: &str,
@@ -904,7 +969,30 @@ impl SystemBundle {
         Self::load_only(dir, Keep::One(speaker))
     }
 
+    /// Reads and validates a bundle from its files in memory (`files`: file name ->
+    /// contents, the names a bundle folder holds: `manifest.json` and the model files), as
+    /// [`SystemBundle::load`] does a folder, keeping one `speaker`'s model or, with `None`,
+    /// the default one ([`SystemBundle::load_default`]). `label` names the bundle in errors
+    /// (e.g. the zip or folder it came from). For programs without a file system (the wasm
+    /// build).
+    ///
+    /// # Errors
+    /// As [`SystemBundle::load_speaker`] and [`SystemBundle::load_default`]; a file the
+    /// manifest lists but `files` lacks is a [`SystemError::Bundle`] naming it.
+    pub fn from_files(
+        label: &Path,
+        files: &BTreeMap<String, Vec<u8>>,
+        speaker: Option<&str>,
+    ) -> Result<Self> {
+        let keep = speaker.map_or(Keep::Default, Keep::One);
+        Self::load_from(&Source::Files { label, files }, keep)
+    }
+
     fn load_only(dir: &Path, keep: Keep<'_>) -> Result<Self> {
+        Self::load_from(&Source::Dir(dir), keep)
+    }
+
+    fn load_from(dir: &Source<'_>, keep: Keep<'_>) -> Result<Self> {
         let mpath = dir.join(MANIFEST);
         let m = read_manifest(dir, &mpath)?;
         let inversion = match &m.inversion {
@@ -972,7 +1060,7 @@ impl SystemBundle {
             b.alive = alive;
             b
         })
-        .map_err(|e| bundle_err(dir, e.to_string()))
+        .map_err(|e| bundle_err(dir.path(), e.to_string()))
     }
 
     /// Whether new speech can be synthesised from (a system trained on measured EMA needs

@@ -574,6 +574,7 @@ impl SystemConfig {
         }
     }
 
+    #[cfg(feature = "train")]
     /// The configuration as `system`'s speaker networks see it: the settings they never read
     /// are set to the paper's, so that the key of a stored speaker step changes only with what
     /// the step depends on. A `dnn` net is then reused across runs that differ in a BLSTM-only

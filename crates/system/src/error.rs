@@ -82,6 +82,7 @@ pub enum SystemError {
     #[error(transparent)]
     Cca(#[from] hms_cca::CcaError),
     /// Linear algebra failed (the linear baselines).
+    #[cfg(feature = "train")]
     #[error("linear algebra: {0}")]
     Linalg(#[from] ndarray_linalg::error::LinalgError),
 }

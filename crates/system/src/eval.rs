@@ -3,6 +3,7 @@
 //! system is compared with.
 
 use crate::error::{Result, SystemError};
+#[cfg(feature = "train")]
 use hms_cca::{
     derivative_magnitudes, frechet_distance, global_cca, hellinger_histograms, local_cca,
     motion_stats, LocalCcaConfig, MotionStats,
@@ -15,12 +16,16 @@ use serde::{Deserialize, Serialize};
 /// window start, i.e. once a second at hop 1): enough to plot, small enough to store.
 pub const LOCAL_CCA_STRIDE: usize = 100;
 /// Bins of the velocity and acceleration histograms.
+#[cfg(feature = "train")]
 const HIST_BINS: usize = 100;
 /// Window and hop (frames) of the Fréchet distance's window Gaussians.
+#[cfg(feature = "train")]
 const FRECHET_WINDOW: usize = 30;
+#[cfg(feature = "train")]
 const FRECHET_HOP: usize = 10;
 
 /// Global and local CCA of original vs synthesised `[pitch, yaw, roll]`.
+#[cfg(feature = "train")]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CcaScores {
     /// Mean of the canonical correlations (the paper's global CCA).
@@ -43,6 +48,7 @@ pub struct CcaScores {
 ///
 /// # Errors
 /// Different lengths, too few frames, non-finite or constant columns.
+#[cfg(feature = "train")]
 pub fn cca_scores(
     orig: ArrayView2<'_, f64>,
     synth: ArrayView2<'_, f64>,
@@ -63,6 +69,7 @@ pub fn cca_scores(
 }
 
 /// Motion metrics of synthesised motion against the original (GENEA-style).
+#[cfg(feature = "train")]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MotionScores {
     /// Mean velocity, acceleration and jerk magnitudes of the synthesised motion (deg/s,
@@ -82,6 +89,7 @@ pub struct MotionScores {
 ///
 /// # Errors
 /// Too few frames or non-finite values.
+#[cfg(feature = "train")]
 pub fn motion_scores(
     orig: ArrayView2<'_, f64>,
     synth: ArrayView2<'_, f64>,
@@ -119,6 +127,7 @@ pub struct LinearMap {
 /// training diagnostics' reference.
 pub(crate) const RIDGE: f64 = 1e-4;
 
+#[cfg(feature = "train")]
 /// The penalties the linear baselines choose from on each speaker's validation recordings
 /// (the highest local CCA after post-processing wins): [`RIDGE`] (in effect least squares) up to 10, where
 /// the +-1 s map's 1,093 coefficients per angle are strongly shrunk.

@@ -25,6 +25,16 @@
 //! (`examples/synthesise.rs` writes the motion as CSV.) [`Synthesiser`] streams long audio in
 //! bounded memory; [`SystemBundle::synthesise_with`] takes [`SynthOptions`].
 //!
+//! # Features
+//! `train` (on by default): training, scoring and experiments, which need corpora and
+//! LAPACK (ndarray-linalg), with ndarray's products through CBLAS. Without it
+//! (`default-features = false`) the crate is synthesis only and pure Rust, for targets
+//! without BLAS such as `wasm32-unknown-unknown` (the browser build in `crates/web`):
+//! [`SystemBundle`] (from a folder, or from files in memory with
+//! [`SystemBundle::from_files`]), [`Synthesiser`], the configurations and [`LinearMap`]
+//! remain; [`train_system`], [`experiment`], [`Results`] and the scores go. Products then run
+//! on ndarray's `matrixmultiply` path, single-threaded where threads cannot be spawned.
+//!
 //! # What is here
 //! - [`System`]: `dnn`, `dnn-bn`, `dnn-blstm`, `dnn-blstm-bn` (paper section 3.3).
 //! - [`SystemConfig`]: layouts, contexts, the bottleneck, the training recipe, BLSTM inference,
@@ -65,11 +75,14 @@ mod error;
 mod eval;
 pub mod limits;
 mod pipeline;
+#[cfg(feature = "train")]
 mod plan;
+#[cfg(feature = "train")]
 mod results;
 pub mod shapes;
 mod synth;
 mod system;
+#[cfg(feature = "train")]
 mod train;
 
 pub use bundle::{Provenance, SystemBundle};
@@ -77,10 +90,13 @@ pub use config::{
     BlstmInference, BottleneckConfig, EmaInput, PostConfig, Recipe, Selection, SystemConfig,
 };
 pub use error::{Result, SystemError};
-pub use eval::{cca_scores, motion_scores, CcaScores, LinearMap, MotionScores, ScoreSummary};
+#[cfg(feature = "train")]
+pub use eval::{cca_scores, motion_scores, CcaScores, MotionScores};
+pub use eval::{LinearMap, ScoreSummary};
 pub use hms_speech::{read_wav, Audio};
 pub use hms_track::Track;
 pub use pipeline::{Bottleneck, InputPipeline, SpeakerModel};
+#[cfg(feature = "train")]
 pub use results::{
     check_baseline, check_baseline_settings, AliveResult, AliveSeedScores, Baseline, CorpusSummary,
     Entry, EntryKind, InferenceChoice, InversionSummary, LayerStats, LinearLoss, Liveliness,
@@ -89,8 +105,10 @@ pub use results::{
 };
 pub use synth::{post_process, SynthOptions, Synthesiser};
 pub use system::System;
+#[cfg(feature = "train")]
 pub use train::train_system;
 
+#[cfg(feature = "train")]
 pub mod experiment {
     //! Running experiments: several systems trained and scored on one corpus, with progress,
     //! cancellation and resumable steps through [`Hooks`] (what `cargo xtask experiment`
@@ -107,8 +125,10 @@ pub mod format {
     pub use crate::bundle::{BUNDLE_FORMAT, BUNDLE_VERSION, MANIFEST};
     pub use crate::config::{LINEAR_BASE_REACH, LINEAR_BASE_STEP, OUTPUTS};
     pub use crate::eval::{LINEAR_MAGIC, LINEAR_MAX_OFFSET, LINEAR_VERSION, LOCAL_CCA_STRIDE};
+    #[cfg(feature = "train")]
     pub use crate::results::{RESULTS_FORMAT, RESULTS_VERSION};
     pub use crate::synth::BLSTM_WHOLE_HALO;
+    #[cfg(feature = "train")]
     pub use crate::train::{
         ALIVE_K, ALIVE_SEEDS, FROZEN_MIN_FRAMES, FROZEN_QUANTILE, REACH_MAX_OFFSET,
     };

@@ -18,6 +18,7 @@ use ndarray::{s, Array2};
 /// Rows per forward pass of the bottleneck net (bounds memory on long recordings).
 const BN_CHUNK: usize = 4096;
 
+#[cfg(feature = "train")]
 /// Converts a feature matrix to the networks' f32.
 pub(crate) fn to_f32(x: &Array2<f64>) -> Array2<f32> {
     x.mapv(|v| v as f32)

@@ -302,3 +302,65 @@ fn the_probes_bundles_are_refused_before_they_allocate_or_block() {
     assert_eq!(hms_testkit::refused(), 0);
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// The files of a bundle folder, as a program without a file system holds them.
+fn files_of(dir: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.is_file())
+        .map(|p| {
+            let name = p.file_name().unwrap().to_string_lossy().into_owned();
+            (name, std::fs::read(&p).unwrap())
+        })
+        .collect()
+}
+
+#[test]
+fn bundles_in_memory_load_as_folders_do_and_refuse_the_same_damage() {
+    let dir = tmp("mem");
+    let good = good_bundle(&dir);
+    let files = files_of(&good);
+    let label = Path::new("dropped.zip");
+    let mem = SystemBundle::from_files(label, &files, None).unwrap();
+    let disk = SystemBundle::load_default(&good).unwrap();
+    let speaker = disk.default_speaker().unwrap().to_string();
+    let samples: Vec<f64> = (0..32_000)
+        .map(|k| (k as f64 * 0.031).sin() * (k as f64 * 0.0007).cos() * 0.3)
+        .collect();
+    let a = mem.synthesise(&samples, 16_000, &speaker).unwrap();
+    let b = disk.synthesise(&samples, 16_000, &speaker).unwrap();
+    assert_eq!(a.data(), b.data());
+    let one = SystemBundle::from_files(label, &files, Some(&speaker)).unwrap();
+    assert_eq!(one.speakers(), [speaker.as_str()]);
+    let e = SystemBundle::from_files(label, &files, Some("nobody")).unwrap_err();
+    assert!(e.to_string().contains("nobody"), "{e}");
+    // A missing model file, and one with a byte changed, are named.
+    let model = files
+        .keys()
+        .find(|k| k.starts_with("speaker-"))
+        .unwrap()
+        .clone();
+    let mut missing = files.clone();
+    missing.remove(&model);
+    let e = SystemBundle::from_files(label, &missing, None)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains(&format!("dropped.zip/{model}")) && e.contains("no file named"),
+        "{e}"
+    );
+    let mut flipped = files.clone();
+    flipped.get_mut(&model).unwrap()[100] ^= 1;
+    let e = SystemBundle::from_files(label, &flipped, None)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains(&model) && e.contains("SHA-256"), "{e}");
+    let mut no_manifest = files;
+    no_manifest.remove("manifest.json");
+    let e = SystemBundle::from_files(label, &no_manifest, None)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("dropped.zip/manifest.json"), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
