@@ -25,6 +25,7 @@ mod report_alive;
 mod simulate;
 mod synth;
 mod validate;
+mod web;
 
 use hms_blas as _;
 
@@ -65,6 +66,9 @@ enum Command {
     /// Head motion for new speech from a trained system (`experiment` writes them under
     /// `OUT/models/<system>/`): CSV, NPY or BVH.
     Synth(synth::Args),
+    /// hmsynth in the browser: build the static site (wasm, page, packed bundle), serve it,
+    /// or test it in a headless Chromium against the native synthesis.
+    Web(web::Args),
     /// Regenerate OUT/results.md and OUT/plots/ from OUT/results.json.
     Report(report::Args),
     /// Train the acoustic-to-articulatory inversion model on a corpus's audio + EMA.
@@ -196,6 +200,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::CorpusStats(args) => simulate::run_stats(&args),
         Command::Experiment(args) => experiment::run(&args),
         Command::Synth(args) => synth::run(&args),
+        Command::Web(args) => web::run(&args),
         Command::Report(args) => report::run(&args),
         Command::TrainInversion(args) => inversion::run(&args),
     }
