@@ -10,8 +10,9 @@
 // With --long-url it also times a 4-minute recording (time to first motion, real-time factor).
 // Writes a JSON summary to --out; exits non-zero on any failure.
 import { chromium } from "playwright-core";
-import { readFileSync, writeFileSync, mkdirSync } from "node:fs";
+import { readFileSync, writeFileSync } from "node:fs";
 import { parseArgs } from "node:util";
+import { join } from "node:path";
 
 const { values: arg } = parseArgs({
   options: {
@@ -19,7 +20,7 @@ const { values: arg } = parseArgs({
     chromium: { type: "string", default: "/usr/bin/chromium" },
     reference: { type: "string" },
     "native-seconds": { type: "string", default: "0" },
-    profile: { type: "string" },
+    site: { type: "string" },
     out: { type: "string" },
     "long-url": { type: "string" },
     "long-native-seconds": { type: "string", default: "0" },
@@ -78,7 +79,6 @@ const browser = await chromium.launch({
 });
 let exitCode = 0;
 try {
-  mkdirSync(arg.profile, { recursive: true });
   const context = await browser.newContext({ acceptDownloads: true });
   const page = await context.newPage();
   const consoleErrors = [];
@@ -161,15 +161,13 @@ try {
     await page.evaluate(() => document.querySelector("#status").classList.remove("error"));
     return text;
   };
-  const siteFile = (name) => new URL(name, arg.url).pathname;
   const notWav = await statusAfter(async () => {
     const bytes = Buffer.from("this is text, not RIFF audio\n");
     await page.setInputFiles("#wav-file", { name: "not-a-wav.wav", mimeType: "audio/wav", buffer: bytes });
   });
   check("a text file named .wav gets a message naming it", notWav.includes("not-a-wav.wav") && /not a WAV/i.test(notWav), notWav);
   const missing = await statusAfter(async () => {
-    const bytes = await page.evaluate(async (u) => Array.from(new Uint8Array(await (await fetch(u)).arrayBuffer())), siteFile("missing-model.hmspack"));
-    await page.setInputFiles("#bundle-file", { name: "missing-model.hmspack", mimeType: "application/octet-stream", buffer: Buffer.from(bytes) });
+    await page.setInputFiles("#bundle-file", join(arg.site, "missing-model.hmspack"));
   });
   check("a bundle missing a model file gets a message naming the file", /\.hmsnet/.test(missing) && /missing|no file/i.test(missing), missing);
   const unknown = await page.evaluate(async () => {
