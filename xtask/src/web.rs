@@ -135,6 +135,12 @@ fn cargo() -> String {
 fn build_wasm() -> Result<PathBuf> {
     let status = Command::new(cargo())
         .current_dir(root())
+        // 128-bit SIMD (every current browser runs it): `wide`'s vectors in the networks'
+        // kernels and LLVM's vectorised loops instead of scalar code.
+        .env(
+            "CARGO_TARGET_WASM32_UNKNOWN_UNKNOWN_RUSTFLAGS",
+            "-C target-feature=+simd128",
+        )
         // The library as a cdylib for this target only (a native cdylib would have to link a
         // BLAS that a workspace build turns on for ndarray).
         .args([
