@@ -68,9 +68,8 @@ mouth.position.set(0, 0.45, 0.62);
 head.add(mouth);
 
 const DEG = Math.PI / 180;
-// Pitch positive nods the face down, yaw positive turns it to its left, roll positive tilts
-// it toward its left shoulder (the angles as synth writes them, applied about the scene's x,
-// y and z axes).
+// The angles as synth writes them (degrees), applied as rotations about the scene's x axis
+// (pitch: nodding), y axis (yaw: turning) and z axis (roll: tilting), in that Euler order.
 function showFrame(k) {
   if (!state.motion || state.motion.frames === 0) return;
   const f = Math.max(0, Math.min(state.motion.frames - 1, Math.floor(k)));
