@@ -212,6 +212,15 @@ impl Guard {
             let what = |field: &str| format!("{field} of recording {} in {flag}", r.id);
             self.reads(&what("the audio"), &r.audio)?
                 .reads(&what("the head motion"), &r.mocap)?;
+            for (field, path) in [
+                ("the noise-free head motion", &r.head_truth),
+                ("the speech-determined head motion", &r.head_speech),
+            ] {
+                if let Some(path) = path {
+                    self.reads(&what(field), path)?
+                        .reads(&what(field), &hms_track::sidecar_path(path))?;
+                }
+            }
             if let Some(ema) = &r.ema {
                 self.reads(&what("the EMA"), ema)?;
                 if ema

@@ -405,5 +405,15 @@ fn experiment_refuses_outputs_on_the_corpus_before_training() {
         &[p("--write-baseline"), &into],
         &["--write-baseline", "--out's models/"],
     );
+    // The noise-free and speech-determined head tracks the manifest names are inputs too.
+    let truth = c.join("truth/spk1_rec1_head_speech.npy");
+    run(
+        &[p("--write-baseline"), &truth],
+        &[
+            "--write-baseline",
+            "speech-determined head motion",
+            &s(&truth),
+        ],
+    );
     std::fs::remove_dir_all(c.parent().unwrap()).unwrap();
 }
