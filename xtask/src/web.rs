@@ -239,7 +239,51 @@ fn strip_custom_sections(b: &[u8]) -> Result<Vec<u8>> {
 /// The page's files in `web/`.
 const PAGE: [&str; 4] = ["index.html", "style.css", "app.js", "hmsynth.js"];
 
+/// The file `web build` and `web test` leave in the folders they write, so that a later run
+/// replaces only a folder one of them wrote.
+const MARKER: &str = ".hmsynth-web";
+
+/// Checks that `dir` may be replaced by a command's output: absent, empty, or written by
+/// `web build` / `web test` before (it holds [`MARKER`]). Any other folder is refused before
+/// anything is removed.
+fn check_fresh(flag: &str, dir: &Path) -> Result<()> {
+    match std::fs::read_dir(dir) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+        Err(e) => Err(e).with_context(|| format!("{flag} {}", dir.display())),
+        Ok(mut entries) => {
+            if entries.next().is_some() && !dir.join(MARKER).is_file() {
+                bail!(
+                    "{flag} {}: the folder exists, is not empty and was not written by `cargo xtask web` (it has no {MARKER}); choose a new or empty folder (nothing was removed)",
+                    dir.display()
+                );
+            }
+            Ok(())
+        }
+    }
+}
+
+/// Empties `dir` (checked by [`check_fresh`]) and marks it as this command's.
+fn make_fresh(flag: &str, dir: &Path) -> Result<()> {
+    check_fresh(flag, dir)?;
+    if dir.exists() {
+        std::fs::remove_dir_all(dir)
+            .with_context(|| format!("{flag} {}: cannot empty it", dir.display()))?;
+    }
+    std::fs::create_dir_all(dir)
+        .with_context(|| format!("{flag} {}: cannot create it", dir.display()))?;
+    std::fs::write(
+        dir.join(MARKER),
+        "written by cargo xtask web; the next run replaces this folder\n",
+    )
+    .with_context(|| format!("{flag} {}", dir.display()))
+}
+
 fn build_site(bundle: &Path, out: &Path) -> Result<SiteReport> {
+    crate::guard::Guard::new()
+        .reads_folder("--bundle", bundle)?
+        .writes_folder("--out", out)?
+        .check()?;
+    check_fresh("--out", out)?;
     if !bundle.join(hms_system::format::MANIFEST).is_file() {
         bail!(
             "--bundle {}: not a system bundle folder (train one with `cargo xtask experiment dnn-blstm-bn --quick`, which writes target/hmsynth-results/dnn-blstm-bn-quick/models/dnn-blstm-bn)",
@@ -252,7 +296,7 @@ fn build_site(bundle: &Path, out: &Path) -> Result<SiteReport> {
     let files = hms_web::bundle_files(bundle)?;
     let wasm = build_wasm()?;
     let nm = node_modules()?;
-    let _ = std::fs::remove_dir_all(out);
+    make_fresh("--out", out)?;
     std::fs::create_dir_all(out.join("vendor"))
         .with_context(|| format!("--out {}: cannot create it", out.display()))?;
     let web = root().join("web");
@@ -442,9 +486,12 @@ fn test(a: &TestArgs) -> Result<()> {
             a.chromium.display()
         );
     }
-    let _ = std::fs::remove_dir_all(&a.work);
-    std::fs::create_dir_all(&a.work)
-        .with_context(|| format!("--work {}: cannot create it", a.work.display()))?;
+    let mut guard = crate::guard::Guard::new();
+    if let Some(b) = &a.bundle {
+        guard.reads_folder("--bundle", b)?;
+    }
+    guard.writes_folder("--work", &a.work)?.check()?;
+    make_fresh("--work", &a.work)?;
     let work = std::fs::canonicalize(&a.work)?;
     let bundle = match &a.bundle {
         Some(b) => b.clone(),
