@@ -40,7 +40,7 @@ enum WebCommand {
 #[derive(ClapArgs)]
 struct BuildArgs {
     /// The system bundle the page loads at start (`experiment` writes them under
-    /// OUT/models/<system>/).
+    /// `OUT/models/<system>/`).
     #[arg(
         long,
         default_value = "target/hmsynth-results/dnn-blstm-bn-quick/models/dnn-blstm-bn"
