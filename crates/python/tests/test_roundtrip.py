@@ -31,7 +31,9 @@ def test_scipy_wavs_read_back_scaled(tmp_path):
 def test_bvh_round_trip(tmp_path, bundle, wav):
     system = hmsynth.System.load(bundle)
     x, rate = hmsynth.read_wav(wav)
-    m = system.synthesise(x, rate, "spk1", scale=3.0)
+    # Unscaled: the calibrated talkers' bundles already move by tens of degrees, where the
+    # small-angle comparison below stops being one.
+    m = system.synthesise(x, rate, "spk1", scale=1.0)
     system.write_bvh(m, tmp_path / "m.bvh")
     back = hmsynth.head_motion(tmp_path / "m.bvh", joint="Head")
     # head_motion measures from the first frame: the same motion relative to frame 0.
