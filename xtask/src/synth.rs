@@ -118,17 +118,7 @@ fn check_writable(out: &Path) -> Result<()> {
 
 /// Writes pitch, yaw, roll (degrees, frames x 3 at `rate`) as a single-joint BVH, atomically.
 pub(crate) fn write_bvh_file(path: &Path, angles: &Array2<f64>, rate: f64) -> Result<()> {
-    let rots: Vec<_> = angles
-        .rows()
-        .into_iter()
-        .map(|r| {
-            hms_mocap::rotation::from_pitch_yaw_roll(
-                r[0].to_radians(),
-                r[1].to_radians(),
-                r[2].to_radians(),
-            )
-        })
-        .collect();
+    let rots = hms_mocap::rotation::from_angle_rows_deg(angles.view());
     hms_mocap::write_bvh(path, "Head", &rots, rate)
         .with_context(|| format!("writing {}", path.display()))
 }

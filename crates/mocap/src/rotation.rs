@@ -368,6 +368,17 @@ pub fn from_pitch_yaw_roll(pitch: f64, yaw: f64, roll: f64) -> Mat3 {
     mul(&mul(&rz(yaw), &ry(pitch)), &rx(roll))
 }
 
+/// One rotation per frame of `angles` (frames x at least 3 columns: pitch, yaw, roll in
+/// degrees), as [`from_pitch_yaw_roll`] makes them: what a single-joint BVH of head motion
+/// holds.
+pub fn from_angle_rows_deg(angles: ndarray::ArrayView2<'_, f64>) -> Vec<Mat3> {
+    angles
+        .rows()
+        .into_iter()
+        .map(|r| from_pitch_yaw_roll(r[0].to_radians(), r[1].to_radians(), r[2].to_radians()))
+        .collect()
+}
+
 /// `[pitch, yaw, roll]` (radians) of `R = Rz(yaw) Ry(pitch) Rx(roll)`, pitch in
 /// `[-pi/2, pi/2]`. At gimbal lock (`|pitch| = pi/2`, where only `yaw - roll` or `yaw + roll`
 /// is defined) roll is set to 0 and yaw carries the rotation, as scipy does.

@@ -376,17 +376,7 @@ fn write_bvh_file(
         .check_f64(rate)
         .map_err(|e| data(e.to_string()))?;
     compute(py, || {
-        let rots: Vec<_> = m
-            .rows()
-            .into_iter()
-            .map(|r| {
-                hms_mocap::rotation::from_pitch_yaw_roll(
-                    r[0].to_radians(),
-                    r[1].to_radians(),
-                    r[2].to_radians(),
-                )
-            })
-            .collect();
+        let rots = hms_mocap::rotation::from_angle_rows_deg(m.view());
         hms_mocap::write_bvh(path, "Head", &rots, rate)
     })
     .map_err(|e| {

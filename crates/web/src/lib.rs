@@ -503,18 +503,7 @@ pub fn motion_csv(motion: &Track) -> String {
 /// # Errors
 /// No frames, or a rate a BVH cannot hold.
 pub fn motion_bvh(motion: &Track) -> Result<String> {
-    let rots: Vec<_> = motion
-        .data()
-        .rows()
-        .into_iter()
-        .map(|r| {
-            hms_mocap::rotation::from_pitch_yaw_roll(
-                r[0].to_radians(),
-                r[1].to_radians(),
-                r[2].to_radians(),
-            )
-        })
-        .collect();
+    let rots = hms_mocap::rotation::from_angle_rows_deg(motion.data().view());
     Ok(hms_mocap::bvh_string("Head", &rots, motion.rate())?)
 }
 

@@ -478,17 +478,9 @@ fn linear_baselines(
                     motion,
                 )?);
             }
-            per.entry(reach).or_default().push(SpeakerResult {
-                speaker: spk.clone(),
-                net: None,
-                inference: None,
-                diagnostics: None,
-                mean: mean_scores(&test)?,
-                valid_mean: Some(mean_scores(&valid)?),
-                test,
-                ridge: Some(ridge),
-                alive: None,
-            });
+            per.entry(reach)
+                .or_default()
+                .push(netless_speaker(spk, test, &valid, Some(ridge))?);
         }
         hooks.event(Event::StepDone {
             step: &name,
@@ -498,6 +490,27 @@ fn linear_baselines(
     per.into_iter()
         .map(|(reach, sp)| entry(linear_name(reach), EntryKind::Linear { reach }, sp))
         .collect()
+}
+
+/// A speaker's part of an entry without a network (a linear baseline, the ceiling): its test
+/// and validation scores and means, and the ridge penalty it chose, if any.
+fn netless_speaker(
+    spk: &str,
+    test: Vec<RecordingScores>,
+    valid: &[RecordingScores],
+    ridge: Option<f64>,
+) -> Result<SpeakerResult> {
+    Ok(SpeakerResult {
+        speaker: spk.to_string(),
+        net: None,
+        inference: None,
+        diagnostics: None,
+        mean: mean_scores(&test)?,
+        valid_mean: Some(mean_scores(valid)?),
+        test,
+        ridge,
+        alive: None,
+    })
 }
 
 /// The ceiling entry ([`EntryKind::Ceiling`]): every speaker's speech-determined head motion
@@ -521,17 +534,7 @@ fn ceiling(ctx: &Prepared<'_>, motion: &mut Vec<TestMotion>) -> Result<Option<En
         };
         let valid = scored(Split::Valid, &mut Vec::new())?;
         let test = scored(Split::Test, motion)?;
-        speakers.push(SpeakerResult {
-            speaker: spk.clone(),
-            net: None,
-            inference: None,
-            diagnostics: None,
-            mean: mean_scores(&test)?,
-            valid_mean: Some(mean_scores(&valid)?),
-            test,
-            ridge: None,
-            alive: None,
-        });
+        speakers.push(netless_speaker(spk, test, &valid, None)?);
     }
     entry(name.into(), EntryKind::Ceiling, speakers).map(Some)
 }
