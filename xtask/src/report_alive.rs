@@ -142,15 +142,15 @@ fn alive_table(s: &mut String, r: &Results) {
     let k = with[0].speakers[0].alive.as_ref().map_or(1.0, |a| a.k);
     let _ = writeln!(
         s,
-        "\n## Alive motion beside the deterministic systems\n\nAlive: the system's post-processed output plus K = {k} times a sample of its speakers' alive models (an AR process per angle of the high-passed residual of the training recordings, innovation variance for speech and pauses apart, scaled so that the output's high band has the original's variance; `hms_system::alive`), mean ± standard deviation over seeds 0..{}. White: white noise of the same variance instead. The paper tables above keep the deterministic scores.\n",
+        "\n## Alive motion beside the deterministic systems\n\nAlive: the system's post-processed output with its high band (the output minus its quadratic Savitzky-Golay smoothing over a window chosen per speaker on the validation recordings) replaced by K = {k} times a sample of its speakers' alive models (an AR process per angle fitted to the high band of the original training recordings, the innovations' scale for speech and pauses apart; `hms_system::alive`), mean ± standard deviation over seeds 0..{}. White: white noise of the same scale instead. The paper tables above keep the deterministic scores.\n",
         hms_system::format::ALIVE_SEEDS - 1
     );
-    let _ = writeln!(s, "| | AR orders (p, y, r) | local CCA post | global CCA post | Hellinger vel. | Hellinger acc. | frozen in speech | frozen in pauses | power > 1 Hz |");
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|");
-    for e in with {
+    let _ = writeln!(s, "| | windows | AR orders (p, y, r) | local CCA post | global CCA post | Hellinger vel. | Hellinger acc. | frozen in speech | frozen in pauses | power > 1 Hz |");
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|");
+    for e in &with {
         let _ = writeln!(
             s,
-            "| {} | | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} |",
+            "| {} | | | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} |",
             e.name,
             det(e, |t| t.post.local),
             det(e, |t| t.post.global),
@@ -166,6 +166,12 @@ fn alive_table(s: &mut String, r: &Results) {
             .filter_map(|x| x.alive.as_ref())
             .map(|a| format!("{}/{}/{}", a.orders[0], a.orders[1], a.orders[2]))
             .collect();
+        let windows: Vec<String> = e
+            .speakers
+            .iter()
+            .filter_map(|x| x.alive.as_ref())
+            .map(|a| a.window.to_string())
+            .collect();
         for (label, white) in [("alive", false), ("white", true)] {
             let cell = |f: fn(&AliveSeedScores) -> f64| {
                 per_seed(e, white, f).map_or("-".into(), |v| {
@@ -175,8 +181,9 @@ fn alive_table(s: &mut String, r: &Results) {
             };
             let _ = writeln!(
                 s,
-                "| {} ({label}) | {} | {} | {} | {} | {} | {} | {} | {} |",
+                "| {} ({label}) | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
                 e.name,
+                windows.join(", "),
                 if white {
                     "0".to_string()
                 } else {
@@ -190,6 +197,40 @@ fn alive_table(s: &mut String, r: &Results) {
                 cell(|x| x.frozen_pause),
                 cell(|x| x.power_above_1hz),
             );
+        }
+    }
+    window_table(s, &with);
+}
+
+/// How each speaker's high-band window was chosen: every candidate's validation scores.
+fn window_table(s: &mut String, with: &[&Entry]) {
+    let _ = writeln!(
+        s,
+        "\nThe window choice, on the validation recordings (means over seeds 0..{}): the lowest mean of the two Hellinger distances among the windows whose local CCA after post-processing lies at most {} below the deterministic output's (`*`: chosen).\n",
+        hms_system::format::ALIVE_SEEDS - 1,
+        hms_system::format::ALIVE_CCA_SLACK
+    );
+    let _ = writeln!(
+        s,
+        "| system | speaker | window (frames) | local CCA post | Hellinger vel. | Hellinger acc. |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|");
+    for e in with {
+        for x in &e.speakers {
+            let Some(a) = &x.alive else { continue };
+            for w in &a.windows {
+                let _ = writeln!(
+                    s,
+                    "| {} | {} | {}{} | {:.3} | {:.3} | {:.3} |",
+                    e.name,
+                    x.speaker,
+                    w.window,
+                    if w.window == a.window { " *" } else { "" },
+                    w.local_cca_post,
+                    w.hellinger_velocity,
+                    w.hellinger_acceleration
+                );
+            }
         }
     }
 }

@@ -35,9 +35,9 @@ pub(crate) struct Args {
     /// Multiply the motion amplitude around its mean (1 = as synthesised), 0..=100.
     #[arg(long, default_value_t = 1.0, value_parser = crate::limited::<f64>(&limits::SCALE))]
     scale: f64,
-    /// Alive motion: add K times the bundle's fitted motion model (autoregressive, keeps the
-    /// head moving in pauses) to the deterministic output; 0 (the default) is the paper's
-    /// deterministic motion; 0..=10.
+    /// Alive motion: replace the fast part of the deterministic output by K times a sample
+    /// of the bundle's motion model (autoregressive, keeps the head moving in pauses); 0
+    /// (the default) is the paper's deterministic motion, 1 the original's amplitude; 0..=10.
     #[arg(long, default_value_t = 0.0, value_parser = crate::limited::<f64>(&limits::ALIVE))]
     alive: f64,
     /// Seed of the alive motion (the same seed gives the same motion).

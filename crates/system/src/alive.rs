@@ -1,28 +1,30 @@
-//! Alive motion: a per-angle autoregressive model of what the deterministic systems leave
-//! out (the fast part of the original minus the post-processed prediction), sampled with a
-//! seeded, counter-based generator and added to the deterministic output, so that the head
-//! no longer holds a constant pose in every pause.
+//! Alive motion: the fast part of the head motion, which the deterministic systems get wrong
+//! (they hold one pose in every pause, and in speech move several times as fast as the
+//! original), replaced by a sample of a per-angle autoregressive model of the original's fast
+//! part, drawn with a seeded, counter-based generator, so that the head keeps moving in
+//! pauses and its speeds look like a real talker's.
 //!
-//! The model. For each of pitch, yaw and roll, the residual `r = original - post(pred)` of
-//! the training recordings is high-passed (minus its Savitzky-Golay smoothing over
-//! [`HIGHPASS_WINDOW`] frames, 1 s: the slow part of the residual is where the system points
-//! the head wrongly, and adding a random slow drift would only lower the local CCA, which
-//! windows of 3 s score) and modelled as an AR(p) process
+//! The bands. A motion's high band is the motion minus its Savitzky-Golay smoothing (order
+//! [`HIGHPASS_ORDER`], [`AliveModel::window`] frames, chosen among [`WINDOWS`] on the
+//! validation recordings: a window of 101 frames passes about 1 Hz). The low band is what the
+//! systems' CCA scores live on (local CCA windows span 3 s); the high band of a deterministic
+//! output is mostly the amplified jitter of its network after variance rescaling.
+//!
+//! The model. For each of pitch, yaw and roll, the high band of the original training
+//! recordings is modelled as an AR(p) process
 //! `x[n] = a_1 x[n-1] + ... + a_p x[n-p] + s(c_n) e[n]`, fitted by least squares, with the
-//! innovation's standard deviation `s` fitted separately for speech and pause frames
-//! (`c_n`, [`pause_mask`]) and then scaled so that, added to the deterministic output, it
-//! gives the high band of the original its variance in that condition: the residual holds
-//! the original's fast motion minus the prediction's, so a fresh sample of it on top of the
-//! prediction would count the prediction's fast motion twice (measured on the quick corpus:
-//! twice the original's mean speed). The scale is
-//! `sqrt(max(0, V_orig - V_pred) / V_resid)` of the high-passed mean squares in speech, and
-//! `sqrt(V_orig / V_resid)` in pauses ([`HighBand`]): there the deterministic output holds
-//! still, and its high band is only the jump where speech resumes, which the alive motion is
-//! not to make up for (subtracting it silenced the pauses of a quick-corpus speaker). The
-//! order is chosen per angle among [`ORDERS`] by the one-step
+//! innovation's scale `s` fitted separately for speech and pause frames (`c_n`,
+//! [`pause_mask`]) as 1.4826 times the median absolute deviation: the bulk of the
+//! innovations, not the few spikes that would inflate a root mean square. The order is chosen per angle among [`ORDERS`] by the one-step
 //! prediction error on the validation recordings; orders whose polynomial is not stable are
-//! skipped. Order 0 is white noise of the residual's variance, the simpler alternative the
+//! skipped. Order 0 is white noise of the high band's variance, the simpler alternative the
 //! experiment measures against ([`AliveModel::white`]).
+//!
+//! Synthesis with multiplier `K` ([`AliveModel::apply`]): `y = post - min(K, 1) high(post) +
+//! K x`. `K = 0` is the deterministic output; `K = 1` swaps the deterministic high band for
+//! the sample; above 1 the sample grows and the deterministic high band stays out. Adding a
+//! sample of the residual (original minus prediction) to the deterministic output instead
+//! kept the too-fast motion of speech: docs/RESULTS.md gives both.
 //!
 //! Sampling. The innovation of frame `n` and angle `j` is a standard normal drawn by
 //! Box-Muller from two SplitMix64 hashes of `(seed, n, j)`: it depends on nothing else, so
@@ -44,12 +46,13 @@ use ndarray::{Array2, ArrayView2};
 use serde::{Deserialize, Serialize};
 
 /// Orders the fit chooses from.
-pub const ORDERS: std::ops::RangeInclusive<usize> = 2..=8;
+pub const ORDERS: std::ops::RangeInclusive<usize> = 2..=16;
 /// Largest order a stored model may have.
 pub const MAX_ORDER: usize = 32;
-/// Savitzky-Golay window (frames) whose smoothing is removed from the residual before the
-/// fit: 1 s at 100 Hz.
-pub const HIGHPASS_WINDOW: usize = 101;
+/// The high-band windows (frames) the experiment chooses from on the validation recordings:
+/// 0.5, 1 and 2 s, passing about 1.9, 0.94 and 0.47 Hz (the -3 dB point of a quadratic
+/// Savitzky-Golay smoother of `N` frames lies near `3 / (3.2 N)` cycles per frame).
+pub const WINDOWS: [usize; 3] = [51, 101, 201];
 /// Polynomial order of that smoothing.
 pub const HIGHPASS_ORDER: usize = 2;
 /// A frame is unvoiced below this voicing probability (openSMILE's `voiceProb`, the largest
@@ -167,10 +170,12 @@ pub fn is_stable(a: &[f64]) -> bool {
     true
 }
 
-/// The alive model of one speaker (or the pooled one): pitch, yaw and roll.
+/// The alive model of one speaker (or the pooled one): the window of the high band it
+/// replaces, and the processes of pitch, yaw and roll.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(try_from = "AliveFile")]
 pub struct AliveModel {
+    window: usize,
     angles: Vec<ArAngle>,
 }
 
@@ -178,44 +183,34 @@ pub struct AliveModel {
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct AliveFile {
+    window: usize,
     angles: Vec<ArAngle>,
 }
 
 impl TryFrom<AliveFile> for AliveModel {
     type Error = String;
     fn try_from(f: AliveFile) -> std::result::Result<Self, String> {
-        Self::new(f.angles)
+        Self::new(f.window, f.angles)
     }
 }
 
-/// One recording's data for the fit: the residual (frames x 3, high-passed) and its pause
-/// frames.
+/// One recording's data for the fit: the original and the synthesised (post-processed,
+/// deterministic) motion, and its pause frames.
 #[derive(Debug, Clone)]
 pub struct AliveData {
-    /// Residual, frames x 3 (degrees).
-    pub residual: Array2<f64>,
-    /// Pause frames (as many as the residual's).
-    pub pause: Vec<bool>,
-    /// The high bands of the original and the synthesised motion the residual came from,
-    /// for the variance calibration (`None`: the innovations keep the residual's variance).
-    pub bands: Option<HighBand>,
-}
-
-/// The high-passed original and synthesised motion of a recording (frames x 3 each).
-#[derive(Debug, Clone)]
-pub struct HighBand {
-    /// The original's.
+    /// The original pitch, yaw and roll, frames x 3 (degrees).
     pub original: Array2<f64>,
-    /// The synthesised motion's.
+    /// The deterministic output, frames x 3.
     pub synthesised: Array2<f64>,
+    /// Pause frames (as many as the motion's).
+    pub pause: Vec<bool>,
 }
 
 impl AliveData {
-    /// The high-passed residual `original - synthesised` of one recording (frames x 3 each).
+    /// One recording's data (frames x 3 each).
     ///
     /// # Errors
-    /// Different shapes, fewer frames than [`HIGHPASS_WINDOW`], a pause mask of another
-    /// length, or non-finite values.
+    /// Different shapes, a pause mask of another length, or non-finite values.
     pub fn new(
         original: ArrayView2<'_, f64>,
         synthesised: ArrayView2<'_, f64>,
@@ -232,28 +227,76 @@ impl AliveData {
                 pause.len()
             )));
         }
-        let sg = hms_post::SavitzkyGolay::new(HIGHPASS_WINDOW, HIGHPASS_ORDER)?;
-        let high = |x: ArrayView2<'_, f64>| -> Result<Array2<f64>> {
-            Ok(&x - &sg.apply(x, hms_post::Edge::Interp)?)
-        };
-        let (o, s) = (high(original)?, high(synthesised)?);
+        if let Some(v) = original
+            .iter()
+            .chain(synthesised.iter())
+            .find(|v| !v.is_finite())
+        {
+            return Err(SystemError::Input(format!(
+                "alive data: the motion holds {v}; it must be finite"
+            )));
+        }
         Ok(Self {
-            residual: &o - &s,
+            original: original.to_owned(),
+            synthesised: synthesised.to_owned(),
             pause,
-            bands: Some(HighBand {
-                original: o,
-                synthesised: s,
-            }),
         })
     }
 }
 
+/// The high band of `x` (frames x angles): `x` minus its quadratic Savitzky-Golay smoothing
+/// over `window` frames (scipy `savgol_filter(x, window, 2, mode='interp')`). A motion
+/// shorter than the window takes the largest odd window it holds; one of 3 frames or fewer
+/// has no high band (zeros).
+///
+/// # Errors
+/// Non-finite values, or a window the smoother refuses.
+pub fn high_band(x: ArrayView2<'_, f64>, window: usize) -> Result<Array2<f64>> {
+    let n = x.nrows();
+    let w = if window <= n {
+        window
+    } else if n % 2 == 1 {
+        n
+    } else {
+        n - 1
+    };
+    if w <= HIGHPASS_ORDER + 1 {
+        return Ok(Array2::zeros(x.dim()));
+    }
+    let sg = hms_post::SavitzkyGolay::new(w, HIGHPASS_ORDER)?;
+    Ok(&x - &sg.apply(x, hms_post::Edge::Interp)?)
+}
+
+/// One recording's high band of the original, with its pauses: what the AR fit reads.
+struct Band<'a> {
+    x: Array2<f64>,
+    pause: &'a [bool],
+}
+
+fn bands(data: &[AliveData], window: usize) -> Result<Vec<Band<'_>>> {
+    data.iter()
+        .map(|d| {
+            Ok(Band {
+                x: high_band(d.original.view(), window)?,
+                pause: &d.pause,
+            })
+        })
+        .collect()
+}
+
 impl AliveModel {
-    /// A model of three checked angles.
+    /// A model of three checked angles over the high band of `window` frames.
     ///
     /// # Errors
-    /// Not three angles, or an angle out of bounds (named).
-    pub fn new(angles: Vec<ArAngle>) -> std::result::Result<Self, String> {
+    /// Not three angles, an angle out of bounds (named), or a window that is even or
+    /// outside 5..=1001 frames.
+    pub fn new(window: usize, angles: Vec<ArAngle>) -> std::result::Result<Self, String> {
+        if window % 2 == 0 || !(5..=hms_post::MAX_SAVGOL_WINDOW).contains(&window) {
+            return Err(format!(
+                "field `window` is {window}; the high band's window must be odd, in 5..={} frames",
+                hms_post::MAX_SAVGOL_WINDOW
+            ));
+        }
         if angles.len() != 3 {
             return Err(format!(
                 "field `angles` holds {} processes; pitch, yaw and roll need 3",
@@ -263,7 +306,7 @@ impl AliveModel {
         for (j, a) in angles.iter().enumerate() {
             a.check(j)?;
         }
-        Ok(Self { angles })
+        Ok(Self { window, angles })
     }
 
     /// The three processes (pitch, yaw, roll).
@@ -271,28 +314,37 @@ impl AliveModel {
         &self.angles
     }
 
+    /// The window (frames) of the high band the model replaces.
+    pub fn window(&self) -> usize {
+        self.window
+    }
+
     /// The orders of pitch, yaw and roll.
     pub fn orders(&self) -> [usize; 3] {
         [0, 1, 2].map(|j| self.angles[j].coefficients.len())
     }
 
-    /// Fits the model on `train` and chooses each angle's order among [`ORDERS`] by the
-    /// one-step prediction error on `valid`.
+    /// Fits the model of the original's high band of `window` frames on `train`, choosing
+    /// each angle's order among [`ORDERS`] by the one-step prediction error on `valid`.
     ///
     /// # Errors
-    /// No training data, or no stable order for an angle.
-    pub fn fit(train: &[AliveData], valid: &[AliveData]) -> Result<Self> {
+    /// No training data, a bad window, or no stable order for an angle.
+    pub fn fit(train: &[AliveData], valid: &[AliveData], window: usize) -> Result<Self> {
+        Self::fit_bands(&bands(train, window)?, &bands(valid, window)?, window)
+    }
+
+    fn fit_bands(tb: &[Band<'_>], vb: &[Band<'_>], window: usize) -> Result<Self> {
         let mut angles = Vec::with_capacity(3);
         for j in 0..3 {
             let mut best: Option<(f64, ArAngle)> = None;
             for p in ORDERS {
-                let Ok(a) = fit_angle(train, j, p) else {
+                let Ok(a) = fit_angle(tb, j, p) else {
                     continue;
                 };
                 if !is_stable(&a.coefficients) {
                     continue;
                 }
-                let err = one_step_error(valid, j, &a.coefficients);
+                let err = one_step_error(vb, j, &a.coefficients);
                 if best.as_ref().is_none_or(|(e, _)| err < *e) {
                     best = Some((err, a));
                 }
@@ -304,26 +356,67 @@ impl AliveModel {
             })?;
             angles.push(a);
         }
-        Self::new(angles).map_err(SystemError::Input)
+        Self::new(window, angles).map_err(SystemError::Input)
     }
 
     /// Fits each angle with order `p` exactly (no choice).
     ///
     /// # Errors
-    /// Too few frames or a singular system.
-    pub fn fit_order(train: &[AliveData], p: usize) -> Result<Self> {
+    /// Too few frames, a bad window or a singular system.
+    pub fn fit_order(train: &[AliveData], window: usize, p: usize) -> Result<Self> {
+        let tb = bands(train, window)?;
         let angles = (0..3)
-            .map(|j| fit_angle(train, j, p))
+            .map(|j| fit_angle(&tb, j, p))
             .collect::<Result<Vec<_>>>()?;
-        Self::new(angles).map_err(SystemError::Input)
+        Self::new(window, angles).map_err(SystemError::Input)
     }
 
-    /// White noise of the residual's variance (per condition): the simpler alternative.
+    /// White noise of the high band's variance (per condition): the simpler alternative.
     ///
     /// # Errors
     /// No training frames.
-    pub fn white(train: &[AliveData]) -> Result<Self> {
-        Self::fit_order(train, 0)
+    pub fn white(train: &[AliveData], window: usize) -> Result<Self> {
+        Self::fit_order(train, window, 0)
+    }
+
+    /// Alive motion with multiplier `k` and `seed` on the deterministic output `y` (frames
+    /// x 3) of a whole recording with pause frames `pause`, drawn `chunk` frames at a time
+    /// (the result does not depend on `chunk`): `y - min(k, 1) high(y) + k x`.
+    ///
+    /// # Errors
+    /// `y` of another shape than `pause.len()` x 3, or non-finite values.
+    pub fn apply(
+        &self,
+        y: &mut Array2<f64>,
+        pause: &[bool],
+        k: f64,
+        seed: u64,
+        chunk: usize,
+    ) -> Result<()> {
+        let n = y.nrows();
+        if y.dim() != (pause.len(), 3) {
+            return Err(SystemError::Input(format!(
+                "alive motion: {:?} frames x angles for {} pause flags",
+                y.dim(),
+                pause.len()
+            )));
+        }
+        if k == 0.0 {
+            return Ok(());
+        }
+        let high = high_band(y.view(), self.window)?;
+        y.scaled_add(-k.min(1.0), &high);
+        let mut sampler = AliveSampler::new(self, seed);
+        let step = chunk.clamp(1, n.max(1));
+        let mut start = 0;
+        while start < n {
+            let end = start.saturating_add(step).min(n);
+            let mut piece = y.slice(ndarray::s![start..end, ..]).to_owned();
+            sampler.add_to(&mut piece, &pause[start..end], k)?;
+            y.slice_mut(ndarray::s![start..end, ..]).assign(&piece);
+            start = end;
+        }
+        Ok(())
     }
 
     /// The model as JSON.
@@ -346,12 +439,12 @@ impl AliveModel {
 
 /// Least-squares AR(p) fit of angle `j` over the recordings, and the innovation's standard
 /// deviation per condition.
-fn fit_angle(train: &[AliveData], j: usize, p: usize) -> Result<ArAngle> {
+fn fit_angle(train: &[Band<'_>], j: usize, p: usize) -> Result<ArAngle> {
     let mut xtx = vec![vec![0.0; p]; p];
     let mut xty = vec![0.0; p];
     let mut rows = 0usize;
     for d in train {
-        let x = d.residual.column(j);
+        let x = d.x.column(j);
         for t in p..x.len() {
             for a in 0..p {
                 xty[a] += x[t - 1 - a] * x[t];
@@ -373,88 +466,64 @@ fn fit_angle(train: &[AliveData], j: usize, p: usize) -> Result<ArAngle> {
             "alive model: the AR({p}) normal equations are singular"
         ))
     })?;
-    // Innovation variance per condition.
-    let (mut ss, mut ns, mut sp, mut np) = (0.0, 0usize, 0.0, 0usize);
+    // The innovations' scale per condition.
+    let (mut speech, mut pause) = (Vec::new(), Vec::new());
     for d in train {
-        let x = d.residual.column(j);
+        let x = d.x.column(j);
         for t in p..x.len() {
             let e = x[t] - (0..p).map(|k| a[k] * x[t - 1 - k]).sum::<f64>();
             if d.pause[t] {
-                sp += e * e;
-                np += 1;
+                pause.push(e);
             } else {
-                ss += e * e;
-                ns += 1;
+                speech.push(e);
             }
         }
     }
-    let all = ((ss + sp) / (ns + np) as f64).sqrt();
-    let sigma = |s: f64, n: usize| {
-        if n >= MIN_CONDITION_FRAMES {
-            (s / n as f64).sqrt()
+    let mut all: Vec<f64> = speech.iter().chain(&pause).copied().collect();
+    let all = robust_scale(&mut all);
+    let sigma = |mut v: Vec<f64>| {
+        if v.len() >= MIN_CONDITION_FRAMES {
+            robust_scale(&mut v)
         } else {
             all
         }
     };
-    let (gs, gp) = gains(train, j);
     Ok(ArAngle {
         coefficients: a,
-        sigma_speech: sigma(ss, ns) * gs,
-        sigma_pause: sigma(sp, np) * gp,
+        sigma_speech: sigma(speech),
+        sigma_pause: sigma(pause),
     })
 }
 
-/// The innovation scales of angle `j` in speech and in pauses that give the deterministic
-/// output plus the process the original's high-band variance (1 and 1 without
-/// [`HighBand`]s; a condition with too few frames takes the scale of all frames).
-fn gains(train: &[AliveData], j: usize) -> (f64, f64) {
-    // Mean squares of original, synthesised and residual high bands: speech, pause.
-    let mut acc = [[0.0; 3]; 2];
-    let mut n = [0usize; 2];
-    for d in train {
-        let Some(b) = &d.bands else {
-            return (1.0, 1.0);
-        };
-        for t in 0..d.pause.len() {
-            let c = usize::from(d.pause[t]);
-            let (o, s, r) = (
-                b.original[[t, j]],
-                b.synthesised[[t, j]],
-                d.residual[[t, j]],
-            );
-            acc[c][0] += o * o;
-            acc[c][1] += s * s;
-            acc[c][2] += r * r;
-            n[c] += 1;
-        }
+/// The standard deviation a normal distribution with the median absolute deviation of `v`
+/// would have (1.4826 MAD; Hampel 1974): the scale of the bulk of the values, which a few
+/// spikes (the original's innovations have a kurtosis of up to 165) do not inflate. With the
+/// root mean square instead, the alive motion's median acceleration came out 1.4 times the
+/// original's on the quick corpus.
+fn robust_scale(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return 0.0;
     }
-    // In speech the deterministic output's own fast motion counts; in pauses it holds still
-    // but for the jumps at the pauses' ends, so only the original's counts.
-    let gain = |a: [f64; 3], pause: bool| {
-        let want = if pause { a[0] } else { a[0] - a[1] };
-        if a[2] > 0.0 {
-            (want.max(0.0) / a[2]).sqrt()
+    let median = |v: &mut [f64]| {
+        v.sort_by(f64::total_cmp);
+        let n = v.len();
+        if n % 2 == 1 {
+            v[n / 2]
         } else {
-            0.0
+            (v[n / 2 - 1] + v[n / 2]) / 2.0
         }
     };
-    let both = [0, 1, 2].map(|k| acc[0][k] + acc[1][k]);
-    let g = |c: usize| {
-        if n[c] >= MIN_CONDITION_FRAMES {
-            gain(acc[c], c == 1)
-        } else {
-            gain(both, c == 1)
-        }
-    };
-    (g(0), g(1))
+    let m = median(v);
+    v.iter_mut().for_each(|x| *x = (*x - m).abs());
+    1.482_602_218_505_602 * median(v)
 }
 
 /// Mean squared one-step prediction error of angle `j` with coefficients `a`.
-fn one_step_error(data: &[AliveData], j: usize, a: &[f64]) -> f64 {
+fn one_step_error(data: &[Band<'_>], j: usize, a: &[f64]) -> f64 {
     let p = a.len();
     let (mut s, mut n) = (0.0, 0usize);
     for d in data {
-        let x = d.residual.column(j);
+        let x = d.x.column(j);
         // Every order is scored on the same frames (from the largest order on).
         for t in *ORDERS.end()..x.len() {
             let e = x[t] - (0..p).map(|k| a[k] * x[t - 1 - k]).sum::<f64>();
@@ -595,12 +664,11 @@ mod tests {
         x
     }
 
-    fn data(cols: [Vec<f64>; 3], pause: Vec<bool>) -> AliveData {
+    fn band(cols: [Vec<f64>; 3], pause: &[bool]) -> Band<'_> {
         let n = cols[0].len();
-        AliveData {
-            residual: Array2::from_shape_fn((n, 3), |(t, j)| cols[j][t]),
+        Band {
+            x: Array2::from_shape_fn((n, 3), |(t, j)| cols[j][t]),
             pause,
-            bands: None,
         }
     }
 
@@ -608,78 +676,142 @@ mod tests {
     fn the_fit_recovers_a_known_ar2_process() {
         // x[n] = 1.5 x[n-1] - 0.7 x[n-2] + e (poles at radius 0.84); 20,000 frames give a
         // standard error of about 0.005 per coefficient, so 0.03 is a 6-sigma tolerance.
+        // The innovations' scale is a median absolute deviation: its standard error is
+        // about 1.65 / sqrt(n) relative (0.012 here), so 0.05 relative is 4 sigma.
         let n = 20_000;
+        let speech = vec![false; n];
         let cols = [
             ar2(n, [1.5, -0.7], 0.2, 1),
             ar2(n, [0.5, 0.2], 1.0, 2),
             ar2(n, [1.5, -0.7], 0.2, 3),
         ];
-        let d = data(cols, vec![false; n]);
-        let m = AliveModel::fit_order(std::slice::from_ref(&d), 2).unwrap();
-        let a = &m.angles()[0];
+        let d = band(cols, &speech);
+        let a = fit_angle(std::slice::from_ref(&d), 0, 2).unwrap();
         assert!((a.coefficients[0] - 1.5).abs() < 0.03, "{a:?}");
         assert!((a.coefficients[1] + 0.7).abs() < 0.03, "{a:?}");
         assert!((a.sigma_speech - 0.2).abs() < 0.01, "{a:?}");
-        let b = &m.angles()[1];
+        let b = fit_angle(std::slice::from_ref(&d), 1, 2).unwrap();
         assert!((b.coefficients[0] - 0.5).abs() < 0.03, "{b:?}");
         assert!((b.coefficients[1] - 0.2).abs() < 0.03, "{b:?}");
+        assert!((b.sigma_speech - 1.0).abs() < 0.05, "{b:?}");
         // The order chosen on held-out data of the same process: the true order 2 fits as
         // well as any higher one, and its coefficients stay within tolerance either way.
-        let v = data(
+        let v = band(
             [
                 ar2(n, [1.5, -0.7], 0.2, 4),
                 ar2(n, [0.5, 0.2], 1.0, 5),
                 ar2(n, [1.5, -0.7], 0.2, 6),
             ],
-            vec![false; n],
+            &speech,
         );
-        let c = AliveModel::fit(&[d], &[v]).unwrap();
+        let c = AliveModel::fit_bands(&[d], &[v], 101).unwrap();
         let a = &c.angles()[0];
         assert!((a.coefficients[0] - 1.5).abs() < 0.05, "{a:?}");
         assert!(a.coefficients[2..].iter().all(|c| c.abs() < 0.05), "{a:?}");
+        assert_eq!(c.window(), 101);
     }
 
     #[test]
-    fn pauses_get_their_own_innovation_variance() {
-        let n = 10_000;
+    fn pauses_get_their_own_innovation_scale_which_spikes_do_not_inflate() {
+        // 40,000 frames, half of them pauses: 1.65 / sqrt(20,000) = 1.2% standard error of
+        // each scale, so 5% is 4 sigma. One frame in a hundred carries a spike of 50 times
+        // the scale: the root mean square would be 5.1 times it.
+        let n = 40_000;
         let pause: Vec<bool> = (0..n).map(|t| (t / 500) % 2 == 1).collect();
         let x: Vec<f64> = (0..n)
-            .map(|t| innovation(9, t as u64, 0) * if pause[t] { 0.1 } else { 1.0 })
+            .map(|t| {
+                let spike = if t % 100 == 37 { 50.0 } else { 1.0 };
+                innovation(9, t as u64, 0) * spike * if pause[t] { 0.1 } else { 1.0 }
+            })
             .collect();
-        let d = data([x.clone(), x.clone(), x], pause);
-        let m = AliveModel::white(&[d]).unwrap();
-        let a = &m.angles()[0];
+        let d = band([x.clone(), x.clone(), x.clone()], &pause);
+        let a = fit_angle(&[d], 0, 0).unwrap();
         assert!(a.coefficients.is_empty());
         assert!((a.sigma_speech - 1.0).abs() < 0.05, "{a:?}");
-        assert!((a.sigma_pause - 0.1).abs() < 0.01, "{a:?}");
+        assert!((a.sigma_pause - 0.1).abs() < 0.005, "{a:?}");
+        let rms = (x.iter().map(|v| v * v).sum::<f64>() / n as f64).sqrt();
+        assert!(rms > 3.0, "the spikes are there: {rms}");
     }
 
     #[test]
-    fn the_innovations_give_the_output_the_originals_high_band_variance() {
-        // Original high band of variance 4 in speech and 1 in pauses; the synthesised one 3
-        // in speech and 0 in pauses; the residual their difference (variance 7 and 1).
-        let n = 20_000;
-        let pause: Vec<bool> = (0..n).map(|t| (t / 1000) % 2 == 1).collect();
-        let o = Array2::from_shape_fn((n, 3), |(t, j)| {
-            innovation(1, t as u64, j as u64) * if pause[t] { 1.0 } else { 2.0 }
+    fn the_high_band_is_what_the_smoother_leaves_and_short_motion_has_less() {
+        // A 0.1 Hz and a 5 Hz sine at 100 Hz: the 101-frame quadratic smoother passes the
+        // first (attenuation below 1%) and stops the second (the filter's side lobes stay
+        // under 3%).
+        let n = 2_000;
+        let slow = |t: usize| 10.0 * (2.0 * std::f64::consts::PI * 0.1 * t as f64 / 100.0).sin();
+        let fast = |t: usize| (2.0 * std::f64::consts::PI * 5.0 * t as f64 / 100.0).sin();
+        let x = Array2::from_shape_fn((n, 3), |(t, _)| slow(t) + fast(t));
+        let h = high_band(x.view(), 101).unwrap();
+        let err = (200..n - 200)
+            .map(|t| (h[[t, 0]] - fast(t)).abs())
+            .fold(0.0, f64::max);
+        assert!(err < 0.13, "{err}");
+        // Shorter than the window: the largest odd window it holds; 3 frames or fewer: none.
+        assert_eq!(
+            high_band(x.slice(ndarray::s![..50, ..]), 101)
+                .unwrap()
+                .nrows(),
+            50
+        );
+        let tiny = high_band(x.slice(ndarray::s![..4, ..]), 101).unwrap();
+        assert!(tiny.iter().all(|&v| v == 0.0));
+        let five = high_band(x.slice(ndarray::s![..5, ..]), 101).unwrap();
+        assert!(five.iter().any(|&v| v != 0.0));
+    }
+
+    fn model(sigma: f64) -> AliveModel {
+        AliveModel::new(
+            101,
+            vec![
+                ArAngle {
+                    coefficients: vec![1.5, -0.7],
+                    sigma_speech: sigma,
+                    sigma_pause: sigma / 4.0,
+                };
+                3
+            ],
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn apply_swaps_the_high_band_for_the_sample_by_k() {
+        let n = 2_000;
+        let pause: Vec<bool> = (0..n).map(|t| t > 800).collect();
+        let y = Array2::from_shape_fn((n, 3), |(t, j)| {
+            (t as f64 / 300.0).sin() * (j + 1) as f64 + (t as f64 * 0.9).sin()
         });
-        let s = Array2::from_shape_fn((n, 3), |(t, j)| {
-            innovation(2, t as u64, j as u64) * if pause[t] { 0.5 } else { 3f64.sqrt() }
-        });
-        let d = AliveData {
-            residual: &o - &s,
-            pause,
-            bands: Some(HighBand {
-                original: o,
-                synthesised: s,
-            }),
+        let high = high_band(y.view(), 101).unwrap();
+        let run = |k: f64, sigma: f64, chunk: usize| {
+            let mut out = y.clone();
+            model(sigma).apply(&mut out, &pause, k, 4, chunk).unwrap();
+            out
         };
-        let m = AliveModel::white(&[d]).unwrap();
-        let a = &m.angles()[0];
-        // Speech: sqrt(4 - 3) = 1; pauses: sqrt(1) = 1, whatever the synthesised motion
-        // does there.
-        assert!((a.sigma_speech - 1.0).abs() < 0.05, "{a:?}");
-        assert!((a.sigma_pause - 1.0).abs() < 0.05, "{a:?}");
+        // K = 0 is the deterministic output, bit for bit.
+        assert_eq!(run(0.0, 0.3, usize::MAX), y);
+        // A silent model with K = 1 leaves the low band alone.
+        let low = run(1.0, 0.0, usize::MAX);
+        assert!((&low - &(&y - &high)).iter().all(|v| v.abs() < 1e-12));
+        // K blends: the sample x is the K = 1 output minus the low band; K = 0.5 keeps half
+        // the deterministic high band and half the sample, K = 2 twice the sample and none.
+        let one = run(1.0, 0.3, usize::MAX);
+        let x = &one - &low;
+        assert!(x.iter().any(|v| v.abs() > 0.1));
+        let half = run(0.5, 0.3, usize::MAX);
+        let want = &(&y - &(&high * 0.5)) + &(&x * 0.5);
+        assert!((&half - &want).iter().all(|v| v.abs() < 1e-12));
+        let two = run(2.0, 0.3, usize::MAX);
+        let want = &low + &(&x * 2.0);
+        assert!((&two - &want).iter().all(|v| v.abs() < 1e-12));
+        // Drawn in chunks, the same bits.
+        let chunked = run(1.0, 0.3, 7);
+        assert!(one
+            .iter()
+            .zip(&chunked)
+            .all(|(a, b)| a.to_bits() == b.to_bits()));
+        let mut bad = y.clone();
+        assert!(model(0.3).apply(&mut bad, &pause[1..], 1.0, 0, 10).is_err());
     }
 
     #[test]
@@ -707,15 +839,7 @@ mod tests {
 
     #[test]
     fn a_sampler_in_pieces_equals_one_in_one_go() {
-        let m = AliveModel::new(vec![
-            ArAngle {
-                coefficients: vec![1.5, -0.7],
-                sigma_speech: 0.2,
-                sigma_pause: 0.05,
-            };
-            3
-        ])
-        .unwrap();
+        let m = model(0.2);
         let pause: Vec<bool> = (0..1000).map(|t| t > 400).collect();
         let mut whole = Array2::zeros((1000, 3));
         AliveSampler::new(&m, 3)
@@ -754,15 +878,26 @@ mod tests {
 
     #[test]
     fn a_damaged_model_is_refused_by_field() {
-        let bad = br#"{"angles":[{"coefficients":[1.2],"sigma_speech":1,"sigma_pause":1}]}"#;
+        let bad =
+            br#"{"window":101,"angles":[{"coefficients":[0.2],"sigma_speech":1,"sigma_pause":1}]}"#;
         assert!(AliveModel::from_json(bad).unwrap_err().contains("3"));
         let a = r#"{"coefficients":[0.5],"sigma_speech":1,"sigma_pause":-1}"#;
-        let bad = format!(r#"{{"angles":[{a},{a},{a}]}}"#);
+        let bad = format!(r#"{{"window":101,"angles":[{a},{a},{a}]}}"#);
         let e = AliveModel::from_json(bad.as_bytes()).unwrap_err();
         assert!(e.contains("sigma_pause"), "{e}");
         let a = r#"{"coefficients":[1.5],"sigma_speech":1,"sigma_pause":1}"#;
-        let bad = format!(r#"{{"angles":[{a},{a},{a}]}}"#);
+        let bad = format!(r#"{{"window":101,"angles":[{a},{a},{a}]}}"#);
         let e = AliveModel::from_json(bad.as_bytes()).unwrap_err();
         assert!(e.contains("stable"), "{e}");
+        let a = r#"{"coefficients":[0.5],"sigma_speech":1,"sigma_pause":1}"#;
+        for w in [100, 3, 1003] {
+            let bad = format!(r#"{{"window":{w},"angles":[{a},{a},{a}]}}"#);
+            let e = AliveModel::from_json(bad.as_bytes()).unwrap_err();
+            assert!(e.contains("window") && e.contains(&w.to_string()), "{e}");
+        }
+        // A model of the earlier kind (no window) is refused, naming the field.
+        let old = format!(r#"{{"angles":[{a},{a},{a}]}}"#);
+        let e = AliveModel::from_json(old.as_bytes()).unwrap_err();
+        assert!(e.contains("window"), "{e}");
     }
 }

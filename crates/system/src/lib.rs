@@ -105,10 +105,10 @@ pub use pipeline::{Bottleneck, InputPipeline, SpeakerModel};
 pub use post::post_process;
 #[cfg(feature = "train")]
 pub use results::{
-    check_baseline, check_baseline_settings, AliveResult, AliveSeedScores, Baseline, CorpusSummary,
-    Entry, EntryKind, InferenceChoice, InversionSummary, LayerStats, LinearLoss, Liveliness,
-    NetDiagnostics, NetSummary, OriginalMotion, ReachStats, RecordingScores, Results, ScoreCheck,
-    SpeakerResult, Timings,
+    check_baseline, check_baseline_settings, AliveResult, AliveSeedScores, AliveWindowScores,
+    Baseline, CorpusSummary, Entry, EntryKind, InferenceChoice, InversionSummary, LayerStats,
+    LinearLoss, Liveliness, NetDiagnostics, NetSummary, OriginalMotion, ReachStats,
+    RecordingScores, Results, ScoreCheck, SpeakerResult, Timings,
 };
 pub use synth::Synthesiser;
 pub use system::{Lookahead, System};
@@ -137,7 +137,7 @@ pub mod format {
     pub use crate::results::{RESULTS_FORMAT, RESULTS_VERSION};
     #[cfg(feature = "train")]
     pub use crate::train::{
-        ALIVE_K, ALIVE_SEEDS, FROZEN_MIN_FRAMES, FROZEN_QUANTILE, REACH_MAX_OFFSET,
+        ALIVE_CCA_SLACK, ALIVE_K, ALIVE_SEEDS, FROZEN_MIN_FRAMES, FROZEN_QUANTILE, REACH_MAX_OFFSET,
     };
 }
 

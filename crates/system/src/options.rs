@@ -26,9 +26,10 @@ pub struct SynthOptions {
     pub smooth_window: Option<usize>,
     /// Variance rescaling (`None`: the bundle's setting).
     pub rescale: Option<bool>,
-    /// Multiplier of the alive motion added to the post-processed output
-    /// ([`crate::alive`]): 0 (the default) is the paper's deterministic output, 1 the fitted
-    /// amplitude ([`limits::ALIVE`]). Needs a bundle with an alive model for the speaker.
+    /// Multiplier of the alive motion that replaces the high band of the post-processed
+    /// output ([`crate::alive`]): 0 (the default) is the paper's deterministic output, 1 the
+    /// original's amplitude, above 1 livelier ([`limits::ALIVE`]). Needs a bundle with an
+    /// alive model for the speaker.
     pub alive: f64,
     /// Seed of the alive motion (the same seed gives the same motion).
     pub alive_seed: u64,

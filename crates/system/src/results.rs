@@ -229,16 +229,37 @@ pub struct AliveSeedScores {
     pub power_above_1hz: f64,
 }
 
+/// One high-band window's alive motion on a speaker's validation recordings (means over
+/// the seeds and recordings): what the window is chosen on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AliveWindowScores {
+    /// The window (frames).
+    pub window: usize,
+    /// Local CCA after post-processing.
+    pub local_cca_post: f64,
+    /// Hellinger distance of the velocity histograms to the original's.
+    pub hellinger_velocity: f64,
+    /// Hellinger distance of the acceleration histograms.
+    pub hellinger_acceleration: f64,
+}
+
 /// A speaker's alive motion model and its scores beside the deterministic ones.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct AliveResult {
     /// Multiplier the scores were taken at.
     pub k: f64,
+    /// The high-band window (frames) chosen on the validation recordings (0 in results
+    /// written before the window was chosen).
+    #[serde(default)]
+    pub window: usize,
     /// AR orders of pitch, yaw and roll, chosen on the validation recordings.
     pub orders: [usize; 3],
+    /// Every candidate window's validation scores.
+    #[serde(default)]
+    pub windows: Vec<AliveWindowScores>,
     /// Scores with the AR model, one per seed.
     pub ar: Vec<AliveSeedScores>,
-    /// Scores with white noise of the residual's variance, one per seed.
+    /// Scores with white noise of the high band's variance, one per seed.
     pub white: Vec<AliveSeedScores>,
 }
 

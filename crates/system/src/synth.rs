@@ -17,13 +17,13 @@
 //! `hms_nets::predict_from`); BLSTM systems run on whole sequences differ by the little that
 //! context beyond the halo changes (measured in the crate's tests and in docs/RESULTS.md).
 //!
-//! Alive motion ([`SynthOptions::alive`], [`crate::alive`]) is added after the
-//! post-processing: the voicing and energy of every frame are kept as the chunks pass (2
-//! numbers per frame), the pauses found on the whole recording, and the sampler, keyed by
+//! Alive motion ([`SynthOptions::alive`], [`crate::alive`]) replaces the high band of the
+//! post-processed output: the voicing and energy of every frame are kept as the chunks pass
+//! (2 numbers per frame), the pauses found on the whole recording, and the sampler, keyed by
 //! frame index and carrying its state from chunk to chunk, draws the same motion whatever the
 //! chunk size.
 
-use crate::alive::{pause_mask, voice_columns, AliveSampler};
+use crate::alive::{pause_mask, voice_columns};
 use crate::bundle::SystemBundle;
 use crate::config::EmaInput;
 use crate::error::{Result, SystemError};
@@ -622,7 +622,8 @@ impl Synthesiser<'_> {
         Ok(Track::new(y, 100.0, vec!["pitch", "yaw", "roll"])?)
     }
 
-    /// Adds the alive motion to the post-processed output `y`, a chunk at a time.
+    /// Makes the post-processed output `y` alive ([`crate::alive::AliveModel::apply`]),
+    /// drawing the sample a chunk at a time.
     fn add_alive(&self, y: &mut Array2<f64>) -> Result<()> {
         let model = self.bundle.alive_model(&self.speaker)?;
         let n = y.nrows();
@@ -633,17 +634,13 @@ impl Synthesiser<'_> {
             )));
         }
         let pause = pause_mask(&self.voicing, &self.energy);
-        let mut sampler = AliveSampler::new(model, self.opts.alive_seed);
-        let step = self.opts.chunk_frames.clamp(1, n.max(1));
-        let mut start = 0;
-        while start < n {
-            let end = start.saturating_add(step).min(n);
-            let mut piece = y.slice(s![start..end, ..]).to_owned();
-            sampler.add_to(&mut piece, &pause[start..end], self.opts.alive)?;
-            y.slice_mut(s![start..end, ..]).assign(&piece);
-            start = end;
-        }
-        Ok(())
+        model.apply(
+            y,
+            &pause,
+            self.opts.alive,
+            self.opts.alive_seed,
+            self.opts.chunk_frames,
+        )
     }
 }
 

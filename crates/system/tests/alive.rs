@@ -90,10 +90,16 @@ fn the_experiment_fits_scores_and_keeps_alive_models() {
         assert_eq!(a.ar.len(), 5);
         assert_eq!(a.white.len(), 5);
         assert!(
-            a.orders.iter().all(|p| (2..=8).contains(p)),
+            a.orders
+                .iter()
+                .all(|p| hms_system::alive::ORDERS.contains(p)),
             "{:?}",
             a.orders
         );
+        // Every candidate window scored on the validation recordings, one of them chosen.
+        let windows: Vec<usize> = a.windows.iter().map(|w| w.window).collect();
+        assert_eq!(windows, hms_system::alive::WINDOWS);
+        assert!(windows.contains(&a.window));
         // Five seeds, five different motions.
         assert_ne!(a.ar[0].local_cca_post, a.ar[1].local_cca_post);
         for t in &s.test {
@@ -157,10 +163,12 @@ fn seeds_choose_the_motion_and_k_0_is_the_deterministic_output() {
         "different seeds, different motion"
     );
     assert!(max_diff(&a0, &det) > 1e-3, "alive motion moves the head");
-    // K scales the added motion.
+    // K = 1 swaps the deterministic high band for the sample x; K = 2 doubles the sample.
+    let window = b.alive("spk1").unwrap().window();
+    let low = &det - &hms_system::alive::high_band(det.view(), window).unwrap();
+    let x = &a0 - &low;
     let a2 = synth(b, 2.0, 0, 5_000);
-    let twice = &det + &((&a0 - &det) * 2.0);
-    assert!(max_diff(&a2, &twice) < 1e-9);
+    assert!(max_diff(&a2, &(&low + &(&x * 2.0))) < 1e-9);
 }
 
 #[test]
@@ -170,13 +178,18 @@ fn alive_motion_streams_as_the_deterministic_output_does() {
     let det_chunked = synth(b, 0.0, 0, 100);
     let whole = synth(b, 1.0, 3, usize::MAX);
     let chunked = synth(b, 1.0, 3, 100);
-    // The deterministic part differs by float rounding at most; the alive part not at all.
+    // The deterministic part differs by float rounding at most, and the output, its low band
+    // plus the sample, by the smoother's gain on that (its coefficients' absolute values
+    // sum to 1.33 for a quadratic over 51 to 201 frames, scipy 1.17.1); the sample not at all.
     let det_err = max_diff(&det_whole, &det_chunked);
     let err = max_diff(&whole, &chunked);
-    assert!(err <= det_err + 1e-9, "{err} vs {det_err}");
-    let added_whole = &whole - &det_whole;
-    let added_chunked = &chunked - &det_chunked;
-    assert!(max_diff(&added_whole, &added_chunked) < 1e-9);
+    assert!(err <= 1.5 * det_err + 1e-9, "{err} vs {det_err}");
+    let window = b.alive("spk1").unwrap().window();
+    let low =
+        |d: &ndarray::Array2<f64>| d - &hms_system::alive::high_band(d.view(), window).unwrap();
+    let sample_whole = &whole - &low(&det_whole);
+    let sample_chunked = &chunked - &low(&det_chunked);
+    assert!(max_diff(&sample_whole, &sample_chunked) < 1e-9);
 }
 
 /// Removes every `alive` entry from bundle `p`'s manifest.
@@ -232,7 +245,8 @@ fn bad_multipliers_and_missing_or_damaged_models_are_refused() {
     let q = tmp("damaged").join("dnn");
     b.save(&q).unwrap();
     let f = q.join("alive-spk1.json");
-    let bad = br#"{"angles":[{"coefficients":[1.5],"sigma_speech":1,"sigma_pause":1}]}"#;
+    let bad =
+        br#"{"window":101,"angles":[{"coefficients":[0.5],"sigma_speech":1,"sigma_pause":1}]}"#;
     let old = std::fs::read(&f).unwrap();
     std::fs::write(&f, bad).unwrap();
     let m = q.join("manifest.json");

@@ -1686,11 +1686,9 @@ fn pooled_init_starts_every_speaker_net_from_one_net_trained_on_all_speakers() {
         assert_eq!(whole.data(), alone.data());
         let spk1 = bp.synthesise(&x, 16_000, "spk1").unwrap();
         assert_ne!(whole.data(), spk1.data());
-        // The pooled model has an alive model of its own (every speaker's residuals), kept
+        // The pooled model has an alive model of its own (every speaker's recordings), kept
         // as pooled-alive.json and loaded with it: the same seed gives the same motion from
-        // the full bundle and from the pooled model alone, and it moves the head in pauses
-        // (in speech these barely trained nets already move faster than the original, so
-        // their alive motion there is scaled to nothing: `alive::gains`).
+        // the full bundle and from the pooled model alone, and it moves the head in pauses.
         let alive = bp
             .alive(SystemBundle::POOLED)
             .expect("a pooled alive model");

@@ -1,15 +1,16 @@
 //! A system's alive motion ([`crate::alive`]): the model fitted on a speaker's training
-//! residuals after its network, scored on the test recordings with [`ALIVE_K`] and seeds
-//! `0..`[`ALIVE_SEEDS`] beside white noise of the same variance; and the liveliness of any
-//! motion (frozen time in speech and pauses, power above 1 Hz).
+//! recordings, its high-band window chosen on the validation recordings, scored on the test
+//! recordings with [`ALIVE_K`] and seeds `0..`[`ALIVE_SEEDS`] beside white noise of the same
+//! variance; and the liveliness of any motion (frozen time in speech and pauses, power above
+//! 1 Hz).
 
 use super::{Rec, TestMotion};
-use crate::alive::{pause_mask, voice_columns, AliveData, AliveModel, AliveSampler};
+use crate::alive::{pause_mask, voice_columns, AliveData, AliveModel, WINDOWS};
 use crate::config::SystemConfig;
 use crate::error::{Result, SystemError};
 use crate::eval::{cca_scores, motion_scores};
 use crate::pipeline::{InputPipeline, SpeakerModel};
-use crate::results::{AliveResult, AliveSeedScores, Liveliness};
+use crate::results::{AliveResult, AliveSeedScores, AliveWindowScores, Liveliness};
 use ndarray::{Array2, ArrayView2};
 
 /// The speed quantile of the original recording under which a motion is still: a tenth of
@@ -21,6 +22,10 @@ pub const FROZEN_MIN_FRAMES: usize = 30;
 pub const ALIVE_K: f64 = 1.0;
 /// Seeds the experiment scores (`0..ALIVE_SEEDS`).
 pub const ALIVE_SEEDS: u64 = 5;
+/// How far below the deterministic output's validation local CCA (after post-processing)
+/// a high-band window's alive motion may score and still be chosen: half the loss the
+/// experiment allows on the test recordings (0.02), so that the choice keeps a margin.
+pub const ALIVE_CCA_SLACK: f64 = 0.01;
 
 /// The pause frames of a recording, from its speech features' voicing and energy.
 pub(super) fn rec_pause(rec: &Rec<'_>) -> Result<Vec<bool>> {
@@ -54,24 +59,25 @@ pub(super) fn liveliness(
     })
 }
 
-/// One speaker's residual data for the alive fit.
+/// One speaker's data for the alive fit.
 pub(super) struct SpeakerAlive {
     pub(super) train: Vec<AliveData>,
     pub(super) valid: Vec<AliveData>,
 }
 
-/// The residual data of recordings `recs` under `model`: each recording's original minus its
-/// post-processed prediction, high-passed, with its pauses. Recordings shorter than the
-/// high-pass window are left out.
-pub(super) fn residuals(
+/// The alive data of recordings `recs` under `model`: each recording's original and
+/// post-processed prediction, with its pauses. Recordings shorter than the largest
+/// high-band window are left out.
+pub(super) fn recording_data(
     recs: &[&Rec<'_>],
     model: &SpeakerModel,
     pipeline: &InputPipeline,
     cfg: &SystemConfig,
 ) -> Result<Vec<AliveData>> {
+    let longest = WINDOWS.iter().copied().max().unwrap_or(1);
     let mut out = Vec::new();
     for r in recs {
-        if r.r.head.n_frames() < crate::alive::HIGHPASS_WINDOW.max(cfg.post.smooth_window) {
+        if r.r.head.n_frames() < longest.max(cfg.post.smooth_window) {
             continue;
         }
         let raw = model.predict(&pipeline.inputs(&r.speech)?, &r.speech)?;
@@ -84,14 +90,15 @@ pub(super) fn residuals(
     Ok(out)
 }
 
-/// Scores alive motion of `model` added (times [`ALIVE_K`]) to the deterministic test
-/// motion `tests` with every seed: the means over the recordings, one per seed.
+/// Scores the alive motion of `model` (times [`ALIVE_K`]) on the recordings `data` with
+/// every seed: the means over the recordings, one per seed; `keep` sees every recording's
+/// motion.
 fn score_seeds(
     model: &AliveModel,
-    tests: &[(&TestMotion, Vec<bool>)],
+    data: &[&AliveData],
     rate: f64,
     cfg: &SystemConfig,
-    mut keep: impl FnMut(u64, &TestMotion, Array2<f64>),
+    mut keep: impl FnMut(u64, usize, Array2<f64>),
 ) -> Result<Vec<AliveSeedScores>> {
     let mut out = Vec::new();
     for seed in 0..ALIVE_SEEDS {
@@ -106,12 +113,12 @@ fn score_seeds(
             frozen_pause: 0.0,
             power_above_1hz: 0.0,
         };
-        for (t, pause) in tests {
-            let mut y = t.post.clone();
-            AliveSampler::new(model, seed).add_to(&mut y, pause, ALIVE_K)?;
-            let c = cca_scores(t.original.view(), y.view(), &cfg.local_cca)?;
-            let m = motion_scores(t.original.view(), y.view(), rate)?;
-            let l = liveliness(t.original.view(), y.view(), rate, pause)?;
+        for (i, d) in data.iter().enumerate() {
+            let mut y = d.synthesised.clone();
+            model.apply(&mut y, &d.pause, ALIVE_K, seed, usize::MAX)?;
+            let c = cca_scores(d.original.view(), y.view(), &cfg.local_cca)?;
+            let m = motion_scores(d.original.view(), y.view(), rate)?;
+            let l = liveliness(d.original.view(), y.view(), rate, &d.pause)?;
             sum.global_cca_post += c.global;
             sum.local_cca_post += c.local;
             sum.hellinger_velocity += m.hellinger_velocity;
@@ -120,9 +127,9 @@ fn score_seeds(
             sum.frozen_speech += l.frozen_speech;
             sum.frozen_pause += l.frozen_pause;
             sum.power_above_1hz += l.power_above_1hz;
-            keep(seed, t, y);
+            keep(seed, i, y);
         }
-        let n = tests.len().max(1) as f64;
+        let n = data.len().max(1) as f64;
         for v in [
             &mut sum.global_cca_post,
             &mut sum.local_cca_post,
@@ -140,9 +147,82 @@ fn score_seeds(
     Ok(out)
 }
 
-/// Fits speaker `spk`'s alive model on `data` and scores it (and white noise of the same
-/// variance) on its test motion in `motion` (entries named `entry`); the alive motion of seed
-/// 0 joins `motion` as entry `"<entry> (alive)"`.
+/// The mean of `f` over the seeds' scores.
+fn seed_mean(s: &[AliveSeedScores], f: impl Fn(&AliveSeedScores) -> f64) -> f64 {
+    s.iter().map(f).sum::<f64>() / s.len().max(1) as f64
+}
+
+/// Fits a model for every window of [`WINDOWS`] and chooses one on the validation
+/// recordings: the lowest mean of the velocity and acceleration Hellinger distances among
+/// the windows whose local CCA after post-processing lies at most [`ALIVE_CCA_SLACK`] below
+/// the deterministic output's (none: the highest local CCA).
+fn choose_window(
+    data: &SpeakerAlive,
+    rate: f64,
+    cfg: &SystemConfig,
+) -> Result<(AliveModel, Vec<AliveWindowScores>)> {
+    let valid: Vec<&AliveData> = data.valid.iter().collect();
+    let mut det = 0.0;
+    for d in &valid {
+        det += cca_scores(d.original.view(), d.synthesised.view(), &cfg.local_cca)?.local;
+    }
+    det /= valid.len().max(1) as f64;
+    let mut fits = Vec::new();
+    for w in WINDOWS {
+        let model = AliveModel::fit(&data.train, &data.valid, w)?;
+        let s = score_seeds(&model, &valid, rate, cfg, |_, _, _| {})?;
+        let score = AliveWindowScores {
+            window: w,
+            local_cca_post: seed_mean(&s, |x| x.local_cca_post),
+            hellinger_velocity: seed_mean(&s, |x| x.hellinger_velocity),
+            hellinger_acceleration: seed_mean(&s, |x| x.hellinger_acceleration),
+        };
+        fits.push((model, score));
+    }
+    let distance = |s: &AliveWindowScores| (s.hellinger_velocity + s.hellinger_acceleration) / 2.0;
+    let allowed = |s: &AliveWindowScores| s.local_cca_post >= det - ALIVE_CCA_SLACK;
+    let best = if fits.iter().any(|(_, s)| allowed(s)) {
+        fits.iter()
+            .enumerate()
+            .filter(|(_, (_, s))| allowed(s))
+            .min_by(|a, b| distance(&a.1 .1).total_cmp(&distance(&b.1 .1)))
+    } else {
+        fits.iter()
+            .enumerate()
+            .max_by(|a, b| a.1 .1.local_cca_post.total_cmp(&b.1 .1.local_cca_post))
+    }
+    .map(|(i, _)| i)
+    .ok_or_else(|| SystemError::Input("alive model: no high-band window to choose from".into()))?;
+    let scores = fits.iter().map(|(_, s)| s.clone()).collect();
+    Ok((fits.swap_remove(best).0, scores))
+}
+
+/// Fits the pooled alive model on every speaker's data, with the window most speakers
+/// chose (the smallest on a tie).
+///
+/// # Errors
+/// Too little data.
+pub(super) fn fit_pooled(data: &[SpeakerAlive], chosen: &[usize]) -> Result<AliveModel> {
+    let window = WINDOWS
+        .iter()
+        .copied()
+        .max_by_key(|w| {
+            (
+                chosen.iter().filter(|c| *c == w).count(),
+                std::cmp::Reverse(*w),
+            )
+        })
+        .unwrap_or(WINDOWS[0]);
+    let all = |f: fn(&SpeakerAlive) -> &Vec<AliveData>| -> Vec<AliveData> {
+        data.iter().flat_map(|d| f(d).iter().cloned()).collect()
+    };
+    AliveModel::fit(&all(|d| &d.train), &all(|d| &d.valid), window)
+}
+
+/// Fits speaker `spk`'s alive model on `data` (the window chosen on its validation
+/// recordings) and scores it (and white noise of the same variance) on its test
+/// recordings, whose deterministic motion `motion` holds (entries named `entry`); the alive
+/// motion of seed 0 joins `motion` as entry `"<entry> (alive)"`.
 ///
 /// # Errors
 /// Too little data, or a failing score.
@@ -154,9 +234,11 @@ pub(super) fn fit_and_score(
     motion: &mut Vec<TestMotion>,
     cfg: &SystemConfig,
 ) -> Result<(AliveModel, AliveResult)> {
-    let model = AliveModel::fit(&data.train, &data.valid)?;
-    let white = AliveModel::white(&data.train)?;
-    let mut pairs = Vec::new();
+    let rate = tests.first().map_or(100.0, |r| r.r.head.rate());
+    let (model, windows) = choose_window(data, rate, cfg)?;
+    let white = AliveModel::white(&data.train, model.window())?;
+    let mut found = Vec::new();
+    let mut test_data = Vec::new();
     for r in tests {
         let t = motion
             .iter()
@@ -167,26 +249,31 @@ pub(super) fn fit_and_score(
                     r.r.id
                 ))
             })?;
-        pairs.push((t, rec_pause(r)?));
+        let named = |e: SystemError| SystemError::Input(format!("alive scores on {}: {e}", r.r.id));
+        test_data
+            .push(AliveData::new(t.original.view(), t.post.view(), rec_pause(r)?).map_err(named)?);
+        found.push(t.clone());
     }
-    let rate = tests.first().map_or(100.0, |r| r.r.head.rate());
+    let refs: Vec<&AliveData> = test_data.iter().collect();
     let mut extra = Vec::new();
-    let ar = score_seeds(&model, &pairs, rate, cfg, |seed, t, y| {
+    let ar = score_seeds(&model, &refs, rate, cfg, |seed, i, y| {
         if seed == 0 {
             extra.push(TestMotion {
                 entry: format!("{entry} (alive)"),
                 post: y,
-                ..t.clone()
+                ..found[i].clone()
             });
         }
     })?;
-    let white_scores = score_seeds(&white, &pairs, rate, cfg, |_, _, _| {})?;
+    let white_scores = score_seeds(&white, &refs, rate, cfg, |_, _, _| {})?;
     motion.extend(extra);
     Ok((
         model.clone(),
         AliveResult {
             k: ALIVE_K,
+            window: model.window(),
             orders: model.orders(),
+            windows,
             ar,
             white: white_scores,
         },

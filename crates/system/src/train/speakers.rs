@@ -8,7 +8,7 @@
 //! and keeps only its validation curve; the second trains them all for the epoch those
 //! curves choose together ([`SystemPlan::at_common_epoch`]).
 
-use super::alive::{fit_and_score, residuals, SpeakerAlive};
+use super::alive::{fit_and_score, fit_pooled, recording_data, SpeakerAlive};
 use super::bottleneck::TrainedBottleneck;
 use super::diagnose::diagnose;
 use super::fit::{angle_score, fit_net, initial_net, NetFit, Scorer, Start};
@@ -16,7 +16,7 @@ use super::hooks::{Event, Hooks, StepKey};
 use super::score::{angles, entry, fixed_rescaler, mean_scores, score, train_rescaler, Post};
 use super::steps::{KeyHasher, Steps};
 use super::{Prepared, Rec, Tally, TestMotion};
-use crate::alive::{AliveData, AliveModel};
+use crate::alive::AliveModel;
 use crate::bundle::{Provenance, SystemBundle};
 use crate::config::{Selection, LINEAR_BASE_REACH, LINEAR_BASE_STEP};
 use crate::error::{Result, SystemError};
@@ -330,15 +330,15 @@ impl<'c, 'a> SystemJob<'c, 'a> {
             out.best_epochs
                 .insert(spk.clone(), t.summary.report.best_epoch);
             let (mut result, control, model) = self.score_speaker(plan, spk, t)?;
-            // The alive motion model, on the residuals of the speaker's kept network.
+            // The alive motion model, beside the speaker's kept network.
             let data = SpeakerAlive {
-                train: residuals(
+                train: recording_data(
                     &self.pick(Some(spk), Split::Train),
                     &model,
                     &self.pipeline,
                     &plan.cfg,
                 )?,
-                valid: residuals(
+                valid: recording_data(
                     &self.pick(Some(spk), Split::Valid),
                     &model,
                     &self.pipeline,
@@ -734,18 +734,13 @@ impl<'c, 'a> SystemJob<'c, 'a> {
         )?
         .with_pooled(pooled_model)?;
         let mut bundle = bundle;
+        let chosen: Vec<usize> = last.alive.values().map(AliveModel::window).collect();
         for (id, a) in last.alive {
             bundle = bundle.with_alive(&id, a)?;
         }
         if bundle.pooled().is_some() {
-            // The pooled model's alive motion: every speaker's residuals together.
-            let all = |f: fn(&SpeakerAlive) -> &Vec<AliveData>| -> Vec<AliveData> {
-                last.alive_data
-                    .iter()
-                    .flat_map(|d| f(d).iter().cloned())
-                    .collect()
-            };
-            let a = AliveModel::fit(&all(|d| &d.train), &all(|d| &d.valid))?;
+            // The pooled model's alive motion: every speaker's recordings together.
+            let a = fit_pooled(&last.alive_data, &chosen)?;
             bundle = bundle.with_alive(SystemBundle::POOLED, a)?;
         }
         Ok(SystemRun {
