@@ -55,16 +55,33 @@ struct Options {
     blas_threads: usize,
 }
 
-fn options(
+/// The keyword options of `synthesise` and `synthesise_file`, as Python gave them.
+struct Given {
     scale: f64,
     smooth: Option<i64>,
     rate_out: Option<f64>,
     chunk_seconds: f64,
     blstm_halo_seconds: f64,
     blas_threads: i64,
-) -> PyResult<Options> {
+    alive: f64,
+    seed: i64,
+}
+
+fn options(g: Given) -> PyResult<Options> {
+    let Given {
+        scale,
+        smooth,
+        rate_out,
+        chunk_seconds,
+        blstm_halo_seconds,
+        blas_threads,
+        alive,
+        seed,
+    } = g;
     let refused = |e: limits::OutOfLimit| data(e.to_string());
     limits::SCALE.check_f64(scale).map_err(refused)?;
+    limits::ALIVE.check_f64(alive).map_err(refused)?;
+    let seed = u64::try_from(seed).map_err(|_| data(format!("seed: {seed} is negative")))?;
     let smooth = smooth
         .map(|w| {
             limits::SMOOTH_WINDOW
@@ -92,6 +109,8 @@ fn options(
             blstm_halo: (blstm_halo_seconds * 100.0).round() as usize,
             scale,
             smooth_window: smooth,
+            alive,
+            alive_seed: seed,
             ..SynthOptions::default()
         },
         rate_out,
@@ -223,7 +242,8 @@ impl System {
     }
 
     /// synthesise(audio, rate, speaker=None, *, scale=1.0, smooth=None, rate_out=None,
-    ///            chunk_seconds=50.0, blstm_halo_seconds=2.0, blas_threads=1) -> ndarray (T, 3)
+    ///            chunk_seconds=50.0, blstm_halo_seconds=2.0, blas_threads=1, alive=0.0,
+    ///            seed=0) -> ndarray (T, 3)
     ///
     /// Head motion for speech, as `cargo xtask synth` computes it: pitch, yaw, roll in
     /// degrees, float64, C-contiguous, T = ceil(n / 160) frames at 100 Hz for n samples at
@@ -236,9 +256,12 @@ impl System {
     /// CLI's flags; blas_threads: OpenBLAS threads per call during this synthesis (1, the
     /// CLI's default, lets the networks split large products over the cores themselves;
     /// 0 = OpenBLAS's own), restored afterwards; the setting is process-wide while the call
-    /// runs, so concurrent syntheses should use one value.
+    /// runs, so concurrent syntheses should use one value; alive: the alive motion's
+    /// multiplier (0..=10: 0 the deterministic output, 1 the original's amplitude, as
+    /// `--alive`); seed: its seed (>= 0, as `--seed`).
     #[pyo3(signature = (audio, rate, speaker=None, *, scale=1.0, smooth=None, rate_out=None,
-                        chunk_seconds=50.0, blstm_halo_seconds=2.0, blas_threads=1))]
+                        chunk_seconds=50.0, blstm_halo_seconds=2.0, blas_threads=1,
+                        alive=0.0, seed=0))]
     fn synthesise<'py>(
         &self,
         py: Python<'py>,
@@ -251,6 +274,8 @@ impl System {
         chunk_seconds: f64,
         blstm_halo_seconds: f64,
         blas_threads: i64,
+        alive: f64,
+        seed: i64,
     ) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let samples = vector(audio, "audio")?;
         // The synthesiser checks each piece it is fed; the whole array is checked here so
@@ -262,14 +287,16 @@ impl System {
             )));
         }
         let rate = sample_rate(rate, "rate")?;
-        let opts = options(
+        let opts = options(Given {
             scale,
             smooth,
             rate_out,
             chunk_seconds,
             blstm_halo_seconds,
             blas_threads,
-        )?;
+            alive,
+            seed,
+        })?;
         let speaker = self.speaker(speaker)?;
         let out = compute(py, move || {
             // Pieces of one second, as the CLI reads its WAV file.
@@ -296,7 +323,7 @@ impl System {
     /// `cargo xtask synth --wav WAV --channel CHANNEL` writes. Takes the same keyword options.
     #[pyo3(signature = (wav, channel=0, speaker=None, *, scale=1.0, smooth=None,
                         rate_out=None, chunk_seconds=50.0, blstm_halo_seconds=2.0,
-                        blas_threads=1))]
+                        blas_threads=1, alive=0.0, seed=0))]
     fn synthesise_file<'py>(
         &self,
         py: Python<'py>,
@@ -309,16 +336,20 @@ impl System {
         chunk_seconds: f64,
         blstm_halo_seconds: f64,
         blas_threads: i64,
+        alive: f64,
+        seed: i64,
     ) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let ch = self::channel(channel)?;
-        let opts = options(
+        let opts = options(Given {
             scale,
             smooth,
             rate_out,
             chunk_seconds,
             blstm_halo_seconds,
             blas_threads,
-        )?;
+            alive,
+            seed,
+        })?;
         let speaker = self.speaker(speaker)?;
         let source = wav.display().to_string();
         let out = compute(py, || {

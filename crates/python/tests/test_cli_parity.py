@@ -87,6 +87,7 @@ def test_head_motion_from_an_smplx_archive_matches_the_cli_and_scipy(xtask, root
         ([], {}),
         (["--scale", "2", "--smooth", "0"], {"scale": 2.0, "smooth": 0}),
         (["--rate", "25", "--chunk-seconds", "1"], {"rate_out": 25.0, "chunk_seconds": 1.0}),
+        (["--alive", "1", "--seed", "3"], {"alive": 1.0, "seed": 3}),
     ],
 )
 def test_synthesis_matches_the_cli(xtask, bundle, wav, tmp_path, flags, kwargs):

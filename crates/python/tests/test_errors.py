@@ -124,6 +124,10 @@ def test_bad_systems_and_synthesis_options(tmp_path, bundle, wav):
     raises(hmsynth.DataError, ["rate_out"], system.synthesise, x, rate, "spk1", rate_out=0)
     raises(hmsynth.DataError, ["chunk_seconds"], system.synthesise, x, rate, "spk1",
            chunk_seconds=0.1)
+    for alive in [-1.0, np.nan, np.inf, 10.5]:
+        raises(hmsynth.DataError, ["alive"], system.synthesise, x, rate, "spk1", alive=alive)
+    raises(hmsynth.DataError, ["seed", "negative"], system.synthesise, x, rate, "spk1",
+           alive=1.0, seed=-1)
     raises(hmsynth.DataError, ["at least 400"], system.synthesise, x[:100], rate, "spk1")
     late_nan = x.copy()
     late_nan[20000] = np.nan

@@ -121,6 +121,8 @@ class System:
         chunk_seconds: float = 50.0,
         blstm_halo_seconds: float = 2.0,
         blas_threads: int = 1,
+        alive: float = 0.0,
+        seed: int = 0,
     ) -> _F64:
         """Pitch, yaw, roll in degrees, (T, 3) float64 at 100 Hz (or `rate_out`)."""
     def synthesise_file(
@@ -135,6 +137,8 @@ class System:
         chunk_seconds: float = 50.0,
         blstm_halo_seconds: float = 2.0,
         blas_threads: int = 1,
+        alive: float = 0.0,
+        seed: int = 0,
     ) -> _F64:
         """As `synthesise`, streaming a WAV file (`cargo xtask synth --wav`)."""
     def write_bvh(self, motion: _Floats, path: _Path, rate: float = 100.0) -> None:
