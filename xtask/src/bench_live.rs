@@ -109,15 +109,9 @@ pub(crate) fn run(args: &LiveArgs) -> Result<()> {
     println!("| system | look-ahead L | engine look-ahead (ms) | latency from centre: median / p99 (ms) | goal p99 <= L + 30 | compute + queue: median / p99 (ms) | CPU (share of a core) | frames sent / dropped |");
     println!("|---|---|---|---|---|---|---|---|");
     for (ms, name, dir) in bundles {
-        let bundle = hms_system::SystemBundle::load_default(&dir)
-            .or_else(|_| {
-                let b = hms_system::SystemBundle::load(&dir)?;
-                let first = b.speakers().first().map(|s| s.to_string());
-                match first {
-                    Some(s) => hms_system::SystemBundle::load_speaker(&dir, &s),
-                    None => Ok(b),
-                }
-            })
+        // The pooled model, or the only speaker's; a bundle of several speakers without
+        // one measures its first.
+        let bundle = hms_system::SystemBundle::load(&dir)
             .with_context(|| format!("loading {}", dir.display()))?;
         let speaker = match bundle.default_speaker() {
             Ok(s) => s.to_string(),
