@@ -349,16 +349,10 @@ impl LiveSynthesiser<'_> {
         let i = self.bn_done as i64;
         let c = b.context as i64;
         let w = self.feat.len();
-        let norm = &b.input_norm;
         for (k, off) in (-c..=c).enumerate() {
             let row = self.speech.get(i + off);
-            for (j, (&v, (m, s))) in row
-                .iter()
-                .zip(norm.mean().iter().zip(norm.std()))
-                .enumerate()
-            {
-                self.bn_in[k * w + j] = ((v - m) / s) as f32;
-            }
+            b.input_norm
+                .apply_row_f32(row, &mut self.bn_in[k * w..(k + 1) * w])?;
         }
         let stepper = self
             .bn_stepper
@@ -397,21 +391,12 @@ impl LiveSynthesiser<'_> {
             }
             None => self.inputs[..w].copy_from_slice(self.speech.get(i)),
         }
-        let norm = &self.model.input_norm;
-        for ((x, &v), (m, s)) in self
-            .x
-            .iter_mut()
-            .zip(&self.inputs)
-            .zip(norm.mean().iter().zip(norm.std()))
-        {
-            *x = ((v - m) / s) as f32;
-        }
+        self.model
+            .input_norm
+            .apply_row_f32(&self.inputs, &mut self.x)?;
         self.net.step(&self.model.net, &self.x, &mut self.y)?;
-        let on = &self.model.output_norm;
         let mut a = [0.0f64; 3];
-        for (j, o) in a.iter_mut().enumerate() {
-            *o = f64::from(self.y[j]) * on.std()[j] + on.mean()[j];
-        }
+        self.model.output_norm.invert_row_f32(&self.y, &mut a)?;
         self.post.step(&mut a);
         self.ready.push_back(LiveFrame {
             frame: self.net_done,

@@ -246,14 +246,46 @@ impl Normaliser {
                 ),
             });
         }
-        for (mut o, r) in out.rows_mut().into_iter().zip(x.rows()) {
+        for (o, r) in out.rows_mut().into_iter().zip(x.rows()) {
             for ((o, &v), (m, s)) in o
-                .iter_mut()
+                .into_iter()
                 .zip(r.iter())
                 .zip(self.mean.iter().zip(&self.std))
             {
                 *o = ((v - m) / s) as f32;
             }
+        }
+        Ok(())
+    }
+
+    /// [`Normaliser::apply_f32_into`] of one row (the fitted columns) into `out`, bit for
+    /// bit: for callers that build the networks' inputs a frame at a time.
+    ///
+    /// # Errors
+    /// A row or an `out` of another width than the fitted one.
+    pub fn apply_row_f32(&self, x: &[f64], out: &mut [f32]) -> Result<()> {
+        self.check(x.len())?;
+        self.check(out.len())?;
+        for ((o, &v), (m, s)) in out.iter_mut().zip(x).zip(self.mean.iter().zip(&self.std)) {
+            *o = ((v - m) / s) as f32;
+        }
+        Ok(())
+    }
+
+    /// `z * std + mean` ([`Normaliser::invert_matrix`]) of the first `out.len()` columns of
+    /// one float32 row, into `out`.
+    ///
+    /// # Errors
+    /// A row of another width than the fitted one, or a wider `out`.
+    pub fn invert_row_f32(&self, z: &[f32], out: &mut [f64]) -> Result<()> {
+        self.check(z.len())?;
+        if out.len() > z.len() {
+            return Err(TrackError::Normaliser {
+                detail: format!("{} output columns asked of a row of {}", out.len(), z.len()),
+            });
+        }
+        for ((o, &v), (m, s)) in out.iter_mut().zip(z).zip(self.mean.iter().zip(&self.std)) {
+            *o = f64::from(v) * s + m;
         }
         Ok(())
     }

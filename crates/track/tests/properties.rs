@@ -33,6 +33,32 @@ proptest! {
     }
 
     #[test]
+    fn the_row_forms_equal_the_matrix_forms_bit_for_bit(x in (1usize..40, 1usize..6).prop_flat_map(|(r, c)| matrix(r, c))) {
+        let t = Track::with_prefix(x.clone(), 100.0, "c").unwrap();
+        let n = Normaliser::fit(&[&t]).unwrap();
+        let whole = n.apply_f32(&t).unwrap();
+        let back = n.invert_matrix(whole.mapv(f64::from).view()).unwrap();
+        let c = x.ncols();
+        let mut row = vec![0.0f32; c];
+        let mut out = vec![0.0f64; c];
+        for (i, r) in x.rows().into_iter().enumerate() {
+            n.apply_row_f32(&r.to_vec(), &mut row).unwrap();
+            prop_assert_eq!(row.clone(), whole.row(i).to_vec());
+            n.invert_row_f32(&row, &mut out).unwrap();
+            prop_assert_eq!(out.clone(), back.row(i).to_vec());
+            // A prefix of the columns, as the live synthesiser takes pitch, yaw and roll.
+            let mut first = vec![0.0f64; 1];
+            n.invert_row_f32(&row, &mut first).unwrap();
+            prop_assert_eq!(first[0], out[0]);
+        }
+        // Rows of another width are refused, and so is an output wider than the row.
+        prop_assert!(n.apply_row_f32(&vec![0.0; c + 1], &mut vec![0.0; c + 1]).is_err());
+        prop_assert!(n.apply_row_f32(&vec![0.0; c], &mut vec![0.0; c + 1]).is_err());
+        prop_assert!(n.invert_row_f32(&vec![0.0; c + 1], &mut out).is_err());
+        prop_assert!(n.invert_row_f32(&row, &mut vec![0.0; c + 1]).is_err());
+    }
+
+    #[test]
     fn normalised_training_data_has_zero_mean_unit_std(x in (2usize..40, 1usize..5).prop_flat_map(|(r, c)| matrix(r, c))) {
         let t = Track::with_prefix(x, 100.0, "c").unwrap();
         let n = Normaliser::fit(&[&t]).unwrap();
