@@ -68,52 +68,43 @@ struct Given {
 }
 
 fn options(g: Given) -> PyResult<Options> {
-    let Given {
-        scale,
-        smooth,
-        rate_out,
-        chunk_seconds,
-        blstm_halo_seconds,
-        blas_threads,
-        alive,
-        seed,
-    } = g;
     let refused = |e: limits::OutOfLimit| data(e.to_string());
-    limits::SCALE.check_f64(scale).map_err(refused)?;
-    limits::ALIVE.check_f64(alive).map_err(refused)?;
-    let seed = u64::try_from(seed).map_err(|_| data(format!("seed: {seed} is negative")))?;
-    let smooth = smooth
+    limits::SCALE.check_f64(g.scale).map_err(refused)?;
+    limits::ALIVE.check_f64(g.alive).map_err(refused)?;
+    let seed = u64::try_from(g.seed).map_err(|_| data(format!("seed: {} is negative", g.seed)))?;
+    let smooth = g
+        .smooth
         .map(|w| {
             limits::SMOOTH_WINDOW
                 .check_count(count(w, "smooth")?)
                 .map_err(refused)
         })
         .transpose()?;
-    if let Some(r) = rate_out {
+    if let Some(r) = g.rate_out {
         limits::MOTION_RATE
             .check_f64(r)
             .map_err(|e| data(format!("rate_out: {e}")))?;
     }
     limits::CHUNK_SECONDS
-        .check_f64(chunk_seconds)
+        .check_f64(g.chunk_seconds)
         .map_err(refused)?;
     limits::BLSTM_HALO_SECONDS
-        .check_f64(blstm_halo_seconds)
+        .check_f64(g.blstm_halo_seconds)
         .map_err(refused)?;
     let blas_threads = limits::BLAS_THREADS
-        .check_count(count(blas_threads, "blas_threads")?)
+        .check_count(count(g.blas_threads, "blas_threads")?)
         .map_err(refused)?;
     Ok(Options {
         synth: SynthOptions {
-            chunk_frames: (chunk_seconds * 100.0) as usize,
-            blstm_halo: (blstm_halo_seconds * 100.0).round() as usize,
-            scale,
+            chunk_frames: (g.chunk_seconds * 100.0) as usize,
+            blstm_halo: (g.blstm_halo_seconds * 100.0).round() as usize,
+            scale: g.scale,
             smooth_window: smooth,
-            alive,
+            alive: g.alive,
             alive_seed: seed,
             ..SynthOptions::default()
         },
-        rate_out,
+        rate_out: g.rate_out,
         blas_threads,
     })
 }
