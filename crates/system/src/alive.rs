@@ -42,7 +42,7 @@
 //!   Math. Statist. 29 (1958).
 
 use crate::error::{Result, SystemError};
-use ndarray::{Array2, ArrayView2};
+use ndarray::{Array2, ArrayView2, ArrayViewMut2};
 use serde::{Deserialize, Serialize};
 
 /// Orders the fit chooses from.
@@ -380,43 +380,17 @@ impl AliveModel {
     }
 
     /// Alive motion with multiplier `k` and `seed` on the deterministic output `y` (frames
-    /// x 3) of a whole recording with pause frames `pause`, drawn `chunk` frames at a time
-    /// (the result does not depend on `chunk`): `y - min(k, 1) high(y) + k x`.
+    /// x 3) of a whole recording with pause frames `pause`: `y - min(k, 1) high(y) + k x`.
     ///
     /// # Errors
     /// `y` of another shape than `pause.len()` x 3, or non-finite values.
-    pub fn apply(
-        &self,
-        y: &mut Array2<f64>,
-        pause: &[bool],
-        k: f64,
-        seed: u64,
-        chunk: usize,
-    ) -> Result<()> {
-        let n = y.nrows();
-        if y.dim() != (pause.len(), 3) {
-            return Err(SystemError::Input(format!(
-                "alive motion: {:?} frames x angles for {} pause flags",
-                y.dim(),
-                pause.len()
-            )));
-        }
+    pub fn apply(&self, y: &mut Array2<f64>, pause: &[bool], k: f64, seed: u64) -> Result<()> {
         if k == 0.0 {
-            return Ok(());
+            return check_shape(y.dim(), pause.len());
         }
         let high = high_band(y.view(), self.window)?;
         y.scaled_add(-k.min(1.0), &high);
-        let mut sampler = AliveSampler::new(self, seed);
-        let step = chunk.clamp(1, n.max(1));
-        let mut start = 0;
-        while start < n {
-            let end = start.saturating_add(step).min(n);
-            let mut piece = y.slice(ndarray::s![start..end, ..]).to_owned();
-            sampler.add_to(&mut piece, &pause[start..end], k)?;
-            y.slice_mut(ndarray::s![start..end, ..]).assign(&piece);
-            start = end;
-        }
-        Ok(())
+        AliveSampler::new(self, seed).add_to(y.view_mut(), pause, k)
     }
 
     /// The model as JSON.
@@ -566,6 +540,16 @@ fn solve(mut m: Vec<Vec<f64>>, mut v: Vec<f64>) -> Option<Vec<f64>> {
     Some(a)
 }
 
+/// Alive motion of `dim` (frames, angles) needs one pause flag per frame and 3 angles.
+fn check_shape(dim: (usize, usize), flags: usize) -> Result<()> {
+    if dim != (flags, 3) {
+        return Err(SystemError::Input(format!(
+            "alive motion: {dim:?} frames x angles for {flags} pause flags"
+        )));
+    }
+    Ok(())
+}
+
 /// SplitMix64's finaliser.
 fn mix(mut z: u64) -> u64 {
     z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
@@ -631,14 +615,13 @@ impl<'m> AliveSampler<'m> {
     ///
     /// # Errors
     /// `out` of another shape.
-    pub fn add_to(&mut self, out: &mut Array2<f64>, pause: &[bool], k: f64) -> Result<()> {
-        if out.dim() != (pause.len(), 3) {
-            return Err(SystemError::Input(format!(
-                "alive motion: {:?} frames x angles for {} pause flags",
-                out.dim(),
-                pause.len()
-            )));
-        }
+    pub fn add_to(
+        &mut self,
+        mut out: ArrayViewMut2<'_, f64>,
+        pause: &[bool],
+        k: f64,
+    ) -> Result<()> {
+        check_shape(out.dim(), pause.len())?;
         for (t, &p) in pause.iter().enumerate() {
             for j in 0..3 {
                 let a = &self.model.angles[j];
@@ -783,35 +766,30 @@ mod tests {
             (t as f64 / 300.0).sin() * (j + 1) as f64 + (t as f64 * 0.9).sin()
         });
         let high = high_band(y.view(), 101).unwrap();
-        let run = |k: f64, sigma: f64, chunk: usize| {
+        let run = |k: f64, sigma: f64| {
             let mut out = y.clone();
-            model(sigma).apply(&mut out, &pause, k, 4, chunk).unwrap();
+            model(sigma).apply(&mut out, &pause, k, 4).unwrap();
             out
         };
         // K = 0 is the deterministic output, bit for bit.
-        assert_eq!(run(0.0, 0.3, usize::MAX), y);
+        assert_eq!(run(0.0, 0.3), y);
         // A silent model with K = 1 leaves the low band alone.
-        let low = run(1.0, 0.0, usize::MAX);
+        let low = run(1.0, 0.0);
         assert!((&low - &(&y - &high)).iter().all(|v| v.abs() < 1e-12));
         // K blends: the sample x is the K = 1 output minus the low band; K = 0.5 keeps half
         // the deterministic high band and half the sample, K = 2 twice the sample and none.
-        let one = run(1.0, 0.3, usize::MAX);
+        let one = run(1.0, 0.3);
         let x = &one - &low;
         assert!(x.iter().any(|v| v.abs() > 0.1));
-        let half = run(0.5, 0.3, usize::MAX);
+        let half = run(0.5, 0.3);
         let want = &(&y - &(&high * 0.5)) + &(&x * 0.5);
         assert!((&half - &want).iter().all(|v| v.abs() < 1e-12));
-        let two = run(2.0, 0.3, usize::MAX);
+        let two = run(2.0, 0.3);
         let want = &low + &(&x * 2.0);
         assert!((&two - &want).iter().all(|v| v.abs() < 1e-12));
-        // Drawn in chunks, the same bits.
-        let chunked = run(1.0, 0.3, 7);
-        assert!(one
-            .iter()
-            .zip(&chunked)
-            .all(|(a, b)| a.to_bits() == b.to_bits()));
         let mut bad = y.clone();
-        assert!(model(0.3).apply(&mut bad, &pause[1..], 1.0, 0, 10).is_err());
+        assert!(model(0.3).apply(&mut bad, &pause[1..], 1.0, 0).is_err());
+        assert!(model(0.3).apply(&mut bad, &pause[1..], 0.0, 0).is_err());
     }
 
     #[test]
@@ -843,13 +821,13 @@ mod tests {
         let pause: Vec<bool> = (0..1000).map(|t| t > 400).collect();
         let mut whole = Array2::zeros((1000, 3));
         AliveSampler::new(&m, 3)
-            .add_to(&mut whole, &pause, 1.0)
+            .add_to(whole.view_mut(), &pause, 1.0)
             .unwrap();
         let mut s = AliveSampler::new(&m, 3);
         let mut pieces = Vec::new();
         for (a, b) in [(0, 7), (7, 500), (500, 1000)] {
             let mut o = Array2::zeros((b - a, 3));
-            s.add_to(&mut o, &pause[a..b], 1.0).unwrap();
+            s.add_to(o.view_mut(), &pause[a..b], 1.0).unwrap();
             pieces.extend(o.iter().copied());
         }
         assert!(whole

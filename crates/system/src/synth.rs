@@ -18,10 +18,9 @@
 //! context beyond the halo changes (measured in the crate's tests and in docs/RESULTS.md).
 //!
 //! Alive motion ([`SynthOptions::alive`], [`crate::alive`]) replaces the high band of the
-//! post-processed output: the voicing and energy of every frame are kept as the chunks pass
-//! (2 numbers per frame), the pauses found on the whole recording, and the sampler, keyed by
-//! frame index and carrying its state from chunk to chunk, draws the same motion whatever the
-//! chunk size.
+//! post-processed output, which is whole by then: the voicing and energy of every frame are
+//! kept as the chunks pass (2 numbers per frame), the pauses found on the whole recording,
+//! and the sample, keyed by frame index, is the same whatever the chunk size.
 
 use crate::alive::{pause_mask, voice_columns};
 use crate::bundle::SystemBundle;
@@ -622,8 +621,7 @@ impl Synthesiser<'_> {
         Ok(Track::new(y, 100.0, vec!["pitch", "yaw", "roll"])?)
     }
 
-    /// Makes the post-processed output `y` alive ([`crate::alive::AliveModel::apply`]),
-    /// drawing the sample a chunk at a time.
+    /// Makes the post-processed output `y` alive ([`crate::alive::AliveModel::apply`]).
     fn add_alive(&self, y: &mut Array2<f64>) -> Result<()> {
         let model = self.bundle.alive_model(&self.speaker)?;
         let n = y.nrows();
@@ -634,13 +632,7 @@ impl Synthesiser<'_> {
             )));
         }
         let pause = pause_mask(&self.voicing, &self.energy);
-        model.apply(
-            y,
-            &pause,
-            self.opts.alive,
-            self.opts.alive_seed,
-            self.opts.chunk_frames,
-        )
+        model.apply(y, &pause, self.opts.alive, self.opts.alive_seed)
     }
 }
 

@@ -115,7 +115,7 @@ fn score_seeds(
         };
         for (i, d) in data.iter().enumerate() {
             let mut y = d.synthesised.clone();
-            model.apply(&mut y, &d.pause, ALIVE_K, seed, usize::MAX)?;
+            model.apply(&mut y, &d.pause, ALIVE_K, seed)?;
             let c = cca_scores(d.original.view(), y.view(), &cfg.local_cca)?;
             let m = motion_scores(d.original.view(), y.view(), rate)?;
             let l = liveliness(d.original.view(), y.view(), rate, &d.pause)?;
@@ -252,7 +252,7 @@ pub(super) fn fit_and_score(
         let named = |e: SystemError| SystemError::Input(format!("alive scores on {}: {e}", r.r.id));
         test_data
             .push(AliveData::new(t.original.view(), t.post.view(), rec_pause(r)?).map_err(named)?);
-        found.push(t.clone());
+        found.push(t);
     }
     let refs: Vec<&AliveData> = test_data.iter().collect();
     let mut extra = Vec::new();
