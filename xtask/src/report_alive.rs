@@ -126,11 +126,11 @@ pub(crate) fn section(s: &mut String, r: &Results) {
             );
         }
     }
-    alive_table(s, r);
+    alive_table(s, r, orig);
 }
 
 /// The systems' deterministic rows beside their alive ones.
-fn alive_table(s: &mut String, r: &Results) {
+fn alive_table(s: &mut String, r: &Results, orig: [f64; 3]) {
     let with: Vec<&Entry> = r
         .systems
         .iter()
@@ -200,6 +200,93 @@ fn alive_table(s: &mut String, r: &Results) {
         }
     }
     window_table(s, &with);
+    hold_table(s, &with);
+    frozen_table(s, &with, orig);
+}
+
+/// The alive motion's frozen time over many seeds beside the original's.
+fn frozen_table(s: &mut String, with: &[&Entry], orig: [f64; 3]) {
+    let rows: Vec<(&str, Vec<f64>, Vec<f64>)> = with
+        .iter()
+        .filter_map(|e| {
+            let d: Vec<_> = e
+                .speakers
+                .iter()
+                .map(|x| x.alive.as_ref().and_then(|a| a.frozen.as_ref()))
+                .collect::<Option<_>>()?;
+            let seeds = d.iter().map(|f| f.pause.len().min(f.speech.len())).min()?;
+            let n = d.len() as f64;
+            let mean = |f: fn(&hms_system::FrozenDraws) -> &Vec<f64>| -> Vec<f64> {
+                (0..seeds)
+                    .map(|k| d.iter().map(|x| f(x)[k]).sum::<f64>() / n)
+                    .collect()
+            };
+            Some((e.name.as_str(), mean(|f| &f.speech), mean(|f| &f.pause)))
+        })
+        .collect();
+    let Some(seeds) = rows.iter().map(|r| r.2.len()).min().filter(|&n| n > 0) else {
+        return;
+    };
+    let _ = writeln!(
+        s,
+        "\nThe alive motion's frozen time over seeds 0..{}: a hold is rare (about one per test recording), so its share varies from seed to seed by more than the table above can settle. Mean ± standard deviation over the seeds, and the standard error of the mean.\n",
+        seeds - 1
+    );
+    let _ = writeln!(
+        s,
+        "| | frozen in speech | frozen in pauses | its standard error | pauses against the original |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|");
+    let _ = writeln!(s, "| original | {:.4} | {:.4} | | |", orig[0], orig[1]);
+    for (name, speech, pause) in &rows {
+        let (sm, ssd) = mean_sd(speech);
+        let (pm, psd) = mean_sd(pause);
+        let ratio = if orig[1] > 0.0 {
+            format!("{:+.0}%", (pm / orig[1] - 1.0) * 100.0)
+        } else {
+            "-".into()
+        };
+        let _ = writeln!(
+            s,
+            "| {name} (alive) | {sm:.4} ± {ssd:.4} | {pm:.4} ± {psd:.4} | {:.4} | {ratio} |",
+            psd / (pause.len() as f64).sqrt()
+        );
+    }
+}
+
+/// The holds each speaker's model learnt: from the original alone, so one system's models
+/// show them.
+fn hold_table(s: &mut String, with: &[&Entry]) {
+    let Some(e) = with.iter().find(|e| {
+        e.speakers
+            .iter()
+            .any(|x| x.alive.as_ref().is_some_and(|a| a.holds.is_some()))
+    }) else {
+        return;
+    };
+    let _ = writeln!(
+        s,
+        "\nHolds: in a pause the head holds its pose for a duration drawn from the original's frozen runs in the training pauses; a hold starts at a pause frame with the probability under which the holds fill the same share of the training pauses as the original's frozen runs (speech ends a hold, and the frame after a hold moves).\n"
+    );
+    let _ = writeln!(
+        s,
+        "| speaker | holds in training pauses | mean hold (s) | frozen in training pauses | onset per pause frame |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|");
+    for x in &e.speakers {
+        let Some(h) = x.alive.as_ref().and_then(|a| a.holds.as_ref()) else {
+            continue;
+        };
+        let _ = writeln!(
+            s,
+            "| {} | {} | {:.2} | {:.4} | {:.2e} |",
+            x.speaker,
+            h.count,
+            h.mean_frames / 100.0,
+            h.pause_share,
+            h.onset
+        );
+    }
 }
 
 /// How each speaker's high-band window was chosen: every candidate's validation scores.

@@ -64,7 +64,9 @@ pub use error::{CcaError, Result};
 #[cfg(feature = "linalg")]
 pub use global::{global_cca, GlobalCca};
 #[cfg(feature = "linalg")]
-pub use liveliness::{frozen_share, power_above, speed_quantile, FrozenShare, WELCH_SEGMENT};
+pub use liveliness::{
+    frozen_mask, frozen_share, power_above, speed_quantile, FrozenShare, WELCH_SEGMENT,
+};
 pub use local::LocalCcaConfig;
 #[cfg(feature = "linalg")]
 pub use local::{local_cca, LocalCca};

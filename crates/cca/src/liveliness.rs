@@ -42,21 +42,20 @@ pub struct FrozenShare {
     pub outside: f64,
 }
 
-/// Frame `t` is still when the angular speed between frames `t` and `t + 1` is below
-/// `threshold` (the last frame takes the speed before it); it is frozen when it lies in a run
-/// of at least `min_frames` still frames. Returns the frozen share of the frames where
-/// `mask` is true and of those where it is false.
+/// Which frames of `x` (frames x dims, `rate` frames per second) are frozen: frame `t` is
+/// still when the angular speed between frames `t` and `t + 1` is below `threshold` (the
+/// last frame takes the speed before it), and frozen when it lies in a run of at least
+/// `min_frames` still frames.
 ///
 /// # Errors
-/// A bad rate, non-finite values, fewer than 2 frames, a mask of another length, a
-/// threshold that is negative or not finite, or `min_frames == 0`.
-pub fn frozen_share(
+/// A bad rate, non-finite values, fewer than 2 frames, a threshold that is negative or not
+/// finite, or `min_frames == 0`.
+pub fn frozen_mask(
     x: ArrayView2<'_, f64>,
     rate: f64,
     threshold: f64,
     min_frames: usize,
-    mask: &[bool],
-) -> Result<FrozenShare> {
+) -> Result<Vec<bool>> {
     if !(threshold.is_finite() && threshold >= 0.0) {
         return Err(CcaError::Parameter {
             name: "threshold",
@@ -69,13 +68,6 @@ pub fn frozen_share(
             name: "min_frames",
             value: "0".into(),
             why: "a frozen run lasts at least 1 frame",
-        });
-    }
-    if mask.len() != x.nrows() {
-        return Err(CcaError::CoefficientShape {
-            which: "mask",
-            expected: x.nrows(),
-            got: mask.len(),
         });
     }
     let speed = derivative_magnitudes(x, rate, 1)?;
@@ -98,6 +90,29 @@ pub fn frozen_share(
             frozen[start..t].iter_mut().for_each(|f| *f = true);
         }
     }
+    Ok(frozen)
+}
+
+/// The frozen share ([`frozen_mask`]) of the frames where `mask` is true and of those
+/// where it is false.
+///
+/// # Errors
+/// As [`frozen_mask`], and a mask of another length.
+pub fn frozen_share(
+    x: ArrayView2<'_, f64>,
+    rate: f64,
+    threshold: f64,
+    min_frames: usize,
+    mask: &[bool],
+) -> Result<FrozenShare> {
+    if mask.len() != x.nrows() {
+        return Err(CcaError::CoefficientShape {
+            which: "mask",
+            expected: x.nrows(),
+            got: mask.len(),
+        });
+    }
+    let frozen = frozen_mask(x, rate, threshold, min_frames)?;
     let share = |want: bool| {
         let (mut hit, mut all) = (0usize, 0usize);
         for (&m, &f) in mask.iter().zip(&frozen) {

@@ -20,6 +20,12 @@
 //! skipped. Order 0 is white noise of the high band's variance, the simpler alternative the
 //! experiment measures against ([`AliveModel::white`]).
 //!
+//! Holds. A real head also holds still now and then in a pause (the original's frozen runs:
+//! about 0.5% of the pause time on the default corpus). [`Holds`] models them as an
+//! alternating renewal process fitted on the training recordings: in a pause a hold starts
+//! with probability [`Holds::onset`] per frame and keeps the pose for a duration drawn from the
+//! original's; speech ends it. Without holds the sample is never still for 0.3 s.
+//!
 //! Synthesis with multiplier `K` ([`AliveModel::apply`]): `y = post - min(K, 1) high(post) +
 //! K x`. `K = 0` is the deterministic output; `K = 1` swaps the deterministic high band for
 //! the sample; above 1 the sample grows and the deterministic high band stays out. Adding a
@@ -40,6 +46,7 @@
 //!   OOPSLA 2014: SplitMix64.
 //! - G. E. P. Box, M. E. Muller. *A note on the generation of random normal deviates.* Ann.
 //!   Math. Statist. 29 (1958).
+//! - D. R. Cox. *Renewal Theory* (1962), ch. 7: alternating renewal processes.
 
 use crate::error::{Result, SystemError};
 use ndarray::{Array2, ArrayView2, ArrayViewMut2};
@@ -63,6 +70,15 @@ pub const VOICING_THRESHOLD: f64 = 0.5;
 pub const MIN_PAUSE_FRAMES: usize = 30;
 /// Frames the process runs before frame 0.
 pub const BURN_IN: usize = 500;
+/// The speed quantile of the original recording under which the head is still: a tenth of
+/// the time the original head moves slower than this.
+pub const FROZEN_QUANTILE: f64 = 0.1;
+/// Frames a still stretch lasts before it counts as frozen (0.3 s).
+pub const FROZEN_MIN_FRAMES: usize = 30;
+/// Most hold durations a stored model may list.
+pub const MAX_HOLDS: usize = 10_000;
+/// Longest hold a stored model may list, in frames.
+pub const MAX_HOLD_FRAMES: usize = 100_000;
 /// Frames a condition needs in the training data for its own innovation variance (fewer:
 /// it takes the variance of all frames).
 const MIN_CONDITION_FRAMES: usize = 100;
@@ -177,6 +193,7 @@ pub fn is_stable(a: &[f64]) -> bool {
 pub struct AliveModel {
     window: usize,
     angles: Vec<ArAngle>,
+    holds: Holds,
 }
 
 /// The stored form, checked into an [`AliveModel`].
@@ -185,12 +202,237 @@ pub struct AliveModel {
 struct AliveFile {
     window: usize,
     angles: Vec<ArAngle>,
+    holds: Holds,
 }
 
 impl TryFrom<AliveFile> for AliveModel {
     type Error = String;
     fn try_from(f: AliveFile) -> std::result::Result<Self, String> {
-        Self::new(f.window, f.angles)
+        Self::new(f.window, f.angles, f.holds)
+    }
+}
+
+/// When the head holds still in a pause: the original's frozen runs ([`FROZEN_QUANTILE`],
+/// [`FROZEN_MIN_FRAMES`]) in the pauses of the training recordings, as an alternating
+/// renewal process (Cox 1962): a hold starts at a pause frame with probability `onset`
+/// and lasts a duration drawn from `durations` (or until speech resumes).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Holds {
+    /// Probability that a hold starts at a pause frame outside a hold.
+    pub onset: f64,
+    /// The durations of the original's holds, in frames, each drawn alike.
+    pub durations: Vec<usize>,
+}
+
+impl Holds {
+    /// No holds.
+    pub fn none() -> Self {
+        Self {
+            onset: 0.0,
+            durations: Vec::new(),
+        }
+    }
+
+    /// The holds of the original motion of `data`: every stretch of pause frames inside a
+    /// frozen run of the original (speed below the recording's [`FROZEN_QUANTILE`] speed
+    /// for at least [`FROZEN_MIN_FRAMES`] frames) is one hold. The onset is the method of
+    /// moments': the probability under which holds drawn from those durations, cut short by
+    /// speech and counted as [`hms_cca::frozen_mask`] counts them, fill the same share of
+    /// the training pauses as the original's ([`HOLD_FIT_SEEDS`] draws of every recording,
+    /// bisection). The plain rate (holds per free pause frame) fills less, since a drawn
+    /// duration is cut short by speech again.
+    ///
+    /// # Errors
+    /// A recording too short for a speed.
+    pub fn fit(data: &[AliveData]) -> Result<Self> {
+        let (mut durations, pause_frames) = observed_holds(data)?;
+        durations.truncate(MAX_HOLDS);
+        let held: usize = durations.iter().sum();
+        if pause_frames == 0 || held == 0 {
+            return Ok(Self::none());
+        }
+        let target = held as f64 / pause_frames as f64;
+        let masks: Vec<&[bool]> = data.iter().map(|d| d.pause.as_slice()).collect();
+        let mut holds = Self {
+            onset: 0.0,
+            durations,
+        };
+        let (mut lo, mut hi) = (0.0, 1.0);
+        for _ in 0..HOLD_FIT_STEPS {
+            holds.onset = (lo + hi) / 2.0;
+            if frozen_pause_share(&holds, &masks) < target {
+                lo = holds.onset;
+            } else {
+                hi = holds.onset;
+            }
+        }
+        holds.onset = (lo + hi) / 2.0;
+        Ok(holds)
+    }
+
+    /// The share of the pause frames of `data` in the original's frozen runs: what
+    /// [`Holds::fit`] matches.
+    ///
+    /// # Errors
+    /// A recording too short for a speed.
+    pub fn original_share(data: &[AliveData]) -> Result<f64> {
+        let (durations, pause_frames) = observed_holds(data)?;
+        let held: usize = durations.iter().sum();
+        Ok(if pause_frames == 0 {
+            0.0
+        } else {
+            held as f64 / pause_frames as f64
+        })
+    }
+
+    fn check(&self) -> std::result::Result<(), String> {
+        if !(self.onset.is_finite() && (0.0..=1.0).contains(&self.onset)) {
+            return Err(format!(
+                "field `holds.onset` is {}; a probability lies in 0..=1",
+                self.onset
+            ));
+        }
+        if self.durations.len() > MAX_HOLDS {
+            return Err(format!(
+                "field `holds.durations` lists {} holds; at most {MAX_HOLDS}",
+                self.durations.len()
+            ));
+        }
+        if let Some(d) = self
+            .durations
+            .iter()
+            .find(|&&d| d == 0 || d > MAX_HOLD_FRAMES)
+        {
+            return Err(format!(
+                "field `holds.durations` holds {d} frames; a hold lasts 1..={MAX_HOLD_FRAMES}"
+            ));
+        }
+        if self.onset > 0.0 && self.durations.is_empty() {
+            return Err(format!(
+                "field `holds.onset` is {} but `holds.durations` is empty",
+                self.onset
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Draws of every training recording's holds in the onset fit.
+pub const HOLD_FIT_SEEDS: u64 = 64;
+/// Bisection steps of the onset fit (a probability to 2^-40).
+const HOLD_FIT_STEPS: usize = 40;
+
+/// The original's holds in `data`: the pause parts of its frozen runs (frames), and the
+/// number of pause frames.
+fn observed_holds(data: &[AliveData]) -> Result<(Vec<usize>, usize)> {
+    // The frame rate scales the speeds and their quantile alike: any rate gives the same
+    // frames.
+    const RATE: f64 = 100.0;
+    let mut durations = Vec::new();
+    let mut pause_frames = 0usize;
+    for d in data {
+        let x = d.original.view();
+        let threshold = hms_cca::speed_quantile(x, RATE, FROZEN_QUANTILE)?;
+        let frozen = hms_cca::frozen_mask(x, RATE, threshold, FROZEN_MIN_FRAMES)?;
+        let mut run = 0usize;
+        for (&p, &f) in d.pause.iter().zip(&frozen) {
+            pause_frames += usize::from(p);
+            if p && f {
+                run += 1;
+            } else if run > 0 {
+                durations.push(run);
+                run = 0;
+            }
+        }
+        if run > 0 {
+            durations.push(run);
+        }
+    }
+    Ok((durations, pause_frames))
+}
+
+/// The share of the pause frames that `holds` freezes over the pause masks `masks`, on
+/// average over seeds `0..`[`HOLD_FIT_SEEDS`] of the fit's own stream: a frame is still
+/// when the next is held (the head does not move between them), and frozen in a run of
+/// [`FROZEN_MIN_FRAMES`] still frames.
+fn frozen_pause_share(holds: &Holds, masks: &[&[bool]]) -> f64 {
+    let (mut frozen, mut pauses) = (0usize, 0usize);
+    for seed in 0..HOLD_FIT_SEEDS {
+        for mask in masks {
+            let mut clock = HoldClock::new();
+            let held: Vec<bool> = mask
+                .iter()
+                .enumerate()
+                .map(|(t, &p)| clock.tick(holds, HOLD_FIT_BASE ^ seed, t as u64, p))
+                .collect();
+            let n = mask.len();
+            let still = |t: usize| t + 1 < n && held[t + 1];
+            let mut t = 0;
+            while t < n {
+                if !still(t) {
+                    pauses += usize::from(mask[t]);
+                    t += 1;
+                    continue;
+                }
+                let start = t;
+                while t < n && still(t) {
+                    t += 1;
+                }
+                let p = mask[start..t].iter().filter(|&&p| p).count();
+                pauses += p;
+                if t - start >= FROZEN_MIN_FRAMES {
+                    frozen += p;
+                }
+            }
+        }
+    }
+    if pauses == 0 {
+        0.0
+    } else {
+        frozen as f64 / pauses as f64
+    }
+}
+
+/// The fit's seeds, apart from any a user passes (they differ in the top bits).
+const HOLD_FIT_BASE: u64 = 0x686F_6C64_0000_0000;
+
+/// Whether each frame is held: a hold starts at a pause frame after a frame that moved,
+/// with probability `onset`, lasts a drawn duration and ends early at speech.
+#[derive(Debug, Clone)]
+struct HoldClock {
+    /// Frames left in the current hold.
+    left: usize,
+    /// Whether the last frame moved: a hold starts only after one that did (two holds in a
+    /// row would be one), so frame 0 moves.
+    moved: bool,
+}
+
+impl HoldClock {
+    fn new() -> Self {
+        Self {
+            left: 0,
+            moved: false,
+        }
+    }
+
+    /// Whether frame `frame` (a pause frame or not) is held.
+    fn tick(&mut self, holds: &Holds, seed: u64, frame: u64, pause: bool) -> bool {
+        if !pause {
+            self.left = 0;
+        } else if self.left == 0 && self.moved && holds.onset > 0.0 {
+            let (u, v) = uniforms(seed, frame, HOLD_STREAM);
+            if u <= holds.onset {
+                let n = holds.durations.len();
+                self.left = holds.durations[((v * n as f64) as usize).min(n - 1)];
+            }
+        }
+        let held = self.left > 0;
+        if held {
+            self.left -= 1;
+        }
+        self.moved = !held;
+        held
     }
 }
 
@@ -290,7 +532,11 @@ impl AliveModel {
     /// # Errors
     /// Not three angles, an angle out of bounds (named), or a window that is even or
     /// outside 5..=1001 frames.
-    pub fn new(window: usize, angles: Vec<ArAngle>) -> std::result::Result<Self, String> {
+    pub fn new(
+        window: usize,
+        angles: Vec<ArAngle>,
+        holds: Holds,
+    ) -> std::result::Result<Self, String> {
         if window % 2 == 0 || !(5..=hms_post::MAX_SAVGOL_WINDOW).contains(&window) {
             return Err(format!(
                 "field `window` is {window}; the high band's window must be odd, in 5..={} frames",
@@ -306,7 +552,17 @@ impl AliveModel {
         for (j, a) in angles.iter().enumerate() {
             a.check(j)?;
         }
-        Ok(Self { window, angles })
+        holds.check()?;
+        Ok(Self {
+            window,
+            angles,
+            holds,
+        })
+    }
+
+    /// When the head holds still in pauses.
+    pub fn holds(&self) -> &Holds {
+        &self.holds
     }
 
     /// The three processes (pitch, yaw, roll).
@@ -330,10 +586,16 @@ impl AliveModel {
     /// # Errors
     /// No training data, a bad window, or no stable order for an angle.
     pub fn fit(train: &[AliveData], valid: &[AliveData], window: usize) -> Result<Self> {
-        Self::fit_bands(&bands(train, window)?, &bands(valid, window)?, window)
+        let holds = Holds::fit(train)?;
+        Self::fit_bands(
+            &bands(train, window)?,
+            &bands(valid, window)?,
+            window,
+            holds,
+        )
     }
 
-    fn fit_bands(tb: &[Band<'_>], vb: &[Band<'_>], window: usize) -> Result<Self> {
+    fn fit_bands(tb: &[Band<'_>], vb: &[Band<'_>], window: usize, holds: Holds) -> Result<Self> {
         let mut angles = Vec::with_capacity(3);
         for j in 0..3 {
             let mut best: Option<(f64, ArAngle)> = None;
@@ -356,7 +618,7 @@ impl AliveModel {
             })?;
             angles.push(a);
         }
-        Self::new(window, angles).map_err(SystemError::Input)
+        Self::new(window, angles, holds).map_err(SystemError::Input)
     }
 
     /// Fits each angle with order `p` exactly (no choice).
@@ -368,7 +630,7 @@ impl AliveModel {
         let angles = (0..3)
             .map(|j| fit_angle(&tb, j, p))
             .collect::<Result<Vec<_>>>()?;
-        Self::new(window, angles).map_err(SystemError::Input)
+        Self::new(window, angles, Holds::fit(train)?).map_err(SystemError::Input)
     }
 
     /// White noise of the high band's variance (per condition): the simpler alternative.
@@ -558,13 +820,27 @@ fn mix(mut z: u64) -> u64 {
     z ^ (z >> 31)
 }
 
-/// The standard normal of counter `n` and angle `j` under `seed`.
-pub fn innovation(seed: u64, n: u64, j: u64) -> f64 {
+/// Two independent uniforms in (0, 1] and [0, 1) of counter `n` and stream `j` under `seed`.
+fn uniforms(seed: u64, n: u64, j: u64) -> (f64, f64) {
     let key = mix(mix(seed) ^ n.wrapping_mul(4).wrapping_add(j));
-    let u1 = ((mix(key) >> 11) as f64 + 1.0) / (1u64 << 53) as f64; // (0, 1]
+    let u1 = ((mix(key) >> 11) as f64 + 1.0) / (1u64 << 53) as f64;
     let u2 = (mix(key ^ 0xA5A5_A5A5_A5A5_A5A5) >> 11) as f64 / (1u64 << 53) as f64;
+    (u1, u2)
+}
+
+/// The standard normal of counter `n` and angle `j` (0..3) under `seed`.
+pub fn innovation(seed: u64, n: u64, j: u64) -> f64 {
+    let (u1, u2) = uniforms(seed, n, j);
     (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
 }
+
+/// The stream of the hold draws (after the three angles').
+const HOLD_STREAM: u64 = 3;
+
+/// Per frame, how much of a hold's offset stays after the hold: `exp(-1/50)`, fading over
+/// 0.5 s (about the original's mean hold), so that the head's speed on leaving a hold
+/// changes by 2% of the offset at most.
+pub const RELEASE: f64 = 0.980_198_673_306_755_3;
 
 /// Counters of the burn-in draws: the top of the range, far from any frame index.
 const BURN_IN_BASE: u64 = u64::MAX - BURN_IN as u64;
@@ -578,6 +854,15 @@ pub struct AliveSampler<'m> {
     frame: u64,
     /// Per angle, the last values, newest first.
     history: [Vec<f64>; 3],
+    /// The last frame's output pitch, yaw and roll (the pose a hold keeps).
+    pose: [f64; 3],
+    /// Per angle, the process's last value (a hold pauses the process).
+    last: [f64; 3],
+    /// Per angle, what the sample adds to the process to cancel the deterministic output's
+    /// motion in a hold, fading by [`RELEASE`] per frame after it.
+    offset: [f64; 3],
+    /// When the head holds.
+    clock: HoldClock,
 }
 
 impl<'m> AliveSampler<'m> {
@@ -589,11 +874,15 @@ impl<'m> AliveSampler<'m> {
             seed,
             frame: 0,
             history,
+            pose: [0.0; 3],
+            last: [0.0; 3],
+            offset: [0.0; 3],
+            clock: HoldClock::new(),
         };
         for i in 0..BURN_IN as u64 {
             for j in 0..3 {
                 let sigma = s.model.angles[j].sigma_speech;
-                s.step(j, sigma * innovation(seed, BURN_IN_BASE + i, j as u64));
+                s.last[j] = s.step(j, sigma * innovation(seed, BURN_IN_BASE + i, j as u64));
             }
         }
         s
@@ -601,17 +890,29 @@ impl<'m> AliveSampler<'m> {
 
     fn step(&mut self, j: usize, e: f64) -> f64 {
         let a = &self.model.angles[j].coefficients;
+        let x = e + a
+            .iter()
+            .zip(self.history[j].iter())
+            .map(|(a, x)| a * x)
+            .sum::<f64>();
+        self.push(j, x);
+        x
+    }
+
+    fn push(&mut self, j: usize, x: f64) {
         let h = &mut self.history[j];
-        let x = e + a.iter().zip(h.iter()).map(|(a, x)| a * x).sum::<f64>();
         if !h.is_empty() {
             h.rotate_right(1);
             h[0] = x;
         }
-        x
     }
 
     /// Adds `k` times the next `pause.len()` frames of alive motion to `out` (frames x 3,
-    /// as many frames as `pause`).
+    /// as many frames as `pause`). In a hold ([`Holds`]) the head keeps the pose of the
+    /// frame before: the processes pause, and an offset cancels the motion of `out`; after
+    /// the hold the processes go on from where they paused and the offset fades by
+    /// [`RELEASE`] per frame, so the head moves on without a jump. Speech ends a hold, and
+    /// the frame after a hold moves. With `k = 0` nothing is added and nothing holds.
     ///
     /// # Errors
     /// `out` of another shape.
@@ -623,11 +924,22 @@ impl<'m> AliveSampler<'m> {
     ) -> Result<()> {
         check_shape(out.dim(), pause.len())?;
         for (t, &p) in pause.iter().enumerate() {
-            for j in 0..3 {
-                let a = &self.model.angles[j];
-                let sigma = if p { a.sigma_pause } else { a.sigma_speech };
-                let e = sigma * innovation(self.seed, self.frame, j as u64);
-                out[[t, j]] += k * self.step(j, e);
+            let held = k != 0.0 && self.clock.tick(&self.model.holds, self.seed, self.frame, p);
+            if held {
+                for j in 0..3 {
+                    self.offset[j] = (self.pose[j] - out[[t, j]]) / k - self.last[j];
+                    out[[t, j]] = self.pose[j];
+                }
+            } else {
+                for j in 0..3 {
+                    let a = &self.model.angles[j];
+                    let sigma = if p { a.sigma_pause } else { a.sigma_speech };
+                    let e = sigma * innovation(self.seed, self.frame, j as u64);
+                    self.last[j] = self.step(j, e);
+                    self.offset[j] *= RELEASE;
+                    out[[t, j]] += k * (self.last[j] + self.offset[j]);
+                    self.pose[j] = out[[t, j]];
+                }
             }
             self.frame += 1;
         }
@@ -687,7 +999,7 @@ mod tests {
             ],
             &speech,
         );
-        let c = AliveModel::fit_bands(&[d], &[v], 101).unwrap();
+        let c = AliveModel::fit_bands(&[d], &[v], 101, Holds::none()).unwrap();
         let a = &c.angles()[0];
         assert!((a.coefficients[0] - 1.5).abs() < 0.05, "{a:?}");
         assert!(a.coefficients[2..].iter().all(|c| c.abs() < 0.05), "{a:?}");
@@ -754,6 +1066,7 @@ mod tests {
                 };
                 3
             ],
+            Holds::none(),
         )
         .unwrap()
     }
@@ -815,18 +1128,17 @@ mod tests {
         assert_ne!(innovation(7, 3, 1), innovation(7, 3, 2));
     }
 
-    #[test]
-    fn a_sampler_in_pieces_equals_one_in_one_go() {
-        let m = model(0.2);
-        let pause: Vec<bool> = (0..1000).map(|t| t > 400).collect();
-        let mut whole = Array2::zeros((1000, 3));
-        AliveSampler::new(&m, 3)
-            .add_to(whole.view_mut(), &pause, 1.0)
+    /// Asserts that `m` sampled onto `base` in the pieces `cuts` equals one draw.
+    fn pieces_equal_whole(m: &AliveModel, base: &Array2<f64>, pause: &[bool], cuts: &[usize]) {
+        let mut whole = base.clone();
+        AliveSampler::new(m, 9)
+            .add_to(whole.view_mut(), pause, 1.0)
             .unwrap();
-        let mut s = AliveSampler::new(&m, 3);
+        let mut s = AliveSampler::new(m, 9);
         let mut pieces = Vec::new();
-        for (a, b) in [(0, 7), (7, 500), (500, 1000)] {
-            let mut o = Array2::zeros((b - a, 3));
+        for w in cuts.windows(2) {
+            let (a, b) = (w[0], w[1]);
+            let mut o = base.slice(ndarray::s![a..b, ..]).to_owned();
             s.add_to(o.view_mut(), &pause[a..b], 1.0).unwrap();
             pieces.extend(o.iter().copied());
         }
@@ -834,6 +1146,26 @@ mod tests {
             .iter()
             .zip(&pieces)
             .all(|(x, y)| x.to_bits() == y.to_bits()));
+    }
+
+    #[test]
+    fn a_sampler_in_pieces_equals_one_in_one_go() {
+        let pause: Vec<bool> = (0..1000).map(|t| t > 400).collect();
+        pieces_equal_whole(
+            &model(0.2),
+            &Array2::zeros((1000, 3)),
+            &pause,
+            &[0, 7, 500, 1000],
+        );
+        // With holds, on a moving output.
+        let pause: Vec<bool> = (0..3000).map(|t| (t / 300) % 2 == 1).collect();
+        let base = Array2::from_shape_fn((3000, 3), |(t, j)| (t as f64 / 90.0 + j as f64).sin());
+        pieces_equal_whole(
+            &holding(0.05, vec![35, 90]),
+            &base,
+            &pause,
+            &[0, 1, 333, 640, 3000],
+        );
     }
 
     #[test]
@@ -856,26 +1188,169 @@ mod tests {
 
     #[test]
     fn a_damaged_model_is_refused_by_field() {
-        let bad =
-            br#"{"window":101,"angles":[{"coefficients":[0.2],"sigma_speech":1,"sigma_pause":1}]}"#;
-        assert!(AliveModel::from_json(bad).unwrap_err().contains("3"));
+        const H: &str = r#""holds":{"onset":0.001,"durations":[40,75]}"#;
+        let bad = format!(
+            r#"{{"window":101,"angles":[{{"coefficients":[0.2],"sigma_speech":1,"sigma_pause":1}}],{H}}}"#
+        );
+        assert!(AliveModel::from_json(bad.as_bytes())
+            .unwrap_err()
+            .contains("3"));
         let a = r#"{"coefficients":[0.5],"sigma_speech":1,"sigma_pause":-1}"#;
-        let bad = format!(r#"{{"window":101,"angles":[{a},{a},{a}]}}"#);
+        let bad = format!(r#"{{"window":101,"angles":[{a},{a},{a}],{H}}}"#);
         let e = AliveModel::from_json(bad.as_bytes()).unwrap_err();
         assert!(e.contains("sigma_pause"), "{e}");
         let a = r#"{"coefficients":[1.5],"sigma_speech":1,"sigma_pause":1}"#;
-        let bad = format!(r#"{{"window":101,"angles":[{a},{a},{a}]}}"#);
+        let bad = format!(r#"{{"window":101,"angles":[{a},{a},{a}],{H}}}"#);
         let e = AliveModel::from_json(bad.as_bytes()).unwrap_err();
         assert!(e.contains("stable"), "{e}");
         let a = r#"{"coefficients":[0.5],"sigma_speech":1,"sigma_pause":1}"#;
         for w in [100, 3, 1003] {
-            let bad = format!(r#"{{"window":{w},"angles":[{a},{a},{a}]}}"#);
+            let bad = format!(r#"{{"window":{w},"angles":[{a},{a},{a}],{H}}}"#);
             let e = AliveModel::from_json(bad.as_bytes()).unwrap_err();
             assert!(e.contains("window") && e.contains(&w.to_string()), "{e}");
         }
-        // A model of the earlier kind (no window) is refused, naming the field.
-        let old = format!(r#"{{"angles":[{a},{a},{a}]}}"#);
+        let good = format!(r#"{{"window":101,"angles":[{a},{a},{a}],{H}}}"#);
+        let m = AliveModel::from_json(good.as_bytes()).unwrap();
+        assert_eq!(m.holds().durations, [40, 75]);
+        // Holds out of bounds, each named with its value.
+        for (h, want) in [
+            (r#"{"onset":1.5,"durations":[40]}"#, "1.5"),
+            (r#"{"onset":-0.1,"durations":[40]}"#, "-0.1"),
+            (r#"{"onset":0.01,"durations":[]}"#, "empty"),
+            (r#"{"onset":0.01,"durations":[40,0]}"#, "0 frames"),
+            (r#"{"onset":0.01,"durations":[100001]}"#, "100001"),
+            (r#"{"onset":0.01,"durations":[-3]}"#, "-3"),
+        ] {
+            let bad = format!(r#"{{"window":101,"angles":[{a},{a},{a}],"holds":{h}}}"#);
+            let e = AliveModel::from_json(bad.as_bytes()).unwrap_err();
+            assert!(e.contains("holds") || e.contains("-3"), "{e}");
+            assert!(e.contains(want), "{h}: {e}");
+        }
+        // Models of the earlier kinds (no window, no holds) are refused, naming the field.
+        let old = format!(r#"{{"angles":[{a},{a},{a}],{H}}}"#);
         let e = AliveModel::from_json(old.as_bytes()).unwrap_err();
         assert!(e.contains("window"), "{e}");
+        let old = format!(r#"{{"window":101,"angles":[{a},{a},{a}]}}"#);
+        let e = AliveModel::from_json(old.as_bytes()).unwrap_err();
+        assert!(e.contains("holds"), "{e}");
+    }
+
+    /// Pitch, yaw and roll that move at unit speed except over `still` (frames), with pause
+    /// frames `pause`.
+    fn moving_except(n: usize, still: &[std::ops::Range<usize>], pause: Vec<bool>) -> AliveData {
+        let mut x = Array2::zeros((n, 3));
+        let mut v = 0.0;
+        for t in 0..n {
+            if !still.iter().any(|r| r.contains(&t)) {
+                v += 1.0 + 0.5 * (t as f64 * 0.37).sin();
+            }
+            x.row_mut(t).fill(v);
+        }
+        AliveData::new(x.view(), x.view(), pause).unwrap()
+    }
+
+    #[test]
+    fn holds_are_the_original_s_frozen_runs_in_pauses() {
+        // Pauses over 1000..1400 and 2000..2100; the head holds over 1100..1160 and
+        // 1300..1450 (its pause part 1300..1400) and 2500..2560 (in speech: no hold); a still
+        // stretch of 20 frames in a pause is too short.
+        let pause: Vec<bool> = (0..3000)
+            .map(|t| (1000..1400).contains(&t) || (2000..2100).contains(&t))
+            .collect();
+        let d = moving_except(
+            3000,
+            &[1100..1160, 1300..1450, 2500..2560, 2030..2050],
+            pause,
+        );
+        let h = Holds::fit(std::slice::from_ref(&d)).unwrap();
+        // A still frame is one whose next step is 0: frames 1099..=1158 and 1299..=1448
+        // (of which 1299..=1399 in the pause).
+        assert_eq!(h.durations, [60, 101]);
+        let target = (60.0 + 101.0) / 500.0;
+        assert!((Holds::original_share(std::slice::from_ref(&d)).unwrap() - target).abs() < 1e-15);
+        // The onset makes the holds fill that share of the pauses, over the fit's draws:
+        // more than the plain rate (holds per free pause frame), since speech cuts the
+        // drawn holds short.
+        let filled = frozen_pause_share(&h, &[d.pause.as_slice()]);
+        assert!((filled - target).abs() < 0.1 * target, "{filled} {h:?}");
+        assert!(h.onset > 2.0 / (500.0 - 161.0), "{h:?}");
+        // A motion that never holds still has no holds.
+        let pause = vec![true; 500];
+        let h = Holds::fit(&[moving_except(500, &[], pause)]).unwrap();
+        assert_eq!(h, Holds::none());
+    }
+
+    /// The AR(2) test model with holds.
+    fn holding(onset: f64, durations: Vec<usize>) -> AliveModel {
+        AliveModel::new(101, model(0.2).angles, Holds { onset, durations }).unwrap()
+    }
+
+    #[test]
+    fn in_a_hold_the_head_keeps_its_pose_until_speech_resumes() {
+        let m = holding(0.02, vec![40, 300]);
+        let n = 20_000;
+        let pause: Vec<bool> = (0..n).map(|t| (t / 1000) % 2 == 1).collect();
+        // A deterministic output that drifts all the time.
+        let base =
+            Array2::from_shape_fn((n, 3), |(t, j)| 5.0 * (t as f64 / 200.0 + j as f64).sin());
+        let mut y = base.clone();
+        AliveSampler::new(&m, 5)
+            .add_to(y.view_mut(), &pause, 1.0)
+            .unwrap();
+        // Runs of frames equal to the one before, in all three angles at once.
+        let same = |t: usize| (0..3).all(|j| y[[t, j]] == y[[t - 1, j]]);
+        let (mut runs, mut t) = (Vec::new(), 1);
+        while t < n {
+            if !same(t) {
+                t += 1;
+                continue;
+            }
+            let start = t - 1;
+            while t < n && same(t) {
+                assert!(pause[t], "a hold in speech at frame {t}");
+                t += 1;
+            }
+            runs.push((start, t - start));
+        }
+        assert!(runs.len() > 20, "{runs:?}");
+        // Each hold lasts a listed duration (plus the frame it starts from), or ends at
+        // the speech after it; the head moves on from it by an ordinary step.
+        let steps: Vec<f64> = (1..n)
+            .map(|t| {
+                (0..3)
+                    .map(|j| (y[[t, j]] - y[[t - 1, j]]).abs())
+                    .fold(0.0, f64::max)
+            })
+            .collect();
+        let mut sorted = steps.clone();
+        sorted.sort_by(f64::total_cmp);
+        let typical = sorted[n * 99 / 100];
+        for &(start, len) in &runs {
+            let end = start + len;
+            let cut = end == n || !pause[end];
+            assert!(len == 41 || len == 301 || cut, "{start} {len}");
+            if end < n {
+                assert!(
+                    steps[end - 1] <= typical,
+                    "{start} {len}: {}",
+                    steps[end - 1]
+                );
+            }
+        }
+        // Before the first hold the output is that of a model without holds, bit for bit.
+        let none = holding(0.0, Vec::new());
+        let mut z = base.clone();
+        AliveSampler::new(&none, 5)
+            .add_to(z.view_mut(), &pause, 1.0)
+            .unwrap();
+        let first = runs[0].0;
+        assert!((0..=first).all(|t| (0..3).all(|j| y[[t, j]].to_bits() == z[[t, j]].to_bits())));
+        assert_ne!(y, z);
+        // K = 0 holds nothing: the output is the deterministic one.
+        let mut w = base.clone();
+        AliveSampler::new(&m, 5)
+            .add_to(w.view_mut(), &pause, 0.0)
+            .unwrap();
+        assert_eq!(w, base);
     }
 }

@@ -106,9 +106,9 @@ pub use post::post_process;
 #[cfg(feature = "train")]
 pub use results::{
     check_baseline, check_baseline_settings, AliveResult, AliveSeedScores, AliveWindowScores,
-    Baseline, CorpusSummary, Entry, EntryKind, InferenceChoice, InversionSummary, LayerStats,
-    LinearLoss, Liveliness, NetDiagnostics, NetSummary, OriginalMotion, ReachStats,
-    RecordingScores, Results, ScoreCheck, SpeakerResult, Timings,
+    Baseline, CorpusSummary, Entry, EntryKind, FrozenDraws, HoldSummary, InferenceChoice,
+    InversionSummary, LayerStats, LinearLoss, Liveliness, NetDiagnostics, NetSummary,
+    OriginalMotion, ReachStats, RecordingScores, Results, ScoreCheck, SpeakerResult, Timings,
 };
 pub use synth::Synthesiser;
 pub use system::{Lookahead, System};
@@ -129,6 +129,7 @@ pub mod experiment {
 pub mod format {
     //! The names and versions of the files this crate writes, and the fixed sizes of the
     //! pipeline.
+    pub use crate::alive::{FROZEN_MIN_FRAMES, FROZEN_QUANTILE};
     pub use crate::bundle::{BUNDLE_FORMAT, BUNDLE_VERSION, MANIFEST};
     pub use crate::config::{LINEAR_BASE_REACH, LINEAR_BASE_STEP, OUTPUTS};
     pub use crate::eval::{LINEAR_MAGIC, LINEAR_MAX_OFFSET, LINEAR_VERSION, LOCAL_CCA_STRIDE};
@@ -136,9 +137,7 @@ pub mod format {
     #[cfg(feature = "train")]
     pub use crate::results::{RESULTS_FORMAT, RESULTS_VERSION};
     #[cfg(feature = "train")]
-    pub use crate::train::{
-        ALIVE_CCA_SLACK, ALIVE_K, ALIVE_SEEDS, FROZEN_MIN_FRAMES, FROZEN_QUANTILE, REACH_MAX_OFFSET,
-    };
+    pub use crate::train::{ALIVE_CCA_SLACK, ALIVE_K, ALIVE_SEEDS, FROZEN_SEEDS, REACH_MAX_OFFSET};
 }
 
 #[cfg(any(test, feature = "blas"))]

@@ -261,6 +261,38 @@ pub struct AliveResult {
     pub ar: Vec<AliveSeedScores>,
     /// Scores with white noise of the high band's variance, one per seed.
     pub white: Vec<AliveSeedScores>,
+    /// The holds the model learnt from the original's training pauses (absent in results
+    /// written before the model held still).
+    #[serde(default)]
+    pub holds: Option<HoldSummary>,
+    /// The frozen time of the alive motion over [`crate::format::FROZEN_SEEDS`] seeds: a
+    /// hold is rare (about one per test recording), so five seeds leave its share to chance
+    /// (absent in earlier results).
+    #[serde(default)]
+    pub frozen: Option<FrozenDraws>,
+}
+
+/// The frozen share of the alive motion over many seeds, per seed the mean over the test
+/// recordings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FrozenDraws {
+    /// Of the speech frames, seeds `0..`.
+    pub speech: Vec<f64>,
+    /// Of the pause frames, seeds `0..`.
+    pub pause: Vec<f64>,
+}
+
+/// The holds of an alive model ([`crate::alive::Holds`]), summarised.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HoldSummary {
+    /// Holds in the original's training pauses.
+    pub count: usize,
+    /// Their mean duration, in frames.
+    pub mean_frames: f64,
+    /// The probability that a hold starts at a pause frame.
+    pub onset: f64,
+    /// The original's frozen share of the training pause frames, which the onset matches.
+    pub pause_share: f64,
 }
 
 /// One speaker's part of an entry.

@@ -102,6 +102,14 @@ fn the_experiment_fits_scores_and_keeps_alive_models() {
         assert!(windows.contains(&a.window));
         // Five seeds, five different motions.
         assert_ne!(a.ar[0].local_cca_post, a.ar[1].local_cca_post);
+        // The holds summarised, and the frozen time over many seeds.
+        let h = a.holds.as_ref().expect("the holds' summary");
+        assert!((0.0..=1.0).contains(&h.onset) && (0.0..=1.0).contains(&h.pause_share));
+        assert_eq!(h.count == 0, h.onset == 0.0, "{h:?}");
+        let f = a.frozen.as_ref().expect("frozen time over seeds");
+        assert_eq!(f.pause.len() as u64, hms_system::format::FROZEN_SEEDS);
+        assert_eq!(f.speech.len(), f.pause.len());
+        assert!(f.pause.iter().all(|v| (0.0..=1.0).contains(v)));
         for t in &s.test {
             assert!(t.liveliness.is_some());
         }
@@ -246,7 +254,7 @@ fn bad_multipliers_and_missing_or_damaged_models_are_refused() {
     b.save(&q).unwrap();
     let f = q.join("alive-spk1.json");
     let bad =
-        br#"{"window":101,"angles":[{"coefficients":[0.5],"sigma_speech":1,"sigma_pause":1}]}"#;
+        br#"{"window":101,"angles":[{"coefficients":[0.5],"sigma_speech":1,"sigma_pause":1}],"holds":{"onset":0,"durations":[]}}"#;
     let old = std::fs::read(&f).unwrap();
     std::fs::write(&f, bad).unwrap();
     let m = q.join("manifest.json");

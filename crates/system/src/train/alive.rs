@@ -5,23 +5,26 @@
 //! 1 Hz).
 
 use super::{Rec, TestMotion};
-use crate::alive::{pause_mask, voice_columns, AliveData, AliveModel, WINDOWS};
+use crate::alive::{
+    pause_mask, voice_columns, AliveData, AliveModel, Holds, FROZEN_MIN_FRAMES, FROZEN_QUANTILE,
+    WINDOWS,
+};
 use crate::config::SystemConfig;
 use crate::error::{Result, SystemError};
 use crate::eval::{cca_scores, motion_scores};
 use crate::pipeline::{InputPipeline, SpeakerModel};
-use crate::results::{AliveResult, AliveSeedScores, AliveWindowScores, Liveliness};
+use crate::results::{
+    AliveResult, AliveSeedScores, AliveWindowScores, FrozenDraws, HoldSummary, Liveliness,
+};
 use ndarray::{Array2, ArrayView2};
 
-/// The speed quantile of the original recording under which a motion is still: a tenth of
-/// the time the original head moves slower than this.
-pub const FROZEN_QUANTILE: f64 = 0.1;
-/// Frames a still stretch lasts before it counts as frozen (0.3 s).
-pub const FROZEN_MIN_FRAMES: usize = 30;
 /// The alive multiplier the experiment scores.
 pub const ALIVE_K: f64 = 1.0;
 /// Seeds the experiment scores (`0..ALIVE_SEEDS`).
 pub const ALIVE_SEEDS: u64 = 5;
+/// Seeds the frozen time of the alive motion is measured over (`0..FROZEN_SEEDS`): holds
+/// are rare, and its share varies by half from seed to seed.
+pub const FROZEN_SEEDS: u64 = 64;
 /// How far below the deterministic output's validation local CCA (after post-processing)
 /// a high-band window's alive motion may score and still be chosen: half the loss the
 /// experiment allows on the test recordings (0.02), so that the choice keeps a margin.
@@ -219,6 +222,37 @@ pub(super) fn fit_pooled(data: &[SpeakerAlive], chosen: &[usize]) -> Result<Aliv
     AliveModel::fit(&all(|d| &d.train), &all(|d| &d.valid), window)
 }
 
+/// The frozen time of `model`'s alive motion (times [`ALIVE_K`]) on the recordings `data`
+/// over seeds `0..`[`FROZEN_SEEDS`].
+fn frozen_draws(model: &AliveModel, data: &[&AliveData], rate: f64) -> Result<FrozenDraws> {
+    let (mut speech, mut pause) = (Vec::new(), Vec::new());
+    for seed in 0..FROZEN_SEEDS {
+        let (mut s, mut p) = (0.0, 0.0);
+        for d in data {
+            let mut y = d.synthesised.clone();
+            model.apply(&mut y, &d.pause, ALIVE_K, seed)?;
+            let l = liveliness(d.original.view(), y.view(), rate, &d.pause)?;
+            s += l.frozen_speech;
+            p += l.frozen_pause;
+        }
+        let n = data.len().max(1) as f64;
+        speech.push(s / n);
+        pause.push(p / n);
+    }
+    Ok(FrozenDraws { speech, pause })
+}
+
+/// What the holds of `h`, fitted on `train`, are.
+fn hold_summary(h: &Holds, train: &[AliveData]) -> Result<HoldSummary> {
+    let count = h.durations.len();
+    Ok(HoldSummary {
+        count,
+        mean_frames: h.durations.iter().sum::<usize>() as f64 / count.max(1) as f64,
+        onset: h.onset,
+        pause_share: Holds::original_share(train)?,
+    })
+}
+
 /// Fits speaker `spk`'s alive model on `data` (the window chosen on its validation
 /// recordings) and scores it (and white noise of the same variance) on its test
 /// recordings, whose deterministic motion `motion` holds (entries named `entry`); the alive
@@ -276,6 +310,8 @@ pub(super) fn fit_and_score(
             windows,
             ar,
             white: white_scores,
+            holds: Some(hold_summary(model.holds(), &data.train)?),
+            frozen: Some(frozen_draws(&model, &refs, rate)?),
         },
     ))
 }

@@ -30,7 +30,7 @@ mod score;
 mod speakers;
 mod steps;
 
-pub use alive::{ALIVE_CCA_SLACK, ALIVE_K, ALIVE_SEEDS, FROZEN_MIN_FRAMES, FROZEN_QUANTILE};
+pub use alive::{ALIVE_CCA_SLACK, ALIVE_K, ALIVE_SEEDS, FROZEN_SEEDS};
 pub use diagnose::REACH_MAX_OFFSET;
 pub use hooks::{Event, Hooks, NoHooks, StepKey};
 
