@@ -32,6 +32,11 @@
 //! sample of the residual (original minus prediction) to the deterministic output instead
 //! kept the too-fast motion of speech: docs/RESULTS.md gives both.
 //!
+//! Live. The live path has no look-ahead for the centred smoothing or the pause rule:
+//! [`LiveAlive`] takes the high band against Brown's double exponential smoothing with the
+//! window's -3 dB point, and [`LivePauses`] decides a pause at its 30th quiet frame against a
+//! running median; the sample is the same.
+//!
 //! Sampling. The innovation of frame `n` and angle `j` is a standard normal drawn by
 //! Box-Muller from two SplitMix64 hashes of `(seed, n, j)`: it depends on nothing else, so
 //! synthesis in chunks draws the same numbers as synthesis of the whole recording, and
@@ -446,6 +451,9 @@ pub struct AliveData {
     pub synthesised: Array2<f64>,
     /// Pause frames (as many as the motion's).
     pub pause: Vec<bool>,
+    /// The speech features' voicing and energy per frame, for the live path's alive motion
+    /// ([`AliveModel::apply_live`]; empty when not given).
+    pub voice: (Vec<f64>, Vec<f64>),
 }
 
 impl AliveData {
@@ -482,7 +490,40 @@ impl AliveData {
             original: original.to_owned(),
             synthesised: synthesised.to_owned(),
             pause,
+            voice: (Vec::new(), Vec::new()),
         })
+    }
+
+    /// The data with the speech features' `voicing` and `energy` per frame.
+    ///
+    /// # Errors
+    /// Columns of another length than the motion's.
+    pub fn with_voice(mut self, voicing: Vec<f64>, energy: Vec<f64>) -> Result<Self> {
+        let n = self.pause.len();
+        if voicing.len() != n || energy.len() != n {
+            return Err(SystemError::Input(format!(
+                "alive data: {} voicing and {} energy values for {n} frames",
+                voicing.len(),
+                energy.len()
+            )));
+        }
+        self.voice = (voicing, energy);
+        Ok(self)
+    }
+
+    /// This recording's alive motion with `model`, multiplier `k` and `seed`: the whole
+    /// recording's ([`AliveModel::apply`]) or the live path's ([`AliveModel::apply_live`]).
+    ///
+    /// # Errors
+    /// The live path's without voicing and energy, or a failing model.
+    pub fn alive(&self, model: &AliveModel, k: f64, seed: u64, live: bool) -> Result<Array2<f64>> {
+        let mut y = self.synthesised.clone();
+        if live {
+            model.apply_live(&mut y, &self.voice.0, &self.voice.1, k, seed)?;
+        } else {
+            model.apply(&mut y, &self.pause, k, seed)?;
+        }
+        Ok(y)
     }
 }
 
@@ -655,6 +696,30 @@ impl AliveModel {
         AliveSampler::new(self, seed).add_to(y.view_mut(), pause, k)
     }
 
+    /// Alive motion as the live path makes it ([`LiveAlive`]), frame by frame over a whole
+    /// recording: `y` (frames x 3) with the speech features' `voicing` and `energy` per frame.
+    ///
+    /// # Errors
+    /// Arrays of other lengths.
+    pub fn apply_live(
+        &self,
+        y: &mut Array2<f64>,
+        voicing: &[f64],
+        energy: &[f64],
+        k: f64,
+        seed: u64,
+    ) -> Result<()> {
+        check_shape(y.dim(), voicing.len())?;
+        check_shape(y.dim(), energy.len())?;
+        let mut live = LiveAlive::new(self, k, seed);
+        for (t, mut row) in y.rows_mut().into_iter().enumerate() {
+            let mut a = [row[0], row[1], row[2]];
+            live.step(voicing[t], energy[t], &mut a)?;
+            row.assign(&ndarray::aview1(&a));
+        }
+        Ok(())
+    }
+
     /// The model as JSON.
     ///
     /// # Errors
@@ -800,6 +865,180 @@ fn solve(mut m: Vec<Vec<f64>>, mut v: Vec<f64>) -> Option<Vec<f64>> {
         a[c] = (v[c] - s) / m[c][c];
     }
     Some(a)
+}
+
+/// Frames of energy the live pause rule takes its median over (60 s; fewer at the start of
+/// a stream: all so far).
+pub const LIVE_MEDIAN_FRAMES: usize = 6000;
+
+/// The pause rule of [`pause_mask`], decided frame by frame without look-ahead: the median
+/// energy is that of the last [`LIVE_MEDIAN_FRAMES`] frames, and a run of quiet frames
+/// becomes a pause at its [`MIN_PAUSE_FRAMES`]-th frame (a whole recording's rule marks the
+/// run from its start).
+#[derive(Debug, Clone)]
+pub struct LivePauses {
+    recent: std::collections::VecDeque<f64>,
+    sorted: Vec<f64>,
+    quiet: usize,
+}
+
+impl Default for LivePauses {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl LivePauses {
+    /// A stream at its start (the buffers sized once).
+    pub fn new() -> Self {
+        Self {
+            recent: std::collections::VecDeque::with_capacity(LIVE_MEDIAN_FRAMES),
+            sorted: Vec::with_capacity(LIVE_MEDIAN_FRAMES),
+            quiet: 0,
+        }
+    }
+
+    /// Whether the next frame, of `voicing` and `energy`, is a pause frame.
+    pub fn push(&mut self, voicing: f64, energy: f64) -> bool {
+        if self.recent.len() == LIVE_MEDIAN_FRAMES {
+            if let Some(old) = self.recent.pop_front() {
+                let i = self.sorted.partition_point(|x| x.total_cmp(&old).is_lt());
+                if i < self.sorted.len() {
+                    self.sorted.remove(i);
+                }
+            }
+        }
+        self.recent.push_back(energy);
+        let i = self
+            .sorted
+            .partition_point(|x| x.total_cmp(&energy).is_lt());
+        self.sorted.insert(i, energy);
+        let median = self.sorted[self.sorted.len() / 2];
+        if voicing < VOICING_THRESHOLD && energy < median {
+            self.quiet += 1;
+        } else {
+            self.quiet = 0;
+        }
+        self.quiet >= MIN_PAUSE_FRAMES
+    }
+}
+
+/// The live pause frames ([`LivePauses`]) of a whole recording.
+pub fn live_pause_mask(voicing: &[f64], energy: &[f64]) -> Vec<bool> {
+    let mut p = LivePauses::new();
+    voicing
+        .iter()
+        .zip(energy)
+        .map(|(&v, &e)| p.push(v, e))
+        .collect()
+}
+
+/// The causal low band the live path swaps the high band against: Brown's double
+/// exponential smoothing, `2 s1 - s2` with `s1` the exponential smoothing of the motion and
+/// `s2` that of `s1`, which follows a linear trend without lag (R. G. Brown, *Smoothing,
+/// Forecasting and Prediction*, 1963). Its factor `alpha` puts the -3 dB point of `2 s1 -
+/// s2` at the centred window's (`f = 3 / (3.2 N)` cycles per frame), found by bisection:
+/// about `0.4 * 2 pi f` (a factor matched to the single smoothing instead passes 1.11 of
+/// the motion at `f`).
+#[derive(Debug, Clone, Copy)]
+struct BrownLow {
+    alpha: f64,
+    s1: [f64; 3],
+    s2: [f64; 3],
+    started: bool,
+}
+
+impl BrownLow {
+    fn new(window: usize) -> Self {
+        let w = 2.0 * std::f64::consts::PI * 3.0 / (3.2 * window as f64);
+        // |2E - E^2| at angular frequency w, E = a / (1 - (1 - a) e^{-iw}).
+        let gain = |a: f64| {
+            let (c, s) = (w.cos(), -w.sin());
+            // E = a / (1 - (1 - a)(c + i s)).
+            let (dr, di) = (1.0 - (1.0 - a) * c, -(1.0 - a) * s);
+            let d2 = dr * dr + di * di;
+            let (er, ei) = (a * dr / d2, -a * di / d2);
+            let (hr, hi) = (2.0 * er - (er * er - ei * ei), 2.0 * ei - 2.0 * er * ei);
+            (hr * hr + hi * hi).sqrt()
+        };
+        // The gain at w grows with alpha: bisect for 1/sqrt(2).
+        let (mut lo, mut hi) = (1e-6, 1.0);
+        for _ in 0..60 {
+            let mid = (lo + hi) / 2.0;
+            if gain(mid) < std::f64::consts::FRAC_1_SQRT_2 {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        Self {
+            alpha: (lo + hi) / 2.0,
+            s1: [0.0; 3],
+            s2: [0.0; 3],
+            started: false,
+        }
+    }
+
+    /// The low band at the next frame `y`.
+    fn step(&mut self, y: &[f64; 3]) -> [f64; 3] {
+        if !self.started {
+            self.s1 = *y;
+            self.s2 = *y;
+            self.started = true;
+        }
+        let a = self.alpha;
+        let mut low = [0.0; 3];
+        for j in 0..3 {
+            self.s1[j] += a * (y[j] - self.s1[j]);
+            self.s2[j] += a * (self.s1[j] - self.s2[j]);
+            low[j] = 2.0 * self.s1[j] - self.s2[j];
+        }
+        low
+    }
+}
+
+/// Alive motion frame by frame, for the live path: `y - min(K, 1) high(y) + K x` with the
+/// causal high band of [`BrownLow`] (the motion minus its double exponential smoothing) and
+/// the pauses of [`LivePauses`]; the sample is [`AliveSampler`]'s. Nothing is allocated per
+/// frame.
+#[derive(Debug, Clone)]
+pub struct LiveAlive<'m> {
+    sampler: AliveSampler<'m>,
+    low: BrownLow,
+    pauses: LivePauses,
+    k: f64,
+}
+
+impl<'m> LiveAlive<'m> {
+    /// Alive motion of `model` with multiplier `k` and `seed`, at the start of a stream.
+    pub fn new(model: &'m AliveModel, k: f64, seed: u64) -> Self {
+        Self {
+            sampler: AliveSampler::new(model, seed),
+            low: BrownLow::new(model.window),
+            pauses: LivePauses::new(),
+            k,
+        }
+    }
+
+    /// Makes the next post-processed frame `angles` (pitch, yaw, roll) alive, with its
+    /// speech features' `voicing` and `energy`. `K = 0` leaves it alone.
+    ///
+    /// # Errors
+    /// Never in practice (a frame of 3 angles).
+    pub fn step(&mut self, voicing: f64, energy: f64, angles: &mut [f64; 3]) -> Result<()> {
+        let pause = self.pauses.push(voicing, energy);
+        if self.k == 0.0 {
+            return Ok(());
+        }
+        let low = self.low.step(angles);
+        let keep = self.k.min(1.0);
+        for j in 0..3 {
+            angles[j] -= keep * (angles[j] - low[j]);
+        }
+        let view = ArrayViewMut2::from_shape((1, 3), &mut angles[..])
+            .map_err(|e| SystemError::Input(format!("internal: {e}")))?;
+        self.sampler.add_to(view, &[pause], self.k)
+    }
 }
 
 /// Alive motion of `dim` (frames, angles) needs one pause flag per frame and 3 angles.
@@ -1352,5 +1591,82 @@ mod tests {
             .add_to(w.view_mut(), &pause, 0.0)
             .unwrap();
         assert_eq!(w, base);
+    }
+
+    #[test]
+    fn live_pauses_start_at_the_30th_quiet_frame_against_a_running_median() {
+        // Speech (voiced, loud) with quiet unvoiced stretches of 40 and 20 frames.
+        let mut v = vec![0.9; 300];
+        let mut e = vec![5.0; 300];
+        for t in (100..140).chain(200..220) {
+            v[t] = 0.1;
+            e[t] = 1.0;
+        }
+        let live = live_pause_mask(&v, &e);
+        let whole = pause_mask(&v, &e);
+        // The whole recording's rule marks the run from its start; the live rule from its
+        // 30th frame on, and a run too short never.
+        assert!(whole[100..140].iter().all(|&p| p));
+        assert!(!live[..129].iter().any(|&p| p));
+        assert!(live[129..140].iter().all(|&p| p));
+        assert_eq!(live.iter().filter(|&&p| p).count(), 11);
+        // The median is the last 60 s': after a minute of quiet voiceless frames, they are
+        // the median and no longer quieter than it.
+        let n = LIVE_MEDIAN_FRAMES + 2_000;
+        let v = vec![0.1; n];
+        let e: Vec<f64> = (0..n).map(|t| if t < 1_000 { 9.0 } else { 1.0 }).collect();
+        let live = live_pause_mask(&v, &e);
+        assert!(live[1_029]);
+        assert!(!live[n - 1]);
+    }
+
+    #[test]
+    fn the_live_low_band_follows_a_trend_without_lag() {
+        // Its -3 dB point is the centred window's (scipy 1.17.1, `brentq` on the same
+        // response: alpha 0.023388 for 101 frames).
+        assert!((BrownLow::new(101).alpha - 0.023_388).abs() < 1e-6);
+        let mut low = BrownLow::new(101);
+        // A constant has no high band; a ramp's is zero once the smoothing has settled.
+        for _ in 0..10 {
+            assert_eq!(low.step(&[2.0, -1.0, 0.5]), [2.0, -1.0, 0.5]);
+        }
+        let mut low = BrownLow::new(101);
+        let mut last = [0.0; 3];
+        for t in 0..2_000 {
+            let y = [t as f64 * 0.1, -(t as f64) * 0.05, 3.0];
+            let l = low.step(&y);
+            last = [y[0] - l[0], y[1] - l[1], y[2] - l[2]];
+        }
+        assert!(last.iter().all(|h| h.abs() < 1e-9), "{last:?}");
+        // A fast wiggle passes into the high band.
+        let mut low = BrownLow::new(101);
+        let mut high = 0.0f64;
+        for t in 0..2_000 {
+            let w = (t as f64 * 0.9).sin();
+            let l = low.step(&[w, w, w]);
+            if t > 1_000 {
+                high = high.max((w - l[0]).abs());
+            }
+        }
+        assert!(high > 0.8, "{high}");
+    }
+
+    #[test]
+    fn live_alive_with_k_0_leaves_frames_alone_and_checks_its_arrays() {
+        let m = holding(0.05, vec![35]);
+        let mut live = LiveAlive::new(&m, 0.0, 1);
+        let mut a = [1.0, 2.0, 3.0];
+        for _ in 0..100 {
+            live.step(0.1, 0.0, &mut a).unwrap();
+        }
+        assert_eq!(a, [1.0, 2.0, 3.0]);
+        let mut y = Array2::zeros((10, 3));
+        assert!(m.apply_live(&mut y, &[0.0; 9], &[0.0; 10], 1.0, 0).is_err());
+        assert!(m
+            .apply_live(&mut y, &[0.0; 10], &[0.0; 11], 1.0, 0)
+            .is_err());
+        m.apply_live(&mut y, &[0.0; 10], &[0.0; 10], 1.0, 0)
+            .unwrap();
+        assert!(y.iter().any(|&v| v != 0.0));
     }
 }

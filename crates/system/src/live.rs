@@ -7,7 +7,9 @@
 //! centre), the delay of the causal inputs ([`crate::causal`]: the inputs at frame `t` are
 //! the paper pipeline's at `t - d`, the features before the first frame being the first
 //! frame's), the bottleneck net up to its tap, the stacking, the speaker network (a
-//! unidirectional LSTM keeps its state from frame to frame) and the causal post-processing.
+//! unidirectional LSTM keeps its state from frame to frame), the causal post-processing and,
+//! when asked, alive motion ([`crate::alive::LiveAlive`], from the frame's own voicing and
+//! energy).
 //! A frame exists once its centre's audio sample has arrived, so with a look-ahead below the
 //! front-end's it is handed out then.
 //!
@@ -18,6 +20,7 @@
 //! in another order than one frame's, which moves the angles by float32 rounding only (the
 //! crate's tests bound it).
 
+use crate::alive::{voice_columns, LiveAlive};
 use crate::bundle::SystemBundle;
 use crate::causal::CausalPost;
 use crate::error::{Result, SystemError};
@@ -107,6 +110,8 @@ pub struct LiveSynthesiser<'a> {
     bn_stepper: Option<Stepper<f32>>,
     net: Stepper<f32>,
     post: CausalPost,
+    /// Alive motion, with the voicing and energy columns of the speech features.
+    alive: Option<(LiveAlive<'a>, usize, usize)>,
     // Scratch, sized once.
     feat: Vec<f64>,
     bn_in: Vec<f32>,
@@ -142,7 +147,9 @@ impl std::fmt::Debug for LiveSynthesiser<'_> {
 
 impl SystemBundle {
     /// A live synthesiser for audio at `rate` Hz spoken by `speaker`, with the amplitude
-    /// `scale` and post-processing overrides of `opts` (its chunking does not apply).
+    /// `scale`, post-processing overrides and alive motion of `opts` (its chunking does not
+    /// apply). Alive motion takes the causal high band and pauses of
+    /// [`crate::alive::LiveAlive`].
     ///
     /// # Errors
     /// A bundle that is not causal (naming its system), an unknown speaker, a bad rate or
@@ -159,19 +166,21 @@ impl SystemBundle {
                 "{system} is not causal: it reads the whole utterance, so it cannot animate live; train a causal system (causal-dnn, causal-dnn-bn, causal-lstm-bn: `cargo xtask experiment causal`)"
             )));
         }
-        if opts.alive != 0.0 {
-            return Err(SystemError::config(
-                "alive",
-                opts.alive,
-                "alive motion is not available for causal systems",
-            ));
-        }
+        opts.check()?;
         if !(4_000..=768_000).contains(&rate) {
             return Err(SystemError::Input(format!(
                 "sample rate {rate} Hz is outside 4000..=768000 Hz"
             )));
         }
         let model = self.speaker(speaker)?;
+        // Alive motion needs the speaker's alive model and the voicing and energy columns.
+        let alive = if opts.alive > 0.0 {
+            let (v, e) = voice_columns(self.speech_columns())?;
+            let m = self.alive_model(speaker)?;
+            Some((LiveAlive::new(m, opts.alive, opts.alive_seed), v, e))
+        } else {
+            None
+        };
         let mut post = *self.post();
         if let Some(w) = opts.smooth_window {
             post.smooth_window = w;
@@ -212,6 +221,7 @@ impl SystemBundle {
             bn_stepper,
             net: model.net.stepper()?,
             post: CausalPost::new(&post, model.causal.as_ref(), opts.scale)?,
+            alive,
             feat: vec![0.0; speech_cols],
             bn_in: vec![0.0; bottleneck.map_or(0, |b| b.net.config().input())],
             bn_out: vec![0.0; units],
@@ -398,6 +408,12 @@ impl LiveSynthesiser<'_> {
         let mut a = [0.0f64; 3];
         self.model.output_norm.invert_row_f32(&self.y, &mut a)?;
         self.post.step(&mut a);
+        if let Some((alive, v, e)) = &mut self.alive {
+            // The features of frame `i` itself: the delayed rows before the first frame are
+            // the first frame's copies.
+            let row = self.speech.get(i + self.delay as i64);
+            alive.step(row[*v], row[*e], &mut a)?;
+        }
         self.ready.push_back(LiveFrame {
             frame: self.net_done,
             angles: a,

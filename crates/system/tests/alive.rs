@@ -8,7 +8,7 @@ use hms_corpus::Manifest;
 use hms_system::experiment::{run_experiment, Experiment, ExperimentInput, NoHooks};
 use hms_system::{EmaInput, SynthOptions, System, SystemBundle, SystemConfig};
 use sha2::{Digest, Sha256};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::OnceLock;
 
 mod common;
@@ -151,7 +151,7 @@ fn seeds_choose_the_motion_and_k_0_is_the_deterministic_output() {
     // A bundle without alive models gives the same bits at K = 0.
     let p = tmp("no-alive").join("dnn");
     b.save(&p).unwrap();
-    drop_alive(&p);
+    common::drop_alive(&p);
     let bare = SystemBundle::load(&p).unwrap();
     assert!(bare.alive("spk1").is_none());
     let det_bare = synth(&bare, 0.0, 0, 5_000);
@@ -200,16 +200,6 @@ fn alive_motion_streams_as_the_deterministic_output_does() {
     assert!(max_diff(&sample_whole, &sample_chunked) < 1e-9);
 }
 
-/// Removes every `alive` entry from bundle `p`'s manifest.
-fn drop_alive(p: &Path) {
-    let m = p.join("manifest.json");
-    let mut v: serde_json::Value = serde_json::from_slice(&std::fs::read(&m).unwrap()).unwrap();
-    for (_, e) in v["speakers"].as_object_mut().unwrap() {
-        e.as_object_mut().unwrap().remove("alive");
-    }
-    std::fs::write(&m, serde_json::to_vec_pretty(&v).unwrap()).unwrap();
-}
-
 #[test]
 fn bad_multipliers_and_missing_or_damaged_models_are_refused() {
     let b = bundle();
@@ -231,7 +221,7 @@ fn bad_multipliers_and_missing_or_damaged_models_are_refused() {
     // Without a model: refused before any work, naming what is missing.
     let p = tmp("bare").join("dnn");
     b.save(&p).unwrap();
-    drop_alive(&p);
+    common::drop_alive(&p);
     let bare = SystemBundle::load(&p).unwrap();
     let e = bare
         .synthesiser(

@@ -97,7 +97,18 @@ fn speech_as_recorded(id: &str) -> (Vec<f64>, u32) {
 
 /// Live synthesis of `x` pushed in pieces of the sizes `sizes` (cycled), all frames.
 fn live_in_pieces(b: &SystemBundle, x: &[f64], rate: u32, sizes: &[usize]) -> Vec<LiveFrame> {
-    let mut live = b.live(rate, "spk1", &SynthOptions::default()).unwrap();
+    live_with(b, x, rate, sizes, &SynthOptions::default())
+}
+
+/// As [`live_in_pieces`] with options.
+fn live_with(
+    b: &SystemBundle,
+    x: &[f64],
+    rate: u32,
+    sizes: &[usize],
+    opts: &SynthOptions,
+) -> Vec<LiveFrame> {
+    let mut live = b.live(rate, "spk1", opts).unwrap();
     let mut out = Vec::new();
     let mut at = 0;
     for &n in sizes.iter().cycle() {
@@ -319,6 +330,70 @@ fn live_synthesis_allocates_nothing_per_frame_once_running() {
 }
 
 #[test]
+fn alive_motion_runs_live_as_the_whole_recording_rule_does() {
+    let (x, rate) = speech("spk1_rec3");
+    let b = bundle(System::CausalLstmBn(looks()[1]));
+    assert!(
+        b.alive("spk1").is_some(),
+        "causal bundles keep alive models"
+    );
+    let alive = |sizes: &[usize], k: f64, seed: u64| -> Vec<[f64; 3]> {
+        let opts = SynthOptions {
+            alive: k,
+            alive_seed: seed,
+            ..SynthOptions::default()
+        };
+        live_with(b, &x, rate, sizes, &opts)
+            .iter()
+            .map(|f| f.angles)
+            .collect()
+    };
+    let det = alive(&[1600], 0.0, 0);
+    let one = alive(&[1600], 1.0, 3);
+    // K = 0 is the deterministic output, bit for bit.
+    let plain: Vec<[f64; 3]> = live_in_pieces(b, &x, rate, &[1600])
+        .iter()
+        .map(|f| f.angles)
+        .collect();
+    assert_eq!(det, plain);
+    assert_eq!(one.len(), det.len());
+    assert_ne!(one, det);
+    // The same bits whatever the pieces; another seed, another motion.
+    assert_eq!(alive(&[160, 1, 4001], 1.0, 3), one);
+    assert_ne!(alive(&[1600], 1.0, 4), one);
+    // Frame by frame it is `AliveModel::apply_live` on the deterministic output with the
+    // recording's own voicing and energy (the streaming front-end's are the offline ones).
+    let acoustic = hms_speech::Frontend::new(b.config().frontend)
+        .unwrap()
+        .extract(&x, rate)
+        .unwrap();
+    let feats = b.speech_features(&acoustic).unwrap();
+    let (v, e) = hms_system::alive::voice_columns(feats.names()).unwrap();
+    let n = det.len();
+    assert_eq!(feats.n_frames(), n);
+    let col = |c: usize| -> Vec<f64> { feats.data().column(c).to_vec() };
+    let mut y = ndarray::Array2::from_shape_fn((n, 3), |(t, j)| det[t][j]);
+    b.alive("spk1")
+        .unwrap()
+        .apply_live(&mut y, &col(v), &col(e), 1.0, 3)
+        .unwrap();
+    for (t, a) in one.iter().enumerate() {
+        for j in 0..3 {
+            assert_eq!(a[j].to_bits(), y[[t, j]].to_bits(), "frame {t} angle {j}");
+        }
+    }
+    // The offline synthesiser of a causal bundle runs the live one: the same motion.
+    let opts = SynthOptions {
+        alive: 1.0,
+        alive_seed: 3,
+        ..SynthOptions::default()
+    };
+    let whole = b.synthesise_with(&x, rate, "spk1", &opts).unwrap();
+    assert_eq!(whole.n_frames(), n);
+    assert!((0..n).all(|t| (0..3).all(|j| whole.data()[[t, j]] == one[t][j])));
+}
+
+#[test]
 fn a_non_causal_bundle_is_refused_live_and_causal_bundles_round_trip() {
     let e = bundle(System::DnnBlstmBn)
         .live(16_000, "spk1", &SynthOptions::default())
@@ -353,19 +428,26 @@ fn a_non_causal_bundle_is_refused_live_and_causal_bundles_round_trip() {
     bad["speakers"]["spk1"]["causal_rescaler"]["std"] = serde_json::json!([1.0, 0.0, 1.0]);
     std::fs::write(d.join("manifest.json"), bad.to_string()).unwrap();
     assert!(SystemBundle::load(&d).is_err());
-    // Options the live path cannot honour are refused by name.
-    let e = b
-        .live(
-            16_000,
-            "spk1",
-            &SynthOptions {
-                alive: 1.0,
-                ..SynthOptions::default()
-            },
-        )
-        .unwrap_err()
-        .to_string();
-    assert!(e.contains("alive"), "{e}");
+    // Bad options are refused by name, and alive motion without an alive model names the
+    // speaker.
+    for bad in [-1.0, f64::NAN, f64::INFINITY] {
+        let opts = SynthOptions {
+            alive: bad,
+            ..SynthOptions::default()
+        };
+        let e = b.live(16_000, "spk1", &opts).unwrap_err().to_string();
+        assert!(e.contains("alive"), "{bad}: {e}");
+    }
+    let bare = common::tmp("hms-system-causal", "bare");
+    b.save(&bare).unwrap();
+    common::drop_alive(&bare);
+    let bare = SystemBundle::load(&bare).unwrap();
+    let opts = SynthOptions {
+        alive: 1.0,
+        ..SynthOptions::default()
+    };
+    let e = bare.live(16_000, "spk1", &opts).unwrap_err().to_string();
+    assert!(e.contains("alive") && e.contains("spk1"), "{e}");
     assert!(b.live(100, "spk1", &SynthOptions::default()).is_err());
     assert!(b.live(16_000, "nobody", &SynthOptions::default()).is_err());
     let mut live = b.live(16_000, "spk1", &SynthOptions::default()).unwrap();

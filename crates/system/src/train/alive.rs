@@ -30,12 +30,28 @@ pub const FROZEN_SEEDS: u64 = 64;
 /// experiment allows on the test recordings (0.02), so that the choice keeps a margin.
 pub const ALIVE_CCA_SLACK: f64 = 0.01;
 
-/// The pause frames of a recording, from its speech features' voicing and energy.
-pub(super) fn rec_pause(rec: &Rec<'_>) -> Result<Vec<bool>> {
+/// The alive data of a recording: its original and synthesised motion, and its pauses from
+/// its speech features' voicing and energy (kept for the live path's alive motion).
+fn rec_data(
+    rec: &Rec<'_>,
+    orig: ArrayView2<'_, f64>,
+    post: ArrayView2<'_, f64>,
+) -> Result<AliveData> {
+    let (voicing, energy) = rec_voice(rec)?;
+    let pause = pause_mask(&voicing, &energy);
+    AliveData::new(orig, post, pause)?.with_voice(voicing, energy)
+}
+
+/// A recording's voicing and energy per frame.
+fn rec_voice(rec: &Rec<'_>) -> Result<(Vec<f64>, Vec<f64>)> {
     let (v, e) = voice_columns(rec.speech.names())?;
     let d = rec.speech.data();
-    let voicing: Vec<f64> = d.column(v).to_vec();
-    let energy: Vec<f64> = d.column(e).to_vec();
+    Ok((d.column(v).to_vec(), d.column(e).to_vec()))
+}
+
+/// The pause frames of a recording, from its speech features' voicing and energy.
+pub(super) fn rec_pause(rec: &Rec<'_>) -> Result<Vec<bool>> {
+    let (voicing, energy) = rec_voice(rec)?;
     Ok(pause_mask(&voicing, &energy))
 }
 
@@ -88,7 +104,7 @@ pub(super) fn recording_data(
         // Pitch, yaw and roll (the scoring module's `angles`, which imports from here).
         let orig = r.r.head.data().slice(ndarray::s![.., ..3]).to_owned();
         let named = |e: SystemError| SystemError::Input(format!("alive model on {}: {e}", r.r.id));
-        out.push(AliveData::new(orig.view(), post.view(), rec_pause(r)?).map_err(named)?);
+        out.push(rec_data(r, orig.view(), post.view()).map_err(named)?);
     }
     Ok(out)
 }
@@ -101,6 +117,7 @@ fn score_seeds(
     data: &[&AliveData],
     rate: f64,
     cfg: &SystemConfig,
+    live: bool,
     mut keep: impl FnMut(u64, usize, Array2<f64>),
 ) -> Result<Vec<AliveSeedScores>> {
     let mut out = Vec::new();
@@ -117,8 +134,7 @@ fn score_seeds(
             power_above_1hz: 0.0,
         };
         for (i, d) in data.iter().enumerate() {
-            let mut y = d.synthesised.clone();
-            model.apply(&mut y, &d.pause, ALIVE_K, seed)?;
+            let y = d.alive(model, ALIVE_K, seed, live)?;
             let c = cca_scores(d.original.view(), y.view(), &cfg.local_cca)?;
             let m = motion_scores(d.original.view(), y.view(), rate)?;
             let l = liveliness(d.original.view(), y.view(), rate, &d.pause)?;
@@ -163,6 +179,7 @@ fn choose_window(
     data: &SpeakerAlive,
     rate: f64,
     cfg: &SystemConfig,
+    live: bool,
 ) -> Result<(AliveModel, Vec<AliveWindowScores>)> {
     let valid: Vec<&AliveData> = data.valid.iter().collect();
     let mut det = 0.0;
@@ -173,7 +190,7 @@ fn choose_window(
     let mut fits = Vec::new();
     for w in WINDOWS {
         let model = AliveModel::fit(&data.train, &data.valid, w)?;
-        let s = score_seeds(&model, &valid, rate, cfg, |_, _, _| {})?;
+        let s = score_seeds(&model, &valid, rate, cfg, live, |_, _, _| {})?;
         let score = AliveWindowScores {
             window: w,
             local_cca_post: seed_mean(&s, |x| x.local_cca_post),
@@ -224,13 +241,17 @@ pub(super) fn fit_pooled(data: &[SpeakerAlive], chosen: &[usize]) -> Result<Aliv
 
 /// The frozen time of `model`'s alive motion (times [`ALIVE_K`]) on the recordings `data`
 /// over seeds `0..`[`FROZEN_SEEDS`].
-fn frozen_draws(model: &AliveModel, data: &[&AliveData], rate: f64) -> Result<FrozenDraws> {
+fn frozen_draws(
+    model: &AliveModel,
+    data: &[&AliveData],
+    rate: f64,
+    live: bool,
+) -> Result<FrozenDraws> {
     let (mut speech, mut pause) = (Vec::new(), Vec::new());
     for seed in 0..FROZEN_SEEDS {
         let (mut s, mut p) = (0.0, 0.0);
         for d in data {
-            let mut y = d.synthesised.clone();
-            model.apply(&mut y, &d.pause, ALIVE_K, seed)?;
+            let y = d.alive(model, ALIVE_K, seed, live)?;
             let l = liveliness(d.original.view(), y.view(), rate, &d.pause)?;
             s += l.frozen_speech;
             p += l.frozen_pause;
@@ -254,7 +275,8 @@ fn hold_summary(h: &Holds, train: &[AliveData]) -> Result<HoldSummary> {
 }
 
 /// Fits speaker `spk`'s alive model on `data` (the window chosen on its validation
-/// recordings) and scores it (and white noise of the same variance) on its test
+/// recordings; `live`: with the live path's alive motion, which a causal system's bundle
+/// synthesises) and scores it (and white noise of the same variance) on its test
 /// recordings, whose deterministic motion `motion` holds (entries named `entry`); the alive
 /// motion of seed 0 joins `motion` as entry `"<entry> (alive)"`.
 ///
@@ -267,9 +289,10 @@ pub(super) fn fit_and_score(
     tests: &[&Rec<'_>],
     motion: &mut Vec<TestMotion>,
     cfg: &SystemConfig,
+    live: bool,
 ) -> Result<(AliveModel, AliveResult)> {
     let rate = tests.first().map_or(100.0, |r| r.r.head.rate());
-    let (model, windows) = choose_window(data, rate, cfg)?;
+    let (model, windows) = choose_window(data, rate, cfg, live)?;
     let white = AliveModel::white(&data.train, model.window())?;
     let mut found = Vec::new();
     let mut test_data = Vec::new();
@@ -284,13 +307,12 @@ pub(super) fn fit_and_score(
                 ))
             })?;
         let named = |e: SystemError| SystemError::Input(format!("alive scores on {}: {e}", r.r.id));
-        test_data
-            .push(AliveData::new(t.original.view(), t.post.view(), rec_pause(r)?).map_err(named)?);
+        test_data.push(rec_data(r, t.original.view(), t.post.view()).map_err(named)?);
         found.push(t);
     }
     let refs: Vec<&AliveData> = test_data.iter().collect();
     let mut extra = Vec::new();
-    let ar = score_seeds(&model, &refs, rate, cfg, |seed, i, y| {
+    let ar = score_seeds(&model, &refs, rate, cfg, live, |seed, i, y| {
         if seed == 0 {
             extra.push(TestMotion {
                 entry: format!("{entry} (alive)"),
@@ -299,7 +321,7 @@ pub(super) fn fit_and_score(
             });
         }
     })?;
-    let white_scores = score_seeds(&white, &refs, rate, cfg, |_, _, _| {})?;
+    let white_scores = score_seeds(&white, &refs, rate, cfg, live, |_, _, _| {})?;
     motion.extend(extra);
     Ok((
         model.clone(),
@@ -311,7 +333,7 @@ pub(super) fn fit_and_score(
             ar,
             white: white_scores,
             holds: Some(hold_summary(model.holds(), &data.train)?),
-            frozen: Some(frozen_draws(&model, &refs, rate)?),
+            frozen: Some(frozen_draws(&model, &refs, rate, live)?),
         },
     ))
 }

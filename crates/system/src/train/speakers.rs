@@ -352,6 +352,7 @@ impl<'c, 'a> SystemJob<'c, 'a> {
                 &self.pick(Some(spk), Split::Test),
                 &mut self.motion,
                 &plan.cfg,
+                plan.system.is_causal(),
             )?;
             result.alive = Some(scores);
             out.alive.insert(spk.clone(), alive);

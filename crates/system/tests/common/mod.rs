@@ -1,4 +1,5 @@
-//! What the hms-system test binaries share: a fresh temporary folder and a simulated corpus.
+//! What the hms-system test binaries share: a fresh temporary folder, a simulated corpus,
+//! and a bundle's manifest without its alive models.
 // Each test binary uses its own part of this module.
 #![allow(dead_code)]
 
@@ -30,4 +31,15 @@ pub(crate) fn simulated(dir: &Path, cfg: &SimConfig) -> (Manifest, Vec<LoadedRec
     let m = Manifest::load(&rep.manifest).unwrap();
     let corpus = load_corpus(&m, &LoadConfig::default()).unwrap();
     (m, corpus)
+}
+
+/// Removes every `alive` entry from bundle `p`'s manifest.
+#[allow(dead_code)]
+pub(crate) fn drop_alive(p: &Path) {
+    let m = p.join("manifest.json");
+    let mut v: serde_json::Value = serde_json::from_slice(&std::fs::read(&m).unwrap()).unwrap();
+    for (_, e) in v["speakers"].as_object_mut().unwrap() {
+        e.as_object_mut().unwrap().remove("alive");
+    }
+    std::fs::write(&m, serde_json::to_vec_pretty(&v).unwrap()).unwrap();
 }
