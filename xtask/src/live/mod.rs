@@ -68,6 +68,15 @@ pub(crate) struct Args {
     /// run ends (audio end, stdin closing, Ctrl-C), atomically.
     #[arg(long)]
     record: Option<PathBuf>,
+    /// Alive motion: replace the fast part of the causal output by K times a sample of the
+    /// bundle's motion model (see `synth --alive`), with the live path's causal high band and
+    /// pauses; 0 (the default) is the deterministic motion; 0..=10.
+    #[arg(long, default_value_t = 0.0,
+          value_parser = crate::limited::<f64>(&hms_system::limits::ALIVE))]
+    alive: f64,
+    /// Seed of the alive motion (the same seed and audio give the same motion).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
     /// No summary at the end.
     #[arg(long)]
     quiet: bool,
@@ -99,8 +108,13 @@ pub(crate) fn open_engine(args: &Args, rate: u32) -> Result<Box<dyn LiveEngine>>
         Some(s) => s.clone(),
         None => bundle.default_speaker()?.to_string(),
     };
+    let opts = hms_system::SynthOptions {
+        alive: args.alive,
+        alive_seed: args.seed,
+        ..hms_system::SynthOptions::default()
+    };
     let live = bundle
-        .live(rate, &speaker, &hms_system::SynthOptions::default())
+        .live(rate, &speaker, &opts)
         .with_context(|| format!("--model {}", model.display()))?;
     Ok(Box::new(live))
 }

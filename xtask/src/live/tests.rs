@@ -503,3 +503,29 @@ fn decodes_24_and_32_bit_int_float_and_extensible_taking_one_channel() {
         "{e}"
     );
 }
+
+#[test]
+fn alive_and_seed_default_to_the_deterministic_motion_and_refuse_bad_values() {
+    #[derive(clap::Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: Args,
+    }
+    let parse = |extra: &[&str]| {
+        let mut v = vec!["live", "--model", "m"];
+        v.extend_from_slice(extra);
+        <Cli as clap::Parser>::try_parse_from(v).map(|c| c.args)
+    };
+    let a = parse(&[]).unwrap();
+    assert_eq!((a.alive, a.seed), (0.0, 0));
+    let a = parse(&["--alive", "1", "--seed", "9"]).unwrap();
+    assert_eq!((a.alive, a.seed), (1.0, 9));
+    for bad in ["-1", "NaN", "inf", "10.5"] {
+        let e = parse(&[&format!("--alive={bad}")])
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("alive"), "{bad}: {e}");
+    }
+    assert!(parse(&["--seed", "-1"]).is_err());
+}
