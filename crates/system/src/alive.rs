@@ -84,6 +84,7 @@ pub const FROZEN_MIN_FRAMES: usize = 30;
 pub const MAX_HOLDS: usize = 10_000;
 /// Longest hold a stored model may list, in frames.
 pub const MAX_HOLD_FRAMES: usize = 100_000;
+#[cfg(feature = "train")]
 /// Frames a condition needs in the training data for its own innovation variance (fewer:
 /// it takes the variance of all frames).
 const MIN_CONDITION_FRAMES: usize = 100;
@@ -239,6 +240,7 @@ impl Holds {
         }
     }
 
+    #[cfg(feature = "train")]
     /// The holds of the original motion of `data`: every stretch of pause frames inside a
     /// frozen run of the original (speed below the recording's [`FROZEN_QUANTILE`] speed
     /// for at least [`FROZEN_MIN_FRAMES`] frames) is one hold. The onset is the method of
@@ -276,6 +278,7 @@ impl Holds {
         Ok(holds)
     }
 
+    #[cfg(feature = "train")]
     /// The share of the pause frames of `data` in the original's frozen runs: what
     /// [`Holds::fit`] matches.
     ///
@@ -323,11 +326,14 @@ impl Holds {
     }
 }
 
+#[cfg(feature = "train")]
 /// Draws of every training recording's holds in the onset fit.
 pub const HOLD_FIT_SEEDS: u64 = 64;
+#[cfg(feature = "train")]
 /// Bisection steps of the onset fit (a probability to 2^-40).
 const HOLD_FIT_STEPS: usize = 40;
 
+#[cfg(feature = "train")]
 /// The original's holds in `data`: the pause parts of its frozen runs (frames), and the
 /// number of pause frames.
 fn observed_holds(data: &[AliveData]) -> Result<(Vec<usize>, usize)> {
@@ -357,6 +363,7 @@ fn observed_holds(data: &[AliveData]) -> Result<(Vec<usize>, usize)> {
     Ok((durations, pause_frames))
 }
 
+#[cfg(feature = "train")]
 /// The share of the pause frames that `holds` freezes over the pause masks `masks`, on
 /// average over seeds `0..`[`HOLD_FIT_SEEDS`] of the fit's own stream: a frame is still
 /// when the next is held (the head does not move between them), and frozen in a run of
@@ -399,6 +406,7 @@ fn frozen_pause_share(holds: &Holds, masks: &[&[bool]]) -> f64 {
     }
 }
 
+#[cfg(feature = "train")]
 /// The fit's seeds, apart from any a user passes (they differ in the top bits).
 const HOLD_FIT_BASE: u64 = 0x686F_6C64_0000_0000;
 
@@ -550,12 +558,14 @@ pub fn high_band(x: ArrayView2<'_, f64>, window: usize) -> Result<Array2<f64>> {
     Ok(&x - &sg.apply(x, hms_post::Edge::Interp)?)
 }
 
+#[cfg(feature = "train")]
 /// One recording's high band of the original, with its pauses: what the AR fit reads.
 struct Band<'a> {
     x: Array2<f64>,
     pause: &'a [bool],
 }
 
+#[cfg(feature = "train")]
 fn bands(data: &[AliveData], window: usize) -> Result<Vec<Band<'_>>> {
     data.iter()
         .map(|d| {
@@ -621,6 +631,7 @@ impl AliveModel {
         [0, 1, 2].map(|j| self.angles[j].coefficients.len())
     }
 
+    #[cfg(feature = "train")]
     /// Fits the model of the original's high band of `window` frames on `train`, choosing
     /// each angle's order among [`ORDERS`] by the one-step prediction error on `valid`.
     ///
@@ -636,6 +647,7 @@ impl AliveModel {
         )
     }
 
+    #[cfg(feature = "train")]
     fn fit_bands(tb: &[Band<'_>], vb: &[Band<'_>], window: usize, holds: Holds) -> Result<Self> {
         let mut angles = Vec::with_capacity(3);
         for j in 0..3 {
@@ -662,6 +674,7 @@ impl AliveModel {
         Self::new(window, angles, holds).map_err(SystemError::Input)
     }
 
+    #[cfg(feature = "train")]
     /// Fits each angle with order `p` exactly (no choice).
     ///
     /// # Errors
@@ -674,6 +687,7 @@ impl AliveModel {
         Self::new(window, angles, Holds::fit(train)?).map_err(SystemError::Input)
     }
 
+    #[cfg(feature = "train")]
     /// White noise of the high band's variance (per condition): the simpler alternative.
     ///
     /// # Errors
@@ -738,6 +752,7 @@ impl AliveModel {
     }
 }
 
+#[cfg(feature = "train")]
 /// Least-squares AR(p) fit of angle `j` over the recordings, and the innovation's standard
 /// deviation per condition.
 fn fit_angle(train: &[Band<'_>], j: usize, p: usize) -> Result<ArAngle> {
@@ -796,6 +811,7 @@ fn fit_angle(train: &[Band<'_>], j: usize, p: usize) -> Result<ArAngle> {
     })
 }
 
+#[cfg(feature = "train")]
 /// The standard deviation a normal distribution with the median absolute deviation of `v`
 /// would have (1.4826 MAD; Hampel 1974): the scale of the bulk of the values, which a few
 /// spikes (the original's innovations have a kurtosis of up to 165) do not inflate. With the
@@ -819,6 +835,7 @@ fn robust_scale(v: &mut [f64]) -> f64 {
     1.482_602_218_505_602 * median(v)
 }
 
+#[cfg(feature = "train")]
 /// Mean squared one-step prediction error of angle `j` with coefficients `a`.
 fn one_step_error(data: &[Band<'_>], j: usize, a: &[f64]) -> f64 {
     let p = a.len();
@@ -839,6 +856,7 @@ fn one_step_error(data: &[Band<'_>], j: usize, a: &[f64]) -> f64 {
     }
 }
 
+#[cfg(feature = "train")]
 /// Solves the small symmetric system `m a = v` by Gaussian elimination with partial
 /// pivoting; `None` when singular.
 fn solve(mut m: Vec<Vec<f64>>, mut v: Vec<f64>) -> Option<Vec<f64>> {
