@@ -1015,10 +1015,10 @@ impl BrownLow {
     }
 }
 
-/// Alive motion frame by frame, for the live path: `y - min(K, 1) high(y) + K x` with the
-/// causal high band of [`BrownLow`] (the motion minus its double exponential smoothing) and
-/// the pauses of [`LivePauses`]; the sample is [`AliveSampler`]'s. Nothing is allocated per
-/// frame.
+/// Alive motion frame by frame, for the live path: `y - min(K, 1) high(y) + K x` with a
+/// causal high band (the motion minus its double exponential smoothing, whose -3 dB point is
+/// the window's; Brown 1963) and the pauses of [`LivePauses`]; the sample is
+/// [`AliveSampler`]'s. Nothing is allocated per frame.
 #[derive(Debug, Clone)]
 pub struct LiveAlive<'m> {
     sampler: AliveSampler<'m>,
